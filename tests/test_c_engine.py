@@ -84,7 +84,8 @@ def start(problem, seed, scale=1.5):
 
 
 def pair(problem_factory, **settings):
-    """The same problem on both engines."""
+    """The same problem on both engines (ADMM's iterates: polishing off unless asked for)."""
+    settings.setdefault("polishing", False)
     ref = TinyMPC(problem_factory(), engine="numpy", **settings)
     fast = TinyMPC(problem_factory(), engine="c", **settings)
     assert ref._engine.__name__.endswith("numpy_engine")

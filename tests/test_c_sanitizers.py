@@ -65,7 +65,7 @@ def problems():
                          if isinstance(v, str) else "")
 def test_driver_under_sanitizers(sanitized_driver, tmp_path, name, problem, settings,
                                  transposes):
-    ref = TinyMPC(problem, engine="numpy", **settings)
+    ref = TinyMPC(problem, engine="numpy", polishing=False, **settings)
     x0 = {"infeasible": np.array([0.0, 3.0]), "halfspaces_unbounded_box": np.array([0.0, 0.29])
           }.get(name, start(problem, 1, 1.0))
     dump, out = str(tmp_path / "in.bin"), str(tmp_path / "out.bin")

@@ -67,7 +67,7 @@ def test_quadrotor_float32_on_emulator(tmp_path, quadrotor):
                   | np.isclose(u_first, problem.u_sets.upper[0], atol=1e-2))
     # float32 on the MCU against float64 in Python: same statuses and iteration counts,
     # u_0 within 2e-5 (float32 eps 6e-8 times the growth over ~40 iterations; |u| < 1).
-    reference = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy")
+    reference = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy", polishing=False)
     _compare_closed_loop(records, reference, atol=2e-5)
     sizes = mcu.size(elf)
     stack = int(mcu.parse_records(lines, "STACK")[0][0])
@@ -88,7 +88,7 @@ def test_quadrotor_double_on_host(tmp_path, quadrotor):
     solver = tinympc.TinyMPC(problem)
     folder = solver.codegen(str(tmp_path / "quad"), use_float=False, x0=x0, steps=8)
     lines = mcu.run(mcu.build(folder, "host"), "host")
-    reference = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy")
+    reference = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy", polishing=False)
     _compare_closed_loop(_records(lines), reference, atol=1e-9)
 
 
@@ -179,7 +179,7 @@ def test_every_constraint_type_and_setter_on_host(tmp_path):
     out = _parse_setter(mcu.run(mcu.build(folder, "host", main="setters.c", build_dir="b"),
                                 "host"))
 
-    ref = tinympc.TinyMPC(_rich_problem(), engine="numpy", **settings)
+    ref = tinympc.TinyMPC(_rich_problem(), engine="numpy", polishing=False, **settings)
     x0 = np.array([0.5, -1.0, 0.5, 0.3])
 
     def check(tag, sol):
@@ -230,7 +230,7 @@ def test_constant_sets_and_official_api(tmp_path):
     records = _records(mcu.run(mcu.build(folder, "host"), "host"))
     ref = tinympc.TinyMPC()
     ref.setup(A, B, np.eye(2), 0.1 * np.eye(1), 10, rho=2.0, u_min=-0.5, u_max=0.5,
-              max_iter=200, engine="numpy")
+              max_iter=200, engine="numpy", polishing=False)
     _compare_closed_loop(records, ref, atol=1e-9)
     assert np.isclose(records[0][3][0], -0.5, atol=1e-3)                       # the bound is active
 
@@ -264,7 +264,7 @@ def test_halfspaces_float32_on_emulator(tmp_path):
     x0 = np.array([0.5, -1.0, 0.5, 0.3])
     folder = solver.codegen(str(tmp_path / "rich"), use_float=True, x0=x0, steps=5)
     records = _records(mcu.run(mcu.build(folder, "cm4"), "cm4"))
-    reference = tinympc.TinyMPC(_rich_problem(), engine="numpy", **settings)
+    reference = tinympc.TinyMPC(_rich_problem(), engine="numpy", polishing=False, **settings)
     first = reference.solve(records[0][2])
     assert first.status == "solved" and first.rho_switches > 0
     assert np.max(first.x[1:, 0]) > 1.0 - 5e-3                  # x <= 1 is active
@@ -296,7 +296,7 @@ def test_load_generated_solver_from_python(tmp_path):
     solver = tinympc.TinyMPC(_rich_problem(), **settings)
     gen = load(solver.codegen(str(tmp_path / "rich"), use_float=True))
     assert gen.use_float and (gen.n, gen.m, gen.N, gen.px, gen.pu) == (4, 2, 12, 2, 1)
-    ref = tinympc.TinyMPC(_rich_problem(), engine="numpy", **settings)
+    ref = tinympc.TinyMPC(_rich_problem(), engine="numpy", polishing=False, **settings)
     x0 = np.array([0.5, -1.0, 0.5, 0.3])
     for step in range(3):
         status, iters, u0 = gen.solve(x0)

@@ -107,8 +107,9 @@ def test_settings_from_osqp_names():
         (0.5, False, False, 2.0, 7)
     defaults = tinympc.Settings(**settings_from_options({}))
     assert (defaults.abs_pri_tol, defaults.rel_dua_tol, defaults.max_iter) == (1e-5, 1e-5, 10000)
-    with pytest.warns(UserWarning, match="polish"):
-        settings_from_options({"polish": True})
+    with pytest.warns(UserWarning, match="sigma"):
+        settings_from_options({"sigma": 1e-6})
+    assert tinympc.Settings(**settings_from_options({"polish": False})).polishing is False
 
 
 # ----------------------------------------------------------- MPC styles vs CLARABEL
@@ -189,7 +190,7 @@ def test_time_limit_is_user_limit():
 
 def test_inaccurate_when_close_to_the_tolerance():
     prob, _ = styles.stacked_matrix_form(styles.system())
-    opts = dict(eps_abs=1e-6, eps_rel=1e-6, adaptive_rho=False)
+    opts = dict(eps_abs=1e-6, eps_rel=1e-6, adaptive_rho=False, polishing=False)
     prob.solve(solver="TINYMPC", max_iter=100000, **opts)
     k = prob.solver_stats.num_iters
     assert prob.status == "optimal" and k > 2

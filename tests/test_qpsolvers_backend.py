@@ -59,17 +59,24 @@ def test_solve_qp_and_solve_problem_match_clarabel(case):
 
 def test_default_tolerance_is_optimal_at_its_own_level(case):
     _, _, qp, _, _ = case
-    sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc")
+    sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", polishing=False)
     assert sol.found
     assert sol.is_optimal(1e-1)
     assert not sol.is_optimal(1e-12)
 
 
+def test_polished_by_default_is_optimal_to_round_off(case):
+    _, _, qp, _, _ = case
+    sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc")
+    assert sol.found and sol.extras["status"] == "solved"
+    assert sol.is_optimal(1e-9)
+
+
 def test_osqp_names_are_accepted_and_unknown_ones_rejected(case):
     _, _, qp, _, _ = case
-    with pytest.warns(UserWarning, match="polish"):
+    with pytest.warns(UserWarning, match="sigma"):
         sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", eps_abs=1e-6,
-                                      eps_rel=1e-6, warm_starting=False, polish=True,
+                                      eps_rel=1e-6, warm_starting=False, polish=True, sigma=1e-6,
                                       max_iter=20000, eps_prim_inf=1e-5)
     assert sol.found
     assert sol.extras["tinympc_solution"].solved

@@ -59,28 +59,34 @@ class RhoCache:
         return self.K.nbytes + self.C1.nbytes + self.Pf.nbytes
 
 
-def riccati_cache(problem, rho, tol=RICCATI_TOL):
-    """Build the exact Riccati cache of ``problem`` for penalty ``rho``."""
-    A, B, f = problem.A, problem.B, problem.f
-    n, m, N = problem.n, problem.m, problem.N
-    Qr = problem.Q + rho * np.eye(n)
-    Rr = problem.R + rho * np.eye(m)
-    P = problem.Qf + rho * np.eye(n)
+def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL):
+    """Backward Riccati recursion from ``P_N`` with stage weights ``Q_of(k)``, ``R_of(k)``.
+
+    Returns a :class:`RhoCache` labelled ``rho``. With ``converge_tol`` the recursion
+    stops at the stage where ``P`` has converged (for constant weights: the stages
+    before it reuse that stage's matrices); with ``None`` every stage is cached
+    (stage-varying weights, as in the polish of :mod:`tinympc.polish`).
+    """
+    P = P_N
     Ks, C1s, Pfs = [], [], []
     k_conv = 0
     for k in range(N - 2, -1, -1):
-        H = Rr + B.T @ P @ B
+        Rk = R_of(k)
+        H = Rk + B.T @ P @ B
         chol = scipy.linalg.cho_factor(0.5 * (H + H.T))
-        C1 = scipy.linalg.cho_solve(chol, np.eye(m))
+        C1 = scipy.linalg.cho_solve(chol, np.eye(B.shape[1]))
         C1 = 0.5 * (C1 + C1.T)
         K = C1 @ (B.T @ P @ A)
         Ks.append(K)
         C1s.append(C1)
         Pfs.append(P @ f)
+        if k == 0 and converge_tol is None:
+            break   # P_0 is not needed: x_1 = x0 is fixed
         Acl = A - B @ K
-        P_new = Qr + K.T @ Rr @ K + Acl.T @ P @ Acl
+        P_new = Q_of(k) + K.T @ Rk @ K + Acl.T @ P @ Acl
         P_new = 0.5 * (P_new + P_new.T)
-        converged = np.max(np.abs(P_new - P)) <= tol * max(1.0, np.max(np.abs(P_new)))
+        converged = (converge_tol is not None and
+                     np.max(np.abs(P_new - P)) <= converge_tol * max(1.0, np.max(np.abs(P_new))))
         P = P_new
         if converged and k > 0:
             # K_{k-1}, C1_{k-1} would be computed from P_k == P_{k+1}: identical to stage k's.
@@ -90,6 +96,15 @@ def riccati_cache(problem, rho, tol=RICCATI_TOL):
     return RhoCache(rho=float(rho), k_conv=k_conv,
                     K=np.ascontiguousarray(Ks[::-1]), C1=np.ascontiguousarray(C1s[::-1]),
                     Pf=np.ascontiguousarray(Pfs[::-1]), P_inf=P)
+
+
+def riccati_cache(problem, rho, tol=RICCATI_TOL):
+    """Build the exact Riccati cache of ``problem`` for penalty ``rho``."""
+    n, m = problem.n, problem.m
+    Qr = problem.Q + rho * np.eye(n)
+    Rr = problem.R + rho * np.eye(m)
+    return riccati_recursion(problem.A, problem.B, problem.f, problem.N,
+                             problem.Qf + rho * np.eye(n), lambda k: Qr, lambda k: Rr, rho, tol)
 
 
 def build_caches(problem, rho_values):

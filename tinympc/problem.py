@@ -190,6 +190,15 @@ class MPCProblem:
 
         return cost
 
+    def rollout(self, x0, u):
+        """States ``x`` (N, n) produced by the inputs ``u`` (N-1, m) from ``x_1 = x0``."""
+        x = np.empty((self.N, self.n))
+        x[0] = x0
+        At, Bt, f = self.A.T, self.B.T, self.f
+        for k in range(self.N - 1):
+            x[k + 1] = x[k] @ At + u[k] @ Bt + f
+        return x
+
     def check_x0(self, x0):
         """Validate an initial state and return it as a float array of shape (n,)."""
         if (type(x0) is np.ndarray and x0.dtype == np.float64 and x0.shape == (self.n,)

@@ -11,6 +11,7 @@ from .errors import SettingsError
 ALIASES = {
     "warm_starting": "warm_start",
     "eps_prim_inf": "eps_primal_infeasible",
+    "polish": "polishing",
 }
 
 
@@ -54,6 +55,16 @@ class Settings:
     infeasibility_check_interval : int
         Look for it at the termination checks of every this many iterations (the
         certificate costs about one Riccati pass).
+    polishing : bool
+        Polish the ADMM result (:mod:`tinympc.polish`): solve the stated QP exactly on
+        the active set the iterate suggests and return it only if its KKT conditions
+        hold to ``polish_tol``; otherwise continue ADMM at a tighter tolerance and try
+        again while iterations remain. OSQP's ``polish`` is accepted.
+    polish_refine_iter : int
+        Most refinement steps (Riccati passes) of one polish.
+    polish_tol : float
+        Relative tolerance of the polish's KKT verification (primal feasibility,
+        stationarity, multiplier signs).
     engine : str
         ``"c"`` (compiled core, when available) or ``"numpy"`` (the reference engine).
     verbose : bool
@@ -78,6 +89,9 @@ class Settings:
         eps_primal_infeasible=1e-4,
         check_infeasibility=True,
         infeasibility_check_interval=10,
+        polishing=True,
+        polish_refine_iter=10,
+        polish_tol=1e-9,
         engine="auto",
         verbose=False,
     )
@@ -107,7 +121,7 @@ class Settings:
         given = given or key
         if key not in self._defaults:
             raise SettingsError(given, f"unknown setting; known: {', '.join(sorted(self._defaults))}"
-                                       ", eps_abs, eps_rel, warm_starting, eps_prim_inf")
+                                       ", eps_abs, eps_rel, warm_starting, eps_prim_inf, polish")
         default = self._defaults[key]
         if isinstance(default, bool):
             if not isinstance(value, (bool, np.bool_)):
@@ -124,7 +138,7 @@ class Settings:
                 raise SettingsError(given, f"must be a number, got {value!r}") from None
             if math.isnan(value) or value < 0 or math.isinf(value):
                 raise SettingsError(given, f"must be finite and non-negative, got {value!r}")
-            if key in ("rho", "adaptive_rho_tolerance") and value <= 0:
+            if key in ("rho", "adaptive_rho_tolerance", "polish_tol") and value <= 0:
                 raise SettingsError(given, f"must be positive, got {value!r}")
             if key == "adaptive_rho_tolerance" and value < 1:
                 raise SettingsError(given, f"must be at least 1, got {value!r}")

@@ -59,15 +59,24 @@ class Solution:
     status : str
         ``solved``, ``max_iter_reached``, ``time_limit_reached`` or ``primal_infeasible``.
     x, u : ndarray
-        ``x`` (N, n) and ``u`` (N-1, m): the ADMM primal iterate. It satisfies the
-        dynamics exactly and the constraints up to ``primal_residual``.
+        ``x`` (N, n) and ``u`` (N-1, m). Polished (``polished`` true): the exact optimum
+        of the stated problem on the verified active set, feasible and stationary to
+        ``polish_tol``. Otherwise ``u`` is ADMM's input slack (the projection onto the
+        input sets, so always inside them, whatever the status) and ``x`` the states
+        it produces from x0 (exactly on the dynamics; inside the state sets up to
+        ``primal_residual``).
+    polished : bool
+        Whether the solution is a verified polish (:mod:`tinympc.polish`).
     iterations, primal_residual, dual_residual, rho, rho_switches, solve_time
         Run statistics (``rho``: the value in use at the end; ``solve_time`` in seconds,
-        measured around the engine call and the warm start).
+        measured around the engine call, the polish and the warm start). Polished, the
+        residuals are those of the KKT verification (largest constraint violation,
+        largest stationarity residual); otherwise ADMM's.
     objective : float
         The stated cost at ``(x, u)`` (references' constants included).
 
-    Dual estimates (computed on first access; signs as in qpsolvers, stationarity reads
+    Duals (polished: the exact multipliers of the verified KKT point; otherwise
+    estimates computed on first access; signs as in qpsolvers, stationarity reads
     ``grad cost + E' dynamics_dual + box and halfspace terms = 0``):
 
     - ``dynamics_dual`` (N, n): row 0 for ``x_1 = x0``, row k for
@@ -86,7 +95,8 @@ class Solution:
     _OFFICIAL_KEYS = ("states_all", "controls_all", "controls")
 
     def __init__(self, status, x, u, iterations, primal_residual, dual_residual, rho,
-                 solve_time, rho_switches=0, cost=None, dual_source=None, objective=None):
+                 solve_time, rho_switches=0, cost=None, dual_source=None, objective=None,
+                 duals=None, polished=False):
         self.status = status
         self.x = x
         self.u = u
@@ -98,8 +108,13 @@ class Solution:
         self.rho_switches = rho_switches
         self._cost = cost
         self._objective = objective
+        self.polished = polished
         self._dual_source = dual_source
         self._duals = None
+        if duals is not None:
+            self._duals = dict(dynamics_dual=duals["dynamics"], x_box_dual=duals["x_box"],
+                               u_box_dual=duals["u_box"], x_halfspace_dual=duals["x_rows"],
+                               u_halfspace_dual=duals["u_rows"])
 
     @property
     def objective(self):

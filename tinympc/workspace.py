@@ -51,6 +51,18 @@ class Workspace:
             arr[...] = 0.0
         self.has_solution = False
 
+    _STATE = ("z", "w", "y", "g", "nu_x", "nu_u", "nu_x_prev", "nu_u_prev", "z_prev", "w_prev")
+
+    def snapshot(self):
+        """Copies of the ADMM state (slacks, duals, multipliers, rho index)."""
+        return [getattr(self, a).copy() for a in self._STATE] + [self.rho_index]
+
+    def restore(self, snapshot):
+        """Put back a :meth:`snapshot` (in place: the engines keep pointing at the arrays)."""
+        for name, arr in zip(self._STATE, snapshot):
+            getattr(self, name)[...] = arr
+        self.rho_index = snapshot[-1]
+
     def shift(self):
         """Receding-horizon warm start: move every stage one step earlier, repeat the last."""
         for arr in (self.z, self.w, self.y, self.g, self.nu_x, self.nu_u):

@@ -175,11 +175,30 @@ void tiny_backward_pass(const tiny_data *data, const tiny_cache *cache, tiny_wor
     }
 }
 
+/* x1 = A xk + B uk + f */
+static void step_dynamics(const tiny_data *data, const tiny_float *xk, const tiny_float *uk,
+                          tiny_float *x1, tiny_float *scratch)
+{
+    const int n = data->model.n, m = data->model.m;
+    const tiny_float *A = data->model.A, *B = data->model.B, *f = data->model.f;
+    const tiny_float *At = data->model.Bt ? data->model.At : NULL, *Bt = data->model.Bt;
+    int i;
+    if (At) {
+        /* x1 = f + (A')' x + (B')' u: axpy form */
+        copy_vec(x1, f, n);
+        mat_t_vec_acc(x1, At, xk, n, n, 0);
+        mat_t_vec_acc(x1, Bt, uk, m, n, 0);
+    } else {
+        tiny_float *ax = scratch, *bu = scratch + n;
+        mat_vec(ax, A, xk, n, n);
+        mat_vec(bu, B, uk, n, m);
+        for (i = 0; i < n; ++i) x1[i] = ax[i] + bu[i] + f[i];
+    }
+}
+
 void tiny_forward_pass(const tiny_data *data, const tiny_cache *cache, tiny_workspace *ws)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const tiny_float *A = data->model.A, *B = data->model.B, *f = data->model.f;
-    const tiny_float *At = data->model.Bt ? data->model.At : NULL, *Bt = data->model.Bt;
     int k, i;
     copy_vec(ws->x, ws->x0, n);
     for (k = 0; k < N - 1; ++k) {
@@ -187,21 +206,21 @@ void tiny_forward_pass(const tiny_data *data, const tiny_cache *cache, tiny_work
         const tiny_float *xk = ws->x + (long)k * n;
         const tiny_float *dk = ws->d + (long)k * m;
         tiny_float *uk = ws->u + (long)k * m;
-        tiny_float *x1 = ws->x + (long)(k + 1) * n;
         mat_vec(uk, K, xk, m, n);
         for (i = 0; i < m; ++i) uk[i] = -uk[i] - dk[i];
-        if (At) {
-            /* x1 = f + (A')' x + (B')' u: axpy form */
-            copy_vec(x1, f, n);
-            mat_t_vec_acc(x1, At, xk, n, n, 0);
-            mat_t_vec_acc(x1, Bt, uk, m, n, 0);
-        } else {
-            tiny_float *ax = ws->scratch, *bu = ws->scratch + n;
-            mat_vec(ax, A, xk, n, n);
-            mat_vec(bu, B, uk, n, m);
-            for (i = 0; i < n; ++i) x1[i] = ax[i] + bu[i] + f[i];
-        }
+        step_dynamics(data, xk, uk, ws->x + (long)(k + 1) * n, ws->scratch);
     }
+}
+
+void tiny_output_slack(const tiny_data *data, tiny_workspace *ws)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    int k;
+    copy_vec(ws->u, ws->w, (N - 1) * m);
+    copy_vec(ws->x, ws->x0, n);
+    for (k = 0; k < N - 1; ++k)
+        step_dynamics(data, ws->x + (long)k * n, ws->u + (long)k * m, ws->x + (long)(k + 1) * n,
+                      ws->scratch);
 }
 
 /* ------------------------------------------------------------ projections */
@@ -778,6 +797,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
         tiny_backward_pass(data, cache, ws);
         tiny_forward_pass(data, cache, ws);
         if (tiny_update_slacks(data, ws) != TINY_OK) {
+            tiny_output_slack(data, ws);
             info->status = status;
             info->iterations = it;
             info->rho_switches = switches;
@@ -834,6 +854,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
         }
     }
     if (it > st->max_iter) it = st->max_iter;
+    tiny_output_slack(data, ws);
     info->status = status;
     info->iterations = it;
     info->rho_switches = switches;

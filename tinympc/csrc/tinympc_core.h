@@ -193,8 +193,9 @@ typedef struct {
 
 /* Run ADMM from the current workspace (warm start: z, w, y, g, nu as left by
  * the previous solve, shifted or reset by the caller; x0, q, r set) until
- * termination.  Updates ws in place (x, u, z, w, y, g, nu_*, rho_index, ...)
- * and fills *info.  Returns TINY_OK or TINY_ERROR_EMPTY_SET.  The caller
+ * termination.  Updates ws in place (z, w, y, g, nu_*, rho_index, ...), leaves
+ * the output of tiny_output_slack in x and u (inputs inside their sets on every
+ * status) and fills *info.  Returns TINY_OK or TINY_ERROR_EMPTY_SET.  The caller
  * applies the x0-feasibility check (an infeasible x0 makes the status
  * primal infeasible). */
 int tiny_solve(const tiny_data *data, const tiny_settings *settings,
@@ -208,6 +209,10 @@ void tiny_update_linear_cost(const tiny_data *data, tiny_workspace *ws, tiny_flo
 void tiny_backward_pass(const tiny_data *data, const tiny_cache *cache, tiny_workspace *ws);
 /* u_k = -K_k x_k - d_k, x_{k+1} = A x_k + B u_k + f from x_1 = x0. */
 void tiny_forward_pass(const tiny_data *data, const tiny_cache *cache, tiny_workspace *ws);
+/* The output of a solve: u = w (the input slack, inside the input sets) and x
+ * the states it produces from x0 (x_{k+1} = A x_k + B w_k + f). tiny_solve ends
+ * with it; x and u are not read by the next iteration. */
+void tiny_output_slack(const tiny_data *data, tiny_workspace *ws);
 /* z = proj_X(x + y) (stages 2..N), z_1 = x_1, w = proj_U(u + g); saves the
  * previous slacks and multipliers. Returns TINY_OK or TINY_ERROR_EMPTY_SET. */
 int tiny_update_slacks(const tiny_data *data, tiny_workspace *ws);

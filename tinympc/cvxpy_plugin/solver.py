@@ -24,7 +24,7 @@ Option names are OSQP's (``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit``,
 ``rho``, ``adaptive_rho``, ``warm_start``/``warm_starting``, ``verbose``, ...) with
 CVXPY's OSQP defaults (``eps_abs = eps_rel = 1e-5``, ``max_iter = 10000``); any
 :class:`tinympc.Settings` name is accepted too. OSQP options that have no meaning
-for TinyMPC (``polish``, ``scaling``, ``sigma``, ``alpha``, ...) are ignored with a
+for TinyMPC (``scaling``, ``sigma``, ``alpha``, ...) are ignored with a
 warning; unknown names raise :class:`cvxpy.error.SolverError`.
 """
 
@@ -50,7 +50,7 @@ CVXPY_OSQP_DEFAULTS = {"eps_abs": 1e-5, "eps_rel": 1e-5, "max_iter": 10000}
 #: OSQP settings without a TinyMPC counterpart: accepted (so that a call site written
 #: for ``solver="OSQP"`` runs unchanged) and ignored with a warning.
 OSQP_ONLY_OPTIONS = frozenset({
-    "polish", "polishing", "polish_refine_iter", "delta", "scaling", "sigma", "alpha",
+    "delta", "scaling", "sigma", "alpha",
     "linsys_solver", "scaled_termination", "adaptive_rho_fraction", "eps_dual_inf",
     "rho_is_vec", "allocate_solution", "cg_max_iter", "cg_tol_reduction",
     "cg_tol_fraction", "cg_precond", "profiler_level", "check_dualgap", "device",

@@ -66,6 +66,12 @@ def update_slacks(prob, ws):
     ws.z[0] = ws.x[0]
 
 
+def output_slack(prob, ws):
+    """The output of a solve: u = w (inside the input sets), x rolled out from x0 with it."""
+    ws.u[...] = ws.w
+    ws.x[...] = prob.rollout(ws.x0, ws.w)
+
+
 def update_duals(prob, ws):
     """Scaled dual update y += x - z, g += u - w."""
     ws.y[1:] += ws.x[1:] - ws.z[1:]
@@ -226,6 +232,7 @@ def solve(prob, caches, settings, ws, x0_feasible=True):
                 pri, dua, _, _ = residuals(prob, ws, rho)
             status = TIME_LIMIT_REACHED
             break
+    output_slack(prob, ws)
     if status == SOLVED and not x0_feasible:
         status = PRIMAL_INFEASIBLE
     return dict(status=status, iterations=it, primal_residual=pri, dual_residual=dua,

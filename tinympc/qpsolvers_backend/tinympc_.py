@@ -25,7 +25,7 @@ from ..structure import detect
 
 # OSQP settings with no counterpart in TinyMPC (its linear algebra is fixed by the
 # structure); they are accepted and ignored so that OSQP keyword sets work unchanged.
-OSQP_IGNORED = ("polish", "polish_refine_iter", "scaling", "sigma", "alpha", "delta",
+OSQP_IGNORED = ("scaling", "sigma", "alpha", "delta",
                 "eps_dual_inf", "scaled_termination", "linsys_solver", "adaptive_rho_fraction",
                 "raise_error", "allocate_solution", "cg_max_iter", "cg_tol_reduction",
                 "cg_tol_fraction", "cg_precond", "profiler_level", "rho_is_vec", "solution_polish")

@@ -1,0 +1,377 @@
+"""Polishing: the exact optimum of the stated QP from the ADMM iterate's active set.
+
+ADMM stops at a loose tolerance; near the optimum its slacks and duals already tell
+which constraints hold with equality. Polishing (OSQP's name and idea, Stellato et
+al. 2020, "solution polishing") turns that guess into the exact solution:
+
+1. **Guess** the active set from the slacks ``z, w`` and the unscaled duals
+   (OSQP's rule): a box component is at its upper bound when ``upper - w < lam``
+   (``lam`` the box part of the dual, positive at an upper bound), at its lower
+   bound when ``w - lower < -lam``; a halfspace row is active when ``h - g'w < eta``
+   (``eta >= 0`` its multiplier). Components with ``lower == upper`` are always
+   active.
+2. **Solve** the equality-constrained LQR on that active set exactly, keeping the
+   stage structure: the proximal method of multipliers (the regularised reduced KKT
+   system with iterative refinement of OSQP's polish, written per stage), whose every
+   step is one Riccati backward/forward pass with the stage-varying weights
+   ``Q + delta I + sigma C_k' C_k`` and ``R + delta I + sigma D_k' D_k`` (``C_k``,
+   ``D_k``: the active rows of stage k). One factorisation per active set; it is kept
+   and reused while the active set stays the same (from one MPC step to the next).
+3. **Verify** the stated problem's KKT conditions at the result, to ``polish_tol``
+   relative to their scales: every constraint (box, halfspace) primal feasible, the
+   dynamics exact (by construction: the forward pass), stationarity in the inputs
+   with the dynamics duals from the stationarity recursion in the states, and the
+   multiplier signs of the active rows. Only a verified polish is returned.
+
+A wrong guess cannot pass step 3: a constraint left out is violated (or, if it is
+not, the point is optimal for the stated problem anyway), a constraint wrongly held
+active gets a multiplier of the wrong sign.
+"""
+
+import numpy as np
+
+from .cache import riccati_recursion
+
+# Regularisation of the reduced KKT system, relative to the cost's scale (the largest
+# diagonal entry of Q, R, Qf, at least 1): the penalty sigma on the active rows and the
+# proximal weight delta. A larger sigma converges in fewer steps but puts rounding
+# errors of sigma * 1e-16 into the multipliers; these values reach KKT residuals of
+# about 1e-12 in two to four steps on the test families (measured against 1e-7/1e7,
+# 1e-6/1e5 and 1e-6/1e4, whose multipliers stall at 1e-8..1e-11).
+POLISH_SIGMA = 1e3
+POLISH_DELTA = 1e-5
+# Repairs of a guess that fails the verification (primal-dual active-set steps).
+POLISH_REPAIRS = 3
+
+
+class ActiveSet:
+    """Active rows of every stage, with the rows' data (a guess of the optimal active set).
+
+    ``x_upper, x_lower`` (N, n) and ``u_upper, u_lower`` (N-1, m): box components held
+    at a bound (both true where ``lower == upper``); ``x_rows`` (N, px) and
+    ``u_rows`` (N-1, pu): halfspace rows held with equality. Stage 0 of the states
+    (x_1 = x0) is never active.
+    """
+
+    __slots__ = ("x_upper", "x_lower", "x_rows", "u_upper", "u_lower", "u_rows", "key")
+
+    def __init__(self, x_upper, x_lower, x_rows, u_upper, u_lower, u_rows):
+        self.x_upper, self.x_lower, self.x_rows = x_upper, x_lower, x_rows
+        self.u_upper, self.u_lower, self.u_rows = u_upper, u_lower, u_rows
+        self.key = b"".join(np.packbits(a).tobytes() for a in
+                            (x_upper, x_lower, x_rows, u_upper, u_lower, u_rows))
+
+    def count(self):
+        return int(sum(np.count_nonzero(a) for a in (self.x_upper | self.x_lower, self.x_rows,
+                                                      self.u_upper | self.u_lower, self.u_rows)))
+
+
+def _guess_block(sets, slack, dual, nu, rho, first):
+    """Active masks of one block (states or inputs) by OSQP's rule (see the module doc)."""
+    eta = rho * nu
+    lam_box = rho * dual
+    if sets.num_halfspaces:
+        lam_box = lam_box - np.einsum("kpd,kp->kd", sets.G, eta)
+    with np.errstate(invalid="ignore"):
+        upper = (sets.upper - slack) < lam_box
+        lower = (slack - sets.lower) < -lam_box
+    fixed = sets.lower == sets.upper
+    upper |= fixed
+    lower |= fixed
+    if sets.num_halfspaces:
+        gap = sets.h - np.einsum("kpd,kd->kp", sets.G, slack)
+        with np.errstate(invalid="ignore"):
+            rows = np.isfinite(sets.h) & (gap < eta)
+    else:
+        rows = np.zeros((sets.stages, 0), dtype=bool)
+    upper[:first] = lower[:first] = False
+    rows[:first] = False
+    return upper, lower, rows
+
+
+def guess_active_set(prob, ws, rho):
+    """The active set suggested by the ADMM slacks and duals in ``ws`` at penalty ``rho``."""
+    xu, xl, xr = _guess_block(prob.x_sets, ws.z, ws.y, ws.nu_x, rho, 1)
+    uu, ul, ur = _guess_block(prob.u_sets, ws.w, ws.g, ws.nu_u, rho, 0)
+    return ActiveSet(xu, xl, xr, uu, ul, ur)
+
+
+def _stage_weights(W, sets, k, upper, lower, rows, sigma, delta):
+    """``W + delta I + sigma (sum of c c' over the active rows of stage k)``."""
+    M = W + delta * np.eye(W.shape[0])
+    M[np.diag_indices_from(M)] += sigma * (upper[k] | lower[k])
+    if rows.shape[1] and rows[k].any():
+        G = sets.G[k][rows[k]]
+        M += sigma * (G.T @ G)
+    return M
+
+
+class _Passes:
+    """The arrays the Riccati passes of :mod:`tinympc.engine.numpy_engine` work on."""
+
+    def __init__(self, N, n, m, x0):
+        self.x0 = x0
+        self.x, self.u = np.zeros((N, n)), np.zeros((N - 1, m))
+        self.qt, self.rt = np.zeros((N, n)), np.zeros((N - 1, m))
+        self.p, self.d = np.zeros((N, n)), np.zeros((N - 1, m))
+
+
+def _bound_values(sets, upper, lower):
+    """Values of the active box components (upper where held at the upper bound)."""
+    return np.where(upper, sets.upper, np.where(lower, sets.lower, 0.0))
+
+
+class Polisher:
+    """Polishing for one solver: keeps the factorisation of the last active set.
+
+    Parameters
+    ----------
+    prob : MPCProblem
+        The problem (its constraint sets are read at each call: ``update`` replaces them,
+        which invalidates the kept factorisation).
+    """
+
+    def __init__(self, prob):
+        self.prob = prob
+        scale = max(1.0, *(float(np.max(np.abs(np.diag(W)))) for W in (prob.Q, prob.R, prob.Qf)))
+        self.delta = POLISH_DELTA * scale
+        self.sigma = POLISH_SIGMA * scale
+        self._key = None
+        self._cache = None
+        self.factorizations = 0   # how many factorisations were computed (reuse statistic)
+
+    # --------------------------------------------------------------- factorisation
+    def _factor(self, act):
+        prob = self.prob
+        key = (act.key, id(prob.x_sets), id(prob.u_sets))
+        if key == self._key:
+            return self._cache
+        xs, us, s, dl = prob.x_sets, prob.u_sets, self.sigma, self.delta
+        N = prob.N
+        P_N = _stage_weights(prob.Qf, xs, N - 1, act.x_upper, act.x_lower, act.x_rows, s, dl)
+        cache = riccati_recursion(
+            prob.A, prob.B, prob.f, N, P_N,
+            lambda k: _stage_weights(prob.Q, xs, k, act.x_upper, act.x_lower, act.x_rows, s, dl),
+            lambda k: _stage_weights(prob.R, us, k, act.u_upper, act.u_lower, act.u_rows, s, dl),
+            rho=0.0, converge_tol=None)
+        self._key, self._cache = key, cache
+        self.factorizations += 1
+        return cache
+
+    # ------------------------------------------------------------------ the polish
+    def polish(self, ws, rho, tol, refine_iter, repairs=POLISH_REPAIRS, act=None):
+        """Polish the ADMM iterate in ``ws``; returns a :class:`PolishResult`.
+
+        A guess that fails the verification is repaired up to ``repairs`` times (the
+        primal-dual active-set step: rows whose multiplier has the wrong sign leave the
+        set, constraints the point violates join it) and solved again. ``act``
+        overrides the guessed active set (tests force wrong guesses with it).
+        """
+        if act is None:
+            act = guess_active_set(self.prob, ws, rho)
+        result = self.solve_on(act, ws, rho, tol, refine_iter)
+        for _ in range(repairs):
+            if result.verified:
+                break
+            act = repair_active_set(self.prob, result, tol)
+            if act is None:
+                break
+            result = self.solve_on(act, ws, rho, tol, refine_iter)
+        return result
+
+    def solve_on(self, act, ws, rho, tol, refine_iter):
+        """The equality-constrained problem on the active set ``act``, then its verification.
+
+        Starts from the ADMM slacks and the ADMM multipliers of the active rows in ``ws``.
+        """
+        from .engine import numpy_engine as ne
+
+        prob = self.prob
+        cache = self._factor(act)
+        xs, us = prob.x_sets, prob.u_sets
+        N, n, m = prob.N, prob.n, prob.m
+        s, dl = self.sigma, self.delta
+        ex, eu = _bound_values(xs, act.x_upper, act.x_lower), _bound_values(us, act.u_upper,
+                                                                            act.u_lower)
+        bx, bu = act.x_upper | act.x_lower, act.u_upper | act.u_lower
+        px = ws.z.copy()
+        pu = ws.w.copy()
+        lam_x = np.where(bx, rho * (ws.y - (np.einsum("kpn,kp->kn", xs.G, ws.nu_x)
+                                            if xs.num_halfspaces else 0.0)), 0.0)
+        lam_u = np.where(bu, rho * (ws.g - (np.einsum("kpm,kp->km", us.G, ws.nu_u)
+                                            if us.num_halfspaces else 0.0)), 0.0)
+        eta_x = np.where(act.x_rows, rho * ws.nu_x, 0.0)
+        eta_u = np.where(act.u_rows, rho * ws.nu_u, 0.0)
+        hx = np.where(act.x_rows, xs.h, 0.0)
+        hu = np.where(act.u_rows, us.h, 0.0)
+        work = _Passes(N, n, m, ws.x0)
+        for _ in range(refine_iter):
+            # Linear cost of the regularised step: q + C'(lam - sigma e) - delta v_prev.
+            lin_x = ws.q + lam_x - s * np.where(bx, ex, 0.0) - dl * px
+            lin_u = ws.r + lam_u - s * np.where(bu, eu, 0.0) - dl * pu
+            if xs.num_halfspaces:
+                lin_x = lin_x + np.einsum("kpn,kp->kn", xs.G, eta_x - s * hx)
+            if us.num_halfspaces:
+                lin_u = lin_u + np.einsum("kpm,kp->km", us.G, eta_u - s * hu)
+            work.qt[...] = lin_x
+            work.rt[...] = lin_u
+            ne.backward_pass(prob, cache, work)
+            ne.forward_pass(prob, cache, work)
+            # Multiplier step lam += sigma (C v - e).
+            rx = np.where(bx, work.x - ex, 0.0)
+            ru = np.where(bu, work.u - eu, 0.0)
+            lam_x += s * rx
+            lam_u += s * ru
+            step = max(_amax(rx), _amax(ru))
+            if xs.num_halfspaces:
+                gx = np.where(act.x_rows, np.einsum("kpn,kn->kp", xs.G, work.x) - hx, 0.0)
+                eta_x += s * gx
+                step = max(step, _amax(gx))
+            if us.num_halfspaces:
+                gu = np.where(act.u_rows, np.einsum("kpm,km->kp", us.G, work.u) - hu, 0.0)
+                eta_u += s * gu
+                step = max(step, _amax(gu))
+            moved = max(_amax(work.x - px), _amax(work.u - pu))
+            px[...] = work.x
+            pu[...] = work.u
+            if max(moved, step) <= 1e-2 * tol * max(1.0, _amax(px), _amax(pu)):
+                break
+        # The active box rows hold to the AL's residual (~1e-13): put the inputs exactly
+        # inside their box and roll the states out again.
+        np.clip(pu, us.lower, us.upper, out=pu)
+        px = prob.rollout(ws.x0, pu)
+        duals = dict(x_box=lam_x, u_box=lam_u, x_rows=eta_x, u_rows=eta_u)
+        return verify(prob, ws.q, ws.r, px, pu, act, duals, tol)
+
+
+def repair_active_set(prob, result, tol):
+    """One primal-dual active-set step from a failed polish (``None`` if nothing changes).
+
+    Rows whose multiplier has the wrong sign (beyond ``tol`` of the gradient scale) leave
+    the set; box components and halfspace rows the point violates (beyond ``tol``) join it.
+    """
+    act, d = result.active, result.duals
+    gtol = tol * result.grad_scale
+    ptol = tol * max(1.0, _amax(result.x), _amax(result.u))
+    blocks = []
+    for sets, V, lam, eta, upper, lower, rows, first in (
+            (prob.x_sets, result.x, d["x_box"], d["x_rows"], act.x_upper, act.x_lower,
+             act.x_rows, 1),
+            (prob.u_sets, result.u, d["u_box"], d["u_rows"], act.u_upper, act.u_lower,
+             act.u_rows, 0)):
+        fixed = sets.lower == sets.upper
+        with np.errstate(invalid="ignore"):
+            up = (upper & (fixed | (lam >= -gtol))) | (V > sets.upper + ptol)
+            lo = (lower & (fixed | (lam <= gtol))) | (V < sets.lower - ptol)
+            if sets.num_halfspaces:
+                gap = np.einsum("kpd,kd->kp", sets.G, V) - sets.h
+                rw = (rows & (eta >= -gtol)) | (np.isfinite(sets.h) & (gap > ptol))
+            else:
+                rw = rows
+        up[:first] = lo[:first] = False
+        if sets.num_halfspaces:
+            rw[:first] = False
+        blocks.append((up, lo, rw))
+    new = ActiveSet(*blocks[0], *blocks[1])
+    return None if new.key == act.key else new
+
+
+class PolishResult:
+    """Outcome of one polish: the point, its duals, the KKT residuals and the verdict."""
+
+    __slots__ = ("verified", "x", "u", "duals", "primal_residual", "dual_residual",
+                 "sign_violation", "active", "grad_scale")
+
+    def __init__(self, verified, x, u, duals, primal_residual, dual_residual, sign_violation,
+                 active, grad_scale):
+        self.grad_scale = grad_scale
+        self.verified = verified
+        self.x, self.u, self.duals = x, u, duals
+        self.primal_residual = primal_residual
+        self.dual_residual = dual_residual
+        self.sign_violation = sign_violation
+        self.active = active
+
+    def __repr__(self):
+        return (f"PolishResult(verified={self.verified}, primal_residual="
+                f"{self.primal_residual:.2e}, dual_residual={self.dual_residual:.2e}, "
+                f"sign_violation={self.sign_violation:.2e}, active={self.active.count()})")
+
+
+def _amax(a):
+    return float(np.max(np.abs(a))) if a.size else 0.0
+
+
+def _violation(sets, V, first):
+    """Largest violation of the box and the used halfspace rows over stages ``first..``."""
+    V = V[first:]
+    with np.errstate(invalid="ignore"):
+        viol = max(0.0, float(np.max(sets.lower[first:] - V, initial=0.0)),
+                   float(np.max(V - sets.upper[first:], initial=0.0)))
+        if sets.num_halfspaces:
+            h = sets.h[first:]
+            gap = np.einsum("kpd,kd->kp", sets.G[first:], V) - h
+            gap = np.where(np.isfinite(h), gap, 0.0)
+            viol = max(viol, float(np.max(gap, initial=0.0)))
+    return viol
+
+
+def kkt_residuals(prob, q, r, x, u, duals):
+    """KKT residuals of ``(x, u)`` with multipliers ``duals`` for the stated problem.
+
+    ``duals``: ``x_box`` (N, n), ``u_box`` (N-1, m) (positive at an upper bound),
+    ``x_rows`` (N, px), ``u_rows`` (N-1, pu) (>= 0). Returns ``(primal, dual, mu,
+    grad_scale)``: the largest constraint violation and dynamics residual, the
+    largest stationarity residual in the inputs (the states' stationarity defines the
+    dynamics duals ``mu``, returned in :attr:`Solution.dynamics_dual`'s convention),
+    and the scale of the cost gradient.
+    """
+    A, B, N = prob.A, prob.B, prob.N
+    xs, us = prob.x_sets, prob.u_sets
+    primal = max(_violation(xs, x, 1), _violation(us, u, 0))
+    dyn = x[1:] - x[:-1] @ A.T - u @ B.T - prob.f
+    primal = max(primal, _amax(dyn))
+    grad_x = x @ prob.Q + q
+    grad_x[-1] = prob.Qf @ x[-1] + q[-1]
+    grad_u = u @ prob.R + r
+    cx = duals["x_box"].copy()
+    cu = duals["u_box"].copy()
+    if xs.num_halfspaces:
+        cx += np.einsum("kpn,kp->kn", xs.G, duals["x_rows"])
+    if us.num_halfspaces:
+        cu += np.einsum("kpm,kp->km", us.G, duals["u_rows"])
+    cx[0] = 0.0
+    # Stationarity in x_k: grad_k + c_k + mu_k - A' mu_{k+1} = 0 (mu_N = -(grad_N + c_N)).
+    mu = np.empty_like(x)
+    mu[-1] = -(grad_x[-1] + cx[-1])
+    for k in range(N - 2, -1, -1):
+        mu[k] = A.T @ mu[k + 1] - grad_x[k] - cx[k]
+    # Stationarity in u_k: grad_u_k + c_u_k - B' mu_{k+1} = 0.
+    res_u = grad_u + cu - mu[1:] @ B
+    scale = max(1.0, _amax(grad_x[1:]), _amax(grad_u), _amax(cx), _amax(cu))
+    return primal, _amax(res_u), mu, scale
+
+
+def verify(prob, q, r, x, u, act, duals, tol):
+    """Check the KKT conditions of the stated problem at a polished point (see module doc)."""
+    primal, dual, mu, gscale = kkt_residuals(prob, q, r, x, u, duals)
+    pscale = max(1.0, _amax(x), _amax(u))
+    xs, us = prob.x_sets, prob.u_sets
+    # Signs: box duals >= 0 at an upper bound, <= 0 at a lower one (free where lower == upper),
+    # halfspace multipliers >= 0.
+    sign = 0.0
+    for lam, upper, lower in ((duals["x_box"], act.x_upper, act.x_lower),
+                              (duals["u_box"], act.u_upper, act.u_lower)):
+        only_up, only_lo = upper & ~lower, lower & ~upper
+        sign = max(sign, float(np.max(-lam[only_up], initial=0.0)),
+                   float(np.max(lam[only_lo], initial=0.0)))
+    for eta in (duals["x_rows"], duals["u_rows"]):
+        sign = max(sign, float(np.max(-eta, initial=0.0)))
+    verified = bool(primal <= tol * pscale and dual <= tol * gscale and sign <= tol * gscale)
+    full = dict(duals)
+    full["dynamics"] = mu
+    if xs.num_halfspaces == 0:
+        full["x_rows"] = np.zeros((prob.N, 0))
+    if us.num_halfspaces == 0:
+        full["u_rows"] = np.zeros((prob.N - 1, 0))
+    return PolishResult(verified, x, u, full, primal, dual, sign, act, gscale)
