@@ -155,10 +155,12 @@ def test_tight_tolerance_gives_small_u0_error(tmp_path):
     assert row_t["unsolved"] == 0 and row_o["unsolved"] == 0
     assert row_t["u0_err_max"] < 1e-4
     assert row_o["u0_err_max"] < 1e-4
-    # at the benchmark's tolerance the error is larger but still bounded
-    loose = bench.parse_args(["--out", str(tmp_path)])
-    row_l = native.run_tinympc(bp, traj, loose)
-    assert row_l["u0_err_max"] > row_t["u0_err_max"]
+    # at the benchmark's tolerance: polished (the default) exact, unpolished larger
+    row_l = native.run_tinympc(bp, traj, bench.parse_args(["--out", str(tmp_path)]))
+    assert row_l["u0_err_max"] < 1e-8
+    row_u = native.run_tinympc(bp, traj, bench.parse_args(["--out", str(tmp_path),
+                                                           "--no-polish"]))
+    assert row_u["u0_err_max"] > max(1e-6, row_t["u0_err_max"])
 
 
 def test_missing_path_is_skipped_with_a_message(tmp_path):

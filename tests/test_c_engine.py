@@ -440,3 +440,35 @@ def test_engine_setting_selects_the_core():
     assert TinyMPC(random_problem(16))._engine is c_engine   # "auto" prefers the core
     assert TinyMPC(random_problem(16), engine="numpy")._engine is not c_engine
     assert tinympc.Settings().engine == "auto"
+
+
+@pytest.mark.parametrize("options", [
+    dict(dense=True, qf="random", refs=True, affine=True),
+    dict(halfspaces=(2, 1), refs=True),
+    dict(x_box=True, u_box=0.3, n=8, m=3, N=15),
+])
+def test_polish_agrees_with_the_reference_engine(options):
+    """tiny_polish gives the NumPy polish's point, duals and verdict in a kicked closed loop."""
+    factory = lambda: random_problem(3, **options)
+    ref, fast = pair(factory, polishing=True)
+    rng = np.random.default_rng(5)
+    x = start(ref.problem, 3, 1.5)
+    polished = 0
+    for _ in range(15):
+        a, b = ref.solve(x), fast.solve(x)
+        assert (a.status, a.polished, a.iterations) == (b.status, b.polished, b.iterations)
+        polished += a.polished
+        np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-9)
+        if a.polished:
+            for name in ("dynamics_dual", "x_box_dual", "u_box_dual", "x_halfspace_dual",
+                         "u_halfspace_dual"):
+                va, vb = getattr(a, name), getattr(b, name)
+                np.testing.assert_allclose(vb, va, rtol=0,
+                                           atol=1e-8 * max(1.0, float(np.max(np.abs(va),
+                                                                               initial=0.0))),
+                                           err_msg=name)
+        x = ref.problem.A @ x + ref.problem.B @ a.u[0] + ref.problem.f \
+            + 0.3 * rng.standard_normal(ref.problem.n)
+        x = np.clip(x, 0.9 * ref.problem.x_sets.lower[0], 0.9 * ref.problem.x_sets.upper[0])
+    assert polished >= 10

@@ -136,6 +136,7 @@ class Polisher:
         scale = max(1.0, *(float(np.max(np.abs(np.diag(W)))) for W in (prob.Q, prob.R, prob.Qf)))
         self.delta = POLISH_DELTA * scale
         self.sigma = POLISH_SIGMA * scale
+        self.repairs = POLISH_REPAIRS
         self._key = None
         self._cache = None
         self.factorizations = 0   # how many factorisations were computed (reuse statistic)
@@ -293,9 +294,10 @@ class PolishResult:
         self.active = active
 
     def __repr__(self):
+        active = "" if self.active is None else f", active={self.active.count()}"
         return (f"PolishResult(verified={self.verified}, primal_residual="
                 f"{self.primal_residual:.2e}, dual_residual={self.dual_residual:.2e}, "
-                f"sign_violation={self.sign_violation:.2e}, active={self.active.count()})")
+                f"sign_violation={self.sign_violation:.2e}{active})")
 
 
 def _amax(a):

@@ -253,7 +253,7 @@ class TinyMPC(compat.OfficialAPI):
         prob, ws, st = self.problem, self.workspace, self.settings
         factor = 1.0
         while True:
-            result = self.polisher.polish(ws, info["rho"], st.polish_tol, st.polish_refine_iter)
+            result = self._engine.polish(prob, self.caches, ws, self.polisher, info["rho"], st)
             if result.verified:
                 return result
             remaining = st.max_iter - info["iterations"]
@@ -273,8 +273,8 @@ class TinyMPC(compat.OfficialAPI):
             if more["status"] != SOLVED:
                 # This round ended unconverged: its iterate is still worth a polish, but
                 # the returned (unpolished) answer is the last one that met the tolerance.
-                result = self.polisher.polish(ws, more["rho"], st.polish_tol,
-                                              st.polish_refine_iter)
+                result = self._engine.polish(prob, self.caches, ws, self.polisher, more["rho"],
+                                             st)
                 if result.verified:
                     info["rho"] = more["rho"]
                     return result

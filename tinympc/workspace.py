@@ -43,6 +43,7 @@ class Workspace:
         self.z_prev, self.w_prev = z((N, n)), z((N - 1, m))
         self.rho_index = 0
         self.has_solution = False
+        self.polish = PolishArrays(problem)
 
     def reset(self):
         """Cold start: zero slacks, duals and multipliers."""
@@ -77,3 +78,43 @@ class Workspace:
             self.nu_x, self.nu_x_prev = np.zeros((N, px)), np.zeros((N, px))
         if self.nu_u.shape[1] != pu:
             self.nu_u, self.nu_u_prev = np.zeros((N - 1, pu)), np.zeros((N - 1, pu))
+        if (self.polish.px, self.polish.pu) != (px, pu):
+            self.polish = PolishArrays(problem)
+
+
+class PolishArrays:
+    """The arrays of the compiled polish (``tiny_polish_workspace`` in tinympc_core.h).
+
+    ``FIELDS`` is their order across the binding. ``active`` holds the 0/1 masks
+    ``x_upper, x_lower`` (N, n), ``x_rows`` (N, px), ``u_upper, u_lower`` (N-1, m),
+    ``u_rows`` (N-1, pu) one after the other (views below); ``K, C1, Pf`` the
+    factorisation of every stage; ``lam_*, eta_*`` the multipliers, ``x, u`` the
+    polished point and ``mu`` the dynamics duals of the last polish.
+    """
+
+    FIELDS = ("active", "active_prev", "K", "C1", "Pf", "lam_x", "lam_u", "eta_x", "eta_u",
+              "x", "u", "qt", "rt", "p", "d", "x_prev", "u_prev", "mu", "scratch")
+
+    def __init__(self, problem):
+        N, n, m = problem.N, problem.n, problem.m
+        px, pu = problem.x_sets.num_halfspaces, problem.u_sets.num_halfspaces
+        self.px, self.pu = px, pu
+        z = np.zeros
+        shapes = [(N, n), (N, n), (N, px), (N - 1, m), (N - 1, m), (N - 1, pu)]
+        self.active = z(sum(a * b for a, b in shapes))
+        self.active_prev = z(self.active.size)
+        views, offset = [], 0
+        for shape in shapes:
+            size = shape[0] * shape[1]
+            views.append(self.active[offset:offset + size].reshape(shape))
+            offset += size
+        (self.x_upper, self.x_lower, self.x_rows, self.u_upper, self.u_lower,
+         self.u_rows) = views
+        self.K, self.C1, self.Pf = z((N - 1, m, n)), z((N - 1, m, m)), z((N - 1, n))
+        self.lam_x, self.lam_u = z((N, n)), z((N - 1, m))
+        self.eta_x, self.eta_u = z((N, px)), z((N - 1, pu))
+        self.x, self.u = z((N, n)), z((N - 1, m))
+        self.qt, self.rt, self.p, self.d = z((N, n)), z((N - 1, m)), z((N, n)), z((N - 1, m))
+        self.x_prev, self.u_prev = z((N, n)), z((N - 1, m))
+        self.mu = z((N, n))
+        self.scratch = z(3 * n * n + 2 * m * n + m * m + 5 * n + 3 * m)

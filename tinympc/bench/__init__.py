@@ -103,6 +103,8 @@ def parse_args(argv=None):
                         "time (default 3, 1 with --quick)")
     p.add_argument("--engine", choices=("auto", "c", "numpy"), default=None,
                    help="TinyMPC engine (default: the solver's default)")
+    p.add_argument("--no-polish", dest="polishing", action="store_false",
+                   help="TinyMPC with polishing=False (default: polished, the solver's default)")
     p.add_argument("--max-iter", dest="max_iter", type=int, default=None,
                    help="TinyMPC max_iter (default: the solver's default)")
     p.add_argument("--osqp-check-termination", dest="osqp_check_termination", type=int,

@@ -130,9 +130,11 @@ class _ClarabelReference:
                       clarabel.NonnegativeConeT(len(self.rhs) - self.n_eq)]
         s = clarabel.DefaultSettings()
         s.verbose = False
-        s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = 1e-10
-        s.tol_ktratio = 1e-8
-        s.max_iter = 200
+        # 1e-12: at 1e-10 Clarabel's own first input is off by up to 4e-6 on the n=12
+        # sweep point (checked against a 1e-12 solve), too coarse for polished answers.
+        s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = 1e-12
+        s.tol_ktratio = 1e-10
+        s.max_iter = 400
         self.settings = s
 
     def solve(self, x0):

@@ -5,7 +5,8 @@ For each problem both solvers run through the closed-loop sequence of
 
 - TinyMPC: ``solver = tinympc.TinyMPC(problem, eps_abs=1e-3, eps_rel=1e-3)`` once, then
   ``sol = solver.solve(x0)`` per step (warm started and shifted by default; ``max_iter``
-  500, adaptive rho on the cached ladder: the defaults).
+  500, adaptive rho on the cached ladder, polishing: the defaults; ``--no-polish`` sets
+  ``polishing=False``).
 - OSQP: ``osqp.OSQP().setup(P, q, A, l, u, eps_abs=1e-3, eps_rel=1e-3, polishing=False)``
   once on :func:`tinympc.to_qp` of the problem, then ``update(q=q, l=l, u=u)`` with the new
   ``x0`` in ``l``/``u`` and ``solve()`` per step (warm started from its previous solution
@@ -57,6 +58,8 @@ def run_tinympc(bp, traj, options):
         kwargs["engine"] = options.engine
     if getattr(options, "max_iter", None):
         kwargs["max_iter"] = options.max_iter
+    if not getattr(options, "polishing", True):
+        kwargs["polishing"] = False
     TinyMPC(bp.make_problem(), **kwargs).solve(traj.x0[0])       # warm-up (imports, caches)
     steps, R = len(traj.x0), _repeats(options)
     times, own = np.full((R, steps), np.inf), np.full((R, steps), np.inf)

@@ -30,7 +30,8 @@
 #define NUM_SETS 4
 #define NUM_CACHE 3
 #define NUM_WS 19
-#define NUM_BUFFERS (NUM_MODEL + 2 * NUM_SETS + NUM_CACHE + NUM_WS)
+#define NUM_POLISH 19
+#define NUM_BUFFERS (NUM_MODEL + 2 * NUM_SETS + NUM_CACHE + NUM_WS + NUM_POLISH)
 
 typedef struct {
     PyObject_HEAD
@@ -40,6 +41,8 @@ typedef struct {
     tiny_cache *caches;
     tiny_float *scratch;   /* TINY_SCRATCH_SIZE numbers, allocated here (not a Workspace array) */
     tiny_workspace ws;
+    tiny_polish_workspace pw;
+    int polish_bound;
     int px, pu;
 } CoreObject;
 
@@ -106,6 +109,7 @@ static void release_all(CoreObject *self)
     self->caches = NULL;
     PyMem_Free(self->scratch);
     self->scratch = NULL;
+    self->polish_bound = 0;
 }
 
 static void Core_dealloc(CoreObject *self)
@@ -362,7 +366,78 @@ static PyObject *Core_project(CoreObject *self, PyObject *args)
     return PyLong_FromLong(rc);
 }
 
+static const char *polish_names[NUM_POLISH] = {
+    "active", "active_prev", "K", "C1", "Pf", "lam_x", "lam_u", "eta_x", "eta_u", "x", "u",
+    "qt", "rt", "p", "d", "x_prev", "u_prev", "mu", "scratch"};
+
+/* bind_polish(arrays): the polishing arrays (tinympc.workspace.PolishArrays, in the
+ * order of polish_names), bound for the Core's lifetime; the factorisation starts
+ * invalid. */
+static PyObject *Core_bind_polish(CoreObject *self, PyObject *args)
+{
+    PyObject *arrays, *it[NUM_POLISH];
+    tiny_polish_workspace *pw = &self->pw;
+    const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
+    const Py_ssize_t lx = (Py_ssize_t)N * n, lu = (Py_ssize_t)(N - 1) * m;
+    const Py_ssize_t na = TINY_POLISH_ACTIVE(n, m, N, self->px, self->pu);
+    tiny_float **ptrs[NUM_POLISH] = {&pw->active, &pw->active_prev, &pw->K, &pw->C1, &pw->Pf,
+                                     &pw->lam_x, &pw->lam_u, &pw->eta_x, &pw->eta_u, &pw->x,
+                                     &pw->u, &pw->qt, &pw->rt, &pw->p, &pw->d, &pw->x_prev,
+                                     &pw->u_prev, &pw->mu, &pw->scratch};
+    Py_ssize_t lens[NUM_POLISH] = {na, na, (Py_ssize_t)(N - 1) * m * n,
+                                   (Py_ssize_t)(N - 1) * m * m, (Py_ssize_t)(N - 1) * n, lx, lu,
+                                   (Py_ssize_t)N * self->px, (Py_ssize_t)(N - 1) * self->pu,
+                                   lx, lu, lx, lu, lx, lu, lx, lu, lx,
+                                   TINY_POLISH_SCRATCH(n, m)};
+    int i;
+    if (self->caches == NULL || self->polish_bound) {
+        PyErr_SetString(PyExc_RuntimeError, "Core is not initialised, or polish already bound");
+        return NULL;
+    }
+    if (!PyArg_ParseTuple(args, "O", &arrays)) return NULL;
+    if (fetch_seq(arrays, NUM_POLISH, it, "polish arrays") != 0) return NULL;
+    for (i = 0; i < NUM_POLISH; ++i)
+        if (!(*ptrs[i] = take(self, it[i], lens[i], 1, polish_names[i]))) return NULL;
+    pw->active_len = (long)na;
+    pw->x_upper = pw->active;
+    pw->x_lower = pw->x_upper + lx;
+    pw->x_rows = pw->x_lower + lx;
+    pw->u_upper = pw->x_rows + (long)N * self->px;
+    pw->u_lower = pw->u_upper + lu;
+    pw->u_rows = pw->u_lower + lu;
+    pw->factor_valid = 0;
+    self->polish_bound = 1;
+    Py_RETURN_NONE;
+}
+
+/* polish(rho, (sigma, delta, tol, refine_iter, repairs), guess)
+ * -> (verified, factorizations, primal, dual, sign_violation, grad_scale) */
+static PyObject *Core_polish(CoreObject *self, PyObject *args)
+{
+    tiny_polish_settings st;
+    tiny_polish_info info;
+    double rho;
+    int guess;
+    if (!self->polish_bound) {
+        PyErr_SetString(PyExc_RuntimeError, "polish arrays are not bound");
+        return NULL;
+    }
+    if (!PyArg_ParseTuple(args, "d(dddii)p", &rho, &st.sigma, &st.delta, &st.tol,
+                          &st.refine_iter, &st.repairs, &guess))
+        return NULL;
+    Py_BEGIN_ALLOW_THREADS
+    tiny_polish(&self->data, &self->ws, rho, &self->pw, &st, guess, &info);
+    Py_END_ALLOW_THREADS
+    return Py_BuildValue("iidddd", info.verified, info.factorizations, info.primal_residual,
+                         info.dual_residual, info.sign_violation, info.grad_scale);
+}
+
 static PyMethodDef Core_methods[] = {
+    {"bind_polish", (PyCFunction)Core_bind_polish, METH_VARARGS,
+     "bind_polish(arrays): bind the polishing arrays (tinympc.workspace.PolishArrays)."},
+    {"polish", (PyCFunction)Core_polish, METH_VARARGS,
+     "polish(rho, (sigma, delta, tol, refine_iter, repairs), guess) -> (verified, "
+     "factorizations, primal, dual, sign_violation, grad_scale): tiny_polish."},
     {"solve", (PyCFunction)Core_solve, METH_VARARGS,
      "solve(rho_index, settings) -> (rc, status, iterations, r_pri, r_dua, rho_index, "
      "switches)\n\nRun tiny_solve on the bound arrays."},

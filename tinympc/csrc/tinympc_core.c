@@ -862,3 +862,476 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     info->dual_residual = dua;
     return TINY_OK;
 }
+
+/* ------------------------------------------------------------- polishing */
+/* tinympc/polish.py step by step: guess the active set, factor the stage-wise
+ * Riccati recursion of the regularised equality-constrained problem, refine by
+ * the proximal method of multipliers, verify the stated problem's KKT
+ * conditions, repair the guess. */
+
+static int is_on(tiny_float v) { return v != 0; }
+
+/* Guess one block's active masks (polish._guess_block). */
+static void polish_guess_block(const tiny_sets *s, const tiny_float *slack, const tiny_float *dual,
+                               const tiny_float *nu, tiny_float rho, int first, tiny_float *upper,
+                               tiny_float *lower, tiny_float *rows)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    int k, i, l;
+    for (k = 0; k < s->stages; ++k) {
+        const tiny_float *lo = s->lower + (long)k * d, *hi = s->upper + (long)k * d;
+        const tiny_float *v = slack + (long)k * d, *y = dual + (long)k * d;
+        const tiny_float *nk = nu + (long)k * p, *G = s->G + (long)k * p * d;
+        const tiny_float *h = s->h + (long)k * p;
+        for (i = 0; i < d; ++i) {
+            tiny_float lam = rho * y[i];
+            int fixed = lo[i] == hi[i];
+            for (l = 0; l < p; ++l) lam -= G[(long)l * d + i] * rho * nk[l];
+            upper[(long)k * d + i] = (k >= first && (fixed || hi[i] - v[i] < lam)) ? 1 : 0;
+            lower[(long)k * d + i] = (k >= first && (fixed || v[i] - lo[i] < -lam)) ? 1 : 0;
+        }
+        for (l = 0; l < p; ++l) {
+            int on = 0;
+            if (k >= first && isfinite(h[l]))
+                on = h[l] - dot(G + (long)l * d, v, d) < rho * nk[l];
+            rows[(long)k * p + l] = on ? 1 : 0;
+        }
+    }
+}
+
+void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                       tiny_polish_workspace *pw)
+{
+    polish_guess_block(&data->x_sets, ws->z, ws->y, ws->nu_x, rho, 1, pw->x_upper, pw->x_lower,
+                       pw->x_rows);
+    polish_guess_block(&data->u_sets, ws->w, ws->g, ws->nu_u, rho, 0, pw->u_upper, pw->u_lower,
+                       pw->u_rows);
+}
+
+/* M = W + delta I + sigma (diag of the active box components + G_a' G_a) of stage k. */
+static void polish_stage_weight(tiny_float *M, const tiny_float *W, const tiny_sets *s, int k,
+                                const tiny_float *upper, const tiny_float *lower,
+                                const tiny_float *rows, tiny_float sigma, tiny_float delta)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    int i, j, l;
+    for (i = 0; i < d * d; ++i) M[i] = W[i];
+    for (i = 0; i < d; ++i) {
+        M[(long)i * d + i] += delta;
+        if (is_on(upper[(long)k * d + i]) || is_on(lower[(long)k * d + i]))
+            M[(long)i * d + i] += sigma;
+    }
+    for (l = 0; l < p; ++l) {
+        const tiny_float *g = s->G + ((long)k * p + l) * d;
+        if (!is_on(rows[(long)k * p + l])) continue;
+        for (i = 0; i < d; ++i)
+            for (j = 0; j < d; ++j) M[(long)i * d + j] += sigma * g[i] * g[j];
+    }
+}
+
+/* The Riccati recursion of the polish (cache.riccati_recursion with every stage cached):
+ * P_N = W_N, then per stage H = R_k + B'PB, C1 = H^-1, K = C1 B'PA, Pf = P f,
+ * P <- Q_k + A'PA - (B'PA)' K (symmetrised). Returns 0 when an H is not positive definite. */
+static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_float sigma,
+                         tiny_float delta)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    const tiny_float *A = data->model.A, *B = data->model.B, *f = data->model.f;
+    tiny_float *P = pw->scratch, *T = P + (long)n * n, *Pn = T + (long)n * n;
+    tiny_float *BtP = Pn + (long)n * n, *BtPA = BtP + (long)m * n, *H = BtPA + (long)m * n;
+    tiny_float *col = H + (long)m * m;
+    int k, i, j, l;
+    polish_stage_weight(P, data->model.Qf, &data->x_sets, N - 1, pw->x_upper, pw->x_lower,
+                        pw->x_rows, sigma, delta);
+    for (k = N - 2; k >= 0; --k) {
+        tiny_float *K = pw->K + (long)k * m * n, *C1 = pw->C1 + (long)k * m * m;
+        polish_stage_weight(H, data->model.R, &data->u_sets, k, pw->u_upper, pw->u_lower,
+                            pw->u_rows, sigma, delta);
+        /* BtP = B' P (m, n) */
+        for (i = 0; i < m; ++i)
+            for (j = 0; j < n; ++j) {
+                tiny_float acc = 0;
+                for (l = 0; l < n; ++l) acc += B[(long)l * m + i] * P[(long)l * n + j];
+                BtP[(long)i * n + j] = acc;
+            }
+        /* H += BtP B, BtPA = BtP A */
+        for (i = 0; i < m; ++i) {
+            for (j = 0; j < m; ++j) {
+                tiny_float acc = 0;
+                for (l = 0; l < n; ++l) acc += BtP[(long)i * n + l] * B[(long)l * m + j];
+                H[(long)i * m + j] += acc;
+            }
+            for (j = 0; j < n; ++j) {
+                tiny_float acc = 0;
+                for (l = 0; l < n; ++l) acc += BtP[(long)i * n + l] * A[(long)l * n + j];
+                BtPA[(long)i * n + j] = acc;
+            }
+        }
+        for (i = 0; i < m; ++i)
+            for (j = 0; j < i; ++j) {
+                const tiny_float s = (H[(long)i * m + j] + H[(long)j * m + i]) / 2;
+                H[(long)i * m + j] = H[(long)j * m + i] = s;
+            }
+        if (!cholesky(H, m)) return 0;
+        for (j = 0; j < m; ++j) {
+            for (i = 0; i < m; ++i) col[i] = i == j ? 1 : 0;
+            cholesky_solve(H, col, m);
+            for (i = 0; i < m; ++i) C1[(long)i * m + j] = col[i];
+        }
+        for (i = 0; i < m; ++i)
+            for (j = 0; j < i; ++j) {
+                const tiny_float s = (C1[(long)i * m + j] + C1[(long)j * m + i]) / 2;
+                C1[(long)i * m + j] = C1[(long)j * m + i] = s;
+            }
+        /* K = C1 BtPA, Pf = P f */
+        for (i = 0; i < m; ++i)
+            for (j = 0; j < n; ++j) {
+                tiny_float acc = 0;
+                for (l = 0; l < m; ++l) acc += C1[(long)i * m + l] * BtPA[(long)l * n + j];
+                K[(long)i * n + j] = acc;
+            }
+        mat_vec(pw->Pf + (long)k * n, P, f, n, n);
+        if (k == 0) break;   /* P_0 is not needed: x_1 = x0 is fixed */
+        /* Pn = Q_k + A' P A - BtPA' K */
+        polish_stage_weight(Pn, data->model.Q, &data->x_sets, k, pw->x_upper, pw->x_lower,
+                            pw->x_rows, sigma, delta);
+        for (i = 0; i < n; ++i)
+            for (j = 0; j < n; ++j) {
+                tiny_float acc = 0;
+                for (l = 0; l < n; ++l) acc += P[(long)i * n + l] * A[(long)l * n + j];
+                T[(long)i * n + j] = acc;   /* T = P A */
+            }
+        for (i = 0; i < n; ++i)
+            for (j = 0; j < n; ++j) {
+                tiny_float acc = 0;
+                for (l = 0; l < n; ++l) acc += A[(long)l * n + i] * T[(long)l * n + j];
+                for (l = 0; l < m; ++l) acc -= BtPA[(long)l * n + i] * K[(long)l * n + j];
+                Pn[(long)i * n + j] += acc;
+            }
+        for (i = 0; i < n; ++i)
+            for (j = 0; j <= i; ++j) {
+                const tiny_float s = (Pn[(long)i * n + j] + Pn[(long)j * n + i]) / 2;
+                P[(long)i * n + j] = P[(long)j * n + i] = s;
+            }
+    }
+    return 1;
+}
+
+/* Value of the active bound of component j (upper where held at the upper bound). */
+static tiny_float bound_value(const tiny_sets *s, long j, const tiny_float *upper)
+{
+    return is_on(upper[j]) ? s->upper[j] : s->lower[j];
+}
+
+/* The linear cost of one regularised step of a block (polish.Polisher.solve_on):
+ * out = q + lam - sigma e - delta v_prev + G'(eta - sigma h) on the active rows. */
+static void polish_linear_cost(const tiny_sets *s, const tiny_float *q, const tiny_float *lam,
+                               const tiny_float *eta, const tiny_float *vprev,
+                               const tiny_float *upper, const tiny_float *lower,
+                               const tiny_float *rows, tiny_float sigma, tiny_float delta,
+                               tiny_float *out)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    int k, i, l;
+    for (k = 0; k < s->stages; ++k)
+        for (i = 0; i < d; ++i) {
+            const long j = (long)k * d + i;
+            tiny_float v = q[j] + lam[j] - delta * vprev[j];
+            if (is_on(upper[j]) || is_on(lower[j])) v -= sigma * bound_value(s, j, upper);
+            for (l = 0; l < p; ++l)
+                if (is_on(rows[(long)k * p + l]))
+                    v += s->G[((long)k * p + l) * d + i]
+                         * (eta[(long)k * p + l] - sigma * s->h[(long)k * p + l]);
+            out[j] = v;
+        }
+}
+
+/* Multiplier step of a block, lam += sigma (C v - e); returns max |C v - e|. */
+static tiny_float polish_multiplier_step(const tiny_sets *s, const tiny_float *v,
+                                         const tiny_float *upper, const tiny_float *lower,
+                                         const tiny_float *rows, tiny_float sigma,
+                                         tiny_float *lam, tiny_float *eta)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    tiny_float step = 0;
+    int k, i, l;
+    for (k = 0; k < s->stages; ++k) {
+        for (i = 0; i < d; ++i) {
+            const long j = (long)k * d + i;
+            if (is_on(upper[j]) || is_on(lower[j])) {
+                const tiny_float r = v[j] - bound_value(s, j, upper);
+                lam[j] += sigma * r;
+                step = tiny_max(step, TINY_FABS(r));
+            }
+        }
+        for (l = 0; l < p; ++l) {
+            const long j = (long)k * p + l;
+            if (is_on(rows[j])) {
+                const tiny_float r = dot(s->G + j * d, v + (long)k * d, d) - s->h[j];
+                eta[j] += sigma * r;
+                step = tiny_max(step, TINY_FABS(r));
+            }
+        }
+    }
+    return step;
+}
+
+/* Starting multipliers of a block from the ADMM duals (zero off the active set). */
+static void polish_start_multipliers(const tiny_sets *s, const tiny_float *dual,
+                                     const tiny_float *nu, tiny_float rho,
+                                     const tiny_float *upper, const tiny_float *lower,
+                                     const tiny_float *rows, tiny_float *lam, tiny_float *eta)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    int k, i, l;
+    for (k = 0; k < s->stages; ++k) {
+        for (i = 0; i < d; ++i) {
+            const long j = (long)k * d + i;
+            tiny_float v = 0;
+            if (is_on(upper[j]) || is_on(lower[j])) {
+                v = rho * dual[j];
+                for (l = 0; l < p; ++l)
+                    v -= rho * s->G[((long)k * p + l) * d + i] * nu[(long)k * p + l];
+            }
+            lam[j] = v;
+        }
+        for (l = 0; l < p; ++l) {
+            const long j = (long)k * p + l;
+            eta[j] = is_on(rows[j]) ? rho * nu[j] : 0;
+        }
+    }
+}
+
+static tiny_float amax(const tiny_float *a, long len)
+{
+    tiny_float v = 0;
+    long i;
+    for (i = 0; i < len; ++i) v = tiny_max(v, TINY_FABS(a[i]));
+    return v;
+}
+
+/* Largest violation of a block's box and used halfspace rows over stages first.. */
+static tiny_float block_violation(const tiny_sets *s, const tiny_float *V, int first)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    tiny_float viol = 0;
+    int k, i, l;
+    for (k = first; k < s->stages; ++k) {
+        for (i = 0; i < d; ++i) {
+            const long j = (long)k * d + i;
+            viol = tiny_max(viol, s->lower[j] - V[j]);
+            viol = tiny_max(viol, V[j] - s->upper[j]);
+        }
+        for (l = 0; l < p; ++l) {
+            const long j = (long)k * p + l;
+            if (isfinite(s->h[j]))
+                viol = tiny_max(viol, dot(s->G + j * d, V + (long)k * d, d) - s->h[j]);
+        }
+    }
+    return viol;
+}
+
+/* c = lam + G' eta per stage of a block (the constraint part of the stationarity). */
+static void block_constraint_gradient(const tiny_sets *s, int k, const tiny_float *lam,
+                                      const tiny_float *eta, tiny_float *c)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    int i, l;
+    for (i = 0; i < d; ++i) c[i] = lam[(long)k * d + i];
+    for (l = 0; l < p; ++l) {
+        const tiny_float e = eta[(long)k * p + l];
+        const tiny_float *g = s->G + ((long)k * p + l) * d;
+        for (i = 0; i < d; ++i) c[i] += g[i] * e;
+    }
+}
+
+/* KKT verification (polish.kkt_residuals and polish.verify) of pw->x, pw->u with the
+ * multipliers lam_*, eta_*; writes pw->mu and the residuals into *info. */
+static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
+                          tiny_polish_workspace *pw, tiny_float tol, tiny_polish_info *info)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
+    tiny_float *gx = pw->scratch, *cx = gx + n, *gu = cx + n, *cu = gu + m, *tmp = cu + m;
+    tiny_float primal, dual = 0, gscale = 1, pscale, sign = 0;
+    int k, i, l;
+    primal = tiny_max(block_violation(xs, pw->x, 1), block_violation(us, pw->u, 0));
+    for (k = 0; k < N - 1; ++k) {
+        /* dynamics residual of the rolled-out states */
+        step_dynamics(data, pw->x + (long)k * n, pw->u + (long)k * m, tmp, tmp + n);
+        for (i = 0; i < n; ++i)
+            primal = tiny_max(primal, TINY_FABS(pw->x[(long)(k + 1) * n + i] - tmp[i]));
+    }
+    /* mu_N = -(grad_N + c_N); mu_k = A' mu_{k+1} - grad_k - c_k (c_1 = 0) */
+    for (k = N - 1; k >= 0; --k) {
+        tiny_float *mu = pw->mu + (long)k * n;
+        mat_vec(gx, k == N - 1 ? data->model.Qf : data->model.Q, pw->x + (long)k * n, n, n);
+        for (i = 0; i < n; ++i) gx[i] += ws->q[(long)k * n + i];
+        if (k > 0) {
+            block_constraint_gradient(xs, k, pw->lam_x, pw->eta_x, cx);
+            gscale = tiny_max(gscale, amax(gx, n));
+            gscale = tiny_max(gscale, amax(cx, n));
+        } else {
+            zero_vec(cx, n);
+        }
+        if (k == N - 1) {
+            for (i = 0; i < n; ++i) mu[i] = -(gx[i] + cx[i]);
+        } else {
+            mat_t_vec(mu, data->model.A, mu + n, n, n);
+            for (i = 0; i < n; ++i) mu[i] -= gx[i] + cx[i];
+        }
+    }
+    /* stationarity in u_k: R u + r + c_u - B' mu_{k+1} */
+    for (k = 0; k < N - 1; ++k) {
+        mat_vec(gu, data->model.R, pw->u + (long)k * m, m, m);
+        for (i = 0; i < m; ++i) gu[i] += ws->r[(long)k * m + i];
+        block_constraint_gradient(us, k, pw->lam_u, pw->eta_u, cu);
+        gscale = tiny_max(gscale, amax(gu, m));
+        gscale = tiny_max(gscale, amax(cu, m));
+        mat_t_vec(tmp, data->model.B, pw->mu + (long)(k + 1) * n, n, m);
+        for (i = 0; i < m; ++i) dual = tiny_max(dual, TINY_FABS(gu[i] + cu[i] - tmp[i]));
+    }
+    pscale = tiny_max(1, tiny_max(amax(pw->x, (long)N * n), amax(pw->u, (long)(N - 1) * m)));
+    /* signs: >= 0 at an upper bound, <= 0 at a lower one (free when both), eta >= 0 */
+    for (i = 0; i < N * n; ++i) {
+        const int up = is_on(pw->x_upper[i]), lo = is_on(pw->x_lower[i]);
+        if (up && !lo) sign = tiny_max(sign, -pw->lam_x[i]);
+        if (lo && !up) sign = tiny_max(sign, pw->lam_x[i]);
+    }
+    for (i = 0; i < (N - 1) * m; ++i) {
+        const int up = is_on(pw->u_upper[i]), lo = is_on(pw->u_lower[i]);
+        if (up && !lo) sign = tiny_max(sign, -pw->lam_u[i]);
+        if (lo && !up) sign = tiny_max(sign, pw->lam_u[i]);
+    }
+    for (l = 0; l < N * xs->num_halfspaces; ++l) sign = tiny_max(sign, -pw->eta_x[l]);
+    for (l = 0; l < (N - 1) * us->num_halfspaces; ++l) sign = tiny_max(sign, -pw->eta_u[l]);
+    info->primal_residual = primal;
+    info->dual_residual = dual;
+    info->sign_violation = sign;
+    info->grad_scale = gscale;
+    info->verified = primal <= tol * pscale && dual <= tol * gscale && sign <= tol * gscale;
+}
+
+/* The equality-constrained problem on the current masks, then its verification
+ * (polish.Polisher.solve_on). Factors unless the masks equal the last factored ones. */
+static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                            tiny_polish_workspace *pw, const tiny_polish_settings *st,
+                            tiny_polish_info *info)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    const long lx = (long)N * n, lu = (long)(N - 1) * m;
+    const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
+    tiny_cache cache;
+    tiny_workspace pass;
+    long i;
+    int it, same = pw->factor_valid;
+    for (i = 0; same && i < pw->active_len; ++i) same = pw->active[i] == pw->active_prev[i];
+    if (!same) {
+        for (i = 0; i < pw->active_len; ++i) pw->active_prev[i] = pw->active[i];
+        pw->factor_valid = polish_factor(data, pw, st->sigma, st->delta);
+        ++info->factorizations;
+    }
+    info->verified = 0;
+    if (!pw->factor_valid) return;
+    cache.rho = 0;
+    cache.k_conv = 0;
+    cache.length = N - 1;
+    cache.K = pw->K;
+    cache.C1 = pw->C1;
+    cache.Pf = pw->Pf;
+    /* the Riccati passes run on the polish's own arrays */
+    pass = *ws;
+    pass.x = pw->x;
+    pass.u = pw->u;
+    pass.qt = pw->qt;
+    pass.rt = pw->rt;
+    pass.p = pw->p;
+    pass.d = pw->d;
+    pass.scratch = pw->scratch;
+    copy_vec(pw->x_prev, ws->z, (int)lx);
+    copy_vec(pw->u_prev, ws->w, (int)lu);
+    polish_start_multipliers(xs, ws->y, ws->nu_x, rho, pw->x_upper, pw->x_lower, pw->x_rows,
+                             pw->lam_x, pw->eta_x);
+    polish_start_multipliers(us, ws->g, ws->nu_u, rho, pw->u_upper, pw->u_lower, pw->u_rows,
+                             pw->lam_u, pw->eta_u);
+    for (it = 0; it < st->refine_iter; ++it) {
+        tiny_float step, moved;
+        polish_linear_cost(xs, ws->q, pw->lam_x, pw->eta_x, pw->x_prev, pw->x_upper,
+                           pw->x_lower, pw->x_rows, st->sigma, st->delta, pw->qt);
+        polish_linear_cost(us, ws->r, pw->lam_u, pw->eta_u, pw->u_prev, pw->u_upper,
+                           pw->u_lower, pw->u_rows, st->sigma, st->delta, pw->rt);
+        tiny_backward_pass(data, &cache, &pass);
+        tiny_forward_pass(data, &cache, &pass);
+        step = tiny_max(polish_multiplier_step(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows,
+                                               st->sigma, pw->lam_x, pw->eta_x),
+                        polish_multiplier_step(us, pw->u, pw->u_upper, pw->u_lower, pw->u_rows,
+                                               st->sigma, pw->lam_u, pw->eta_u));
+        moved = 0;
+        for (i = 0; i < lx; ++i) moved = tiny_max(moved, TINY_FABS(pw->x[i] - pw->x_prev[i]));
+        for (i = 0; i < lu; ++i) moved = tiny_max(moved, TINY_FABS(pw->u[i] - pw->u_prev[i]));
+        copy_vec(pw->x_prev, pw->x, (int)lx);
+        copy_vec(pw->u_prev, pw->u, (int)lu);
+        if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol
+                * tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu))))
+            break;
+    }
+    /* inputs exactly inside their box, states rolled out again */
+    for (i = 0; i < lu; ++i) pw->u[i] = clip1(pw->u[i], us->lower[i], us->upper[i]);
+    copy_vec(pw->x, ws->x0, n);
+    for (it = 0; it < N - 1; ++it)
+        step_dynamics(data, pw->x + (long)it * n, pw->u + (long)it * m, pw->x + (long)(it + 1) * n,
+                      pw->scratch);
+    polish_verify(data, ws, pw, st->tol, info);
+}
+
+/* One repair of a block's masks (polish.repair_active_set); returns 1 if any changed. */
+static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const tiny_float *lam,
+                               const tiny_float *eta, int first, tiny_float gtol,
+                               tiny_float ptol, tiny_float *upper, tiny_float *lower,
+                               tiny_float *rows)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    int k, i, l, changed = 0;
+    for (k = first; k < s->stages; ++k) {
+        for (i = 0; i < d; ++i) {
+            const long j = (long)k * d + i;
+            const int fixed = s->lower[j] == s->upper[j];
+            const int up = (is_on(upper[j]) && (fixed || lam[j] >= -gtol)) || V[j] > s->upper[j] + ptol;
+            const int lo = (is_on(lower[j]) && (fixed || lam[j] <= gtol)) || V[j] < s->lower[j] - ptol;
+            changed |= up != is_on(upper[j]) || lo != is_on(lower[j]);
+            upper[j] = up ? 1 : 0;
+            lower[j] = lo ? 1 : 0;
+        }
+        for (l = 0; l < p; ++l) {
+            const long j = (long)k * p + l;
+            int on = is_on(rows[j]) && eta[j] >= -gtol;
+            if (isfinite(s->h[j]) && dot(s->G + j * d, V + (long)k * d, d) - s->h[j] > ptol) on = 1;
+            changed |= on != is_on(rows[j]);
+            rows[j] = on ? 1 : 0;
+        }
+    }
+    return changed;
+}
+
+int tiny_polish(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                tiny_polish_workspace *pw, const tiny_polish_settings *st, int guess,
+                tiny_polish_info *info)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    int r;
+    info->factorizations = 0;
+    if (guess) tiny_polish_guess(data, ws, rho, pw);
+    polish_solve_on(data, ws, rho, pw, st, info);
+    for (r = 0; r < st->repairs && !info->verified && pw->factor_valid; ++r) {
+        const tiny_float gtol = st->tol * info->grad_scale;
+        const tiny_float ptol = st->tol * tiny_max(1, tiny_max(amax(pw->x, (long)N * n),
+                                                              amax(pw->u, (long)(N - 1) * m)));
+        int changed = polish_repair_block(&data->x_sets, pw->x, pw->lam_x, pw->eta_x, 1, gtol,
+                                          ptol, pw->x_upper, pw->x_lower, pw->x_rows);
+        changed |= polish_repair_block(&data->u_sets, pw->u, pw->lam_u, pw->eta_u, 0, gtol, ptol,
+                                       pw->u_upper, pw->u_lower, pw->u_rows);
+        if (!changed) break;
+        polish_solve_on(data, ws, rho, pw, st, info);
+    }
+    return info->verified;
+}

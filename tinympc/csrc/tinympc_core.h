@@ -246,6 +246,58 @@ void tiny_shift(const tiny_data *data, tiny_workspace *ws);
 /* Cold start (Workspace.reset): zero every iterate; rho_index is untouched. */
 void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 
+/* ---- polishing (tinympc/polish.py) ------------------------------------- */
+
+/* Number of tiny_float of tiny_polish_workspace.scratch. */
+#define TINY_POLISH_SCRATCH(n, m) \
+    (3 * (n) * (n) + 2 * (m) * (n) + (m) * (m) + 5 * (n) + 3 * (m))
+/* Number of tiny_float of the active masks (tiny_polish_workspace.active). */
+#define TINY_POLISH_ACTIVE(n, m, N, px, pu) \
+    ((N) * (2 * (n) + (px)) + ((N) - 1) * (2 * (m) + (pu)))
+
+/* Polishing arrays, owned by the caller.  The active masks (0 or 1) are views into
+ * active[0 .. TINY_POLISH_ACTIVE): x_upper, x_lower (N, n), x_rows (N, px), u_upper,
+ * u_lower (N-1, m), u_rows (N-1, pu), in this order.  active_prev holds the masks
+ * of the last factorisation, valid while factor_valid is 1 (set it to 0 when the
+ * data change). */
+typedef struct {
+    tiny_float *active, *active_prev;   /* TINY_POLISH_ACTIVE */
+    long active_len;
+    tiny_float *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows;
+    tiny_float *K, *C1, *Pf;            /* (N-1, m, n), (N-1, m, m), (N-1, n): every stage */
+    tiny_float *lam_x, *lam_u;          /* (N, n), (N-1, m) box multipliers (active only) */
+    tiny_float *eta_x, *eta_u;          /* (N, px), (N-1, pu) halfspace multipliers */
+    tiny_float *x, *u;                  /* (N, n), (N-1, m) the polished point */
+    tiny_float *qt, *rt, *p, *d;        /* the Riccati passes' arrays */
+    tiny_float *x_prev, *u_prev;        /* (N, n), (N-1, m) the proximal point */
+    tiny_float *mu;                     /* (N, n) dynamics duals */
+    tiny_float *scratch;                /* TINY_POLISH_SCRATCH(n, m) */
+    int factor_valid;
+} tiny_polish_workspace;
+
+/* Penalty sigma and proximal weight delta of the regularised KKT system, the
+ * verification tolerance, refinement steps and repairs of the guess. */
+typedef struct {
+    tiny_float sigma, delta, tol;
+    int refine_iter, repairs;
+} tiny_polish_settings;
+
+typedef struct {
+    int verified;
+    int factorizations;                 /* computed in this call */
+    tiny_float primal_residual, dual_residual, sign_violation, grad_scale;
+} tiny_polish_info;
+
+/* Guess the active set from the ADMM slacks and duals (OSQP's rule). */
+void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                       tiny_polish_workspace *pw);
+/* Polish the ADMM iterate in ws (guess = 1) or on the masks in pw (guess = 0): solve
+ * the equality-constrained problem on the active set, verify the KKT conditions,
+ * repair and retry up to st->repairs times.  Returns info->verified. */
+int tiny_polish(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                tiny_polish_workspace *pw, const tiny_polish_settings *st, int guess,
+                tiny_polish_info *info);
+
 #ifdef __cplusplus
 }
 #endif

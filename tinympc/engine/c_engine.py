@@ -96,11 +96,13 @@ class _Binding:
         self.core = _core.Core((n, m, N, px, pu), self.model, self.xsets, self.usets,
                                packed.rho, packed.k_conv, (packed.K, packed.C1, packed.Pf),
                                tuple(arrays))
+        self.polish = ws.polish
+        self.core.bind_polish(tuple(getattr(ws.polish, name) for name in ws.polish.FIELDS))
 
     def matches(self, prob, caches, ws):
         return (self.prob is prob and self.packed.caches is caches
                 and self.x_sets is prob.x_sets and self.u_sets is prob.u_sets
-                and self.nu_x is ws.nu_x and self.nu_u is ws.nu_u)
+                and self.nu_x is ws.nu_x and self.nu_u is ws.nu_u and self.polish is ws.polish)
 
 
 def _binding(prob, caches, ws, packed=None):
@@ -161,6 +163,26 @@ def project(prob, caches, ws, which, k, v):
     if rc == _core.ERROR_EMPTY_SET:
         raise FloatingPointError("empty constraint set met during projection")
     return z, nu
+
+
+def polish(prob, caches, ws, polisher, rho, settings):
+    """Polish in the C core (``tiny_polish``, the steps of :mod:`tinympc.polish`).
+
+    ``polisher`` supplies sigma and delta; returns a :class:`~tinympc.polish.PolishResult`
+    (copies of the point and its duals).
+    """
+    from ..polish import PolishResult
+
+    core = _binding(prob, caches, ws).core
+    verified, factored, primal, dual, sign, gscale = core.polish(
+        rho, (polisher.sigma, polisher.delta, settings.polish_tol, settings.polish_refine_iter,
+              polisher.repairs), True)
+    polisher.factorizations += factored
+    pa = ws.polish
+    duals = dict(x_box=pa.lam_x.copy(), u_box=pa.lam_u.copy(), x_rows=pa.eta_x.copy(),
+                 u_rows=pa.eta_u.copy(), dynamics=pa.mu.copy())
+    return PolishResult(bool(verified), pa.x.copy(), pa.u.copy(), duals, primal, dual, sign,
+                        None, gscale)
 
 
 def solve(prob, caches, settings, ws, x0_feasible=True):

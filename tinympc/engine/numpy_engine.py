@@ -72,6 +72,12 @@ def output_slack(prob, ws):
     ws.x[...] = prob.rollout(ws.x0, ws.w)
 
 
+def polish(prob, caches, ws, polisher, rho, settings):
+    """Polish the ADMM iterate in ``ws`` (:meth:`tinympc.polish.Polisher.polish`)."""
+    return polisher.polish(ws, rho, settings.polish_tol, settings.polish_refine_iter,
+                           polisher.repairs)
+
+
 def update_duals(prob, ws):
     """Scaled dual update y += x - z, g += u - w."""
     ws.y[1:] += ws.x[1:] - ws.z[1:]
