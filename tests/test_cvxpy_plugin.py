@@ -172,7 +172,8 @@ def test_same_call_site_for_osqp_and_tinympc():
 # --------------------------------------------------------------------------- statuses
 def test_max_iter_is_user_limit_with_values():
     prob, _ = styles.stacked_matrix_form(styles.system())
-    prob.solve(solver="TINYMPC", eps_abs=1e-12, eps_rel=1e-12, max_iter=3, warm_start=False)
+    prob.solve(solver="TINYMPC", eps_abs=1e-12, eps_rel=1e-12, max_iter=3, warm_start=False,
+               polishing=False)
     assert prob.status == "user_limit"
     assert prob.solver_stats.num_iters == 3
     assert prob.solver_stats.extra_stats["status"] == "max_iter_reached"

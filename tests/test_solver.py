@@ -132,7 +132,8 @@ def test_max_iter_status(engine):
     rng = np.random.default_rng(2)
     prob = random_problem(rng, 8, 4, 20, halfspaces=1)
     x0 = feasible_x0(rng, prob, 2.0)
-    sol = tinympc.TinyMPC(prob, engine=engine, max_iter=3, eps_abs=1e-12, eps_rel=0).solve(x0)
+    sol = tinympc.TinyMPC(prob, engine=engine, max_iter=3, eps_abs=1e-12, eps_rel=0,
+                          polishing=False).solve(x0)
     assert sol.status == "max_iter_reached"
     assert sol.iterations == 3
     assert sol.primal_residual > 1e-12

@@ -33,15 +33,20 @@ import numpy as np
 from .cache import riccati_recursion
 
 # Regularisation of the reduced KKT system, relative to the cost's scale (the largest
-# diagonal entry of Q, R, Qf, at least 1): the penalty sigma on the active rows and the
-# proximal weight delta. A larger sigma converges in fewer steps but puts rounding
-# errors of sigma * 1e-16 into the multipliers; these values reach KKT residuals of
-# about 1e-12 in two to four steps on the test families (measured against 1e-7/1e7,
-# 1e-6/1e5 and 1e-6/1e4, whose multipliers stall at 1e-8..1e-11).
+# diagonal entry of Q, R, Qf, at least 1): the penalty sigma on the active rows (on the
+# normalised rows for halfspaces) and the proximal weight delta. A larger sigma converges
+# in fewer steps but puts rounding errors of sigma * 1e-16 into the multipliers (at 1e7
+# they stall at 1e-8; at 1e4 an input halfspace's multiplier stalled at a stationarity
+# residual of 1.2e-8, above polish_tol); at 1e3 a state bound held on consecutive stages
+# needs 25 refinement steps (polish_refine_iter), at 1e4 ten. A smaller delta converges faster where
+# the reduced Hessian is small (with delta = 1e-9 every benchmark family's median polish
+# is as fast or faster than with 1e-5, equally accurate; with 1e-5 a problem with R ~ 1e-2
+# and Qf ~ 1e4 never verified).
 POLISH_SIGMA = 1e3
-POLISH_DELTA = 1e-5
-# Repairs of a guess that fails the verification (primal-dual active-set steps).
-POLISH_REPAIRS = 3
+POLISH_DELTA = 1e-9
+# Repairs of a guess that fails the verification (primal-dual active-set steps): with 3,
+# 298 of the 300 quadrotor steps of the benchmark verify, with 6 all of them.
+POLISH_REPAIRS = 6
 
 
 class ActiveSet:
@@ -96,13 +101,21 @@ def guess_active_set(prob, ws, rho):
     return ActiveSet(xu, xl, xr, uu, ul, ur)
 
 
-def _stage_weights(W, sets, k, upper, lower, rows, sigma, delta):
-    """``W + delta I + sigma (sum of c c' over the active rows of stage k)``."""
+def row_penalties(sets, sigma):
+    """The penalty of each halfspace row, ``sigma / |g|^2``: the penalty of the normalised row,
+    so that scaling a row (the same set) changes nothing."""
+    if not sets.num_halfspaces:
+        return np.zeros((sets.stages, 0))
+    return sigma / np.einsum("kpd,kpd->kp", sets.G, sets.G)
+
+
+def _stage_weights(W, sets, k, upper, lower, rows, sigma, delta, srow):
+    """``W + delta I + sigma`` on the active box components ``+ G_a' diag(srow_a) G_a``."""
     M = W + delta * np.eye(W.shape[0])
     M[np.diag_indices_from(M)] += sigma * (upper[k] | lower[k])
     if rows.shape[1] and rows[k].any():
         G = sets.G[k][rows[k]]
-        M += sigma * (G.T @ G)
+        M += (G.T * srow[k][rows[k]]) @ G
     return M
 
 
@@ -144,16 +157,21 @@ class Polisher:
     # --------------------------------------------------------------- factorisation
     def _factor(self, act):
         prob = self.prob
-        key = (act.key, id(prob.x_sets), id(prob.u_sets))
-        if key == self._key:
+        # The sets themselves (held, so compared by identity: update() replaces them).
+        key = (act.key, prob.x_sets, prob.u_sets)
+        if self._key is not None and key[0] == self._key[0] and key[1] is self._key[1] \
+                and key[2] is self._key[2]:
             return self._cache
         xs, us, s, dl = prob.x_sets, prob.u_sets, self.sigma, self.delta
+        sx, su = row_penalties(xs, s), row_penalties(us, s)
         N = prob.N
-        P_N = _stage_weights(prob.Qf, xs, N - 1, act.x_upper, act.x_lower, act.x_rows, s, dl)
+        P_N = _stage_weights(prob.Qf, xs, N - 1, act.x_upper, act.x_lower, act.x_rows, s, dl, sx)
         cache = riccati_recursion(
             prob.A, prob.B, prob.f, N, P_N,
-            lambda k: _stage_weights(prob.Q, xs, k, act.x_upper, act.x_lower, act.x_rows, s, dl),
-            lambda k: _stage_weights(prob.R, us, k, act.u_upper, act.u_lower, act.u_rows, s, dl),
+            lambda k: _stage_weights(prob.Q, xs, k, act.x_upper, act.x_lower, act.x_rows, s, dl,
+                                     sx),
+            lambda k: _stage_weights(prob.R, us, k, act.u_upper, act.u_lower, act.u_rows, s, dl,
+                                     su),
             rho=0.0, converge_tol=None)
         self._key, self._cache = key, cache
         self.factorizations += 1
@@ -205,15 +223,16 @@ class Polisher:
         eta_u = np.where(act.u_rows, rho * ws.nu_u, 0.0)
         hx = np.where(act.x_rows, xs.h, 0.0)
         hu = np.where(act.u_rows, us.h, 0.0)
+        sx, su = row_penalties(xs, s), row_penalties(us, s)
         work = _Passes(N, n, m, ws.x0)
         for _ in range(refine_iter):
             # Linear cost of the regularised step: q + C'(lam - sigma e) - delta v_prev.
             lin_x = ws.q + lam_x - s * np.where(bx, ex, 0.0) - dl * px
             lin_u = ws.r + lam_u - s * np.where(bu, eu, 0.0) - dl * pu
             if xs.num_halfspaces:
-                lin_x = lin_x + np.einsum("kpn,kp->kn", xs.G, eta_x - s * hx)
+                lin_x = lin_x + np.einsum("kpn,kp->kn", xs.G, eta_x - sx * hx)
             if us.num_halfspaces:
-                lin_u = lin_u + np.einsum("kpm,kp->km", us.G, eta_u - s * hu)
+                lin_u = lin_u + np.einsum("kpm,kp->km", us.G, eta_u - su * hu)
             work.qt[...] = lin_x
             work.rt[...] = lin_u
             ne.backward_pass(prob, cache, work)
@@ -226,23 +245,27 @@ class Polisher:
             step = max(_amax(rx), _amax(ru))
             if xs.num_halfspaces:
                 gx = np.where(act.x_rows, np.einsum("kpn,kn->kp", xs.G, work.x) - hx, 0.0)
-                eta_x += s * gx
+                eta_x += sx * gx
                 step = max(step, _amax(gx))
             if us.num_halfspaces:
                 gu = np.where(act.u_rows, np.einsum("kpm,km->kp", us.G, work.u) - hu, 0.0)
-                eta_u += s * gu
+                eta_u += su * gu
                 step = max(step, _amax(gu))
             moved = max(_amax(work.x - px), _amax(work.u - pu))
             px[...] = work.x
             pu[...] = work.u
             if max(moved, step) <= 1e-2 * tol * max(1.0, _amax(px), _amax(pu)):
                 break
-        # The active box rows hold to the AL's residual (~1e-13): put the inputs exactly
-        # inside their box and roll the states out again.
-        np.clip(pu, us.lower, us.upper, out=pu)
-        px = prob.rollout(ws.x0, pu)
         duals = dict(x_box=lam_x, u_box=lam_u, x_rows=eta_x, u_rows=eta_u)
-        return verify(prob, ws.q, ws.r, px, pu, act, duals, tol)
+        result = verify(prob, ws.q, ws.r, px, pu, act, duals, tol)
+        if result.verified:
+            # The active box rows hold to the AL's residual (~1e-13): put the inputs
+            # exactly inside their box and roll the states out again. (Only now: before
+            # the verification a clip would hide a violated bound behind a stationarity
+            # residual, which no repair can act on.)
+            np.clip(pu, us.lower, us.upper, out=pu)
+            result.x = prob.rollout(ws.x0, pu)
+        return result
 
 
 def repair_active_set(prob, result, tol):

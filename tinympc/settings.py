@@ -61,7 +61,8 @@ class Settings:
         hold to ``polish_tol``; otherwise continue ADMM at a tighter tolerance and try
         again while iterations remain. OSQP's ``polish`` is accepted.
     polish_refine_iter : int
-        Most refinement steps (Riccati passes) of one polish.
+        Most refinement steps (Riccati passes) of one polish; it stops as soon as the
+        point and multipliers stop moving (two to four steps on most problems).
     polish_tol : float
         Relative tolerance of the polish's KKT verification (primal feasibility,
         stationarity, multiplier signs).
@@ -90,7 +91,7 @@ class Settings:
         check_infeasibility=True,
         infeasibility_check_interval=10,
         polishing=True,
-        polish_refine_iter=10,
+        polish_refine_iter=25,
         polish_tol=1e-9,
         engine="auto",
         verbose=False,

@@ -88,11 +88,11 @@ class PolishArrays:
     ``FIELDS`` is their order across the binding. ``active`` holds the 0/1 masks
     ``x_upper, x_lower`` (N, n), ``x_rows`` (N, px), ``u_upper, u_lower`` (N-1, m),
     ``u_rows`` (N-1, pu) one after the other (views below); ``K, C1, Pf`` the
-    factorisation of every stage; ``lam_*, eta_*`` the multipliers, ``x, u`` the
+    factorisation of every stage and ``P`` its cost-to-go matrices; ``lam_*, eta_*`` the multipliers, ``x, u`` the
     polished point and ``mu`` the dynamics duals of the last polish.
     """
 
-    FIELDS = ("active", "active_prev", "K", "C1", "Pf", "lam_x", "lam_u", "eta_x", "eta_u",
+    FIELDS = ("active", "active_prev", "K", "C1", "Pf", "P", "lam_x", "lam_u", "eta_x", "eta_u",
               "x", "u", "qt", "rt", "p", "d", "x_prev", "u_prev", "mu", "scratch")
 
     def __init__(self, problem):
@@ -111,10 +111,11 @@ class PolishArrays:
         (self.x_upper, self.x_lower, self.x_rows, self.u_upper, self.u_lower,
          self.u_rows) = views
         self.K, self.C1, self.Pf = z((N - 1, m, n)), z((N - 1, m, m)), z((N - 1, n))
+        self.P = z((N, n, n))
         self.lam_x, self.lam_u = z((N, n)), z((N - 1, m))
         self.eta_x, self.eta_u = z((N, px)), z((N - 1, pu))
         self.x, self.u = z((N, n)), z((N - 1, m))
         self.qt, self.rt, self.p, self.d = z((N, n)), z((N - 1, m)), z((N, n)), z((N - 1, m))
         self.x_prev, self.u_prev = z((N, n)), z((N - 1, m))
         self.mu = z((N, n))
-        self.scratch = z(3 * n * n + 2 * m * n + m * m + 5 * n + 3 * m)
+        self.scratch = z(2 * n * n + 3 * m * n + 2 * m * m + 5 * n + 3 * m)  # TINY_POLISH_SCRATCH

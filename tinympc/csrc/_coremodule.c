@@ -30,7 +30,7 @@
 #define NUM_SETS 4
 #define NUM_CACHE 3
 #define NUM_WS 19
-#define NUM_POLISH 19
+#define NUM_POLISH 20
 #define NUM_BUFFERS (NUM_MODEL + 2 * NUM_SETS + NUM_CACHE + NUM_WS + NUM_POLISH)
 
 typedef struct {
@@ -367,7 +367,7 @@ static PyObject *Core_project(CoreObject *self, PyObject *args)
 }
 
 static const char *polish_names[NUM_POLISH] = {
-    "active", "active_prev", "K", "C1", "Pf", "lam_x", "lam_u", "eta_x", "eta_u", "x", "u",
+    "active", "active_prev", "K", "C1", "Pf", "P", "lam_x", "lam_u", "eta_x", "eta_u", "x", "u",
     "qt", "rt", "p", "d", "x_prev", "u_prev", "mu", "scratch"};
 
 /* bind_polish(arrays): the polishing arrays (tinympc.workspace.PolishArrays, in the
@@ -381,11 +381,12 @@ static PyObject *Core_bind_polish(CoreObject *self, PyObject *args)
     const Py_ssize_t lx = (Py_ssize_t)N * n, lu = (Py_ssize_t)(N - 1) * m;
     const Py_ssize_t na = TINY_POLISH_ACTIVE(n, m, N, self->px, self->pu);
     tiny_float **ptrs[NUM_POLISH] = {&pw->active, &pw->active_prev, &pw->K, &pw->C1, &pw->Pf,
-                                     &pw->lam_x, &pw->lam_u, &pw->eta_x, &pw->eta_u, &pw->x,
+                                     &pw->P, &pw->lam_x, &pw->lam_u, &pw->eta_x, &pw->eta_u, &pw->x,
                                      &pw->u, &pw->qt, &pw->rt, &pw->p, &pw->d, &pw->x_prev,
                                      &pw->u_prev, &pw->mu, &pw->scratch};
     Py_ssize_t lens[NUM_POLISH] = {na, na, (Py_ssize_t)(N - 1) * m * n,
-                                   (Py_ssize_t)(N - 1) * m * m, (Py_ssize_t)(N - 1) * n, lx, lu,
+                                   (Py_ssize_t)(N - 1) * m * m, (Py_ssize_t)(N - 1) * n,
+                                   (Py_ssize_t)N * n * n, lx, lu,
                                    (Py_ssize_t)N * self->px, (Py_ssize_t)(N - 1) * self->pu,
                                    lx, lu, lx, lu, lx, lu, lx, lu, lx,
                                    TINY_POLISH_SCRATCH(n, m)};

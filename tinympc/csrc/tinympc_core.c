@@ -923,96 +923,134 @@ static void polish_stage_weight(tiny_float *M, const tiny_float *W, const tiny_s
     }
     for (l = 0; l < p; ++l) {
         const tiny_float *g = s->G + ((long)k * p + l) * d;
+        tiny_float sr;
         if (!is_on(rows[(long)k * p + l])) continue;
+        sr = sigma / dot(g, g, d);   /* the normalised row's penalty */
         for (i = 0; i < d; ++i)
-            for (j = 0; j < d; ++j) M[(long)i * d + j] += sigma * g[i] * g[j];
+            for (j = 0; j < d; ++j) M[(long)i * d + j] += sr * g[i] * g[j];
     }
 }
 
-/* The Riccati recursion of the polish (cache.riccati_recursion with every stage cached):
- * P_N = W_N, then per stage H = R_k + B'PB, C1 = H^-1, K = C1 B'PA, Pf = P f,
- * P <- Q_k + A'PA - (B'PA)' K (symmetrised). Returns 0 when an H is not positive definite. */
+/* C (r, c) += sign op(A) B with B (k, c) row-major, op(A) = A (r, k) or, trans, the
+ * transpose of A stored (k, r). The innermost loop runs along rows of B and C
+ * (contiguous: vectorizes). */
+static void mat_mul_acc(tiny_float *restrict C, const tiny_float *restrict A, int trans,
+                        const tiny_float *restrict Bm, int r, int k, int c, tiny_float sign)
+{
+    int i, l, j;
+    for (i = 0; i < r; ++i) {
+        tiny_float *ci = C + (long)i * c;
+        for (l = 0; l < k; ++l) {
+            const tiny_float a = sign * (trans ? A[(long)l * r + i] : A[(long)i * k + l]);
+            const tiny_float *bl = Bm + (long)l * c;
+            for (j = 0; j < c; ++j) ci[j] += a * bl[j];
+        }
+    }
+}
+
+static void symmetrize(tiny_float *M, int d)
+{
+    int i, j;
+    for (i = 0; i < d; ++i)
+        for (j = 0; j < i; ++j) {
+            const tiny_float s = (M[(long)i * d + j] + M[(long)j * d + i]) / 2;
+            M[(long)i * d + j] = M[(long)j * d + i] = s;
+        }
+}
+
+/* Whether stage k of a (stages, width) mask differs between a and b. */
+static int stage_differs(const tiny_float *a, const tiny_float *b, int k, int width)
+{
+    int i;
+    for (i = 0; i < width; ++i)
+        if (a[(long)k * width + i] != b[(long)k * width + i]) return 1;
+    return 0;
+}
+
+/* The latest stage whose weights differ between the masks and the factored ones
+ * (active_prev): the recursion is redone from there down (N - 1: all of it; -1:
+ * nothing). State stage j changes P_j (computed at step j), input stage j changes
+ * step j. */
+static int polish_first_changed(const tiny_data *data, const tiny_polish_workspace *pw)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
+    const long lx = (long)N * n, lu = (long)(N - 1) * m;
+    const tiny_float *q = pw->active_prev;
+    const tiny_float *qxu = q, *qxl = q + lx, *qxr = q + 2 * lx, *quu = qxr + (long)N * px;
+    const tiny_float *qul = quu + lu, *qur = qul + lu;
+    int k;
+    if (!pw->factor_valid) return N - 1;
+    for (k = N - 1; k >= 0; --k) {
+        if (stage_differs(pw->x_upper, qxu, k, n) || stage_differs(pw->x_lower, qxl, k, n)
+            || stage_differs(pw->x_rows, qxr, k, px))
+            return k;
+        if (k < N - 1 && (stage_differs(pw->u_upper, quu, k, m)
+                          || stage_differs(pw->u_lower, qul, k, m)
+                          || stage_differs(pw->u_rows, qur, k, pu)))
+            return k;
+    }
+    return -1;
+}
+
+/* The Riccati recursion of the polish (cache.riccati_recursion with every stage cached)
+ * from step k_start down (k_start = N - 1: from P_N = W_N; else from the stored
+ * P_{k_start+1}): per step H = R_k + B'PB, C1 = H^-1, K = C1 B'PA, Pf = P f, and the
+ * Joseph form P <- Q_k + K'R_k K + (A - BK)' P (A - BK) (the subtractive form loses
+ * definiteness to cancellation under the penalty sigma), P_k stored. Returns 0 when
+ * an H is not positive definite. */
 static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_float sigma,
-                         tiny_float delta)
+                         tiny_float delta, int k_start)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     const tiny_float *A = data->model.A, *B = data->model.B, *f = data->model.f;
-    tiny_float *P = pw->scratch, *T = P + (long)n * n, *Pn = T + (long)n * n;
-    tiny_float *BtP = Pn + (long)n * n, *BtPA = BtP + (long)m * n, *H = BtPA + (long)m * n;
-    tiny_float *col = H + (long)m * m;
-    int k, i, j, l;
-    polish_stage_weight(P, data->model.Qf, &data->x_sets, N - 1, pw->x_upper, pw->x_lower,
-                        pw->x_rows, sigma, delta);
-    for (k = N - 2; k >= 0; --k) {
+    const long nn = (long)n * n;
+    tiny_float *T = pw->scratch, *Acl = T + nn, *BtP = Acl + nn;
+    tiny_float *BtPA = BtP + (long)m * n, *H = BtPA + (long)m * n, *Rk = H + (long)m * m;
+    tiny_float *RK = Rk + (long)m * m, *col = RK + (long)m * n;
+    int k, i, j;
+    if (k_start >= N - 1) {
+        k_start = N - 2;
+        polish_stage_weight(pw->P + (long)(N - 1) * nn, data->model.Qf, &data->x_sets, N - 1,
+                            pw->x_upper, pw->x_lower, pw->x_rows, sigma, delta);
+    }
+    for (k = k_start; k >= 0; --k) {
+        const tiny_float *P = pw->P + (long)(k + 1) * nn;
         tiny_float *K = pw->K + (long)k * m * n, *C1 = pw->C1 + (long)k * m * m;
-        polish_stage_weight(H, data->model.R, &data->u_sets, k, pw->u_upper, pw->u_lower,
+        polish_stage_weight(Rk, data->model.R, &data->u_sets, k, pw->u_upper, pw->u_lower,
                             pw->u_rows, sigma, delta);
-        /* BtP = B' P (m, n) */
-        for (i = 0; i < m; ++i)
-            for (j = 0; j < n; ++j) {
-                tiny_float acc = 0;
-                for (l = 0; l < n; ++l) acc += B[(long)l * m + i] * P[(long)l * n + j];
-                BtP[(long)i * n + j] = acc;
-            }
-        /* H += BtP B, BtPA = BtP A */
-        for (i = 0; i < m; ++i) {
-            for (j = 0; j < m; ++j) {
-                tiny_float acc = 0;
-                for (l = 0; l < n; ++l) acc += BtP[(long)i * n + l] * B[(long)l * m + j];
-                H[(long)i * m + j] += acc;
-            }
-            for (j = 0; j < n; ++j) {
-                tiny_float acc = 0;
-                for (l = 0; l < n; ++l) acc += BtP[(long)i * n + l] * A[(long)l * n + j];
-                BtPA[(long)i * n + j] = acc;
-            }
-        }
-        for (i = 0; i < m; ++i)
-            for (j = 0; j < i; ++j) {
-                const tiny_float s = (H[(long)i * m + j] + H[(long)j * m + i]) / 2;
-                H[(long)i * m + j] = H[(long)j * m + i] = s;
-            }
+        copy_vec(H, Rk, m * m);
+        zero_vec(BtP, m * n);
+        mat_mul_acc(BtP, B, 1, P, m, n, n, 1);          /* B' P */
+        mat_mul_acc(H, BtP, 0, B, m, n, m, 1);          /* H = R_k + B'P B */
+        zero_vec(BtPA, m * n);
+        mat_mul_acc(BtPA, BtP, 0, A, m, n, n, 1);       /* B'P A */
+        symmetrize(H, m);
         if (!cholesky(H, m)) return 0;
         for (j = 0; j < m; ++j) {
             for (i = 0; i < m; ++i) col[i] = i == j ? 1 : 0;
             cholesky_solve(H, col, m);
             for (i = 0; i < m; ++i) C1[(long)i * m + j] = col[i];
         }
-        for (i = 0; i < m; ++i)
-            for (j = 0; j < i; ++j) {
-                const tiny_float s = (C1[(long)i * m + j] + C1[(long)j * m + i]) / 2;
-                C1[(long)i * m + j] = C1[(long)j * m + i] = s;
-            }
-        /* K = C1 BtPA, Pf = P f */
-        for (i = 0; i < m; ++i)
-            for (j = 0; j < n; ++j) {
-                tiny_float acc = 0;
-                for (l = 0; l < m; ++l) acc += C1[(long)i * m + l] * BtPA[(long)l * n + j];
-                K[(long)i * n + j] = acc;
-            }
+        symmetrize(C1, m);
+        zero_vec(K, m * n);
+        mat_mul_acc(K, C1, 0, BtPA, m, m, n, 1);        /* K = C1 B'PA */
         mat_vec(pw->Pf + (long)k * n, P, f, n, n);
         if (k == 0) break;   /* P_0 is not needed: x_1 = x0 is fixed */
-        /* Pn = Q_k + A' P A - BtPA' K */
-        polish_stage_weight(Pn, data->model.Q, &data->x_sets, k, pw->x_upper, pw->x_lower,
-                            pw->x_rows, sigma, delta);
-        for (i = 0; i < n; ++i)
-            for (j = 0; j < n; ++j) {
-                tiny_float acc = 0;
-                for (l = 0; l < n; ++l) acc += P[(long)i * n + l] * A[(long)l * n + j];
-                T[(long)i * n + j] = acc;   /* T = P A */
-            }
-        for (i = 0; i < n; ++i)
-            for (j = 0; j < n; ++j) {
-                tiny_float acc = 0;
-                for (l = 0; l < n; ++l) acc += A[(long)l * n + i] * T[(long)l * n + j];
-                for (l = 0; l < m; ++l) acc -= BtPA[(long)l * n + i] * K[(long)l * n + j];
-                Pn[(long)i * n + j] += acc;
-            }
-        for (i = 0; i < n; ++i)
-            for (j = 0; j <= i; ++j) {
-                const tiny_float s = (Pn[(long)i * n + j] + Pn[(long)j * n + i]) / 2;
-                P[(long)i * n + j] = P[(long)j * n + i] = s;
-            }
+        {
+            tiny_float *Pk = pw->P + (long)k * nn;
+            polish_stage_weight(Pk, data->model.Q, &data->x_sets, k, pw->x_upper, pw->x_lower,
+                                pw->x_rows, sigma, delta);
+            copy_vec(Acl, A, n * n);
+            mat_mul_acc(Acl, B, 0, K, n, m, n, -1);     /* A - B K */
+            zero_vec(T, n * n);
+            mat_mul_acc(T, P, 0, Acl, n, n, n, 1);      /* P Acl */
+            mat_mul_acc(Pk, Acl, 1, T, n, n, n, 1);     /* + Acl' P Acl */
+            zero_vec(RK, m * n);
+            mat_mul_acc(RK, Rk, 0, K, m, m, n, 1);      /* R_k K */
+            mat_mul_acc(Pk, K, 1, RK, n, m, n, 1);      /* + K' R_k K */
+            symmetrize(Pk, n);
+        }
     }
     return 1;
 }
@@ -1039,9 +1077,10 @@ static void polish_linear_cost(const tiny_sets *s, const tiny_float *q, const ti
             tiny_float v = q[j] + lam[j] - delta * vprev[j];
             if (is_on(upper[j]) || is_on(lower[j])) v -= sigma * bound_value(s, j, upper);
             for (l = 0; l < p; ++l)
-                if (is_on(rows[(long)k * p + l]))
-                    v += s->G[((long)k * p + l) * d + i]
-                         * (eta[(long)k * p + l] - sigma * s->h[(long)k * p + l]);
+                if (is_on(rows[(long)k * p + l])) {
+                    const tiny_float *g = s->G + ((long)k * p + l) * d;
+                    v += g[i] * (eta[(long)k * p + l] - sigma / dot(g, g, d) * s->h[(long)k * p + l]);
+                }
             out[j] = v;
         }
 }
@@ -1067,8 +1106,9 @@ static tiny_float polish_multiplier_step(const tiny_sets *s, const tiny_float *v
         for (l = 0; l < p; ++l) {
             const long j = (long)k * p + l;
             if (is_on(rows[j])) {
-                const tiny_float r = dot(s->G + j * d, v + (long)k * d, d) - s->h[j];
-                eta[j] += sigma * r;
+                const tiny_float *g = s->G + j * d;
+                const tiny_float r = dot(g, v + (long)k * d, d) - s->h[j];
+                eta[j] += sigma / dot(g, g, d) * r;
                 step = tiny_max(step, TINY_FABS(r));
             }
         }
@@ -1224,15 +1264,19 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     tiny_cache cache;
     tiny_workspace pass;
     long i;
-    int it, same = pw->factor_valid;
-    for (i = 0; same && i < pw->active_len; ++i) same = pw->active[i] == pw->active_prev[i];
-    if (!same) {
+    int it;
+    const int k_start = polish_first_changed(data, pw);
+    if (k_start >= 0) {
         for (i = 0; i < pw->active_len; ++i) pw->active_prev[i] = pw->active[i];
-        pw->factor_valid = polish_factor(data, pw, st->sigma, st->delta);
+        pw->factor_valid = polish_factor(data, pw, st->sigma, st->delta, k_start);
         ++info->factorizations;
     }
     info->verified = 0;
-    if (!pw->factor_valid) return;
+    if (!pw->factor_valid) {
+        info->primal_residual = info->dual_residual = info->sign_violation = TINY_INF;
+        info->grad_scale = 1;
+        return;
+    }
     cache.rho = 0;
     cache.k_conv = 0;
     cache.length = N - 1;
@@ -1275,13 +1319,17 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
                 * tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu))))
             break;
     }
-    /* inputs exactly inside their box, states rolled out again */
-    for (i = 0; i < lu; ++i) pw->u[i] = clip1(pw->u[i], us->lower[i], us->upper[i]);
-    copy_vec(pw->x, ws->x0, n);
-    for (it = 0; it < N - 1; ++it)
-        step_dynamics(data, pw->x + (long)it * n, pw->u + (long)it * m, pw->x + (long)(it + 1) * n,
-                      pw->scratch);
     polish_verify(data, ws, pw, st->tol, info);
+    if (info->verified) {
+        /* inputs exactly inside their box (they were to the AL's residual), states rolled
+         * out again; only now, as a clip before the verification would hide a violated
+         * bound behind a stationarity residual that no repair acts on */
+        for (i = 0; i < lu; ++i) pw->u[i] = clip1(pw->u[i], us->lower[i], us->upper[i]);
+        copy_vec(pw->x, ws->x0, n);
+        for (it = 0; it < N - 1; ++it)
+            step_dynamics(data, pw->x + (long)it * n, pw->u + (long)it * m,
+                          pw->x + (long)(it + 1) * n, pw->scratch);
+    }
 }
 
 /* One repair of a block's masks (polish.repair_active_set); returns 1 if any changed. */

@@ -250,7 +250,7 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 
 /* Number of tiny_float of tiny_polish_workspace.scratch. */
 #define TINY_POLISH_SCRATCH(n, m) \
-    (3 * (n) * (n) + 2 * (m) * (n) + (m) * (m) + 5 * (n) + 3 * (m))
+    (2 * (n) * (n) + 3 * (m) * (n) + 2 * (m) * (m) + 5 * (n) + 3 * (m))
 /* Number of tiny_float of the active masks (tiny_polish_workspace.active). */
 #define TINY_POLISH_ACTIVE(n, m, N, px, pu) \
     ((N) * (2 * (n) + (px)) + ((N) - 1) * (2 * (m) + (pu)))
@@ -259,12 +259,15 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  * active[0 .. TINY_POLISH_ACTIVE): x_upper, x_lower (N, n), x_rows (N, px), u_upper,
  * u_lower (N-1, m), u_rows (N-1, pu), in this order.  active_prev holds the masks
  * of the last factorisation, valid while factor_valid is 1 (set it to 0 when the
- * data change). */
+ * data change); the stages after the last one whose masks changed are reused. */
 typedef struct {
     tiny_float *active, *active_prev;   /* TINY_POLISH_ACTIVE */
     long active_len;
     tiny_float *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows;
     tiny_float *K, *C1, *Pf;            /* (N-1, m, n), (N-1, m, m), (N-1, n): every stage */
+    tiny_float *P;                      /* (N, n, n) cost-to-go P_k, k = 1..N-1 (row 0 unused):
+                                           a change of the active set at stage j refactors
+                                           only the stages up to j */
     tiny_float *lam_x, *lam_u;          /* (N, n), (N-1, m) box multipliers (active only) */
     tiny_float *eta_x, *eta_u;          /* (N, px), (N-1, pu) halfspace multipliers */
     tiny_float *x, *u;                  /* (N, n), (N-1, m) the polished point */

@@ -1,0 +1,356 @@
+"""Polishing (tinympc.polish): exact answers, rejected wrong guesses, inputs inside their sets.
+
+Issue 10: a polished solution is the stated QP's optimum (checked against Clarabel at
+1e-12), a wrong active-set guess never passes the KKT verification, returned inputs
+satisfy the input constraints whatever the status, badly scaled problems get honest
+statuses, the factorisation is reused between identical solves.
+"""
+
+import numpy as np
+import pytest
+
+import tinympc
+from tinympc.polish import ActiveSet
+from problems import clarabel_reference, feasible_x0, random_psd, random_system, rel_err
+
+EXACT = 1e-8          # polished vs Clarabel at 1e-12 (x, u and duals)
+INSIDE = 1e-9         # returned inputs vs their constraints
+
+def family_problem(family, seed, n=6, m=3, N=12):
+    """A random problem of one family, with the family's constraints active at the optimum.
+
+    Input box |u| <= 0.3 always; ``state_box``, ``affine`` and ``refs`` add |x| <= 0.8;
+    ``state_halfspaces`` and ``refs`` add two state halfspaces g'x <= 0.5 (unit g);
+    ``input_halfspaces`` one input halfspace g'u <= 0.15; ``affine`` an affine term f;
+    ``refs`` state and input references.
+    """
+    rng = np.random.default_rng(seed)
+    A, B = random_system(rng, n, m)
+    Q, R, Qf = random_psd(rng, n), random_psd(rng, m), 5.0 * random_psd(rng, n)
+    kw = dict(u_min=-0.3, u_max=0.3)
+    if family in ("state_box", "affine", "refs"):
+        kw.update(x_min=-0.8, x_max=0.8)
+    if family in ("state_halfspaces", "refs"):
+        G = rng.standard_normal((2, n))
+        G /= np.linalg.norm(G, axis=1, keepdims=True)
+        kw["x_halfspaces"] = (G, np.full(2, 0.5))
+    if family == "input_halfspaces":
+        G = rng.standard_normal((1, m))
+        G /= np.linalg.norm(G, axis=1, keepdims=True)
+        kw["u_halfspaces"] = (G, np.full(1, 0.15))
+    if family == "affine":
+        kw["f"] = 0.02 * rng.standard_normal(n)
+    if family == "refs":
+        kw["x_ref"] = 0.3 * rng.standard_normal((N, n))
+        kw["u_ref"] = 0.1 * rng.standard_normal(m)
+    prob = tinympc.MPCProblem(A, B, Q, R, N, Qf=Qf, **kw)
+    return prob, feasible_x0(rng, prob, 1.0)
+
+
+def reference(prob, x0):
+    """Clarabel at 1e-12: (x, u, duals in Solution's layout)."""
+    status, x, u, _, ref = clarabel_reference(prob, x0, tol=1e-12)
+    assert status == "solved"
+    qp = tinympc.to_qp(prob, x0)
+    N = prob.N
+    px, pu = prob.x_sets.num_halfspaces, prob.u_sets.num_halfspaces
+    z_box = np.asarray(ref.z_box)
+    # Halfspace rows of to_qp: states stage by stage, then inputs (all h finite here).
+    z = np.asarray(ref.z) if ref.z is not None else np.zeros(0)
+    duals = dict(dynamics_dual=np.asarray(ref.y).reshape(N, prob.n),
+                 x_box_dual=z_box[qp.x_index], u_box_dual=z_box[qp.u_index],
+                 x_halfspace_dual=z[:N * px].reshape(N, px),
+                 u_halfspace_dual=z[N * px:].reshape(N - 1, pu))
+    return x, u, duals
+
+
+def dual_errors(sol, duals):
+    """Largest dual differences relative to max(1, |dynamics duals|); stage-1 state duals
+    are left out (zero on our side, folded into the x0 row by Clarabel)."""
+    scale = max(1.0, float(np.max(np.abs(duals["dynamics_dual"]))))
+    err = {}
+    for name, ref in duals.items():
+        ours = getattr(sol, name)
+        if name in ("x_box_dual", "x_halfspace_dual"):
+            ours, ref = ours[1:], ref[1:]
+        assert ours.shape == ref.shape, name
+        err[name] = float(np.max(np.abs(ours - ref), initial=0.0)) / scale
+    return err
+
+
+# --------------------------------------------------- 1. polished == Clarabel
+
+CASES = [(family, seed) for family, seeds in (
+    ("input_box", (0, 1)), ("state_box", (1, 7)), ("state_halfspaces", (22, 34)),
+    ("input_halfspaces", (5, 7)), ("affine", (7, 35)), ("refs", (1, 13))) for seed in seeds]
+
+
+@pytest.mark.parametrize("family,seed", CASES)
+def test_polished_equals_clarabel(engine, family, seed):
+    prob, x0 = family_problem(family, seed)
+    x_ref, u_ref, duals = reference(prob, x0)
+    # The family's constraints are really active at the optimum (multiplier > 1e-6).
+    active = {"input_box": duals["u_box_dual"], "state_box": duals["x_box_dual"][1:],
+              "affine": duals["x_box_dual"][1:],
+              "state_halfspaces": duals["x_halfspace_dual"][1:],
+              "refs": duals["x_halfspace_dual"][1:],
+              "input_halfspaces": duals["u_halfspace_dual"]}[family]
+    assert np.max(np.abs(active)) > 1e-6
+    sol = tinympc.TinyMPC(prob, engine=engine).solve(x0)
+    assert sol.status == "solved"
+    assert sol.polished
+    assert rel_err(sol.x, x_ref) < EXACT
+    assert rel_err(sol.u, u_ref) < EXACT
+    err = dual_errors(sol, duals)
+    assert max(err.values()) < EXACT, err
+
+
+def test_polished_with_a_state_bound_active_on_consecutive_stages(engine):
+    """x_4..x_6 of one component held at |x| = 0.8 (a state_box family member, seed 38)."""
+    prob, x0 = family_problem("state_box", 38)
+    x_ref, u_ref, duals = reference(prob, x0)
+    held = np.argwhere(np.abs(duals["x_box_dual"][1:]) > 1e-6)
+    assert len(held) >= 3 and len(set(held[:, 1])) == 1
+    sol = tinympc.TinyMPC(prob, engine=engine).solve(x0)
+    assert sol.status == "solved"
+    assert sol.polished
+    assert rel_err(sol.u, u_ref) < EXACT
+    assert rel_err(sol.x, x_ref) < EXACT
+
+
+@pytest.mark.parametrize("row_scale", [1.0, 3.0, 10.0])
+def test_polish_does_not_depend_on_halfspace_row_scaling(engine, row_scale):
+    """The set {u: c g'u <= c h} is the same for every c > 0, and so is the optimum."""
+    base, x0 = family_problem("input_halfspaces", 5)
+    G, h = base.u_sets.G[0], base.u_sets.h[0]
+    prob = tinympc.MPCProblem(base.A, base.B, base.Q, base.R, base.N, Qf=base.Qf,
+                              u_min=-0.3, u_max=0.3, u_halfspaces=(row_scale * G, row_scale * h))
+    x_ref, u_ref, duals = reference(prob, x0)
+    assert np.max(duals["u_halfspace_dual"]) > 1e-6
+    sol = tinympc.TinyMPC(prob, engine=engine).solve(x0)
+    assert sol.status == "solved"
+    assert sol.polished
+    assert rel_err(sol.u, u_ref) < EXACT
+    err = dual_errors(sol, duals)
+    assert max(err.values()) < EXACT, err
+
+
+# ------------------------------------- 2. a wrong active-set guess is rejected
+
+def _correct_active_set(engine):
+    """An ADMM iterate, its verified polish (repairs=0) and the Clarabel reference."""
+    prob, x0 = family_problem("input_box", 0)
+    solver = tinympc.TinyMPC(prob, engine=engine)
+    sol = solver.solve(x0)
+    assert sol.polished
+    st = solver.settings
+    good = solver.polisher.polish(solver.workspace, sol.rho, st.polish_tol,
+                                  st.polish_refine_iter, repairs=0)
+    assert good.verified
+    x_ref, u_ref, _ = reference(prob, x0)
+    assert rel_err(good.u, u_ref) < EXACT
+    return prob, solver, sol.rho, good, x_ref, u_ref
+
+
+def _with_u_upper(act, k, i, value):
+    uu = act.u_upper.copy()
+    uu[k, i] = value
+    return ActiveSet(act.x_upper.copy(), act.x_lower.copy(), act.x_rows.copy(), uu,
+                     act.u_lower.copy(), act.u_rows.copy())
+
+
+def _dropped(good):
+    """The correct active set without its active upper input bound of largest multiplier."""
+    act, lam = good.active, good.duals["u_box"]
+    upper_only = act.u_upper & ~act.u_lower
+    assert upper_only.any()
+    k, i = np.unravel_index(np.argmax(np.where(upper_only, lam, -np.inf)), lam.shape)
+    assert lam[k, i] > 1e-2   # strictly active: dropping it must move the optimum
+    return (k, i), _with_u_upper(act, k, i, False)
+
+
+def test_wrong_guess_dropping_an_active_bound_violates_it(engine):
+    prob, solver, rho, good, _, _ = _correct_active_set(engine)
+    (k, i), act = _dropped(good)
+    tol, refine = solver.settings.polish_tol, solver.settings.polish_refine_iter
+    res = solver.polisher.polish(solver.workspace, rho, tol, refine, repairs=0, act=act)
+    assert not res.verified
+    assert res.primal_residual > tol
+    assert res.u[k, i] > prob.u_sets.upper[k, i] + tol
+
+
+def test_wrong_guess_dropping_an_active_bound_is_repaired(engine):
+    _, solver, rho, good, x_ref, u_ref = _correct_active_set(engine)
+    _, act = _dropped(good)
+    st = solver.settings
+    res = solver.polisher.polish(solver.workspace, rho, st.polish_tol, st.polish_refine_iter,
+                                 act=act)
+    assert res.verified
+    assert rel_err(res.u, u_ref) < EXACT
+    assert rel_err(res.x, x_ref) < EXACT
+
+
+def test_wrong_guess_adding_an_inactive_bound_is_rejected_and_repaired(engine):
+    prob, solver, rho, good, x_ref, u_ref = _correct_active_set(engine)
+    act = good.active
+    # The free input component nearest its upper bound, forced onto it.
+    gap = np.where(act.u_upper | act.u_lower, np.inf, prob.u_sets.upper - good.u)
+    k, i = np.unravel_index(np.argmin(gap), gap.shape)
+    assert 1e-6 < gap[k, i] < np.inf
+    wrong = _with_u_upper(act, k, i, True)
+    st = solver.settings
+    res = solver.polisher.polish(solver.workspace, rho, st.polish_tol, st.polish_refine_iter,
+                                 repairs=0, act=wrong)
+    assert not res.verified
+    assert res.sign_violation > 0.0
+    assert res.duals["u_box"][k, i] < 0.0      # pushed up to the bound: wrong sign
+    fixed = solver.polisher.polish(solver.workspace, rho, st.polish_tol, st.polish_refine_iter,
+                                   act=wrong)
+    assert fixed.verified
+    assert rel_err(fixed.u, u_ref) < EXACT
+    assert rel_err(fixed.x, x_ref) < EXACT
+
+
+# ---------------------------- 3. returned inputs are inside their constraints
+
+LOOP_SYSTEMS = [(1, 6, 3), (2, 12, 4)]   # seed, n, m
+
+
+@pytest.mark.parametrize("max_iter", [1, 2, 5, None])
+@pytest.mark.parametrize("seed,n,m", LOOP_SYSTEMS)
+def test_inputs_inside_their_sets_in_a_kicked_closed_loop(engine, seed, n, m, max_iter):
+    rng = np.random.default_rng(seed)
+    A, B = random_system(rng, n, m)
+    g = rng.standard_normal(m)
+    g /= np.linalg.norm(g)
+    h = 0.8
+    prob = tinympc.MPCProblem(A, B, 10.0 * np.eye(n), np.eye(m), 20, u_min=-1.0, u_max=1.0,
+                              u_halfspaces=(g[None, :], np.array([h])))
+    kw = {} if max_iter is None else dict(max_iter=max_iter)
+    solver = tinympc.TinyMPC(prob, engine=engine, **kw)
+    x = 3.0 * rng.standard_normal(n)
+    at_box = at_plane = False
+    unpolished = 0
+    for step in range(25):
+        if step % 10 == 5:
+            x = x + 3.0 * rng.standard_normal(n)   # kick
+        sol = solver.solve(x)
+        u = sol.u
+        assert np.all(np.isfinite(u))
+        assert np.max(np.abs(u)) <= 1.0 + INSIDE, (step, sol.status, sol.polished)
+        assert np.max(u @ g) <= h + INSIDE, (step, sol.status, sol.polished)
+        at_box |= bool(np.max(np.abs(u)) >= 1.0 - 1e-6)
+        at_plane |= bool(np.max(u @ g) >= h - 1e-6)
+        if not sol.polished:
+            unpolished += 1
+            # Unpolished: x is the rollout of the returned inputs from x0.
+            assert np.max(np.abs(sol.x[0] - x)) <= 1e-10
+            dyn = sol.x[1:] - sol.x[:-1] @ A.T - u @ B.T - prob.f
+            assert np.max(np.abs(dyn)) <= 1e-10 * max(1.0, float(np.max(np.abs(sol.x))))
+        x = A @ x + B @ u[0]
+    assert at_box and at_plane     # the constraints were really pressed
+    if max_iter == 1:
+        assert unpolished > 0
+
+
+# ------------------------------------------- 4. badly scaled: honest statuses
+
+def badly_scaled_problem(seed, u_bound, n=6, m=3, N=15):
+    """Qf entries ~1e4, states ~1e3 (x0 ~ 5e2, |x| <= 1e3), R ~ 1e-2."""
+    rng = np.random.default_rng(seed)
+    A, B = random_system(rng, n, m)
+    Qf = 1e4 * random_psd(rng, n)
+    R = 1e-2 * random_psd(rng, m)
+    prob = tinympc.MPCProblem(A, B, np.eye(n), R, N, Qf=Qf, u_min=-u_bound, u_max=u_bound,
+                              x_min=-1e3, x_max=1e3)
+    return prob, 5e2 * rng.uniform(-1.0, 1.0, n)
+
+
+@pytest.mark.parametrize("u_bound", [50.0, 1e3])
+def test_badly_scaled_problems_get_honest_statuses(engine, u_bound):
+    solved, wrong = 0, []
+    for seed in range(8):
+        prob, x0 = badly_scaled_problem(seed, u_bound)
+        _, u_ref, _ = reference(prob, x0)
+        sol = tinympc.TinyMPC(prob, engine=engine).solve(x0)
+        assert np.max(np.abs(sol.u)) <= u_bound * (1.0 + INSIDE)
+        if sol.status != "solved":
+            continue
+        solved += 1
+        # u[0] relative to max(1, |u_ref[0]|): 1e-6 for "solved", 1e-8 when polished.
+        err = rel_err(sol.u[0], u_ref[0])
+        if err > (EXACT if sol.polished else 1e-6):
+            wrong.append(dict(seed=seed, polished=sol.polished, iterations=sol.iterations,
+                              u0_error=err, dual_residual=sol.dual_residual))
+    assert solved > 0
+    assert not wrong, wrong
+
+
+# ------------------------------------------------- 5. factorisation reuse
+
+def test_factorisation_is_reused_and_invalidated_by_update(engine):
+    prob, x0 = family_problem("input_box", 0)
+    solver = tinympc.TinyMPC(prob, engine=engine)
+    before = solver.polisher.factorizations
+    first = solver.solve(x0)
+    after_first = solver.polisher.factorizations
+    second = solver.solve(x0)
+    after_second = solver.polisher.factorizations
+    assert first.polished and second.polished
+    assert after_second - before <= 1
+    assert after_second == after_first          # same active set: nothing refactored
+    assert rel_err(second.u, first.u) < 1e-12
+    assert np.array_equal(np.abs(second.u_box_dual) > 0, np.abs(first.u_box_dual) > 0)
+    # A new input box invalidates the kept factorisation; the answer follows the new data.
+    solver.update(u_max=0.25)
+    third = solver.solve(x0)
+    assert solver.polisher.factorizations > after_second
+    assert third.polished
+    x_ref, u_ref, _ = reference(prob, x0)
+    assert np.max(u_ref) == pytest.approx(0.25)
+    assert rel_err(third.u, u_ref) < EXACT
+    assert rel_err(third.x, x_ref) < EXACT
+
+
+# ------------------------------------------------------------- 6. settings
+
+def test_polish_false_turns_polishing_off(engine):
+    prob, x0 = family_problem("input_box", 0)
+    on = tinympc.TinyMPC(prob, engine=engine).solve(x0)
+    assert on.polished
+    solver = tinympc.TinyMPC(prob, engine=engine, polish=False)
+    assert solver.settings.polishing is False
+    off = solver.solve(x0)
+    assert off.status == "solved"
+    assert not off.polished
+    assert np.max(np.abs(off.u)) <= 0.3 + INSIDE
+    assert tinympc.TinyMPC(prob, engine=engine, polishing=False).solve(x0).polished is False
+
+
+@pytest.mark.parametrize("value", [0.0, 0, -1e-9])
+def test_nonpositive_polish_tol_raises(value):
+    prob, _ = family_problem("input_box", 0)
+    with pytest.raises(tinympc.SettingsError, match="^polish_tol"):
+        tinympc.TinyMPC(prob, polish_tol=value)
+    with pytest.raises(tinympc.SettingsError, match="^polish_tol"):
+        tinympc.Settings(polish_tol=value)
+    solver = tinympc.TinyMPC(prob)
+    with pytest.raises(tinympc.SettingsError, match="^polish_tol"):
+        solver.update_settings(polish_tol=value)
+    assert solver.settings.polish_tol == 1e-9
+
+
+# ------------------------------------------------------- 7. infeasibility
+
+def test_polishing_keeps_the_infeasible_status(engine):
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    outside = tinympc.MPCProblem(A, B, np.eye(2), np.eye(1), 10, x_min=-1.0, x_max=1.0)
+    wall = tinympc.MPCProblem(A, B, np.eye(2), np.eye(1), 20, u_min=-1.0, u_max=1.0,
+                              x_min=[-np.inf, -np.inf], x_max=[1.0, np.inf])
+    for prob, x0 in ((outside, [1.5, 0.0]), (wall, [0.0, 3.0])):
+        sols = [tinympc.TinyMPC(prob, engine=engine, polishing=p, max_iter=5000).solve(x0)
+                for p in (True, False)]
+        for sol in sols:
+            assert sol.status == "primal_infeasible"
+            assert not sol.polished
