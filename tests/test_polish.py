@@ -140,7 +140,8 @@ def test_polish_does_not_depend_on_halfspace_row_scaling(engine, row_scale):
 def _correct_active_set(engine):
     """An ADMM iterate, its verified polish (repairs=0) and the Clarabel reference."""
     prob, x0 = family_problem("input_box", 0)
-    solver = tinympc.TinyMPC(prob, engine=engine)
+    # polish_stable=0: the workspace then holds ADMM's iterate at its tolerance
+    solver = tinympc.TinyMPC(prob, engine=engine, polish_stable=0)
     sol = solver.solve(x0)
     assert sol.polished
     st = solver.settings
@@ -290,7 +291,9 @@ def test_badly_scaled_problems_get_honest_statuses(engine, u_bound):
 
 def test_factorisation_is_reused_and_invalidated_by_update(engine):
     prob, x0 = family_problem("input_box", 0)
-    solver = tinympc.TinyMPC(prob, engine=engine)
+    # polish_stable=0: one polish per solve, at ADMM's tolerance (early polishes of
+    # intermediate guesses would factor those too)
+    solver = tinympc.TinyMPC(prob, engine=engine, polish_stable=0)
     before = solver.polisher.factorizations
     first = solver.solve(x0)
     after_first = solver.polisher.factorizations
@@ -354,3 +357,22 @@ def test_polishing_keeps_the_infeasible_status(engine):
         for sol in sols:
             assert sol.status == "primal_infeasible"
             assert not sol.polished
+
+
+def test_early_polish_gives_the_same_answers_in_fewer_iterations(engine):
+    """polish_stable=2 polishes once the guessed active set holds for two checks: the same
+    exact answers as polishing only at ADMM's tolerance, in fewer iterations."""
+    prob, x0 = family_problem("state_box", 3)
+    late = tinympc.TinyMPC(prob, engine=engine, polish_stable=0)
+    early = tinympc.TinyMPC(prob, engine=engine, polish_stable=2)
+    rng = np.random.default_rng(1)
+    x, its_late, its_early = x0, 0, 0
+    for _ in range(12):
+        a, b = late.solve(x), early.solve(x)
+        assert a.polished and b.polished
+        assert rel_err(b.u, a.u) < 1e-9 and rel_err(b.x, a.x) < 1e-9
+        its_late += a.iterations
+        its_early += b.iterations
+        x = prob.A @ x + prob.B @ a.u[0] + 0.2 * rng.standard_normal(prob.n)
+        x = np.clip(x, -0.7, 0.7)
+    assert its_early < its_late

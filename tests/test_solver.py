@@ -146,7 +146,7 @@ def test_time_limit_status(engine):
     # Zero tolerances: the residuals stall at round-off, so only the clock can stop it
     # (the C core reaches 1e-14 in ~150 iterations, well within the limit).
     sol = tinympc.TinyMPC(prob, engine=engine, max_iter=10**7, eps_abs=0.0, eps_rel=0,
-                          time_limit=0.05, check_infeasibility=False).solve(x0)
+                          time_limit=0.05, check_infeasibility=False, polishing=False).solve(x0)
     assert sol.status == "time_limit_reached"
     assert 1 <= sol.iterations < 10**7
 

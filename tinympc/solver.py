@@ -17,7 +17,7 @@ from .errors import DataError, SettingsError
 from .polish import Polisher
 from .problem import MPCProblem
 from .settings import Settings
-from .solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, Solution
+from .solution import PRIMAL_INFEASIBLE, DualSource, Solution
 from .workspace import Workspace
 
 _CACHE_SETTINGS = ("rho", "rho_ladder")
@@ -211,76 +211,18 @@ class TinyMPC(compat.OfficialAPI):
         # x_1 = x0 is data: its set is checked here, at the primal tolerance, not iterated on.
         x0_feasible = prob.x_sets.is_unconstrained(0) or prob.x_sets.violation(0, x0) <= (
             st.abs_pri_tol + st.rel_pri_tol * float(np.max(np.abs(x0))))
-        info = self._engine.solve(prob, self.caches, st, ws, x0_feasible=x0_feasible)
-        polished = None
-        if st.polishing and x0_feasible and info["status"] in (SOLVED, MAX_ITER_REACHED):
-            polished = self._polish(info, start)
+        info = self._engine.solve(prob, self.caches, st, ws, x0_feasible=x0_feasible,
+                                  polisher=self.polisher)
         ws.has_solution = True
-        status = info["status"]
-        if not x0_feasible:
-            status = PRIMAL_INFEASIBLE
+        status = PRIMAL_INFEASIBLE if not x0_feasible else info["status"]
+        polished = info["polished"]
+        common = dict(status=status, x=ws.x.copy(), u=ws.u.copy(), iterations=info["iterations"],
+                      primal_residual=info["primal_residual"],
+                      dual_residual=info["dual_residual"], rho=info["rho"],
+                      solve_time=time.perf_counter() - start, rho_switches=info["rho_switches"],
+                      cost=prob.objective_function())
         if polished is not None:
-            sol = Solution(status=SOLVED, x=polished.x, u=polished.u,
-                           iterations=info["iterations"],
-                           primal_residual=polished.primal_residual,
-                           dual_residual=polished.dual_residual, rho=info["rho"],
-                           solve_time=time.perf_counter() - start,
-                           rho_switches=info["rho_switches"], cost=prob.objective_function(),
-                           duals=polished.duals, polished=True)
-            return sol
+            return Solution(**common, duals=polished.duals, polished=True)
         # Not polished: the engine's output, the input slack w (inside the input sets)
         # and the states it produces (on the dynamics; in the state sets up to the residual).
-        return Solution(status=status, x=ws.x.copy(), u=ws.u.copy(),
-                        iterations=info["iterations"], primal_residual=info["primal_residual"],
-                        dual_residual=info["dual_residual"], rho=info["rho"],
-                        solve_time=time.perf_counter() - start,
-                        rho_switches=info["rho_switches"],
-                        cost=prob.objective_function(),
-                        dual_source=DualSource(prob, ws, info["rho"]))
-
-    def _polish(self, info, start):
-        """Polish the ADMM result; if that fails, continue ADMM at a tighter tolerance and retry.
-
-        Retries run while the ADMM rounds converge and iterations (and time) remain, each
-        at a tenth of the previous tolerances. ``info`` (the engine's statistics) is
-        updated in place. Returns the verified :class:`~tinympc.polish.PolishResult` or
-        ``None``; either way the workspace keeps ADMM's state as the next warm start
-        (warm-starting from the polished point instead was measured: no fewer iterations
-        on the benchmark problems, and a worse closed loop in the obstacle experiment).
-        Unpolished, it holds the last ADMM iterate that met its tolerance (or the first
-        run's, unconverged).
-        """
-        prob, ws, st = self.problem, self.workspace, self.settings
-        factor = 1.0
-        while True:
-            result = self._engine.polish(prob, self.caches, ws, self.polisher, info["rho"], st)
-            if result.verified:
-                return result
-            remaining = st.max_iter - info["iterations"]
-            factor *= 0.1
-            left = st.time_limit - (time.perf_counter() - start) if st.time_limit > 0 else 1.0
-            if info["status"] != SOLVED or remaining <= 0 or factor < 1e-6 or left <= 0:
-                return None
-            snapshot = ws.snapshot()
-            tighter = st.copy().update(
-                max_iter=remaining, abs_pri_tol=st.abs_pri_tol * factor,
-                abs_dua_tol=st.abs_dua_tol * factor, rel_pri_tol=st.rel_pri_tol * factor,
-                rel_dua_tol=st.rel_dua_tol * factor,
-                time_limit=left if st.time_limit > 0 else 0.0)
-            more = self._engine.solve(prob, self.caches, tighter, ws)
-            info["iterations"] += more["iterations"]
-            info["rho_switches"] += more["rho_switches"]
-            if more["status"] != SOLVED:
-                # This round ended unconverged: its iterate is still worth a polish, but
-                # the returned (unpolished) answer is the last one that met the tolerance.
-                result = self._engine.polish(prob, self.caches, ws, self.polisher, more["rho"],
-                                             st)
-                if result.verified:
-                    info["rho"] = more["rho"]
-                    return result
-                ws.restore(snapshot)
-                numpy_engine.output_slack(prob, ws)
-                return None
-            info["rho"] = more["rho"]
-            info["primal_residual"], info["dual_residual"] = (more["primal_residual"],
-                                                              more["dual_residual"])
+        return Solution(**common, dual_source=DualSource(prob, ws, info["rho"]))

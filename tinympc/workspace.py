@@ -52,18 +52,6 @@ class Workspace:
             arr[...] = 0.0
         self.has_solution = False
 
-    _STATE = ("z", "w", "y", "g", "nu_x", "nu_u", "nu_x_prev", "nu_u_prev", "z_prev", "w_prev")
-
-    def snapshot(self):
-        """Copies of the ADMM state (slacks, duals, multipliers, rho index)."""
-        return [getattr(self, a).copy() for a in self._STATE] + [self.rho_index]
-
-    def restore(self, snapshot):
-        """Put back a :meth:`snapshot` (in place: the engines keep pointing at the arrays)."""
-        for name, arr in zip(self._STATE, snapshot):
-            getattr(self, name)[...] = arr
-        self.rho_index = snapshot[-1]
-
     def shift(self):
         """Receding-horizon warm start: move every stage one step earlier, repeat the last."""
         for arr in (self.z, self.w, self.y, self.g, self.nu_x, self.nu_u):
@@ -92,7 +80,7 @@ class PolishArrays:
     polished point and ``mu`` the dynamics duals of the last polish.
     """
 
-    FIELDS = ("active", "active_prev", "K", "C1", "Pf", "P", "lam_x", "lam_u", "eta_x", "eta_u",
+    FIELDS = ("active", "active_prev", "guess", "K", "C1", "Pf", "P", "lam_x", "lam_u", "eta_x", "eta_u",
               "x", "u", "qt", "rt", "p", "d", "x_prev", "u_prev", "mu", "scratch")
 
     def __init__(self, problem):
@@ -103,6 +91,7 @@ class PolishArrays:
         shapes = [(N, n), (N, n), (N, px), (N - 1, m), (N - 1, m), (N - 1, pu)]
         self.active = z(sum(a * b for a, b in shapes))
         self.active_prev = z(self.active.size)
+        self.guess = z(self.active.size)
         views, offset = [], 0
         for shape in shapes:
             size = shape[0] * shape[1]
@@ -118,4 +107,4 @@ class PolishArrays:
         self.qt, self.rt, self.p, self.d = z((N, n)), z((N - 1, m)), z((N, n)), z((N - 1, m))
         self.x_prev, self.u_prev = z((N, n)), z((N - 1, m))
         self.mu = z((N, n))
-        self.scratch = z(2 * n * n + 3 * m * n + 2 * m * m + 5 * n + 3 * m)  # TINY_POLISH_SCRATCH
+        self.scratch = z(2 * n * n + 4 * m * n + m * m + 5 * n + 3 * m)  # TINY_POLISH_SCRATCH

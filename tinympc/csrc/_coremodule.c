@@ -30,7 +30,7 @@
 #define NUM_SETS 4
 #define NUM_CACHE 3
 #define NUM_WS 19
-#define NUM_POLISH 20
+#define NUM_POLISH 21
 #define NUM_BUFFERS (NUM_MODEL + 2 * NUM_SETS + NUM_CACHE + NUM_WS + NUM_POLISH)
 
 typedef struct {
@@ -253,6 +253,7 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
     }
     self->ws.scratch = self->scratch;
     self->ws.rho_index = 0;
+    self->ws.polish = NULL;
     return 0;
 fail:
     release_all(self);
@@ -263,17 +264,24 @@ static PyObject *Core_solve(CoreObject *self, PyObject *args)
 {
     tiny_settings st;
     tiny_info info;
-    int rho_index, verbose, rc;
+    int rho_index, verbose, rc, polish;
     if (self->caches == NULL) {
         PyErr_SetString(PyExc_RuntimeError, "Core is not initialised");
         return NULL;
     }
-    if (!PyArg_ParseTuple(args, "i(ddddiiiididdp)", &rho_index, &st.abs_pri_tol, &st.abs_dua_tol,
-                          &st.rel_pri_tol, &st.rel_dua_tol, &st.max_iter, &st.check_termination,
-                          &st.adaptive_rho, &st.adaptive_rho_interval,
+    if (!PyArg_ParseTuple(args, "i(ddddiiiididdp)(pdddiii)", &rho_index, &st.abs_pri_tol,
+                          &st.abs_dua_tol, &st.rel_pri_tol, &st.rel_dua_tol, &st.max_iter,
+                          &st.check_termination, &st.adaptive_rho, &st.adaptive_rho_interval,
                           &st.adaptive_rho_tolerance, &st.check_infeasibility,
-                          &st.eps_primal_infeasible, &st.time_limit, &verbose))
+                          &st.eps_primal_infeasible, &st.time_limit, &verbose, &polish,
+                          &st.polish_sigma, &st.polish_delta, &st.polish_tol,
+                          &st.polish_refine_iter, &st.polish_repairs, &st.polish_stable))
         return NULL;
+    if (polish && !self->polish_bound) {
+        PyErr_SetString(PyExc_RuntimeError, "polish arrays are not bound");
+        return NULL;
+    }
+    self->ws.polish = polish ? &self->pw : NULL;
     if (rho_index < 0 || rho_index >= self->data.num_caches || st.max_iter < 1
         || st.check_termination < 1 || st.adaptive_rho_interval < 1) {
         PyErr_SetString(PyExc_ValueError, "settings out of range");
@@ -291,8 +299,9 @@ static PyObject *Core_solve(CoreObject *self, PyObject *args)
         rc = tiny_solve(&self->data, &st, &self->ws, &info);
         Py_END_ALLOW_THREADS
     }
-    return Py_BuildValue("iiiddii", rc, info.status, info.iterations, info.primal_residual,
-                         info.dual_residual, self->ws.rho_index, info.rho_switches);
+    return Py_BuildValue("iiiddiiiii", rc, info.status, info.iterations, info.primal_residual,
+                         info.dual_residual, self->ws.rho_index, info.rho_switches,
+                         info.polished, info.polish_attempts, info.factorizations);
 }
 
 static PyObject *Core_shift(CoreObject *self, PyObject *noargs)
@@ -367,7 +376,7 @@ static PyObject *Core_project(CoreObject *self, PyObject *args)
 }
 
 static const char *polish_names[NUM_POLISH] = {
-    "active", "active_prev", "K", "C1", "Pf", "P", "lam_x", "lam_u", "eta_x", "eta_u", "x", "u",
+    "active", "active_prev", "guess", "K", "C1", "Pf", "P", "lam_x", "lam_u", "eta_x", "eta_u", "x", "u",
     "qt", "rt", "p", "d", "x_prev", "u_prev", "mu", "scratch"};
 
 /* bind_polish(arrays): the polishing arrays (tinympc.workspace.PolishArrays, in the
@@ -380,11 +389,11 @@ static PyObject *Core_bind_polish(CoreObject *self, PyObject *args)
     const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
     const Py_ssize_t lx = (Py_ssize_t)N * n, lu = (Py_ssize_t)(N - 1) * m;
     const Py_ssize_t na = TINY_POLISH_ACTIVE(n, m, N, self->px, self->pu);
-    tiny_float **ptrs[NUM_POLISH] = {&pw->active, &pw->active_prev, &pw->K, &pw->C1, &pw->Pf,
+    tiny_float **ptrs[NUM_POLISH] = {&pw->active, &pw->active_prev, &pw->guess, &pw->K, &pw->C1, &pw->Pf,
                                      &pw->P, &pw->lam_x, &pw->lam_u, &pw->eta_x, &pw->eta_u, &pw->x,
                                      &pw->u, &pw->qt, &pw->rt, &pw->p, &pw->d, &pw->x_prev,
                                      &pw->u_prev, &pw->mu, &pw->scratch};
-    Py_ssize_t lens[NUM_POLISH] = {na, na, (Py_ssize_t)(N - 1) * m * n,
+    Py_ssize_t lens[NUM_POLISH] = {na, na, na, (Py_ssize_t)(N - 1) * m * n,
                                    (Py_ssize_t)(N - 1) * m * m, (Py_ssize_t)(N - 1) * n,
                                    (Py_ssize_t)N * n * n, lx, lu,
                                    (Py_ssize_t)N * self->px, (Py_ssize_t)(N - 1) * self->pu,
@@ -440,8 +449,9 @@ static PyMethodDef Core_methods[] = {
      "polish(rho, (sigma, delta, tol, refine_iter, repairs), guess) -> (verified, "
      "factorizations, primal, dual, sign_violation, grad_scale): tiny_polish."},
     {"solve", (PyCFunction)Core_solve, METH_VARARGS,
-     "solve(rho_index, settings) -> (rc, status, iterations, r_pri, r_dua, rho_index, "
-     "switches)\n\nRun tiny_solve on the bound arrays."},
+     "solve(rho_index, settings, polish_settings) -> (rc, status, iterations, r_pri, r_dua, "
+     "rho_index, switches, polished, polish_attempts, factorizations)\n\nRun tiny_solve on "
+     "the bound arrays."},
     {"shift", (PyCFunction)Core_shift, METH_NOARGS, "tiny_shift on the bound workspace."},
     {"reset", (PyCFunction)Core_reset, METH_NOARGS, "tiny_reset on the bound workspace."},
     {"project", (PyCFunction)Core_project, METH_VARARGS,

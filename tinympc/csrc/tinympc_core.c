@@ -782,14 +782,72 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws)
 
 /* ------------------------------------------------------------- the solve */
 
+/* Polish attempt inside tiny_solve: guess the active set at this check and compare it
+ * with the previous check's (pw->guess); try tiny_polish when ADMM has converged or the
+ * guess has been stable for polish_stable checks, once per guess. Returns 1 when a
+ * polish verified (its point is then copied to ws->x, ws->u). */
+typedef struct {
+    int have_guess;    /* pw->guess holds this solve's previous guess */
+    int stable;        /* checks the current guess has been unchanged */
+    int tried;         /* the current guess was polished already */
+} polish_state;
+
+static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
+                           tiny_float rho, int converged, polish_state *ps, tiny_info *info)
+{
+    tiny_polish_workspace *pw = ws->polish;
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    tiny_polish_settings pst;
+    tiny_polish_info pinfo;
+    long i;
+    int same = ps->have_guess;
+    tiny_polish_guess(data, ws, rho, pw);
+    ps->have_guess = 1;
+    for (i = 0; i < pw->active_len; ++i) {
+        if (pw->active[i] != pw->guess[i]) same = 0;
+        pw->guess[i] = pw->active[i];
+    }
+    if (same) {
+        ++ps->stable;
+    } else {
+        ps->stable = 0;
+        ps->tried = 0;
+    }
+    if (ps->tried || !(converged || (st->polish_stable > 0 && ps->stable >= st->polish_stable)))
+        return 0;
+    ps->tried = 1;
+    pst.sigma = st->polish_sigma;
+    pst.delta = st->polish_delta;
+    pst.tol = st->polish_tol;
+    pst.refine_iter = st->polish_refine_iter;
+    pst.repairs = st->polish_repairs;
+    ++info->polish_attempts;
+    tiny_polish(data, ws, rho, pw, &pst, 0, &pinfo);
+    info->factorizations += pinfo.factorizations;
+    if (!pinfo.verified) return 0;
+    copy_vec(ws->x, pw->x, N * n);
+    copy_vec(ws->u, pw->u, (N - 1) * m);
+    info->primal_residual = pinfo.primal_residual;
+    info->dual_residual = pinfo.dual_residual;
+    return 1;
+}
+
 int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                tiny_info *info)
 {
     const int timed = st->time_limit > 0;
     const double start = timed ? st->clock(st->clock_ctx) : 0.0;
-    int status = TINY_MAX_ITER_REACHED, switches = 0, it;
+    const int polishing = ws->polish != NULL && st->polish_refine_iter > 0;
+    int status = TINY_MAX_ITER_REACHED, switches = 0, it, polished = 0;
     long next_adapt = st->adaptive_rho_interval;
-    tiny_float pri = TINY_INF, dua = TINY_INF;
+    tiny_float pri = TINY_INF, dua = TINY_INF, tighten = 1;
+    polish_state ps;
+    ps.have_guess = 0;
+    ps.stable = 0;
+    ps.tried = 0;
+    info->polished = 0;
+    info->polish_attempts = 0;
+    info->factorizations = 0;
     for (it = 1; it <= st->max_iter; ++it) {
         const tiny_cache *cache = &data->caches[ws->rho_index];
         const tiny_float rho = cache->rho;
@@ -812,7 +870,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
             tiny_float eps_dua = st->abs_dua_tol + st->rel_dua_tol * res.dua_scale;
             const int adapt = st->adaptive_rho && data->num_caches > 1
                               && it >= next_adapt;
-            int full_scale = 0;
+            int full_scale = 0, converged;
             pri = res.pri;
             dua = res.dua;
             if ((pri <= eps_pri && dua > eps_dua && st->rel_dua_tol > 0) || adapt) {
@@ -822,9 +880,20 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
                 full_scale = 1;
             }
             if (st->log) st->log(st->log_ctx, it, pri, eps_pri, dua, eps_dua, rho);
-            if (pri <= eps_pri && dua <= eps_dua) {
+            converged = pri <= tighten * eps_pri && dua <= tighten * eps_dua;
+            if (polishing && polish_at_check(data, st, ws, rho, converged, &ps, info)) {
                 status = TINY_SOLVED;
+                polished = 1;
                 break;
+            }
+            if (converged) {
+                /* without polishing, or after a polish failed: a tenth of the tolerances,
+                 * six times at most (then the iterate is as good as ADMM gets it) */
+                if (!polishing || tighten < TINY_LIT(2e-6)) {
+                    status = TINY_SOLVED;
+                    break;
+                }
+                tighten *= TINY_LIT(0.1);
             }
             if (st->check_infeasibility > 0 && it % st->check_infeasibility == 0
                 && tiny_primal_infeasibility_certificate(data, ws, rho, st->eps_primal_infeasible)) {
@@ -842,6 +911,8 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
                 /* back off: the k-th switch waits interval * 2^k iterations for the next */
                 next_adapt = it + st->adaptive_rho_interval * (1L << (switches < 20 ? switches : 20));
             }
+            if (it == st->max_iter && pri <= eps_pri && dua <= eps_dua)
+                status = TINY_SOLVED;   /* the last iterate meets the stated tolerances */
         }
         if (timed && st->clock(st->clock_ctx) - start >= st->time_limit) {
             if (it % st->check_termination != 0) {
@@ -854,12 +925,15 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
         }
     }
     if (it > st->max_iter) it = st->max_iter;
-    tiny_output_slack(data, ws);
+    if (!polished) tiny_output_slack(data, ws);
     info->status = status;
     info->iterations = it;
     info->rho_switches = switches;
-    info->primal_residual = pri;
-    info->dual_residual = dua;
+    info->polished = polished;
+    if (!polished) {
+        info->primal_residual = pri;
+        info->dual_residual = dua;
+    }
     return TINY_OK;
 }
 
@@ -943,6 +1017,7 @@ static void mat_mul_acc(tiny_float *restrict C, const tiny_float *restrict A, in
         for (l = 0; l < k; ++l) {
             const tiny_float a = sign * (trans ? A[(long)l * r + i] : A[(long)i * k + l]);
             const tiny_float *bl = Bm + (long)l * c;
+            if (a == 0) continue;   /* sparse A (a quadrotor's: 26 of 144) costs its nonzeros */
             for (j = 0; j < c; ++j) ci[j] += a * bl[j];
         }
     }
@@ -993,21 +1068,28 @@ static int polish_first_changed(const tiny_data *data, const tiny_polish_workspa
     return -1;
 }
 
+static void transpose(tiny_float *restrict out, const tiny_float *restrict M, int r, int c)
+{
+    int i, j;
+    for (i = 0; i < r; ++i)
+        for (j = 0; j < c; ++j) out[(long)j * r + i] = M[(long)i * c + j];
+}
+
 /* The Riccati recursion of the polish (cache.riccati_recursion with every stage cached)
  * from step k_start down (k_start = N - 1: from P_N = W_N; else from the stored
- * P_{k_start+1}): per step H = R_k + B'PB, C1 = H^-1, K = C1 B'PA, Pf = P f, and the
- * Joseph form P <- Q_k + K'R_k K + (A - BK)' P (A - BK) (the subtractive form loses
- * definiteness to cancellation under the penalty sigma), P_k stored. Returns 0 when
- * an H is not positive definite. */
+ * P_{k_start+1}): per step H = R_k + B'PB, C1 = H^-1, K = C1 B'PA, Pf = P f,
+ * P <- Q_k + A'PA - (B'PA)' K (symmetrised), P_k stored. Every product with A takes A
+ * as the coefficient matrix (A'P, A'(PB), A'(A'P)'), so a sparse A costs its nonzeros.
+ * Returns 0 when an H is not positive definite. */
 static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_float sigma,
                          tiny_float delta, int k_start)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     const tiny_float *A = data->model.A, *B = data->model.B, *f = data->model.f;
     const long nn = (long)n * n;
-    tiny_float *T = pw->scratch, *Acl = T + nn, *BtP = Acl + nn;
-    tiny_float *BtPA = BtP + (long)m * n, *H = BtPA + (long)m * n, *Rk = H + (long)m * m;
-    tiny_float *RK = Rk + (long)m * m, *col = RK + (long)m * n;
+    tiny_float *U = pw->scratch, *Ut = U + nn, *BtP = Ut + nn;
+    tiny_float *PB = BtP + (long)m * n, *W = PB + (long)m * n, *BtPA = W + (long)m * n;
+    tiny_float *H = BtPA + (long)m * n, *col = H + (long)m * m;
     int k, i, j;
     if (k_start >= N - 1) {
         k_start = N - 2;
@@ -1017,14 +1099,15 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
     for (k = k_start; k >= 0; --k) {
         const tiny_float *P = pw->P + (long)(k + 1) * nn;
         tiny_float *K = pw->K + (long)k * m * n, *C1 = pw->C1 + (long)k * m * m;
-        polish_stage_weight(Rk, data->model.R, &data->u_sets, k, pw->u_upper, pw->u_lower,
+        polish_stage_weight(H, data->model.R, &data->u_sets, k, pw->u_upper, pw->u_lower,
                             pw->u_rows, sigma, delta);
-        copy_vec(H, Rk, m * m);
         zero_vec(BtP, m * n);
         mat_mul_acc(BtP, B, 1, P, m, n, n, 1);          /* B' P */
         mat_mul_acc(H, BtP, 0, B, m, n, m, 1);          /* H = R_k + B'P B */
-        zero_vec(BtPA, m * n);
-        mat_mul_acc(BtPA, BtP, 0, A, m, n, n, 1);       /* B'P A */
+        transpose(PB, BtP, m, n);                       /* P B */
+        zero_vec(W, n * m);
+        mat_mul_acc(W, A, 1, PB, n, n, m, 1);           /* A' P B */
+        transpose(BtPA, W, n, m);                       /* B' P A */
         symmetrize(H, m);
         if (!cholesky(H, m)) return 0;
         for (j = 0; j < m; ++j) {
@@ -1041,14 +1124,11 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
             tiny_float *Pk = pw->P + (long)k * nn;
             polish_stage_weight(Pk, data->model.Q, &data->x_sets, k, pw->x_upper, pw->x_lower,
                                 pw->x_rows, sigma, delta);
-            copy_vec(Acl, A, n * n);
-            mat_mul_acc(Acl, B, 0, K, n, m, n, -1);     /* A - B K */
-            zero_vec(T, n * n);
-            mat_mul_acc(T, P, 0, Acl, n, n, n, 1);      /* P Acl */
-            mat_mul_acc(Pk, Acl, 1, T, n, n, n, 1);     /* + Acl' P Acl */
-            zero_vec(RK, m * n);
-            mat_mul_acc(RK, Rk, 0, K, m, m, n, 1);      /* R_k K */
-            mat_mul_acc(Pk, K, 1, RK, n, m, n, 1);      /* + K' R_k K */
+            zero_vec(U, n * n);
+            mat_mul_acc(U, A, 1, P, n, n, n, 1);        /* A' P */
+            transpose(Ut, U, n, n);                     /* P A */
+            mat_mul_acc(Pk, A, 1, Ut, n, n, n, 1);      /* + A' P A */
+            mat_mul_acc(Pk, BtPA, 1, K, n, m, n, -1);   /* - (B'PA)' K */
             symmetrize(Pk, n);
         }
     }

@@ -130,6 +130,8 @@ typedef struct {
     int num_caches;           /* >= 1 */
 } tiny_data;
 
+struct tiny_polish_workspace_s;
+
 /* The iterates and per-solve data (tinympc.workspace.Workspace), px, pu =
  * x_sets / u_sets num_halfspaces.  Row 0 of the state slacks and duals is
  * x_1 = x0 (not iterated on). */
@@ -146,6 +148,8 @@ typedef struct {
     tiny_float *z_prev, *w_prev;        /* (N, n), (N-1, m) previous slacks */
     tiny_float *scratch;      /* TINY_SCRATCH_SIZE(n, m, px, pu) */
     int rho_index;            /* current entry of the ladder, in/out */
+    /* Polishing arrays (tiny_polish_workspace); NULL: tiny_solve does not polish. */
+    struct tiny_polish_workspace_s *polish;
 } tiny_workspace;
 
 /* Seconds from an arbitrary origin (monotonic). */
@@ -170,6 +174,12 @@ typedef struct {
     void *clock_ctx;
     tiny_log_fn log;                     /* NULL: silent */
     void *log_ctx;
+    /* Polishing (with ws->polish set): sigma, delta, tol, refine_iter, repairs of
+     * tiny_polish, and polish_stable: also try a polish when the guessed active set
+     * has not changed over this many termination checks (0: only when ADMM meets the
+     * tolerance). */
+    tiny_float polish_sigma, polish_delta, polish_tol;
+    int polish_refine_iter, polish_repairs, polish_stable;
 } tiny_settings;
 
 /* Run statistics of a solve. */
@@ -177,8 +187,11 @@ typedef struct {
     int status;                          /* TINY_SOLVED, ... */
     int iterations;
     int rho_switches;
-    tiny_float primal_residual;          /* INFINITY if never checked */
-    tiny_float dual_residual;
+    tiny_float primal_residual;          /* INFINITY if never checked; polished: the KKT */
+    tiny_float dual_residual;            /* verification's residuals */
+    int polished;                        /* x, u are a verified polish (duals in ws->polish) */
+    int polish_attempts;                 /* tiny_polish calls */
+    int factorizations;                  /* polish factorisations computed */
 } tiny_info;
 
 /* Residuals of a termination check (infinity norms). */
@@ -193,7 +206,12 @@ typedef struct {
 
 /* Run ADMM from the current workspace (warm start: z, w, y, g, nu as left by
  * the previous solve, shifted or reset by the caller; x0, q, r set) until
- * termination.  Updates ws in place (z, w, y, g, nu_*, rho_index, ...), leaves
+ * termination.  With ws->polish set, polish (tiny_polish) when ADMM meets the
+ * tolerance, or earlier when the guessed active set has been stable for
+ * polish_stable checks; a verified polish ends the solve (status solved, x and u
+ * the polished point); a failed one at convergence continues ADMM at a tenth of
+ * the tolerances (at most six times), then the status is that of the last iterate
+ * against the stated tolerances.  Updates ws in place (z, w, y, g, nu_*, rho_index, ...), leaves
  * the output of tiny_output_slack in x and u (inputs inside their sets on every
  * status) and fills *info.  Returns TINY_OK or TINY_ERROR_EMPTY_SET.  The caller
  * applies the x0-feasibility check (an infeasible x0 makes the status
@@ -250,7 +268,7 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 
 /* Number of tiny_float of tiny_polish_workspace.scratch. */
 #define TINY_POLISH_SCRATCH(n, m) \
-    (2 * (n) * (n) + 3 * (m) * (n) + 2 * (m) * (m) + 5 * (n) + 3 * (m))
+    (2 * (n) * (n) + 4 * (m) * (n) + (m) * (m) + 5 * (n) + 3 * (m))
 /* Number of tiny_float of the active masks (tiny_polish_workspace.active). */
 #define TINY_POLISH_ACTIVE(n, m, N, px, pu) \
     ((N) * (2 * (n) + (px)) + ((N) - 1) * (2 * (m) + (pu)))
@@ -260,8 +278,9 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  * u_lower (N-1, m), u_rows (N-1, pu), in this order.  active_prev holds the masks
  * of the last factorisation, valid while factor_valid is 1 (set it to 0 when the
  * data change); the stages after the last one whose masks changed are reused. */
-typedef struct {
+typedef struct tiny_polish_workspace_s {
     tiny_float *active, *active_prev;   /* TINY_POLISH_ACTIVE */
+    tiny_float *guess;                  /* TINY_POLISH_ACTIVE: the previous check's guess */
     long active_len;
     tiny_float *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows;
     tiny_float *K, *C1, *Pf;            /* (N-1, m, n), (N-1, m, m), (N-1, n): every stage */

@@ -165,19 +165,10 @@ def project(prob, caches, ws, which, k, v):
     return z, nu
 
 
-def polish(prob, caches, ws, polisher, rho, settings):
-    """Polish in the C core (``tiny_polish``, the steps of :mod:`tinympc.polish`).
-
-    ``polisher`` supplies sigma and delta; returns a :class:`~tinympc.polish.PolishResult`
-    (copies of the point and its duals).
-    """
+def _polish_result(ws, verified, primal, dual, sign, gscale):
+    """A :class:`~tinympc.polish.PolishResult` from the core's polish arrays (copies)."""
     from ..polish import PolishResult
 
-    core = _binding(prob, caches, ws).core
-    verified, factored, primal, dual, sign, gscale = core.polish(
-        rho, (polisher.sigma, polisher.delta, settings.polish_tol, settings.polish_refine_iter,
-              polisher.repairs), True)
-    polisher.factorizations += factored
     pa = ws.polish
     duals = dict(x_box=pa.lam_x.copy(), u_box=pa.lam_u.copy(), x_rows=pa.eta_x.copy(),
                  u_rows=pa.eta_u.copy(), dynamics=pa.mu.copy())
@@ -185,22 +176,47 @@ def polish(prob, caches, ws, polisher, rho, settings):
                         None, gscale)
 
 
-def solve(prob, caches, settings, ws, x0_feasible=True):
-    """Run ADMM in the C core until termination; returns the dict of :func:`numpy_engine.solve`."""
+def polish(prob, caches, ws, polisher, rho, settings):
+    """Polish the ADMM iterate in ``ws`` in the C core (``tiny_polish``, the steps of
+    :mod:`tinympc.polish`); returns a :class:`~tinympc.polish.PolishResult`."""
+    core = _binding(prob, caches, ws).core
+    verified, factored, primal, dual, sign, gscale = core.polish(
+        rho, (polisher.sigma, polisher.delta, settings.polish_tol, settings.polish_refine_iter,
+              polisher.repairs), True)
+    polisher.factorizations += factored
+    return _polish_result(ws, verified, primal, dual, sign, gscale)
+
+
+def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
+    """Run ADMM (and polishing, with a ``polisher``) in the C core until termination.
+
+    Returns the dict of :func:`numpy_engine.solve`.
+    """
     b = _binding(prob, caches, ws)
     if not 0 <= ws.rho_index < len(caches):
         raise DataError("rho_index", f"must be in 0..{len(caches) - 1}, got {ws.rho_index}")
     st = settings
-    rc, status, it, pri, dua, ws.rho_index, switches = b.core.solve(ws.rho_index, (
-        st.abs_pri_tol, st.abs_dua_tol, st.rel_pri_tol, st.rel_dua_tol, st.max_iter,
-        st.check_termination, st.adaptive_rho, st.adaptive_rho_interval,
-        st.adaptive_rho_tolerance,
-        st.infeasibility_check_interval if st.check_infeasibility else 0, st.eps_primal_infeasible,
-        st.time_limit, st.verbose))
+    on = polisher is not None and st.polishing and x0_feasible
+    rc, status, it, pri, dua, ws.rho_index, switches, polished, attempts, factored = \
+        b.core.solve(ws.rho_index, (
+            st.abs_pri_tol, st.abs_dua_tol, st.rel_pri_tol, st.rel_dua_tol, st.max_iter,
+            st.check_termination, st.adaptive_rho, st.adaptive_rho_interval,
+            st.adaptive_rho_tolerance,
+            st.infeasibility_check_interval if st.check_infeasibility else 0,
+            st.eps_primal_infeasible, st.time_limit, st.verbose),
+            (on, polisher.sigma if on else 0.0, polisher.delta if on else 0.0, st.polish_tol,
+             st.polish_refine_iter, polisher.repairs if on else 0, st.polish_stable))
     if rc == _core.ERROR_EMPTY_SET:
         raise FloatingPointError("empty constraint set met during projection")
     status = _STATUS[status]
     if status == SOLVED and not x0_feasible:
         status = PRIMAL_INFEASIBLE
+    result = None
+    if polished:
+        polisher.factorizations += factored
+        result = _polish_result(ws, True, pri, dua, 0.0, 1.0)
+    elif on:
+        polisher.factorizations += factored
     return dict(status=status, iterations=it, primal_residual=pri, dual_residual=dua,
-                rho=caches[ws.rho_index].rho, rho_switches=switches)
+                rho=caches[ws.rho_index].rho, rho_switches=switches, polished=result,
+                polish_attempts=attempts)

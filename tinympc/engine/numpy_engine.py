@@ -72,12 +72,6 @@ def output_slack(prob, ws):
     ws.x[...] = prob.rollout(ws.x0, ws.w)
 
 
-def polish(prob, caches, ws, polisher, rho, settings):
-    """Polish the ADMM iterate in ``ws`` (:meth:`tinympc.polish.Polisher.polish`)."""
-    return polisher.polish(ws, rho, settings.polish_tol, settings.polish_refine_iter,
-                           polisher.repairs)
-
-
 def update_duals(prob, ws):
     """Scaled dual update y += x - z, g += u - w."""
     ws.y[1:] += ws.x[1:] - ws.z[1:]
@@ -185,14 +179,60 @@ def choose_rho(rho_values, index, pri, dua, pri_scale, dua_scale, tolerance):
     return index
 
 
-def solve(prob, caches, settings, ws, x0_feasible=True):
-    """Run ADMM until termination; returns a dict of run statistics."""
+class _PolishAtChecks:
+    """The polish attempts of a solve (``polish_at_check`` in the C core).
+
+    At each termination check the active set is guessed; a polish is tried when ADMM
+    has converged or the guess has been unchanged for ``polish_stable`` checks, once
+    per guess.
+    """
+
+    def __init__(self, prob, polisher, settings):
+        self.prob, self.polisher, self.settings = prob, polisher, settings
+        self.key = None
+        self.stable = 0
+        self.tried = False
+        self.attempts = 0
+
+    def __call__(self, ws, rho, converged):
+        from ..polish import guess_active_set
+
+        st = self.settings
+        act = guess_active_set(self.prob, ws, rho)
+        if act.key == self.key:
+            self.stable += 1
+        else:
+            self.key, self.stable, self.tried = act.key, 0, False
+        if self.tried or not (converged or (st.polish_stable > 0
+                                            and self.stable >= st.polish_stable)):
+            return None
+        self.tried = True
+        self.attempts += 1
+        result = self.polisher.polish(ws, rho, st.polish_tol, st.polish_refine_iter,
+                                      self.polisher.repairs, act=act)
+        return result if result.verified else None
+
+
+def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
+    """Run ADMM (and polishing, with a ``polisher``) until termination.
+
+    Returns a dict of run statistics; ``polished`` is the verified
+    :class:`~tinympc.polish.PolishResult` or ``None``. A polish is tried when ADMM meets
+    the tolerances (and earlier, see ``polish_stable``); a verified one ends the solve.
+    A failed one at convergence continues ADMM at a tenth of the tolerances (six times
+    at most); at ``max_iter`` the status is that of the last iterate against the stated
+    tolerances.
+    """
     rho_values = [c.rho for c in caches]
     start = time.perf_counter()
     status = MAX_ITER_REACHED
     pri = dua = math.inf
     switches = 0
     it = 0
+    tighten = 1.0
+    polishing = polisher is not None and settings.polishing and x0_feasible
+    at_check = _PolishAtChecks(prob, polisher, settings) if polishing else None
+    polished = None
     next_adapt = settings.adaptive_rho_interval
     for it in range(1, settings.max_iter + 1):
         cache = caches[ws.rho_index]
@@ -217,9 +257,19 @@ def solve(prob, caches, settings, ws, x0_feasible=True):
             if settings.verbose:
                 print(f"iter {it:5d}  r_pri {pri:.3e} ({eps_pri:.1e})  "
                       f"r_dua {dua:.3e} ({eps_dua:.1e})  rho {rho:.3g}")
-            if pri <= eps_pri and dua <= eps_dua:
-                status = SOLVED
-                break
+            converged = pri <= tighten * eps_pri and dua <= tighten * eps_dua
+            if polishing:
+                polished = at_check(ws, rho, converged)
+                if polished is not None:
+                    status = SOLVED
+                    break
+            if converged:
+                # Without polishing, or after a polish failed: a tenth of the tolerances,
+                # six times at most (then the iterate is as good as ADMM gets it).
+                if not polishing or tighten < 2e-6:
+                    status = SOLVED
+                    break
+                tighten *= 0.1
             if (settings.check_infeasibility and it % settings.infeasibility_check_interval == 0
                     and primal_infeasibility_certificate(
                         prob, ws, rho, settings.eps_primal_infeasible)):
@@ -233,13 +283,21 @@ def solve(prob, caches, settings, ws, x0_feasible=True):
                     ws.rho_index = new_index
                     switches += 1
                 next_adapt = it + settings.adaptive_rho_interval * (1 << min(switches, 20))
+            if it == settings.max_iter and pri <= eps_pri and dua <= eps_dua:
+                status = SOLVED   # the last iterate meets the stated tolerances
         if settings.time_limit > 0 and time.perf_counter() - start >= settings.time_limit:
             if it % settings.check_termination != 0:
                 pri, dua, _, _ = residuals(prob, ws, rho)
             status = TIME_LIMIT_REACHED
             break
-    output_slack(prob, ws)
+    if polished is not None:
+        ws.x[...] = polished.x
+        ws.u[...] = polished.u
+        pri, dua = polished.primal_residual, polished.dual_residual
+    else:
+        output_slack(prob, ws)
     if status == SOLVED and not x0_feasible:
         status = PRIMAL_INFEASIBLE
     return dict(status=status, iterations=it, primal_residual=pri, dual_residual=dua,
-                rho=caches[ws.rho_index].rho, rho_switches=switches)
+                rho=caches[ws.rho_index].rho, rho_switches=switches, polished=polished,
+                polish_attempts=at_check.attempts if at_check else 0)

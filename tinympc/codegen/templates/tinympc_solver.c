@@ -17,7 +17,7 @@ int tinympc_warm_start = TINYMPC_WARM_START;
 int tinympc_shift_warm_start = TINYMPC_SHIFT_WARM_START;
 
 static int has_solution = 0;
-static tiny_info info = {0, 0, 0, 0, 0};
+static tiny_info info;   /* static: zero-initialised */
 
 static tiny_float absval(tiny_float v) { return v < 0 ? -v : v; }
 
