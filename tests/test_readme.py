@@ -14,3 +14,19 @@ def test_readme_has_exactly_two_setup_commands_and_ci_runs_the_test_one():
     ci = (ROOT / ".ci" / "run").read_text()
     assert "grep -m1 -E '^python3 -m venv .* pytest' README.md" in ci
     assert re.search(r"^python3 -m venv .* pytest", text, flags=re.M).group(0) == blocks[1]
+
+
+# device names Windows reserves in every directory, with any extension (aux.py, con.txt, ...)
+_WINDOWS_RESERVED = {"con", "prn", "aux", "nul", *(f"com{i}" for i in range(1, 10)),
+                     *(f"lpt{i}" for i in range(1, 10))}
+
+
+def _package_and_test_files():
+    for top in ("tinympc", "tests", "docs", "examples"):
+        yield from (p for p in (ROOT / top).rglob("*") if "__pycache__" not in p.parts)
+
+
+def test_no_file_name_is_reserved_on_windows():
+    bad = [str(p.relative_to(ROOT)) for p in _package_and_test_files()
+           if p.name.split(".")[0].lower() in _WINDOWS_RESERVED]
+    assert bad == []

@@ -27,7 +27,7 @@ from ..settings import Settings
 from ..solution import PRIMAL_INFEASIBLE, SOLVED
 from ..solver import TinyMPC
 from .chain import DetectionFailure
-from .aux import reductions
+from .auxiliary import reductions
 from .detector import Structure
 from .qpdata import QPData, fingerprint
 
