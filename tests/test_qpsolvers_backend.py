@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import tinympc
-from tinympc.structure import clear_cache
+from tinympc.qpsolvers_backend import StructureCache, thread_cache
 
 from mpcqp import active_case, build
 
@@ -85,7 +85,7 @@ def test_not_mpc_raises_instead_of_returning_none():
 
 
 def test_mpc_loop_new_x0_each_step(case):
-    clear_cache()
+    cache = StructureCache()
     prob, x0, qp, x_index, u_index = case
     A = qp["A"].tocsr()
     x1_vars = {int(v): i for i, v in enumerate(x_index[0])}
@@ -101,7 +101,8 @@ def test_mpc_loop_new_x0_each_step(case):
             b[r] = a * x[i]
         step_qp = dict(qp, b=b)
         sol = qpsolvers.solve_problem(qpsolvers.Problem(**step_qp), solver="tinympc",
-                                      eps_abs=1e-8, eps_rel=1e-8, max_iter=20000)
+                                      eps_abs=1e-8, eps_rel=1e-8, max_iter=20000,
+                                      structure_cache=cache)
         if structure is None:
             structure = sol.extras["structure"]
         assert sol.extras["structure"] is structure       # detected once, solver reused
@@ -110,7 +111,7 @@ def test_mpc_loop_new_x0_each_step(case):
         np.testing.assert_allclose(sol.y, ref.y, atol=1e-4)
         np.testing.assert_allclose(sol.x[x_index[0]], x, atol=1e-12)
         x = prob.A @ x + prob.B @ sol.x[u_index[0]] + prob.f
-    clear_cache()
+    assert (cache.misses, cache.hits, len(cache)) == (1, 3, 1)
 
 
 def test_import_without_qpsolvers():
@@ -164,3 +165,116 @@ def test_import_qpsolvers_first_registers_at_tinympc_import():
         print(qpsolvers.available_solvers.count("tinympc"))
     """)
     assert out == ["False", "1"]
+
+
+# ------------------------------------------------------------------ structure cache
+
+@pytest.fixture
+def box_case():
+    """x0 given as lb = ub on x_1: a new x0 is a new lb/ub on the same matrices."""
+    rng = np.random.default_rng(23)
+    prob, x0 = active_case(rng, n=3, m=2, N=6)
+    qp, x_index, u_index = build(prob, x0, rng, order="permuted", x0_mode="box")
+    return prob, x0, qp, x_index
+
+
+def _with_x0(qp, x_index, x0):
+    lb, ub = qp["lb"].copy(), qp["ub"].copy()
+    lb[x_index[0]] = ub[x_index[0]] = x0
+    return dict(qp, lb=lb, ub=ub)
+
+
+def _clarabel(qp):
+    return qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="clarabel", tol_gap_abs=1e-11,
+                                   tol_gap_rel=1e-11, tol_feas=1e-11).x
+
+
+@pytest.mark.parametrize("shared", [False, True], ids=["thread_caches", "one_shared_cache"])
+def test_two_threads_same_matrices_different_x0_get_their_own_answers(box_case, shared):
+    import threading
+
+    prob, x0, qp, x_index = box_case
+    steps = 6
+    x0s = {0: [x0 * (1 - 0.1 * k) for k in range(steps)],
+           1: [-x0 * (0.5 + 0.05 * k) for k in range(steps)]}
+    shared_cache = StructureCache()
+    barrier = threading.Barrier(2)
+    results, errors, caches = {0: [], 1: []}, [], {}
+
+    def run(who):
+        try:
+            cache = shared_cache if shared else thread_cache()
+            caches[who] = cache
+            barrier.wait()
+            for x in x0s[who]:
+                sol = qpsolvers.solve_problem(qpsolvers.Problem(**_with_x0(qp, x_index, x)),
+                                              solver="tinympc", structure_cache=cache, **TIGHT)
+                results[who].append((sol.found, sol.x))
+        except Exception as exc:            # reported below: an assert here would be lost
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run, args=(who,)) for who in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    for who in (0, 1):
+        for x, (found, v) in zip(x0s[who], results[who]):
+            assert found
+            np.testing.assert_allclose(v[x_index[0]], x, atol=1e-12)
+            np.testing.assert_allclose(v, _clarabel(_with_x0(qp, x_index, x)), atol=1e-4)
+    if shared:
+        assert shared_cache.hits + shared_cache.misses == 2 * steps
+        assert 1 <= len(shared_cache) <= 2
+    else:
+        assert caches[0] is not caches[1]
+        assert (caches[0].misses, caches[0].hits) == (caches[1].misses, caches[1].hits) == (1, 5)
+
+
+def test_a_structure_in_use_is_not_handed_to_a_second_caller(box_case):
+    _, x0, qp, x_index = box_case
+    cache = StructureCache()
+    qp_a, qp_b = _with_x0(qp, x_index, x0), _with_x0(qp, x_index, -x0)
+    with cache.use(**qp_a) as a:
+        with cache.use(**qp_b) as b:
+            assert b is not a and b.solver() is not a.solver()
+            np.testing.assert_array_equal(b.x0, -a.x0)   # (in the detected state order)
+            x0_a = a.x0.copy()
+    assert (cache.misses, cache.hits, len(cache)) == (2, 0, 2)
+    with cache.use(**qp_a) as again:            # both are idle now: one is reused
+        assert again is a or again is b
+        np.testing.assert_array_equal(again.x0, x0_a)
+    assert cache.hits == 1
+
+
+def test_structure_cache_is_bounded_least_recently_used_first(box_case):
+    _, x0, qp, x_index = box_case
+    cache = StructureCache(maxsize=2)
+    qps = [dict(_with_x0(qp, x_index, x0), P=qp["P"] * c) for c in (1.0, 2.0, 3.0)]
+    for one in qps:
+        with cache.use(**one):
+            pass
+    assert len(cache) == 2 and cache.misses == 3
+    with cache.use(**qps[2]):                   # kept
+        pass
+    assert cache.hits == 1
+    with cache.use(**qps[0]):                   # dropped when the third came in
+        pass
+    assert cache.misses == 4 and len(cache) == 2
+    with pytest.raises(ValueError, match="maxsize must be a non-negative integer"):
+        StructureCache(maxsize=-1)
+
+
+def test_a_failed_solve_drops_its_structure_and_none_disables_the_cache(box_case):
+    _, x0, qp, x_index = box_case
+    cache = StructureCache()
+    with pytest.raises(RuntimeError, match="boom"):
+        with cache.use(**_with_x0(qp, x_index, x0)):
+            raise RuntimeError("boom")
+    assert len(cache) == 0
+    problem = qpsolvers.Problem(**_with_x0(qp, x_index, x0))
+    first = qpsolvers.solve_problem(problem, solver="tinympc", structure_cache=None)
+    second = qpsolvers.solve_problem(problem, solver="tinympc", structure_cache=None)
+    assert first.extras["structure"] is not second.extras["structure"]
+    np.testing.assert_allclose(first.x, second.x)

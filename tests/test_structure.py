@@ -8,7 +8,7 @@ import pytest
 import scipy.sparse as sp
 
 import tinympc
-from tinympc.structure import clear_cache, detect
+from tinympc.structure import detect, fingerprint
 
 from mpcqp import ORDERS, X0_MODES, active_case, build
 
@@ -69,7 +69,7 @@ def test_detect_solve_and_duals_match_clarabel(order, x0_mode):
     rng = np.random.default_rng(zlib.crc32(f"{order}-{x0_mode}".encode()))
     prob, x0 = active_case(rng, n=3, m=2, N=6)
     qp, x_index, u_index = build(prob, x0, rng, order=order, x0_mode=x0_mode)
-    st = detect(**qp, cache=False)
+    st = detect(**qp)
     assert_recovered(st, prob, x0, x_index, u_index, x0_mode)
     res = st.solve(**TIGHT)
     assert res.status == "solved"
@@ -89,7 +89,7 @@ def test_engine_and_osqp_agree_on_a_permuted_problem(engine):
     rng = np.random.default_rng(7)
     prob, x0 = active_case(rng, n=4, m=2, N=7)
     qp, _, _ = build(prob, x0, rng, order="permuted", x0_mode="eq")
-    res = detect(**qp, cache=False).solve(engine=engine, **TIGHT)
+    res = detect(**qp).solve(engine=engine, **TIGHT)
     ref = reference(qp, solver="osqp")
     np.testing.assert_allclose(res.x, ref.x, atol=1e-4)
     np.testing.assert_allclose(res.y, ref.y, atol=1e-4)
@@ -103,7 +103,7 @@ def test_objective_is_the_qps_own_objective():
     rng = np.random.default_rng(11)
     prob, x0 = active_case(rng)
     qp, _, _ = build(prob, x0, rng, order="interleaved", x0_mode="box")
-    res = detect(**qp, cache=False).solve(**TIGHT)
+    res = detect(**qp).solve(**TIGHT)
     v = res.x
     assert res.obj == pytest.approx(0.5 * v @ (qp["P"] @ v) + qp["q"] @ v, rel=1e-12, abs=1e-12)
 
@@ -129,7 +129,7 @@ def test_terminal_equality_and_x1_weight_and_bounds_are_folded():
     lb, ub = base.lb.copy(), base.ub.copy()
     lb[x1], ub[x1] = x0 - 5.0, x0 + 5.0
     qp = dict(P=sp.csc_matrix(P), q=base.q, G=None, h=None, A=sp.csc_matrix(E), b=b, lb=lb, ub=ub)
-    st = detect(**qp, cache=False)
+    st = detect(**qp)
     np.testing.assert_allclose(st.problem.x_sets.lower[-1], c)
     np.testing.assert_allclose(st.problem.x_sets.upper[-1], c)
     np.testing.assert_allclose(st.problem.Q, prob.Q, atol=1e-12)
@@ -154,7 +154,7 @@ def test_single_variable_inequality_rows_become_bounds():
     lb, ub = base.lb.copy(), base.ub.copy()
     lb[u], ub[u] = -np.inf, np.inf
     qp = dict(P=base.P, q=base.q, G=sp.csc_matrix(rows), h=h, A=base.A, b=base.b, lb=lb, ub=ub)
-    st = detect(**qp, cache=False)
+    st = detect(**qp)
     np.testing.assert_allclose(st.problem.u_sets.upper[:, 0], 0.1)
     np.testing.assert_allclose(st.problem.u_sets.lower[:, 0], -0.1)
     res = st.solve(**TIGHT)
@@ -170,20 +170,24 @@ def test_dense_inputs_work_like_sparse():
     prob, x0 = active_case(rng)
     qp, _, _ = build(prob, x0, rng, order="permuted", x0_mode="eq")
     dense = {k: (v.toarray() if sp.issparse(v) else v) for k, v in qp.items()}
-    a = detect(**qp, cache=False).solve(**TIGHT)
-    b = detect(**dense, cache=False).solve(**TIGHT)
+    a = detect(**qp).solve(**TIGHT)
+    b = detect(**dense).solve(**TIGHT)
     np.testing.assert_allclose(a.x, b.x, atol=1e-12)
     np.testing.assert_allclose(a.y, b.y, atol=1e-12)
 
 
 # ------------------------------------------------------------------ the fast path
 
+def _next_step(st, qp):
+    """The MPC step's new vectors into the caller's structure (same matrices)."""
+    return st.update(*(qp.get(k) for k in ("q", "h", "b", "lb", "ub")))
+
+
 def test_new_x0_each_step_reuses_structure_and_warm_solver(monkeypatch):
     import importlib
 
     detect_module = importlib.import_module("tinympc.structure.detector")
 
-    clear_cache()
     rng = np.random.default_rng(3)
     prob, x0 = active_case(rng, n=3, m=2, N=8)
     qp, x_index, _ = build(prob, x0, rng, order="permuted", x0_mode="eq", permute_rows=False,
@@ -206,7 +210,9 @@ def test_new_x0_each_step_reuses_structure_and_warm_solver(monkeypatch):
     b2 = qp["b"].copy()
     b2[x1_rows] = xnext
     qp2 = dict(qp, b=b2)
-    st2 = detect(**qp2)
+    assert fingerprint(qp2["P"], qp2["G"], qp2["A"], qp2["h"], qp2["lb"], qp2["ub"]) == \
+        fingerprint(qp["P"], qp["G"], qp["A"], qp["h"], qp["lb"], qp["ub"])
+    st2 = _next_step(st, qp2)
     assert st2 is st and not built
     res = st2.solve(eps_abs=1e-7, eps_rel=1e-7, max_iter=20000)
     np.testing.assert_allclose(res.x[x_index[0]], xnext, atol=1e-12)
@@ -216,9 +222,30 @@ def test_new_x0_each_step_reuses_structure_and_warm_solver(monkeypatch):
     np.testing.assert_allclose(res.y, ref.y, atol=1e-4)
     # a different P is a different structure
     qp3 = dict(qp, P=qp["P"] * 2.0)
-    detect(**qp3)
-    assert built == [1]
-    clear_cache()
+    assert fingerprint(qp3["P"], qp3["G"], qp3["A"], qp3["h"], qp3["lb"], qp3["ub"]) != \
+        fingerprint(qp["P"], qp["G"], qp["A"], qp["h"], qp["lb"], qp["ub"])
+    assert built == []
+
+
+def test_two_detect_calls_return_independent_structures():
+    rng = np.random.default_rng(3)
+    prob, x0 = active_case(rng, n=3, m=2, N=8)
+    qp, x_index, _ = build(prob, x0, rng, order="permuted", x0_mode="eq", permute_rows=False,
+                           scale_rows=False)
+    x0_b = 0.5 * x0
+    qp_b = dict(qp, b=qp["b"].copy())
+    qp_b["b"][:prob.n] = x0_b                 # rows not permuted: x_1 = x0 comes first
+    s1 = detect(**qp)
+    x0_1 = s1.x0.copy()                       # x0 in the detected state order
+    s2 = detect(**qp_b)
+    assert s2 is not s1
+    assert s2.solver() is not s1.solver()
+    np.testing.assert_array_equal(s1.x0, x0_1)  # the second call did not move the first's x0
+    np.testing.assert_allclose(s2.x0, 0.5 * x0_1, rtol=1e-15)
+    r1, r2 = s1.solve(**TIGHT), s2.solve(**TIGHT)
+    np.testing.assert_allclose(r1.x, reference(qp).x, atol=1e-4)
+    np.testing.assert_allclose(r2.x, reference(qp_b).x, atol=1e-4)
+    np.testing.assert_allclose(r2.x[x_index[0]], x0_b, atol=1e-12)
 
 
 # ------------------------------------------------------------ auxiliary variables
@@ -275,7 +302,7 @@ def test_auxiliary_variables_are_eliminated_exactly(with_output):
     rng = np.random.default_rng(31)
     prob, x0 = active_case(rng, n=3, m=2, N=6, halfspaces=False)
     qp, nv, c = _with_auxiliaries(prob, x0, output_bounds=(-0.3, 0.3) if with_output else None)
-    st = detect(**qp, cache=False)
+    st = detect(**qp)
     assert np.array_equal(st.auxiliary, np.arange(nv, qp["P"].shape[0]))
     np.testing.assert_allclose(st.problem.Q, prob.Q, atol=1e-12)
     np.testing.assert_allclose(st.problem.u_sets.upper[:, 0], 0.1)
@@ -361,7 +388,7 @@ def test_epigraph_variables_next_to_single_row_inputs(scaled):
     stays an input (it used to be substituted out, which broke the chain), and every epigraph
     variable goes, with its value and duals recovered."""
     qp, base, t_index, u_max = _with_epigraphs(scaled=scaled)
-    st = detect(**qp, cache=False)
+    st = detect(**qp)
     assert (st.N, st.n, st.m) == (6, 3, 2)
     assert np.array_equal(st.auxiliary, t_index.ravel())
     assert sorted(st.u_index.ravel().tolist()) == sorted(base.u_index.ravel().tolist())
@@ -408,7 +435,7 @@ def test_auxiliary_variables_next_to_single_row_inputs(with_output):
                               u_min=-0.8, u_max=0.8)
     x0 = np.array([1.2, 1.0, 1.0])
     qp, nv, c = _with_auxiliaries(prob, x0, output_bounds=(-0.5, 1.7) if with_output else None)
-    st = detect(**qp, cache=False)
+    st = detect(**qp)
     assert np.array_equal(st.auxiliary, np.arange(nv, qp["P"].shape[0]))
     assert (st.N, st.n, st.m) == (6, 3, 2)
     np.testing.assert_allclose(st.problem.B[:, np.argsort(st.u_index[0])], B, atol=1e-12)
@@ -431,7 +458,7 @@ def test_epigraph_variable_that_cannot_be_eliminated_is_refused():
     variable dropped), naming the variable left over in the QP's own numbering."""
     qp, base, t_index, u_max = _with_epigraphs(extra_upper=(3, 0, 0.9))
     with pytest.raises(tinympc.NotMPCStructuredError) as err:
-        detect(**qp, cache=False)
+        detect(**qp)
     assert err.value.rule == "unassigned-variable"
     assert f"variables [{t_index[3, 0]}] belong to no stage" in str(err.value)
 
@@ -471,7 +498,7 @@ def test_structured_dynamics(kind, x0_mode):
                               x_min=-5.0, x_max=5.0)
     x0 = rng.uniform(-1.0, 1.0, n)
     qp, x_index, u_index = build(prob, x0, rng, order="permuted", x0_mode=x0_mode)
-    st = detect(**qp, cache=False)
+    st = detect(**qp)
     px, pu = state_permutation(st, x_index, u_index)
     np.testing.assert_allclose(st.problem.A, A[np.ix_(px, px)], atol=1e-10)
     np.testing.assert_allclose(st.problem.B, B[np.ix_(px, pu)], atol=1e-10)
@@ -505,7 +532,7 @@ def test_cvxpy_problem_data_is_detected(style):
     problem = cp.Problem(cp.Minimize(cost), cons)
     data, _, _ = problem.get_problem_data(cp.OSQP)
     P, q, Aeq, b, F, G = (data[k] for k in ("P", "q", "A", "b", "F", "G"))
-    st = detect(P, q, F, G, Aeq, b, cache=False)
+    st = detect(P, q, F, G, Aeq, b)
     assert (st.N, st.n, st.m) == (N, n, m)
     assert len(st.auxiliary) > 0
     res = st.solve(eps_abs=1e-8, eps_rel=1e-8, max_iter=20000)
@@ -523,7 +550,6 @@ def test_cvxpy_problem_data_is_detected(style):
 
 
 def test_fast_path_still_checks_empty_equality_rows():
-    clear_cache()
     rng = np.random.default_rng(3)
     prob, x0 = active_case(rng)
     qp, _, _ = build(prob, x0, rng, order="states_first", x0_mode="eq", permute_rows=False,
@@ -535,14 +561,12 @@ def test_fast_path_still_checks_empty_equality_rows():
     b2 = b.copy()
     b2[:prob.n] = 0.9 * x0
     b2[-1] = 1.0                                                           # 0 = 1
-    st2 = detect(**dict(qp, A=A, b=b2))
+    st2 = _next_step(st, dict(qp, A=A, b=b2))
     assert st2 is st
     assert st2.solve().status == "primal_infeasible"
-    clear_cache()
 
 
 def test_mpc_loop_with_x0_as_lb_equal_ub():
-    clear_cache()
     rng = np.random.default_rng(3)
     prob, x0 = active_case(rng)
     qp, x_index, u_index = build(prob, x0, rng, order="permuted", x0_mode="box")
@@ -554,11 +578,10 @@ def test_mpc_loop_with_x0_as_lb_equal_ub():
         lb, ub = qp["lb"].copy(), qp["ub"].copy()
         lb[x_index[0]] = ub[x_index[0]] = x
         step = dict(qp, lb=lb, ub=ub)
-        assert detect(**step) is st
+        assert _next_step(st, step) is st
         res = st.solve(eps_abs=1e-8, eps_rel=1e-8, max_iter=20000)
         ref = reference(step)
         np.testing.assert_allclose(res.x[x_index[0]], x, atol=1e-12)
         np.testing.assert_allclose(res.x, ref.x, atol=1e-4)
         np.testing.assert_allclose(res.z_box, ref.z_box, atol=1e-4)
         np.testing.assert_allclose(res.y, ref.y, atol=1e-4)
-    clear_cache()

@@ -90,7 +90,7 @@ def test_each_rule_is_named(name, order):
     x0 = rng.uniform(-1, 1, prob.n)
     qp, _, _ = build(prob, x0, rng, order=order, x0_mode="eq", mutate=MUTATIONS[name])
     with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        detect(**qp, cache=False)
+        detect(**qp)
     rule = name.split("/")[0]
     assert info.value.rule == rule
     assert isinstance(info.value, ValueError)
@@ -108,7 +108,7 @@ def test_time_varying_affine_term():
     b = base.b.copy()
     b[3 * 3] += 0.5                         # f differs at one stage
     with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        detect(base.P, base.q, base.G, base.h, base.A, b, base.lb, base.ub, cache=False)
+        detect(base.P, base.q, base.G, base.h, base.A, b, base.lb, base.ub)
     assert info.value.rule == "time-varying-affine"
 
 
@@ -118,23 +118,23 @@ def test_free_initial_state():
     base = tinympc.to_qp(prob, np.zeros(3))
     A, b = base.A.tocsr()[3:], base.b[3:]        # drop x_1 = x0: nothing fixes the initial state
     with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        detect(base.P, base.q, base.G, base.h, A, b, base.lb, base.ub, cache=False)
+        detect(base.P, base.q, base.G, base.h, A, b, base.lb, base.ub)
     assert info.value.rule == "initial-state"
 
 
 def test_no_equality_rows():
     P = np.eye(4)
     with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        detect(P, np.ones(4), np.ones((1, 4)), np.ones(1), cache=False)
+        detect(P, np.ones(4), np.ones((1, 4)), np.ones(1))
     assert info.value.rule == "no-dynamics"
 
 
 def test_bad_input_is_a_data_error():
     with pytest.raises(tinympc.DataError) as info:
-        detect(np.eye(3), np.ones(2), cache=False)
+        detect(np.eye(3), np.ones(2))
     assert info.value.argument == "q"
     with pytest.raises(tinympc.DataError) as info:
-        detect(np.eye(3), np.ones(3), A=np.ones((1, 3)), b=np.array([np.nan]), cache=False)
+        detect(np.eye(3), np.ones(3), A=np.ones((1, 3)), b=np.array([np.nan]))
     assert info.value.argument == "b"
 
 
@@ -170,7 +170,7 @@ def test_property_recovers_dynamics_and_weights_or_rejects(seed, n, m, N, order,
     mutate = MUTATIONS[mutation] if mutation else None
     qp, xi, ui = build(prob, x0, rng, order=order, x0_mode=x0_mode, mutate=mutate)
     if mutation is None:
-        stc = detect(**qp, cache=False)
+        stc = detect(**qp)
         # detected state i is true state px[i] (the same permutation at every stage)
         px = np.array([list(xi[1]).index(v) for v in stc.x_index[1]])
         pu = np.array([list(ui[0]).index(v) for v in stc.u_index[0]])
@@ -191,7 +191,7 @@ def test_property_recovers_dynamics_and_weights_or_rejects(seed, n, m, N, order,
             assert np.max(np.abs(stc.x0 - x0[px])) <= 1e-8
     else:
         with pytest.raises(tinympc.NotMPCStructuredError) as info:
-            detect(**qp, cache=False)
+            detect(**qp)
         assert info.value.rule == mutation.split("/")[0]
 
 
@@ -210,7 +210,7 @@ def test_quadruped_mpc_is_detected_and_solved(name, eps):
     problem = _load(name)
     problem = qpsolvers.Problem(*(sp.csc_matrix(M) if M is not None and getattr(M, "ndim", 0) == 2
                                   else M for M in problem.unpack()))
-    structure = detect(*problem.unpack(), cache=False)
+    structure = detect(*problem.unpack())
     assert (structure.N, structure.n, structure.m) == (17, 12, 12)
     assert structure.eliminated_x1
     # rho = 0.01: the problem is degenerate (R = 0, objective 0); from rho = 1 the adaptive

@@ -93,7 +93,9 @@ def solver_settings(solver, options):
 def run_solver(bp, traj, solver, options):
     """Run one solver through qpsolvers over the closed loop; returns a row (see module doc)."""
     import qpsolvers
-    from ..structure import clear_cache
+    from ..qpsolvers_backend import thread_cache
+
+    clear_cache = thread_cache().clear               # the cache the backend uses by default
 
     arrays, qp = qp_arrays(bp)
     kw = solver_settings(solver, options)

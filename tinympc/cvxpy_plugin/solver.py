@@ -173,14 +173,14 @@ class TINYMPC(QpSolver):
         # CVXPY's OSQP interface keeps its OSQP object: a re-solve with the same matrices
         # (new Parameter values for x0, references or bounds) only updates the vectors.
         start = time.perf_counter()
-        key = _signature(P, A, F, g, lb, ub)
+        key = _structure.fingerprint(P, F, A, g, lb, ub)
         entry = solver_cache.get(self.name()) if solver_cache is not None else None
         try:
-            if entry is not None and _same_signature(entry.key, key):
+            if entry is not None and entry.key == key:
                 structure = entry.structure.update(q, g, b, lb, ub)
                 same_key = True
             else:
-                structure = _structure.detect(P, q, F, g, A, b, lb, ub, cache=False)
+                structure = _structure.detect(P, q, F, g, A, b, lb, ub)
                 entry = _CacheEntry(key, structure, (entry.setups if entry else 0))
                 if solver_cache is not None:
                     solver_cache[self.name()] = entry
@@ -251,22 +251,6 @@ class TINYMPC(QpSolver):
         primal_vars = {self.VAR_ID: solution["x"]}
         opt_val = solution["objective"] + inverse_data[s.OFFSET]
         return Solution(status, opt_val, primal_vars, dual_vars, attr)
-
-
-def _signature(P, A, F, g, lb, ub):
-    """What must not change for a cached structure to be reused: the matrices (pattern and
-    values, as CVXPY's OSQP interface compares them) and which bounds are finite."""
-    parts = []
-    for M in (P, A, F):
-        parts += [M.shape, M.indptr, M.indices, M.data]
-    parts += [np.isfinite(g), np.isfinite(lb), np.isfinite(ub), lb == ub]
-    return parts
-
-
-def _same_signature(old, new):
-    return len(old) == len(new) and all(
-        (a == b) if isinstance(a, tuple) else (a.shape == b.shape and np.array_equal(a, b))
-        for a, b in zip(old, new))
 
 
 def _nearly_solved(sol, settings, res):

@@ -6,6 +6,7 @@ its own backends: ``solve_function["tinympc"]``, ``available_solvers``, ``dense_
 ``sparse_solvers`` (TinyMPC takes both), and ``qpsolvers.tinympc_solve_qp``.
 """
 
+from .structure_cache import StructureCache, thread_cache
 from .tinympc_ import tinympc_solve_problem, tinympc_solve_qp
 
 SOLVER_NAME = "tinympc"
@@ -25,4 +26,5 @@ def register():
     qpsolvers.tinympc_solve_qp = tinympc_solve_qp
 
 
-__all__ = ["register", "tinympc_solve_problem", "tinympc_solve_qp", "SOLVER_NAME"]
+__all__ = ["register", "tinympc_solve_problem", "tinympc_solve_qp", "SOLVER_NAME",
+           "StructureCache", "thread_cache"]

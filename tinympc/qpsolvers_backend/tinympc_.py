@@ -11,7 +11,9 @@ halfspace constraints. This interface recovers that structure from the QP
 
 **Warm-start:** repeated calls with the same ``P``, ``G``, ``A`` (new ``q``, ``h``, ``b``,
 ``lb``, ``ub``: the next MPC step) reuse the detected structure and the solver, warm-started
-from the previous solution shifted by one stage.
+from the previous solution shifted by one stage. The structures are kept in a
+:class:`~tinympc.qpsolvers_backend.StructureCache` (``structure_cache=``; by default one per
+thread), which never hands one solver to two callers at once.
 """
 
 import time
@@ -22,6 +24,9 @@ import numpy as np
 from scipy.sparse import csc_matrix
 
 from ..structure import detect
+from .structure_cache import thread_cache
+
+_THREAD_CACHE = object()    # the default of ``structure_cache``: the calling thread's cache
 
 # OSQP settings with no counterpart in TinyMPC (its linear algebra is fixed by the
 # structure); they are accepted and ignored so that OSQP keyword sets work unchanged.
@@ -42,7 +47,7 @@ def _settings(kwargs, verbose):
 
 
 def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbose: bool = False,
-                          **kwargs):
+                          structure_cache=_THREAD_CACHE, **kwargs):
     """Solve a quadratic program with the structure of an MPC problem using TinyMPC.
 
     Parameters
@@ -54,6 +59,10 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
         same structure, shifted by one stage, is used).
     verbose :
         Print a line per termination check.
+    structure_cache : StructureCache or None
+        Where the detected structure (and its warm-started solver) is kept for the next call
+        with the same matrices; by default the calling thread's
+        (:func:`tinympc.qpsolvers_backend.thread_cache`); ``None`` detects anew every call.
 
     Returns
     -------
@@ -87,10 +96,18 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
     build_start = time.perf_counter()
     P, q, G, h, A, b, lb, ub = problem.unpack()
     settings = _settings(kwargs, verbose)
-    structure = detect(P, q, G, h, A, b, lb, ub)
-    solve_start = time.perf_counter()
-    result = structure.solve(initvals=initvals, **settings)
-    solve_end = time.perf_counter()
+    if structure_cache is _THREAD_CACHE:
+        structure_cache = thread_cache()
+    if structure_cache is None:
+        structure = detect(P, q, G, h, A, b, lb, ub)
+        solve_start = time.perf_counter()
+        result = structure.solve(initvals=initvals, **settings)
+        solve_end = time.perf_counter()
+    else:
+        with structure_cache.use(P, q, G, h, A, b, lb, ub) as structure:
+            solve_start = time.perf_counter()
+            result = structure.solve(initvals=initvals, **settings)
+            solve_end = time.perf_counter()
 
     solution = Solution(problem)
     sol = result.solution

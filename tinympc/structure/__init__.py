@@ -9,13 +9,15 @@ Alavilli, Plancher, Manchester, ICRA 2024) with its initial state ``x0``, and ma
 docs/detection.md; a QP that breaks one raises :class:`~tinympc.NotMPCStructuredError`
 naming it.
 
-Detection runs once per *structure*: results are cached by a fingerprint of ``P``, ``A``,
-``G`` (values and sparsity) and of which bounds are finite, so the next MPC step, with new
-``b``/``h``/``lb``/``ub``/``q`` (a new x0, new references), only recomputes the stage data and
-reuses the warm-started :class:`~tinympc.TinyMPC` solver.
+Every call of :func:`detect` detects anew and returns a new object. The next MPC step, with
+new ``b``/``h``/``lb``/``ub``/``q`` for the same matrices (a new x0, new references), is
+:meth:`MPCStructure.update` on the structure the caller kept: it only recomputes the stage
+data and reuses the warm-started :class:`~tinympc.TinyMPC` solver. :func:`fingerprint` tells
+whether two QPs can share a structure; the adapters keep structures by it (the qpsolvers
+backend in a :class:`~tinympc.qpsolvers_backend.StructureCache`, CVXPY in its per-problem
+``solver_cache``).
 """
 
-import collections
 import time
 from dataclasses import dataclass, field
 from typing import Optional
@@ -31,10 +33,7 @@ from .auxiliary import reductions
 from .detector import Structure
 from .qpdata import QPData, fingerprint
 
-__all__ = ["detect", "MPCStructure", "QPResult", "clear_cache", "fingerprint"]
-
-CACHE_SIZE = 32
-_cache = collections.OrderedDict()
+__all__ = ["detect", "MPCStructure", "QPResult", "fingerprint"]
 
 
 @dataclass
@@ -337,7 +336,7 @@ class MPCStructure:
                 f"x1={'eliminated' if self.eliminated_x1 else 'fixed'})")
 
 
-def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, cache=True):
+def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None):
     """Detect the MPC structure of a QP (dense or ``scipy.sparse`` matrices).
 
     Parameters
@@ -345,13 +344,12 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, cache=True):
     P, q, G, h, A, b, lb, ub :
         The QP ``min 1/2 v'Pv + q'v  s.t.  G v <= h, A v = b, lb <= v <= ub`` (qpsolvers'
         names; ``None`` for an absent constraint).
-    cache : bool
-        Reuse the structure detected for the same matrices (see :func:`fingerprint`); the
-        returned object is then shared and updated with the new vectors.
 
     Returns
     -------
     MPCStructure
+        A new structure, owned by the caller (call :meth:`MPCStructure.update` with the
+        next step's vectors to reuse it and its warm-started solver).
 
     Raises
     ------
@@ -360,21 +358,4 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, cache=True):
     DataError
         Malformed input (shapes, NaN).
     """
-    if cache:
-        key = (fingerprint(P, G, A, h, lb, ub), np.shape(q), np.shape(b), np.shape(h))
-        st = _cache.get(key)
-        if st is not None:
-            _cache.move_to_end(key)
-            st.update(q, h, b, lb, ub)
-            return st
-    st = MPCStructure(QPData(P, q, G, h, A, b, lb, ub))
-    if cache:
-        _cache[key] = st
-        while len(_cache) > CACHE_SIZE:
-            _cache.popitem(last=False)
-    return st
-
-
-def clear_cache():
-    """Forget every detected structure (and its solver)."""
-    _cache.clear()
+    return MPCStructure(QPData(P, q, G, h, A, b, lb, ub))

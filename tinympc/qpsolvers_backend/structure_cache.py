@@ -1,0 +1,122 @@
+"""The structures the qpsolvers backend keeps between calls (the next MPC step is warm).
+
+qpsolvers calls a backend as a plain function, with no handle to keep a solver in. The
+backend therefore keeps detected structures (:class:`~tinympc.structure.MPCStructure`, each
+with its warm-started :class:`~tinympc.TinyMPC`) in a :class:`StructureCache`:
+
+- **explicit**: pass ``structure_cache=StructureCache(...)`` to ``solve_qp`` /
+  ``solve_problem``, or ``structure_cache=None`` to detect on every call; by default each
+  thread has its own (:func:`thread_cache`);
+- **bounded**: at most ``maxsize`` structures, the least recently used dropped first;
+- **thread-safe, one user at a time**: a structure is taken *out* of the cache for the
+  duration of a solve (:meth:`StructureCache.use`) and put back afterwards, so two callers
+  solving at the same time never share a solver; the second one detects its own.
+
+Entries are keyed by :func:`tinympc.structure.fingerprint` (the one fingerprint of the
+package, also used by the CVXPY plugin): same ``P``, ``G``, ``A`` and the same pattern of
+finite ``h``, ``lb``, ``ub``.
+"""
+
+import collections
+import contextlib
+import threading
+
+from ..structure import detect, fingerprint
+
+__all__ = ["StructureCache", "thread_cache", "DEFAULT_MAXSIZE"]
+
+DEFAULT_MAXSIZE = 32
+
+
+class StructureCache:
+    """A bounded, thread-safe pool of detected structures keyed by their fingerprint.
+
+    Parameters
+    ----------
+    maxsize : int
+        The most structures kept (idle ones; those in use are not counted).
+
+    Attributes
+    ----------
+    hits, misses : int
+        Calls that reused a cached structure / detected a new one.
+    """
+
+    def __init__(self, maxsize=DEFAULT_MAXSIZE):
+        if isinstance(maxsize, bool) or not isinstance(maxsize, int) or maxsize < 0:
+            raise ValueError(f"maxsize must be a non-negative integer, got {maxsize!r}")
+        self.maxsize = maxsize
+        self.hits = 0
+        self.misses = 0
+        self._lock = threading.Lock()
+        self._idle = collections.OrderedDict()     # key -> [MPCStructure, ...], LRU first
+        self._count = 0
+
+    def __len__(self):
+        with self._lock:
+            return self._count
+
+    def clear(self):
+        """Forget every idle structure (and its solver); counters restart at 0."""
+        with self._lock:
+            self._idle.clear()
+            self._count = 0
+            self.hits = self.misses = 0
+
+    @contextlib.contextmanager
+    def use(self, P, q, G=None, h=None, A=None, b=None, lb=None, ub=None):
+        """The structure of this QP, for the caller alone until the ``with`` block ends.
+
+        A cached structure with the same fingerprint is taken out and updated with the new
+        vectors; otherwise the QP is detected anew. On leaving the block the structure is
+        put back, unless the block (or the update) raised: then it is dropped.
+        """
+        key = fingerprint(P, G, A, h, lb, ub)
+        st = self._take(key)
+        if st is None:
+            st = detect(P, q, G, h, A, b, lb, ub)
+        else:
+            st.update(q, h, b, lb, ub)
+        yield st
+        self._put(key, st)
+
+    def _take(self, key):
+        with self._lock:
+            idle = self._idle.get(key)
+            if not idle:
+                self.misses += 1
+                return None
+            st = idle.pop()
+            if not idle:
+                del self._idle[key]
+            self._count -= 1
+            self.hits += 1
+            return st
+
+    def _put(self, key, st):
+        with self._lock:
+            self._idle.setdefault(key, []).append(st)
+            self._idle.move_to_end(key)
+            self._count += 1
+            while self._count > self.maxsize:
+                oldest = next(iter(self._idle))
+                idle = self._idle[oldest]
+                idle.pop(0)
+                if not idle:
+                    del self._idle[oldest]
+                self._count -= 1
+
+    def __repr__(self):
+        return (f"StructureCache(maxsize={self.maxsize}, size={len(self)}, hits={self.hits}, "
+                f"misses={self.misses})")
+
+
+_local = threading.local()
+
+
+def thread_cache():
+    """The calling thread's default :class:`StructureCache` (created on first use)."""
+    cache = getattr(_local, "cache", None)
+    if cache is None:
+        cache = _local.cache = StructureCache()
+    return cache
