@@ -107,8 +107,8 @@ def test_settings_from_osqp_names():
         (0.5, False, False, 2.0, 7)
     defaults = tinympc.Settings(**settings_from_options({}))
     assert (defaults.abs_pri_tol, defaults.rel_dua_tol, defaults.max_iter) == (1e-5, 1e-5, 10000)
-    with pytest.warns(UserWarning, match="polish"):
-        settings_from_options({"polish": True})
+    with pytest.warns(UserWarning, match="sigma"):
+        settings_from_options({"sigma": 1e-6})
 
 
 # ----------------------------------------------------------- MPC styles vs CLARABEL

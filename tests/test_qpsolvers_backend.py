@@ -67,9 +67,9 @@ def test_default_tolerance_is_optimal_at_its_own_level(case):
 
 def test_osqp_names_are_accepted_and_unknown_ones_rejected(case):
     _, _, qp, _, _ = case
-    with pytest.warns(UserWarning, match="polish"):
+    with pytest.warns(UserWarning, match="sigma"):
         sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", eps_abs=1e-6,
-                                      eps_rel=1e-6, warm_starting=False, polish=True,
+                                      eps_rel=1e-6, warm_starting=False, sigma=1e-6,
                                       max_iter=20000, eps_prim_inf=1e-5)
     assert sol.found
     assert sol.extras["tinympc_solution"].solved

@@ -6,12 +6,9 @@ import numpy as np
 
 from .errors import SettingsError
 
-# OSQP (and CVXPY's OSQP interface) name -> our name. eps_abs / eps_rel set both
-# the primal and the dual tolerance, as in OSQP.
-ALIASES = {
-    "warm_starting": "warm_start",
-    "eps_prim_inf": "eps_primal_infeasible",
-}
+# OSQP (and CVXPY's OSQP interface) name -> our name, from the one OSQP-options table.
+# eps_abs / eps_rel set both the primal and the dual tolerance, as in OSQP.
+from .options import ALIASES  # noqa: E402
 
 
 class Settings:

@@ -20,16 +20,13 @@ solver in CVXPY's per-problem ``solver_cache``: while the detected structure
 rebuilt and the solve is warm-started from the previous one, as CVXPY's OSQP
 interface does with its ``solver.update``.
 
-Option names are OSQP's (``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit``,
-``rho``, ``adaptive_rho``, ``warm_start``/``warm_starting``, ``verbose``, ...) with
-CVXPY's OSQP defaults (``eps_abs = eps_rel = 1e-5``, ``max_iter = 10000``); any
-:class:`tinympc.Settings` name is accepted too. OSQP options that have no meaning
-for TinyMPC (``polish``, ``scaling``, ``sigma``, ``alpha``, ...) are ignored with a
-warning; unknown names raise :class:`cvxpy.error.SolverError`.
+Option names are OSQP's or :class:`tinympc.Settings`', treated as the table of
+:mod:`tinympc.options` says (the same for every entry point), with CVXPY's OSQP defaults
+(:data:`CVXPY_OSQP_DEFAULTS`); an unknown, invalid or refused option raises
+:class:`cvxpy.error.SolverError`.
 """
 
 import time
-import warnings
 
 import numpy as np
 import scipy.sparse as sp
@@ -42,19 +39,11 @@ from cvxpy.reductions.solvers.qp_solvers.qp_solver import QpSolver
 
 from .. import solution as _sol
 from ..errors import DataError, NotMPCStructuredError, SettingsError
+from ..options import settings_from_osqp
 from ..settings import Settings
 
 #: CVXPY's OSQP interface overrides OSQP's defaults with these; so do we.
 CVXPY_OSQP_DEFAULTS = {"eps_abs": 1e-5, "eps_rel": 1e-5, "max_iter": 10000}
-
-#: OSQP settings without a TinyMPC counterpart: accepted (so that a call site written
-#: for ``solver="OSQP"`` runs unchanged) and ignored with a warning.
-OSQP_ONLY_OPTIONS = frozenset({
-    "polish", "polishing", "polish_refine_iter", "delta", "scaling", "sigma", "alpha",
-    "linsys_solver", "scaled_termination", "adaptive_rho_fraction", "eps_dual_inf",
-    "rho_is_vec", "allocate_solution", "cg_max_iter", "cg_tol_reduction",
-    "cg_tol_fraction", "cg_precond", "profiler_level", "check_dualgap", "device",
-})
 
 #: Options that only steer this interface (not the ADMM settings).
 INTERFACE_OPTIONS = frozenset({"use_quad_obj"})
@@ -80,21 +69,12 @@ def settings_from_options(solver_opts, verbose=False):
         For an unknown option or an invalid value (message of the
         :class:`tinympc.SettingsError`).
     """
-    opts = dict(CVXPY_OSQP_DEFAULTS)
-    ignored = []
-    for key, value in (solver_opts or {}).items():
-        if key in INTERFACE_OPTIONS:
-            continue
-        if key in OSQP_ONLY_OPTIONS:
-            ignored.append(key)
-            continue
-        opts[key] = value
-    if verbose:
-        opts["verbose"] = True
-    if ignored:
-        warnings.warn(f"TINYMPC ignores the OSQP option(s) {', '.join(sorted(ignored))} "
-                      "(no TinyMPC counterpart)", UserWarning, stacklevel=4)
+    given = {k: v for k, v in (solver_opts or {}).items() if k not in INTERFACE_OPTIONS}
     try:
+        opts = dict(CVXPY_OSQP_DEFAULTS, **settings_from_osqp(given, who="TINYMPC",
+                                                              stacklevel=5))
+        if verbose:
+            opts["verbose"] = True
         Settings(**opts)
     except SettingsError as exc:
         raise SolverError(f"TINYMPC: invalid solver option: {exc}") from exc

@@ -23,24 +23,14 @@ from typing import Optional, Union
 import numpy as np
 from scipy.sparse import csc_matrix
 
+from ..options import settings_from_osqp
 from ..structure import detect
 from .structure_cache import thread_cache
 
 _THREAD_CACHE = object()    # the default of ``structure_cache``: the calling thread's cache
 
-# OSQP settings with no counterpart in TinyMPC (its linear algebra is fixed by the
-# structure); they are accepted and ignored so that OSQP keyword sets work unchanged.
-OSQP_IGNORED = ("polish", "polish_refine_iter", "scaling", "sigma", "alpha", "delta",
-                "eps_dual_inf", "scaled_termination", "linsys_solver", "adaptive_rho_fraction",
-                "raise_error", "allocate_solution", "cg_max_iter", "cg_tol_reduction",
-                "cg_tol_fraction", "cg_precond", "profiler_level", "rho_is_vec", "solution_polish")
-
-
 def _settings(kwargs, verbose):
-    ignored = [k for k in kwargs if k in OSQP_IGNORED]
-    if ignored:
-        warnings.warn(f"tinympc ignores the OSQP settings {ignored} (no counterpart in TinyMPC)")
-    settings = {k: v for k, v in kwargs.items() if k not in OSQP_IGNORED}
+    settings = settings_from_osqp(kwargs, who="tinympc", stacklevel=4)
     if verbose:
         settings["verbose"] = True
     return settings
@@ -77,14 +67,13 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
     tinympc.NotMPCStructuredError
         If the QP is not MPC-structured; the message names the rule that failed.
     tinympc.SettingsError
-        For an unknown setting.
+        For an unknown setting, an invalid value or a refused OSQP option.
 
     Notes
     -----
-    Keyword arguments are TinyMPC settings (:class:`tinympc.Settings`); OSQP's names are
-    accepted: ``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit``, ``rho``,
-    ``adaptive_rho``, ``warm_starting``, ``eps_prim_inf``, ``check_termination``. OSQP settings
-    without a counterpart (``polish``, ``scaling``, ``sigma``, ...) are ignored with a warning.
+    Keyword arguments are TinyMPC settings (:class:`tinympc.Settings`) or OSQP's names, as
+    the table of :mod:`tinympc.options` says (accepted, mapped, ignored with a warning, or
+    refused), the same for every entry point.
 
     References
     ----------
