@@ -231,3 +231,54 @@ def test_condensed_mpc_gets_the_clear_error(name):
         qpsolvers.solve_problem(problem, solver="tinympc")
     assert info.value.rule == "no-dynamics"
     assert "condensed" in str(info.value)
+
+
+# --------------------------------------------------- messages in the user's terms
+
+def _changed_transition(k):
+    """Change A in the transition x_{k+1} -> x_{k+2} (the rows defining x_{k+2})."""
+    def mutate(P, E, G, h, xi, ui):
+        n = xi.shape[1]
+        row = k * n + n
+        j = [c for c in E.rows[row] if c in set(xi[k].tolist())][0]
+        E[row, j] = E[row, j] * 1.5 + 0.1
+        return P, E, G, h
+    return mutate
+
+
+@pytest.mark.parametrize("order", ORDERS)
+@pytest.mark.parametrize("x0_mode", ["eq", "box"])
+@pytest.mark.parametrize("k", [0, 2, 6])
+def test_time_varying_dynamics_names_the_transition_forwards(k, x0_mode, order):
+    rng = np.random.default_rng(5)
+    prob = random_problem(rng, n=3, m=2, N=8)
+    x0 = rng.uniform(-1, 1, prob.n)
+    qp, _, _ = build(prob, x0, rng, order=order, x0_mode=x0_mode, mutate=_changed_transition(k))
+    with pytest.raises(tinympc.NotMPCStructuredError) as info:
+        detect(**qp)
+    assert info.value.rule == "time-varying-dynamics"
+    assert f"the dynamics of the transition x_{k + 1} -> x_{k + 2} differ from those of " \
+           "x_4 -> x_5" in str(info.value)
+
+
+def test_time_varying_affine_term_names_the_transition():
+    rng = np.random.default_rng(2)
+    prob = random_problem(rng, n=3, m=2, N=6)
+    base = tinympc.to_qp(prob, np.zeros(3))
+    b = base.b.copy()
+    b[3 * 3] += 0.5                         # rows 9..11 define x_4
+    with pytest.raises(tinympc.NotMPCStructuredError,
+                       match="the affine term of the transition x_3 -> x_4 differs from that of "
+                             "x_1 -> x_2"):
+        detect(base.P, base.q, base.G, base.h, base.A, b, base.lb, base.ub)
+
+
+def test_time_varying_cost_names_the_stage_variable():
+    rng = np.random.default_rng(8)
+    prob = random_problem(rng, n=3, m=2, N=6)
+    x0 = rng.uniform(-1, 1, prob.n)
+    qp, _, _ = build(prob, x0, rng, order="states_first", x0_mode="eq", mutate=time_varying_cost)
+    with pytest.raises(tinympc.NotMPCStructuredError,
+                       match=r"\(time-varying-cost\): the state weight of x_3 differs from that "
+                             "of x_2"):
+        detect(**qp)

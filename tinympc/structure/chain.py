@@ -100,6 +100,11 @@ def _short(idx, k=5):
     return str(idx[:k])[:-1] + (", ...]" if len(idx) > k else "]")
 
 
+def _transition(k):
+    """Block k of the chain (0-based) in the user's terms: the transition x_{k+1} -> x_{k+2}."""
+    return f"x_{k + 1} -> x_{k + 2}"
+
+
 def _multiset_equal(a, b, scale):
     if a is None or b is None:
         return True
@@ -151,8 +156,8 @@ def align(E, blocks, start=None, end=None):
             if len(bad):
                 raise DetectionFailure(2, "stage-coupling",
                                        f"variable {int(bad[0])} appears in the dynamics rows of "
-                                       f"stages {int(first_owner[bad[0]]) + 1} and {k + 1}, which "
-                                       "are not consecutive")
+                                       f"{_transition(int(first_owner[bad[0]]))} and "
+                                       f"{_transition(k)}, which are not consecutive")
         owner_count[vk] += 1
         first_owner[vk[first_owner[vk] < 0]] = k
     if np.any(owner_count > 2):
@@ -169,8 +174,8 @@ def align(E, blocks, start=None, end=None):
     for k, rows in enumerate(blocks):
         if len(rows) != n:
             raise DetectionFailure(2, "irregular-stages",
-                                   f"block {k + 1} has {len(rows)} dynamics rows, expected {n} "
-                                   "(one per state)")
+                                   f"the transition {_transition(k)} has {len(rows)} dynamics "
+                                   f"rows, expected {n} (one per state)")
     S = [None] * (K + 1)
     for k in range(1, K):
         S[k] = I[k - 1]
@@ -218,8 +223,8 @@ def align(E, blocks, start=None, end=None):
         D = rows_local[k][:, next_states]
         if D.shape[0] != D.shape[1] or np.linalg.cond(D) > 1e12:
             raise DetectionFailure(2, "dynamics-rows",
-                                   f"the dynamics rows of block {k + 1} do not determine the "
-                                   "states of the next stage (singular coefficient matrix)")
+                                   f"the dynamics rows of {_transition(k)} do not determine "
+                                   f"x_{k + 2} (singular coefficient matrix)")
         return np.linalg.solve(D, rows_local[k]), D
 
     known = [S[k] is not None for k in range(K + 1)]
@@ -291,15 +296,15 @@ def align(E, blocks, start=None, end=None):
         errB = float(np.max(np.abs(-M[:, inputs] - B))) if B.size else 0.0
         if errA > tol or errB > tol:
             raise DetectionFailure(3, "time-varying-dynamics",
-                                   f"the dynamics of stage {k + 1} differ from those of stage "
-                                   f"{k0 + 1} (max difference {max(errA, errB):.3g} in "
-                                   f"{'A' if errA > tol else 'B'})")
+                                   f"the dynamics of the transition {_transition(k)} differ from "
+                                   f"those of {_transition(k0)} (max difference "
+                                   f"{max(errA, errB):.3g} in {'A' if errA > tol else 'B'})")
         used = np.concatenate([x for x in (prev_states, inputs) if x is not None] +
                               [Mk_next_states[k]])
         rest = np.setdiff1d(np.arange(M.shape[1]), used)
         if len(rest) and float(np.max(np.abs(M[:, rest]))) > tol:
-            raise DetectionFailure(3, "stage-coupling", f"the dynamics rows of stage {k + 1} touch "
-                                                        "variables of other stages")
+            raise DetectionFailure(3, "stage-coupling", f"the dynamics rows of {_transition(k)} "
+                                                        "touch variables of other stages")
 
     Mk_next_states = [None] * K
     Mk_next_states[k0] = order_S[k0 + 1]

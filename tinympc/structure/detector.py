@@ -14,7 +14,7 @@ import scipy.sparse as sp
 
 from ..errors import DataError, NotMPCStructuredError
 from ..problem import MPCProblem
-from .chain import TOL, DetectionFailure, align, peel
+from .chain import TOL, DetectionFailure, _transition, align, peel
 
 # bound sources
 _BOX, _GROW, _EROW = 0, 1, 2
@@ -197,7 +197,10 @@ def _find_chain(an):
                 try:
                     chain = align(an.E, bl, start=start, end=end)
                 except DetectionFailure as exc:
-                    last = exc
+                    # the first orientation is the plausible time order: at equal depth its
+                    # failure is reported (its stage numbers run forwards)
+                    if last is None or last.rule == "initial-state" or exc.depth > last.depth:
+                        last = exc
                     continue
                 x1 = chain.states[0]
                 if x1 is None or np.all(an.fixed[x1]):
@@ -305,14 +308,14 @@ class Structure:
         Q = mids[0] if mids else Qf
         for k, Qk in enumerate(mids):
             if np.max(np.abs(Qk - Q)) > tolP:
-                _fail(4, "time-varying-cost", f"the state weight of stage {k + first_mid + 1} "
-                                              f"differs from that of stage {first_mid + 1}")
+                _fail(4, "time-varying-cost", f"the state weight of x_{k + first_mid + 1} "
+                                              f"differs from that of x_{first_mid + 1}")
         Rs = [block(u_index[k]) for k in range(K)]
         R = Rs[0]
         for k, Rk in enumerate(Rs):
             if np.max(np.abs(Rk - R)) > tolP:
-                _fail(4, "time-varying-cost", f"the input weight of stage {k + 1} differs from "
-                                              "that of stage 1")
+                _fail(4, "time-varying-cost", f"the input weight of u_{k + 1} differs from "
+                                              "that of u_1")
         for name, W in (("Q", Q), ("Qf", Qf), ("R", R)):
             lam = np.linalg.eigvalsh(W)[0] if W.size else 0.0
             if lam < -1e-9 * max(1.0, float(np.max(np.abs(W))) if W.size else 1.0):
@@ -512,8 +515,8 @@ class Structure:
         if np.any(dev > 1e-8 * scale):
             k = first + int(np.flatnonzero(dev > 1e-8 * scale)[0])
             raise NotMPCStructuredError(
-                "time-varying-affine", f"the affine term of the dynamics of stage {k + 1} "
-                                       f"differs from that of stage {first + 1}")
+                "time-varying-affine", f"the affine term of the transition {_transition(k)} "
+                                       f"differs from that of {_transition(first)}")
         return f.copy(), (fs[0] if self.eliminated else None)
 
     def mpc_data(self, qp):
