@@ -208,6 +208,31 @@ def state_box_norm_inf(d):
     return cp.Problem(cp.Minimize(cost), cons), {"x0": x0}
 
 
+def max_abs_whole_matrix(d):
+    """Boxes as one epigraph over the whole trajectory: cp.max(cp.abs(u)) <= c and
+    cp.max(cp.abs(x[:, 1:])) <= c (CVXPY: |u_i| <= t_i, t_i <= s, s <= c, a chain)."""
+    x0 = _x0(d)
+    x, u = cp.Variable((n, N), name="x"), cp.Variable((m, N - 1), name="u")
+    cons = [x[:, 0] == x0, x[:, 1:] == d["A"] @ x[:, :-1] + d["B"] @ u,
+            cp.max(cp.abs(u)) <= 1.0, cp.max(cp.abs(x[:, 1:])) <= 1.76]
+    cost = (cp.sum_squares(d["Q_half"] @ x[:, :-1]) + cp.sum_squares(d["Qf_half"] @ x[:, -1])
+            + cp.sum_squares(d["R_half"] @ u))
+    return cp.Problem(cp.Minimize(cost), cons), {"x0": x0}
+
+
+def max_abs_per_stage(d):
+    """Input box per stage as cp.max(cp.abs(u_k)) <= c and a state box as
+    cp.norm(x[:, 1:], "inf") <= c over the whole matrix."""
+    x0 = _x0(d)
+    x, u = cp.Variable((n, N), name="x"), cp.Variable((m, N - 1), name="u")
+    cons = [x[:, 0] == x0, x[:, 1:] == d["A"] @ x[:, :-1] + d["B"] @ u,
+            cp.norm(cp.vec(x[:, 1:], order="F"), "inf") <= 1.76]
+    cons += [cp.max(cp.abs(u[:, k])) <= 1.0 for k in range(N - 1)]
+    cost = (cp.sum_squares(d["Q_half"] @ x[:, :-1]) + cp.sum_squares(d["Qf_half"] @ x[:, -1])
+            + cp.sum_squares(d["R_half"] @ u))
+    return cp.Problem(cp.Minimize(cost), cons), {"x0": x0}
+
+
 def stacked_matrix_form(d):
     """One stacked Variable, the QP in matrix form: quad_form(v, P) + c @ v, E v == b, bounds=."""
     import scipy.sparse as sp
@@ -228,7 +253,8 @@ STYLES = {f.__name__: f for f in (
     stacked_matrix_form,
     cols_list, cols_vectorized, rows_layout, stage_variables, stacked_states_first,
     stacked_interleaved, tracking_parameter, bounds_attribute, terminal_equality, halfspaces,
-    affine_dynamics, input_reference_linear, state_box_norm_inf)}
+    affine_dynamics, input_reference_linear, state_box_norm_inf, max_abs_whole_matrix,
+    max_abs_per_stage)}
 
 
 def qp_data(prob):

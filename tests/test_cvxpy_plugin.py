@@ -378,3 +378,40 @@ def test_maximize_and_constant_offset():
     flipped.solve(solver="TINYMPC", **TIGHT)
     assert flipped.status == "optimal"
     _assert_agree(flipped, ref)
+
+
+# ------------------------------------------------------- messages in CVXPY's terms
+def test_a_variable_in_no_stage_is_named_as_cvxpy_names_it():
+    d = styles.system()
+    prob, _ = styles.cols_vectorized(d)
+    w = cp.Variable(2, name="w")
+    prob = cp.Problem(prob.objective + cp.Minimize(cp.sum_squares(w)),
+                      prob.constraints + [w >= -1, w <= 3])
+    with pytest.raises(SolverError) as info:
+        prob.solve(solver="TINYMPC")
+    message = str(info.value)
+    assert message.startswith("TINYMPC: not MPC-structured (unassigned-variable): w[0], w[1] "
+                              "belong to no stage")
+    cause = info.value.__cause__
+    assert isinstance(cause, tinympc.NotMPCStructuredError)
+    assert cause.rule == "unassigned-variable" and str(cause) in message
+    assert len(cause.variables) == 2
+
+
+@pytest.mark.parametrize("cost", ["sum_squares_Mx", "sum_squares_x_minus_r", "quad_form"])
+def test_no_dynamics_is_the_same_rule_as_through_qpsolvers(cost):
+    qpsolvers = pytest.importorskip("qpsolvers")
+    M = np.arange(16.0).reshape(4, 4) + np.eye(4)
+    x = cp.Variable(4, name="x")
+    objective = {"sum_squares_Mx": cp.sum_squares(M @ x),
+                 "sum_squares_x_minus_r": cp.sum_squares(x - 1),
+                 "quad_form": cp.quad_form(x, M.T @ M)}[cost]
+    prob = cp.Problem(cp.Minimize(objective), [x >= 1])
+    with pytest.raises(SolverError) as info:
+        prob.solve(solver="TINYMPC")
+    assert info.value.__cause__.rule == "no-dynamics"
+    assert "so there are no dynamics to recover" in str(info.value)
+    # the same QP handed to qpsolvers directly (no auxiliary rows)
+    with pytest.raises(tinympc.NotMPCStructuredError) as direct:
+        qpsolvers.solve_qp(2 * M.T @ M, np.zeros(4), lb=np.ones(4), solver="tinympc")
+    assert direct.value.rule == "no-dynamics"

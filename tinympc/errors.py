@@ -31,8 +31,12 @@ class NotMPCStructuredError(ValueError):
     rule : str
         Short name of the structural rule that failed (for example
         ``"no-dynamics"`` or ``"time-varying-dynamics"``).
+    variables : ndarray of int or None
+        For ``"unassigned-variable"``: every QP variable that belongs to no stage (so that
+        an adapter can name them in its own terms).
     """
 
-    def __init__(self, rule, message):
+    def __init__(self, rule, message, variables=None):
         self.rule = rule
+        self.variables = variables
         super().__init__(f"not MPC-structured ({rule}): {message}")

@@ -166,6 +166,7 @@ class TINYMPC(QpSolver):
                     solver_cache[self.name()] = entry
                 same_key = False
         except NotMPCStructuredError as exc:
+            exc = _in_cvxpy_terms(exc, data.get(s.PARAM_PROB))
             raise SolverError(f"TINYMPC: {exc}") from exc
         except DataError as exc:
             raise SolverError(f"TINYMPC: invalid problem data: {exc}") from exc
@@ -231,6 +232,38 @@ class TINYMPC(QpSolver):
         primal_vars = {self.VAR_ID: solution["x"]}
         opt_val = solution["objective"] + inverse_data[s.OFFSET]
         return Solution(status, opt_val, primal_vars, dual_vars, attr)
+
+
+def variable_names(param_prob, indices):
+    """CVXPY's names (``u[2, 0]``) of the QP variables ``indices`` of ``param_prob``.
+
+    Variables CVXPY adds in its canonicalisation, and Variables without a name, are called
+    ``var<id>`` as CVXPY itself calls them.
+    """
+    starts = sorted((col, var) for var in param_prob.variables
+                    for col in (param_prob.var_id_to_col[var.id],))
+    cols = np.array([c for c, _ in starts])
+    names = []
+    for j in np.asarray(indices, dtype=np.int64).tolist():
+        col, var = starts[int(np.searchsorted(cols, j, side="right")) - 1]
+        if var.ndim == 0:
+            names.append(var.name())
+            continue
+        entry = np.unravel_index(j - col, var.shape, order="F")
+        names.append(f"{var.name()}[{', '.join(str(int(i)) for i in entry)}]")
+    return names
+
+
+def _in_cvxpy_terms(exc, param_prob, shown=5):
+    """``exc`` with the QP variables it names (``unassigned-variable``) as CVXPY names them."""
+    if exc.variables is None or param_prob is None:
+        return exc
+    names = variable_names(param_prob, exc.variables)
+    listed = ", ".join(names[:shown]) + (f" and {len(names) - shown} more"
+                                          if len(names) > shown else "")
+    return NotMPCStructuredError(
+        exc.rule, f"{listed} belong to no stage (they appear in no dynamics constraint and are "
+                  "not auxiliary variables that can be eliminated)", exc.variables)
 
 
 def _nearly_solved(sol, settings, res):

@@ -30,7 +30,7 @@ from ..solution import PRIMAL_INFEASIBLE, SOLVED
 from ..solver import TinyMPC
 from .chain import DetectionFailure
 from .auxiliary import reductions
-from .detector import Structure
+from .detector import NO_DYNAMICS, Structure
 from .qpdata import QPData, fingerprint
 
 __all__ = ["detect", "MPCStructure", "QPResult", "fingerprint"]
@@ -87,8 +87,19 @@ def _same(new, old, default=0.0, skip=None):
     return bool(np.array_equal(new, old))
 
 
+def _only_defines_auxiliaries(qp):
+    """Every equality row linking two or more variables defines an auxiliary: it has a
+    variable that appears in no other equality row, no inequality row and no bound."""
+    E, Ec = qp.A, qp.A.tocsc()
+    alone = ((np.diff(Ec.indptr) == 1) & (np.diff(qp.G.tocsc().indptr) == 0)
+             & ~np.isfinite(qp.lb) & ~np.isfinite(qp.ub))
+    linking = np.flatnonzero(np.diff(E.indptr) >= 2)
+    return all(np.any(alone[E.indices[E.indptr[r]:E.indptr[r + 1]]]) for r in linking)
+
+
 def _as_error(exc):
-    return NotMPCStructuredError(exc.rule, exc.message)
+    variables = exc.variables if exc.rule == "unassigned-variable" else None
+    return NotMPCStructuredError(exc.rule, exc.message, variables)
 
 
 class MPCStructure:
@@ -118,38 +129,48 @@ class MPCStructure:
             self._s = Structure(qp)
             self._qp = qp
         except DetectionFailure as first:
-            # auxiliary variables of modeling tools: eliminate them exactly and try again. When
-            # the first attempt read the whole chain and only some variables were left over,
-            # those are the auxiliaries; otherwise the reductions are tried from the broadest
-            # (an input in a single dynamics row looks like an equality-defined auxiliary)
-            unassigned = first.variables if first.rule == "unassigned-variable" else None
-            best, best_red = first, None
-            for red in reductions(qp, unassigned):
-                try:
-                    self._s = Structure(red.reduced)
-                except DetectionFailure as exc:
-                    left_over = (best_red is None
-                                 and exc.rule == best.rule == "unassigned-variable")
-                    if exc.depth > best.depth or left_over:
-                        best, best_red = exc, red
-                    continue
-                self._qp, self._red = red.reduced, red
-                break
-            else:
-                if best_red is not None and best.rule == "unassigned-variable":
-                    # name the variables that are left, in the QP's own numbering
-                    left = best_red.keep[best.variables].tolist()
-                    raise NotMPCStructuredError(
-                        "unassigned-variable",
-                        f"variables {left[:5]} belong to no stage (they appear in no dynamics "
-                        "row and are not auxiliary variables that can be eliminated)") from None
-                raise _as_error(best) from None
+            self._s, self._qp, self._red = self._with_reductions(qp, first)
         self._solver = None
         self._settings_given = None
         self.problem = None
         self._data = None
         self._set_data()
         self.detection_time = time.perf_counter() - start
+
+    @staticmethod
+    def _with_reductions(qp, first):
+        """Detection after eliminating auxiliary variables: ``(Structure, reduced QP, Reduction)``.
+
+        When the first attempt (``first``, on the QP as given) read the whole chain and only
+        some variables were left over, those are the auxiliaries; otherwise the reductions are
+        tried from the broadest (an input in a single dynamics row looks like an
+        equality-defined auxiliary). Raises :class:`NotMPCStructuredError` when none is read.
+        """
+        unassigned = first.variables if first.rule == "unassigned-variable" else None
+        best, best_red = first, None
+        for red in reductions(qp, unassigned):
+            try:
+                return Structure(red.reduced), red.reduced, red
+            except DetectionFailure as exc:
+                left_over = best_red is None and exc.rule == best.rule == "unassigned-variable"
+                if exc.depth > best.depth or left_over:
+                    best, best_red = exc, red
+        if best_red is not None and best.rule == "unassigned-variable":
+            # name the variables that are left, in the QP's own numbering
+            left = best_red.keep[best.variables]
+            raise NotMPCStructuredError(
+                "unassigned-variable",
+                f"variables {left.tolist()[:5]} belong to no stage (they appear in no "
+                "dynamics row and are not auxiliary variables that can be eliminated)",
+                left) from None
+        if best.rule == "too-few-stages" and _only_defines_auxiliaries(qp):
+            # CVXPY's t == M x of sum_squares(M x) are the only linking rows: the same rule as
+            # for the QP without them (qpsolvers' P = M'M)
+            raise NotMPCStructuredError(
+                "no-dynamics", "the QP's only equality rows linking two or more variables define "
+                               "auxiliary variables (a modeling tool's t == M x), " + NO_DYNAMICS
+            ) from None
+        raise _as_error(best) from None
 
     # ------------------------------------------------------------ properties
     N = property(lambda self: self._s.N)

@@ -174,17 +174,16 @@ class FourierMotzkin:
         cand = ((~in_eq) & (pnnz == 0) & (qp.q == 0.0) & (np.diff(Gc.indptr) > 0)
                 & _allowed(nv, only))
         active_row = np.isfinite(qp.h)
-        # a row may carry only one candidate
-        cand_count = np.zeros(mi, dtype=np.int64)
-        for t in np.flatnonzero(cand):
-            cand_count[_rows_with(Gc, t)] += 1
+        # a row may carry only one eliminated variable: a candidate sharing a row with one
+        # taken before waits for the next round (a chain t_i <= s <= 1: CVXPY's max(abs(u)))
+        taken = np.zeros(mi, dtype=bool)
         self.mi, self.nv = mi, nv
         elim, plans = [], []
         for t in np.flatnonzero(cand):
-            rows = _rows_with(Gc, t)
-            if np.any(cand_count[rows] > 1):
+            all_rows = _rows_with(Gc, t)
+            if np.any(taken[all_rows]):
                 continue
-            rows = rows[active_row[rows]]
+            rows = all_rows[active_row[all_rows]]
             a = np.array([G[r, t] for r in rows])
             # sources: ("g", row, a) | ("ub", t, +1) | ("lb", t, -1)
             up = [("g", int(r), float(x)) for r, x in zip(rows, a) if x > 0]
@@ -199,6 +198,7 @@ class FourierMotzkin:
                 plans.append((int(t), "lo", lo, up))
             else:
                 continue
+            taken[all_rows] = True
             elim.append(int(t))
         self.found = len(elim) > 0
         if not self.found:
@@ -337,6 +337,11 @@ class FourierMotzkin:
         np.add.at(z_box, i[l_], -dual[l_])
 
 
+#: Rounds of :class:`FourierMotzkin` (each eliminates one layer of a chain of epigraph
+#: variables, e.g. ``|u_i| <= t_i <= s <= 1``).
+_MAX_FM_ROUNDS = 4
+
+
 class Reduction:
     """The auxiliary-variable reductions that apply to a QP, chained.
 
@@ -365,9 +370,12 @@ class Reduction:
         self._qps = []          # the QP after each step (matrices fixed, vectors updated)
         cur = qp
         remaining = None if only is None else np.asarray(only, dtype=np.int64)
-        steps = [(Substitution, {"exclude": not_substituted}), (FourierMotzkin, {})]
+        steps = [(Substitution, {"exclude": not_substituted})]
+        steps += [(FourierMotzkin, {})] * _MAX_FM_ROUNDS
         for cls, kw in steps:
             step = cls(cur, only=remaining, **kw)
+            if not step.found and cls is FourierMotzkin:
+                break
             if step.found:
                 self.steps.append(step)
                 cur = step.reduce(cur)

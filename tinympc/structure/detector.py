@@ -20,6 +20,10 @@ from .chain import TOL, DetectionFailure, _transition, align, peel
 _BOX, _GROW, _EROW = 0, 1, 2
 
 
+NO_DYNAMICS = ("so there are no dynamics to recover (for example a condensed QP, whose states "
+               "were eliminated, is not in stage form)")
+
+
 def _fail(depth, rule, message, variables=None):
     raise DetectionFailure(depth, rule, message, variables)
 
@@ -176,9 +180,8 @@ def _attempts(an):
 def _find_chain(an):
     """Try every seed; return the first aligned chain whose initial state is fixed or eliminated."""
     if not np.any(an.multi):
-        _fail(1, "no-dynamics", "the QP has no equality rows linking two or more variables, so "
-                                "there are no dynamics to recover (for example a condensed "
-                                "QP, whose states were eliminated, is not in stage form)")
+        _fail(1, "no-dynamics", "the QP has no equality rows linking two or more variables, "
+                                + NO_DYNAMICS)
     best = None
     for direction, seed in _attempts(an):
         try:
