@@ -112,6 +112,50 @@ def test_update_errors_leave_the_solver_usable():
     assert np.max(np.abs(sol.u)) <= 1.0 + 1e-3
 
 
+def test_update_of_an_upper_bound_below_the_lower_one_blames_the_upper_bound():
+    solver = tinympc.TinyMPC(make(u_min=-1, u_max=1, x_min=-5, x_max=5))
+    with pytest.raises(tinympc.DataError) as info:
+        solver.update(u_max=-2)
+    assert info.value.argument == "u_max"
+    assert str(info.value) == "u_max: is below u_min at u_1, component 0 (-2 < -1)"
+    with pytest.raises(tinympc.DataError,
+                       match=r"^x_max: is below x_min at x_1, component 0 \(-6 < -5\)$"):
+        solver.update(x_max=-6)
+    with pytest.raises(tinympc.DataError,                 # a new lower bound: blamed as before
+                       match=r"^u_min: exceeds u_max at u_1, component 0 \(2 > 1\)$"):
+        solver.update(u_min=2)
+    assert solver.solve([0.5, 0.0]).status == "solved"
+
+
+def test_stages_are_counted_from_1_as_in_the_docs():
+    x_min = np.full((10, 2), -1.0)
+    x_min[3, 1] = 2.0                                    # x_4
+    with pytest.raises(tinympc.DataError,
+                       match=r"^x_min: exceeds x_max at x_4, component 1 \(2 > 1\)$"):
+        make(x_min=x_min, x_max=1.0)
+    G = np.ones((10, 1, 2))
+    G[6] = 0.0                                           # x_7
+    with pytest.raises(tinympc.DataError, match="^x_halfspaces: row 0 of G at x_7 is zero$"):
+        make(x_halfspaces=(G, np.ones((10, 1))))
+    h = np.full((9, 1), 5.0)
+    h[0] = -5.0                                          # u_1
+    with pytest.raises(tinympc.DataError, match="^u_halfspaces: row 0 at u_1 does not meet"):
+        make(u_min=-1, u_max=1, u_halfspaces=(np.ones((1, 1)), h))
+
+
+@pytest.mark.parametrize("G,h,text", [
+    (np.ones((1, 5)), [1.0], "G has shape (1, 5), expected (p, 2) or (10, p, 2)"),
+    (np.ones((10, 1, 5)), np.ones((10, 1)), "G has shape (10, 1, 5), expected"),
+    (np.ones((3, 1, 2)), np.ones((3, 1)), "G has shape (3, 1, 2), expected"),
+    (np.ones((1, 2)), np.ones(3), "h has shape (3,), expected (1,) or (10, 1)"),
+    (np.ones((1, 2)), np.ones((4, 1)), "h has shape (4, 1), expected (1,) or (10, 1)"),
+])
+def test_halfspaces_of_the_wrong_shape_report_the_shape_passed(G, h, text):
+    with pytest.raises(tinympc.DataError) as info:
+        make(x_halfspaces=(G, h))
+    assert str(info.value).startswith(f"x_halfspaces: {text}")
+
+
 def test_problem_argument_type():
     with pytest.raises(tinympc.DataError, match="^problem: must be an MPCProblem"):
         tinympc.TinyMPC({"A": A})

@@ -180,9 +180,14 @@ class StageSets:
     halfspaces : None or tuple (G, h)
         ``G`` of shape (p, dim) or (stages, p, dim), ``h`` of shape (p,) or (stages, p);
         a row with ``h = +inf`` is unused.
+    changed : None or str
+        ``"upper"`` when only the upper bounds are new (an update): a crossing of the bounds
+        is then blamed on ``{name}_max``, otherwise on ``{name}_min``.
+
+    Error messages name stages as the documentation does: ``x_1 .. x_N``, ``u_1 .. u_{N-1}``.
     """
 
-    def __init__(self, name, stages, dim, lower=None, upper=None, halfspaces=None):
+    def __init__(self, name, stages, dim, lower=None, upper=None, halfspaces=None, changed=None):
         self.name = name
         self.stages = stages
         self.dim = dim
@@ -195,9 +200,11 @@ class StageSets:
         bad = np.argwhere(self.lower > self.upper)
         if bad.size:
             k, j = bad[0]
-            raise DataError(f"{name}_min",
-                            f"exceeds {name}_max at stage {k}, component {j} "
-                            f"({self.lower[k, j]:g} > {self.upper[k, j]:g})")
+            lo, hi = self.lower[k, j], self.upper[k, j]
+            where = f"at {name}_{k + 1}, component {j}"
+            if changed == "upper":
+                raise DataError(f"{name}_max", f"is below {name}_min {where} ({hi:g} < {lo:g})")
+            raise DataError(f"{name}_min", f"exceeds {name}_max {where} ({lo:g} > {hi:g})")
         self.G, self.h = self._halfspaces(halfspaces)
         self._check_nonempty()
         self._unconstrained = None
@@ -213,15 +220,17 @@ class StageSets:
             h = np.array(h, dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise DataError(arg, f"must be a pair (G, h) of float arrays ({exc})") from None
+        # shapes are checked as passed (the message shows what the caller gave), then tiled
+        if not ((G.ndim == 2 and G.shape[1] == d) or (G.ndim == 3 and G.shape[0] == K
+                                                      and G.shape[2] == d)):
+            raise DataError(arg, f"G has shape {G.shape}, expected (p, {d}) or ({K}, p, {d})")
+        p = G.shape[-2]
+        if h.shape not in ((p,), (K, p)):
+            raise DataError(arg, f"h has shape {h.shape}, expected ({p},) or ({K}, {p})")
         if G.ndim == 2:
             G = np.tile(G, (K, 1, 1))
-        if G.ndim != 3 or G.shape[0] != K or G.shape[2] != d:
-            raise DataError(arg, f"G has shape {G.shape}, expected (p, {d}) or ({K}, p, {d})")
-        p = G.shape[1]
         if h.ndim == 1:
             h = np.tile(h, (K, 1))
-        if h.shape != (K, p):
-            raise DataError(arg, f"h has shape {h.shape}, expected ({p},) or ({K}, {p})")
         if not np.all(np.isfinite(G)):
             raise DataError(arg, "G contains NaN or inf")
         if np.any(np.isnan(h)) or np.any(h == -np.inf):
@@ -229,7 +238,7 @@ class StageSets:
         norms = np.linalg.norm(G, axis=2)
         if np.any((norms == 0.0) & np.isfinite(h)):
             k, i = np.argwhere((norms == 0.0) & np.isfinite(h))[0]
-            raise DataError(arg, f"row {i} of G at stage {k} is zero")
+            raise DataError(arg, f"row {i} of G at {self.name}_{k + 1} is zero")
         return np.ascontiguousarray(G), np.ascontiguousarray(h)
 
     def _check_nonempty(self):
@@ -242,7 +251,7 @@ class StageSets:
                 a = self.G[k, i]
                 lowest = box_support(-a, self.lower[k], self.upper[k])
                 if -lowest > self.h[k, i] + 1e-12 * max(1.0, abs(self.h[k, i])):
-                    raise DataError(arg, f"row {i} at stage {k} does not meet the box "
+                    raise DataError(arg, f"row {i} at {self.name}_{k + 1} does not meet the box "
                                          f"{self.name}_min <= {self.name} <= {self.name}_max")
 
     @property
