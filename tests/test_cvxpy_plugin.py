@@ -332,12 +332,33 @@ def test_compare_table(capsys):
     assert c.distance == 0.0 and t.distance < 1e-4 and o.distance < 1e-4
     assert t.objective == pytest.approx(c.objective, rel=1e-6)
     assert t.max_violation < 1e-6 and t.iterations > 0 and 0 < t.solve_time <= t.total_time
-    # Afterwards the variables hold the reference (CLARABEL) solution.
-    prob.solve(solver="CLARABEL")
-    ref = [v.value.copy() for v in prob.variables()]
-    tinympc.compare(prob, verbose=False)
-    for v, r in zip(prob.variables(), ref):
-        np.testing.assert_allclose(v.value, r, atol=1e-9)
+    for r in (t, o):
+        for v in prob.variables():
+            np.testing.assert_allclose(r.values[v.id], c.values[v.id], atol=1e-4)
+
+
+def test_compare_leaves_the_problem_as_the_user_had_it():
+    prob, _ = styles.stacked_matrix_form(styles.system())
+    prob.solve(solver="TINYMPC", **TIGHT)
+    entry = prob._solver_cache["TINYMPC"]
+    setups, x0 = entry.setups, entry.structure.x0.copy()
+    values = [v.value.copy() for v in prob.variables()]
+    duals = [np.array(c.dual_value, dtype=float) for c in prob.constraints]
+    status, value, iters = prob.status, prob.value, prob.solver_stats.num_iters
+    rows = tinympc.compare(prob, solvers=("CLARABEL", "TINYMPC", "OSQP"), verbose=False)
+    assert rows.reference == "CLARABEL" and rows.row("TINYMPC").status == "optimal"
+    assert prob.solver_stats.solver_name == "TINYMPC"       # not OSQP, the last of the table
+    assert (prob.status, prob.value, prob.solver_stats.num_iters) == (status, value, iters)
+    for v, old in zip(prob.variables(), values):
+        np.testing.assert_array_equal(v.value, old)
+    for c, old in zip(prob.constraints, duals):
+        np.testing.assert_array_equal(c.dual_value, old)
+    assert prob._solver_cache["TINYMPC"] is entry and entry.setups == setups
+    np.testing.assert_array_equal(entry.structure.x0, x0)
+    # a problem never solved stays unsolved
+    fresh, _ = styles.cols_vectorized(styles.system())
+    tinympc.compare(fresh, solvers=("CLARABEL",), verbose=False)
+    assert fresh.status is None and all(v.value is None for v in fresh.variables())
 
 
 def test_compare_reports_errors_as_rows():

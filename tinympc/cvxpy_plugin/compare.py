@@ -1,5 +1,6 @@
 """``tinympc.compare``: one CVXPY problem, several solvers, one table."""
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -102,6 +103,32 @@ def _max_violation(prob):
     return worst
 
 
+#: The state of a ``cvxpy.Problem`` a solve changes (besides variable and dual values): its
+#: result, statistics and the caches of the last compilation and solver.
+_PROBLEM_STATE = ("_value", "_status", "_solution", "_solver_stats", "_solve_time",
+                  "_compilation_time", "_cache", "_solver_cache", "solver_context")
+
+
+@contextlib.contextmanager
+def _left_as_it_was(prob):
+    """Solves inside see a fresh compilation and solver cache; afterwards ``prob`` is put
+    back as the caller had it (values, duals, status, statistics, caches)."""
+    values = [(v, v.value) for v in prob.variables()]
+    duals = [(dv, dv.value) for c in prob.constraints for dv in c.dual_variables]
+    state = {k: prob.__dict__[k] for k in _PROBLEM_STATE if k in prob.__dict__}
+    prob._cache, prob._solver_cache = type(prob._cache)(), {}
+    try:
+        yield
+    finally:
+        for leaf, value in values + duals:
+            leaf.save_value(value)
+        for k in _PROBLEM_STATE:
+            if k in state:
+                prob.__dict__[k] = state[k]
+            else:
+                prob.__dict__.pop(k, None)
+
+
 def compare(prob, solvers=("TINYMPC", "OSQP", "CLARABEL"), options=None, verbose=True,
             reference=None):
     """Solve ``prob`` with each solver and tabulate the results.
@@ -126,12 +153,22 @@ def compare(prob, solvers=("TINYMPC", "OSQP", "CLARABEL"), options=None, verbose
     Comparison
         One :class:`ComparisonRow` per solver (status, objective, max constraint
         violation, distance to the reference, solver time, total time,
-        iterations); ``str()`` gives the table. Afterwards the problem's variables
-        hold the reference solution.
+        iterations); ``str()`` gives the table. Each row's ``values`` holds its solution
+        (``{variable id: value}``). The problem is left as the caller had it: its values,
+        duals, status, statistics and solver cache are those from before the call.
     """
     import cvxpy as cp  # noqa: F401  (the caller has it)
 
     options = {k.upper(): dict(v) for k, v in (options or {}).items()}
+    with _left_as_it_was(prob):
+        rows = _solve_each(prob, solvers, options)
+    _measure_distances(rows, reference)
+    if verbose:
+        print(rows.table())
+    return rows
+
+
+def _solve_each(prob, solvers, options):
     rows = Comparison()
     for name in solvers:
         name = name.upper()
@@ -155,7 +192,10 @@ def compare(prob, solvers=("TINYMPC", "OSQP", "CLARABEL"), options=None, verbose
             row.max_violation = _max_violation(prob)
             row.values = {v.id: np.array(v.value, dtype=float) for v in prob.variables()}
         rows.append(row)
+    return rows
 
+
+def _measure_distances(rows, reference):
     solved = [r for r in rows if r.values is not None]
     ref = None
     if reference is not None:
@@ -172,11 +212,6 @@ def compare(prob, solvers=("TINYMPC", "OSQP", "CLARABEL"), options=None, verbose
         for r in solved:
             r.distance = max((float(np.max(np.abs(r.values[k] - ref.values[k]), initial=0.0))
                               for k in ref.values), default=0.0)
-        for v in prob.variables():
-            v.value = ref.values[v.id]
-    if verbose:
-        print(rows.table())
-    return rows
 
 
 def _num(v):
