@@ -30,3 +30,17 @@ def test_no_file_name_is_reserved_on_windows():
     bad = [str(p.relative_to(ROOT)) for p in _package_and_test_files()
            if p.name.split(".")[0].lower() in _WINDOWS_RESERVED]
     assert bad == []
+
+
+def test_the_demo_writes_into_a_git_ignored_folder_and_nothing_there_is_tracked():
+    import shutil
+    import subprocess
+
+    from tinympc.demos import DEFAULT_OUT
+
+    ignored = (ROOT / ".gitignore").read_text().split()
+    assert f"/{DEFAULT_OUT}/" in ignored
+    if shutil.which("git") and (ROOT / ".git").exists():
+        tracked = subprocess.run(["git", "ls-files", DEFAULT_OUT], cwd=ROOT, capture_output=True,
+                                 text=True, check=True).stdout
+        assert tracked == ""

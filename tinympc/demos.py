@@ -9,6 +9,10 @@ import time
 
 import numpy as np
 
+#: Where the demos write their plots (relative to the working directory; git-ignored in
+#: the repository, so running the demo there changes no tracked file).
+DEFAULT_OUT = "tinympc_demo_output"
+
 
 def double_integrator(out=None):
     """Drive a 2-D double integrator to the origin under input limits; print the solve."""
@@ -53,7 +57,7 @@ def _report(title, rows, columns, files, start):
 FAST_DEMO_SECONDS = None
 
 
-def figure_eight_fast(out="tinympc_demo_output"):
+def figure_eight_fast(out=DEFAULT_OUT):
     """Crazyflie 2.1 fast figure eight (1.5 m/s): TinyMPC vs LQR+clipping vs OSQP, 500 Hz."""
     from .experiments import crazyflie as ex
 
@@ -65,7 +69,7 @@ def figure_eight_fast(out="tinympc_demo_output"):
     return _report("", rows, ex.TRACKING_COLUMNS, files, start)
 
 
-def figure_eight_slow(out="tinympc_demo_output"):
+def figure_eight_slow(out=DEFAULT_OUT):
     """Crazyflie 2.1 slow figure eight (0.5 m/s), first 4 s: TinyMPC vs LQR vs OSQP, 500 Hz."""
     from .experiments import crazyflie as ex
 
@@ -75,7 +79,7 @@ def figure_eight_slow(out="tinympc_demo_output"):
     return _report("", rows, ex.TRACKING_COLUMNS, files, start)
 
 
-def attitude_recovery(out="tinympc_demo_output"):
+def attitude_recovery(out=DEFAULT_OUT):
     """Crazyflie 2.1 recovery from a 90 deg roll error: TinyMPC vs LQR vs OSQP, N = 15."""
     from .experiments import crazyflie as ex
 
@@ -85,7 +89,7 @@ def attitude_recovery(out="tinympc_demo_output"):
     return _report("", rows, ex.RECOVERY_COLUMNS, files, start)
 
 
-def obstacle(out="tinympc_demo_output"):
+def obstacle(out=DEFAULT_OUT):
     """Crazyflie 2.1 dodging a swinging ball while keeping to x <= 0, 100 Hz, N = 20."""
     from .experiments import crazyflie as ex
 
@@ -106,7 +110,7 @@ DEMOS = {
 DEFAULT = "figure-eight"
 
 
-def run_demo(name=None, list_only=False, out="tinympc_demo_output"):
+def run_demo(name=None, list_only=False, out=DEFAULT_OUT):
     """Run the demo ``name`` (default :data:`DEFAULT`) writing plots to ``out``, or list them."""
     if list_only:
         for key, fn in DEMOS.items():

@@ -73,6 +73,7 @@ One dict per (path, problem, solver), keys :data:`tinympc.bench.common.ROW_KEYS`
 import argparse
 import importlib
 import os
+import sys
 import time
 
 from . import common, problems, report
@@ -85,6 +86,9 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m tinympc bench",
                                 description="Benchmark TinyMPC against OSQP on closed-loop MPC "
                                             "(the TinyMPC paper's Fig. 3 sweeps and a quadrotor).")
+    p.add_argument("--mcu", action="store_true",
+                   help="the microcontroller benchmark instead: the generated C code on an "
+                        "emulated Cortex-M4F against OSQP's (its options: bench --mcu --help)")
     p.add_argument("--quick", action="store_true", help="a few small problems, short loops")
     p.add_argument("--out", default="bench_results", help="output folder (table, plots, JSON)")
     p.add_argument("--path", default="native",
@@ -251,7 +255,10 @@ def write_outputs(rows, options, elapsed=None):
 
 
 def main(argv=None):
-    """Command-line entry point of ``python -m tinympc bench``."""
+    """Command-line entry point of ``python -m tinympc bench`` (``--mcu``: :mod:`.mcu`)."""
+    if "--mcu" in (sys.argv[1:] if argv is None else argv):
+        from .mcu import main as mcu_main
+        return mcu_main(argv)
     options = parse_args(argv)
     options.command_line = "python -m tinympc bench" + ("" if not argv else " " + " ".join(argv))
     try:

@@ -29,6 +29,7 @@ import tempfile
 
 import numpy as np
 
+from . import report
 from .problems import SWEEPS as HOST_SWEEPS
 
 # --------------------------------------------------------------- problems
@@ -515,7 +516,8 @@ def targets_summary(rows):
 
 def main(argv=None):
     """``python -m tinympc.bench.mcu [--quick] [--no-osqp] [--steps S] [--out DIR]``."""
-    p = argparse.ArgumentParser(prog="python -m tinympc bench --mcu", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m tinympc bench --mcu",
+                                description=report.plain_text(__doc__),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--mcu", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--quick", action="store_true", help="the quadrotor and a few sweep points")

@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import sys
 import time
 
@@ -61,6 +62,12 @@ class Progress:
     def __call__(self, text):
         """A path may also call the display with a status text (shown like :meth:`item`)."""
         self._write(f"[{self._path or 'bench'}] {text}", transient=True)
+
+
+def plain_text(doc):
+    """A docstring as command-line help: reST literals (````x````) and roles
+    (``:func:`x```) become plain ``x``."""
+    return re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", doc).replace("``", "")
 
 
 def ratios(rows):
