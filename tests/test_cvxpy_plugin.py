@@ -411,8 +411,8 @@ def test_a_variable_in_no_stage_is_named_as_cvxpy_names_it():
     with pytest.raises(SolverError) as info:
         prob.solve(solver="TINYMPC")
     message = str(info.value)
-    assert message.startswith("TINYMPC: not MPC-structured (unassigned-variable): w[0], w[1] "
-                              "belong to no stage")
+    assert message.startswith("TINYMPC: not MPC-structured (unassigned-variable): variables w[0], "
+                              "w[1] belong to no stage")
     cause = info.value.__cause__
     assert isinstance(cause, tinympc.NotMPCStructuredError)
     assert cause.rule == "unassigned-variable" and str(cause) in message
@@ -436,3 +436,4 @@ def test_no_dynamics_is_the_same_rule_as_through_qpsolvers(cost):
     with pytest.raises(tinympc.NotMPCStructuredError) as direct:
         qpsolvers.solve_qp(2 * M.T @ M, np.zeros(4), lb=np.ones(4), solver="tinympc")
     assert direct.value.rule == "no-dynamics"
+

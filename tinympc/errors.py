@@ -32,11 +32,14 @@ class NotMPCStructuredError(ValueError):
         Short name of the structural rule that failed (for example
         ``"no-dynamics"`` or ``"time-varying-dynamics"``).
     variables : ndarray of int or None
-        For ``"unassigned-variable"``: every QP variable that belongs to no stage (so that
-        an adapter can name them in its own terms).
+        The QP variables the message names (for ``"unassigned-variable"``: every variable
+        that belongs to no stage), so that an adapter can name them in its own terms.
+    template : str or None
+        The message with ``{variables}`` where they are named.
     """
 
-    def __init__(self, rule, message, variables=None):
+    def __init__(self, rule, message, variables=None, template=None):
         self.rule = rule
         self.variables = variables
+        self.template = template
         super().__init__(f"not MPC-structured ({rule}): {message}")

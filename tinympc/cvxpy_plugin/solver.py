@@ -255,15 +255,15 @@ def variable_names(param_prob, indices):
 
 
 def _in_cvxpy_terms(exc, param_prob, shown=5):
-    """``exc`` with the QP variables it names (``unassigned-variable``) as CVXPY names them."""
-    if exc.variables is None or param_prob is None:
+    """``exc`` with the QP variables it names as CVXPY names them (``u[2, 0]``)."""
+    if exc.template is None or param_prob is None:
         return exc
     names = variable_names(param_prob, exc.variables)
     listed = ", ".join(names[:shown]) + (f" and {len(names) - shown} more"
                                           if len(names) > shown else "")
-    return NotMPCStructuredError(
-        exc.rule, f"{listed} belong to no stage (they appear in no dynamics constraint and are "
-                  "not auxiliary variables that can be eliminated)", exc.variables)
+    return NotMPCStructuredError(exc.rule, exc.template.format(variables=listed,
+                                                               variable=names[0]),
+                                 exc.variables, exc.template)
 
 
 def _nearly_solved(sol, settings, res):

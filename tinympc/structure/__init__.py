@@ -28,7 +28,7 @@ from ..errors import DataError, NotMPCStructuredError
 from ..settings import Settings
 from ..solution import PRIMAL_INFEASIBLE, SOLVED
 from ..solver import TinyMPC
-from .chain import DetectionFailure
+from .chain import DetectionFailure, fill_in
 from .auxiliary import reductions
 from .detector import NO_DYNAMICS, Structure
 from .qpdata import QPData, fingerprint
@@ -97,9 +97,14 @@ def _only_defines_auxiliaries(qp):
     return all(np.any(alone[E.indices[E.indptr[r]:E.indptr[r + 1]]]) for r in linking)
 
 
-def _as_error(exc):
-    variables = exc.variables if exc.rule == "unassigned-variable" else None
-    return NotMPCStructuredError(exc.rule, exc.message, variables)
+def _as_error(exc, red=None):
+    """The user's exception for a detection failure on ``qp`` or on ``red.reduced`` (then
+    the variables it names are put back in the QP's own numbering)."""
+    if exc.template is None:
+        return NotMPCStructuredError(exc.rule, exc.message)
+    variables = exc.variables if red is None else red.keep[exc.variables]
+    return NotMPCStructuredError(exc.rule, fill_in(exc.template, variables), variables,
+                                 exc.template)
 
 
 class MPCStructure:
@@ -156,13 +161,9 @@ class MPCStructure:
                 if exc.depth > best.depth or left_over:
                     best, best_red = exc, red
         if best_red is not None and best.rule == "unassigned-variable":
-            # name the variables that are left, in the QP's own numbering
-            left = best_red.keep[best.variables]
-            raise NotMPCStructuredError(
-                "unassigned-variable",
-                f"variables {left.tolist()[:5]} belong to no stage (they appear in no "
-                "dynamics row and are not auxiliary variables that can be eliminated)",
-                left) from None
+            best.template = ("variables {variables} belong to no stage (they appear in no "
+                             "dynamics row and are not auxiliary variables that can be "
+                             "eliminated)")
         if best.rule == "too-few-stages" and _only_defines_auxiliaries(qp):
             # CVXPY's t == M x of sum_squares(M x) are the only linking rows: the same rule as
             # for the QP without them (qpsolvers' P = M'M)
@@ -170,7 +171,7 @@ class MPCStructure:
                 "no-dynamics", "the QP's only equality rows linking two or more variables define "
                                "auxiliary variables (a modeling tool's t == M x), " + NO_DYNAMICS
             ) from None
-        raise _as_error(best) from None
+        raise _as_error(best, best_red) from None
 
     # ------------------------------------------------------------ properties
     N = property(lambda self: self._s.N)

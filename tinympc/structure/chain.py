@@ -22,13 +22,31 @@ TOL = 1e-9
 class DetectionFailure(Exception):
     """Internal: a rule failed. ``depth`` ranks how far detection got (the deepest is reported)."""
 
-    def __init__(self, depth, rule, message, variables=None):
+    def __init__(self, depth, rule, message, variables=None, template=None):
         super().__init__(message)
         self.depth = depth
         self.rule = rule
         self.message = message
-        # for ``unassigned-variable``: every variable that belongs to no stage
+        # the QP variables the message is about (for ``unassigned-variable``: every variable
+        # that belongs to no stage) and the message with ``{variables}`` in their place
         self.variables = variables
+        self.template = template
+
+
+def failure_naming(depth, rule, template, variables):
+    """A :class:`DetectionFailure` whose message names ``variables`` (QP numbering) where
+    ``template`` says ``{variables}`` (the list) or ``{variable}`` (the first); adapters can
+    name them in their own terms."""
+    variables = np.atleast_1d(np.asarray(variables, dtype=np.int64))
+    return DetectionFailure(depth, rule, fill_in(template, variables), variables, template)
+
+
+def fill_in(template, variables, shown=5):
+    """``template`` naming QP variables by index: ``{variable}`` -> ``12``, ``{variables}`` ->
+    ``[12, 13, ...]``."""
+    idx = [int(v) for v in variables]
+    listed = str(idx[:shown])[:-1] + (", ...]" if len(idx) > shown else "]")
+    return template.format(variables=listed, variable=idx[0])
 
 
 def _vars_of_rows(E, rows):
@@ -154,16 +172,16 @@ def align(E, blocks, start=None, end=None):
         if len(twice):
             bad = twice[first_owner[twice] != k - 1]
             if len(bad):
-                raise DetectionFailure(2, "stage-coupling",
-                                       f"variable {int(bad[0])} appears in the dynamics rows of "
-                                       f"{_transition(int(first_owner[bad[0]]))} and "
-                                       f"{_transition(k)}, which are not consecutive")
+                raise failure_naming(2, "stage-coupling",
+                                     "variable {variable} appears in the dynamics rows of "
+                                     f"{_transition(int(first_owner[bad[0]]))} and "
+                                     f"{_transition(k)}, which are not consecutive", bad[0])
         owner_count[vk] += 1
         first_owner[vk[first_owner[vk] < 0]] = k
     if np.any(owner_count > 2):
         v = int(np.flatnonzero(owner_count > 2)[0])
-        raise DetectionFailure(2, "stage-coupling", f"variable {v} appears in the dynamics rows of "
-                                                    "more than two stages")
+        raise failure_naming(2, "stage-coupling", "variable {variable} appears in the dynamics "
+                                                  "rows of more than two stages", v)
     I = [np.intersect1d(V[k], V[k + 1]) for k in range(K - 1)]
     n = len(I[0])
     for k, Ik in enumerate(I):

@@ -14,7 +14,7 @@ import scipy.sparse as sp
 
 from ..errors import DataError, NotMPCStructuredError
 from ..problem import MPCProblem
-from .chain import TOL, DetectionFailure, _transition, align, peel
+from .chain import TOL, DetectionFailure, _transition, align, failure_naming, peel
 
 # bound sources
 _BOX, _GROW, _EROW = 0, 1, 2
@@ -266,9 +266,8 @@ class Structure:
         pos[u_index.ravel()] = np.tile(np.arange(m), K)
         missing = np.flatnonzero(kind < 0)
         if len(missing):
-            _fail(4, "unassigned-variable",
-                  f"variables {missing.tolist()[:5]} belong to no stage (they appear in no "
-                  "dynamics row)", variables=missing)
+            raise failure_naming(4, "unassigned-variable", "variables {variables} belong to no "
+                                 "stage (they appear in no dynamics row)", missing)
         self.kind, self.stage, self.pos = kind, stage, pos
         self.x1 = None if self.eliminated else x_index[0].copy()
         is_x1 = np.zeros(nv, dtype=bool)
