@@ -9,12 +9,31 @@ from tinympc.bench import mcu as bench
 from tinympc.codegen import core_sources, mcu
 
 
-def test_kicks_are_deterministic_and_sparse():
-    problem, x0 = bench.random_problem(4, 2, 10, seed=3)
-    k1 = bench.kicks(problem, x0, 25, every=10)
-    assert np.array_equal(k1, bench.kicks(problem, x0, 25, every=10))
-    assert [t for t in range(25) if np.any(k1[t])] == [9, 19]
-    assert np.all(np.abs(k1) <= np.abs(x0) + 1e-3 * np.max(np.abs(x0)))
+def test_the_mcu_benchmark_draws_the_host_benchmarks_problems():
+    from tinympc.bench import problems
+
+    host = {bp.name: bp for bp in problems.benchmark_problems(quick=True, steps=12)}
+    mcu_set = bench.benchmark_problems(quick=True, steps=12)
+    assert [label for label, _, _ in mcu_set][:2] == ["quadrotor", "quadrotor max_iter=3"]
+    sweeps = [(label, bp) for label, bp, _ in mcu_set[2:]]
+    assert [label for label, _ in sweeps] == [n for n in host if n != "quadrotor"]
+    for label, bp in sweeps:
+        for key in ("A", "B", "Q", "R", "u_min", "u_max"):
+            np.testing.assert_array_equal(bp.data[key], host[label].data[key])
+        np.testing.assert_array_equal(bp.disturbances, host[label].disturbances)
+    quad = mcu_set[0][1]
+    assert (quad.n, quad.m, quad.N) == (12, 4, bench.QUADROTOR_N)
+    np.testing.assert_allclose(quad.data["A"], bench.quadrotor_problem().A)
+
+
+def test_closed_loop_applies_the_disturbances_as_the_host_benchmark():
+    from tinympc.bench import problems
+
+    bp = problems.random_problem(4, 2, 10, steps=25, seed=3)
+    x1, kick = bench.closed_loop(bp)
+    np.testing.assert_array_equal(x1, bp.x_init + bp.disturbances[0])
+    np.testing.assert_array_equal(kick[:-1], bp.disturbances[1:])
+    assert kick.shape == (25, 4) and not np.any(kick[-1])
 
 
 def test_run_small_problem_with_osqp(tmp_path, monkeypatch):
@@ -26,7 +45,8 @@ def test_run_small_problem_with_osqp(tmp_path, monkeypatch):
     pytest.importorskip("osqp")
     options = SimpleNamespace(quick=True, families=("n",), steps=12, osqp=True, quiet=True,
                               workdir=str(tmp_path))
-    monkeypatch.setattr(bench, "QUICK_SWEEPS", {"n": dict(values=(4,), m=4, N=10)})
+    from tinympc.bench import problems
+    monkeypatch.setattr(problems, "QUICK_SWEEPS", {"n": dict(values=(4,), m=4, N=10)})
     rows = bench.run(options)
     assert [(r["problem"], r["solver"]) for r in rows] == [("n=4", "tinympc"), ("n=4", "osqp")]
     for r in rows:

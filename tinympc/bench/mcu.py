@@ -15,9 +15,14 @@ embedded mode 1 "vectors", no printing/profiling) is compiled with the same
 toolchain, architecture and optimisation flags (its sources are not warning-clean,
 so without ``-Werror -pedantic``) and driven by the same closed loop. Both solvers
 use eps_abs = eps_rel = 1e-3, max_iter 500, warm start; OSQP without polishing and
-with its default termination-check interval (25), TinyMPC with its own (1). Problems: the Crazyflie-like quadrotor (n=12, m=4, N=15,
-input box) and the paper's Fig. 3 sweeps over n, m and N (random stabilizable
-systems, input boxes).
+with its default termination-check interval (25), TinyMPC with its own (1).
+
+Problems are the host benchmark's (:mod:`tinympc.bench.problems`): the paper's Fig. 3
+sweeps over n, m and N, the same systems, input boxes and kicks
+(:func:`~tinympc.bench.problems.benchmark_problems`), and its quadrotor at the Crazyflie's
+500 Hz with N = 15 (:func:`~tinympc.bench.problems.quadrotor_problem`). The closed loop on
+the MCU is driven by the solver under test: ``x_1 = x_init + d_0``, then
+``x_{t+1} = A x_t + B u_t + f + d_{t+1}`` with the problem's disturbances ``d``.
 """
 
 import argparse
@@ -29,12 +34,19 @@ import tempfile
 
 import numpy as np
 
-from . import report
-from .problems import SWEEPS as HOST_SWEEPS
+from . import common, problems, report
 
 # --------------------------------------------------------------- problems
-def quadrotor_problem(N=15, dt=0.002):
-    """The Crazyflie hover problem (:func:`tinympc.models.crazyflie.hover_problem`): n=12, m=4."""
+#: The quadrotor of the MCU benchmark: the host benchmark's at the Crazyflie's rate.
+QUADROTOR_DT, QUADROTOR_N = 0.002, 15
+
+
+def quadrotor_problem(N=QUADROTOR_N, dt=QUADROTOR_DT):
+    """The Crazyflie hover problem (:func:`tinympc.models.crazyflie.hover_problem`): n=12, m=4.
+
+    The code-generation tests' problem (with :func:`quadrotor_x0`); the benchmark's loop is
+    :func:`tinympc.bench.problems.quadrotor_problem` on the same model.
+    """
     from ..models.crazyflie import hover_problem
     return hover_problem(dt=dt, N=N)
 
@@ -49,28 +61,12 @@ def quadrotor_x0():
     return x0
 
 
-def random_problem(n, m, N, seed=0):
-    """A random stabilizable system with an input box, as in the paper's Fig. 3."""
-    from ..problem import MPCProblem
-    rng = np.random.default_rng(seed)
-    A = rng.standard_normal((n, n))
-    A *= 1.0 / max(abs(np.linalg.eigvals(A)))
-    A = 0.5 * (A + np.eye(n))
-    B = rng.standard_normal((n, m))
-    problem = MPCProblem(A, B, np.eye(n), 0.1 * np.eye(m), N=N, u_min=-1.0, u_max=1.0)
-    x0 = 3.0 * rng.standard_normal(n)
-    return problem, x0
-
-
-def kicks(problem, x0, steps, every=10, seed=1):
-    """Deterministic disturbances: every ``every`` steps the state is pushed by a random
-    vector of the size of ``x0`` (so the input box becomes active again)."""
-    rng = np.random.default_rng(seed)
-    out = np.zeros((steps, problem.n))
-    scale = np.abs(x0) + 1e-3 * max(1.0, float(np.max(np.abs(x0))))
-    for t in range(every - 1, steps, every):
-        out[t] = scale * rng.uniform(-1.0, 1.0, problem.n)
-    return out
+def closed_loop(bp):
+    """``(x_1, kicks)`` of a :class:`~tinympc.bench.problems.BenchProblem` for the MCU loop,
+    which adds ``kicks[t]`` after step t: ``x_1 = x_init + d_0``, ``kicks[t] = d_{t+1}`` (and
+    0 after the last step), the host benchmark's disturbances."""
+    d = bp.disturbances
+    return bp.x_init + d[0], np.vstack([d[1:], np.zeros((1, d.shape[1]))])
 
 
 # ------------------------------------------------------------ C programs
@@ -272,21 +268,13 @@ def measure_osqp(problem, x0, kick, workdir, settings, check_termination=None):
     """Generate OSQP's code for the same QP (``osqp`` package, ``codegen``, single
     precision, vectors mode), build it with the same toolchain and flags, run it."""
     import osqp
-    import scipy.sparse as sp
     from ..qp import to_qp
     qp = to_qp(problem, x0)
-    nv = qp.P.shape[0]
-    finite = np.isfinite(qp.lb) | np.isfinite(qp.ub)
-    Ibox = sp.identity(nv, format="csr")[np.flatnonzero(finite)]
-    Acon = sp.vstack([qp.A, qp.G, Ibox]).tocsc()
-    big = 1e30
-    lower = np.concatenate([qp.b, np.full(qp.G.shape[0], -big), qp.lb[finite]])
-    upper = np.concatenate([qp.b, qp.h, qp.ub[finite]])
-    lower = np.maximum(lower, -big)
-    upper = np.minimum(upper, big)
+    P, q, Acon, lower, upper = common.osqp_form(qp)      # rows 0..n-1: x_1 = x0
+    big = 1e30                                           # no infinities in generated C data
+    lower, upper = np.maximum(lower, -big), np.minimum(upper, big)
     solver = osqp.OSQP()
-    solver.setup(sp.triu(qp.P).tocsc(), qp.q, Acon, lower, upper,
-                 **osqp_settings(settings, check_termination))
+    solver.setup(P, q, Acon, lower, upper, **osqp_settings(settings, check_termination))
     folder = os.path.join(workdir, "osqp")
     from ..codegen import mcu
     mcu.copy_platform(folder)
@@ -310,13 +298,6 @@ def measure_osqp(problem, x0, kick, workdir, settings, check_termination=None):
 
 
 # ------------------------------------------------------------------ driver
-#: The sweeps of the benchmark: the host benchmark's (the paper's Fig. 3).
-SWEEPS = HOST_SWEEPS
-QUICK_SWEEPS = {
-    "n": dict(values=(4, 16), m=4, N=10),
-    "m": dict(values=(8,), n=10, N=10),
-    "N": dict(values=(20,), n=10, m=4),
-}
 #: The issue's budgets (quadrotor N=15, float32; RAM ratio at n=16, m=4, N=10).
 TARGETS = dict(ram=32 * 1024, flash=64 * 1024, insns_median=200_000, insns_max=336_000,
                ram_ratio=0.2)
@@ -326,57 +307,24 @@ MCU_MEMORY = 4 * 1024 * 1024
 F405_FLASH, F405_RAM = 1024 * 1024, 128 * 1024
 
 
-class _Progress:
-    """Minimal progress display (same methods as the host benchmark's Progress)."""
-
-    def __init__(self, enabled=True):
-        self.enabled = enabled
-        self._count = 0
-
-    def _w(self, text):
-        if self.enabled:
-            print(text, file=sys.stderr, flush=True)
-
-    def begin(self, path, total):
-        self._path, self._total, self._count = path, total, 0
-        self._w(f"[{path}] {total} problems")
-
-    def item(self, text):
-        pass
-
-    def done(self, summary):
-        self._count += 1
-        self._w(f"[{self._path} {self._count}/{self._total}] {summary}")
-
-    def end(self):
-        self._w(f"[{self._path}] done")
-
-    def note(self, text):
-        self._w(text)
-
-
 #: Settings of the second quadrotor row: a cycle budget as on the Crazyflie (at most 3
 #: iterations; an input box alone cannot be infeasible, so no certificate).
 CAPPED_SETTINGS = dict(max_iter=3, check_infeasibility=False)
 
 
-def benchmark_problems(quick=False, families=("quadrotor", "n", "m", "N"), seed=0):
-    """``[(name, family, value, problem, x0, settings)]`` for the selected families."""
+def benchmark_problems(quick=False, families=("quadrotor", "n", "m", "N"), seed=0, steps=40):
+    """``[(label, BenchProblem, settings)]`` for the selected families: the host benchmark's
+    problems (:func:`tinympc.bench.problems.benchmark_problems`, ``steps`` long), the
+    quadrotor at 500 Hz with N = 15, twice (the second with :data:`CAPPED_SETTINGS`)."""
     out = []
     if "quadrotor" in families:
-        out.append(("quadrotor", "quadrotor", None, quadrotor_problem(N=15), quadrotor_x0(), {}))
-        out.append(("quadrotor max_iter=3", "quadrotor", None, quadrotor_problem(N=15),
-                    quadrotor_x0(), dict(CAPPED_SETTINGS)))
-    sweeps = QUICK_SWEEPS if quick else SWEEPS
-    for fam in ("n", "m", "N"):
-        if fam not in families:
-            continue
-        spec = sweeps[fam]
-        for v in spec["values"]:
-            dims = dict(n=spec.get("n"), m=spec.get("m"), N=spec.get("N"))
-            dims[fam] = v
-            problem, x0 = random_problem(dims["n"], dims["m"], dims["N"], seed=seed + v)
-            out.append((f"{fam}={v}", fam, v, problem, x0, {}))
+        bp = problems.quadrotor_problem(steps, seed=seed + 12, N=QUADROTOR_N, dt=QUADROTOR_DT)
+        out.append(("quadrotor", bp, {}))
+        out.append(("quadrotor max_iter=3", bp, dict(CAPPED_SETTINGS)))
+    sweeps = [f for f in ("n", "m", "N") if f in families]
+    if sweeps:
+        out += [(bp.name, bp, {}) for bp in
+                problems.benchmark_problems(quick=quick, steps=steps, seed=seed, families=sweeps)]
     return out
 
 
@@ -400,7 +348,7 @@ def run(options=None, progress=None):
     max_iter = get("max_iter", None) or 500
     with_osqp = get("osqp", True)
     osqp_ct = get("osqp_check_termination", None)
-    progress = progress or _Progress(enabled=not get("quiet", False))
+    progress = progress or report.Progress(enabled=not get("quiet", False))
     missing = mcu.missing_tools_message("cm4", "qemu")
     if missing:
         progress.note(f"[mcu] skipped: {missing}")
@@ -412,14 +360,15 @@ def run(options=None, progress=None):
             progress.note("[mcu] osqp is not installed: tinympc only (pip install osqp)")
             with_osqp = False
     settings = dict(eps_abs=eps, eps_rel=eps, max_iter=max_iter)
-    problems = benchmark_problems(quick, families, get("seed", 0))
+    selected = benchmark_problems(quick, families, get("seed", 0), steps)
     rows = []
-    progress.begin("mcu", len(problems))
+    progress.begin("mcu", len(selected))
     base_dir = get("workdir", None)
     with tempfile.TemporaryDirectory(prefix="tinympc_mcu_", dir=base_dir) as workdir:
-        for name, fam, value, problem, x0, extra in problems:
+        for name, bp, extra in selected:
             progress.item(name)
-            kick = kicks(problem, x0, steps)
+            problem, (x0, kick) = bp.make_problem(), closed_loop(bp)
+            fam, value = bp.family, bp.sweep_value
             pdir = os.path.join(workdir, name.replace("=", "_").replace(" ", "_"))
             prob_settings = dict(settings, **extra)
             os.makedirs(pdir)

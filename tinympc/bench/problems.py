@@ -238,15 +238,17 @@ def quadrotor_model(dt=None):
                 source=f"{crazyflie.__name__} (dt = {dt:g} s)")
 
 
-def quadrotor_problem(steps, seed=12, N=20):
+def quadrotor_problem(steps, seed=12, N=20, dt=None):
     """The quadrotor hover problem: n = 12, m = 4, N = 20, motor-range input box.
 
-    Model and cost from :func:`quadrotor_model`. Kicks (bumps) and noise act on the body
-    rates, kicks sized so the LQR input is 3x beyond the box; the attitude stays small
-    (within about 0.2 rad on the fallback model), where the hover linearization holds.
+    Model and cost from :func:`quadrotor_model` (control period ``dt``, default
+    :data:`QUADROTOR_DT`; the MCU benchmark uses the Crazyflie's 500 Hz and N = 15). Kicks
+    (bumps) and noise act on the body rates, kicks sized so the LQR input is 3x beyond the
+    box; the attitude stays small (within about 0.2 rad on the fallback model), where the
+    hover linearization holds.
     """
     rng = np.random.default_rng(seed)
-    model = quadrotor_model()
+    model = quadrotor_model(dt)
     A, B, Q, R = model["A"], model["B"], model["Q"], model["R"]
     u_min, u_max = model["u_min"], model["u_max"]
     bound = np.minimum(-u_min, u_max)
