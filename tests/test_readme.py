@@ -44,3 +44,21 @@ def test_the_demo_writes_into_a_git_ignored_folder_and_nothing_there_is_tracked(
         tracked = subprocess.run(["git", "ls-files", DEFAULT_OUT], cwd=ROOT, capture_output=True,
                                  text=True, check=True).stdout
         assert tracked == ""
+
+
+def test_the_defaults_of_each_entry_point_are_documented_as_set():
+    import pytest
+
+    from tinympc import Settings
+
+    d = Settings._defaults
+    assert d["abs_pri_tol"] == d["rel_pri_tol"] == 1e-3 and d["max_iter"] == 500
+    readme = (ROOT / "README.md").read_text()
+    assert "`eps_abs = eps_rel = 1e-3`,\n`max_iter = 500`" in readme
+    pytest.importorskip("cvxpy")
+    from tinympc.cvxpy_plugin.solver import CVXPY_OSQP_DEFAULTS
+
+    assert CVXPY_OSQP_DEFAULTS == {"eps_abs": 1e-5, "eps_rel": 1e-5, "max_iter": 10000}
+    doc = (ROOT / "docs" / "cvxpy.md").read_text()
+    assert "`eps_abs = eps_rel = 1e-5` and `max_iter = 10000`" in doc
+    assert "1e-5 and 10000" in readme
