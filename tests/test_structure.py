@@ -585,3 +585,28 @@ def test_mpc_loop_with_x0_as_lb_equal_ub():
         np.testing.assert_allclose(res.x, ref.x, atol=1e-4)
         np.testing.assert_allclose(res.z_box, ref.z_box, atol=1e-4)
         np.testing.assert_allclose(res.y, ref.y, atol=1e-4)
+
+
+def test_fingerprint_is_exact_and_keeps_its_own_copy():
+    rng = np.random.default_rng(3)
+    prob, x0 = active_case(rng, n=3, m=2, N=8)
+    qp, _, _ = build(prob, x0, rng, order="permuted", x0_mode="box")
+    P, G, A = qp["P"].copy(), qp["G"].copy(), qp["A"].copy()
+    key = fingerprint(P, G, A, qp["h"], qp["lb"], qp["ub"])
+    again = fingerprint(qp["P"], qp["G"], qp["A"], qp["h"], qp["lb"], qp["ub"])
+    assert key == again and hash(key) == hash(again) and {key: 1}[again] == 1
+    P.data[0] += 1e-13                        # the caller changes its array in place
+    assert key == again                        # the fingerprint kept its own copy
+    assert fingerprint(P, G, A, qp["h"], qp["lb"], qp["ub"]) != key
+    lb = qp["lb"].copy()
+    lb[np.flatnonzero(np.isfinite(lb) & (lb != qp["ub"]))[0]] = -np.inf   # one bound less
+    assert fingerprint(qp["P"], qp["G"], qp["A"], qp["h"], lb, qp["ub"]) != key
+    new_x0 = _with_new_values(qp)             # new finite values: the same structure
+    assert fingerprint(qp["P"], qp["G"], qp["A"], new_x0["h"], new_x0["lb"], new_x0["ub"]) == key
+
+
+def _with_new_values(qp):
+    lb, ub = qp["lb"].copy(), qp["ub"].copy()
+    fixed = np.isfinite(lb) & (lb == ub)
+    lb[fixed] = ub[fixed] = lb[fixed] + 0.5
+    return dict(qp, lb=lb, ub=ub)

@@ -5,8 +5,6 @@
 Matrices may be dense or ``scipy.sparse``; vectors may be ``None`` (no constraint).
 """
 
-import hashlib
-
 import numpy as np
 import scipy.sparse as sp
 
@@ -100,49 +98,66 @@ class QPData:
         return float(0.5 * v @ (self.P @ v) + self.q @ v)
 
 
-def _hash_matrix(hasher, M):
+def _matrix_parts(M):
+    """What identifies a matrix: its kind and shape (small) and its arrays as bytes."""
     if M is None:
-        hasher.update(b"none")
-        return
+        return ("none",), ()
     if sp.issparse(M):
         if M.format not in ("csr", "csc"):
             M = M.tocsr()
-        hasher.update(f"{M.format}{M.shape}{M.indptr.dtype.char}{M.indices.dtype.char}"
-                      f"{M.data.dtype.char}".encode())
-        hasher.update(np.ascontiguousarray(M.indptr))
-        hasher.update(np.ascontiguousarray(M.indices))
-        hasher.update(np.ascontiguousarray(M.data))
-    else:
-        M = np.ascontiguousarray(M, dtype=np.float64)
-        hasher.update(f"dense{M.shape}".encode())
-        hasher.update(M)
+        arrays = (M.indptr, M.indices, M.data)
+        return ((M.format, M.shape) + tuple(a.dtype.str for a in arrays),
+                tuple(np.ascontiguousarray(a).tobytes() for a in arrays))
+    M = np.asarray(M, dtype=np.float64)
+    return ("dense", M.shape), (np.ascontiguousarray(M).tobytes(),)
 
 
-def _hash_pattern(hasher, v, what):
+def _pattern(v, what):
     if v is None:
-        hasher.update(b"none")
-        return
+        return ("none",), ()
     v = np.asarray(v, dtype=np.float64).reshape(-1)
-    hasher.update(np.packbits(what(v)).tobytes())
-    hasher.update(str(v.size).encode())
+    return (v.size,), (what(v).tobytes(),)
+
+
+class Fingerprint:
+    """The structure of a QP, compared exactly (see :func:`fingerprint`).
+
+    Hashable (by kinds and shapes, cheap) and equal to another exactly when the values and
+    sparsity of ``P``, ``G``, ``A`` and the patterns of ``h``, ``lb``, ``ub`` are the same. It
+    holds copies (bytes): changing the caller's arrays afterwards does not change it.
+    """
+
+    __slots__ = ("_static", "_data")
+
+    def __init__(self, P, G, A, h=None, lb=None, ub=None):
+        parts = [_matrix_parts(P), _matrix_parts(G), _matrix_parts(A), _pattern(h, np.isfinite),
+                 _pattern(lb, np.isfinite), _pattern(ub, np.isfinite)]
+        if lb is not None and ub is not None:
+            lbv = np.asarray(lb, dtype=np.float64).reshape(-1)
+            ubv = np.asarray(ub, dtype=np.float64).reshape(-1)
+            if lbv.shape == ubv.shape:
+                parts.append(((lbv.size,), ((lbv == ubv).tobytes(),)))
+        self._static = tuple(p[0] for p in parts)
+        self._data = tuple(p[1] for p in parts)
+
+    def __hash__(self):
+        return hash(self._static)
+
+    def __eq__(self, other):
+        if not isinstance(other, Fingerprint):
+            return NotImplemented
+        return self._static == other._static and self._data == other._data
+
+    def __repr__(self):
+        return f"Fingerprint({self._static!r})"
 
 
 def fingerprint(P, G, A, h=None, lb=None, ub=None):
-    """Cheap fingerprint of the structure of a QP: the values of ``P``, ``G``, ``A``, and which
-    entries of ``h``, ``lb``, ``ub`` are finite and which variables have ``lb == ub``.
+    """The structure of a QP: the values and sparsity of ``P``, ``G``, ``A``, which entries of
+    ``h``, ``lb``, ``ub`` are finite and which variables have ``lb == ub``
+    (a :class:`Fingerprint`, compared exactly).
 
-    Two QPs with the same fingerprint differ at most in ``q``, ``b`` and the finite values of
+    Two QPs with equal fingerprints differ at most in ``q``, ``b`` and the finite values of
     ``h``, ``lb``, ``ub``: the detected structure (and the solver built on it) can be reused.
     """
-    hasher = hashlib.blake2b(digest_size=16)
-    for M in (P, G, A):
-        _hash_matrix(hasher, M)
-    _hash_pattern(hasher, h, np.isfinite)
-    _hash_pattern(hasher, lb, np.isfinite)
-    _hash_pattern(hasher, ub, np.isfinite)
-    if lb is not None and ub is not None:
-        lbv = np.asarray(lb, dtype=np.float64).reshape(-1)
-        ubv = np.asarray(ub, dtype=np.float64).reshape(-1)
-        if lbv.shape == ubv.shape:
-            hasher.update(np.packbits(lbv == ubv).tobytes())
-    return hasher.hexdigest()
+    return Fingerprint(P, G, A, h, lb, ub)
