@@ -90,7 +90,7 @@ def test_each_rule_is_named(name, order):
     x0 = rng.uniform(-1, 1, prob.n)
     qp, _, _ = build(prob, x0, rng, order=order, x0_mode="eq", mutate=MUTATIONS[name])
     with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        detect(**qp, cache=False)
+        detect(**qp)
     rule = name.split("/")[0]
     assert info.value.rule == rule
     assert isinstance(info.value, ValueError)
@@ -108,7 +108,7 @@ def test_time_varying_affine_term():
     b = base.b.copy()
     b[3 * 3] += 0.5                         # f differs at one stage
     with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        detect(base.P, base.q, base.G, base.h, base.A, b, base.lb, base.ub, cache=False)
+        detect(base.P, base.q, base.G, base.h, base.A, b, base.lb, base.ub)
     assert info.value.rule == "time-varying-affine"
 
 
@@ -118,23 +118,23 @@ def test_free_initial_state():
     base = tinympc.to_qp(prob, np.zeros(3))
     A, b = base.A.tocsr()[3:], base.b[3:]        # drop x_1 = x0: nothing fixes the initial state
     with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        detect(base.P, base.q, base.G, base.h, A, b, base.lb, base.ub, cache=False)
+        detect(base.P, base.q, base.G, base.h, A, b, base.lb, base.ub)
     assert info.value.rule == "initial-state"
 
 
 def test_no_equality_rows():
     P = np.eye(4)
     with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        detect(P, np.ones(4), np.ones((1, 4)), np.ones(1), cache=False)
+        detect(P, np.ones(4), np.ones((1, 4)), np.ones(1))
     assert info.value.rule == "no-dynamics"
 
 
 def test_bad_input_is_a_data_error():
     with pytest.raises(tinympc.DataError) as info:
-        detect(np.eye(3), np.ones(2), cache=False)
+        detect(np.eye(3), np.ones(2))
     assert info.value.argument == "q"
     with pytest.raises(tinympc.DataError) as info:
-        detect(np.eye(3), np.ones(3), A=np.ones((1, 3)), b=np.array([np.nan]), cache=False)
+        detect(np.eye(3), np.ones(3), A=np.ones((1, 3)), b=np.array([np.nan]))
     assert info.value.argument == "b"
 
 
@@ -170,7 +170,7 @@ def test_property_recovers_dynamics_and_weights_or_rejects(seed, n, m, N, order,
     mutate = MUTATIONS[mutation] if mutation else None
     qp, xi, ui = build(prob, x0, rng, order=order, x0_mode=x0_mode, mutate=mutate)
     if mutation is None:
-        stc = detect(**qp, cache=False)
+        stc = detect(**qp)
         # detected state i is true state px[i] (the same permutation at every stage)
         px = np.array([list(xi[1]).index(v) for v in stc.x_index[1]])
         pu = np.array([list(ui[0]).index(v) for v in stc.u_index[0]])
@@ -191,7 +191,7 @@ def test_property_recovers_dynamics_and_weights_or_rejects(seed, n, m, N, order,
             assert np.max(np.abs(stc.x0 - x0[px])) <= 1e-8
     else:
         with pytest.raises(tinympc.NotMPCStructuredError) as info:
-            detect(**qp, cache=False)
+            detect(**qp)
         assert info.value.rule == mutation.split("/")[0]
 
 
@@ -210,7 +210,7 @@ def test_quadruped_mpc_is_detected_and_solved(name, eps):
     problem = _load(name)
     problem = qpsolvers.Problem(*(sp.csc_matrix(M) if M is not None and getattr(M, "ndim", 0) == 2
                                   else M for M in problem.unpack()))
-    structure = detect(*problem.unpack(), cache=False)
+    structure = detect(*problem.unpack())
     assert (structure.N, structure.n, structure.m) == (17, 12, 12)
     assert structure.eliminated_x1
     # rho = 0.01: the problem is degenerate (R = 0, objective 0); from rho = 1 the adaptive
@@ -231,3 +231,54 @@ def test_condensed_mpc_gets_the_clear_error(name):
         qpsolvers.solve_problem(problem, solver="tinympc")
     assert info.value.rule == "no-dynamics"
     assert "condensed" in str(info.value)
+
+
+# --------------------------------------------------- messages in the user's terms
+
+def _changed_transition(k):
+    """Change A in the transition x_{k+1} -> x_{k+2} (the rows defining x_{k+2})."""
+    def mutate(P, E, G, h, xi, ui):
+        n = xi.shape[1]
+        row = k * n + n
+        j = [c for c in E.rows[row] if c in set(xi[k].tolist())][0]
+        E[row, j] = E[row, j] * 1.5 + 0.1
+        return P, E, G, h
+    return mutate
+
+
+@pytest.mark.parametrize("order", ORDERS)
+@pytest.mark.parametrize("x0_mode", ["eq", "box"])
+@pytest.mark.parametrize("k", [0, 2, 6])
+def test_time_varying_dynamics_names_the_transition_forwards(k, x0_mode, order):
+    rng = np.random.default_rng(5)
+    prob = random_problem(rng, n=3, m=2, N=8)
+    x0 = rng.uniform(-1, 1, prob.n)
+    qp, _, _ = build(prob, x0, rng, order=order, x0_mode=x0_mode, mutate=_changed_transition(k))
+    with pytest.raises(tinympc.NotMPCStructuredError) as info:
+        detect(**qp)
+    assert info.value.rule == "time-varying-dynamics"
+    assert f"the dynamics of the transition x_{k + 1} -> x_{k + 2} differ from those of " \
+           "x_4 -> x_5" in str(info.value)
+
+
+def test_time_varying_affine_term_names_the_transition():
+    rng = np.random.default_rng(2)
+    prob = random_problem(rng, n=3, m=2, N=6)
+    base = tinympc.to_qp(prob, np.zeros(3))
+    b = base.b.copy()
+    b[3 * 3] += 0.5                         # rows 9..11 define x_4
+    with pytest.raises(tinympc.NotMPCStructuredError,
+                       match="the affine term of the transition x_3 -> x_4 differs from that of "
+                             "x_1 -> x_2"):
+        detect(base.P, base.q, base.G, base.h, base.A, b, base.lb, base.ub)
+
+
+def test_time_varying_cost_names_the_stage_variable():
+    rng = np.random.default_rng(8)
+    prob = random_problem(rng, n=3, m=2, N=6)
+    x0 = rng.uniform(-1, 1, prob.n)
+    qp, _, _ = build(prob, x0, rng, order="states_first", x0_mode="eq", mutate=time_varying_cost)
+    with pytest.raises(tinympc.NotMPCStructuredError,
+                       match=r"\(time-varying-cost\): the state weight of x_3 differs from that "
+                             "of x_2"):
+        detect(**qp)

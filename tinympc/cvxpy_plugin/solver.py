@@ -20,16 +20,13 @@ solver in CVXPY's per-problem ``solver_cache``: while the detected structure
 rebuilt and the solve is warm-started from the previous one, as CVXPY's OSQP
 interface does with its ``solver.update``.
 
-Option names are OSQP's (``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit``,
-``rho``, ``adaptive_rho``, ``warm_start``/``warm_starting``, ``verbose``, ...) with
-CVXPY's OSQP defaults (``eps_abs = eps_rel = 1e-5``, ``max_iter = 10000``); any
-:class:`tinympc.Settings` name is accepted too. OSQP options that have no meaning
-for TinyMPC (``scaling``, ``sigma``, ``alpha``, ...) are ignored with a
-warning; unknown names raise :class:`cvxpy.error.SolverError`.
+Option names are OSQP's or :class:`tinympc.Settings`', treated as the table of
+:mod:`tinympc.options` says (the same for every entry point), with CVXPY's OSQP defaults
+(:data:`CVXPY_OSQP_DEFAULTS`); an unknown, invalid or refused option raises
+:class:`cvxpy.error.SolverError`.
 """
 
 import time
-import warnings
 
 import numpy as np
 import scipy.sparse as sp
@@ -42,19 +39,11 @@ from cvxpy.reductions.solvers.qp_solvers.qp_solver import QpSolver
 
 from .. import solution as _sol
 from ..errors import DataError, NotMPCStructuredError, SettingsError
+from ..options import settings_from_osqp
 from ..settings import Settings
 
 #: CVXPY's OSQP interface overrides OSQP's defaults with these; so do we.
 CVXPY_OSQP_DEFAULTS = {"eps_abs": 1e-5, "eps_rel": 1e-5, "max_iter": 10000}
-
-#: OSQP settings without a TinyMPC counterpart: accepted (so that a call site written
-#: for ``solver="OSQP"`` runs unchanged) and ignored with a warning.
-OSQP_ONLY_OPTIONS = frozenset({
-    "delta", "scaling", "sigma", "alpha",
-    "linsys_solver", "scaled_termination", "adaptive_rho_fraction", "eps_dual_inf",
-    "rho_is_vec", "allocate_solution", "cg_max_iter", "cg_tol_reduction",
-    "cg_tol_fraction", "cg_precond", "profiler_level", "check_dualgap", "device",
-})
 
 #: Options that only steer this interface (not the ADMM settings).
 INTERFACE_OPTIONS = frozenset({"use_quad_obj"})
@@ -80,21 +69,12 @@ def settings_from_options(solver_opts, verbose=False):
         For an unknown option or an invalid value (message of the
         :class:`tinympc.SettingsError`).
     """
-    opts = dict(CVXPY_OSQP_DEFAULTS)
-    ignored = []
-    for key, value in (solver_opts or {}).items():
-        if key in INTERFACE_OPTIONS:
-            continue
-        if key in OSQP_ONLY_OPTIONS:
-            ignored.append(key)
-            continue
-        opts[key] = value
-    if verbose:
-        opts["verbose"] = True
-    if ignored:
-        warnings.warn(f"TINYMPC ignores the OSQP option(s) {', '.join(sorted(ignored))} "
-                      "(no TinyMPC counterpart)", UserWarning, stacklevel=4)
+    given = {k: v for k, v in (solver_opts or {}).items() if k not in INTERFACE_OPTIONS}
     try:
+        opts = dict(CVXPY_OSQP_DEFAULTS, **settings_from_osqp(given, who="TINYMPC",
+                                                              stacklevel=5))
+        if verbose:
+            opts["verbose"] = True
         Settings(**opts)
     except SettingsError as exc:
         raise SolverError(f"TINYMPC: invalid solver option: {exc}") from exc
@@ -173,19 +153,20 @@ class TINYMPC(QpSolver):
         # CVXPY's OSQP interface keeps its OSQP object: a re-solve with the same matrices
         # (new Parameter values for x0, references or bounds) only updates the vectors.
         start = time.perf_counter()
-        key = _signature(P, A, F, g, lb, ub)
+        key = _structure.fingerprint(P, F, A, g, lb, ub)
         entry = solver_cache.get(self.name()) if solver_cache is not None else None
         try:
-            if entry is not None and _same_signature(entry.key, key):
+            if entry is not None and entry.key == key:
                 structure = entry.structure.update(q, g, b, lb, ub)
                 same_key = True
             else:
-                structure = _structure.detect(P, q, F, g, A, b, lb, ub, cache=False)
+                structure = _structure.detect(P, q, F, g, A, b, lb, ub)
                 entry = _CacheEntry(key, structure, (entry.setups if entry else 0))
                 if solver_cache is not None:
                     solver_cache[self.name()] = entry
                 same_key = False
         except NotMPCStructuredError as exc:
+            exc = _in_cvxpy_terms(exc, data.get(s.PARAM_PROB))
             raise SolverError(f"TINYMPC: {exc}") from exc
         except DataError as exc:
             raise SolverError(f"TINYMPC: invalid problem data: {exc}") from exc
@@ -253,20 +234,36 @@ class TINYMPC(QpSolver):
         return Solution(status, opt_val, primal_vars, dual_vars, attr)
 
 
-def _signature(P, A, F, g, lb, ub):
-    """What must not change for a cached structure to be reused: the matrices (pattern and
-    values, as CVXPY's OSQP interface compares them) and which bounds are finite."""
-    parts = []
-    for M in (P, A, F):
-        parts += [M.shape, M.indptr, M.indices, M.data]
-    parts += [np.isfinite(g), np.isfinite(lb), np.isfinite(ub), lb == ub]
-    return parts
+def variable_names(param_prob, indices):
+    """CVXPY's names (``u[2, 0]``) of the QP variables ``indices`` of ``param_prob``.
+
+    Variables CVXPY adds in its canonicalisation, and Variables without a name, are called
+    ``var<id>`` as CVXPY itself calls them.
+    """
+    starts = sorted((col, var) for var in param_prob.variables
+                    for col in (param_prob.var_id_to_col[var.id],))
+    cols = np.array([c for c, _ in starts])
+    names = []
+    for j in np.asarray(indices, dtype=np.int64).tolist():
+        col, var = starts[int(np.searchsorted(cols, j, side="right")) - 1]
+        if var.ndim == 0:
+            names.append(var.name())
+            continue
+        entry = np.unravel_index(j - col, var.shape, order="F")
+        names.append(f"{var.name()}[{', '.join(str(int(i)) for i in entry)}]")
+    return names
 
 
-def _same_signature(old, new):
-    return len(old) == len(new) and all(
-        (a == b) if isinstance(a, tuple) else (a.shape == b.shape and np.array_equal(a, b))
-        for a, b in zip(old, new))
+def _in_cvxpy_terms(exc, param_prob, shown=5):
+    """``exc`` with the QP variables it names as CVXPY names them (``u[2, 0]``)."""
+    if exc.template is None or param_prob is None:
+        return exc
+    names = variable_names(param_prob, exc.variables)
+    listed = ", ".join(names[:shown]) + (f" and {len(names) - shown} more"
+                                          if len(names) > shown else "")
+    return NotMPCStructuredError(exc.rule, exc.template.format(variables=listed,
+                                                               variable=names[0]),
+                                 exc.variables, exc.template)
 
 
 def _nearly_solved(sol, settings, res):

@@ -11,7 +11,9 @@ halfspace constraints. This interface recovers that structure from the QP
 
 **Warm-start:** repeated calls with the same ``P``, ``G``, ``A`` (new ``q``, ``h``, ``b``,
 ``lb``, ``ub``: the next MPC step) reuse the detected structure and the solver, warm-started
-from the previous solution shifted by one stage.
+from the previous solution shifted by one stage. The structures are kept in a
+:class:`~tinympc.qpsolvers_backend.StructureCache` (``structure_cache=``; by default one per
+thread), which never hands one solver to two callers at once.
 """
 
 import time
@@ -21,28 +23,21 @@ from typing import Optional, Union
 import numpy as np
 from scipy.sparse import csc_matrix
 
+from ..options import settings_from_osqp
 from ..structure import detect
+from .structure_cache import thread_cache
 
-# OSQP settings with no counterpart in TinyMPC (its linear algebra is fixed by the
-# structure); they are accepted and ignored so that OSQP keyword sets work unchanged.
-OSQP_IGNORED = ("scaling", "sigma", "alpha", "delta",
-                "eps_dual_inf", "scaled_termination", "linsys_solver", "adaptive_rho_fraction",
-                "raise_error", "allocate_solution", "cg_max_iter", "cg_tol_reduction",
-                "cg_tol_fraction", "cg_precond", "profiler_level", "rho_is_vec", "solution_polish")
-
+_THREAD_CACHE = object()    # the default of ``structure_cache``: the calling thread's cache
 
 def _settings(kwargs, verbose):
-    ignored = [k for k in kwargs if k in OSQP_IGNORED]
-    if ignored:
-        warnings.warn(f"tinympc ignores the OSQP settings {ignored} (no counterpart in TinyMPC)")
-    settings = {k: v for k, v in kwargs.items() if k not in OSQP_IGNORED}
+    settings = settings_from_osqp(kwargs, who="tinympc", stacklevel=4)
     if verbose:
         settings["verbose"] = True
     return settings
 
 
 def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbose: bool = False,
-                          **kwargs):
+                          structure_cache=_THREAD_CACHE, **kwargs):
     """Solve a quadratic program with the structure of an MPC problem using TinyMPC.
 
     Parameters
@@ -54,6 +49,10 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
         same structure, shifted by one stage, is used).
     verbose :
         Print a line per termination check.
+    structure_cache : StructureCache or None
+        Where the detected structure (and its warm-started solver) is kept for the next call
+        with the same matrices; by default the calling thread's
+        (:func:`tinympc.qpsolvers_backend.thread_cache`); ``None`` detects anew every call.
 
     Returns
     -------
@@ -68,14 +67,13 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
     tinympc.NotMPCStructuredError
         If the QP is not MPC-structured; the message names the rule that failed.
     tinympc.SettingsError
-        For an unknown setting.
+        For an unknown setting, an invalid value or a refused OSQP option.
 
     Notes
     -----
-    Keyword arguments are TinyMPC settings (:class:`tinympc.Settings`); OSQP's names are
-    accepted: ``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit``, ``rho``,
-    ``adaptive_rho``, ``warm_starting``, ``eps_prim_inf``, ``check_termination``. OSQP settings
-    without a counterpart (``polish``, ``scaling``, ``sigma``, ...) are ignored with a warning.
+    Keyword arguments are TinyMPC settings (:class:`tinympc.Settings`) or OSQP's names, as
+    the table of :mod:`tinympc.options` says (accepted, mapped, ignored with a warning, or
+    refused), the same for every entry point.
 
     References
     ----------
@@ -87,10 +85,18 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
     build_start = time.perf_counter()
     P, q, G, h, A, b, lb, ub = problem.unpack()
     settings = _settings(kwargs, verbose)
-    structure = detect(P, q, G, h, A, b, lb, ub)
-    solve_start = time.perf_counter()
-    result = structure.solve(initvals=initvals, **settings)
-    solve_end = time.perf_counter()
+    if structure_cache is _THREAD_CACHE:
+        structure_cache = thread_cache()
+    if structure_cache is None:
+        structure = detect(P, q, G, h, A, b, lb, ub)
+        solve_start = time.perf_counter()
+        result = structure.solve(initvals=initvals, **settings)
+        solve_end = time.perf_counter()
+    else:
+        with structure_cache.use(P, q, G, h, A, b, lb, ub) as structure:
+            solve_start = time.perf_counter()
+            result = structure.solve(initvals=initvals, **settings)
+            solve_end = time.perf_counter()
 
     solution = Solution(problem)
     sol = result.solution

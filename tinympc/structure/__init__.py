@@ -9,13 +9,15 @@ Alavilli, Plancher, Manchester, ICRA 2024) with its initial state ``x0``, and ma
 docs/detection.md; a QP that breaks one raises :class:`~tinympc.NotMPCStructuredError`
 naming it.
 
-Detection runs once per *structure*: results are cached by a fingerprint of ``P``, ``A``,
-``G`` (values and sparsity) and of which bounds are finite, so the next MPC step, with new
-``b``/``h``/``lb``/``ub``/``q`` (a new x0, new references), only recomputes the stage data and
-reuses the warm-started :class:`~tinympc.TinyMPC` solver.
+Every call of :func:`detect` detects anew and returns a new object. The next MPC step, with
+new ``b``/``h``/``lb``/``ub``/``q`` for the same matrices (a new x0, new references), is
+:meth:`MPCStructure.update` on the structure the caller kept: it only recomputes the stage
+data and reuses the warm-started :class:`~tinympc.TinyMPC` solver. :func:`fingerprint` tells
+whether two QPs can share a structure; the adapters keep structures by it (the qpsolvers
+backend in a :class:`~tinympc.qpsolvers_backend.StructureCache`, CVXPY in its per-problem
+``solver_cache``).
 """
 
-import collections
 import time
 from dataclasses import dataclass, field
 from typing import Optional
@@ -26,15 +28,12 @@ from ..errors import DataError, NotMPCStructuredError
 from ..settings import Settings
 from ..solution import PRIMAL_INFEASIBLE, SOLVED
 from ..solver import TinyMPC
-from .chain import DetectionFailure
-from .aux import reductions
-from .detector import Structure
+from .chain import DetectionFailure, fill_in
+from .auxiliary import reductions
+from .detector import NO_DYNAMICS, Structure
 from .qpdata import QPData, fingerprint
 
-__all__ = ["detect", "MPCStructure", "QPResult", "clear_cache", "fingerprint"]
-
-CACHE_SIZE = 32
-_cache = collections.OrderedDict()
+__all__ = ["detect", "MPCStructure", "QPResult", "fingerprint"]
 
 
 @dataclass
@@ -88,8 +87,24 @@ def _same(new, old, default=0.0, skip=None):
     return bool(np.array_equal(new, old))
 
 
-def _as_error(exc):
-    return NotMPCStructuredError(exc.rule, exc.message)
+def _only_defines_auxiliaries(qp):
+    """Every equality row linking two or more variables defines an auxiliary: it has a
+    variable that appears in no other equality row, no inequality row and no bound."""
+    E, Ec = qp.A, qp.A.tocsc()
+    alone = ((np.diff(Ec.indptr) == 1) & (np.diff(qp.G.tocsc().indptr) == 0)
+             & ~np.isfinite(qp.lb) & ~np.isfinite(qp.ub))
+    linking = np.flatnonzero(np.diff(E.indptr) >= 2)
+    return all(np.any(alone[E.indices[E.indptr[r]:E.indptr[r + 1]]]) for r in linking)
+
+
+def _as_error(exc, red=None):
+    """The user's exception for a detection failure on ``qp`` or on ``red.reduced`` (then
+    the variables it names are put back in the QP's own numbering)."""
+    if exc.template is None:
+        return NotMPCStructuredError(exc.rule, exc.message)
+    variables = exc.variables if red is None else red.keep[exc.variables]
+    return NotMPCStructuredError(exc.rule, fill_in(exc.template, variables), variables,
+                                 exc.template)
 
 
 class MPCStructure:
@@ -119,38 +134,44 @@ class MPCStructure:
             self._s = Structure(qp)
             self._qp = qp
         except DetectionFailure as first:
-            # auxiliary variables of modeling tools: eliminate them exactly and try again. When
-            # the first attempt read the whole chain and only some variables were left over,
-            # those are the auxiliaries; otherwise the reductions are tried from the broadest
-            # (an input in a single dynamics row looks like an equality-defined auxiliary)
-            unassigned = first.variables if first.rule == "unassigned-variable" else None
-            best, best_red = first, None
-            for red in reductions(qp, unassigned):
-                try:
-                    self._s = Structure(red.reduced)
-                except DetectionFailure as exc:
-                    left_over = (best_red is None
-                                 and exc.rule == best.rule == "unassigned-variable")
-                    if exc.depth > best.depth or left_over:
-                        best, best_red = exc, red
-                    continue
-                self._qp, self._red = red.reduced, red
-                break
-            else:
-                if best_red is not None and best.rule == "unassigned-variable":
-                    # name the variables that are left, in the QP's own numbering
-                    left = best_red.keep[best.variables].tolist()
-                    raise NotMPCStructuredError(
-                        "unassigned-variable",
-                        f"variables {left[:5]} belong to no stage (they appear in no dynamics "
-                        "row and are not auxiliary variables that can be eliminated)") from None
-                raise _as_error(best) from None
+            self._s, self._qp, self._red = self._with_reductions(qp, first)
         self._solver = None
         self._settings_given = None
         self.problem = None
         self._data = None
         self._set_data()
         self.detection_time = time.perf_counter() - start
+
+    @staticmethod
+    def _with_reductions(qp, first):
+        """Detection after eliminating auxiliary variables: ``(Structure, reduced QP, Reduction)``.
+
+        When the first attempt (``first``, on the QP as given) read the whole chain and only
+        some variables were left over, those are the auxiliaries; otherwise the reductions are
+        tried from the broadest (an input in a single dynamics row looks like an
+        equality-defined auxiliary). Raises :class:`NotMPCStructuredError` when none is read.
+        """
+        unassigned = first.variables if first.rule == "unassigned-variable" else None
+        best, best_red = first, None
+        for red in reductions(qp, unassigned):
+            try:
+                return Structure(red.reduced), red.reduced, red
+            except DetectionFailure as exc:
+                left_over = best_red is None and exc.rule == best.rule == "unassigned-variable"
+                if exc.depth > best.depth or left_over:
+                    best, best_red = exc, red
+        if best_red is not None and best.rule == "unassigned-variable":
+            best.template = ("variables {variables} belong to no stage (they appear in no "
+                             "dynamics row and are not auxiliary variables that can be "
+                             "eliminated)")
+        if best.rule == "too-few-stages" and _only_defines_auxiliaries(qp):
+            # CVXPY's t == M x of sum_squares(M x) are the only linking rows: the same rule as
+            # for the QP without them (qpsolvers' P = M'M)
+            raise NotMPCStructuredError(
+                "no-dynamics", "the QP's only equality rows linking two or more variables define "
+                               "auxiliary variables (a modeling tool's t == M x), " + NO_DYNAMICS
+            ) from None
+        raise _as_error(best, best_red) from None
 
     # ------------------------------------------------------------ properties
     N = property(lambda self: self._s.N)
@@ -337,7 +358,7 @@ class MPCStructure:
                 f"x1={'eliminated' if self.eliminated_x1 else 'fixed'})")
 
 
-def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, cache=True):
+def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None):
     """Detect the MPC structure of a QP (dense or ``scipy.sparse`` matrices).
 
     Parameters
@@ -345,13 +366,12 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, cache=True):
     P, q, G, h, A, b, lb, ub :
         The QP ``min 1/2 v'Pv + q'v  s.t.  G v <= h, A v = b, lb <= v <= ub`` (qpsolvers'
         names; ``None`` for an absent constraint).
-    cache : bool
-        Reuse the structure detected for the same matrices (see :func:`fingerprint`); the
-        returned object is then shared and updated with the new vectors.
 
     Returns
     -------
     MPCStructure
+        A new structure, owned by the caller (call :meth:`MPCStructure.update` with the
+        next step's vectors to reuse it and its warm-started solver).
 
     Raises
     ------
@@ -360,21 +380,4 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, cache=True):
     DataError
         Malformed input (shapes, NaN).
     """
-    if cache:
-        key = (fingerprint(P, G, A, h, lb, ub), np.shape(q), np.shape(b), np.shape(h))
-        st = _cache.get(key)
-        if st is not None:
-            _cache.move_to_end(key)
-            st.update(q, h, b, lb, ub)
-            return st
-    st = MPCStructure(QPData(P, q, G, h, A, b, lb, ub))
-    if cache:
-        _cache[key] = st
-        while len(_cache) > CACHE_SIZE:
-            _cache.popitem(last=False)
-    return st
-
-
-def clear_cache():
-    """Forget every detected structure (and its solver)."""
-    _cache.clear()
+    return MPCStructure(QPData(P, q, G, h, A, b, lb, ub))
