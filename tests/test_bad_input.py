@@ -159,3 +159,13 @@ def test_halfspaces_of_the_wrong_shape_report_the_shape_passed(G, h, text):
 def test_problem_argument_type():
     with pytest.raises(tinympc.DataError, match="^problem: must be an MPCProblem"):
         tinympc.TinyMPC({"A": A})
+
+
+def test_rho_zero_and_negative_get_the_same_rule():
+    messages = []
+    for value in (0.0, -1.0):
+        with pytest.raises(tinympc.SettingsError) as info:
+            tinympc.Settings(rho=value)
+        assert info.value.argument == "rho"
+        messages.append(str(info.value).replace(repr(value), "V"))
+    assert messages[0] == messages[1] == "rho: must be finite and positive, got V"

@@ -146,10 +146,10 @@ class Settings:
                 value = float(value)
             except (TypeError, ValueError):
                 raise SettingsError(given, f"must be a number, got {value!r}") from None
-            if math.isnan(value) or value < 0 or math.isinf(value):
-                raise SettingsError(given, f"must be finite and non-negative, got {value!r}")
-            if key in ("rho", "adaptive_rho_tolerance", "polish_tol") and value <= 0:
-                raise SettingsError(given, f"must be positive, got {value!r}")
+            positive = key in ("rho", "adaptive_rho_tolerance", "polish_tol")
+            if math.isnan(value) or math.isinf(value) or value < 0 or (positive and value == 0):
+                rule = "finite and positive" if positive else "finite and non-negative"
+                raise SettingsError(given, f"must be {rule}, got {value!r}")
             if key == "adaptive_rho_tolerance" and value < 1:
                 raise SettingsError(given, f"must be at least 1, got {value!r}")
         elif key == "rho_ladder":
