@@ -45,14 +45,18 @@ def dump(solver, x0, path):
         parts += [[c.rho, c.k_conv], c.K, c.C1, c.Pf]
     parts += [getattr(ws, name) for name in WS_FIELDS]
     parts += [[ws.rho_index]]
+    pol = solver.polisher
+    parts += [[int(st.polishing), pol.sigma, pol.delta, st.polish_tol, st.polish_refine_iter,
+               pol.repairs, st.polish_stable]]
     data = np.concatenate([np.ravel(np.asarray(p, dtype=np.float64)) for p in parts])
     data.astype("<f8").tofile(path)
 
 
 def read_result(solver, path):
-    """(rc, status, iterations, r_pri, r_dua, rho_index, switches) and the workspace arrays."""
+    """(rc, status, iterations, r_pri, r_dua, rho_index, switches, polished) and the
+    workspace arrays."""
     raw = np.fromfile(path, dtype="<f8")
-    head, pos = raw[:7], 7
+    head, pos = raw[:8], 8
     arrays = {}
     for name in WS_FIELDS:
         shape = getattr(solver.workspace, name).shape

@@ -60,12 +60,13 @@ def problems():
     ]
 
 
+@pytest.mark.parametrize("polishing", [False, True], ids=["admm", "polished"])
 @pytest.mark.parametrize("transposes", [False, True], ids=["A,B", "A',B'"])
 @pytest.mark.parametrize("name, problem, settings", problems(), ids=lambda v: v
                          if isinstance(v, str) else "")
 def test_driver_under_sanitizers(sanitized_driver, tmp_path, name, problem, settings,
-                                 transposes):
-    ref = TinyMPC(problem, engine="numpy", polishing=False, **settings)
+                                 transposes, polishing):
+    ref = TinyMPC(problem, engine="numpy", polishing=polishing, **settings)
     x0 = {"infeasible": np.array([0.0, 3.0]), "halfspaces_unbounded_box": np.array([0.0, 0.29])
           }.get(name, start(problem, 1, 1.0))
     dump, out = str(tmp_path / "in.bin"), str(tmp_path / "out.bin")
@@ -80,8 +81,11 @@ def test_driver_under_sanitizers(sanitized_driver, tmp_path, name, problem, sett
     assert "runtime error" not in res.stderr, res.stderr[-3000:]
     head, arrays = c_driver.read_result(ref, out)
     sol = ref.solve(x0)
-    rc, status, iterations, pri, dua, rho_index, switches = head
+    rc, status, iterations, pri, dua, rho_index, switches, polished = head
     assert rc == 0
+    assert bool(polished) == sol.polished
+    if polishing and name not in ("infeasible", "time_limit"):
+        assert sol.polished          # tiny_polish ran (and verified) under the sanitizers
     assert int(iterations) == sol.iterations
     assert int(switches) == sol.rho_switches
     assert int(rho_index) == ref.workspace.rho_index

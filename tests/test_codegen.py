@@ -88,8 +88,18 @@ def test_quadrotor_double_on_host(tmp_path, quadrotor):
     solver = tinympc.TinyMPC(problem)
     folder = solver.codegen(str(tmp_path / "quad"), use_float=False, x0=x0, steps=8)
     lines = mcu.run(mcu.build(folder, "host"), "host")
-    reference = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy", polishing=False)
+    # Double precision polishes by default, as the Python solver does: the same statuses,
+    # iterations and polished inputs (the NumPy polish against tiny_polish).
+    reference = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy")
     _compare_closed_loop(_records(lines), reference, atol=1e-9)
+    # Without polishing: ADMM's projected inputs, inside the motor box.
+    folder = solver.codegen(str(tmp_path / "quad_admm"), use_float=False, x0=x0, steps=8,
+                            polish=False)
+    records = _records(mcu.run(mcu.build(folder, "host"), "host"))
+    reference = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy", polishing=False)
+    _compare_closed_loop(records, reference, atol=1e-9)
+    for _, _, _, u0 in records:
+        assert np.all(u0 >= problem.u_sets.lower[0]) and np.all(u0 <= problem.u_sets.upper[0])
 
 
 def _rich_problem():
@@ -173,7 +183,7 @@ def test_every_constraint_type_and_setter_on_host(tmp_path):
     settings = dict(eps_abs=1e-7, eps_rel=1e-7, max_iter=3000, check_termination=1,
                     adaptive_rho_interval=5, rho=0.5)
     solver = tinympc.TinyMPC(problem, **settings)
-    folder = solver.codegen(str(tmp_path / "rich"), use_float=False)
+    folder = solver.codegen(str(tmp_path / "rich"), use_float=False, polish=False)
     with open(os.path.join(folder, "setters.c"), "w") as fh:
         fh.write(SETTER_MAIN)
     out = _parse_setter(mcu.run(mcu.build(folder, "host", main="setters.c", build_dir="b"),
@@ -224,6 +234,7 @@ def test_constant_sets_and_official_api(tmp_path):
     with open(os.path.join(folder, "config.mk")) as fh:
         assert "-DTINY_USE_FLOAT" in fh.read()
     folder = official.codegen(str(tmp_path / "const"), use_float=False, constant_sets=True,
+                              polish=False,
                               x0=[1.0, 0.0], steps=5)
     with open(os.path.join(folder, "tinympc_data.c")) as fh:
         assert "const tiny_float tinympc_u_lower" in fh.read()
@@ -246,6 +257,8 @@ def test_codegen_argument_errors(tmp_path):
         solver.codegen(str(tmp_path / "x"), steps=0)
     with pytest.raises(tinympc.DataError, match="x0"):
         solver.codegen(str(tmp_path / "x"), x0=[1.0, 2.0, 3.0])
+    with pytest.raises(tinympc.DataError, match="^polish: must be True, False or None"):
+        solver.codegen(str(tmp_path / "x"), polish="yes")
     busy = tmp_path / "busy"
     busy.mkdir()
     (busy / "notes.txt").write_text("mine")

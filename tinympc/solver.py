@@ -167,18 +167,19 @@ class TinyMPC(compat.OfficialAPI):
         self._skip_shift = False
 
     def codegen(self, folder, verbose=False, *, use_float=True, x0=None, steps=20,
-                constant_sets=False, force=False):
+                constant_sets=False, force=False, polish=None):
         """Write a standalone C99 project for this solver (see :func:`tinympc.codegen.codegen`).
 
         Also the official API's ``codegen(output_dir, verbose=False)``. The project holds
         the same C core the extension runs, the data as C arrays (caches of every rho on
         the ladder), ``tinympc_solver.h``, an example ``main.c`` and a Makefile with host
-        and Cortex-M4F targets; ``use_float`` selects single precision.
+        and Cortex-M4F targets; ``use_float`` selects single precision, ``polish``
+        polishing (default: the ``polishing`` setting in double, off in float).
         """
         from .codegen import codegen
         self._require_setup()
         return codegen(self, folder, use_float=use_float, x0=x0, steps=steps,
-                       constant_sets=constant_sets, force=force, verbose=verbose)
+                       constant_sets=constant_sets, force=force, verbose=verbose, polish=polish)
 
     # ---------------------------------------------------------------- solve
     def solve(self, x0=None, x_ref=None, u_ref=None):

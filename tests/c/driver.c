@@ -11,6 +11,7 @@
  * out-of-bounds access of the core.
  */
 #define _POSIX_C_SOURCE 199309L
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -37,6 +38,17 @@ static double *array(long len)
     long i;
     if (!a) exit(3);
     for (i = 0; i < len; ++i) a[i] = next();
+    return a;
+}
+
+/* An array the core must write before it reads it: NaN-filled, so a read of an
+ * unwritten entry shows in the results. */
+static double *unwritten(long len)
+{
+    double *a = malloc(sizeof(double) * (size_t)(len > 0 ? len : 1));
+    long i;
+    if (!a) exit(3);
+    for (i = 0; i < len; ++i) a[i] = NAN;
     return a;
 }
 
@@ -131,6 +143,33 @@ int main(int argc, char **argv)
     ws.rho_index = (int)next();
     ws.scratch = malloc(sizeof(double) * (size_t)TINY_SCRATCH_SIZE(n, m, px, pu));
     if (!ws.scratch) return 3;
+    /* polishing: flag, sigma, delta, tol, refine_iter, repairs, stable; every polish array
+     * allocated with exactly its size (tinympc.workspace.PolishArrays) */
+    ws.polish = NULL;
+    {
+        const int polish = (int)next();
+        st.polish_sigma = next(); st.polish_delta = next(); st.polish_tol = next();
+        st.polish_refine_iter = (int)next(); st.polish_repairs = (int)next();
+        st.polish_stable = (int)next();
+        if (polish) {
+            static tiny_polish_workspace pw;
+            const long na = TINY_POLISH_ACTIVE(n, m, N, px, pu);
+            pw.active = unwritten(na); pw.active_prev = unwritten(na); pw.guess = unwritten(na);
+            pw.active_len = na;
+            pw.x_upper = pw.active; pw.x_lower = pw.x_upper + lx; pw.x_rows = pw.x_lower + lx;
+            pw.u_upper = pw.x_rows + (long)N * px; pw.u_lower = pw.u_upper + lu;
+            pw.u_rows = pw.u_lower + lu;
+            pw.K = unwritten((long)(N - 1) * m * n); pw.C1 = unwritten((long)(N - 1) * m * m);
+            pw.Pf = unwritten((long)(N - 1) * n); pw.P = unwritten((long)N * n * n);
+            pw.lam_x = unwritten(lx); pw.lam_u = unwritten(lu);
+            pw.eta_x = unwritten((long)N * px); pw.eta_u = unwritten((long)(N - 1) * pu);
+            pw.x = unwritten(lx); pw.u = unwritten(lu); pw.qt = unwritten(lx); pw.rt = unwritten(lu);
+            pw.p = unwritten(lx); pw.d = unwritten(lu); pw.x_prev = unwritten(lx); pw.u_prev = unwritten(lu);
+            pw.mu = unwritten(lx); pw.scratch = unwritten(TINY_POLISH_SCRATCH(n, m));
+            pw.factor_valid = 0;
+            ws.polish = &pw;
+        }
+    }
     fclose(in);
     for (i = 0; i < NWS; ++i) {
         start[i] = malloc(sizeof(double) * (size_t)(lens[i] > 0 ? lens[i] : 1));
@@ -143,11 +182,11 @@ int main(int argc, char **argv)
         out = fopen(argv[2], "wb");
         if (!out) return 2;
         {
-            double head[7];
+            double head[8];
             head[0] = rc; head[1] = info.status; head[2] = info.iterations;
             head[3] = info.primal_residual; head[4] = info.dual_residual;
-            head[5] = ws.rho_index; head[6] = info.rho_switches;
-            fwrite(head, sizeof(double), 7, out);
+            head[5] = ws.rho_index; head[6] = info.rho_switches; head[7] = info.polished;
+            fwrite(head, sizeof(double), 8, out);
         }
         for (i = 0; i < NWS; ++i)
             if (lens[i] > 0) fwrite(*ptrs[i], sizeof(double), (size_t)lens[i], out);

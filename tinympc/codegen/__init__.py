@@ -13,7 +13,7 @@ from .pyload import GeneratedSolver, load
 
 
 def codegen(solver, folder, use_float=True, x0=None, steps=20, constant_sets=False,
-            force=False, verbose=False):
+            force=False, verbose=False, polish=None):
     """Write a self-contained C99 project for ``solver`` into ``folder``.
 
     Parameters
@@ -38,6 +38,13 @@ def codegen(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fal
         Write into a non-empty folder that codegen did not write.
     verbose : bool
         Print a line about what was written.
+    polish : bool, optional
+        Generate polishing (the solver's ``polishing`` settings, ``tiny_polish`` of the
+        core, static polish arrays). ``None`` (default): as the solver's ``polishing``
+        setting in double precision, off in single precision: measured on the emulated
+        Cortex-M4 (docs/codegen.md), float32 polishing of the quadrotor needs 35.6 kB of
+        RAM (over the 32 kB budget) and often fails its verification (float32 rounding
+        times the penalty), so the MCU default returns ADMM's projected input.
 
     Returns
     -------
@@ -45,7 +52,7 @@ def codegen(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fal
         The folder.
     """
     return generate(solver, folder, use_float=use_float, x0=x0, steps=steps,
-                    constant_sets=constant_sets, force=force, verbose=verbose)
+                    constant_sets=constant_sets, force=force, verbose=verbose, polish=polish)
 
 
 __all__ = ["codegen", "core_sources", "load", "GeneratedSolver"]

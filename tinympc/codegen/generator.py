@@ -90,9 +90,13 @@ def _prepare_folder(folder, force):
 
 
 def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=False,
-             force=False, verbose=False):
+             force=False, verbose=False, polish=None):
     """Write the C project of ``solver`` into ``folder``; see :meth:`tinympc.TinyMPC.codegen`."""
     solver._require_setup()
+    if polish is not None and not isinstance(polish, (bool, np.bool_)):
+        raise DataError("polish", f"must be True, False or None, got {polish!r}")
+    if polish is None:
+        polish = bool(solver.settings.polishing) and not use_float
     if not isinstance(use_float, (bool, np.bool_)):
         raise DataError("use_float", f"must be True or False, got {use_float!r}")
     if not isinstance(constant_sets, (bool, np.bool_)):
@@ -120,7 +124,7 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
     main = main.replace("@STEPS@", str(steps)).replace("@X0@", ", ".join(w.lit(v) for v in x0))
     files = {"main.c": main,
              "tinympc_data.h": _data_header(solver, w, constant_sets),
-             "tinympc_data.c": _data_source(solver, w, constant_sets),
+             "tinympc_data.c": _data_source(solver, w, constant_sets, bool(polish)),
              "config.mk": ("# Written by tinympc codegen: the core's number type.\n"
                            + ("DEFINES = -DTINY_USE_FLOAT\n" if use_float else "DEFINES =\n")),
              MARKER: "written by tinympc.codegen; safe to overwrite\n"}
@@ -186,8 +190,8 @@ def _data_header(solver, w, constant_sets):
     return "\n".join(lines)
 
 
-def _data_source(solver, w, constant_sets):
-    prob, st, ws = solver.problem, solver.settings, solver.workspace
+def _data_source(solver, w, constant_sets, polish):
+    prob, st, ws, pol = solver.problem, solver.settings, solver.workspace, solver.polisher
     fl = _flags(solver)
     n, m, N = prob.n, prob.m, prob.N
     px, pu = fl["px"], fl["pu"]
@@ -253,7 +257,11 @@ def _data_source(solver, w, constant_sets):
     .check_infeasibility = {infeas},
     .eps_primal_infeasible = {w.lit(st.eps_primal_infeasible)},
     .time_limit = {repr(float(st.time_limit))}, .clock = {clock}, .clock_ctx = NULL,
-    .log = NULL, .log_ctx = NULL
+    .log = NULL, .log_ctx = NULL,
+    .polish_sigma = {w.lit(pol.sigma)}, .polish_delta = {w.lit(pol.delta)},
+    .polish_tol = {w.lit(polish_tol(st, w.use_float))},
+    .polish_refine_iter = {st.polish_refine_iter}, .polish_repairs = {pol.repairs},
+    .polish_stable = {st.polish_stable}
 }};
 """)
     out.append("/* Workspace (tinympc/workspace.py), statically allocated. The linear cost\n"
@@ -270,6 +278,44 @@ def _data_source(solver, w, constant_sets):
     names = ["x0", "q", "r", *list(sizes)[1:]]
     fields = ",\n    ".join(", ".join(f".{k} = ws_{k}" for k in names[i:i + 5])
                            for i in range(0, len(names), 5))
+    pw = "NULL"
+    if polish:
+        out.append(_polish_workspace(prob, px, pu))
+        pw = "&ws_polish"
     out.append(f"\ntiny_workspace tinympc_ws = {{\n    {fields},\n"
-               f"    .scratch = ws_scratch, .rho_index = TINYMPC_RHO_HOME\n}};\n")
+               f"    .scratch = ws_scratch, .rho_index = TINYMPC_RHO_HOME, .polish = {pw}\n}};\n")
+    return "\n".join(out)
+
+
+#: float32 cannot verify a KKT point to the double default of polish_tol (1e-9): its
+#: rounding alone is ~1e-7 relative, times the penalty's 1e3 in the multipliers.
+POLISH_TOL_FLOAT = 1e-4
+
+
+def polish_tol(settings, use_float):
+    """The verification tolerance generated code uses: ``polish_tol``, at least
+    :data:`POLISH_TOL_FLOAT` in single precision."""
+    return max(settings.polish_tol, POLISH_TOL_FLOAT) if use_float else settings.polish_tol
+
+
+def _polish_workspace(prob, px, pu):
+    """Static arrays of the polish (tinympc.workspace.PolishArrays) and their struct."""
+    n, m, N = prob.n, prob.m, prob.N
+    lx, lu = N * n, (N - 1) * m
+    na = N * (2 * n + px) + (N - 1) * (2 * m + pu)
+    sizes = dict(active=na, active_prev=na, guess=na, K=(N - 1) * m * n, C1=(N - 1) * m * m,
+                 Pf=(N - 1) * n, P=N * n * n, lam_x=lx, lam_u=lu, eta_x=max(1, N * px),
+                 eta_u=max(1, (N - 1) * pu), x=lx, u=lu, qt=lx, rt=lu, p=lx, d=lu, x_prev=lx,
+                 u_prev=lu, mu=lx)
+    out = ["/* Polishing arrays (tiny_polish_workspace, tinympc.workspace.PolishArrays). */"]
+    for name, size in sizes.items():
+        out.append(f"static tiny_float pw_{name}[{size}];")
+    out.append(f"static tiny_float pw_scratch[TINY_POLISH_SCRATCH({n}, {m})];")
+    fields = ", ".join(f".{k} = pw_{k}" for k in sizes if k != "active")
+    offsets = dict(x_upper=0, x_lower=lx, x_rows=2 * lx, u_upper=2 * lx + N * px,
+                   u_lower=2 * lx + N * px + lu, u_rows=2 * lx + N * px + 2 * lu)
+    views = ", ".join(f".{k} = pw_active + {v}" for k, v in offsets.items())
+    out.append(f"static tiny_polish_workspace ws_polish = {{\n    .active = pw_active, "
+               f".active_len = {na},\n    {views},\n    {fields},\n"
+               f"    .scratch = pw_scratch, .factor_valid = 0\n}};")
     return "\n".join(out)

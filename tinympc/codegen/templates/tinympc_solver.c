@@ -153,16 +153,25 @@ static int set_bounds(tiny_float *lower, tiny_float *upper, const tiny_sets *set
     return TINY_OK;
 }
 
+/* New constraint data: the polish's kept factorisation no longer applies. */
+static int sets_changed(int ret)
+{
+    if (ret == TINY_OK && tinympc_ws.polish != NULL) {
+        tinympc_ws.polish->factor_valid = 0;
+    }
+    return ret;
+}
+
 int tinympc_set_x_bounds(const tiny_float *lower, const tiny_float *upper, int stagewise)
 {
-    return set_bounds(tinympc_x_lower, tinympc_x_upper, &tinympc_data.x_sets, lower, upper,
-                      stagewise);
+    return sets_changed(set_bounds(tinympc_x_lower, tinympc_x_upper, &tinympc_data.x_sets,
+                                   lower, upper, stagewise));
 }
 
 int tinympc_set_u_bounds(const tiny_float *lower, const tiny_float *upper, int stagewise)
 {
-    return set_bounds(tinympc_u_lower, tinympc_u_upper, &tinympc_data.u_sets, lower, upper,
-                      stagewise);
+    return sets_changed(set_bounds(tinympc_u_lower, tinympc_u_upper, &tinympc_data.u_sets,
+                                   lower, upper, stagewise));
 }
 
 #if TINYMPC_PX > 0 || TINYMPC_PU > 0
@@ -192,14 +201,16 @@ static int set_halfspaces(tiny_float *Gs, tiny_float *hs, const tiny_sets *sets,
 #if TINYMPC_PX > 0
 int tinympc_set_x_halfspaces(const tiny_float *G, const tiny_float *h, int stagewise)
 {
-    return set_halfspaces(tinympc_x_G, tinympc_x_h, &tinympc_data.x_sets, G, h, stagewise);
+    return sets_changed(set_halfspaces(tinympc_x_G, tinympc_x_h, &tinympc_data.x_sets, G, h,
+                                       stagewise));
 }
 #endif
 
 #if TINYMPC_PU > 0
 int tinympc_set_u_halfspaces(const tiny_float *G, const tiny_float *h, int stagewise)
 {
-    return set_halfspaces(tinympc_u_G, tinympc_u_h, &tinympc_data.u_sets, G, h, stagewise);
+    return sets_changed(set_halfspaces(tinympc_u_G, tinympc_u_h, &tinympc_data.u_sets, G, h,
+                                       stagewise));
 }
 #endif
 #endif /* !TINYMPC_CONSTANT_SETS */
