@@ -439,3 +439,21 @@ def test_no_dynamics_is_the_same_rule_as_through_qpsolvers(cost):
         qpsolvers.solve_qp(2 * M.T @ M, np.zeros(4), lb=np.ones(4), solver="tinympc")
     assert direct.value.rule == "no-dynamics"
 
+
+
+CLARABEL_TIGHT = dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, tol_ktratio=1e-10,
+                      max_iter=400)
+
+
+@pytest.mark.parametrize("style", list(styles.STYLES))
+def test_style_at_default_settings_is_polished_and_exact(style):
+    """Issue 10: at CVXPY's default options the polished answer agrees with Clarabel (at
+    1e-12) to 1e-7 in the objective, the variables and the duals."""
+    prob, _ = styles.STYLES[style](styles.system())
+    prob.solve(solver="CLARABEL", **CLARABEL_TIGHT)
+    assert prob.status == "optimal"
+    ref = _snapshot(prob)
+    prob.solve(solver="TINYMPC")
+    assert prob.status == "optimal"
+    assert prob.solver_stats.extra_stats["polished"]
+    _assert_agree(prob, ref, tol=1e-7)

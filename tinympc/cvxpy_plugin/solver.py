@@ -205,7 +205,7 @@ class TINYMPC(QpSolver):
         }
         if sol is not None:
             extra.update(primal_residual=sol.primal_residual, dual_residual=sol.dual_residual,
-                         rho=sol.rho, rho_switches=sol.rho_switches,
+                         rho=sol.rho, rho_switches=sol.rho_switches, polished=sol.polished,
                          engine=getattr(solver._engine, "__name__", "?").rsplit(".", 1)[-1])
         v, y, z = res.x, res.y, res.z
         objective = None if v is None else float(0.5 * v @ (P @ v) + q @ v)
