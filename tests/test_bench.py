@@ -43,7 +43,7 @@ def test_quick_benchmark_end_to_end(quick_run):
         assert r["time_median"] <= r["time_p99"] <= r["time_max"]
         assert 1 <= r["iter_median"] <= r["iter_max"]
         assert 0 <= r["max_iter_hits"] <= r["unsolved"] <= r["steps"]
-        assert 0 <= r["u0_err_median"] <= r["u0_err_max"] < 1.0
+        assert 0 <= r["u0_err_median"] <= r["u0_err_p99"] <= r["u0_err_max"] < 1.0
         assert r["reference"] == "clarabel"
         assert len(r["step_times"]) == len(r["step_iters"]) == 15
         assert max(r["step_times"]) == pytest.approx(r["time_max"], abs=1e-9)
@@ -142,6 +142,7 @@ def test_u0_error_is_measured_against_the_reference():
                            ["solved"] * 9 + ["maximum iterations reached"], shifted,
                            "maximum iterations reached")
     assert row["u0_err_max"] == pytest.approx(0.25) and row["u0_err_median"] == 0.0
+    assert row["u0_err_p99"] == pytest.approx(np.percentile([0.0] * 9 + [0.25], 99))
     assert row["max_iter_hits"] == 1 and row["unsolved"] == 1
 
 

@@ -60,7 +60,7 @@ One dict per (path, problem, solver), keys :data:`tinympc.bench.common.ROW_KEYS`
     per_iter * iterations``: the marginal cost of an iteration and the fixed cost of a call.
 ``max_iter_hits``, ``unsolved`` (int)
     Steps that hit the iteration limit; steps whose status is not solved.
-``u0_err_median``, ``u0_err_max`` (float)
+``u0_err_median``, ``u0_err_p99``, ``u0_err_max`` (float)
     ``max_i |u0_i - u0_ref,i|`` of the first input against the reference, over the steps.
 ``active_share`` (float)
     Share of steps whose reference solution has an active input bound.

@@ -30,8 +30,7 @@ ROW_KEYS = (
     "path", "problem", "family", "sweep_value", "n", "m", "N", "steps", "solver", "engine",
     "time_median", "time_p99", "time_max", "own_time_median", "iter_median", "iter_max",
     "time_per_iter", "own_time_per_iter", "fit_time_per_iter", "fit_time_per_call",
-    "max_iter_hits", "unsolved", "u0_err_median",
-    "u0_err_max",
+    "max_iter_hits", "unsolved", "u0_err_median", "u0_err_p99", "u0_err_max",
     "active_share", "reference", "step_times", "step_iters",
 )
 
@@ -273,7 +272,8 @@ def summarize(path, bp, traj, solver, engine, times, own_times, iters, statuses,
         fit_time_per_iter=fit_iter, fit_time_per_call=fit_call,
         max_iter_hits=int(sum(s == max_iter_status for s in statuses)),
         unsolved=int(sum(s != "solved" for s in statuses)),
-        u0_err_median=float(np.median(err)), u0_err_max=float(np.max(err)),
+        u0_err_median=float(np.median(err)), u0_err_p99=percentile(err, 99),
+        u0_err_max=float(np.max(err)),
         active_share=traj.active_share, reference=traj.reference,
         step_times=[round(float(v), 9) for v in times], step_iters=[int(v) for v in iters],
     )

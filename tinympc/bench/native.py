@@ -12,9 +12,9 @@ For each problem both solvers run through the closed-loop sequence of
   ``x0`` in ``l``/``u`` and ``solve()`` per step (warm started from its previous solution
   by default; adaptive rho, ``check_termination`` and ``max_iter`` on OSQP's defaults).
 
-The time of a step is ``perf_counter`` around those calls (``solve`` for TinyMPC,
-``update`` + ``solve`` for OSQP); the solvers' own ``solve_time`` is recorded too
-(TinyMPC's excludes input checking and building the Solution; OSQP's ``info.solve_time``
+The time of a step is ``perf_counter`` around those calls (:func:`closed_loop`; ``solve``
+for TinyMPC; writing x0 into ``l``/``u``, ``update`` + ``solve`` for OSQP); the solvers'
+own ``solve_time`` is recorded too (TinyMPC's excludes input checking and building the Solution; OSQP's ``info.solve_time``
 excludes ``update`` and the Python wrapper). Each solver runs the whole sequence after
 one untimed warm-up solve from the same first state on a throw-away instance.
 
@@ -46,85 +46,92 @@ def _repeats(options):
     return max(1, int(getattr(options, "repeat", 1) or 1))
 
 
-def run_tinympc(bp, traj, options):
-    """Run TinyMPC on the closed-loop sequence; returns a row.
+def _eps(options):
+    return getattr(options, "eps", common.EPS)
 
-    The sequence is run ``options.repeat`` times, each on a fresh solver (the iterates are
-    the same each time); the time of a step is its minimum over the repeats.
+
+def closed_loop(traj, options, new_step, record):
+    """Time one solver on the closed-loop sequence; the loop every native solver shares.
+
+    ``new_step()`` makes a fresh solver and returns its per-step call ``step(x0) ->
+    result`` (everything a user does in a step: the x0-dependent vectors, the update, the
+    solve), the only thing timed; ``record(result) -> (own_time, iterations, status, u0)``
+    reads the result (not timed). One untimed warm-up step on a throw-away solver, then
+    ``options.repeat`` runs of the sequence, each on a fresh solver (identical iterates);
+    a step's time is its minimum over the runs. Returns ``(times, own_times, iters,
+    statuses, u0s)`` for :func:`tinympc.bench.common.summarize`.
     """
-    eps = getattr(options, "eps", common.EPS)
-    kwargs = dict(eps_abs=eps, eps_rel=eps)
+    new_step()(traj.x0[0])                                      # warm-up (imports, caches)
+    steps, R = len(traj.x0), _repeats(options)
+    times, own = np.full((R, steps), np.inf), np.full((R, steps), np.inf)
+    iters, statuses, u0s = np.zeros(steps), [], np.zeros((steps, traj.u0_ref.shape[1]))
+    perf = time.perf_counter
+    for rep in range(R):
+        step = new_step()
+        for t in range(steps):
+            x0 = traj.x0[t]
+            start = perf()
+            res = step(x0)
+            times[rep, t] = perf() - start
+            own_t, it, status, u0 = record(res)
+            own[rep, t] = own_t
+            if rep == 0:
+                iters[t] = it
+                statuses.append(status)
+                u0s[t] = u0
+    return times.min(axis=0), own.min(axis=0), iters, statuses, u0s
+
+
+def run_tinympc(bp, traj, options):
+    """TinyMPC: ``TinyMPC(problem, eps_abs=eps, eps_rel=eps)`` once, ``solve(x0)`` per step."""
+    kwargs = dict(eps_abs=_eps(options), eps_rel=_eps(options))
     if getattr(options, "engine", None):
         kwargs["engine"] = options.engine
     if getattr(options, "max_iter", None):
         kwargs["max_iter"] = options.max_iter
     if not getattr(options, "polishing", True):
         kwargs["polishing"] = False
-    TinyMPC(bp.make_problem(), **kwargs).solve(traj.x0[0])       # warm-up (imports, caches)
-    steps, R = len(traj.x0), _repeats(options)
-    times, own = np.full((R, steps), np.inf), np.full((R, steps), np.inf)
-    iters, statuses, u0s = np.zeros(steps), [], np.zeros((steps, bp.m))
-    perf = time.perf_counter
-    for rep in range(R):
-        solver = TinyMPC(bp.make_problem(), **kwargs)
-        for t in range(steps):
-            x0 = traj.x0[t]
-            start = perf()
-            sol = solver.solve(x0)
-            times[rep, t] = perf() - start
-            own[rep, t] = sol.solve_time
-            if rep == 0:
-                iters[t] = sol.iterations
-                statuses.append(sol.status)
-                u0s[t] = sol.u[0]
-    return common.summarize(PATH, bp, traj, "tinympc", engine_name(solver), times.min(axis=0),
-                            own.min(axis=0), iters, statuses, u0s, MAX_ITER_REACHED)
+    made = []
+
+    def new_step():
+        made.append(TinyMPC(bp.make_problem(), **kwargs))
+        return made[-1].solve
+
+    out = closed_loop(traj, options, new_step,
+                      lambda sol: (sol.solve_time, sol.iterations, sol.status, sol.u[0]))
+    return common.summarize(PATH, bp, traj, "tinympc", engine_name(made[-1]), *out,
+                            MAX_ITER_REACHED)
 
 
 def run_osqp(bp, traj, options):
-    """Run OSQP on the closed-loop sequence; returns a row (repeats as :func:`run_tinympc`)."""
+    """OSQP: ``setup`` once on :func:`tinympc.to_qp`, per step the new x0 into ``l``/``u``,
+    ``update(q=q, l=l, u=u)`` and ``solve()``."""
     import osqp
-    problem = bp.make_problem()
-    qp = to_qp(problem, traj.x0[0])
+    qp = to_qp(bp.make_problem(), traj.x0[0])
     P, q, A, l, u = common.osqp_form(qp)
-    n = bp.n
-    eps = getattr(options, "eps", common.EPS)
-    settings = dict(eps_abs=eps, eps_rel=eps, verbose=False)
+    n, u_index = bp.n, qp.u_index[0]
+    settings = dict(eps_abs=_eps(options), eps_rel=_eps(options), verbose=False)
     settings[common.osqp_settings_key(osqp)] = False
     if getattr(options, "osqp_check_termination", None):
         settings["check_termination"] = options.osqp_check_termination
-
-    def new_solver():
-        s = osqp.OSQP()
-        s.setup(P, q, A, l, u, **settings)
-        return s
-
     major = int(osqp.__version__.split(".")[0])
-    common.osqp_solve(new_solver(), osqp)                        # warm-up (imports, caches)
-    steps, R = len(traj.x0), _repeats(options)
-    times, own = np.full((R, steps), np.inf), np.full((R, steps), np.inf)
-    iters, statuses, u0s = np.zeros(steps), [], np.zeros((steps, bp.m))
-    u_index = qp.u_index[0]                 # positions of u_1 in the QP's variables
-    lt, ut = l.copy(), u.copy()
-    perf = time.perf_counter
-    for rep in range(R):
-        solver = new_solver()
+
+    def new_step():
+        solver = osqp.OSQP()
+        solver.setup(P, q, A, l, u, **settings)
         solve = (lambda: solver.solve(raise_error=False)) if major >= 1 else solver.solve
-        for t in range(steps):
-            x0 = traj.x0[t]
+        lt, ut = l.copy(), u.copy()
+
+        def step(x0):
             lt[:n] = x0
             ut[:n] = x0
-            start = perf()
             solver.update(q=q, l=lt, u=ut)
-            res = solve()
-            times[rep, t] = perf() - start
-            own[rep, t] = res.info.solve_time
-            if rep == 0:
-                iters[t] = res.info.iter
-                statuses.append(res.info.status)
-                u0s[t] = res.x[u_index]
-    return common.summarize(PATH, bp, traj, "osqp", f"osqp {osqp.__version__}",
-                            times.min(axis=0), own.min(axis=0), iters, statuses, u0s,
+            return solve()
+        return step
+
+    out = closed_loop(traj, options, new_step, lambda res: (
+        res.info.solve_time, res.info.iter, res.info.status, res.x[u_index]))
+    return common.summarize(PATH, bp, traj, "osqp", f"osqp {osqp.__version__}", *out,
                             "maximum iterations reached")
 
 
