@@ -29,19 +29,37 @@ def quick_run(tmp_path_factory):
     return options, rows, files, stream.getvalue()
 
 
+def _solvers_here():
+    """The native path's solvers with this environment's packages (the test extras install
+    daqp and piqp; proxsuite is optional)."""
+    return ["tinympc", "osqp", "osqp-polished"] + [
+        name for name, package in native.OPTIONAL_PEERS.items() if _installed(package)]
+
+
+def _installed(package):
+    try:
+        __import__(package)
+        return True
+    except ImportError:
+        return False
+
+
 def test_quick_benchmark_end_to_end(quick_run):
     options, rows, files, progress = quick_run
     quick = problems.benchmark_problems(quick=True, steps=25)
-    assert len(rows) == 2 * len(quick)
+    solvers = _solvers_here()
+    assert len(rows) == len(solvers) * len(quick)
+    assert [r["solver"] for r in rows[:len(solvers)]] == solvers
     assert {r["family"] for r in rows} == {"n", "m", "N", "quadrotor"}
     for r in rows:
         assert set(r) == set(common.ROW_KEYS)
-        assert r["solver"] in ("tinympc", "osqp")
         assert r["steps"] == 15
-        for key in ("time_median", "time_p99", "time_max", "own_time_median", "time_per_iter"):
+        for key in ("time_median", "time_p99", "time_max", "time_per_iter"):
             assert math.isfinite(r[key]) and r[key] > 0, key
+        # PIQP and ProxQP report no solve time unless asked to (compute_timings)
+        assert math.isfinite(r["own_time_median"]) == (r["solver"] not in ("piqp", "proxqp"))
         assert r["time_median"] <= r["time_p99"] <= r["time_max"]
-        assert 1 <= r["iter_median"] <= r["iter_max"]
+        assert 1 <= r["iter_max"] and r["iter_median"] <= r["iter_max"]
         assert 0 <= r["max_iter_hits"] <= r["unsolved"] <= r["steps"]
         assert 0 <= r["u0_err_median"] <= r["u0_err_p99"] <= r["u0_err_max"] < 1.0
         assert r["reference"] == "clarabel"
@@ -55,6 +73,125 @@ def test_quick_benchmark_end_to_end(quick_run):
     assert "[native] 5 problems" in progress
 
 
+def test_peers_answer_to_their_tolerance(quick_run):
+    """DAQP is exact; PIQP at eps 1e-3 (an interior point) is far inside it; OSQP's polish
+    brings its median error from eps level to round-off; nobody reports failures."""
+    pytest.importorskip("daqp")
+    pytest.importorskip("piqp")
+    _, rows, _, _ = quick_run
+    by = {}
+    for r in rows:
+        by.setdefault(r["problem"], {})[r["solver"]] = r
+    for problem, row in by.items():
+        assert row["daqp"]["unsolved"] == 0 and row["daqp"]["u0_err_max"] < 1e-7, problem
+        assert row["piqp"]["unsolved"] == 0 and row["piqp"]["u0_err_max"] < 1e-3, problem
+        assert row["tinympc"]["unsolved"] == 0 and row["tinympc"]["u0_err_p99"] < 1e-7
+        assert row["osqp-polished"]["u0_err_median"] < 1e-8, problem
+        assert row["osqp"]["u0_err_median"] > 10 * row["osqp-polished"]["u0_err_median"]
+        if "proxqp" in row:
+            assert row["proxqp"]["unsolved"] == 0 and row["proxqp"]["u0_err_max"] < 0.1
+
+
+def _constrained_bench_problem(steps=12):
+    """A BenchProblem with state boxes, state and input halfspaces; the halfspace binds."""
+    import sys
+    sys.path.insert(0, os.path.dirname(__file__))
+    from problems import random_psd, random_system   # the tests' helpers
+    rng = np.random.default_rng(4)
+    n, m, N = 5, 2, 8
+    A, B = random_system(rng, n, m)
+    G = rng.standard_normal((2, n))
+    G /= np.linalg.norm(G, axis=1, keepdims=True)
+    data = dict(A=A, B=B, Q=10 * random_psd(rng, n), R=random_psd(rng, m), N=N,
+                Qf=5 * random_psd(rng, n), x_min=np.full(n, -1.2), x_max=np.full(n, 1.2),
+                x_halfspaces=(G, np.full(2, 0.5)), u_min=-3.0, u_max=3.0,
+                u_halfspaces=(np.array([[1.0, 1.0]]), np.array([4.0])),
+                x_ref=np.tile(1.5 * G[0], (N, 1)), f=0.01 * rng.standard_normal(n))
+    return problems.BenchProblem("constrained", "n", n, data, np.zeros(n),
+                                 np.zeros((steps, n)), 0), G
+
+
+def test_condensed_qp_is_the_stated_qp():
+    bp, G = _constrained_bench_problem()
+    problem = bp.make_problem()
+    x0 = np.array([0.2, -0.1, 0.3, 0.0, 0.1])
+    qp = tinympc.to_qp(problem, x0)
+    d = native.condense(qp, bp.n)
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal(len(d["lb"]))
+    # v = M u + S x0 + c, recovered by simulating the dynamics with these inputs
+    x = [x0]
+    for k in range(bp.N - 1):
+        x.append(problem.A @ x[-1] + problem.B @ u[k * bp.m:(k + 1) * bp.m] + problem.f)
+    v = np.zeros(qp.P.shape[0])
+    v[qp.x_index.ravel()] = np.concatenate(x)
+    v[qp.u_index.ravel()] = u
+    np.testing.assert_allclose(qp.A @ v, qp.b, atol=1e-12)
+    # same cost up to a constant: compare differences between two input sequences
+    w = v.copy()
+    u2 = u + 0.1 * rng.standard_normal(len(u))
+
+    def full_cost(vec):
+        return 0.5 * vec @ (qp.P @ vec) + qp.q @ vec
+
+    def condensed_cost(uu):
+        return 0.5 * uu @ d["H"] @ uu + (d["F"] @ x0 + d["f0"]) @ uu
+
+    x = [x0]
+    for k in range(bp.N - 1):
+        x.append(problem.A @ x[-1] + problem.B @ u2[k * bp.m:(k + 1) * bp.m] + problem.f)
+    w[qp.x_index.ravel()] = np.concatenate(x)
+    w[qp.u_index.ravel()] = u2
+    assert condensed_cost(u2) - condensed_cost(u) == pytest.approx(
+        full_cost(w) - full_cost(v), rel=1e-10)
+    # general rows: the boxes of x_2..x_N, their halfspaces, the inputs' halfspaces (the
+    # rows on x_1 alone are left out); hi0 - D x0 - Ag u is each row's slack at v
+    xs = v[qp.x_index[1:]]
+    slack = np.concatenate([(1.2 - xs).ravel(), (0.5 - xs @ G.T).ravel(), 4.0 - _stage_sums(u, 2)])
+    np.testing.assert_allclose(d["hi0"] - d["D"] @ x0 - d["Ag"] @ u, slack, atol=1e-12)
+    np.testing.assert_allclose(d["Ag"][:xs.size] @ u + d["D"][:xs.size] @ x0
+                               - d["lo0"][:xs.size], (xs + 1.2).ravel(), atol=1e-12)
+    assert np.all(d["lb"] == -3.0) and np.all(d["ub"] == 3.0)
+
+
+def _stage_sums(u, m):
+    return u.reshape(-1, m).sum(axis=1)
+
+
+def test_peers_on_state_constraints_match_the_reference():
+    """DAQP's per-step bound updates (general rows), PIQP's and ProxQP's halfspace rows."""
+    pytest.importorskip("daqp")
+    pytest.importorskip("piqp")
+    bp, G = _constrained_bench_problem()
+    traj = common.trajectory(bp)
+    qp = tinympc.to_qp(bp.make_problem(), traj.x0[0])
+    x, _ = qp.split(common.make_reference(qp).solve(traj.x0[0]))
+    assert np.min(0.5 - x[1:] @ G.T) < 1e-8            # a state halfspace is active
+    options = bench.parse_args(["--eps", "1e-6", "--steps", str(bp.steps)])
+    row = native.run_daqp(bp, traj, options)
+    assert row["unsolved"] == 0 and row["u0_err_max"] < 1e-7
+    row = native.run_piqp(bp, traj, options)
+    assert row["unsolved"] == 0 and row["u0_err_max"] < 1e-5
+    if _installed("proxsuite"):
+        row = native.run_proxqp(bp, traj, options)
+        assert row["unsolved"] == 0 and row["u0_err_max"] < 1e-4
+
+
+def test_missing_optional_peer_is_skipped_with_a_note(monkeypatch, tmp_path):
+    monkeypatch.setattr(native, "OPTIONAL_PEERS",
+                        {"daqp": "daqp", "piqp": "no_such_package_for_the_bench"})
+    options = bench.parse_args(["--quick", "--families", "N", "--steps", "4", "--no-plots",
+                                "--out", str(tmp_path)])
+    stream = io.StringIO()
+    rows = bench.run(options, report.Progress(stream=stream))
+    assert [r["solver"] for r in rows] == ["tinympc", "osqp", "osqp-polished"] + (
+        ["daqp"] if _installed("daqp") else [])
+    note = "piqp skipped: package no_such_package_for_the_bench is not installed"
+    assert f"[native] {note}" in stream.getvalue()
+    files = bench.write_outputs(rows, options)
+    assert f"Notes: {note}" in open(files["table"]).read()
+
+
 def test_quick_benchmark_table_and_files(quick_run):
     options, rows, files, _ = quick_run
     text = open(files["table"]).read()
@@ -62,28 +199,44 @@ def test_quick_benchmark_table_and_files(quick_run):
     assert [c.strip() for c in header.strip("|").split("|")] == list(report.TABLE_COLUMNS)
     body = [line for line in text.splitlines() if line.startswith("| native")]
     assert len(body) == len(rows)
-    for line in body:
+    col = {c: i for i, c in enumerate(report.TABLE_COLUMNS)}
+    for line, r in zip(body, rows):
         cells = [c.strip() for c in line.strip("|").split("|")]
         assert len(cells) == len(report.TABLE_COLUMNS)
-        for c in cells[6:10]:                       # times in us
-            assert math.isfinite(float(c)) and float(c) > 0
-        if cells[5] == "tinympc":                   # the ratio is on the TinyMPC line
-            assert float(cells[-1]) > 0
-        else:
-            assert cells[-1] == ""
+        assert cells[col["solver"]] == r["solver"] and cells[col["problem"]] == r["problem"]
+        for c in ("median [us]", "p99 [us]", "max [us]"):
+            assert float(cells[col[c]]) == pytest.approx(
+                r[{"median [us]": "time_median", "p99 [us]": "time_p99",
+                   "max [us]": "time_max"}[c]] * 1e6, abs=0.051)
+        for c, key in (("u0 err p99", "u0_err_p99"), ("u0 err max", "u0_err_max")):
+            assert float(cells[col[c]]) == pytest.approx(r[key], rel=0.051)
+        assert int(cells[col["not solved"]]) == r["unsolved"]
+        med, p99 = cells[col["TinyMPC/solver med"]], cells[col["TinyMPC/solver p99"]]
+        if r["solver"] in ("tinympc", "osqp-polished"):
+            assert med == p99 == ""
+        else:                                           # on each peer's line
+            t = next(x for x in rows if x["problem"] == r["problem"]
+                     and x["solver"] == "tinympc")
+            assert float(med) == float(f"{t['time_median'] / r['time_median']:.3g}")
+            assert float(p99) == float(f"{t['time_p99'] / r['time_p99']:.3g}")
     assert "CPU:" in text and "TinyMPC engine:" in text
     data = json.load(open(files["json"]))
     assert len(data["rows"]) == len(rows) and "cpu" in data["machine"]
-    for key in ("sweeps", "per_iteration", "quadrotor"):
+    for key in ("sweeps", "per_iteration", "quadrotor", "accuracy"):
         with open(files[key], "rb") as fh:
             assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
 def test_ratio_pairs_solvers_of_the_same_problem():
-    rows = [dict(path="native", problem="p", solver="tinympc", time_median=2e-6),
-            dict(path="native", problem="p", solver="osqp", time_median=8e-6),
-            dict(path="native", problem="q", solver="osqp", time_median=1e-6)]
+    rows = [dict(path="native", problem="p", solver="tinympc", time_median=2e-6, time_p99=6e-6),
+            dict(path="native", problem="p", solver="osqp", time_median=8e-6, time_p99=4e-6),
+            dict(path="native", problem="p", solver="daqp", time_median=1e-6, time_p99=3e-6),
+            dict(path="native", problem="p", solver="osqp-polished", time_median=9e-6,
+                 time_p99=9e-6),
+            dict(path="native", problem="q", solver="osqp", time_median=1e-6, time_p99=1e-6)]
     assert report.ratios(rows) == {("native", "p"): 0.25}
+    assert report.peer_ratios(rows) == {("native", "p", "osqp"): (0.25, 1.5),
+                                        ("native", "p", "daqp"): (2.0, 2.0)}
 
 
 def test_random_problems_are_marginally_stable_controllable_and_seeded():
@@ -174,7 +327,7 @@ def test_missing_path_is_skipped_with_a_message(tmp_path):
     stream = io.StringIO()
     rows = bench.run(options, report.Progress(stream=stream))
     assert "[no_such_path] skipped" in stream.getvalue()
-    assert {r["path"] for r in rows} == {"native"} and len(rows) == 2
+    assert {r["path"] for r in rows} == {"native"} and len(rows) == len(_solvers_here())
 
 
 def test_bad_options_are_rejected(capsys):
@@ -247,7 +400,7 @@ def test_broken_and_off_schema_paths_are_reported_and_left_out(monkeypatch, tmp_
     assert "[broken] failed: RuntimeError: boom" in text
     assert "[off] left out: 1 of 1 rows lack the row schema's keys" in text
     assert {r["path"] for r in rows} == {"native"}
-    assert options.path_status["native"] == "ran: 2 rows"
+    assert options.path_status["native"] == f"ran: {len(_solvers_here())} rows"
     files = bench.write_outputs(rows, options)
     assert "broken failed: RuntimeError: boom" in open(files["table"]).read()
     assert json.load(open(files["json"]))["other_rows"][0]["median_ms"] == 1.0
@@ -261,3 +414,47 @@ def test_time_model_fit_recovers_cost_per_iteration_and_per_call():
     assert per_iter == pytest.approx(2e-6, rel=1e-9)
     assert per_call == pytest.approx(50e-6, rel=1e-9)
     assert all(math.isnan(v) for v in common.fit_time_model([1e-5, 2e-5], [4, 4]))
+
+
+def _row(problem, family, solver, median, p99, err_p99=0.0, unsolved=0):
+    return dict(path="native", problem=problem, family=family, solver=solver, steps=10,
+                time_median=median, time_p99=p99, u0_err_p99=err_p99, unsolved=unsolved)
+
+
+def test_issue10_targets_are_checked_per_family():
+    rows = [_row("quadrotor", "quadrotor", "tinympc", 2e-6, 5e-6, err_p99=3e-9),
+            _row("quadrotor", "quadrotor", "daqp", 10e-6, 6e-6),
+            _row("quadrotor", "quadrotor", "osqp", 50e-6, 90e-6),
+            _row("n=4", "n", "tinympc", 2e-6, 5e-6, err_p99=2e-7),
+            _row("n=4", "n", "daqp", 4e-6, 4e-6),
+            _row("n=8", "n", "tinympc", 1e-6, 2e-6, unsolved=1),
+            _row("n=8", "n", "daqp", 10e-6, 10e-6),
+            _row("N=6", "N", "tinympc", 1e-6, 2e-6)]
+    lines = report.targets_issue10_markdown(rows).splitlines()
+    quad = [s for s in lines if s.startswith("- quadrotor")]
+    assert quad[0].startswith("- quadrotor: TinyMPC u0 error p99 = 3.0e-09") and \
+        quad[0].endswith(": met")
+    assert "TinyMPC/DAQP median = 0.2 " in quad[1] and "p99 = 0.833 " in quad[1] \
+        and quad[1].endswith(": met")
+    assert "= 25.00x" in quad[2] and quad[2].endswith(": met")
+    n = [s for s in lines if s.startswith("- n sweep")]
+    # the worst problem of the family is shown: n=4's error, n=8's unsolved step
+    assert "p99 = 2.0e-07 (worst: n=4" in n[0] and "not solved = 1 of 20" in n[0] \
+        and n[0].endswith("**missed**")
+    assert "median = 0.5 (worst: n=4" in n[1] and "p99 = 1.25 (worst: n=4" in n[1] \
+        and n[1].endswith("**missed**")
+    assert "- N sweep: DAQP not in this run (TinyMPC/DAQP not checked)" in lines
+    assert not any("m sweep" in s for s in lines)
+    assert "no-polish" in report.targets_issue10_markdown(rows, polished=False)
+    assert report.targets_issue10_markdown([]) == ""
+
+
+def test_accuracy_plot_has_a_panel_per_family(tmp_path):
+    rows = [_row("quadrotor", "quadrotor", "tinympc", 2e-6, 5e-6, err_p99=0.0),
+            _row("n=4", "n", "daqp", 4e-6, 4e-6, err_p99=1e-9)]
+    for r in rows:
+        r["engine"] = "c_engine"
+    f = report.plot_accuracy(rows, str(tmp_path / "a.png"))
+    import matplotlib.image
+    assert matplotlib.image.imread(f).shape[1] == pytest.approx(2 * 4.6 * 120, abs=2)
+    assert report.plot_accuracy(rows, str(tmp_path / "b.png"), path="cvxpy") is None

@@ -40,10 +40,12 @@ One dict per (path, problem, solver), keys :data:`tinympc.bench.common.ROW_KEYS`
 ``n``, ``m``, ``N``, ``steps`` (int)
     Dimensions (N = knot points) and closed-loop length.
 ``solver`` (str)
-    ``"tinympc"`` or ``"osqp"``: the ratio column pairs these within (path, problem).
+    ``"tinympc"``, ``"osqp"`` (unpolished), and on the native path ``"osqp-polished"``,
+    ``"daqp"``, ``"piqp"``, ``"proxqp"``: the ratio columns divide TinyMPC's times by
+    each other solver's within (path, problem).
 ``engine`` (str)
     TinyMPC's engine (``solver._engine.__name__`` without the package, e.g.
-    ``"numpy_engine"``, ``"c_engine"``) or the OSQP version.
+    ``"numpy_engine"``, ``"c_engine"``) or the peer's package and version.
 ``time_median``, ``time_p99``, ``time_max`` (float, seconds)
     ``perf_counter`` around the user's call(s) of a step, over the closed loop (a step's
     time is its minimum over ``--repeat`` runs of the same deterministic sequence).
@@ -206,18 +208,24 @@ def write_outputs(rows, options, elapsed=None):
     info = common.machine_info()
     engines = {r["engine"] for r in rows if r["solver"] == "tinympc"}
     files = {}
-    md = ["# TinyMPC vs OSQP: benchmark results", "",
+    md = ["# TinyMPC vs OSQP, DAQP, PIQP, ProxQP: benchmark results", "",
           report.machine_markdown(info, engines, getattr(options, "load_start", None)),
           *([f"Quadrotor model: {problems.quadrotor_model()['source']}", ""]
             if any(r["family"] == "quadrotor" for r in rows) else []),
           *([f"Paths: " + "; ".join(f"{k} {v}" for k, v in options.path_status.items()), ""]
             if getattr(options, "path_status", None) else []),
+          *([f"Notes: " + "; ".join(options.notes), ""] if getattr(options, "notes", None)
+            else []),
           f"Run: `{getattr(options, 'command_line', 'python -m tinympc bench')}`"
           + (f", {elapsed:.0f} s" if elapsed is not None else ""), "",
           "Times per MPC step (perf_counter around the user's call; each step's minimum over "
           f"{getattr(options, 'repeat', 1)} run(s) of the sequence), "
-          f"eps_abs = eps_rel = {getattr(options, 'eps', common.EPS):g}, "
-          "warm started; `TinyMPC/OSQP` is the ratio of the median times measured in this run; "
+          f"eps_abs = eps_rel = {getattr(options, 'eps', common.EPS):g} (ProxQP: eps_abs, its "
+          "eps_rel 0; DAQP, an exact active-set method: its own tolerances), warm started "
+          "where the API does it (TinyMPC, OSQP, DAQP's working set; PIQP and ProxQP start "
+          "from their defaults); `TinyMPC/solver med` and `p99` "
+          "(on each peer's line) are TinyMPC's median and p99 time over that solver's, "
+          "measured in this run; not solved: steps whose status is not solved; "
           "u0 err is max_i |u0_i - u0_ref,i| against the reference "
           f"({', '.join(sorted({r['reference'] for r in rows})) or 'n/a'}); "
           "active: share of steps with an active input bound.", "",
@@ -229,7 +237,10 @@ def write_outputs(rows, options, elapsed=None):
              "built over the loop.", "", report.extras_markdown(rows)]
             if report.extras_markdown(rows) else []),
           "## Targets (issue 3)", "",
-          report.targets_markdown(rows)]
+          report.targets_markdown(rows),
+          "## Targets (issue 10)", "",
+          report.targets_issue10_markdown(rows, polished=getattr(options, "polishing", True))
+          or "- no native rows in this run\n"]
     files["table"] = os.path.join(options.out, "results.md")
     with open(files["table"], "w") as fh:
         fh.write("\n".join(md))
@@ -243,8 +254,10 @@ def write_outputs(rows, options, elapsed=None):
                                                               f"per_iteration{suffix}.png"), path)
             f3 = report.plot_closed_loop(rows, os.path.join(options.out,
                                                             f"quadrotor{suffix}.png"), path)
+            f4 = report.plot_accuracy(rows, os.path.join(options.out, f"accuracy{suffix}.png"),
+                                      path)
             for key, f in ((f"sweeps{suffix}", f1), (f"per_iteration{suffix}", f2),
-                           (f"quadrotor{suffix}", f3)):
+                           (f"quadrotor{suffix}", f3), (f"accuracy{suffix}", f4)):
                 if f:
                     files[key] = f
     if getattr(options, "doc", None):

@@ -314,6 +314,12 @@ def machine_info():
         info["load_average"] = " ".join(f"{v:.2f}" for v in os.getloadavg())
     except OSError:
         info["load_average"] = "unknown"
+    from importlib import metadata
+    for dist in ("daqp", "piqp", "proxsuite"):
+        try:
+            info[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            info[dist] = "not installed"
     for var in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OMP_NUM_THREADS"):
         info[var] = os.environ.get(var, "unset")
     return info

@@ -1,22 +1,32 @@
-"""The native-API path: TinyMPC's own API against OSQP's own API on the same QP.
+"""The native-API path: TinyMPC and its peers, each through its own Python API, on the same QP.
 
-For each problem both solvers run through the closed-loop sequence of
+For each problem every solver runs through the closed-loop sequence of
 :func:`tinympc.bench.common.trajectory`, each as a user would call it from Python:
 
 - TinyMPC: ``solver = tinympc.TinyMPC(problem, eps_abs=1e-3, eps_rel=1e-3)`` once, then
   ``sol = solver.solve(x0)`` per step (warm started and shifted by default; ``max_iter``
   500, adaptive rho on the cached ladder, polishing: the defaults; ``--no-polish`` sets
   ``polishing=False``).
-- OSQP: ``osqp.OSQP().setup(P, q, A, l, u, eps_abs=1e-3, eps_rel=1e-3, polishing=False)``
-  once on :func:`tinympc.to_qp` of the problem, then ``update(q=q, l=l, u=u)`` with the new
-  ``x0`` in ``l``/``u`` and ``solve()`` per step (warm started from its previous solution
-  by default; adaptive rho, ``check_termination`` and ``max_iter`` on OSQP's defaults).
+- OSQP (rows ``osqp`` and ``osqp-polished``): ``osqp.OSQP().setup(P, q, A, l, u,
+  eps_abs=1e-3, eps_rel=1e-3, polishing=False / True)`` once on :func:`tinympc.to_qp` of
+  the problem, then the new ``x0`` into ``l``/``u``, ``update(q=q, l=l, u=u)`` and
+  ``solve()`` per step (warm started from its previous solution by default; adaptive
+  rho, ``check_termination`` and ``max_iter`` on OSQP's defaults).
+- DAQP (optional): on the condensed QP (:func:`condense`: the states eliminated once per
+  problem, as DAQP is used for MPC), ``daqp.Model`` set up once, per step the linear
+  cost ``F x0 + f0``, ``update(f=...)`` and ``solve()``.
+- PIQP (optional): ``piqp.SparseSolver`` set up once on the same QP, per step the new
+  ``x0`` into ``b``, ``update(b=b)`` and ``solve()``.
+- ProxQP (optional, package ``proxsuite``): ``proxqp.sparse.QP`` in the same way.
 
-The time of a step is ``perf_counter`` around those calls (:func:`closed_loop`; ``solve``
-for TinyMPC; writing x0 into ``l``/``u``, ``update`` + ``solve`` for OSQP); the solvers'
-own ``solve_time`` is recorded too (TinyMPC's excludes input checking and building the Solution; OSQP's ``info.solve_time``
-excludes ``update`` and the Python wrapper). Each solver runs the whole sequence after
-one untimed warm-up solve from the same first state on a throw-away instance.
+An optional peer whose package is not installed is skipped with a note (progress display
+and results header). The time of a step is ``perf_counter`` around everything the user
+does in the step (:func:`closed_loop`): the x0-dependent vectors, the update and the
+solve; the solvers' own ``solve_time`` is recorded where it is reported by default
+(TinyMPC's excludes input checking and building the Solution; OSQP's ``info.solve_time``
+excludes ``update`` and the Python wrapper; DAQP's ``solve_time``; NaN for PIQP and
+ProxQP, whose timings are off by default). Each solver runs the whole sequence after one
+untimed warm-up solve from the same first state on a throw-away instance.
 
 Repeats: the whole sequence is run ``--repeat`` times (default 3), each time on a fresh
 solver, so the iterates are identical in every repeat; the time of a step is its minimum
@@ -25,6 +35,8 @@ be shared) while keeping the real step-to-step variation (kicks, iteration count
 the p99 and max columns are about.
 """
 
+import importlib
+import math
 import time
 
 import numpy as np
@@ -35,6 +47,12 @@ from ..solver import TinyMPC
 from . import common
 
 PATH = "native"
+#: Optional peers: row name -> the package it needs (skipped with a note when missing).
+OPTIONAL_PEERS = {"daqp": "daqp", "piqp": "piqp", "proxqp": "proxsuite"}
+#: ProxQP's ``initial_guess``: its default. WARM_START_WITH_PREVIOUS_RESULT was measured
+#: too: at eps 1e-3 it stops after one iteration with first inputs off by up to 0.8 on the
+#: unit box (sweep points n=12, N=20 and the quadrotor), so a user would not keep it.
+PROXQP_INITIAL_GUESS = "EQUALITY_CONSTRAINED_INITIAL_GUESS"
 
 
 def engine_name(solver):
@@ -103,15 +121,16 @@ def run_tinympc(bp, traj, options):
                             MAX_ITER_REACHED)
 
 
-def run_osqp(bp, traj, options):
+def run_osqp(bp, traj, options, polishing=False):
     """OSQP: ``setup`` once on :func:`tinympc.to_qp`, per step the new x0 into ``l``/``u``,
-    ``update(q=q, l=l, u=u)`` and ``solve()``."""
+    ``update(q=q, l=l, u=u)`` and ``solve()``; row ``osqp`` (unpolished) or
+    ``osqp-polished`` (``polishing=True``)."""
     import osqp
     qp = to_qp(bp.make_problem(), traj.x0[0])
     P, q, A, l, u = common.osqp_form(qp)
     n, u_index = bp.n, qp.u_index[0]
     settings = dict(eps_abs=_eps(options), eps_rel=_eps(options), verbose=False)
-    settings[common.osqp_settings_key(osqp)] = False
+    settings[common.osqp_settings_key(osqp)] = polishing
     if getattr(options, "osqp_check_termination", None):
         settings["check_termination"] = options.osqp_check_termination
     major = int(osqp.__version__.split(".")[0])
@@ -131,29 +150,189 @@ def run_osqp(bp, traj, options):
 
     out = closed_loop(traj, options, new_step, lambda res: (
         res.info.solve_time, res.info.iter, res.info.status, res.x[u_index]))
-    return common.summarize(PATH, bp, traj, "osqp", f"osqp {osqp.__version__}", *out,
-                            "maximum iterations reached")
+    return common.summarize(PATH, bp, traj, "osqp-polished" if polishing else "osqp",
+                            f"osqp {osqp.__version__}", *out, "maximum iterations reached")
+
+
+def condense(qp, n):
+    """The QP of :func:`tinympc.to_qp` with the states eliminated (condensing), for DAQP.
+
+    The dynamics give the variables as ``v = M u + S x0 + c`` (``u``: all inputs, stage
+    by stage). Returns a dict: the dense cost ``1/2 u'H u + (F x0 + f0)'u``; the input
+    bounds ``lb``/``ub`` (DAQP's simple bounds); the general rows ``Ag u`` in
+    ``[lo0 - D x0, hi0 - D x0]`` (state bounds and halfspaces; rows on ``x_1`` alone,
+    which do not depend on ``u``, are left out). Built once per problem.
+    """
+    ix, iu = qp.x_index.ravel(), qp.u_index.ravel()
+    E = qp.A.tocsc()
+    Ex, Eu = E[:, ix].toarray(), E[:, iu].toarray()
+    b0 = qp.b.copy()
+    b0[:n] = 0.0                                   # rows 0..n-1 are x_1 = x0
+    rhs = np.hstack([-Eu, np.eye(E.shape[0], n), b0[:, None]])
+    sol = np.linalg.solve(Ex, rhs)                 # x = Tu u + Sx x0 + cx
+    nv, nu = qp.P.shape[0], len(iu)
+    M, S, c = np.zeros((nv, nu)), np.zeros((nv, n)), np.zeros(nv)
+    M[ix], S[ix], c[ix] = sol[:, :nu], sol[:, nu:nu + n], sol[:, -1]
+    M[iu] = np.eye(nu)
+    P = qp.P.toarray()
+    H = M.T @ P @ M
+    boxed = np.flatnonzero(np.isfinite(qp.lb[ix]) | np.isfinite(qp.ub[ix]))
+    R = np.vstack([np.eye(nv)[ix[boxed]], qp.G.toarray()])
+    lo = np.concatenate([qp.lb[ix[boxed]], np.full(qp.G.shape[0], -np.inf)])
+    hi = np.concatenate([qp.ub[ix[boxed]], qp.h])
+    Ag = R @ M
+    keep = np.any(Ag != 0.0, axis=1)
+    return dict(H=(H + H.T) / 2, F=M.T @ P @ S, f0=M.T @ (P @ c + qp.q),
+                lb=qp.lb[iu], ub=qp.ub[iu], Ag=Ag[keep], D=(R @ S)[keep],
+                lo0=(lo - R @ c)[keep], hi0=(hi - R @ c)[keep])
+
+
+def run_daqp(bp, traj, options):
+    """DAQP on the condensed QP (:func:`condense`, once per problem): ``daqp.Model`` set up
+    once, per step ``f = F x0 + f0`` (and the general rows' bounds, when there are any),
+    ``update`` and ``solve()`` (DAQP keeps its working set: warm started). DAQP is an exact
+    active-set method (its tolerances: its defaults; ``--eps`` does not apply)."""
+    import daqp
+    d = condense(to_qp(bp.make_problem(), traj.x0[0]), bp.n)
+    nu, m, rows = len(d["lb"]), bp.m, len(d["Ag"])
+
+    def new_step():
+        model = daqp.Model()
+        upper = np.concatenate([d["ub"], d["hi0"]])
+        lower = np.concatenate([d["lb"], d["lo0"]])
+        model.setup(d["H"], d["f0"].copy(), d["Ag"], upper.copy(), lower.copy())
+        F, f0, D = d["F"], d["f0"], d["D"]
+
+        def step(x0):
+            if rows:
+                shift = D @ x0
+                upper[nu:] = d["hi0"] - shift
+                lower[nu:] = d["lo0"] - shift
+                model.update(f=F @ x0 + f0, bupper=upper, blower=lower)
+            else:
+                model.update(f=F @ x0 + f0)
+            return model.solve()
+        return step
+
+    out = closed_loop(traj, options, new_step, lambda res: (
+        res[3]["solve_time"], res[3]["iterations"], "solved" if res[2] == 1 else
+        f"exitflag {res[2]}", res[0][:m]))
+    return common.summarize(PATH, bp, traj, "daqp", f"daqp {_version('daqp')}", *out,
+                            "exitflag -4")
+
+
+def run_piqp(bp, traj, options):
+    """PIQP (sparse interface): ``SparseSolver`` set up once on :func:`tinympc.to_qp` with
+    ``eps_abs = eps_rel = --eps``, per step the new x0 into ``b``, ``update(b=b)`` and
+    ``solve()``. Interior point: no warm start."""
+    import piqp
+    qp = to_qp(bp.make_problem(), traj.x0[0])
+    n, u_index = bp.n, qp.u_index[0]
+    G, h = (qp.G, qp.h) if qp.G.shape[0] else (None, None)
+
+    def new_step():
+        solver = piqp.SparseSolver()
+        solver.settings.eps_abs = solver.settings.eps_rel = _eps(options)
+        b = qp.b.copy()
+        solver.setup(qp.P, qp.q, A=qp.A, b=b, G=G, h_u=h, x_l=qp.lb, x_u=qp.ub)
+
+        def step(x0):
+            b[:n] = x0
+            solver.update(b=b)
+            return solver.solve(), solver.result
+        return step
+
+    out = closed_loop(traj, options, new_step, lambda res: (
+        math.nan, res[1].info.iter,
+        "solved" if res[0] == piqp.PIQP_SOLVED else str(res[0]), res[1].x[u_index]))
+    return common.summarize(PATH, bp, traj, "piqp", f"piqp {_version('piqp')}", *out,
+                            str(piqp.PIQP_MAX_ITER_REACHED))
+
+
+def run_proxqp(bp, traj, options):
+    """ProxQP (proxsuite, sparse interface): ``proxqp.sparse.QP`` initialised once on
+    :func:`tinympc.to_qp` (bounds as inequality rows) with ``eps_abs = --eps`` (its
+    ``eps_rel`` stays 0) and its default initial guess (:data:`PROXQP_INITIAL_GUESS`);
+    per step the new x0 into ``b``, ``update(b=b)`` and ``solve()``."""
+    from proxsuite import proxqp
+    qp = to_qp(bp.make_problem(), traj.x0[0])
+    _, _, rows, low, up = common.osqp_form(qp)
+    neq, n, u_index = qp.A.shape[0], bp.n, qp.u_index[0]
+    C, low, up = rows[neq:], np.maximum(low[neq:], -1e20), np.minimum(up[neq:], 1e20)
+    solved = proxqp.QPSolverOutput.PROXQP_SOLVED
+
+    def new_step():
+        solver = proxqp.sparse.QP(qp.P.shape[0], neq, C.shape[0])
+        solver.settings.eps_abs = _eps(options)
+        solver.settings.initial_guess = getattr(proxqp.InitialGuess, PROXQP_INITIAL_GUESS)
+        b = qp.b.copy()
+        solver.init(qp.P, qp.q, qp.A, b, C, low, up)
+
+        def step(x0):
+            b[:n] = x0
+            solver.update(b=b)
+            solver.solve()
+            return solver.results
+        return step
+
+    out = closed_loop(traj, options, new_step, lambda res: (
+        math.nan, res.info.iter, "solved" if res.info.status == solved else str(res.info.status),
+        res.x[u_index]))
+    return common.summarize(PATH, bp, traj, "proxqp", f"proxsuite {_version('proxsuite')}",
+                            *out, str(proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED))
+
+
+def _version(package):
+    from importlib import metadata
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return "?"
+
+
+PEER_RUNS = {"daqp": run_daqp, "piqp": run_piqp, "proxqp": run_proxqp}
+
+
+def solvers(options):
+    """``[(label, run(bp, traj) -> row)]`` of the native path, and the notes on skipped peers.
+
+    TinyMPC, OSQP unpolished and polished, then each optional peer of
+    :data:`OPTIONAL_PEERS` whose package imports.
+    """
+    out = [("tinympc", lambda bp, traj: run_tinympc(bp, traj, options)),
+           ("osqp", lambda bp, traj: run_osqp(bp, traj, options)),
+           ("osqp-polished", lambda bp, traj: run_osqp(bp, traj, options, polishing=True))]
+    notes = []
+    for name, package in OPTIONAL_PEERS.items():
+        try:
+            importlib.import_module(package)
+        except ImportError as exc:
+            notes.append(f"{name} skipped: package {package} is not installed ({exc})")
+            continue
+        out.append((name, lambda bp, traj, run=PEER_RUNS[name]: run(bp, traj, options)))
+    return out, notes
 
 
 def run(options, progress):
-    """Benchmark TinyMPC and OSQP through their native APIs; returns result rows.
+    """Benchmark TinyMPC and its peers through their native APIs; returns result rows.
 
     Parameters
     ----------
     options : argparse.Namespace
         See :func:`tinympc.bench.parse_args` (``quick``, ``steps``, ``seed``, ``families``,
         ``reference``, ``eps``, ``repeat``, ``engine``, ``max_iter``,
-        ``osqp_check_termination``).
+        ``osqp_check_termination``). Notes on skipped peers are appended to
+        ``options.notes``.
     progress : tinympc.bench.report.Progress
         Progress display.
     """
     def summary(bp, rows):
-        row_t, row_o = rows
-        return (f"{bp.name:10s} tinympc {row_t['time_median'] * 1e6:9.1f} us  "
-                f"osqp {row_o['time_median'] * 1e6:9.1f} us  "
-                f"ratio {row_t['time_median'] / row_o['time_median']:.3g}  "
-                f"[tinympc.engine.{row_t['engine']}]")
+        return (f"{bp.name:10s} " + "  ".join(f"{r['solver']} {r['time_median'] * 1e6:.1f} us"
+                                              for r in rows)
+                + f"  [tinympc.engine.{rows[0]['engine']}]")
 
-    return common.run_path(PATH, options, progress,
-                           [("tinympc", lambda bp, traj: run_tinympc(bp, traj, options)),
-                            ("osqp", lambda bp, traj: run_osqp(bp, traj, options))], summary)
+    runs, notes = solvers(options)
+    for note in notes:
+        progress.note(f"[{PATH}] {note}")
+    options.notes = list(getattr(options, "notes", None) or []) + notes
+    return common.run_path(PATH, options, progress, runs, summary)

@@ -8,7 +8,13 @@ import time
 import numpy as np
 
 SOLVER_STYLE = {"tinympc": dict(color="tab:blue", marker="o"),
-                "osqp": dict(color="tab:orange", marker="s")}
+                "osqp": dict(color="tab:orange", marker="s"),
+                "osqp-polished": dict(color="tab:brown", marker="D"),
+                "daqp": dict(color="tab:green", marker="^"),
+                "piqp": dict(color="tab:red", marker="v"),
+                "proxqp": dict(color="tab:purple", marker="P")}
+#: Solvers whose times the ratio columns and the issue-10 targets compare TinyMPC with.
+RATIO_PEERS = ("osqp", "daqp", "piqp", "proxqp")
 FAMILY_LABEL = {"n": "state dimension n (m = 4, N = 10)",
                 "m": "input dimension m (n = 10, N = 10)",
                 "N": "horizon N (n = 10, m = 4)"}
@@ -75,6 +81,25 @@ def ratios(rows):
     return out
 
 
+def peer_ratios(rows):
+    """``{(path, problem, solver): (median ratio, p99 ratio)}``: TinyMPC's time divided by
+    each peer's (:data:`RATIO_PEERS`) in the same path and problem."""
+    tiny = {(r["path"], r["problem"]): r for r in rows if r["solver"] == "tinympc"}
+    out = {}
+    for r in rows:
+        t = tiny.get((r["path"], r["problem"]))
+        if t is None or r["solver"] not in RATIO_PEERS:
+            continue
+        out[(r["path"], r["problem"], r["solver"])] = tuple(
+            t[k] / r[k] if r[k] > 0 else math.nan for k in ("time_median", "time_p99"))
+    return out
+
+
+def solver_label(row):
+    """``tinympc (c_engine)`` for TinyMPC's rows, the solver's name otherwise."""
+    return f"tinympc ({row['engine']})" if row["solver"] == "tinympc" else row["solver"]
+
+
 def _us(seconds):
     return "nan" if not math.isfinite(seconds) else f"{seconds * 1e6:.1f}"
 
@@ -89,27 +114,29 @@ def _sci(x):
 
 TABLE_COLUMNS = ("path", "problem", "n", "m", "N", "solver", "median [us]", "p99 [us]",
                  "max [us]", "own median [us]", "iters med/max", "us/iter", "own us/iter",
-                 "fit us/iter", "fit us/call", "max-iter hits",
-                 "u0 err med", "u0 err max", "active", "TinyMPC/OSQP")
+                 "fit us/iter", "fit us/call", "max-iter hits", "not solved",
+                 "u0 err med", "u0 err p99", "u0 err max", "active",
+                 "TinyMPC/solver med", "TinyMPC/solver p99")
 
 
 def markdown_table(rows):
-    """The result table in markdown (one line per path, problem and solver)."""
-    rat = ratios(rows)
+    """The result table in markdown (one line per path, problem and solver); the ratio
+    columns (TinyMPC's median and p99 time over this row's) are on the peers' lines."""
+    rat = peer_ratios(rows)
     lines = ["| " + " | ".join(TABLE_COLUMNS) + " |",
              "|" + "|".join("---" if i < 2 or c == "solver" else "---:"
                             for i, c in enumerate(TABLE_COLUMNS)) + "|"]
     for r in rows:
-        ratio = rat.get((r["path"], r["problem"])) if r["solver"] == "tinympc" else None
+        ratio = rat.get((r["path"], r["problem"], r["solver"]))
         cells = [r["path"], r["problem"], str(r["n"]), str(r["m"]), str(r["N"]), r["solver"],
                  _us(r["time_median"]), _us(r["time_p99"]), _us(r["time_max"]),
                  _us(r["own_time_median"]), f"{r['iter_median']:g}/{r['iter_max']}",
                  f"{r['time_per_iter'] * 1e6:.2f}", f"{r['own_time_per_iter'] * 1e6:.2f}",
                  _us2(r["fit_time_per_iter"]), _us(r["fit_time_per_call"]),
-                 str(r["max_iter_hits"]),
-                 _sci(r["u0_err_median"]), _sci(r["u0_err_max"]),
+                 str(r["max_iter_hits"]), str(r["unsolved"]),
+                 _sci(r["u0_err_median"]), _sci(r["u0_err_p99"]), _sci(r["u0_err_max"]),
                  f"{100 * r['active_share']:.0f}%",
-                 "" if ratio is None else f"{ratio:.3g}"]
+                 *(("", "") if ratio is None else (f"{v:.3g}" for v in ratio))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -193,6 +220,68 @@ def targets_markdown(rows, path="native"):
     return "\n".join(lines) + "\n"
 
 
+FAMILY_NAME = {"n": "n sweep", "m": "m sweep", "N": "N sweep", "quadrotor": "quadrotor"}
+#: Issue 10's targets: TinyMPC's first-input error p99, median and p99 time against DAQP's,
+#: median speed-up over OSQP (unpolished) on the quadrotor.
+ERR_TARGET, DAQP_MEDIAN_TARGET, OSQP_SPEEDUP_TARGET = 1e-7, 0.25, 20.0
+
+
+def _worst(items):
+    """The (problem, value) of ``items`` (problem -> value) with the largest value."""
+    name = max(items, key=lambda k: items[k])
+    return name, items[name]
+
+
+def targets_issue10_markdown(rows, path="native", polished=True):
+    """Issue 10's targets per family, checked on this run's rows (markdown bullets).
+
+    Per family: TinyMPC's u0 error p99 <= 1e-7 and no step not solved; median <= 0.25x
+    DAQP's and p99 <= DAQP's p99 (the worst problem of the family is shown); on the
+    quadrotor, median >= 20x faster than OSQP (unpolished). ``polished=False`` (a
+    ``--no-polish`` run) is said in the header, the targets being for the polished default.
+    """
+    by = {}
+    for r in rows:
+        if r["path"] == path:
+            by.setdefault(r["family"], {}).setdefault(r["problem"], {})[r["solver"]] = r
+    mark = {True: "met", False: "**missed**"}
+    lines = [] if polished else ["- (this run is `--no-polish`; the targets are for the "
+                                 "polished default)"]
+    for fam in [f for f in FAMILY_NAME if f in by]:
+        probs = {k: v for k, v in by[fam].items() if "tinympc" in v}
+        if not probs:
+            continue
+        name = FAMILY_NAME[fam]
+        worst, err = _worst({k: v["tinympc"]["u0_err_p99"] for k, v in probs.items()})
+        unsolved = sum(v["tinympc"]["unsolved"] for v in probs.values())
+        steps = sum(v["tinympc"]["steps"] for v in probs.values())
+        lines.append(f"- {name}: TinyMPC u0 error p99 = {err:.1e} (worst: {worst}; target "
+                     f"<= {ERR_TARGET:g}), steps not solved = {unsolved} of {steps} (target 0): "
+                     f"{mark[err <= ERR_TARGET and unsolved == 0]}")
+        daqp = {k: v for k, v in probs.items() if "daqp" in v}
+        if daqp:
+            wm, med = _worst({k: v["tinympc"]["time_median"] / v["daqp"]["time_median"]
+                              for k, v in daqp.items()})
+            wp, p99 = _worst({k: v["tinympc"]["time_p99"] / v["daqp"]["time_p99"]
+                              for k, v in daqp.items()})
+            lines.append(f"- {name}: TinyMPC/DAQP median = {med:.3g} (worst: {wm}, "
+                         f"{probs[wm]['tinympc']['time_median'] * 1e6:.1f} vs "
+                         f"{probs[wm]['daqp']['time_median'] * 1e6:.1f} us; target <= "
+                         f"{DAQP_MEDIAN_TARGET:g}), p99 = {p99:.3g} (worst: {wp}, "
+                         f"{probs[wp]['tinympc']['time_p99'] * 1e6:.1f} vs "
+                         f"{probs[wp]['daqp']['time_p99'] * 1e6:.1f} us; target <= 1): "
+                         f"{mark[med <= DAQP_MEDIAN_TARGET and p99 <= 1]}")
+        else:
+            lines.append(f"- {name}: DAQP not in this run (TinyMPC/DAQP not checked)")
+        quad = probs.get("quadrotor")
+        if quad and "osqp" in quad:
+            speed = quad["osqp"]["time_median"] / quad["tinympc"]["time_median"]
+            lines.append(f"- quadrotor: median speed-up OSQP (unpolished)/TinyMPC = {speed:.2f}x "
+                         f"(target >= {OSQP_SPEEDUP_TARGET:g}x): "
+                         f"{mark[speed >= OSQP_SPEEDUP_TARGET]}")
+    return "\n".join(lines) + "\n" if lines else ""
+
+
 def machine_markdown(info, engines, load_start=None):
     load = f"- Load average (1, 5, 15 min) at the end: {info.get('load_average', 'unknown')}"
     if load_start:
@@ -200,7 +289,8 @@ def machine_markdown(info, engines, load_start=None):
                f"{info.get('load_average', 'unknown')}"
     lines = [f"- CPU: {info['cpu']} ({info['cores']} logical cores)",
              f"- Python {info['python']}, numpy {info['numpy']}, scipy {info['scipy']}, "
-             f"osqp {info['osqp']}, clarabel {info['clarabel']}",
+             f"osqp {info['osqp']}, clarabel {info['clarabel']}, daqp {info.get('daqp', '?')}, "
+             f"piqp {info.get('piqp', '?')}, proxsuite {info.get('proxsuite', '?')}",
              f"- TinyMPC engine: {', '.join(sorted(engines)) or 'n/a'}",
              f"- OPENBLAS_CORETYPE={info['OPENBLAS_CORETYPE']}, "
              f"OPENBLAS_L2_SIZE={info['OPENBLAS_L2_SIZE']}",
@@ -227,7 +317,7 @@ def plot_sweeps(rows, filename, path="native"):
             if not sel:
                 continue
             xs = [r["sweep_value"] for r in sel]
-            label = solver if solver == "osqp" else f"tinympc ({sel[0]['engine']})"
+            label = solver_label(sel[0])
             ax.plot(xs, [r["time_median"] * 1e6 for r in sel], "-", label=f"{label} median",
                     **style)
             ax.plot(xs, [r["time_p99"] * 1e6 for r in sel], "--", color=style["color"],
@@ -237,7 +327,7 @@ def plot_sweeps(rows, filename, path="native"):
         ax.set_ylabel("solve time per MPC step [us]")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("TinyMPC vs OSQP, closed-loop MPC solve time (eps 1e-3, warm started)")
+    fig.suptitle("Closed-loop MPC solve time per step (solid: median, dashed: p99)")
     fig.tight_layout()
     fig.savefig(filename, dpi=120)
     plt.close(fig)
@@ -260,7 +350,7 @@ def plot_per_iteration(rows, filename, path="native"):
             sel = sorted((r for r in rows if r["family"] == fam and r["solver"] == solver
                           and r["path"] == path), key=lambda r: r["sweep_value"])
             if sel:
-                label = solver if solver == "osqp" else f"tinympc ({sel[0]['engine']})"
+                label = solver_label(sel[0])
                 ax.plot([r["sweep_value"] for r in sel], [r["time_per_iter"] * 1e6 for r in sel],
                         "-", label=label, **style)
         ax.set_yscale("log")
@@ -287,7 +377,7 @@ def plot_closed_loop(rows, filename, path="native", problem="quadrotor"):
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9.0, 6.0), sharex=True)
     for r in sel:
         style = SOLVER_STYLE.get(r["solver"], {})
-        label = r["solver"] if r["solver"] == "osqp" else f"tinympc ({r['engine']})"
+        label = solver_label(r)
         steps = np.arange(len(r["step_times"]))
         ax1.plot(steps, np.asarray(r["step_times"]) * 1e6, "-", lw=0.9,
                  color=style.get("color"), label=label)
@@ -302,6 +392,48 @@ def plot_closed_loop(rows, filename, path="native", problem="quadrotor"):
     r0 = sel[0]
     fig.suptitle(f"{problem} closed loop (n={r0['n']}, m={r0['m']}, N={r0['N']}): every step; "
                  "spikes are the kicks")
+    fig.tight_layout()
+    fig.savefig(filename, dpi=120)
+    plt.close(fig)
+    return filename
+
+
+#: Errors below this are drawn at it on the log scale of :func:`plot_accuracy`.
+ERR_FLOOR = 1e-14
+
+
+def plot_accuracy(rows, filename, path="native"):
+    """First-input error (p99, log) against median time (log), one panel per family and
+    one marker set per solver (a point per problem)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    families = [f for f in FAMILY_NAME if any(r["family"] == f and r["path"] == path
+                                              for r in rows)]
+    if not families:
+        return None
+    fig, axes = plt.subplots(1, len(families), figsize=(4.6 * len(families), 4.2),
+                             squeeze=False)
+    for ax, fam in zip(axes[0], families):
+        for solver, style in SOLVER_STYLE.items():
+            sel = [r for r in rows if r["family"] == fam and r["solver"] == solver
+                   and r["path"] == path]
+            if sel:
+                ax.scatter([r["time_median"] * 1e6 for r in sel],
+                           [max(r["u0_err_p99"], ERR_FLOOR) for r in sel],
+                           label=solver_label(sel[0]), color=style["color"],
+                           marker=style["marker"], alpha=0.8)
+        ax.axhline(ERR_TARGET, color="gray", ls=":", lw=1)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("median time per MPC step [us]")
+        ax.set_ylabel("first-input error, p99 over the loop")
+        ax.set_title(FAMILY_NAME[fam], fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Accuracy vs time (one point per problem; dotted: {ERR_TARGET:g}; errors "
+                 f"below {ERR_FLOOR:g} drawn at {ERR_FLOOR:g})", fontsize=10)
     fig.tight_layout()
     fig.savefig(filename, dpi=120)
     plt.close(fig)
