@@ -233,3 +233,33 @@ def test_warm_start_with_explicit_trajectory(engine):
     assert rel_err(again.u, ref.u) < 1e-6
     with pytest.raises(tinympc.DataError, match="^x: "):
         solver.warm_start(x=np.zeros((3, 3)))
+
+
+def test_termination_is_per_block():
+    """A large terminal gradient |Qf x_N + q_N| scales only the terminal block: an input
+    block that has not converged keeps the solve going (the single scale accepted it)."""
+    from tinympc.engine import numpy_engine as ne
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.0], [0.1]])
+    prob = tinympc.MPCProblem(A, B, np.eye(2), np.eye(1), 5, Qf=1e4 * np.eye(2),
+                              u_min=-1.0, u_max=1.0)
+    solver = tinympc.TinyMPC(prob, engine="numpy")
+    ws, st = solver.workspace, solver.settings
+    ws.x[...] = 0.0
+    ws.x[-1] = [0.3, 0.0]                  # Qf x_N = 3000
+    ws.z[...] = ws.x
+    ws.z_prev[...] = ws.z
+    ws.u[...] = 0.0
+    ws.w[...] = 0.0
+    ws.w_prev[...] = ws.w
+    ws.w_prev[0] = 0.5                     # rho |w - w_prev| = 0.5 on the inputs
+    pri, dua, pscale, dscale, (pri_b, dua_b, pscale_b, dscale_b) = ne.residuals(prob, ws, 1.0)
+    dscale = max(dscale, ne.gradient_scale(prob, ws))
+    assert dua == pytest.approx(0.5) and dscale == pytest.approx(3000.0)
+    # the single scale: 0.5 <= 1e-3 + 1e-3 * 3000, accepted
+    assert dua <= st.abs_dua_tol + st.rel_dua_tol * dscale
+    # per block: the inputs' scale is |R u + r| = 0 and rho |g| = 0: refused
+    dscale_b = [max(a, b) for a, b in zip(dscale_b, ne.gradient_scales(prob, ws))]
+    assert dscale_b == [0.0, pytest.approx(3000.0), 0.0]
+    assert not ne._blocks_pass(dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol)
+    assert ne._blocks_pass(pri_b, pscale_b, st.abs_pri_tol, st.rel_pri_tol)

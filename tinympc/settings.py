@@ -23,11 +23,13 @@ class Settings:
     rho : float
         Initial ADMM penalty (an algorithm parameter: it never changes the cost).
     abs_pri_tol, abs_dua_tol, rel_pri_tol, rel_dua_tol : float
-        Termination tolerances on the primal and dual residuals (infinity norms):
-        ``r_pri <= abs_pri_tol + rel_pri_tol * max(|x|, |z|, |u|, |w|)`` and
-        ``r_dua <= abs_dua_tol + rel_dua_tol * max(|lambda|, |grad cost|)`` (lambda = rho (y, g),
-        grad cost = Q x + q, R u + r, as OSQP's ``max(|Px|, |A'y|, |q|)``). OSQP's ``eps_abs`` and
-        ``eps_rel`` set the absolute and relative pair at once.
+        Termination tolerances on the primal and dual residuals (infinity norms), per
+        block (the states x_2..x_{N-1}, the terminal state x_N, the inputs), each against
+        its own scale: ``r_pri <= abs_pri_tol + rel_pri_tol * max(|x|, |z|)`` (``|u|, |w|``
+        for the inputs) and ``r_dua <= abs_dua_tol + rel_dua_tol * max(|lambda|, |grad cost|)``
+        (lambda = rho y or rho g, grad cost = Q x + q, Qf x_N + q_N or R u + r, as OSQP's
+        ``max(|Px|, |A'y|, |q|)``). OSQP's ``eps_abs`` and ``eps_rel`` set the absolute and
+        relative pair at once.
     max_iter : int
         Iteration limit.
     check_termination : int

@@ -582,34 +582,64 @@ static void residual_pass(const tiny_float *restrict a, const tiny_float *restri
 tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, tiny_float rho)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
-    tiny_float rx[5], ru[5];
+    tiny_float r[TINY_BLOCKS][5];
     tiny_residual res;
-    /* states from stage 2: x - z, z - z_prev, x, z, y; inputs: u - w, w - w_prev, u, w, g */
-    residual_pass(ws->x + n, ws->z + n, ws->z_prev + n, ws->y + n, (N - 1) * n, rx);
-    residual_pass(ws->u, ws->w, ws->w_prev, ws->g, (N - 1) * m, ru);
-    res.pri = tiny_max(rx[0], ru[0]);
-    res.dua = rho * tiny_max(rx[1], ru[1]);
-    res.pri_scale = tiny_max(tiny_max(rx[2], rx[3]), tiny_max(ru[2], ru[3]));
-    res.dua_scale = rho * tiny_max(rx[4], ru[4]);
+    int b;
+    /* x - z, z - z_prev, x, z, y over the states x_2..x_{N-1}, then x_N; u - w, w - w_prev,
+     * u, w, g over the inputs */
+    residual_pass(ws->x + n, ws->z + n, ws->z_prev + n, ws->y + n, (N - 2) * n, r[0]);
+    residual_pass(ws->x + (long)(N - 1) * n, ws->z + (long)(N - 1) * n,
+                  ws->z_prev + (long)(N - 1) * n, ws->y + (long)(N - 1) * n, n, r[1]);
+    residual_pass(ws->u, ws->w, ws->w_prev, ws->g, (N - 1) * m, r[2]);
+    res.pri = res.dua = res.pri_scale = res.dua_scale = 0;
+    for (b = 0; b < TINY_BLOCKS; ++b) {
+        res.pri_block[b] = r[b][0];
+        res.dua_block[b] = rho * r[b][1];
+        res.pri_scale_block[b] = tiny_max(r[b][2], r[b][3]);
+        res.dua_scale_block[b] = rho * r[b][4];
+        res.pri = tiny_max(res.pri, res.pri_block[b]);
+        res.dua = tiny_max(res.dua, res.dua_block[b]);
+        res.pri_scale = tiny_max(res.pri_scale, res.pri_scale_block[b]);
+        res.dua_scale = tiny_max(res.dua_scale, res.dua_scale_block[b]);
+    }
     return res;
+}
+
+void tiny_gradient_scales(const tiny_data *data, const tiny_workspace *ws,
+                          tiny_float out[TINY_BLOCKS])
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    const tiny_float *Q = data->model.Q, *Qf = data->model.Qf, *R = data->model.R;
+    int k, i;
+    out[0] = out[1] = out[2] = 0;
+    for (k = 1; k < N; ++k) {
+        const tiny_float *M = k < N - 1 ? Q : Qf;
+        const tiny_float *xk = ws->x + (long)k * n, *qk = ws->q + (long)k * n;
+        tiny_float *o = k < N - 1 ? &out[0] : &out[1];
+        for (i = 0; i < n; ++i) *o = tiny_max(*o, TINY_FABS(dot(M + (long)i * n, xk, n) + qk[i]));
+    }
+    for (k = 0; k < N - 1; ++k) {
+        const tiny_float *uk = ws->u + (long)k * m, *rk = ws->r + (long)k * m;
+        for (i = 0; i < m; ++i)
+            out[2] = tiny_max(out[2], TINY_FABS(dot(R + (long)i * m, uk, m) + rk[i]));
+    }
 }
 
 tiny_float tiny_gradient_scale(const tiny_data *data, const tiny_workspace *ws)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const tiny_float *Q = data->model.Q, *Qf = data->model.Qf, *R = data->model.R;
-    tiny_float r = 0;
-    int k, i;
-    for (k = 1; k < N; ++k) {
-        const tiny_float *M = k < N - 1 ? Q : Qf;
-        const tiny_float *xk = ws->x + (long)k * n, *qk = ws->q + (long)k * n;
-        for (i = 0; i < n; ++i) r = tiny_max(r, TINY_FABS(dot(M + (long)i * n, xk, n) + qk[i]));
-    }
-    for (k = 0; k < N - 1; ++k) {
-        const tiny_float *uk = ws->u + (long)k * m, *rk = ws->r + (long)k * m;
-        for (i = 0; i < m; ++i) r = tiny_max(r, TINY_FABS(dot(R + (long)i * m, uk, m) + rk[i]));
-    }
-    return r;
+    tiny_float g[TINY_BLOCKS];
+    tiny_gradient_scales(data, ws, g);
+    return tiny_max(g[0], tiny_max(g[1], g[2]));
+}
+
+/* Whether every block's residual meets t (abs + rel * its scale). */
+static int blocks_pass(const tiny_float *r, const tiny_float *scale, tiny_float abs_tol,
+                       tiny_float rel_tol, tiny_float t)
+{
+    int b;
+    for (b = 0; b < TINY_BLOCKS; ++b)
+        if (!(r[b] <= t * (abs_tol + rel_tol * scale[b]))) return 0;
+    return 1;
 }
 
 /* --------------------------------------------- primal infeasibility */
@@ -839,7 +869,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     const double start = timed ? st->clock(st->clock_ctx) : 0.0;
     const int polishing = ws->polish != NULL && st->polish_refine_iter > 0;
     int status = TINY_MAX_ITER_REACHED, switches = 0, it, polished = 0;
-    long next_adapt = st->adaptive_rho_interval;
+    long next_adapt = st->adaptive_rho_interval, retry_until = -1;
     tiny_float pri = TINY_INF, dua = TINY_INF, tighten = 1;
     polish_state ps;
     ps.have_guess = 0;
@@ -870,17 +900,29 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
             tiny_float eps_dua = st->abs_dua_tol + st->rel_dua_tol * res.dua_scale;
             const int adapt = st->adaptive_rho && data->num_caches > 1
                               && it >= next_adapt;
-            int full_scale = 0, converged;
+            const int pri_ok = blocks_pass(res.pri_block, res.pri_scale_block, st->abs_pri_tol,
+                                           st->rel_pri_tol, 1);
+            int full_scale = 0, converged, b;
             pri = res.pri;
             dua = res.dua;
-            if ((pri <= eps_pri && dua > eps_dua && st->rel_dua_tol > 0) || adapt) {
-                /* the dual scale's cost-gradient part is needed: compute it now */
-                res.dua_scale = tiny_max(res.dua_scale, tiny_gradient_scale(data, ws));
+            if ((pri_ok && st->rel_dua_tol > 0
+                 && !blocks_pass(res.dua_block, res.dua_scale_block, st->abs_dua_tol,
+                                 st->rel_dua_tol, 1)) || adapt) {
+                /* the dual scales' cost-gradient parts are needed: compute them now */
+                tiny_float g[TINY_BLOCKS];
+                tiny_gradient_scales(data, ws, g);
+                for (b = 0; b < TINY_BLOCKS; ++b) {
+                    res.dua_scale_block[b] = tiny_max(res.dua_scale_block[b], g[b]);
+                    res.dua_scale = tiny_max(res.dua_scale, g[b]);
+                }
                 eps_dua = st->abs_dua_tol + st->rel_dua_tol * res.dua_scale;
                 full_scale = 1;
             }
             if (st->log) st->log(st->log_ctx, it, pri, eps_pri, dua, eps_dua, rho);
-            converged = pri <= tighten * eps_pri && dua <= tighten * eps_dua;
+            converged = blocks_pass(res.pri_block, res.pri_scale_block, st->abs_pri_tol,
+                                    st->rel_pri_tol, tighten)
+                        && blocks_pass(res.dua_block, res.dua_scale_block, st->abs_dua_tol,
+                                       st->rel_dua_tol, tighten);
             if (polishing && polish_at_check(data, st, ws, rho, converged, &ps, info)) {
                 status = TINY_SOLVED;
                 polished = 1;
@@ -894,6 +936,15 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
                     break;
                 }
                 tighten *= TINY_LIT(0.1);
+                /* and at most as many iterations again (at least 50) as the first
+                 * convergence took: a problem infeasible below the tolerance never polishes */
+                if (retry_until < 0) retry_until = 2L * it + 50;
+            }
+            if (retry_until >= 0 && it >= retry_until && pri_ok
+                && blocks_pass(res.dua_block, res.dua_scale_block, st->abs_dua_tol,
+                               st->rel_dua_tol, 1)) {
+                status = TINY_SOLVED;
+                break;
             }
             if (st->check_infeasibility > 0 && it % st->check_infeasibility == 0
                 && tiny_primal_infeasibility_certificate(data, ws, rho, st->eps_primal_infeasible)) {
@@ -911,7 +962,9 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
                 /* back off: the k-th switch waits interval * 2^k iterations for the next */
                 next_adapt = it + st->adaptive_rho_interval * (1L << (switches < 20 ? switches : 20));
             }
-            if (it == st->max_iter && pri <= eps_pri && dua <= eps_dua)
+            if (it == st->max_iter && pri_ok
+                && blocks_pass(res.dua_block, res.dua_scale_block, st->abs_dua_tol,
+                               st->rel_dua_tol, 1))
                 status = TINY_SOLVED;   /* the last iterate meets the stated tolerances */
         }
         if (timed && st->clock(st->clock_ctx) - start >= st->time_limit) {

@@ -194,12 +194,18 @@ typedef struct {
     int factorizations;                  /* polish factorisations computed */
 } tiny_info;
 
-/* Residuals of a termination check (infinity norms). */
+/* Residuals of a termination check (infinity norms), per block and overall. The blocks
+ * (TINY_BLOCKS) are 0: the states x_2..x_{N-1}, 1: the terminal state x_N, 2: the inputs;
+ * each must meet the tolerance relative to its own scale, so that a large terminal
+ * gradient |Qf x_N + q_N| cannot swallow the inputs' residual. */
+#define TINY_BLOCKS 3
 typedef struct {
     tiny_float pri;        /* max |x - z|, |u - w| (states from stage 2) */
     tiny_float dua;        /* rho max |z - z_prev|, |w - w_prev| */
     tiny_float pri_scale;  /* max |x|, |z|, |u|, |w| */
     tiny_float dua_scale;  /* rho max |y|, |g| (without the cost gradient) */
+    tiny_float pri_block[TINY_BLOCKS], pri_scale_block[TINY_BLOCKS];
+    tiny_float dua_block[TINY_BLOCKS], dua_scale_block[TINY_BLOCKS];
 } tiny_residual;
 
 /* ---- the whole solve ---------------------------------------------------- */
@@ -210,8 +216,10 @@ typedef struct {
  * tolerance, or earlier when the guessed active set has been stable for
  * polish_stable checks; a verified polish ends the solve (status solved, x and u
  * the polished point); a failed one at convergence continues ADMM at a tenth of
- * the tolerances (at most six times), then the status is that of the last iterate
- * against the stated tolerances.  Updates ws in place (z, w, y, g, nu_*, rho_index, ...), leaves
+ * the tolerances (at most six times, and for at most it + 50 more iterations than
+ * the first convergence took, ending at the first iterate there that meets the
+ * stated tolerances); at max_iter the status is that of the last iterate against
+ * the stated tolerances.  Updates ws in place (z, w, y, g, nu_*, rho_index, ...), leaves
  * the output of tiny_output_slack in x and u (inputs inside their sets on every
  * status) and fills *info.  Returns TINY_OK or TINY_ERROR_EMPTY_SET.  The caller
  * applies the x0-feasibility check (an infeasible x0 makes the status
@@ -240,6 +248,9 @@ void tiny_update_duals(const tiny_data *data, tiny_workspace *ws);
 tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, tiny_float rho);
 /* max |Q x_k + q_k|, |Qf x_N + q_N|, |R u_k + r_k| (states from stage 2). */
 tiny_float tiny_gradient_scale(const tiny_data *data, const tiny_workspace *ws);
+/* The same per block (tiny_residual's blocks). */
+void tiny_gradient_scales(const tiny_data *data, const tiny_workspace *ws,
+                          tiny_float out[TINY_BLOCKS]);
 /* 1 when the dual step rho (x - z, u - w) certifies primal infeasibility. */
 int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace *ws,
                                           tiny_float rho, tiny_float eps);

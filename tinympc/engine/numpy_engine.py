@@ -82,28 +82,52 @@ def _amax(*arrays):
     return max((float(np.max(np.abs(a))) if a.size else 0.0) for a in arrays)
 
 
+#: The residual blocks: the states x_2..x_{N-1}, the terminal state x_N, the inputs. Each
+#: must meet the tolerance relative to its own scale (a large terminal gradient cannot
+#: swallow the inputs' residual).
+BLOCKS = 3
+
+
+def _state_blocks(arr):
+    return arr[1:-1], arr[-1:]
+
+
 def residuals(prob, ws, rho):
     """Primal and dual residuals and the cheap part of their relative scales (infinity norms).
 
-    ``r_pri = max |x - z|, |u - w|`` (states from stage 2), ``r_dua = rho max |z - z_prev|,
-    |w - w_prev|``; primal scale ``max(|x|, |z|, |u|, |w|)``; dual scale ``rho max |y|, |g|``
-    (the dual estimate). The full dual scale also includes the cost gradient, see
-    :func:`gradient_scale`; it is only computed when the decision needs it.
+    Returns ``(pri, dua, pri_scale, dua_scale, blocks)``: overall ``r_pri = max |x - z|,
+    |u - w|`` (states from stage 2), ``r_dua = rho max |z - z_prev|, |w - w_prev|``, primal
+    scale ``max(|x|, |z|, |u|, |w|)``, dual scale ``rho max |y|, |g|`` (the dual estimate),
+    and ``blocks``: the same four per block (:data:`BLOCKS`) as lists. The full dual scale
+    also includes the cost gradient, see :func:`gradient_scales`; it is only computed when
+    the decision needs it.
     """
-    xs, zs = ws.x[1:], ws.z[1:]
-    pri = _amax(xs - zs, ws.u - ws.w)
-    dua = rho * _amax(zs - ws.z_prev[1:], ws.w - ws.w_prev)
-    pri_scale = _amax(xs, zs, ws.u, ws.w)
-    dua_scale = rho * _amax(ws.y[1:], ws.g)
-    return pri, dua, pri_scale, dua_scale
+    xs, zs, zp, ys = (_state_blocks(a) for a in (ws.x, ws.z, ws.z_prev, ws.y))
+    pri_b, dua_b, pscale_b, dscale_b = [], [], [], []
+    for x, z, z_prev, y in list(zip(xs, zs, zp, ys)) + [(ws.u, ws.w, ws.w_prev, ws.g)]:
+        pri_b.append(_amax(x - z))
+        dua_b.append(rho * _amax(z - z_prev))
+        pscale_b.append(_amax(x, z))
+        dscale_b.append(rho * _amax(y))
+    return (max(pri_b), max(dua_b), max(pscale_b), max(dscale_b),
+            [pri_b, dua_b, pscale_b, dscale_b])
+
+
+def gradient_scales(prob, ws):
+    """``max |Q x_k + q_k|`` (x_2..x_{N-1}), ``|Qf x_N + q_N|``, ``max |R u_k + r_k|``."""
+    grad_x = ws.x[1:-1] @ prob.Q + ws.q[1:-1]
+    grad_N = prob.Qf @ ws.x[-1] + ws.q[-1]
+    grad_u = ws.u @ prob.R + ws.r
+    return [_amax(grad_x), _amax(grad_N), _amax(grad_u)]
 
 
 def gradient_scale(prob, ws):
     """``max |Q x_k + q_k|, |Qf x_N + q_N|, |R u_k + r_k|`` (stages 2..N for the states)."""
-    grad_x = ws.x[1:-1] @ prob.Q + ws.q[1:-1]
-    grad_N = prob.Qf @ ws.x[-1] + ws.q[-1]
-    grad_u = ws.u @ prob.R + ws.r
-    return _amax(grad_x, grad_N, grad_u)
+    return max(gradient_scales(prob, ws))
+
+
+def _blocks_pass(res, scale, abs_tol, rel_tol, t=1.0):
+    return all(r <= t * (abs_tol + rel_tol * s) for r, s in zip(res, scale))
 
 
 def primal_infeasibility_certificate(prob, ws, rho, eps):
@@ -220,8 +244,9 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
     :class:`~tinympc.polish.PolishResult` or ``None``. A polish is tried when ADMM meets
     the tolerances (and earlier, see ``polish_stable``); a verified one ends the solve.
     A failed one at convergence continues ADMM at a tenth of the tolerances (six times
-    at most); at ``max_iter`` the status is that of the last iterate against the stated
-    tolerances.
+    at most, and for at most ``it + 50`` more iterations than the first convergence took,
+    ending with the first iterate there that meets the stated tolerances); at
+    ``max_iter`` the status is that of the last iterate against the stated tolerances.
     """
     rho_values = [c.rho for c in caches]
     start = time.perf_counter()
@@ -230,6 +255,7 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
     switches = 0
     it = 0
     tighten = 1.0
+    retry_until = None
     polishing = polisher is not None and settings.polishing and x0_feasible
     at_check = _PolishAtChecks(prob, polisher, settings) if polishing else None
     polished = None
@@ -243,21 +269,29 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
         update_slacks(prob, ws)
         update_duals(prob, ws)
         if it % settings.check_termination == 0 or it == settings.max_iter:
-            pri, dua, pri_scale, dua_scale = residuals(prob, ws, rho)
-            eps_pri = settings.abs_pri_tol + settings.rel_pri_tol * pri_scale
-            eps_dua = settings.abs_dua_tol + settings.rel_dua_tol * dua_scale
-            adapt = (settings.adaptive_rho and len(caches) > 1
+            pri, dua, pri_scale, dua_scale, (pri_b, dua_b, pscale_b, dscale_b) = \
+                residuals(prob, ws, rho)
+            st = settings
+            eps_pri = st.abs_pri_tol + st.rel_pri_tol * pri_scale
+            eps_dua = st.abs_dua_tol + st.rel_dua_tol * dua_scale
+            adapt = (st.adaptive_rho and len(caches) > 1
                      and it >= next_adapt)
+            pri_ok = _blocks_pass(pri_b, pscale_b, st.abs_pri_tol, st.rel_pri_tol)
             full_scale = False
-            if (pri <= eps_pri and dua > eps_dua and settings.rel_dua_tol > 0) or adapt:
-                # The dual scale's cost-gradient part is needed: compute it now.
-                dua_scale = max(dua_scale, gradient_scale(prob, ws))
-                eps_dua = settings.abs_dua_tol + settings.rel_dua_tol * dua_scale
+            if (pri_ok and st.rel_dua_tol > 0
+                    and not _blocks_pass(dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol)) \
+                    or adapt:
+                # The dual scales' cost-gradient parts are needed: compute them now.
+                dscale_b = [max(a, b) for a, b in zip(dscale_b, gradient_scales(prob, ws))]
+                dua_scale = max(dua_scale, *dscale_b)
+                eps_dua = st.abs_dua_tol + st.rel_dua_tol * dua_scale
                 full_scale = True
-            if settings.verbose:
+            if st.verbose:
                 print(f"iter {it:5d}  r_pri {pri:.3e} ({eps_pri:.1e})  "
                       f"r_dua {dua:.3e} ({eps_dua:.1e})  rho {rho:.3g}")
-            converged = pri <= tighten * eps_pri and dua <= tighten * eps_dua
+            converged = (_blocks_pass(pri_b, pscale_b, st.abs_pri_tol, st.rel_pri_tol, tighten)
+                         and _blocks_pass(dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol,
+                                          tighten))
             if polishing:
                 polished = at_check(ws, rho, converged)
                 if polished is not None:
@@ -270,6 +304,14 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
                     status = SOLVED
                     break
                 tighten *= 0.1
+                # And at most as many iterations again (at least 50) as the first
+                # convergence took: a problem infeasible below the tolerance never polishes.
+                if retry_until is None:
+                    retry_until = 2 * it + 50
+            if retry_until is not None and it >= retry_until and pri_ok and _blocks_pass(
+                    dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol):
+                status = SOLVED
+                break
             if (settings.check_infeasibility and it % settings.infeasibility_check_interval == 0
                     and primal_infeasibility_certificate(
                         prob, ws, rho, settings.eps_primal_infeasible)):
@@ -283,11 +325,12 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
                     ws.rho_index = new_index
                     switches += 1
                 next_adapt = it + settings.adaptive_rho_interval * (1 << min(switches, 20))
-            if it == settings.max_iter and pri <= eps_pri and dua <= eps_dua:
+            if it == settings.max_iter and pri_ok and _blocks_pass(
+                    dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol):
                 status = SOLVED   # the last iterate meets the stated tolerances
         if settings.time_limit > 0 and time.perf_counter() - start >= settings.time_limit:
             if it % settings.check_termination != 0:
-                pri, dua, _, _ = residuals(prob, ws, rho)
+                pri, dua, _, _, _ = residuals(prob, ws, rho)
             status = TIME_LIMIT_REACHED
             break
     if polished is not None:
