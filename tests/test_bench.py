@@ -209,6 +209,25 @@ def test_results_go_between_the_doc_markers(tmp_path):
     assert "## Run" in text and "### Targets" in text and "![sweeps](out/sweeps.png)" in text
 
 
+def test_update_doc_replaces_each_of_several_blocks(tmp_path):
+    doc = tmp_path / "e.md"
+    a = ("<!-- experiments a begin -->", "<!-- experiments a end -->")
+    b = ("<!-- experiments b begin -->", "<!-- experiments b end -->")
+    doc.write_text(f"# T\n\n{a[0]}\nold a\n{a[1]}\n\nprose\n\n{b[0]}\nold b\n{b[1]}\n\nend\n")
+    png = tmp_path / "img" / "p.png"
+    png.parent.mkdir()
+    png.write_bytes(b"")
+    report.update_doc(str(doc), "new a", {"plot": str(png)}, begin=a[0], end=a[1])
+    report.update_doc(str(doc), "new b", {}, begin=b[0], end=b[1])
+    text = doc.read_text()
+    assert "old" not in text and "prose" in text and text.endswith("end\n")
+    assert f"{a[0]}\n\nnew a\n\n![plot](img/p.png)\n\n{a[1]}" in text
+    assert f"{b[0]}\n\nnew b\n\n{b[1]}" in text
+    # the default markers are still bench's
+    report.update_doc(str(doc), "bench", {})
+    assert doc.read_text().count(report.DOC_BEGIN) == 1
+
+
 def test_path_with_a_missing_dependency_is_skipped(monkeypatch):
     def fake_import(name):
         if name == "tinympc.bench.cvxpy":

@@ -60,6 +60,14 @@ def test_fast_figure_eight_closed_loop_short(engine):
     assert mpc["saturated_pct"] > 10           # the catch-up saturates the motors
     assert mpc["max_du_vs_osqp"] < 1e-3        # the same MPC as OSQP's, step by step
     assert mpc["not_solved"] == 0
+    # the solver's own account, from the returned solutions
+    steps = len(res.iterations)
+    assert mpc["steps"] == steps
+    for key in ("polished", "at_budget", "at_budget_polished", "infeasible"):
+        assert isinstance(mpc[key], int) and 0 <= mpc[key] <= steps
+    assert mpc["at_budget"] == int(np.sum(res.iterations >= ex.TINYMPC_SETTINGS["max_iter"]))
+    assert mpc["mpc_u_violation"] <= 1e-9      # every returned u inside the input box
+    assert "polished" not in lqr and "mpc_u_violation" not in lqr
     # closing in on the reference, like LQR
     err = np.linalg.norm(res.positions - res.references[:, 0:3], axis=1)
     assert err[-1] < err[0] + 0.1 and mpc["max_tilt_deg"] < 60
@@ -75,6 +83,9 @@ def test_attitude_recovery_short(engine):
     assert tilt[-1] < 15.0                      # nearly level again after 0.36 s
     assert row["max_err_m"] < 0.25 and row["min_height_m"] > 0.9
     assert row["u_violation"] < 3e-3 and row["not_solved"] == 0
+    assert row["steps"] == len(res.iterations) == 180
+    assert row["polished"] == row["steps"] and row["at_budget"] == 0
+    assert row["mpc_u_violation"] <= 1e-9
 
 
 def test_obstacle_halfspaces_geometry():
@@ -107,6 +118,61 @@ def test_obstacle_avoidance_short(engine):
     assert row["penetration_m"] < 5e-3
     assert row["plane_violation_m"] < 5e-3
     assert row["u_violation"] < 3e-3
+    # every returned input inside the MPC input box, on every step
+    checks = res.extra["checks"]
+    assert len(checks) == row["steps"] == len(res.iterations)
+    assert max(c["u_violation"] for c in checks) <= 1e-9 and row["mpc_u_violation"] <= 1e-9
+    # the counts agree with the per-step records and the statuses
+    budget = ex.OBSTACLE_SETTINGS["max_iter"]
+    assert row["polished"] == sum(c["polished"] for c in checks)
+    assert 0 < row["polished"] <= row["steps"]
+    assert row["at_budget"] == int(np.sum(res.iterations >= budget))
+    assert row["at_budget_polished"] <= row["at_budget"]
+    assert all(c["status"] == "solved" for c in checks if c["polished"])
+    assert row["not_solved"] == sum(s != "solved" for s in res.statuses)
+    # a polished solution meets its MPC problem's sphere and plane rows (issue 10's 1e-6)
+    for c in checks:
+        if c["polished"]:
+            assert c["x_row_violation"].shape == (2,)
+            assert np.all(c["x_row_violation"] <= 1e-6)
+    assert row["mpc_sphere_violation"] == pytest.approx(
+        max(0.0, max(float(c["x_row_violation"][0]) for c in checks)))
+    assert row["mpc_plane_violation"] >= 0.0
+
+
+def test_solution_checks_measure_known_violations():
+    """solution_checks on a hand-made solution: stage 1 ignored, each row and the box found."""
+    from types import SimpleNamespace
+    N = 4
+    prob = cf.hover_problem(0.01, N)
+    centers = np.tile([0.0, 0.0, 1.0], (N, 1))
+    predicted = np.tile([0.0, -0.5, 1.0], (N, 1))
+    G, h = qx.obstacle_halfspaces(predicted, centers, 0.15, plane_x=0.0)   # y <= -0.15, x <= 0
+    prob.set_constraints(x_halfspaces=(G, h))
+    x = np.zeros((N, cf.NX))
+    x[:, 1] = -0.2                      # 5 cm clear of the sphere row
+    x[0, 0] = 5.0                       # stage 1 (x0, data) far past the plane: not counted
+    x[2, 0] = 0.03                      # 3 cm past the plane at stage 3
+    x[3, 1] = -0.14                     # 1 cm inside the sphere's halfspace at stage 4
+    lo, hi = cf.delta_input_limits()
+    u = np.tile((lo + hi) / 2, (N - 1, 1))
+    u[1, 2] = hi[2] + 0.25              # one input 0.25 above its bound
+    sol = SimpleNamespace(x=x, u=u, polished=False, iterations=7, status="max_iter_reached")
+    c = qx.solution_checks(sol, prob, max_iter=7)
+    assert c["at_budget"] and not c["polished"] and c["status"] == "max_iter_reached"
+    assert c["u_violation"] == pytest.approx(0.25)
+    assert c["x_row_violation"] == pytest.approx([0.01, 0.03])
+    assert c["x_violation"] == pytest.approx(0.03)
+    m = qx.solver_metrics([c, dict(c, polished=True, at_budget=False)], row_names=("sphere",
+                                                                                  "plane"))
+    assert (m["steps"], m["polished"], m["at_budget"], m["at_budget_polished"]) == (2, 1, 1, 0)
+    assert m["mpc_sphere_violation"] == pytest.approx(0.01)
+    assert m["mpc_plane_violation"] == pytest.approx(0.03)
+    x[:, 0], x[3, 1] = -0.1, -0.2       # now everything is met
+    sol.u = np.tile((lo + hi) / 2, (N - 1, 1))
+    c = qx.solution_checks(sol, prob, max_iter=8)
+    assert c["u_violation"] == 0.0 and c["x_violation"] == 0.0 and not c["at_budget"]
+    assert np.all(c["x_row_violation"] < 0)
 
 
 def test_format_table_and_demo_list(capsys):
@@ -124,3 +190,15 @@ def test_format_table_and_demo_list(capsys):
                  "double-integrator"):
         assert name in out
     assert "(default)" in out.splitlines()[0]
+
+
+def test_markdown_table_formats_and_escapes():
+    rows = [{"controller": "TinyMPC", "max_du_vs_osqp": 1.8e-8, "polished": 3, "steps": 4,
+             "mpc_u_violation": 0.0},
+            {"controller": "LQR + clipping"}]
+    text = qx.markdown_table(rows, ["controller", "max_du_vs_osqp", "polished", "steps",
+                                    "mpc_u_violation"])
+    lines = text.splitlines()
+    assert lines[0] == "| controller | max \\|u-u_OSQP\\| | polished | steps | MPC u viol |"
+    assert lines[2] == "| TinyMPC | 1.8e-08 | 3 | 4 | 0 |"
+    assert lines[3] == "| LQR + clipping | - | - | - | - |"

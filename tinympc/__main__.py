@@ -1,4 +1,4 @@
-"""Command line: ``python -m tinympc demo`` and ``python -m tinympc bench``."""
+"""Command line: ``python -m tinympc demo``, ``bench`` and ``experiments``."""
 
 import argparse
 import sys
@@ -12,6 +12,9 @@ def main(argv=None):
     demo.add_argument("--list", action="store_true", help="list the demos")
     demo.add_argument("--out", default="tinympc_demo_output", help="folder for plot files")
     sub.add_parser("bench", help="benchmark against OSQP", add_help=False)
+    sub.add_parser("experiments", help="run the Crazyflie experiments of docs/experiments.md "
+                                       "(--doc FILE writes their tables into FILE)",
+                   add_help=False)
     args, rest = parser.parse_known_args(argv)
     if args.command == "demo":
         from .demos import run_demo
@@ -22,6 +25,9 @@ def main(argv=None):
     if args.command == "bench":
         from .bench import main as bench_main
         return bench_main(rest)
+    if args.command == "experiments":
+        from .experiments.document import main as experiments_main
+        return experiments_main(rest)
     return 2
 
 

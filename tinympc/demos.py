@@ -48,8 +48,8 @@ def _report(title, rows, columns, files, start):
 
 
 #: Simulated seconds of the default demo: None = one full period of the fast figure
-#: eight (4.15 s, 2074 MPC steps at 500 Hz per controller). Measured: 7 s wall with the
-#: compiled core, 24 s with the NumPy engine (docs/experiments.md, "Demo wall time").
+#: eight (4.15 s, 2073 MPC steps at 500 Hz per controller). Its wall time is measured by
+#: ``python -m tinympc experiments --doc docs/experiments.md`` ("Demo wall time" there).
 FAST_DEMO_SECONDS = None
 
 

@@ -328,12 +328,14 @@ DOC_BEGIN = "<!-- bench results begin -->"
 DOC_END = "<!-- bench results end -->"
 
 
-def update_doc(doc, results_markdown, files):
-    """Replace the block between :data:`DOC_BEGIN` and :data:`DOC_END` in ``doc``.
+def update_doc(doc, results_markdown, files, begin=DOC_BEGIN, end=DOC_END):
+    """Replace the block between the marker lines ``begin`` and ``end`` in ``doc``.
 
     The block gets ``results_markdown`` (headings demoted one level) and links to the
     plots in ``files``, relative to the document. A document without the markers gets
-    the block appended.
+    the block appended. The markers default to :data:`DOC_BEGIN` and :data:`DOC_END`
+    (``bench --doc``); other markers let one document hold several blocks
+    (``python -m tinympc experiments --doc``).
     """
     import os
     import re
@@ -341,11 +343,11 @@ def update_doc(doc, results_markdown, files):
     here = os.path.dirname(os.path.abspath(doc))
     plots = [f"![{key}]({os.path.relpath(os.path.abspath(f), here)})"
              for key, f in files.items() if str(f).endswith(".png")]
-    block = "\n".join([DOC_BEGIN, "", body.rstrip(), "", *plots, "", DOC_END])
+    block = "\n".join([begin, "", body.rstrip(), "", *(plots + [""] if plots else []), end])
     text = open(doc).read() if os.path.exists(doc) else ""
-    if DOC_BEGIN in text and DOC_END in text:
-        head, rest = text.split(DOC_BEGIN, 1)
-        tail = rest.split(DOC_END, 1)[1]
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        tail = rest.split(end, 1)[1]
         text = head + block + tail
     else:
         text = text + ("\n" if text and not text.endswith("\n") else "") + block + "\n"

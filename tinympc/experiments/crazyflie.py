@@ -69,6 +69,10 @@ class _Checked:
     def solver(self):
         return self.inner.solver
 
+    @property
+    def checks(self):
+        return self.inner.checks
+
 
 def figure_eight(speed="fast", duration=None, controllers=("tinympc", "lqr", "osqp"),
                  engine="auto", out=None, check_osqp=True, dt=0.002, N=15, settings=None):
@@ -107,6 +111,8 @@ def figure_eight(speed="fast", duration=None, controllers=("tinympc", "lqr", "os
         row["rmse_after_1s_m"] = qx.tracking_metrics(res, skip=min(1.0, duration / 2))["rmse_m"]
         if isinstance(ctrl, _Checked):
             row["max_du_vs_osqp"] = ctrl.max_difference
+        if kind == "tinympc":
+            row.update(qx.solver_metrics(ctrl.checks))
         rows.append(row)
         results.append(res)
     files = []
@@ -139,6 +145,8 @@ def attitude_recovery(angle_deg=90.0, duration=2.0, controllers=("tinympc", "lqr
         row = qx.tracking_metrics(res)
         row["min_height_m"] = float(np.min(res.states[:, 2]))
         row["final_err_m"] = float(np.linalg.norm(res.positions[-1] - ref.position))
+        if kind == "tinympc":
+            row.update(qx.solver_metrics(ctrl.checks))
         rows.append(row)
         results.append(res)
     files = []
@@ -206,7 +214,10 @@ def obstacle_avoidance(duration=2.2, engine="auto", out=None, dt=0.01, N=20, set
                penetration_m=float(max(0.0, safe - np.min(dist))),
                plane_violation_m=float(max(0.0, np.max(res.positions[:, 0]) - g["plane_x"])),
                final_err_m=float(np.linalg.norm(res.positions[-1] - hover)))
-    res.extra.update(ball=ball, safe_distance=safe, distance=dist)
+    # the MPC problem's own constraints, by every returned solution (row 0: the sphere's
+    # tangent halfspace, row 1: the plane; see quadrotor.obstacle_halfspaces)
+    row.update(qx.solver_metrics(ctrl.checks, row_names=("sphere", "plane")))
+    res.extra.update(ball=ball, safe_distance=safe, distance=dist, checks=ctrl.checks)
     files = []
     if out:
         files.append(qx_plots().plot_obstacle(
@@ -221,11 +232,19 @@ def qx_plots():
     return plots
 
 
+#: Columns of the solver's own account, per experiment: steps, verified polishes, steps
+#: that used the whole iteration budget, the largest violation of the MPC problem's
+#: constraints by the returned solutions (inputs; for the obstacle the predicted states'
+#: sphere and plane halfspaces).
+SOLVER_COLUMNS = ["not_solved", "steps", "polished", "at_budget", "mpc_u_violation"]
 TRACKING_COLUMNS = ["controller", "rmse_m", "rmse_after_1s_m", "max_err_m", "max_tilt_deg",
                     "max_speed_mps", "u_violation", "saturated_pct", "iters_mean", "iters_max",
-                    "solve_ms_mean", "max_du_vs_osqp"]
+                    "solve_ms_mean", "max_du_vs_osqp"] + SOLVER_COLUMNS
 RECOVERY_COLUMNS = ["controller", "max_err_m", "min_height_m", "final_err_m", "max_tilt_deg",
-                    "u_violation", "saturated_pct", "iters_mean", "iters_max", "solve_ms_mean"]
+                    "u_violation", "saturated_pct", "iters_mean", "iters_max",
+                    "solve_ms_mean"] + SOLVER_COLUMNS
 OBSTACLE_COLUMNS = ["controller", "min_clearance_m", "penetration_m", "plane_violation_m",
                     "final_err_m", "u_violation", "iters_mean", "iters_max", "solve_ms_mean",
-                    "not_solved"]
+                    "not_solved", "infeasible", "steps", "polished", "at_budget",
+                    "at_budget_polished", "mpc_u_violation", "mpc_sphere_violation",
+                    "mpc_plane_violation"]

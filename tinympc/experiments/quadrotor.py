@@ -118,8 +118,58 @@ class LQRController:
         return np.clip(du, self.lo, self.hi), StepInfo(solve_time=time.perf_counter() - start)
 
 
+def solution_checks(sol, problem, max_iter):
+    """What one returned :class:`~tinympc.Solution` does with its MPC problem's constraints.
+
+    ``problem`` is the problem as it was at the solve (its constraint sets are replaced,
+    never mutated, by ``update``). Returns a dict: ``polished`` (bool), ``at_budget``
+    (the solve used all ``max_iter`` iterations), ``status``, ``u_violation`` (largest
+    violation of the input sets by ``sol.u``, every stage), ``x_violation`` (of the state
+    sets by the predicted states ``sol.x[1:]``; stage 1 is ``x0``, data) and
+    ``x_row_violation`` (p,): per halfspace row, the largest ``G_k,i x_k - h_k,i`` over
+    the stages k >= 2 where the row is used (``-inf`` where it never is; may be negative).
+    """
+    us, xs = problem.u_sets, problem.x_sets
+    u_viol = max((us.violation(k, sol.u[k]) for k in range(us.stages)), default=0.0)
+    x_viol = max((xs.violation(k, sol.x[k]) for k in range(1, xs.stages)), default=0.0)
+    G, h = xs.G[1:], xs.h[1:]
+    rows = np.full(G.shape[1], -np.inf)
+    if G.shape[1]:
+        slack = np.einsum("kpn,kn->kp", G, sol.x[1:]) - h
+        slack[~np.isfinite(h)] = -np.inf
+        rows = np.max(slack, axis=0)
+    return dict(polished=bool(sol.polished), at_budget=bool(sol.iterations >= max_iter),
+                status=sol.status, u_violation=float(u_viol), x_violation=float(x_viol),
+                x_row_violation=rows)
+
+
+def solver_metrics(checks, row_names=()):
+    """Metrics of a closed loop's :func:`solution_checks` (one per step).
+
+    ``steps``, ``polished`` and ``at_budget`` (counts), ``at_budget_polished`` (steps
+    that used the whole budget and were then polished), ``infeasible`` (status
+    ``primal_infeasible``), ``mpc_u_violation`` and ``mpc_x_violation`` (the largest
+    over the steps), and for each ``name`` of ``row_names`` (the halfspace rows in
+    order) ``mpc_<name>_violation`` (largest violation of that row, 0 when met).
+    """
+    out = dict(steps=len(checks),
+               polished=int(sum(c["polished"] for c in checks)),
+               at_budget=int(sum(c["at_budget"] for c in checks)),
+               at_budget_polished=int(sum(c["at_budget"] and c["polished"] for c in checks)),
+               infeasible=int(sum(c["status"] == "primal_infeasible" for c in checks)),
+               mpc_u_violation=max((c["u_violation"] for c in checks), default=0.0),
+               mpc_x_violation=max((c["x_violation"] for c in checks), default=0.0))
+    for i, name in enumerate(row_names):
+        worst = max((float(c["x_row_violation"][i]) for c in checks), default=0.0)
+        out[f"mpc_{name}_violation"] = max(0.0, worst)
+    return out
+
+
 class TinyMPCController:
-    """The hover MPC solved by :class:`tinympc.TinyMPC`; ``x_ref`` is set every step."""
+    """The hover MPC solved by :class:`tinympc.TinyMPC`; ``x_ref`` is set every step.
+
+    ``checks`` collects :func:`solution_checks` of every returned solution.
+    """
 
     name = "TinyMPC"
 
@@ -127,11 +177,14 @@ class TinyMPCController:
         self.problem = problem
         self.solver = TinyMPC(problem, **settings)
         self.last = None
+        self.checks = []
 
     def __call__(self, x, x_ref):
         self.solver.update(x_ref=x_ref)
         sol = self.solver.solve(x)
         self.last = sol
+        self.checks.append(solution_checks(sol, self.solver.problem,
+                                           self.solver.settings.max_iter))
         return sol.u[0].copy(), StepInfo(sol.iterations, sol.solve_time, sol.status)
 
 
@@ -319,6 +372,15 @@ COLUMNS = {
     "plane_violation_m": ("plane viol [m]", "{:>14.4f}"),
     "final_err_m": ("final err [m]", "{:>13.4f}"),
     "min_height_m": ("min height [m]", "{:>14.3f}"),
+    "steps": ("steps", "{:>5d}"),
+    "polished": ("polished", "{:>8d}"),
+    "at_budget": ("at budget", "{:>9d}"),
+    "at_budget_polished": ("at budget, polished", "{:>19d}"),
+    "infeasible": ("infeasible", "{:>10d}"),
+    "mpc_u_violation": ("MPC u viol", "{:>10.1e}"),
+    "mpc_x_violation": ("MPC x viol", "{:>10.1e}"),
+    "mpc_sphere_violation": ("MPC sphere viol", "{:>15.1e}"),
+    "mpc_plane_violation": ("MPC plane viol", "{:>14.1e}"),
 }
 
 
@@ -347,6 +409,28 @@ def format_table(rows, columns=None):
                 cells.append(text.ljust(width) if k == "controller" else text.rjust(width))
         lines.append(" ".join(cells))
     return "\n".join(lines)
+
+
+def markdown_table(rows, columns):
+    """The rows as a markdown table with the titles and number formats of :data:`COLUMNS`.
+
+    Missing values are ``-``; a zero in an exponent format is written ``0``.
+    """
+    lines = ["| " + " | ".join(COLUMNS[k][0].replace("|", "\\|") for k in columns) + " |",
+             "|" + "|".join("---" for _ in columns) + "|"]
+    for row in rows:
+        cells = []
+        for k in columns:
+            v = row.get(k)
+            fmt = COLUMNS[k][1]
+            if v is None:
+                cells.append("crashed" if "crashed" in row else "-")
+            elif "e}" in fmt and v == 0:
+                cells.append("0")
+            else:
+                cells.append(fmt.format(v).strip())
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 # ------------------------------------------------------------ obstacles

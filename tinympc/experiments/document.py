@@ -1,0 +1,241 @@
+"""``python -m tinympc experiments``: run the experiments of docs/experiments.md, print
+their tables and, with ``--doc FILE``, write them into FILE.
+
+Each section's result block sits between its own marker lines,
+``<!-- experiments <key> begin -->`` and ``<!-- experiments <key> end -->`` (the keys are
+those of :data:`SECTIONS`), and is replaced by :func:`tinympc.bench.report.update_doc`,
+the function behind ``bench --doc``; the PNG plots are written to ``--out`` (default: the
+``img`` folder next to the document) and linked from the blocks. Every number in a block
+is computed here from the closed loops and the returned solutions
+(:func:`tinympc.experiments.quadrotor.solution_checks`).
+"""
+
+import argparse
+import datetime
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from ..bench import report
+from ..models import crazyflie as cf
+from . import crazyflie as ex
+from . import quadrotor as qx
+
+TRACKING_DOC = ["controller", "rmse_m", "rmse_after_1s_m", "max_err_m", "max_tilt_deg",
+                "u_violation", "saturated_pct", "iters_mean", "iters_max", "solve_ms_mean",
+                "max_du_vs_osqp", "not_solved", "steps", "polished", "at_budget",
+                "mpc_u_violation"]
+RECOVERY_DOC = ["controller", "max_err_m", "min_height_m", "final_err_m", "u_violation",
+                "saturated_pct", "iters_mean", "iters_max", "solve_ms_mean", "not_solved",
+                "steps", "polished", "at_budget", "mpc_u_violation"]
+OBSTACLE_DOC = ["controller", "min_clearance_m", "penetration_m", "plane_violation_m",
+                "final_err_m", "iters_mean", "iters_max", "solve_ms_mean", "not_solved",
+                "infeasible", "steps", "polished", "at_budget", "at_budget_polished",
+                "mpc_u_violation", "mpc_sphere_violation", "mpc_plane_violation"]
+SETTINGS_DOC = ["controller", "rmse_m", "iters_mean", "iters_max", "solve_ms_mean",
+                "max_du_vs_osqp", "not_solved", "polished", "mpc_u_violation"]
+
+#: Budgets of the obstacle experiment's two runs (the first is the experiment's own).
+OBSTACLE_BUDGETS = (100, 1000)
+
+
+def markers(key):
+    return f"<!-- experiments {key} begin -->", f"<!-- experiments {key} end -->"
+
+
+def _engine_name():
+    from ..solver import TinyMPC
+    return TinyMPC(cf.hover_problem(0.002, 15))._engine.__name__.rsplit(".", 1)[-1]
+
+
+def _first_and_warm(res):
+    it = res.iterations
+    warm = it[1:] if len(it) > 1 else it
+    return (f"first (cold) step {it[0]} iterations; the warm-started steps after it: median "
+            f"{np.median(warm):g}, max {np.max(warm)}")
+
+
+def _saturation(res):
+    sat = np.flatnonzero(np.any((res.applied > 1.0 - 1e-3) | (res.applied < 1e-3), axis=1))
+    if not len(sat):
+        return "no motor at a limit"
+    return (f"a motor at a limit on {len(sat)} steps, the last one at "
+            f"t = {1e3 * res.times[sat[-1]]:.0f} ms")
+
+
+def figure_eight(speed, out, duration=None):
+    rows, results, files = ex.figure_eight(speed, duration=duration, out=out)
+    res = results[0]
+    ref = qx.FigureEight.with_peak_speed(ex.SPEEDS[speed])
+    ref_tilt = np.degrees(np.arctan(np.max(np.linalg.norm(
+        ref.derivatives(np.linspace(0, ref.period, 4001))[2], axis=1)) / cf.DEFAULT_PARAMETERS.gravity))
+    text = [f"{speed.capitalize()} ({ex.SPEEDS[speed]:g} m/s peak, one period = "
+            f"{ref.period:.2f} s, {len(res.iterations)} steps; the reference itself needs up to "
+            f"{ref_tilt:.0f} deg of tilt):", "",
+            qx.markdown_table(rows, TRACKING_DOC),
+            f"TinyMPC: {_first_and_warm(res)}; {_saturation(res)}."]
+    label = {"fast": "fast figure eight", "slow": "slow figure eight"}[speed]
+    return "\n".join(text), {label: f for f in files}, rows, results
+
+
+def engines_check(fast_results):
+    """The fast figure eight's TinyMPC loop again with the NumPy engine."""
+    rows, results, _ = ex.figure_eight("fast", controllers=("tinympc",), engine="numpy",
+                                       check_osqp=False)
+    c, py = fast_results[0], results[0]
+    diff = float(np.max(np.abs(c.states - py.states)))
+    same_iters = int(np.sum(c.iterations == py.iterations))
+    return (f"NumPy engine, fast figure eight (TinyMPC only): solve mean "
+            f"{rows[0]['solve_ms_mean']:.3f} ms per step; closed-loop states within "
+            f"{diff:.1e} of the compiled core's, the same iteration count on {same_iters} of "
+            f"{len(c.iterations)} steps, {rows[0]['polished']} steps polished.")
+
+
+def recovery(out):
+    rows, results, files = ex.attitude_recovery(90.0, duration=2.0, out=out)
+    text = [qx.markdown_table(rows, RECOVERY_DOC),
+            f"TinyMPC: {_first_and_warm(results[0])}; max position error "
+            f"{100 * rows[0]['max_err_m']:.1f} cm."]
+    return "\n".join(text), {"attitude recovery": f for f in files}, rows
+
+
+def _worst(res, row, polished):
+    """Largest violation of halfspace ``row`` by the (un)polished returned solutions."""
+    return max([0.0] + [float(c["x_row_violation"][row]) for c in res.extra["checks"]
+                        if c["polished"] == polished])
+
+
+def obstacle(out):
+    rows, texts, files = [], [], {}
+    for budget in OBSTACLE_BUDGETS:
+        got, results, f = ex.obstacle_avoidance(
+            out=out if budget == OBSTACLE_BUDGETS[0] else None,
+            settings=dict(ex.OBSTACLE_SETTINGS, max_iter=budget))
+        row, res = got[0], results[0]
+        row["controller"] = f"TinyMPC, max_iter {budget}"
+        rows.append(row)
+        if f:
+            files["obstacle avoidance"] = f[0]
+        hover = np.asarray(ex.OBSTACLE["hover"])
+        k = int(np.argmin(res.extra["distance"]))
+        statuses = {s: res.statuses.count(s) for s in sorted(set(res.statuses))}
+        unpolished = [c["status"] for c in res.extra["checks"] if not c["polished"]]
+        unpolished = ", ".join(f"{unpolished.count(s)} {s}" for s in sorted(set(unpolished)))
+        texts.append(
+            f"- max_iter {budget}: closest approach {res.extra['distance'][k]:.4f} m at "
+            f"t = {res.times[k]:.2f} s (safety distance {res.extra['safe_distance']:.2f} m); "
+            f"rise up to {100 * np.max(res.positions[:, 2] - hover[2]):.1f} cm, sideways up "
+            f"to {100 * np.max(np.abs(res.positions[:, 1] - hover[1])):.1f} cm; statuses "
+            + ", ".join(f"{n} {s}" for s, n in statuses.items())
+            + f"; worst MPC sphere / plane violation by the polished solutions "
+            f"{_worst(res, 0, True):.1e} / {_worst(res, 1, True):.1e} m, by the "
+            f"{row['steps'] - row['polished']} unpolished ones ({unpolished or 'none'}) "
+            f"{_worst(res, 0, False):.1e} / {_worst(res, 1, False):.1e} m.")
+    return "\n".join([qx.markdown_table(rows, OBSTACLE_DOC), *texts]), files, rows
+
+
+def settings_check():
+    """The fast figure eight's TinyMPC with the dual tolerance and polishing varied."""
+    variants = [("experiment settings", {}),
+                ("rel_dua_tol 1e-4", dict(rel_dua_tol=1e-4)),
+                ("polishing off", dict(polishing=False)),
+                ("polishing off, rel_dua_tol 1e-4", dict(polishing=False, rel_dua_tol=1e-4))]
+    rows = []
+    for label, change in variants:
+        got, _, _ = ex.figure_eight("fast", controllers=("tinympc",),
+                                    settings=dict(ex.TINYMPC_SETTINGS, **change))
+        got[0]["controller"] = f"TinyMPC, {label}"
+        rows.append(got[0])
+    return qx.markdown_table(rows, SETTINGS_DOC), rows
+
+
+def demo_times():
+    """Wall time of ``python -m tinympc demo NAME`` for every demo (a new process each)."""
+    from ..demos import DEMOS, DEFAULT
+    lines = ["| command | wall time [s] |", "|---|---|"]
+    times = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in DEMOS:
+            cmd = [sys.executable, "-m", "tinympc", "demo"] + ([] if name == DEFAULT else [name])
+            start = time.perf_counter()
+            subprocess.run(cmd + ["--out", tmp], check=True, stdout=subprocess.DEVNULL)
+            times[name] = time.perf_counter() - start
+            lines.append(f"| `python -m tinympc demo{'' if name == DEFAULT else ' ' + name}` | "
+                         f"{times[name]:.1f} |")
+    return "\n".join(lines) + "\n", times
+
+
+def _load():
+    try:
+        return " ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:
+        return "unknown"
+
+
+def run(doc=None, out=None, demos=True, log=print):
+    """Run every section; returns ``{key: (markdown, files)}`` and writes ``doc`` if given."""
+    if out is None:
+        out = os.path.join(os.path.dirname(os.path.abspath(doc)), "img") if doc else \
+            "crazyflie_output"
+    start, load_start = time.perf_counter(), _load()
+    blocks = {}
+    log("figure eight, slow ...")
+    md, files, _, _ = figure_eight("slow", out)
+    blocks["figure-eight-slow"] = (md, files)
+    log("figure eight, fast ...")
+    md, files, _, fast = figure_eight("fast", out)
+    log("figure eight, fast, NumPy engine ...")
+    md += "\n" + engines_check(fast) + "\n"
+    blocks["figure-eight-fast"] = (md, files)
+    log("attitude recovery ...")
+    md, files, _ = recovery(out)
+    blocks["attitude-recovery"] = (md, files)
+    log("obstacle ...")
+    md, files, _ = obstacle(out)
+    blocks["obstacle"] = (md, files)
+    log("settings ...")
+    md, _ = settings_check()
+    blocks["settings"] = (md, {})
+    if demos:
+        log("demo wall times ...")
+        md, _ = demo_times()
+        blocks["demo-times"] = (md, {})
+    elapsed = time.perf_counter() - start
+    info = (f"Run {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC: "
+            f"`python -m tinympc experiments{' --doc ' + doc if doc else ''}`, {elapsed:.0f} s; "
+            f"TinyMPC engine `{_engine_name()}` (the figure-eight NumPy check excepted); "
+            f"{os.cpu_count()} logical cores; load average (1, 5, 15 min) {load_start} at the "
+            f"start, {_load()} at the end.\n")
+    blocks = {"run": (info, {}), **blocks}
+    for key, (md, files) in blocks.items():
+        log(f"\n[{key}]\n{md}")
+        if doc:
+            begin, end = markers(key)
+            report.update_doc(doc, md, files, begin=begin, end=end)
+    return blocks
+
+
+SECTIONS = ("run", "figure-eight-slow", "figure-eight-fast", "attitude-recovery", "obstacle",
+            "settings", "demo-times")
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m tinympc experiments",
+                                description="Run the Crazyflie experiments of "
+                                            "docs/experiments.md and print their tables.")
+    p.add_argument("--doc", default=None,
+                   help="write the result blocks into this markdown file, each between its "
+                        "lines '<!-- experiments KEY begin -->' and '<!-- experiments KEY end "
+                        "-->' (e.g. docs/experiments.md)")
+    p.add_argument("--out", default=None,
+                   help="folder for the PNG plots (default: img/ next to --doc, else "
+                        "crazyflie_output)")
+    p.add_argument("--no-demo-times", dest="demos", action="store_false",
+                   help="skip timing the demos")
+    args = p.parse_args(argv)
+    run(args.doc, args.out, args.demos)
+    return 0
