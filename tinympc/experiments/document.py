@@ -5,12 +5,14 @@ Each section's result block sits between its own marker lines,
 ``<!-- experiments <key> begin -->`` and ``<!-- experiments <key> end -->`` (the keys are
 those of :data:`SECTIONS`), and is replaced by :func:`tinympc.bench.report.update_doc`,
 the function behind ``bench --doc``; the PNG plots are written to ``--out`` (default: the
-``img`` folder next to the document) and linked from the blocks. Every number in a block
+``img`` folder next to the document; with ``--doc`` small palette PNGs,
+:func:`tinympc.experiments.plots.doc_style`) and linked from the blocks. Every number in a block
 is computed here from the closed loops and the returned solutions
 (:func:`tinympc.experiments.quadrotor.solution_checks`).
 """
 
 import argparse
+import contextlib
 import datetime
 import os
 import subprocess
@@ -23,6 +25,7 @@ import numpy as np
 from ..bench import report
 from ..models import crazyflie as cf
 from . import crazyflie as ex
+from . import plots
 from . import quadrotor as qx
 
 TRACKING_DOC = ["controller", "rmse_m", "rmse_after_1s_m", "max_err_m", "max_tilt_deg",
@@ -181,6 +184,11 @@ def run(doc=None, out=None, demos=True, log=print):
     if out is None:
         out = os.path.join(os.path.dirname(os.path.abspath(doc)), "img") if doc else \
             "crazyflie_output"
+    with plots.doc_style() if doc else contextlib.nullcontext():
+        return _run(doc, out, demos, log)
+
+
+def _run(doc, out, demos, log):
     start, load_start = time.perf_counter(), _load()
     blocks = {}
     log("figure eight, slow ...")
@@ -189,7 +197,7 @@ def run(doc=None, out=None, demos=True, log=print):
     log("figure eight, fast ...")
     md, files, _, fast = figure_eight("fast", out)
     log("figure eight, fast, NumPy engine ...")
-    md += "\n" + engines_check(fast) + "\n"
+    md += "\n\n" + engines_check(fast) + "\n"
     blocks["figure-eight-fast"] = (md, files)
     log("attitude recovery ...")
     md, files, _ = recovery(out)

@@ -1,5 +1,6 @@
 """Plots of the Crazyflie experiments (matplotlib, written to PNG files)."""
 
+import contextlib
 import os
 
 import numpy as np
@@ -50,6 +51,20 @@ def _iterations(ax, results):
 
 #: Resolution of the PNG files (dots per inch of a 12 x 8.5 inch figure).
 DPI = 110
+#: Colours of a palette PNG (0: full-colour RGBA PNG).
+PALETTE_COLORS = 0
+
+
+@contextlib.contextmanager
+def doc_style(dpi=75, colors=96):
+    """Within the block, write small PNGs for the docs: ``dpi`` and a palette of ``colors``."""
+    global DPI, PALETTE_COLORS
+    saved = DPI, PALETTE_COLORS
+    DPI, PALETTE_COLORS = dpi, colors
+    try:
+        yield
+    finally:
+        DPI, PALETTE_COLORS = saved
 
 
 def _save(fig, out, name):
@@ -58,6 +73,11 @@ def _save(fig, out, name):
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     _plt().close(fig)
+    if PALETTE_COLORS:
+        from PIL import Image          # a dependency of matplotlib
+        with Image.open(path) as im:
+            small = im.convert("RGB").quantize(colors=PALETTE_COLORS)
+        small.save(path, optimize=True)
     return path
 
 
