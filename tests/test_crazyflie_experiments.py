@@ -202,3 +202,27 @@ def test_markdown_table_formats_and_escapes():
     assert lines[0] == "| controller | max \\|u-u_OSQP\\| | polished | steps | MPC u viol |"
     assert lines[2] == "| TinyMPC | 1.8e-08 | 3 | 4 | 0 |"
     assert lines[3] == "| LQR + clipping | - | - | - | - |"
+
+
+def test_stage2_least_violation_is_the_best_vertex_of_the_input_box():
+    """A linear function over the box is least at a vertex: compare with all 16 of them."""
+    import itertools
+    N = 4
+    prob = cf.hover_problem(0.01, N)
+    G = np.zeros((N, 3, cf.NX))
+    h = np.full((N, 3), np.inf)
+    G[:, 0, 0] = 1.0                    # x <= -0.01: out of reach in one step from rest
+    G[:, 1, 2] = -1.0                   # z >= -1: met anyway
+    G[:, 2, 5] = 1.0                    # an unused row (h = inf)
+    h[1:, 0], h[1:, 1] = -0.01, 1.0
+    prob.set_constraints(x_halfspaces=(G, h))
+    rng = np.random.default_rng(3)
+    x0 = 0.01 * rng.normal(size=cf.NX)
+    least = ex.stage2_least_violation(prob, x0)
+    lo, hi = prob.u_sets.lower[0], prob.u_sets.upper[0]
+    best = np.full(2, np.inf)
+    for corner in itertools.product(*zip(lo, hi)):
+        x2 = prob.A @ x0 + prob.B @ np.array(corner) + prob.f
+        best = np.minimum(best, G[1, :2] @ x2 - h[1, :2])
+    assert least[:2] == pytest.approx(best, abs=1e-15)
+    assert least[0] > 0 > least[1] and least[2] == -np.inf

@@ -24,8 +24,10 @@ SPEEDS = {"slow": 0.5, "fast": 1.5}
 #: Default TinyMPC settings of the experiments. The relative dual tolerance is tighter
 #: than the primal one: the dual scale includes the terminal cost gradient
 #: ``|Qf x_N + q_N|``, about 1e4 for the 500 Hz hover model (Qf is the LQR cost-to-go),
-#: and ``rel_dua_tol = 1e-4`` then stops ADMM with inputs up to 5e-2 from the exact
-#: MPC input (docs/experiments.md, "Solver settings"). The rho ladder is the 5-value one
+#: and without polishing ``rel_dua_tol = 1e-4`` then stops ADMM with inputs far from the
+#: exact MPC input (with polishing it loses nothing: the settings table of
+#: docs/experiments.md, "Solver settings", measured by ``python -m tinympc experiments``).
+#: The rho ladder is the 5-value one
 #: (1e-2..1e2), the one the experiments' numbers were measured with; with the first
 #: adaptive-rho rule the default 7-value ladder fell into a limit cycle on the first
 #: figure-eight step (fixed since: one rung per switch with back-off, docs/algorithm.md).
@@ -164,9 +166,10 @@ OBSTACLE = dict(pivot=(-0.12, 0.0, 2.0), length=1.0, amplitude_deg=30.0, period=
 
 
 #: TinyMPC settings of the obstacle experiment: a budget of 100 iterations per step.
-#: ADMM converges slowly on these position halfspaces (about 2e4 iterations to 1e-5 on
-#: the first step, see docs/experiments.md); steps that end at the budget are counted
-#: in ``not_solved`` and their (inexact) first input is applied, as on the drone.
+#: ADMM converges slowly on these position halfspaces (docs/experiments.md, section 3,
+#: compares budgets 100 and 1000); steps that end at the budget unpolished are counted in
+#: ``not_solved`` and their first input (the input slack, inside the box) is applied, as
+#: on the drone.
 OBSTACLE_SETTINGS = dict(TINYMPC_SETTINGS, max_iter=100)
 
 
@@ -203,8 +206,11 @@ def obstacle_avoidance(duration=2.2, engine="auto", out=None, dt=0.01, N=20, set
     prob.set_constraints(x_halfspaces=halfspaces(0.0, hover, None))
     ctrl = _make("tinympc", prob, engine, settings or OBSTACLE_SETTINGS)
 
+    reachable = []
+
     def on_step(k, t, e, controller):
         controller.solver.update(x_halfspaces=halfspaces(t, e[0:3], controller.last))
+        reachable.append(stage2_least_violation(controller.solver.problem, e))
 
     res = qx.simulate(ctrl, cf.hover_state(hover), qx.HoverReference(hover), duration, dt,
                       substeps=5, on_step=on_step)
@@ -217,7 +223,12 @@ def obstacle_avoidance(duration=2.2, engine="auto", out=None, dt=0.01, N=20, set
     # the MPC problem's own constraints, by every returned solution (row 0: the sphere's
     # tangent halfspace, row 1: the plane; see quadrotor.obstacle_halfspaces)
     row.update(qx.solver_metrics(ctrl.checks, row_names=("sphere", "plane")))
-    res.extra.update(ball=ball, safe_distance=safe, distance=dist, checks=ctrl.checks)
+    # steps whose QP is infeasible already at stage 2 (no input in the box meets a row)
+    least = np.array(reachable)
+    row.update(stage2_infeasible=int(np.sum(np.any(least > 0, axis=1))),
+               stage2_least_violation=float(max(0.0, np.max(least))))
+    res.extra.update(ball=ball, safe_distance=safe, distance=dist, checks=ctrl.checks,
+                     stage2_least_violation=least)
     files = []
     if out:
         files.append(qx_plots().plot_obstacle(
@@ -225,6 +236,23 @@ def obstacle_avoidance(duration=2.2, engine="auto", out=None, dt=0.01, N=20, set
             f"Swinging-ball avoidance with the plane x <= {g['plane_x']:g}: 100 Hz, N = {N}",
             out, "obstacle_avoidance.png"))
     return [row], [res], files
+
+
+def stage2_least_violation(problem, x0):
+    """Per halfspace row of stage 2, the least violation any input in the box can reach.
+
+    ``x_2 = A x0 + B u_1 + f`` with ``u_1`` in its box: for row ``g' x <= h`` the least
+    value of ``g' x_2 - h`` is exact (a linear function over a box). A positive entry means
+    the step's MPC problem is infeasible, by at least that much; ``-inf`` for unused rows.
+    """
+    G, h = problem.x_sets.G[1], problem.x_sets.h[1]
+    lo, hi = problem.u_sets.lower[0], problem.u_sets.upper[0]
+    free = problem.A @ x0 + problem.f
+    out = np.full(len(h), -np.inf)
+    for i in np.flatnonzero(np.isfinite(h)):
+        c = G[i] @ problem.B
+        out[i] = G[i] @ free + np.sum(np.minimum(c * lo, c * hi)) - h[i]
+    return out
 
 
 def qx_plots():
@@ -247,4 +275,4 @@ OBSTACLE_COLUMNS = ["controller", "min_clearance_m", "penetration_m", "plane_vio
                     "final_err_m", "u_violation", "iters_mean", "iters_max", "solve_ms_mean",
                     "not_solved", "infeasible", "steps", "polished", "at_budget",
                     "at_budget_polished", "mpc_u_violation", "mpc_sphere_violation",
-                    "mpc_plane_violation"]
+                    "mpc_plane_violation", "stage2_infeasible", "stage2_least_violation"]

@@ -38,7 +38,8 @@ RECOVERY_DOC = ["controller", "max_err_m", "min_height_m", "final_err_m", "u_vio
 OBSTACLE_DOC = ["controller", "min_clearance_m", "penetration_m", "plane_violation_m",
                 "final_err_m", "iters_mean", "iters_max", "solve_ms_mean", "not_solved",
                 "infeasible", "steps", "polished", "at_budget", "at_budget_polished",
-                "mpc_u_violation", "mpc_sphere_violation", "mpc_plane_violation"]
+                "mpc_u_violation", "mpc_sphere_violation", "mpc_plane_violation",
+                "stage2_infeasible", "stage2_least_violation"]
 SETTINGS_DOC = ["controller", "rmse_m", "iters_mean", "iters_max", "solve_ms_mean",
                 "max_du_vs_osqp", "not_solved", "polished", "mpc_u_violation"]
 
@@ -106,10 +107,18 @@ def recovery(out):
     return "\n".join(text), {"attitude recovery": f for f in files}, rows
 
 
+def _worst_of(checks, row):
+    """Largest violation of halfspace ``row`` by the returned solutions of ``checks``."""
+    return max([0.0] + [float(c["x_row_violation"][row]) for c in checks])
+
+
 def _worst(res, row, polished):
     """Largest violation of halfspace ``row`` by the (un)polished returned solutions."""
-    return max([0.0] + [float(c["x_row_violation"][row]) for c in res.extra["checks"]
-                        if c["polished"] == polished])
+    return _worst_of([c for c in res.extra["checks"] if c["polished"] == polished], row)
+
+
+def _count(items):
+    return ", ".join(f"{items.count(s)} {s}" for s in sorted(set(items)))
 
 
 def obstacle(out):
@@ -126,8 +135,10 @@ def obstacle(out):
         hover = np.asarray(ex.OBSTACLE["hover"])
         k = int(np.argmin(res.extra["distance"]))
         statuses = {s: res.statuses.count(s) for s in sorted(set(res.statuses))}
-        unpolished = [c["status"] for c in res.extra["checks"] if not c["polished"]]
-        unpolished = ", ".join(f"{unpolished.count(s)} {s}" for s in sorted(set(unpolished)))
+        unpolished = _count([c["status"] for c in res.extra["checks"] if not c["polished"]])
+        forced = np.any(res.extra["stage2_least_violation"] > 0, axis=1)
+        on_forced = _count([s for s, f in zip(res.statuses, forced) if f])
+        rest = [c for c, f in zip(res.extra["checks"], forced) if not f]
         texts.append(
             f"- max_iter {budget}: closest approach {res.extra['distance'][k]:.4f} m at "
             f"t = {res.times[k]:.2f} s (safety distance {res.extra['safe_distance']:.2f} m); "
@@ -137,7 +148,10 @@ def obstacle(out):
             + f"; worst MPC sphere / plane violation by the polished solutions "
             f"{_worst(res, 0, True):.1e} / {_worst(res, 1, True):.1e} m, by the "
             f"{row['steps'] - row['polished']} unpolished ones ({unpolished or 'none'}) "
-            f"{_worst(res, 0, False):.1e} / {_worst(res, 1, False):.1e} m.")
+            f"{_worst(res, 0, False):.1e} / {_worst(res, 1, False):.1e} m; statuses on the "
+            f"{int(np.sum(forced))} steps infeasible at stage 2: {on_forced or 'none'}; worst MPC "
+            f"sphere / plane violation on the other {len(rest)} steps "
+            f"{_worst_of(rest, 0):.1e} / {_worst_of(rest, 1):.1e} m.")
     return "\n".join([qx.markdown_table(rows, OBSTACLE_DOC), *texts]), files, rows
 
 

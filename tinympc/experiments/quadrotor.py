@@ -381,6 +381,8 @@ COLUMNS = {
     "mpc_x_violation": ("MPC x viol", "{:>10.1e}"),
     "mpc_sphere_violation": ("MPC sphere viol", "{:>15.1e}"),
     "mpc_plane_violation": ("MPC plane viol", "{:>14.1e}"),
+    "stage2_infeasible": ("infeasible at stage 2", "{:>21d}"),
+    "stage2_least_violation": ("least stage-2 viol", "{:>18.1e}"),
 }
 
 
