@@ -334,3 +334,29 @@ def test_load_generated_solver_from_python(tmp_path):
         gen.set_x_halfspaces(np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]]), np.array([-9.0, 1.0]))
     with pytest.raises(tinympc.DataError, match="x0"):
         gen.set_x0([1.0, 2.0])
+
+
+def test_float32_polish_without_kept_factorisation_on_host(tmp_path):
+    """polish=True in single precision: the polish workspace without the per-stage P_k
+    (every change refactors all stages); u_0 agrees with the float64 polish to float32
+    accuracy and stays in its box (to the float32 rounding of the bounds)."""
+    _need("host")
+    settings = dict(eps_abs=1e-3, eps_rel=1e-3, max_iter=1000, adaptive_rho_interval=5, rho=0.5)
+    solver = tinympc.TinyMPC(_rich_problem(), **settings)
+    x0 = np.array([0.5, -1.0, 0.5, 0.3])
+    folder = solver.codegen(str(tmp_path / "rich"), use_float=True, x0=x0, steps=8, polish=True)
+    with open(os.path.join(folder, "tinympc_data.c")) as fh:
+        data = fh.read()
+    assert ".P = NULL" in data and ".polish = &ws_polish" in data
+    records = _records(mcu.run(mcu.build(folder, "host"), "host"))
+    reference = tinympc.TinyMPC(_rich_problem(), engine="numpy", **settings)
+    problem = reference.problem
+    polished = 0
+    for status, _, x0r, u0 in records:
+        sol = reference.solve(x0r)
+        polished += sol.polished
+        assert status == sol.status == "solved"
+        np.testing.assert_allclose(u0, sol.u[0], rtol=0, atol=5e-5)
+        assert np.all(u0 >= problem.u_sets.lower[0] - 1e-6)
+        assert np.all(u0 <= problem.u_sets.upper[0] + 1e-6)
+    assert polished >= 4

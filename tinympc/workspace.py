@@ -107,4 +107,4 @@ class PolishArrays:
         self.qt, self.rt, self.p, self.d = z((N, n)), z((N - 1, m)), z((N, n)), z((N - 1, m))
         self.x_prev, self.u_prev = z((N, n)), z((N - 1, m))
         self.mu = z((N, n))
-        self.scratch = z(2 * n * n + 4 * m * n + m * m + 5 * n + 3 * m)  # TINY_POLISH_SCRATCH
+        self.scratch = z(4 * n * n + 4 * m * n + m * m + 5 * n + 3 * m)  # TINY_POLISH_SCRATCH

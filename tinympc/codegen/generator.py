@@ -280,7 +280,7 @@ def _data_source(solver, w, constant_sets, polish):
                            for i in range(0, len(names), 5))
     pw = "NULL"
     if polish:
-        out.append(_polish_workspace(prob, px, pu))
+        out.append(_polish_workspace(prob, px, pu, keep_p=not w.use_float))
         pw = "&ws_polish"
     out.append(f"\ntiny_workspace tinympc_ws = {{\n    {fields},\n"
                f"    .scratch = ws_scratch, .rho_index = TINYMPC_RHO_HOME, .polish = {pw}\n}};\n")
@@ -298,20 +298,26 @@ def polish_tol(settings, use_float):
     return max(settings.polish_tol, POLISH_TOL_FLOAT) if use_float else settings.polish_tol
 
 
-def _polish_workspace(prob, px, pu):
-    """Static arrays of the polish (tinympc.workspace.PolishArrays) and their struct."""
+def _polish_workspace(prob, px, pu, keep_p):
+    """Static arrays of the polish (tinympc.workspace.PolishArrays) and their struct.
+
+    ``keep_p``: keep the cost-to-go of every stage (N n^2 numbers) so that a changed active
+    set refactors only the stages up to the last change; off in single precision, where
+    RAM is the budget (every change then refactors all stages)."""
     n, m, N = prob.n, prob.m, prob.N
     lx, lu = N * n, (N - 1) * m
     na = N * (2 * n + px) + (N - 1) * (2 * m + pu)
     sizes = dict(active=na, active_prev=na, guess=na, K=(N - 1) * m * n, C1=(N - 1) * m * m,
-                 Pf=(N - 1) * n, P=N * n * n, lam_x=lx, lam_u=lu, eta_x=max(1, N * px),
+                 Pf=(N - 1) * n, P=N * n * n if keep_p else 0, lam_x=lx, lam_u=lu, eta_x=max(1, N * px),
                  eta_u=max(1, (N - 1) * pu), x=lx, u=lu, qt=lx, rt=lu, p=lx, d=lu, x_prev=lx,
                  u_prev=lu, mu=lx)
     out = ["/* Polishing arrays (tiny_polish_workspace, tinympc.workspace.PolishArrays). */"]
     for name, size in sizes.items():
-        out.append(f"static tiny_float pw_{name}[{size}];")
+        if size:
+            out.append(f"static tiny_float pw_{name}[{size}];")
     out.append(f"static tiny_float pw_scratch[TINY_POLISH_SCRATCH({n}, {m})];")
-    fields = ", ".join(f".{k} = pw_{k}" for k in sizes if k != "active")
+    fields = ", ".join(f".{k} = pw_{k}" if size else f".{k} = NULL"
+                       for k, size in sizes.items() if k != "active")
     offsets = dict(x_upper=0, x_lower=lx, x_rows=2 * lx, u_upper=2 * lx + N * px,
                    u_lower=2 * lx + N * px + lu, u_rows=2 * lx + N * px + 2 * lu)
     views = ", ".join(f".{k} = pw_active + {v}" for k, v in offsets.items())

@@ -1143,14 +1143,20 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
     tiny_float *U = pw->scratch, *Ut = U + nn, *BtP = Ut + nn;
     tiny_float *PB = BtP + (long)m * n, *W = PB + (long)m * n, *BtPA = W + (long)m * n;
     tiny_float *H = BtPA + (long)m * n, *col = H + (long)m * m;
+    /* without pw->P (generated code short of RAM), P_{k+1} and P_k alternate between two
+     * scratch matrices and every factorisation starts from P_N */
+    tiny_float *ping = col + m;
     int k, i, j;
+    if (pw->P == NULL) k_start = N - 1;
     if (k_start >= N - 1) {
         k_start = N - 2;
-        polish_stage_weight(pw->P + (long)(N - 1) * nn, data->model.Qf, &data->x_sets, N - 1,
-                            pw->x_upper, pw->x_lower, pw->x_rows, sigma, delta);
+        polish_stage_weight(pw->P ? pw->P + (long)(N - 1) * nn : ping, data->model.Qf,
+                            &data->x_sets, N - 1, pw->x_upper, pw->x_lower, pw->x_rows, sigma,
+                            delta);
     }
     for (k = k_start; k >= 0; --k) {
-        const tiny_float *P = pw->P + (long)(k + 1) * nn;
+        const tiny_float *P = pw->P ? pw->P + (long)(k + 1) * nn
+                                    : ping + ((N - 1 - (k + 1)) % 2) * nn;
         tiny_float *K = pw->K + (long)k * m * n, *C1 = pw->C1 + (long)k * m * m;
         polish_stage_weight(H, data->model.R, &data->u_sets, k, pw->u_upper, pw->u_lower,
                             pw->u_rows, sigma, delta);
@@ -1174,7 +1180,7 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
         mat_vec(pw->Pf + (long)k * n, P, f, n, n);
         if (k == 0) break;   /* P_0 is not needed: x_1 = x0 is fixed */
         {
-            tiny_float *Pk = pw->P + (long)k * nn;
+            tiny_float *Pk = pw->P ? pw->P + (long)k * nn : ping + ((N - 1 - k) % 2) * nn;
             polish_stage_weight(Pk, data->model.Q, &data->x_sets, k, pw->x_upper, pw->x_lower,
                                 pw->x_rows, sigma, delta);
             zero_vec(U, n * n);

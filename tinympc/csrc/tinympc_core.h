@@ -279,7 +279,7 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 
 /* Number of tiny_float of tiny_polish_workspace.scratch. */
 #define TINY_POLISH_SCRATCH(n, m) \
-    (2 * (n) * (n) + 4 * (m) * (n) + (m) * (m) + 5 * (n) + 3 * (m))
+    (4 * (n) * (n) + 4 * (m) * (n) + (m) * (m) + 5 * (n) + 3 * (m))
 /* Number of tiny_float of the active masks (tiny_polish_workspace.active). */
 #define TINY_POLISH_ACTIVE(n, m, N, px, pu) \
     ((N) * (2 * (n) + (px)) + ((N) - 1) * (2 * (m) + (pu)))
@@ -297,7 +297,8 @@ typedef struct tiny_polish_workspace_s {
     tiny_float *K, *C1, *Pf;            /* (N-1, m, n), (N-1, m, m), (N-1, n): every stage */
     tiny_float *P;                      /* (N, n, n) cost-to-go P_k, k = 1..N-1 (row 0 unused):
                                            a change of the active set at stage j refactors
-                                           only the stages up to j */
+                                           only the stages up to j; NULL (N n^2 numbers
+                                           less): every change refactors all stages */
     tiny_float *lam_x, *lam_u;          /* (N, n), (N-1, m) box multipliers (active only) */
     tiny_float *eta_x, *eta_u;          /* (N, px), (N-1, pu) halfspace multipliers */
     tiny_float *x, *u;                  /* (N, n), (N-1, m) the polished point */
