@@ -60,3 +60,20 @@ def test_run_small_problem_with_osqp(tmp_path, monkeypatch):
     assert "| n=4 | tinympc |" in table and "| n=4 | osqp" in table
     tiny, osqp_row = rows
     assert tiny["ram"] < osqp_row["ram"]          # the cached solver needs far less RAM
+
+
+def test_doc_gets_the_table_between_its_markers(tmp_path, monkeypatch):
+    doc = tmp_path / "doc.md"
+    doc.write_text(f"intro\n\n{bench.DOC_BEGIN}\nold table\n{bench.DOC_END}\n\noutro\n")
+    rows = [dict(problem="n=4", solver="tinympc", n=4, m=4, N=10, ram=4000, data=100, bss=3000,
+                 stack=900, flash=30000, ram_solver=3000, flash_solver=25000,
+                 insns_median=100000, insns_max=300000, insns_max_warm=200000, iter_median=2,
+                 iter_max=9, unsolved=0, steps=12)]
+    monkeypatch.setattr(bench, "run", lambda options: rows)
+    assert bench.main(["--no-osqp", "--out", str(tmp_path / "out"), "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    assert text.startswith("intro\n") and text.rstrip().endswith("outro")
+    assert "old table" not in text and text.count(bench.DOC_BEGIN) == 1
+    block = text.split(bench.DOC_BEGIN)[1].split(bench.DOC_END)[0]
+    assert "| n=4 | tinympc |" in block and "1 problems, 12-step closed loops" in block
+    assert (tmp_path / "out" / "mcu.md").read_text().strip() in block

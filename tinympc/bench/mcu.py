@@ -463,8 +463,13 @@ def targets_summary(rows):
     return out
 
 
+#: Marker lines of the table in a document (``--doc``).
+DOC_BEGIN = "<!-- bench mcu results begin -->"
+DOC_END = "<!-- bench mcu results end -->"
+
+
 def main(argv=None):
-    """``python -m tinympc.bench.mcu [--quick] [--no-osqp] [--steps S] [--out DIR]``."""
+    """``python -m tinympc.bench.mcu [--quick] [--no-osqp] [--steps S] [--out DIR] [--doc F]``."""
     p = argparse.ArgumentParser(prog="python -m tinympc bench --mcu",
                                 description=report.plain_text(__doc__),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -481,6 +486,9 @@ def main(argv=None):
     p.add_argument("--osqp-check-termination", dest="osqp_check_termination", type=int,
                    default=None, help="OSQP's check_termination (default: OSQP's, 25)")
     p.add_argument("--out", default="bench_results", help="folder for mcu.md and mcu.json")
+    p.add_argument("--doc", default=None,
+                   help=f"also write the table into this markdown file, between the lines "
+                        f"'{DOC_BEGIN}' and '{DOC_END}' (e.g. docs/codegen.md)")
     p.add_argument("--quiet", action="store_true")
     options = p.parse_args(argv)
     options.families = tuple(s.strip() for s in options.families.split(",") if s.strip())
@@ -499,6 +507,11 @@ def main(argv=None):
         fh.write(table + "\n")
     with open(os.path.join(options.out, "mcu.json"), "w", encoding="utf-8") as fh:
         json.dump(rows, fh, indent=1)
+    if options.doc:
+        settings = (f"Written by `python -m tinympc bench --mcu --doc` "
+                    f"({len(rows) // (2 if options.osqp else 1)} problems, "
+                    f"{rows[0]['steps']}-step closed loops, eps {options.eps:g}).\n\n")
+        report.update_doc(options.doc, settings + table, {}, begin=DOC_BEGIN, end=DOC_END)
     return 0
 
 
