@@ -309,7 +309,7 @@ def test_factorisation_is_reused_and_invalidated_by_update(engine):
     third = solver.solve(x0)
     assert solver.polisher.factorizations > after_second
     assert third.polished
-    x_ref, u_ref, _ = reference(prob, x0)
+    x_ref, u_ref, _ = reference(solver.problem, x0)     # the solver's (updated) copy
     assert np.max(u_ref) == pytest.approx(0.25)
     assert rel_err(third.u, u_ref) < EXACT
     assert rel_err(third.x, x_ref) < EXACT

@@ -213,7 +213,7 @@ def test_warm_start_shift_and_update(engine):
     # update(): new input box without a new setup; the answer follows the new data.
     solver.update(u_min=-0.1, u_max=0.1)
     s = solver.solve(x)
-    _, _, u_ref, _, _ = clarabel_reference(prob, x, tol=1e-10)
+    _, _, u_ref, _, _ = clarabel_reference(solver.problem, x, tol=1e-10)   # the solver's copy
     assert np.max(np.abs(s.u)) <= 0.1 + 1e-5
     assert rel_err(s.u, u_ref) < 1e-3
     solver.reset()
@@ -263,3 +263,35 @@ def test_termination_is_per_block():
     assert dscale_b == [0.0, pytest.approx(3000.0), 0.0]
     assert not ne._blocks_pass(dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol)
     assert ne._blocks_pass(pri_b, pscale_b, st.abs_pri_tol, st.rel_pri_tol)
+
+
+def test_two_solvers_on_one_problem_are_independent(engine):
+    """Issue 11: a solver owns a copy of its problem; update() on one leaves the other alone."""
+    rng = np.random.default_rng(4)
+    prob = random_problem(rng, 5, 2, 10)
+    x0 = feasible_x0(rng, prob, 1.0)
+    s1 = tinympc.TinyMPC(prob, engine=engine)
+    s2 = tinympc.TinyMPC(prob, engine=engine)
+    G = rng.standard_normal((3, prob.n))
+    s1.update(x_halfspaces=(G, np.full(3, 0.5)), u_max=0.2)
+    a, b = s1.solve(x0), s2.solve(x0)
+    fresh = tinympc.TinyMPC(prob, engine=engine).solve(x0)
+    assert prob.x_sets.num_halfspaces == 0 and s2.problem.x_sets.num_halfspaces == 0
+    np.testing.assert_allclose(b.u, fresh.u, rtol=0, atol=1e-12)
+    assert np.max(a.u) <= 0.2 + 1e-12 and not np.allclose(a.u, b.u)
+
+
+def test_a_solvers_problem_changes_only_through_update(engine):
+    rng = np.random.default_rng(5)
+    prob = random_problem(rng, 4, 2, 8)
+    x0 = feasible_x0(rng, prob, 1.0)
+    solver = tinympc.TinyMPC(prob, engine=engine)
+    before = solver.solve(x0).u.copy()
+    prob.A[0, 0] += 1.0                  # the caller's array: the solver keeps its own copy
+    prob.u_sets.upper[...] = 0.01
+    solver.reset()
+    np.testing.assert_allclose(solver.solve(x0).u, before, rtol=0, atol=1e-12)
+    for arr in (solver.problem.A, solver.problem.Qf, solver.problem.x_sets.lower,
+                solver.problem.u_sets.upper, solver.problem.x_ref):
+        with pytest.raises(ValueError, match="read-only"):
+            arr[...] = 0.0

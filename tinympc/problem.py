@@ -192,6 +192,19 @@ class MPCProblem:
 
         return cost
 
+    def copy(self, frozen=False):
+        """An independent copy; ``frozen``: its arrays read-only (a solver's own copy, changed
+        only through ``TinyMPC.update``, which replaces arrays rather than writing into them)."""
+        import copy
+
+        new = copy.deepcopy(self)
+        if frozen:
+            for owner in (new, new.x_sets, new.u_sets):
+                for value in vars(owner).values():
+                    if isinstance(value, np.ndarray):
+                        value.setflags(write=False)
+        return new
+
     def rollout(self, x0, u):
         """States ``x`` (N, n) produced by the inputs ``u`` (N-1, m) from ``x_1 = x0``."""
         x = np.empty((self.N, self.n))

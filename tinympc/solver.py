@@ -67,13 +67,15 @@ class TinyMPC(compat.OfficialAPI):
             raise DataError("problem", f"must be an MPCProblem, got {type(problem).__name__}")
         if settings is not None and not isinstance(settings, Settings):
             raise SettingsError("settings", f"must be a Settings, got {type(settings).__name__}")
-        self.problem = problem
+        # The solver's own, read-only copy: two solvers never share data, and a change of
+        # the caller's arrays cannot leave the caches stale (changes go through update()).
+        self.problem = problem.copy(frozen=True)
         self.settings = settings.copy() if settings is not None else Settings()
         self.settings.update(**kwargs)
         self._engine = _load_engine(self.settings.engine)
         self.setup_time = 0.0
-        self.workspace = Workspace(problem)
-        self.polisher = Polisher(problem)
+        self.workspace = Workspace(self.problem)
+        self.polisher = Polisher(self.problem)
         self._build_caches()
         self._refresh_linear_terms()
         self.reset()

@@ -266,13 +266,12 @@ class MPCStructure:
             return
         try:
             if self._solver is not None:
-                self._solver.update(**changed)
-            else:
-                refs = {k: changed.pop(k) for k in ("q", "r") if k in changed}
-                if changed:
-                    self.problem.set_constraints(**changed)
-                if refs:
-                    self.problem.set_references(**refs)
+                self._solver.update(**changed)   # the solver's own copy of the problem
+            refs = {k: changed.pop(k) for k in ("q", "r") if k in changed}
+            if changed:
+                self.problem.set_constraints(**changed)
+            if refs:
+                self.problem.set_references(**refs)
         except DataError:
             # bounds or halfspaces that cannot hold together: the QP is infeasible
             self._data = None
