@@ -295,3 +295,20 @@ def test_a_solvers_problem_changes_only_through_update(engine):
                 solver.problem.u_sets.upper, solver.problem.x_ref):
         with pytest.raises(ValueError, match="read-only"):
             arr[...] = 0.0
+
+
+def test_status_reason_names_the_violated_bound_of_x0(engine):
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.0], [0.1]])
+    prob = tinympc.MPCProblem(A, B, np.eye(2), np.eye(1), 10, x_min=-1.0, x_max=[2.0, 1.0],
+                              u_min=-1.0, u_max=1.0)
+    solver = tinympc.TinyMPC(prob, engine=engine)
+    sol = solver.solve([0.5, 1.5])
+    assert sol.status == "primal_infeasible"
+    assert sol.reason == "x0 is outside the stage-1 state set: x_max[1] at x_1: 1.5 > 1"
+    ok = solver.solve([0.5, 0.5])
+    assert ok.status == "solved" and ok.reason.startswith("polished")
+    capped = tinympc.TinyMPC(prob, engine=engine, max_iter=1, polishing=False, eps_abs=1e-12,
+                             eps_rel=0.0).solve([0.9, 0.9])
+    assert capped.status == "max_iter_reached"
+    assert capped.reason == "max_iter (1) reached before the tolerances were met"

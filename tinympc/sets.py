@@ -284,6 +284,27 @@ class StageSets:
                 viol = max(viol, float(np.max(self.G[k][rows] @ v - self.h[k][rows])))
         return viol
 
+    def worst_violation(self, k, v):
+        """``(amount, description)`` of the most violated constraint of stage ``k`` by ``v``,
+        in the user's terms (``"x_max[2] at x_1: 1.5 > 1"``); ``(0.0, None)`` when inside."""
+        n = self.name
+        stage = f"{n}_{k + 1}"
+        found = (0.0, None)
+        for j in range(self.dim):
+            if self.lower[k, j] - v[j] > found[0]:
+                found = (float(self.lower[k, j] - v[j]),
+                         f"{n}_min[{j}] at {stage}: {v[j]:.6g} < {self.lower[k, j]:.6g}")
+            if v[j] - self.upper[k, j] > found[0]:
+                found = (float(v[j] - self.upper[k, j]),
+                         f"{n}_max[{j}] at {stage}: {v[j]:.6g} > {self.upper[k, j]:.6g}")
+        for i in range(self.num_halfspaces):
+            if np.isfinite(self.h[k, i]):
+                g = float(self.G[k, i] @ v)
+                if g - self.h[k, i] > found[0]:
+                    found = (g - float(self.h[k, i]), f"{n}_halfspaces row {i} at {stage}: "
+                                                      f"{g:.6g} > {self.h[k, i]:.6g}")
+        return found
+
     def support_bound(self, k, c, nu, tol):
         """Upper bound on the support function of stage ``k``'s set at ``c``.
 

@@ -67,6 +67,9 @@ class Solution:
         ``primal_residual``).
     polished : bool
         Whether the solution is a verified polish (:mod:`tinympc.polish`).
+    reason : str
+        Why the solve ended, in the user's terms (for an x0 outside the stage-1 set: which
+        bound or halfspace row, by how much).
     iterations, primal_residual, dual_residual, rho, rho_switches, solve_time
         Run statistics (``rho``: the value in use at the end; ``solve_time`` in seconds,
         measured around the engine call, the polish and the warm start). Polished, the
@@ -96,7 +99,7 @@ class Solution:
 
     def __init__(self, status, x, u, iterations, primal_residual, dual_residual, rho,
                  solve_time, rho_switches=0, cost=None, dual_source=None, objective=None,
-                 duals=None, polished=False):
+                 duals=None, polished=False, reason=None):
         self.status = status
         self.x = x
         self.u = u
@@ -109,6 +112,7 @@ class Solution:
         self._cost = cost
         self._objective = objective
         self.polished = polished
+        self.reason = reason
         self._dual_source = dual_source
         self._duals = None
         if duals is not None:

@@ -17,7 +17,7 @@ from .errors import DataError, SettingsError
 from .polish import Polisher
 from .problem import MPCProblem
 from .settings import Settings
-from .solution import PRIMAL_INFEASIBLE, DualSource, Solution
+from .solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, Solution
 from .workspace import Workspace
 
 _CACHE_SETTINGS = ("rho", "rho_ladder")
@@ -223,9 +223,25 @@ class TinyMPC(compat.OfficialAPI):
                       primal_residual=info["primal_residual"],
                       dual_residual=info["dual_residual"], rho=info["rho"],
                       solve_time=time.perf_counter() - start, rho_switches=info["rho_switches"],
-                      cost=prob.objective_function())
+                      cost=prob.objective_function(),
+                      reason=self._reason(status, polished is not None, x0_feasible, x0))
         if polished is not None:
             return Solution(**common, duals=polished.duals, polished=True)
         # Not polished: the engine's output, the input slack w (inside the input sets)
         # and the states it produces (on the dynamics; in the state sets up to the residual).
         return Solution(**common, dual_source=DualSource(prob, ws, info["rho"]))
+
+    def _reason(self, status, polished, x0_feasible, x0):
+        """Why the solve ended, in the user's terms (:attr:`Solution.reason`)."""
+        st = self.settings
+        if not x0_feasible:
+            return ("x0 is outside the stage-1 state set: "
+                    + self.problem.x_sets.worst_violation(0, x0)[1])
+        if status == SOLVED:
+            return ("polished: the stated problem's KKT conditions hold to polish_tol"
+                    if polished else "ADMM's residuals meet the tolerances (not polished)")
+        if status == PRIMAL_INFEASIBLE:
+            return "a primal infeasibility certificate (the constraints cannot hold together)"
+        if status == MAX_ITER_REACHED:
+            return f"max_iter ({st.max_iter}) reached before the tolerances were met"
+        return f"time_limit ({st.time_limit:g} s) reached"
