@@ -376,3 +376,33 @@ def test_early_polish_gives_the_same_answers_in_fewer_iterations(engine):
         x = prob.A @ x + prob.B @ a.u[0] + 0.2 * rng.standard_normal(prob.n)
         x = np.clip(x, -0.7, 0.7)
     assert its_early < its_late
+
+
+def test_c_polish_rejects_and_repairs_a_forced_wrong_guess():
+    """tiny_polish (through c_engine.polish with a forced active set) rejects a guess that
+    drops an active bound (it is violated) and one that holds an inactive bound (wrong
+    sign); with repairs it returns the NumPy polish's optimum."""
+    pytest.importorskip("tinympc._core")
+    from tinympc.engine import c_engine
+    prob, solver, rho, good, x_ref, u_ref = _correct_active_set("c")
+    st, ws, pol = solver.settings, solver.workspace, solver.polisher
+    (k, i), dropped = _dropped(good)
+    res = c_engine.polish(solver.problem, solver.caches, ws, pol, rho, st, repairs=0,
+                          act=dropped)
+    assert not res.verified and res.primal_residual > st.polish_tol
+    assert res.u[k, i] > prob.u_sets.upper[k, i] + st.polish_tol
+    fixed = c_engine.polish(solver.problem, solver.caches, ws, pol, rho, st, act=dropped)
+    assert fixed.verified
+    assert rel_err(fixed.u, u_ref) < EXACT and rel_err(fixed.x, x_ref) < EXACT
+    act = good.active
+    gap = np.where(act.u_upper | act.u_lower, np.inf, prob.u_sets.upper - good.u)
+    k, i = np.unravel_index(np.argmin(gap), gap.shape)
+    wrong = _with_u_upper(act, k, i, True)
+    res = c_engine.polish(solver.problem, solver.caches, ws, pol, rho, st, repairs=0, act=wrong)
+    assert not res.verified and res.sign_violation > 0.0
+    assert res.duals["u_box"][k, i] < 0.0
+    same = c_engine.polish(solver.problem, solver.caches, ws, pol, rho, st, repairs=0,
+                           act=good.active)
+    assert same.verified
+    np.testing.assert_allclose(same.u, good.u, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(same.duals["u_box"], good.duals["u_box"], rtol=0, atol=1e-9)

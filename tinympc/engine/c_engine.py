@@ -176,13 +176,21 @@ def _polish_result(ws, verified, primal, dual, sign, gscale):
                         None, gscale)
 
 
-def polish(prob, caches, ws, polisher, rho, settings):
+def polish(prob, caches, ws, polisher, rho, settings, repairs=None, act=None):
     """Polish the ADMM iterate in ``ws`` in the C core (``tiny_polish``, the steps of
-    :mod:`tinympc.polish`); returns a :class:`~tinympc.polish.PolishResult`."""
+    :meth:`tinympc.polish.Polisher.polish`); returns a :class:`~tinympc.polish.PolishResult`.
+
+    ``act`` (a :class:`~tinympc.polish.ActiveSet`) replaces the guess, ``repairs`` the
+    polisher's number of repairs (tests force wrong guesses through both).
+    """
     core = _binding(prob, caches, ws).core
+    pa = ws.polish
+    if act is not None:
+        for name in ("x_upper", "x_lower", "x_rows", "u_upper", "u_lower", "u_rows"):
+            getattr(pa, name)[...] = getattr(act, name)
     verified, factored, primal, dual, sign, gscale = core.polish(
         rho, (polisher.sigma, polisher.delta, settings.polish_tol, settings.polish_refine_iter,
-              polisher.repairs), True)
+              polisher.repairs if repairs is None else repairs), act is None)
     polisher.factorizations += factored
     return _polish_result(ws, verified, primal, dual, sign, gscale)
 
