@@ -16,12 +16,19 @@ al. 2020, "solution polishing") turns that guess into the exact solution:
    step is one Riccati backward/forward pass with the stage-varying weights
    ``Q + delta I + sigma C_k' C_k`` and ``R + delta I + sigma D_k' D_k`` (``C_k``,
    ``D_k``: the active rows of stage k). One factorisation per active set; it is kept
-   and reused while the active set stays the same (from one MPC step to the next).
+   and reused while the active set stays the same (from one MPC step to the next; the
+   C core's ``tiny_polish`` also refactors only the stages up to the last change).
 3. **Verify** the stated problem's KKT conditions at the result, to ``polish_tol``
    relative to their scales: every constraint (box, halfspace) primal feasible, the
    dynamics exact (by construction: the forward pass), stationarity in the inputs
    with the dynamics duals from the stationarity recursion in the states, and the
    multiplier signs of the active rows. Only a verified polish is returned.
+4. **Repair** a guess that fails (up to :data:`POLISH_REPAIRS` times): rows whose
+   multiplier has the wrong sign leave the set, violated constraints join it.
+
+The engines call this at ADMM's termination checks (``numpy_engine.solve``, and
+``tiny_solve`` in C, which implements the same steps): when ADMM meets its tolerances,
+and earlier once the guessed active set has held for ``polish_stable`` checks.
 
 A wrong guess cannot pass step 3: a constraint left out is violated (or, if it is
 not, the point is optimal for the stated problem anyway), a constraint wrongly held
@@ -38,8 +45,8 @@ from .cache import riccati_recursion
 # in fewer steps but puts rounding errors of sigma * 1e-16 into the multipliers (at 1e7
 # they stall at 1e-8; at 1e4 an input halfspace's multiplier stalled at a stationarity
 # residual of 1.2e-8, above polish_tol); at 1e3 a state bound held on consecutive stages
-# needs 25 refinement steps (polish_refine_iter), at 1e4 ten. A smaller delta converges faster where
-# the reduced Hessian is small (with delta = 1e-9 every benchmark family's median polish
+# needs 25 refinement steps (polish_refine_iter), at 1e4 ten. A smaller delta converges
+# faster where the reduced Hessian is small (with delta = 1e-9 every benchmark family's median polish
 # is as fast or faster than with 1e-5, equally accurate; with 1e-5 a problem with R ~ 1e-2
 # and Qf ~ 1e4 never verified).
 POLISH_SIGMA = 1e3
