@@ -472,3 +472,22 @@ def test_polish_agrees_with_the_reference_engine(options):
             + 0.3 * rng.standard_normal(ref.problem.n)
         x = np.clip(x, 0.9 * ref.problem.x_sets.lower[0], 0.9 * ref.problem.x_sets.upper[0])
     assert polished >= 10
+
+
+def test_polish_arrays_come_from_the_cores_one_description():
+    """PolishArrays allocates what tinympc._core.polish_layout (TINY_POLISH_ARRAYS) lists;
+    an array of another size is refused by the binding with the array's name."""
+    from tinympc.workspace import PolishArrays, Workspace
+    prob = random_problem(2, n=4, m=3, N=6, halfspaces=(2, 1))
+    layout = _core.polish_layout(4, 3, 6, 2, 1)
+    ws = Workspace(prob)
+    assert ws.polish.fields == tuple(name for name, _ in layout)
+    for name, count in layout:
+        assert getattr(ws.polish, name).size == count, name
+    assert ws.polish.lam_x.shape == (6, 4) and ws.polish.eta_u.shape == (5, 1)
+    bad = PolishArrays(prob, [(k, c + 1 if k == "scratch" else c) for k, c in layout])
+    solver = TinyMPC(prob, engine="c")
+    solver.workspace.polish = bad
+    count = dict(layout)["scratch"]
+    with pytest.raises(ValueError, match=f"^scratch: has {count + 1} numbers, expected {count}"):
+        solver.solve(start(prob, 2))

@@ -43,7 +43,8 @@ class Workspace:
         self.z_prev, self.w_prev = z((N, n)), z((N - 1, m))
         self.rho_index = 0
         self.has_solution = False
-        self.polish = PolishArrays(problem)
+        layout = _polish_layout(problem)
+        self.polish = PolishArrays(problem, layout) if layout is not None else None
 
     def reset(self):
         """Cold start: zero slacks, duals and multipliers."""
@@ -66,45 +67,45 @@ class Workspace:
             self.nu_x, self.nu_x_prev = np.zeros((N, px)), np.zeros((N, px))
         if self.nu_u.shape[1] != pu:
             self.nu_u, self.nu_u_prev = np.zeros((N - 1, pu)), np.zeros((N - 1, pu))
-        if (self.polish.px, self.polish.pu) != (px, pu):
-            self.polish = PolishArrays(problem)
+        if self.polish is not None and (self.polish.px, self.polish.pu) != (px, pu):
+            self.polish = PolishArrays(problem, _polish_layout(problem))
+
+
+def _polish_layout(problem):
+    """The core's description of its polishing arrays, or ``None`` without the C core."""
+    try:
+        from . import _core
+    except ImportError:
+        return None
+    return _core.polish_layout(problem.n, problem.m, problem.N, problem.x_sets.num_halfspaces,
+                               problem.u_sets.num_halfspaces)
 
 
 class PolishArrays:
-    """The arrays of the compiled polish (``tiny_polish_workspace`` in tinympc_core.h).
+    """The arrays of the compiled polish (``tiny_polish_workspace``), allocated from the
+    core's own description of them (``tinympc._core.polish_layout``, the list
+    ``TINY_POLISH_ARRAYS`` of tinympc_core.h, whose comment says what each holds).
 
-    ``FIELDS`` is their order across the binding. ``active`` holds the 0/1 masks
-    ``x_upper, x_lower`` (N, n), ``x_rows`` (N, px), ``u_upper, u_lower`` (N-1, m),
-    ``u_rows`` (N-1, pu) one after the other (views below); ``K, C1, Pf`` the
-    factorisation of every stage and ``P`` its cost-to-go matrices; ``lam_*, eta_*`` the multipliers, ``x, u`` the
-    polished point and ``mu`` the dynamics duals of the last polish.
+    ``fields`` is their order across the binding. Python reads the stage-shaped views
+    ``lam_x, lam_u, eta_x, eta_u, x, u, mu`` (the polished point and its duals) and the
+    masks ``x_upper, x_lower, x_rows, u_upper, u_lower, u_rows`` (views into ``active``).
     """
 
-    FIELDS = ("active", "active_prev", "guess", "K", "C1", "Pf", "P", "lam_x", "lam_u", "eta_x", "eta_u",
-              "x", "u", "qt", "rt", "p", "d", "x_prev", "u_prev", "mu", "scratch")
-
-    def __init__(self, problem):
+    def __init__(self, problem, layout):
         N, n, m = problem.N, problem.n, problem.m
         px, pu = problem.x_sets.num_halfspaces, problem.u_sets.num_halfspaces
         self.px, self.pu = px, pu
-        z = np.zeros
-        shapes = [(N, n), (N, n), (N, px), (N - 1, m), (N - 1, m), (N - 1, pu)]
-        self.active = z(sum(a * b for a, b in shapes))
-        self.active_prev = z(self.active.size)
-        self.guess = z(self.active.size)
+        self.fields = tuple(name for name, _ in layout)
+        for name, count in layout:
+            setattr(self, name, np.zeros(count))
+        shapes = dict(lam_x=(N, n), lam_u=(N - 1, m), eta_x=(N, px), eta_u=(N - 1, pu),
+                      x=(N, n), u=(N - 1, m), mu=(N, n))
+        for name, shape in shapes.items():
+            setattr(self, name, getattr(self, name).reshape(shape))
         views, offset = [], 0
-        for shape in shapes:
+        for shape in [(N, n), (N, n), (N, px), (N - 1, m), (N - 1, m), (N - 1, pu)]:
             size = shape[0] * shape[1]
             views.append(self.active[offset:offset + size].reshape(shape))
             offset += size
         (self.x_upper, self.x_lower, self.x_rows, self.u_upper, self.u_lower,
          self.u_rows) = views
-        self.K, self.C1, self.Pf = z((N - 1, m, n)), z((N - 1, m, m)), z((N - 1, n))
-        self.P = z((N, n, n))
-        self.lam_x, self.lam_u = z((N, n)), z((N - 1, m))
-        self.eta_x, self.eta_u = z((N, px)), z((N - 1, pu))
-        self.x, self.u = z((N, n)), z((N - 1, m))
-        self.qt, self.rt, self.p, self.d = z((N, n)), z((N - 1, m)), z((N, n)), z((N - 1, m))
-        self.x_prev, self.u_prev = z((N, n)), z((N - 1, m))
-        self.mu = z((N, n))
-        self.scratch = z(4 * n * n + 4 * m * n + m * m + 5 * n + 3 * m)  # TINY_POLISH_SCRATCH

@@ -153,20 +153,9 @@ int main(int argc, char **argv)
         st.polish_stable = (int)next();
         if (polish) {
             static tiny_polish_workspace pw;
-            const long na = TINY_POLISH_ACTIVE(n, m, N, px, pu);
-            pw.active = unwritten(na); pw.active_prev = unwritten(na); pw.guess = unwritten(na);
-            pw.active_len = na;
-            pw.x_upper = pw.active; pw.x_lower = pw.x_upper + lx; pw.x_rows = pw.x_lower + lx;
-            pw.u_upper = pw.x_rows + (long)N * px; pw.u_lower = pw.u_upper + lu;
-            pw.u_rows = pw.u_lower + lu;
-            pw.K = unwritten((long)(N - 1) * m * n); pw.C1 = unwritten((long)(N - 1) * m * m);
-            pw.Pf = unwritten((long)(N - 1) * n); pw.P = unwritten((long)N * n * n);
-            pw.lam_x = unwritten(lx); pw.lam_u = unwritten(lu);
-            pw.eta_x = unwritten((long)N * px); pw.eta_u = unwritten((long)(N - 1) * pu);
-            pw.x = unwritten(lx); pw.u = unwritten(lu); pw.qt = unwritten(lx); pw.rt = unwritten(lu);
-            pw.p = unwritten(lx); pw.d = unwritten(lu); pw.x_prev = unwritten(lx); pw.u_prev = unwritten(lu);
-            pw.mu = unwritten(lx); pw.scratch = unwritten(TINY_POLISH_SCRATCH(n, m));
-            pw.factor_valid = 0;
+#define DRIVER_POLISH_ALLOC(name, count) pw.name = unwritten(count);
+            TINY_POLISH_ARRAYS(DRIVER_POLISH_ALLOC)
+            tiny_polish_bind_masks(&pw, n, m, N, px, pu);
             ws.polish = &pw;
         }
     }

@@ -96,7 +96,10 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
     if polish is not None and not isinstance(polish, (bool, np.bool_)):
         raise DataError("polish", f"must be True, False or None, got {polish!r}")
     if polish is None:
-        polish = bool(solver.settings.polishing) and not use_float
+        polish = bool(solver.settings.polishing) and not use_float and _has_core()
+    if polish and not _has_core():
+        raise DataError("polish", "generating the polish needs the compiled C core "
+                                  "(tinympc._core): it describes the polishing arrays")
     if not isinstance(use_float, (bool, np.bool_)):
         raise DataError("use_float", f"must be True or False, got {use_float!r}")
     if not isinstance(constant_sets, (bool, np.bool_)):
@@ -135,6 +138,14 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
         print(f"tinympc codegen: wrote {folder} (n={prob.n}, m={prob.m}, N={prob.N}, "
               f"{'float' if use_float else 'double'}, {len(solver.caches)} cached rho)")
     return folder
+
+
+def _has_core():
+    try:
+        from .. import _core  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def _flags(solver):
@@ -299,29 +310,25 @@ def polish_tol(settings, use_float):
 
 
 def _polish_workspace(prob, px, pu, keep_p):
-    """Static arrays of the polish (tinympc.workspace.PolishArrays) and their struct.
+    """Static arrays of the polish and their struct, from the core's own description of
+    them (``tinympc._core.polish_layout``: ``TINY_POLISH_ARRAYS`` of tinympc_core.h).
 
     ``keep_p``: keep the cost-to-go of every stage (N n^2 numbers) so that a changed active
     set refactors only the stages up to the last change; off in single precision, where
-    RAM is the budget (every change then refactors all stages)."""
-    n, m, N = prob.n, prob.m, prob.N
-    lx, lu = N * n, (N - 1) * m
-    na = N * (2 * n + px) + (N - 1) * (2 * m + pu)
-    sizes = dict(active=na, active_prev=na, guess=na, K=(N - 1) * m * n, C1=(N - 1) * m * m,
-                 Pf=(N - 1) * n, P=N * n * n if keep_p else 0, lam_x=lx, lam_u=lu, eta_x=max(1, N * px),
-                 eta_u=max(1, (N - 1) * pu), x=lx, u=lu, qt=lx, rt=lu, p=lx, d=lu, x_prev=lx,
-                 u_prev=lu, mu=lx)
-    out = ["/* Polishing arrays (tiny_polish_workspace, tinympc.workspace.PolishArrays). */"]
-    for name, size in sizes.items():
-        if size:
-            out.append(f"static tiny_float pw_{name}[{size}];")
-    out.append(f"static tiny_float pw_scratch[TINY_POLISH_SCRATCH({n}, {m})];")
-    fields = ", ".join(f".{k} = pw_{k}" if size else f".{k} = NULL"
-                       for k, size in sizes.items() if k != "active")
-    offsets = dict(x_upper=0, x_lower=lx, x_rows=2 * lx, u_upper=2 * lx + N * px,
-                   u_lower=2 * lx + N * px + lu, u_rows=2 * lx + N * px + 2 * lu)
-    views = ", ".join(f".{k} = pw_active + {v}" for k, v in offsets.items())
-    out.append(f"static tiny_polish_workspace ws_polish = {{\n    .active = pw_active, "
-               f".active_len = {na},\n    {views},\n    {fields},\n"
-               f"    .scratch = pw_scratch, .factor_valid = 0\n}};")
+    RAM is the budget (every change then refactors all stages). The mask views are set by
+    ``tiny_polish_bind_masks`` at the first solve."""
+    from .. import _core
+
+    layout = _core.polish_layout(prob.n, prob.m, prob.N, px, pu)
+    out = ["/* Polishing arrays (TINY_POLISH_ARRAYS of tinympc_core.h). */"]
+    fields = []
+    for name, count in layout:
+        if name == "P" and not keep_p:
+            fields.append(".P = NULL")
+            continue
+        out.append(f"static tiny_float pw_{name}[{max(1, count)}];")
+        fields.append(f".{name} = pw_{name}")
+    rows = ",\n    ".join(", ".join(fields[i:i + 6]) for i in range(0, len(fields), 6))
+    out.append(f"static tiny_polish_workspace ws_polish = {{\n    {rows},\n"
+               f"    .active_len = 0, .factor_valid = 0\n}};")
     return "\n".join(out)

@@ -30,7 +30,8 @@
 #define NUM_SETS 4
 #define NUM_CACHE 3
 #define NUM_WS 19
-#define NUM_POLISH 21
+#define POLISH_ONE(name, count) +1
+#define NUM_POLISH (0 TINY_POLISH_ARRAYS(POLISH_ONE))
 #define NUM_BUFFERS (NUM_MODEL + 2 * NUM_SETS + NUM_CACHE + NUM_WS + NUM_POLISH)
 
 typedef struct {
@@ -375,30 +376,52 @@ static PyObject *Core_project(CoreObject *self, PyObject *args)
     return PyLong_FromLong(rc);
 }
 
-static const char *polish_names[NUM_POLISH] = {
-    "active", "active_prev", "guess", "K", "C1", "Pf", "P", "lam_x", "lam_u", "eta_x", "eta_u", "x", "u",
-    "qt", "rt", "p", "d", "x_prev", "u_prev", "mu", "scratch"};
+#define POLISH_NAME(name, count) #name,
+#define POLISH_COUNT(name, count) (Py_ssize_t)(count),
+#define POLISH_PTR(name, count) &pw->name,
+static const char *polish_names[NUM_POLISH] = {TINY_POLISH_ARRAYS(POLISH_NAME)};
 
-/* bind_polish(arrays): the polishing arrays (tinympc.workspace.PolishArrays, in the
- * order of polish_names), bound for the Core's lifetime; the factorisation starts
- * invalid. */
+/* The counts of TINY_POLISH_ARRAYS for the dimensions (n, m, N, px, pu). */
+static void polish_counts(int n, int m, int N, int px, int pu, Py_ssize_t out[NUM_POLISH])
+{
+    const Py_ssize_t counts[NUM_POLISH] = {TINY_POLISH_ARRAYS(POLISH_COUNT)};
+    int i;
+    for (i = 0; i < NUM_POLISH; ++i) out[i] = counts[i];
+}
+
+/* polish_layout(n, m, N, px, pu) -> ((name, count), ...): TINY_POLISH_ARRAYS, the one
+ * description of the polishing arrays (tinympc.workspace.PolishArrays allocates from it). */
+static PyObject *polish_layout(PyObject *mod, PyObject *args)
+{
+    int n, m, N, px, pu, i;
+    Py_ssize_t counts[NUM_POLISH];
+    PyObject *out;
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "iiiii", &n, &m, &N, &px, &pu)) return NULL;
+    polish_counts(n, m, N, px, pu, counts);
+    out = PyTuple_New(NUM_POLISH);
+    if (out == NULL) return NULL;
+    for (i = 0; i < NUM_POLISH; ++i) {
+        PyObject *item = Py_BuildValue("(sn)", polish_names[i], counts[i]);
+        if (item == NULL) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(out, i, item);
+    }
+    return out;
+}
+
+/* bind_polish(arrays): the polishing arrays in the order of TINY_POLISH_ARRAYS, bound for
+ * the Core's lifetime (an array of 0 numbers may be None: P, see tinympc_core.h); the
+ * factorisation starts invalid. */
 static PyObject *Core_bind_polish(CoreObject *self, PyObject *args)
 {
     PyObject *arrays, *it[NUM_POLISH];
     tiny_polish_workspace *pw = &self->pw;
     const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
-    const Py_ssize_t lx = (Py_ssize_t)N * n, lu = (Py_ssize_t)(N - 1) * m;
-    const Py_ssize_t na = TINY_POLISH_ACTIVE(n, m, N, self->px, self->pu);
-    tiny_float **ptrs[NUM_POLISH] = {&pw->active, &pw->active_prev, &pw->guess, &pw->K, &pw->C1, &pw->Pf,
-                                     &pw->P, &pw->lam_x, &pw->lam_u, &pw->eta_x, &pw->eta_u, &pw->x,
-                                     &pw->u, &pw->qt, &pw->rt, &pw->p, &pw->d, &pw->x_prev,
-                                     &pw->u_prev, &pw->mu, &pw->scratch};
-    Py_ssize_t lens[NUM_POLISH] = {na, na, na, (Py_ssize_t)(N - 1) * m * n,
-                                   (Py_ssize_t)(N - 1) * m * m, (Py_ssize_t)(N - 1) * n,
-                                   (Py_ssize_t)N * n * n, lx, lu,
-                                   (Py_ssize_t)N * self->px, (Py_ssize_t)(N - 1) * self->pu,
-                                   lx, lu, lx, lu, lx, lu, lx, lu, lx,
-                                   TINY_POLISH_SCRATCH(n, m)};
+    tiny_float **ptrs[NUM_POLISH] = {TINY_POLISH_ARRAYS(POLISH_PTR)};
+    Py_ssize_t lens[NUM_POLISH];
     int i;
     if (self->caches == NULL || self->polish_bound) {
         PyErr_SetString(PyExc_RuntimeError, "Core is not initialised, or polish already bound");
@@ -406,16 +429,15 @@ static PyObject *Core_bind_polish(CoreObject *self, PyObject *args)
     }
     if (!PyArg_ParseTuple(args, "O", &arrays)) return NULL;
     if (fetch_seq(arrays, NUM_POLISH, it, "polish arrays") != 0) return NULL;
-    for (i = 0; i < NUM_POLISH; ++i)
+    polish_counts(n, m, N, self->px, self->pu, lens);
+    for (i = 0; i < NUM_POLISH; ++i) {
+        if (it[i] == Py_None && strcmp(polish_names[i], "P") == 0) {
+            *ptrs[i] = NULL;
+            continue;
+        }
         if (!(*ptrs[i] = take(self, it[i], lens[i], 1, polish_names[i]))) return NULL;
-    pw->active_len = (long)na;
-    pw->x_upper = pw->active;
-    pw->x_lower = pw->x_upper + lx;
-    pw->x_rows = pw->x_lower + lx;
-    pw->u_upper = pw->x_rows + (long)N * self->px;
-    pw->u_lower = pw->u_upper + lu;
-    pw->u_rows = pw->u_lower + lu;
-    pw->factor_valid = 0;
+    }
+    tiny_polish_bind_masks(pw, n, m, N, self->px, self->pu);
     self->polish_bound = 1;
     Py_RETURN_NONE;
 }
@@ -472,9 +494,15 @@ static PyTypeObject CoreType = {
     .tp_new = PyType_GenericNew,
 };
 
+static PyMethodDef module_methods[] = {
+    {"polish_layout", polish_layout, METH_VARARGS,
+     "polish_layout(n, m, N, px, pu) -> ((name, count), ...): the polishing arrays "
+     "(TINY_POLISH_ARRAYS of tinympc_core.h)."},
+    {NULL, NULL, 0, NULL}};
+
 static struct PyModuleDef coremodule = {
     PyModuleDef_HEAD_INIT, "tinympc._core",
-    "The compiled C99 core of tinympc (tinympc/csrc/tinympc_core.c).", -1, NULL,
+    "The compiled C99 core of tinympc (tinympc/csrc/tinympc_core.c).", -1, module_methods,
     NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__core(void)

@@ -1026,6 +1026,19 @@ static void polish_guess_block(const tiny_sets *s, const tiny_float *slack, cons
     }
 }
 
+void tiny_polish_bind_masks(tiny_polish_workspace *pw, int n, int m, int N, int px, int pu)
+{
+    const long lx = (long)N * n, lu = (long)(N - 1) * m;
+    pw->active_len = TINY_POLISH_ACTIVE(n, m, N, px, pu);
+    pw->x_upper = pw->active;
+    pw->x_lower = pw->x_upper + lx;
+    pw->x_rows = pw->x_lower + lx;
+    pw->u_upper = pw->x_rows + (long)N * px;
+    pw->u_lower = pw->u_upper + lu;
+    pw->u_rows = pw->u_lower + lu;
+    pw->factor_valid = 0;
+}
+
 void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                        tiny_polish_workspace *pw)
 {

@@ -284,30 +284,62 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 #define TINY_POLISH_ACTIVE(n, m, N, px, pu) \
     ((N) * (2 * (n) + (px)) + ((N) - 1) * (2 * (m) + (pu)))
 
-/* Polishing arrays, owned by the caller.  The active masks (0 or 1) are views into
- * active[0 .. TINY_POLISH_ACTIVE): x_upper, x_lower (N, n), x_rows (N, px), u_upper,
- * u_lower (N-1, m), u_rows (N-1, pu), in this order.  active_prev holds the masks
- * of the last factorisation, valid while factor_valid is 1 (set it to 0 when the
- * data change); the stages after the last one whose masks changed are reused. */
+/* The polishing arrays, X(name, count) each in order, count in the dimensions n, m, N,
+ * px, pu (identifiers where the list is expanded). This list is the one description of
+ * them: the struct below, the Python binding's buffer table (tinympc._core.polish_layout,
+ * from which tinympc.workspace.PolishArrays allocates), generated code's static arrays
+ * and the C test driver are all expanded from it.
+ *   active, active_prev, guess  the active masks (0/1): x_upper, x_lower (N, n),
+ *       x_rows (N, px), u_upper, u_lower (N-1, m), u_rows (N-1, pu), one after the other;
+ *       the masks of the last factorisation; the previous termination check's guess
+ *   K, C1, Pf      the factorisation of every stage (N-1, m, n), (N-1, m, m), (N-1, n)
+ *   P              (N, n, n) the cost-to-go P_k, k = 1..N-1 (row 0 unused): a change of the
+ *                  active set at stage j refactors only the stages up to j; NULL (N n^2
+ *                  numbers less): every change refactors all stages
+ *   lam_x, lam_u   (N, n), (N-1, m) box multipliers (active components only)
+ *   eta_x, eta_u   (N, px), (N-1, pu) halfspace multipliers
+ *   x, u           (N, n), (N-1, m) the polished point
+ *   qt, rt, p, d   the Riccati passes' arrays
+ *   x_prev, u_prev (N, n), (N-1, m) the proximal point
+ *   mu             (N, n) dynamics duals
+ *   scratch        TINY_POLISH_SCRATCH(n, m) */
+#define TINY_POLISH_ARRAYS(X) \
+    X(active, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
+    X(active_prev, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
+    X(guess, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
+    X(K, ((N) - 1) * (m) * (n)) \
+    X(C1, ((N) - 1) * (m) * (m)) \
+    X(Pf, ((N) - 1) * (n)) \
+    X(P, (N) * (n) * (n)) \
+    X(lam_x, (N) * (n)) \
+    X(lam_u, ((N) - 1) * (m)) \
+    X(eta_x, (N) * (px)) \
+    X(eta_u, ((N) - 1) * (pu)) \
+    X(x, (N) * (n)) \
+    X(u, ((N) - 1) * (m)) \
+    X(qt, (N) * (n)) \
+    X(rt, ((N) - 1) * (m)) \
+    X(p, (N) * (n)) \
+    X(d, ((N) - 1) * (m)) \
+    X(x_prev, (N) * (n)) \
+    X(u_prev, ((N) - 1) * (m)) \
+    X(mu, (N) * (n)) \
+    X(scratch, TINY_POLISH_SCRATCH(n, m))
+
+#define TINY_POLISH_FIELD(name, count) tiny_float *name;
+
+/* Polishing arrays, owned by the caller (TINY_POLISH_ARRAYS), the views of the masks into
+ * active (set them with tiny_polish_bind_masks) and whether the kept factorisation is
+ * valid (set it to 0 when the data change). */
 typedef struct tiny_polish_workspace_s {
-    tiny_float *active, *active_prev;   /* TINY_POLISH_ACTIVE */
-    tiny_float *guess;                  /* TINY_POLISH_ACTIVE: the previous check's guess */
+    TINY_POLISH_ARRAYS(TINY_POLISH_FIELD)
     long active_len;
     tiny_float *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows;
-    tiny_float *K, *C1, *Pf;            /* (N-1, m, n), (N-1, m, m), (N-1, n): every stage */
-    tiny_float *P;                      /* (N, n, n) cost-to-go P_k, k = 1..N-1 (row 0 unused):
-                                           a change of the active set at stage j refactors
-                                           only the stages up to j; NULL (N n^2 numbers
-                                           less): every change refactors all stages */
-    tiny_float *lam_x, *lam_u;          /* (N, n), (N-1, m) box multipliers (active only) */
-    tiny_float *eta_x, *eta_u;          /* (N, px), (N-1, pu) halfspace multipliers */
-    tiny_float *x, *u;                  /* (N, n), (N-1, m) the polished point */
-    tiny_float *qt, *rt, *p, *d;        /* the Riccati passes' arrays */
-    tiny_float *x_prev, *u_prev;        /* (N, n), (N-1, m) the proximal point */
-    tiny_float *mu;                     /* (N, n) dynamics duals */
-    tiny_float *scratch;                /* TINY_POLISH_SCRATCH(n, m) */
     int factor_valid;
 } tiny_polish_workspace;
+
+/* Point the mask views into pw->active, set active_len and invalidate the factorisation. */
+void tiny_polish_bind_masks(tiny_polish_workspace *pw, int n, int m, int N, int px, int pu);
 
 /* Penalty sigma and proximal weight delta of the regularised KKT system, the
  * verification tolerance, refinement steps and repairs of the guess. */

@@ -97,7 +97,7 @@ class _Binding:
                                packed.rho, packed.k_conv, (packed.K, packed.C1, packed.Pf),
                                tuple(arrays))
         self.polish = ws.polish
-        self.core.bind_polish(tuple(getattr(ws.polish, name) for name in ws.polish.FIELDS))
+        self.core.bind_polish(tuple(getattr(ws.polish, name) for name in ws.polish.fields))
 
     def matches(self, prob, caches, ws):
         return (self.prob is prob and self.packed.caches is caches

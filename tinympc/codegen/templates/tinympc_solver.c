@@ -249,6 +249,9 @@ int tinympc_solve(void)
     const tiny_settings *st = &tinympc_settings_data;
     tiny_float x0max = 0, tol;
     int i, ret;
+    if (tinympc_ws.polish != NULL && tinympc_ws.polish->active_len == 0) {
+        tiny_polish_bind_masks(tinympc_ws.polish, NX, NU, NK, TINYMPC_PX, TINYMPC_PU);
+    }
     if (!tinympc_warm_start) {
         tinympc_reset();
     } else if (has_solution && tinympc_shift_warm_start) {
