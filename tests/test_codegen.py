@@ -360,3 +360,29 @@ def test_float32_polish_without_kept_factorisation_on_host(tmp_path):
         assert np.all(u0 >= problem.u_sets.lower[0] - 1e-6)
         assert np.all(u0 <= problem.u_sets.upper[0] + 1e-6)
     assert polished >= 4
+
+
+def test_generated_workspace_matches_the_cores_layout(tmp_path):
+    """The generator's static workspace has every array of TINY_WORKSPACE_ARRAYS
+    (tinympc._core.workspace_layout) with its size, and so does the Python Workspace."""
+    import re
+    _core = pytest.importorskip("tinympc._core")
+    problem = _rich_problem()
+    solver = tinympc.TinyMPC(problem)
+    folder = solver.codegen(str(tmp_path / "ws"), use_float=False, polish=True)
+    with open(os.path.join(folder, "tinympc_data.c")) as fh:
+        text = fh.read()
+    px, pu = problem.x_sets.num_halfspaces, problem.u_sets.num_halfspaces
+    layout = _core.workspace_layout(problem.n, problem.m, problem.N, px, pu)
+    init = text.split("tiny_workspace tinympc_ws = {", 1)[1].split("};", 1)[0]
+    for name, count in layout:
+        assert f".{name} = ws_{name}" in init, name
+        sized = re.search(rf"tiny_float ws_{name}\[(\d+)\]", text)
+        if sized:                               # q and r are written with their values
+            assert int(sized.group(1)) == max(1, count), name
+        else:
+            values = re.search(rf"tiny_float ws_{name}\[\] = \{{([^}}]*)\}}", text)
+            assert values and len(values.group(1).split(",")) == count, name
+        assert getattr(solver.workspace, name).size == count, name
+    for name, count in _core.polish_layout(problem.n, problem.m, problem.N, px, pu):
+        assert re.search(rf"tiny_float pw_{name}\[{max(1, count)}\]", text), name

@@ -60,7 +60,8 @@ static double now(void *ctx)
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-#define NWS 19
+#define DRIVER_WS_ONE(name, count) +1
+#define NWS (0 TINY_WORKSPACE_ARRAYS(DRIVER_WS_ONE))
 
 int main(int argc, char **argv)
 {
@@ -129,11 +130,10 @@ int main(int argc, char **argv)
     data.caches = caches;
     data.num_caches = nc;
     {
-        double **p[NWS] = {&ws.x0, &ws.q, &ws.r, &ws.x, &ws.u, &ws.z, &ws.w, &ws.y, &ws.g,
-                           &ws.nu_x, &ws.nu_u, &ws.nu_x_prev, &ws.nu_u_prev, &ws.qt, &ws.rt,
-                           &ws.p, &ws.d, &ws.z_prev, &ws.w_prev};
-        long l[NWS] = {n, lx, lu, lx, lu, lx, lu, lx, lu, (long)N * px, (long)(N - 1) * pu,
-                       (long)N * px, (long)(N - 1) * pu, lx, lu, lx, lu, lx, lu};
+#define DRIVER_WS_PTR(name, count) &ws.name,
+#define DRIVER_WS_COUNT(name, count) (long)(count),
+        double **p[NWS] = {TINY_WORKSPACE_ARRAYS(DRIVER_WS_PTR)};
+        long l[NWS] = {TINY_WORKSPACE_ARRAYS(DRIVER_WS_COUNT)};
         for (i = 0; i < NWS; ++i) {
             ptrs[i] = p[i];
             lens[i] = l[i];

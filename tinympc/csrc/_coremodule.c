@@ -25,11 +25,13 @@
 #error "the Python binding works on float64 arrays: build it without TINY_USE_FLOAT"
 #endif
 
-/* Buffers held by a Core: model (8), x sets (4), u sets (4), caches (3), workspace (19). */
+/* Buffers held by a Core: model (8), x sets (4), u sets (4), caches (3), workspace and
+ * polish arrays (TINY_WORKSPACE_ARRAYS, TINY_POLISH_ARRAYS of tinympc_core.h). */
 #define NUM_MODEL 8
 #define NUM_SETS 4
 #define NUM_CACHE 3
-#define NUM_WS 19
+#define WS_ONE(name, count) +1
+#define NUM_WS (0 TINY_WORKSPACE_ARRAYS(WS_ONE))
 #define POLISH_ONE(name, count) +1
 #define NUM_POLISH (0 TINY_POLISH_ARRAYS(POLISH_ONE))
 #define NUM_BUFFERS (NUM_MODEL + 2 * NUM_SETS + NUM_CACHE + NUM_WS + NUM_POLISH)
@@ -145,9 +147,34 @@ static int take_sets(CoreObject *self, PyObject *tuple, tiny_sets *sets, int sta
     return 0;
 }
 
-static const char *ws_names[NUM_WS] = {
-    "x0", "q", "r", "x", "u", "z", "w", "y", "g", "nu_x", "nu_u", "nu_x_prev", "nu_u_prev",
-    "qt", "rt", "p", "d", "z_prev", "w_prev"};
+#define WS_NAME(name, count) #name,
+#define WS_COUNT(name, count) (Py_ssize_t)(count),
+#define WS_PTR(name, count) &w->name,
+static const char *ws_names[NUM_WS] = {TINY_WORKSPACE_ARRAYS(WS_NAME)};
+
+/* workspace_layout(n, m, N, px, pu) -> ((name, count), ...): TINY_WORKSPACE_ARRAYS, the
+ * order Core() takes the workspace arrays in. */
+static PyObject *workspace_layout(PyObject *mod, PyObject *args)
+{
+    int n, m, N, px, pu, i;
+    PyObject *out;
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "iiiii", &n, &m, &N, &px, &pu)) return NULL;
+    {
+        const Py_ssize_t counts[NUM_WS] = {TINY_WORKSPACE_ARRAYS(WS_COUNT)};
+        out = PyTuple_New(NUM_WS);
+        if (out == NULL) return NULL;
+        for (i = 0; i < NUM_WS; ++i) {
+            PyObject *item = Py_BuildValue("(sn)", ws_names[i], counts[i]);
+            if (item == NULL) {
+                Py_DECREF(out);
+                return NULL;
+            }
+            PyTuple_SET_ITEM(out, i, item);
+        }
+    }
+    return out;
+}
 
 /* Core(dims, model, x_sets, u_sets, cache_rho, cache_k_conv, cache_arrays, workspace) */
 static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
@@ -226,18 +253,11 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
     self->data.caches = self->caches;
     self->data.num_caches = (int)nc;
 
-    /* the workspace arrays, in the order of ws_names */
+    /* the workspace arrays, in the order of TINY_WORKSPACE_ARRAYS */
     {
         tiny_workspace *w = &self->ws;
-        Py_ssize_t lx = (Py_ssize_t)N * n, lu = (Py_ssize_t)(N - 1) * m;
-        tiny_float **ptrs[NUM_WS] = {&w->x0, &w->q, &w->r, &w->x, &w->u, &w->z, &w->w,
-                                     &w->y, &w->g, &w->nu_x, &w->nu_u, &w->nu_x_prev,
-                                     &w->nu_u_prev, &w->qt, &w->rt, &w->p, &w->d, &w->z_prev,
-                                     &w->w_prev};
-        Py_ssize_t lens[NUM_WS] = {n, lx, lu, lx, lu, lx, lu, lx, lu,
-                                   (Py_ssize_t)N * px, (Py_ssize_t)(N - 1) * pu,
-                                   (Py_ssize_t)N * px, (Py_ssize_t)(N - 1) * pu,
-                                   lx, lu, lx, lu, lx, lu};
+        tiny_float **ptrs[NUM_WS] = {TINY_WORKSPACE_ARRAYS(WS_PTR)};
+        const Py_ssize_t lens[NUM_WS] = {TINY_WORKSPACE_ARRAYS(WS_COUNT)};
         for (i = 0; i < NUM_WS; ++i) {
             wsp[i] = ptrs[i];
             wslen[i] = lens[i];
@@ -495,6 +515,9 @@ static PyTypeObject CoreType = {
 };
 
 static PyMethodDef module_methods[] = {
+    {"workspace_layout", workspace_layout, METH_VARARGS,
+     "workspace_layout(n, m, N, px, pu) -> ((name, count), ...): the workspace arrays in "
+     "the order Core() takes them (TINY_WORKSPACE_ARRAYS of tinympc_core.h)."},
     {"polish_layout", polish_layout, METH_VARARGS,
      "polish_layout(n, m, N, px, pu) -> ((name, count), ...): the polishing arrays "
      "(TINY_POLISH_ARRAYS of tinympc_core.h)."},

@@ -134,18 +134,35 @@ struct tiny_polish_workspace_s;
 
 /* The iterates and per-solve data (tinympc.workspace.Workspace), px, pu =
  * x_sets / u_sets num_halfspaces.  Row 0 of the state slacks and duals is
- * x_1 = x0 (not iterated on). */
+ * x_1 = x0 (not iterated on).  TINY_WORKSPACE_ARRAYS(X) lists its arrays, X(name,
+ * count) in order, count in n, m, N, px, pu: the struct, the Python binding's buffer
+ * table (tinympc._core.workspace_layout, against which tinympc.workspace.Workspace and
+ * the code generator are tested) and the C test driver are expanded from it.
+ *   x0             (n)         initial state
+ *   q, r           (N, n), (N-1, m)   linear cost (references folded in)
+ *   x, u           (N, n), (N-1, m)   primal iterate (the output of a solve, see
+ *                                     tiny_output_slack)
+ *   z, w           slacks;  y, g  scaled duals
+ *   nu_x, nu_u     (N, px), (N-1, pu) scaled halfspace multipliers
+ *   nu_x_prev, nu_u_prev              the same, previous projection
+ *   qt, rt         linear cost of the primal step;  p, d  linear cost-to-go, feedforward
+ *   z_prev, w_prev previous slacks */
+#define TINY_WORKSPACE_ARRAYS(X) \
+    X(x0, (n)) \
+    X(q, (N) * (n)) X(r, ((N) - 1) * (m)) \
+    X(x, (N) * (n)) X(u, ((N) - 1) * (m)) \
+    X(z, (N) * (n)) X(w, ((N) - 1) * (m)) \
+    X(y, (N) * (n)) X(g, ((N) - 1) * (m)) \
+    X(nu_x, (N) * (px)) X(nu_u, ((N) - 1) * (pu)) \
+    X(nu_x_prev, (N) * (px)) X(nu_u_prev, ((N) - 1) * (pu)) \
+    X(qt, (N) * (n)) X(rt, ((N) - 1) * (m)) \
+    X(p, (N) * (n)) X(d, ((N) - 1) * (m)) \
+    X(z_prev, (N) * (n)) X(w_prev, ((N) - 1) * (m))
+
+#define TINY_WORKSPACE_FIELD(name, count) tiny_float *name;
+
 typedef struct {
-    tiny_float *x0;           /* (n)       initial state */
-    tiny_float *q, *r;        /* (N, n), (N-1, m)  linear cost (references folded in) */
-    tiny_float *x, *u;        /* (N, n), (N-1, m)  primal iterate */
-    tiny_float *z, *w;        /* (N, n), (N-1, m)  slacks */
-    tiny_float *y, *g;        /* (N, n), (N-1, m)  scaled duals */
-    tiny_float *nu_x, *nu_u;  /* (N, px), (N-1, pu) scaled halfspace multipliers */
-    tiny_float *nu_x_prev, *nu_u_prev;  /* the same, previous projection */
-    tiny_float *qt, *rt;      /* (N, n), (N-1, m)  linear cost of the primal step */
-    tiny_float *p, *d;        /* (N, n), (N-1, m)  linear cost-to-go, feedforward */
-    tiny_float *z_prev, *w_prev;        /* (N, n), (N-1, m) previous slacks */
+    TINY_WORKSPACE_ARRAYS(TINY_WORKSPACE_FIELD)
     tiny_float *scratch;      /* TINY_SCRATCH_SIZE(n, m, px, pu) */
     int rho_index;            /* current entry of the ladder, in/out */
     /* Polishing arrays (tiny_polish_workspace); NULL: tiny_solve does not polish. */

@@ -26,9 +26,9 @@ _STATUS = {
     _core.PRIMAL_INFEASIBLE: PRIMAL_INFEASIBLE,
 }
 
-# Workspace arrays in the order tinympc._core.Core expects them.
-_WS_FIELDS = ("x0", "q", "r", "x", "u", "z", "w", "y", "g", "nu_x", "nu_u", "nu_x_prev",
-              "nu_u_prev", "qt", "rt", "p", "d", "z_prev", "w_prev")
+# Workspace arrays in the order tinympc._core.Core expects them: the core's own list
+# (TINY_WORKSPACE_ARRAYS of tinympc_core.h).
+_WS_FIELDS = tuple(name for name, _ in _core.workspace_layout(1, 1, 2, 0, 0))
 
 
 def _f64(name, arr, shape):
