@@ -386,3 +386,23 @@ def test_generated_workspace_matches_the_cores_layout(tmp_path):
         assert getattr(solver.workspace, name).size == count, name
     for name, count in _core.polish_layout(problem.n, problem.m, problem.N, px, pu):
         assert re.search(rf"tiny_float pw_{name}\[{max(1, count)}\]", text), name
+
+
+def test_generated_settings_set_every_field_the_core_has(tmp_path):
+    """The generated tiny_settings initializer names every numeric field of
+    TINY_SETTINGS_NUMBERS (tinympc._core.settings_fields), with the values the extension
+    passes (tinympc.engine.c_engine.core_settings)."""
+    import re
+    _core = pytest.importorskip("tinympc._core")
+    from tinympc.engine import c_engine
+    solver = tinympc.TinyMPC(_rich_problem(), max_iter=77, polish_stable=3, time_limit=0.5)
+    folder = solver.codegen(str(tmp_path / "st"), use_float=False)
+    with open(os.path.join(folder, "tinympc_data.c")) as fh:
+        init = fh.read().split("tiny_settings tinympc_settings_data = {", 1)[1].split("};")[0]
+    given = dict(re.findall(r"\.(\w+) = ([^,\n]+)", init))
+    expected = c_engine.core_settings(solver.settings, solver.polisher)
+    assert set(_core.settings_fields()) <= set(given)
+    for name in _core.settings_fields():
+        value = given[name].strip()
+        assert float(value.rstrip("f").replace("(tiny_float)", "")) == pytest.approx(
+            float(expected[name]), rel=1e-15), name

@@ -106,6 +106,7 @@ class Settings:
     )
 
     def __init__(self, **kwargs):
+        object.__setattr__(self, "version", 0)
         for key, value in self._defaults.items():
             object.__setattr__(self, key, value)
         self.update(**kwargs)
@@ -167,6 +168,7 @@ class Settings:
             if value not in ("auto", "c", "numpy"):
                 raise SettingsError(given, f"must be 'auto', 'c' or 'numpy', got {value!r}")
         object.__setattr__(self, key, value)
+        object.__setattr__(self, "version", self.version + 1)   # for caches of derived data
 
     @property
     def rho_values(self):

@@ -281,23 +281,68 @@ fail:
     return -1;
 }
 
+/* One numeric setting from the dict, by its C name (TINY_SETTINGS_NUMBERS). */
+static int setting_double(PyObject *dict, const char *name, double *out)
+{
+    PyObject *v = PyDict_GetItemString(dict, name);   /* borrowed */
+    if (v == NULL) {
+        PyErr_Format(PyExc_KeyError, "settings: missing %s", name);
+        return -1;
+    }
+    *out = PyFloat_AsDouble(v);
+    return PyErr_Occurred() ? -1 : 0;
+}
+
+static int setting_int(PyObject *dict, const char *name, int *out)
+{
+    double v;
+    if (setting_double(dict, name, &v) != 0) return -1;
+    *out = (int)v;
+    return 0;
+}
+
+#define SETTING_READ_tiny_float(name) setting_double(dict, #name, &st.name)
+#define SETTING_READ_double(name) setting_double(dict, #name, &st.name)
+#define SETTING_READ_int(name) setting_int(dict, #name, &st.name)
+#define SETTING_READ(name, type) if (SETTING_READ_##type(name) != 0) return NULL;
+#define SETTING_NAME(name, type) #name,
+
+/* settings_fields() -> the names Core.solve takes (TINY_SETTINGS_NUMBERS). */
+static PyObject *settings_fields(PyObject *mod, PyObject *noargs)
+{
+    static const char *names[] = {TINY_SETTINGS_NUMBERS(SETTING_NAME)};
+    const Py_ssize_t count = (Py_ssize_t)(sizeof(names) / sizeof(names[0]));
+    Py_ssize_t i;
+    PyObject *out = PyTuple_New(count);
+    (void)mod;
+    (void)noargs;
+    if (out == NULL) return NULL;
+    for (i = 0; i < count; ++i) {
+        PyObject *s = PyUnicode_FromString(names[i]);
+        if (s == NULL) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(out, i, s);
+    }
+    return out;
+}
+
+/* solve(rho_index, settings, verbose, polish): settings a dict with every name of
+ * TINY_SETTINGS_NUMBERS; polish: whether to polish (the arrays must be bound). */
 static PyObject *Core_solve(CoreObject *self, PyObject *args)
 {
     tiny_settings st;
     tiny_info info;
     int rho_index, verbose, rc, polish;
+    PyObject *dict;
     if (self->caches == NULL) {
         PyErr_SetString(PyExc_RuntimeError, "Core is not initialised");
         return NULL;
     }
-    if (!PyArg_ParseTuple(args, "i(ddddiiiididdp)(pdddiii)", &rho_index, &st.abs_pri_tol,
-                          &st.abs_dua_tol, &st.rel_pri_tol, &st.rel_dua_tol, &st.max_iter,
-                          &st.check_termination, &st.adaptive_rho, &st.adaptive_rho_interval,
-                          &st.adaptive_rho_tolerance, &st.check_infeasibility,
-                          &st.eps_primal_infeasible, &st.time_limit, &verbose, &polish,
-                          &st.polish_sigma, &st.polish_delta, &st.polish_tol,
-                          &st.polish_refine_iter, &st.polish_repairs, &st.polish_stable))
+    if (!PyArg_ParseTuple(args, "iO!pp", &rho_index, &PyDict_Type, &dict, &verbose, &polish))
         return NULL;
+    TINY_SETTINGS_NUMBERS(SETTING_READ)
     if (polish && !self->polish_bound) {
         PyErr_SetString(PyExc_RuntimeError, "polish arrays are not bound");
         return NULL;
@@ -491,9 +536,9 @@ static PyMethodDef Core_methods[] = {
      "polish(rho, (sigma, delta, tol, refine_iter, repairs), guess) -> (verified, "
      "factorizations, primal, dual, sign_violation, grad_scale): tiny_polish."},
     {"solve", (PyCFunction)Core_solve, METH_VARARGS,
-     "solve(rho_index, settings, polish_settings) -> (rc, status, iterations, r_pri, r_dua, "
+     "solve(rho_index, settings, verbose, polish) -> (rc, status, iterations, r_pri, r_dua, "
      "rho_index, switches, polished, polish_attempts, factorizations)\n\nRun tiny_solve on "
-     "the bound arrays."},
+     "the bound arrays; settings: a dict with the names of settings_fields()."},
     {"shift", (PyCFunction)Core_shift, METH_NOARGS, "tiny_shift on the bound workspace."},
     {"reset", (PyCFunction)Core_reset, METH_NOARGS, "tiny_reset on the bound workspace."},
     {"project", (PyCFunction)Core_project, METH_VARARGS,
@@ -515,6 +560,9 @@ static PyTypeObject CoreType = {
 };
 
 static PyMethodDef module_methods[] = {
+    {"settings_fields", settings_fields, METH_NOARGS,
+     "settings_fields() -> the setting names Core.solve takes (TINY_SETTINGS_NUMBERS of "
+     "tinympc_core.h)."},
     {"workspace_layout", workspace_layout, METH_VARARGS,
      "workspace_layout(n, m, N, px, pu) -> ((name, count), ...): the workspace arrays in "
      "the order Core() takes them (TINY_WORKSPACE_ARRAYS of tinympc_core.h)."},

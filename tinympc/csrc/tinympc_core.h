@@ -175,28 +175,39 @@ typedef double (*tiny_clock_fn)(void *ctx);
 typedef void (*tiny_log_fn)(void *ctx, int iter, tiny_float pri, tiny_float eps_pri,
                             tiny_float dua, tiny_float eps_dua, tiny_float rho);
 
-/* Settings (tinympc.settings.Settings; booleans are ints 0/1). */
+/* Settings (tinympc.settings.Settings; booleans are ints 0/1).  TINY_SETTINGS_NUMBERS(X)
+ * lists the numeric fields, X(name, type) with type tiny_float, int or double: the
+ * struct and the Python binding (which takes them by name, tinympc._core.settings_fields)
+ * are expanded from it.
+ *   abs_pri_tol, abs_dua_tol, rel_pri_tol, rel_dua_tol   tolerances (per residual block)
+ *   max_iter, check_termination (>= 1), adaptive_rho (0/1), adaptive_rho_interval (>= 1),
+ *   adaptive_rho_tolerance (>= 1)
+ *   check_infeasibility  0: off; k >= 1: look for a certificate at the termination checks
+ *                        of every k-th iteration
+ *   eps_primal_infeasible
+ *   time_limit           seconds, 0 = none (then clock is not called)
+ *   polish_sigma, polish_delta, polish_tol, polish_refine_iter, polish_repairs  tiny_polish's
+ *                        (with ws->polish set)
+ *   polish_stable        also polish when the guessed active set has not changed over this
+ *                        many termination checks (0: only when ADMM meets the tolerance) */
+#define TINY_SETTINGS_NUMBERS(X) \
+    X(abs_pri_tol, tiny_float) X(abs_dua_tol, tiny_float) \
+    X(rel_pri_tol, tiny_float) X(rel_dua_tol, tiny_float) \
+    X(max_iter, int) X(check_termination, int) X(adaptive_rho, int) \
+    X(adaptive_rho_interval, int) X(adaptive_rho_tolerance, tiny_float) \
+    X(check_infeasibility, int) X(eps_primal_infeasible, tiny_float) \
+    X(time_limit, double) \
+    X(polish_sigma, tiny_float) X(polish_delta, tiny_float) X(polish_tol, tiny_float) \
+    X(polish_refine_iter, int) X(polish_repairs, int) X(polish_stable, int)
+
+#define TINY_SETTINGS_FIELD(name, type) type name;
+
 typedef struct {
-    tiny_float abs_pri_tol, abs_dua_tol, rel_pri_tol, rel_dua_tol;
-    int max_iter;                        /* >= 1 */
-    int check_termination;               /* >= 1 */
-    int adaptive_rho;
-    int adaptive_rho_interval;           /* >= 1 */
-    tiny_float adaptive_rho_tolerance;   /* >= 1 */
-    int check_infeasibility;             /* 0: off; k >= 1: look for a certificate at the
-                                            termination checks of every k-th iteration */
-    tiny_float eps_primal_infeasible;
-    double time_limit;                   /* seconds, 0 = none (then clock is not called) */
+    TINY_SETTINGS_NUMBERS(TINY_SETTINGS_FIELD)
     tiny_clock_fn clock;                 /* required when time_limit > 0 */
     void *clock_ctx;
     tiny_log_fn log;                     /* NULL: silent */
     void *log_ctx;
-    /* Polishing (with ws->polish set): sigma, delta, tol, refine_iter, repairs of
-     * tiny_polish, and polish_stable: also try a polish when the guessed active set
-     * has not changed over this many termination checks (0: only when ADMM meets the
-     * tolerance). */
-    tiny_float polish_sigma, polish_delta, polish_tol;
-    int polish_refine_iter, polish_repairs, polish_stable;
 } tiny_settings;
 
 /* Run statistics of a solve. */

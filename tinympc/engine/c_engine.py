@@ -195,6 +195,34 @@ def polish(prob, caches, ws, polisher, rho, settings, repairs=None, act=None):
     return _polish_result(ws, verified, primal, dual, sign, gscale)
 
 
+#: The settings the core takes, by name (TINY_SETTINGS_NUMBERS of tinympc_core.h).
+CORE_SETTINGS = _core.settings_fields()
+
+# The core's settings from a Settings (and a Polisher's sigma, delta, repairs): names that
+# differ between the two sides, and the infeasibility interval that is 0 when off.
+_FROM_SETTINGS = {
+    "check_infeasibility": lambda st, pol: (st.infeasibility_check_interval
+                                            if st.check_infeasibility else 0),
+    "polish_sigma": lambda st, pol: pol.sigma if pol is not None else 0.0,
+    "polish_delta": lambda st, pol: pol.delta if pol is not None else 0.0,
+    "polish_repairs": lambda st, pol: pol.repairs if pol is not None else 0,
+}
+
+
+def core_settings(settings, polisher=None):
+    """The dict of :data:`CORE_SETTINGS` for ``settings`` (kept while the settings and the
+    polisher's constants are unchanged)."""
+    key = (settings.version, None if polisher is None
+           else (polisher.sigma, polisher.delta, polisher.repairs))
+    cached = getattr(settings, "_core_settings", None)
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    out = {name: (_FROM_SETTINGS[name](settings, polisher) if name in _FROM_SETTINGS
+                  else getattr(settings, name)) for name in CORE_SETTINGS}
+    object.__setattr__(settings, "_core_settings", (key, out))
+    return out
+
+
 def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
     """Run ADMM (and polishing, with a ``polisher``) in the C core until termination.
 
@@ -206,14 +234,7 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
     st = settings
     on = polisher is not None and st.polishing and x0_feasible
     rc, status, it, pri, dua, ws.rho_index, switches, polished, attempts, factored = \
-        b.core.solve(ws.rho_index, (
-            st.abs_pri_tol, st.abs_dua_tol, st.rel_pri_tol, st.rel_dua_tol, st.max_iter,
-            st.check_termination, st.adaptive_rho, st.adaptive_rho_interval,
-            st.adaptive_rho_tolerance,
-            st.infeasibility_check_interval if st.check_infeasibility else 0,
-            st.eps_primal_infeasible, st.time_limit, st.verbose),
-            (on, polisher.sigma if on else 0.0, polisher.delta if on else 0.0, st.polish_tol,
-             st.polish_refine_iter, polisher.repairs if on else 0, st.polish_stable))
+        b.core.solve(ws.rho_index, core_settings(st, polisher), st.verbose, on)
     if rc == _core.ERROR_EMPTY_SET:
         raise FloatingPointError("empty constraint set met during projection")
     status = _STATUS[status]
