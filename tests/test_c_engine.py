@@ -490,4 +490,25 @@ def test_polish_arrays_come_from_the_cores_one_description():
     solver.workspace.polish = bad
     count = dict(layout)["scratch"]
     with pytest.raises(ValueError, match=f"^scratch: has {count + 1} numbers, expected {count}"):
-        solver.solve(start(prob, 2))
+        c_engine.bind(solver.problem, solver.caches, solver.workspace)
+
+
+def test_the_solver_owns_its_bound_engine():
+    """Issue 11 item 3: the solver holds the engine bound to its data; nothing is stored on
+    the workspace or the problem; update() rebinds to the new sets."""
+    prob = random_problem(7, halfspaces=(2, 1))
+    solver = TinyMPC(prob, engine="c")
+    bound = solver._bound
+    assert isinstance(bound, c_engine.Bound) and bound.ws is solver.workspace
+    assert not hasattr(solver.workspace, "_c_binding") and not hasattr(solver, "_c_packed")
+    x0 = start(solver.problem, 7)
+    solver.solve(x0)
+    solver.update(u_max=0.2)
+    assert solver._bound is not bound and solver._bound.packed is bound.packed
+    assert solver._bound.binding.u_sets is solver.problem.u_sets
+    sol = solver.solve(x0)
+    assert np.max(sol.u) <= 0.2 + 1e-12
+    numpy_solver = TinyMPC(prob, engine="numpy")
+    assert numpy_solver._bound.name == "numpy_engine"
+    np.testing.assert_allclose(numpy_solver.solve(x0).u, TinyMPC(prob, engine="c").solve(x0).u,
+                               rtol=0, atol=1e-9)

@@ -84,9 +84,13 @@ class TinyMPC(compat.OfficialAPI):
         start = time.perf_counter()
         self.caches = build_caches(self.problem, self.settings.rho_values)
         self._rho_home = self.settings.rho_ladder.index(1.0)
-        if hasattr(self._engine, "prepare"):
-            self._engine.prepare(self)
+        self._bind()
         self.setup_time = time.perf_counter() - start
+
+    def _bind(self):
+        """The engine bound to the current problem, caches and workspace (owned here)."""
+        self._bound = self._engine.bind(self.problem, self.caches, self.workspace,
+                                        previous=getattr(self, "_bound", None))
 
     def _refresh_linear_terms(self):
         q, r, const = self.problem.linear_terms()
@@ -118,8 +122,7 @@ class TinyMPC(compat.OfficialAPI):
         if any(v is not None for v in (x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces)):
             self.problem.set_constraints(x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces)
             self.workspace.resize_halfspaces(self.problem)
-            if hasattr(self._engine, "constraints_changed"):
-                self._engine.constraints_changed(self)
+            self._bind()   # the new sets (and multiplier arrays)
         if any(v is not None for v in (x_ref, u_ref, q, r)):
             self.problem.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r)
             self._refresh_linear_terms()
@@ -135,8 +138,8 @@ class TinyMPC(compat.OfficialAPI):
         if any(getattr(trial, k) != v for k, v in old.items()):
             self._build_caches()
             self.reset()
-        elif hasattr(engine, "prepare"):
-            engine.prepare(self)
+        else:
+            self._bind()
 
     def warm_start(self, x=None, u=None):
         """Start the next solve from the state trajectory ``x`` (N, n) and inputs ``u`` (N-1, m)."""
@@ -204,18 +207,13 @@ class TinyMPC(compat.OfficialAPI):
         if not st.warm_start:
             self.reset()
         elif ws.has_solution and st.shift_warm_start and not self._skip_shift:
-            engine_shift = getattr(self._engine, "shift", None)
-            if engine_shift is not None:
-                engine_shift(prob, self.caches, ws)   # the same shift, done by the core
-            else:
-                ws.shift()
+            self._bound.shift()
         self._skip_shift = False
         ws.x0[...] = x0
         # x_1 = x0 is data: its set is checked here, at the primal tolerance, not iterated on.
         x0_feasible = prob.x_sets.is_unconstrained(0) or prob.x_sets.violation(0, x0) <= (
             st.abs_pri_tol + st.rel_pri_tol * float(np.max(np.abs(x0))))
-        info = self._engine.solve(prob, self.caches, st, ws, x0_feasible=x0_feasible,
-                                  polisher=self.polisher)
+        info = self._bound.solve(st, x0_feasible=x0_feasible, polisher=self.polisher)
         ws.has_solution = True
         status = PRIMAL_INFEASIBLE if not x0_feasible else info["status"]
         polished = info["polished"]

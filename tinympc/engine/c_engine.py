@@ -8,8 +8,8 @@ the rho ladder packed into three contiguous arrays (:class:`PackedCaches`), and
 the :class:`~tinympc.workspace.Workspace`'s own arrays. A solve copies nothing:
 Python validates, the core iterates in place, Python reads the workspace.
 
-The binding (a ``tinympc._core.Core``) is kept on the workspace
-(``ws._c_binding``) and rebuilt when the problem, its constraint sets, the
+The binding (a ``tinympc._core.Core``) belongs to a :class:`Bound`, which the
+solver owns (:func:`bind`) and replaces when the problem's constraint sets, the
 caches or the workspace's multiplier arrays are replaced.
 """
 
@@ -105,34 +105,38 @@ class _Binding:
                 and self.nu_x is ws.nu_x and self.nu_u is ws.nu_u and self.polish is ws.polish)
 
 
-def _binding(prob, caches, ws, packed=None):
-    b = getattr(ws, "_c_binding", None)
-    if b is not None and b.matches(prob, caches, ws):
-        return b
-    if packed is None or packed.caches is not caches:
-        if b is not None and b.packed.caches is caches:
-            packed = b.packed
-        else:
+class Bound:
+    """The C core bound to one solver's problem, caches and workspace (the engine protocol:
+    :func:`bind` makes one, the solver owns it; nothing is stored on the data it points
+    into). It keeps the packed caches and the core's state (the polish's kept
+    factorisation) from one solve to the next."""
+
+    name = "c_engine"
+
+    def __init__(self, prob, caches, ws, previous=None):
+        packed = getattr(previous, "packed", None)
+        if packed is None or packed.caches is not caches:
             packed = PackedCaches(caches, prob.n, prob.m, prob.N)
-    b = _Binding(prob, packed, ws)
-    ws._c_binding = b
-    return b
+        self.prob, self.caches, self.ws, self.packed = prob, caches, ws, packed
+        self.binding = _Binding(prob, packed, ws)
+
+    def solve(self, settings, x0_feasible=True, polisher=None):
+        return _solve(self.binding, self.caches, settings, self.ws, x0_feasible, polisher)
+
+    def shift(self):
+        """Receding-horizon shift of the warm start, done by the core (``tiny_shift``)."""
+        self.binding.core.shift()
 
 
-def prepare(solver):
-    """Pack the solver's ladder caches for the core and bind its workspace."""
-    packed = PackedCaches(solver.caches, solver.problem.n, solver.problem.m, solver.problem.N)
-    solver._c_packed = packed
-    ws = getattr(solver, "workspace", None)
-    if ws is not None:
-        ws._c_binding = None
-        _binding(solver.problem, solver.caches, ws, packed)
+def bind(prob, caches, ws, previous=None):
+    """Bind the core to ``prob``, ``caches`` and ``ws``; ``previous`` (the solver's former
+    :class:`Bound`) lends its packed caches when they are still the same."""
+    return Bound(prob, caches, ws, previous)
 
 
-def constraints_changed(solver):
-    """Re-point the core at the problem's new constraint arrays (and resized multipliers)."""
-    packed = getattr(solver, "_c_packed", None)
-    _binding(solver.problem, solver.caches, solver.workspace, packed)
+def _binding(prob, caches, ws):
+    """A binding for a one-off call of the module functions below (tests, tools)."""
+    return _Binding(prob, PackedCaches(caches, prob.n, prob.m, prob.N), ws)
 
 
 def shift(prob, caches, ws):
@@ -224,11 +228,13 @@ def core_settings(settings, polisher=None):
 
 
 def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
-    """Run ADMM (and polishing, with a ``polisher``) in the C core until termination.
+    """Run ADMM (and polishing, with a ``polisher``) in the C core until termination, on a
+    one-off binding (a solver uses its :class:`Bound`). Returns the dict of
+    :func:`numpy_engine.solve`."""
+    return _solve(_binding(prob, caches, ws), caches, settings, ws, x0_feasible, polisher)
 
-    Returns the dict of :func:`numpy_engine.solve`.
-    """
-    b = _binding(prob, caches, ws)
+
+def _solve(b, caches, settings, ws, x0_feasible, polisher):
     if not 0 <= ws.rho_index < len(caches):
         raise DataError("rho_index", f"must be in 0..{len(caches) - 1}, got {ws.rho_index}")
     st = settings

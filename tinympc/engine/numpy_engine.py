@@ -344,3 +344,25 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
     return dict(status=status, iterations=it, primal_residual=pri, dual_residual=dua,
                 rho=caches[ws.rho_index].rho, rho_switches=switches, polished=polished,
                 polish_attempts=at_check.attempts if at_check else 0)
+
+
+class Bound:
+    """The reference engine bound to one solver's problem, caches and workspace (the engine
+    protocol of :func:`tinympc.engine.c_engine.bind`)."""
+
+    name = "numpy_engine"
+
+    def __init__(self, prob, caches, ws):
+        self.prob, self.caches, self.ws = prob, caches, ws
+
+    def solve(self, settings, x0_feasible=True, polisher=None):
+        return solve(self.prob, self.caches, settings, self.ws, x0_feasible, polisher)
+
+    def shift(self):
+        """Receding-horizon shift of the warm start (:meth:`Workspace.shift`)."""
+        self.ws.shift()
+
+
+def bind(prob, caches, ws, previous=None):
+    """Bind the engine to ``prob``, ``caches`` and ``ws`` (``previous`` is not needed)."""
+    return Bound(prob, caches, ws)
