@@ -152,28 +152,34 @@ static int take_sets(CoreObject *self, PyObject *tuple, tiny_sets *sets, int sta
 #define WS_PTR(name, count) &w->name,
 static const char *ws_names[NUM_WS] = {TINY_WORKSPACE_ARRAYS(WS_NAME)};
 
+/* ((name, count), ...) of a layout list (workspace_layout, polish_layout). */
+static PyObject *layout_tuple(const char *const *names, const Py_ssize_t *counts, int len)
+{
+    PyObject *out = PyTuple_New(len);
+    int i;
+    if (out == NULL) return NULL;
+    for (i = 0; i < len; ++i) {
+        PyObject *item = Py_BuildValue("(sn)", names[i], counts[i]);
+        if (item == NULL) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(out, i, item);
+    }
+    return out;
+}
+
 /* workspace_layout(n, m, N, px, pu) -> ((name, count), ...): TINY_WORKSPACE_ARRAYS, the
  * order Core() takes the workspace arrays in. */
 static PyObject *workspace_layout(PyObject *mod, PyObject *args)
 {
-    int n, m, N, px, pu, i;
-    PyObject *out;
+    int n, m, N, px, pu;
     (void)mod;
     if (!PyArg_ParseTuple(args, "iiiii", &n, &m, &N, &px, &pu)) return NULL;
     {
         const Py_ssize_t counts[NUM_WS] = {TINY_WORKSPACE_ARRAYS(WS_COUNT)};
-        out = PyTuple_New(NUM_WS);
-        if (out == NULL) return NULL;
-        for (i = 0; i < NUM_WS; ++i) {
-            PyObject *item = Py_BuildValue("(sn)", ws_names[i], counts[i]);
-            if (item == NULL) {
-                Py_DECREF(out);
-                return NULL;
-            }
-            PyTuple_SET_ITEM(out, i, item);
-        }
+        return layout_tuple(ws_names, counts, NUM_WS);
     }
-    return out;
 }
 
 /* Core(dims, model, x_sets, u_sets, cache_rho, cache_k_conv, cache_arrays, workspace) */
@@ -458,23 +464,12 @@ static void polish_counts(int n, int m, int N, int px, int pu, Py_ssize_t out[NU
  * description of the polishing arrays (tinympc.workspace.PolishArrays allocates from it). */
 static PyObject *polish_layout(PyObject *mod, PyObject *args)
 {
-    int n, m, N, px, pu, i;
+    int n, m, N, px, pu;
     Py_ssize_t counts[NUM_POLISH];
-    PyObject *out;
     (void)mod;
     if (!PyArg_ParseTuple(args, "iiiii", &n, &m, &N, &px, &pu)) return NULL;
     polish_counts(n, m, N, px, pu, counts);
-    out = PyTuple_New(NUM_POLISH);
-    if (out == NULL) return NULL;
-    for (i = 0; i < NUM_POLISH; ++i) {
-        PyObject *item = Py_BuildValue("(sn)", polish_names[i], counts[i]);
-        if (item == NULL) {
-            Py_DECREF(out);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(out, i, item);
-    }
-    return out;
+    return layout_tuple(polish_names, counts, NUM_POLISH);
 }
 
 /* bind_polish(arrays): the polishing arrays in the order of TINY_POLISH_ARRAYS, bound for
