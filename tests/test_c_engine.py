@@ -430,9 +430,11 @@ def test_bad_calls_are_python_errors():
         c_engine.project(solver.problem, solver.caches, solver.workspace, "x", 12, np.zeros(5))
     with pytest.raises(DataError, match="v"):
         c_engine.project(solver.problem, solver.caches, solver.workspace, "x", 0, np.zeros(4))
-    with pytest.raises(ValueError, match="expected"):
-        _core.Core((2, 1, 3, 0, 0), tuple(np.zeros(1) for _ in range(8)), (), (), (1.0,), (0,),
-                   (), ())
+    with pytest.raises(ValueError, match="^A: has 1 numbers, expected 4"):
+        _core.Core((2, 1, 3, 0, 0), {name: np.zeros(1) for name in _core.model_fields()}, {},
+                   {}, (1.0,), (0,), (), ())
+    with pytest.raises(TypeError, match="model: need a dict"):
+        _core.Core((2, 1, 3, 0, 0), (), {}, {}, (1.0,), (0,), (), ())
 
 
 def test_engine_setting_selects_the_core():
@@ -512,3 +514,20 @@ def test_the_solver_owns_its_bound_engine():
     assert numpy_solver._bound.name == "numpy_engine"
     np.testing.assert_allclose(numpy_solver.solve(x0).u, TinyMPC(prob, engine="c").solve(x0).u,
                                rtol=0, atol=1e-9)
+
+
+def test_model_and_sets_cross_by_the_cores_names():
+    """The binding hands the core its model and sets by the names of TINY_MODEL_ARRAYS and
+    TINY_SETS_ARRAYS; a missing one is a KeyError naming it."""
+    prob = random_problem(3, halfspaces=(1, 1))
+    bound = TinyMPC(prob, engine="c")._bound
+    b = bound.binding
+    assert tuple(b.model) == _core.model_fields()
+    assert tuple(b.xsets) == tuple(b.usets) == _core.sets_fields()
+    model = dict(b.model)
+    del model["Qf"]
+    packed = bound.packed
+    with pytest.raises(KeyError, match="model: missing Qf"):
+        _core.Core((prob.n, prob.m, prob.N, 1, 1), model, b.xsets, b.usets, packed.rho,
+                   packed.k_conv, (packed.K, packed.C1, packed.Pf),
+                   tuple(getattr(bound.ws, name) for name in c_engine._WS_FIELDS))

@@ -406,3 +406,20 @@ def test_generated_settings_set_every_field_the_core_has(tmp_path):
         value = given[name].strip()
         assert float(value.rstrip("f").replace("(tiny_float)", "")) == pytest.approx(
             float(expected[name]), rel=1e-15), name
+
+
+def test_generated_data_names_every_model_and_set_array(tmp_path):
+    """tinympc_data's initializer sets every array of TINY_MODEL_ARRAYS and TINY_SETS_ARRAYS
+    (tinympc._core.model_fields, sets_fields) that the problem has."""
+    _core = pytest.importorskip("tinympc._core")
+    folder = tinympc.TinyMPC(_rich_problem()).codegen(str(tmp_path / "d"), use_float=False)
+    with open(os.path.join(folder, "tinympc_data.c")) as fh:
+        data = fh.read().split("const tiny_data tinympc_data = {", 1)[1].split("};", 1)[0]
+    model = data.split(".model = {", 1)[1].split("}", 1)[0]
+    for name in _core.model_fields():
+        if name not in ("At", "Bt"):             # optional copies (NULL: the core uses A, B)
+            assert f".{name} = " in model, name
+    for block in ("x_sets", "u_sets"):
+        sets = data.split(f".{block} = {{", 1)[1].split("}", 1)[0]
+        for name in _core.sets_fields():
+            assert f".{name} = " in sets, (block, name)

@@ -27,8 +27,9 @@
 
 /* Buffers held by a Core: model (8), x sets (4), u sets (4), caches (3), workspace and
  * polish arrays (TINY_WORKSPACE_ARRAYS, TINY_POLISH_ARRAYS of tinympc_core.h). */
-#define NUM_MODEL 8
-#define NUM_SETS 4
+#define ONE_FIELD(name, count) +1
+#define NUM_MODEL (0 TINY_MODEL_ARRAYS(ONE_FIELD))
+#define NUM_SETS (0 TINY_SETS_ARRAYS(ONE_FIELD))
 #define NUM_CACHE 3
 #define WS_ONE(name, count) +1
 #define NUM_WS (0 TINY_WORKSPACE_ARRAYS(WS_ONE))
@@ -132,19 +133,70 @@ static int fetch_seq(PyObject *seq, Py_ssize_t len, PyObject **items, const char
     return 0;
 }
 
-static int take_sets(CoreObject *self, PyObject *tuple, tiny_sets *sets, int stages, int dim,
+/* The array of a dict by its C name, as take() (a missing name is a KeyError naming it). */
+static const double *take_named(CoreObject *self, PyObject *dict, const char *name,
+                                Py_ssize_t count, const char *what)
+{
+    PyObject *obj = PyDict_GetItemString(dict, name);   /* borrowed */
+    if (obj == NULL) {
+        PyErr_Format(PyExc_KeyError, "%s: missing %s", what, name);
+        return NULL;
+    }
+    return take(self, obj, count, 0, name);
+}
+
+#define TAKE_MODEL(name, count) \
+    if (!(self->data.model.name = take_named(self, model, #name, (Py_ssize_t)(count), "model"))) \
+        goto fail;
+#define TAKE_SETS(name, count) \
+    if (!(sets->name = take_named(self, dict, #name, (Py_ssize_t)(count), what))) return -1;
+#define FIELD_NAME(name, count) #name,
+
+static int take_sets(CoreObject *self, PyObject *dict, tiny_sets *sets, int stages, int dim,
                      int p, const char *what)
 {
-    PyObject *it[NUM_SETS];
-    if (fetch_seq(tuple, NUM_SETS, it, what) != 0) return -1;
+    if (!PyDict_Check(dict)) {
+        PyErr_Format(PyExc_TypeError, "%s: need a dict of arrays", what);
+        return -1;
+    }
     sets->stages = stages;
     sets->dim = dim;
     sets->num_halfspaces = p;
-    if (!(sets->lower = take(self, it[0], (Py_ssize_t)stages * dim, 0, "lower"))) return -1;
-    if (!(sets->upper = take(self, it[1], (Py_ssize_t)stages * dim, 0, "upper"))) return -1;
-    if (!(sets->G = take(self, it[2], (Py_ssize_t)stages * p * dim, 0, "G"))) return -1;
-    if (!(sets->h = take(self, it[3], (Py_ssize_t)stages * p, 0, "h"))) return -1;
+    TINY_SETS_ARRAYS(TAKE_SETS)
     return 0;
+}
+
+/* The field names of a list (model_fields, sets_fields). */
+static PyObject *names_tuple(const char *const *names, Py_ssize_t count)
+{
+    PyObject *out = PyTuple_New(count);
+    Py_ssize_t i;
+    if (out == NULL) return NULL;
+    for (i = 0; i < count; ++i) {
+        PyObject *s = PyUnicode_FromString(names[i]);
+        if (s == NULL) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(out, i, s);
+    }
+    return out;
+}
+
+static PyObject *model_fields(PyObject *mod, PyObject *noargs)
+{
+    static const char *names[] = {TINY_MODEL_ARRAYS(FIELD_NAME)};
+    (void)mod;
+    (void)noargs;
+    return names_tuple(names, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
+}
+
+static PyObject *sets_fields(PyObject *mod, PyObject *noargs)
+{
+    static const char *names[] = {TINY_SETS_ARRAYS(FIELD_NAME)};
+    (void)mod;
+    (void)noargs;
+    return names_tuple(names, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
 }
 
 #define WS_NAME(name, count) #name,
@@ -182,7 +234,9 @@ static PyObject *workspace_layout(PyObject *mod, PyObject *args)
     }
 }
 
-/* Core(dims, model, x_sets, u_sets, cache_rho, cache_k_conv, cache_arrays, workspace) */
+/* Core(dims, model, x_sets, u_sets, cache_rho, cache_k_conv, cache_arrays, workspace):
+ * model, x_sets, u_sets dicts of arrays by the C names (TINY_MODEL_ARRAYS,
+ * TINY_SETS_ARRAYS), the workspace a tuple in the order of TINY_WORKSPACE_ARRAYS. */
 static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
 {
     int n, m, N, px, pu;
@@ -206,15 +260,11 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
     self->data.model.n = n;
     self->data.model.m = m;
     self->data.model.N = N;
-    if (fetch_seq(model, NUM_MODEL, it, "model") != 0) goto fail;
-    if (!(self->data.model.A = take(self, it[0], (Py_ssize_t)n * n, 0, "A"))) goto fail;
-    if (!(self->data.model.B = take(self, it[1], (Py_ssize_t)n * m, 0, "B"))) goto fail;
-    if (!(self->data.model.f = take(self, it[2], n, 0, "f"))) goto fail;
-    if (!(self->data.model.Q = take(self, it[3], (Py_ssize_t)n * n, 0, "Q"))) goto fail;
-    if (!(self->data.model.Qf = take(self, it[4], (Py_ssize_t)n * n, 0, "Qf"))) goto fail;
-    if (!(self->data.model.R = take(self, it[5], (Py_ssize_t)m * m, 0, "R"))) goto fail;
-    if (!(self->data.model.At = take(self, it[6], (Py_ssize_t)n * n, 0, "At"))) goto fail;
-    if (!(self->data.model.Bt = take(self, it[7], (Py_ssize_t)m * n, 0, "Bt"))) goto fail;
+    if (!PyDict_Check(model)) {
+        PyErr_SetString(PyExc_TypeError, "model: need a dict of arrays");
+        goto fail;
+    }
+    TINY_MODEL_ARRAYS(TAKE_MODEL)
     if (take_sets(self, xsets, &self->data.x_sets, N, n, px, "x_sets") != 0) goto fail;
     if (take_sets(self, usets, &self->data.u_sets, N - 1, m, pu, "u_sets") != 0) goto fail;
 
@@ -317,21 +367,9 @@ static int setting_int(PyObject *dict, const char *name, int *out)
 static PyObject *settings_fields(PyObject *mod, PyObject *noargs)
 {
     static const char *names[] = {TINY_SETTINGS_NUMBERS(SETTING_NAME)};
-    const Py_ssize_t count = (Py_ssize_t)(sizeof(names) / sizeof(names[0]));
-    Py_ssize_t i;
-    PyObject *out = PyTuple_New(count);
     (void)mod;
     (void)noargs;
-    if (out == NULL) return NULL;
-    for (i = 0; i < count; ++i) {
-        PyObject *s = PyUnicode_FromString(names[i]);
-        if (s == NULL) {
-            Py_DECREF(out);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(out, i, s);
-    }
-    return out;
+    return names_tuple(names, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
 }
 
 /* solve(rho_index, settings, verbose, polish): settings a dict with every name of
@@ -555,6 +593,10 @@ static PyTypeObject CoreType = {
 };
 
 static PyMethodDef module_methods[] = {
+    {"model_fields", model_fields, METH_NOARGS,
+     "model_fields() -> the model arrays Core() takes by name (TINY_MODEL_ARRAYS)."},
+    {"sets_fields", sets_fields, METH_NOARGS,
+     "sets_fields() -> the constraint-set arrays Core() takes by name (TINY_SETS_ARRAYS)."},
     {"settings_fields", settings_fields, METH_NOARGS,
      "settings_fields() -> the setting names Core.solve takes (TINY_SETTINGS_NUMBERS of "
      "tinympc_core.h)."},

@@ -79,33 +79,39 @@ typedef double tiny_float;
 
 /* The dynamics and cost: x_{k+1} = A x_k + B u_k + f, stage cost
  * 1/2 x'Q x + q_k'x + 1/2 u'R u + r_k'u, terminal 1/2 x'Qf x + q_N'x.
- * Q, Qf, R symmetric (exactly: the core uses rows for columns). */
+ * Q, Qf, R symmetric (exactly: the core uses rows for columns).  TINY_MODEL_ARRAYS(X)
+ * lists the arrays, X(name, count) in n, m: A (n, n), B (n, m), f (n), Q (n, n),
+ * Qf (n, n), R (m, m), and the optional copies At = A' (n, n), Bt = B' (m, n), for speed
+ * (with them the forward pass runs in vectorizable axpy form; NULL: the core uses A and
+ * B).  The struct and the Python binding (which takes them by name,
+ * tinympc._core.model_fields) are expanded from it. */
+#define TINY_MODEL_ARRAYS(X) \
+    X(A, (n) * (n)) X(B, (n) * (m)) X(f, (n)) X(Q, (n) * (n)) X(Qf, (n) * (n)) \
+    X(R, (m) * (m)) X(At, (n) * (n)) X(Bt, (m) * (n))
+
+#define TINY_CONST_FIELD(name, count) const tiny_float *name;
+
 typedef struct {
     int n, m, N;              /* n >= 1, m >= 1, N >= 2 */
-    const tiny_float *A;      /* (n, n) */
-    const tiny_float *B;      /* (n, m) */
-    const tiny_float *f;      /* (n) */
-    const tiny_float *Q;      /* (n, n) */
-    const tiny_float *Qf;     /* (n, n) */
-    const tiny_float *R;      /* (m, m) */
-    /* Optional copies of A' (n, n) and B' (m, n), for speed: with them the forward
-     * pass runs in vectorizable axpy form. NULL: the core uses A and B. */
-    const tiny_float *At;
-    const tiny_float *Bt;
+    TINY_MODEL_ARRAYS(TINY_CONST_FIELD)
 } tiny_model;
 
 /* Per-stage sets { lower <= v <= upper, G v <= h } (tinympc.sets.StageSets).
  * lower may hold -INFINITY, upper +INFINITY (no bound); lower <= upper.
  * A halfspace row with h = +INFINITY is unused; used rows have G != 0 and
- * meet the box.  With num_halfspaces == 0, G and h may be NULL. */
+ * meet the box.  With num_halfspaces == 0, G and h may be NULL.
+ * TINY_SETS_ARRAYS(X) lists the arrays, X(name, count) in stages, dim, p: lower, upper
+ * (stages, dim), G (stages, p, dim), h (stages, p); the struct and the binding (by name,
+ * tinympc._core.sets_fields) are expanded from it. */
+#define TINY_SETS_ARRAYS(X) \
+    X(lower, (stages) * (dim)) X(upper, (stages) * (dim)) \
+    X(G, (stages) * (p) * (dim)) X(h, (stages) * (p))
+
 typedef struct {
     int stages;               /* N for the states, N-1 for the inputs */
     int dim;                  /* n or m */
     int num_halfspaces;       /* p: rows per stage (>= 0) */
-    const tiny_float *lower;  /* (stages, dim) */
-    const tiny_float *upper;  /* (stages, dim) */
-    const tiny_float *G;      /* (stages, p, dim) */
-    const tiny_float *h;      /* (stages, p) */
+    TINY_SETS_ARRAYS(TINY_CONST_FIELD)
 } tiny_sets;
 
 /* Riccati cache of one rho (tinympc.cache.RhoCache): the exact tail.

@@ -65,6 +65,14 @@ class PackedCaches:
         return self.K.nbytes + self.C1.nbytes + self.Pf.nbytes
 
 
+def _sets_arrays(name, sets, stages, dim, p):
+    """A StageSets' arrays by the core's names (TINY_SETS_ARRAYS)."""
+    return dict(lower=_f64(f"{name}_min", sets.lower, (stages, dim)),
+                upper=_f64(f"{name}_max", sets.upper, (stages, dim)),
+                G=_f64(f"{name}_halfspaces", sets.G, (stages, p, dim)),
+                h=_f64(f"{name}_halfspaces", sets.h, (stages, p)))
+
+
 class _Binding:
     """A ``tinympc._core.Core`` and the Python objects it points into."""
 
@@ -74,17 +82,15 @@ class _Binding:
         px, pu = xs.num_halfspaces, us.num_halfspaces
         self.prob, self.packed, self.x_sets, self.u_sets = prob, packed, xs, us
         self.nu_x, self.nu_u = ws.nu_x, ws.nu_u
-        # Problem data: already validated float64 arrays; copied only if not contiguous.
-        self.model = (_f64("A", prob.A, (n, n)), _f64("B", prob.B, (n, m)), _f64("f", prob.f, (n,)),
-                      _f64("Q", prob.Q, (n, n)), _f64("Qf", prob.Qf, (n, n)),
-                      _f64("R", prob.R, (m, m)),
-                      # A' and B' (tiny_model.At, Bt): the forward pass in axpy form
-                      np.ascontiguousarray(prob.A.T), np.ascontiguousarray(prob.B.T))
-        self.xsets = (_f64("x_min", xs.lower, (N, n)), _f64("x_max", xs.upper, (N, n)),
-                      _f64("x_halfspaces", xs.G, (N, px, n)), _f64("x_halfspaces", xs.h, (N, px)))
-        self.usets = (_f64("u_min", us.lower, (N - 1, m)), _f64("u_max", us.upper, (N - 1, m)),
-                      _f64("u_halfspaces", us.G, (N - 1, pu, m)),
-                      _f64("u_halfspaces", us.h, (N - 1, pu)))
+        # Problem data by the core's names (TINY_MODEL_ARRAYS, TINY_SETS_ARRAYS): already
+        # validated float64 arrays, copied only if not contiguous.
+        self.model = dict(A=_f64("A", prob.A, (n, n)), B=_f64("B", prob.B, (n, m)),
+                          f=_f64("f", prob.f, (n,)), Q=_f64("Q", prob.Q, (n, n)),
+                          Qf=_f64("Qf", prob.Qf, (n, n)), R=_f64("R", prob.R, (m, m)),
+                          # A' and B' (tiny_model.At, Bt): the forward pass in axpy form
+                          At=np.ascontiguousarray(prob.A.T), Bt=np.ascontiguousarray(prob.B.T))
+        self.xsets = _sets_arrays("x", xs, N, n, px)
+        self.usets = _sets_arrays("u", us, N - 1, m, pu)
         # Workspace arrays: the Workspace's own, never copies.
         arrays = []
         for name in _WS_FIELDS:
