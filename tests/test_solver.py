@@ -312,3 +312,34 @@ def test_status_reason_names_the_violated_bound_of_x0(engine):
                              eps_rel=0.0).solve([0.9, 0.9])
     assert capped.status == "max_iter_reached"
     assert capped.reason == "max_iter (1) reached before the tolerances were met"
+
+
+def test_scipy_sparse_weights_and_dynamics_are_accepted():
+    import scipy.sparse as sp
+    rng = np.random.default_rng(8)
+    dense = random_problem(rng, 4, 2, 8)
+    sparse = tinympc.MPCProblem(sp.csr_matrix(dense.A), sp.csc_matrix(dense.B),
+                                sp.coo_matrix(dense.Q), sp.csr_matrix(dense.R), dense.N,
+                                Qf=sp.csr_matrix(dense.Qf),
+                                x_min=dense.x_sets.lower, x_max=dense.x_sets.upper,
+                                u_min=dense.u_sets.lower, u_max=dense.u_sets.upper,
+                                x_ref=dense.x_ref, u_ref=dense.u_ref)
+    x0 = feasible_x0(rng, dense, 1.0)
+    a = tinympc.TinyMPC(dense).solve(x0)
+    b = tinympc.TinyMPC(sparse).solve(x0)
+    np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-12)
+    with pytest.raises(tinympc.DataError, match="^Q: has shape"):
+        tinympc.MPCProblem(dense.A, dense.B, sp.eye(3), dense.R, dense.N)
+
+
+def test_missing_core_falls_back_with_a_warning(monkeypatch):
+    import sys
+    import tinympc.solver as solver_module
+    monkeypatch.setitem(sys.modules, "tinympc._core", None)      # import raises ImportError
+    monkeypatch.delattr(tinympc, "_core", raising=False)
+    monkeypatch.setattr(solver_module, "_WARNED_NO_CORE", [])
+    with pytest.warns(RuntimeWarning, match="compiled C core .* NumPy reference engine"):
+        engine = solver_module._load_engine("auto")
+    assert engine is solver_module.numpy_engine
+    with pytest.raises(tinympc.SettingsError, match="^engine: the compiled C core"):
+        solver_module._load_engine("c")

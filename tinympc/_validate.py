@@ -9,6 +9,8 @@ def as_matrix(name, value, shape, error=DataError):
     """Return ``value`` as a finite float64 array of exactly ``shape``."""
     if value is None:
         raise error(name, "is required (got None)")
+    if hasattr(value, "toarray") and hasattr(value, "nnz"):
+        value = value.toarray()   # scipy.sparse: the core works on dense stage blocks
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:

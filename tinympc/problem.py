@@ -63,7 +63,8 @@ class MPCProblem:
     Parameters
     ----------
     A : (n, n) array_like
-        State transition matrix.
+        State transition matrix. Every matrix argument may also be a scipy.sparse matrix
+        (it is stored dense: the core works on dense stage blocks).
     B : (n, m) array_like
         Input matrix.
     Q : (n, n) array_like

@@ -7,6 +7,7 @@ API (``TinyMPC()``, ``setup``, ``set_x0``, ..., ``solve()``), see :mod:`tinympc.
 """
 
 import time
+import warnings
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from .workspace import Workspace
 _CACHE_SETTINGS = ("rho", "rho_ladder")
 
 
+_WARNED_NO_CORE = []
+
+
 def _load_engine(name):
     if name in ("auto", "c"):
         try:
@@ -33,6 +37,12 @@ def _load_engine(name):
             if name == "c":
                 raise SettingsError("engine", "the compiled C core (tinympc._core) is not "
                                               "available in this installation") from None
+            if not _WARNED_NO_CORE:   # once per process: "auto" falls back, not silently
+                _WARNED_NO_CORE.append(True)
+                warnings.warn("tinympc: the compiled C core (tinympc._core) is not available "
+                              "in this installation; engine='auto' uses the NumPy reference "
+                              "engine (same answers, much slower)", RuntimeWarning,
+                              stacklevel=3)
     return numpy_engine
 
 
