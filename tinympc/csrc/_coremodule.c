@@ -166,19 +166,22 @@ static int take_sets(CoreObject *self, PyObject *dict, tiny_sets *sets, int stag
     return 0;
 }
 
-/* The field names of a list (model_fields, sets_fields). */
-static PyObject *names_tuple(const char *const *names, Py_ssize_t count)
+/* The entries of a list: names, or (name, count) pairs when counts is not NULL
+ * (model_fields, sets_fields, settings_fields; workspace_layout, polish_layout). */
+static PyObject *layout_tuple(const char *const *names, const Py_ssize_t *counts,
+                              Py_ssize_t len)
 {
-    PyObject *out = PyTuple_New(count);
+    PyObject *out = PyTuple_New(len);
     Py_ssize_t i;
     if (out == NULL) return NULL;
-    for (i = 0; i < count; ++i) {
-        PyObject *s = PyUnicode_FromString(names[i]);
-        if (s == NULL) {
+    for (i = 0; i < len; ++i) {
+        PyObject *item = counts ? Py_BuildValue("(sn)", names[i], counts[i])
+                                : PyUnicode_FromString(names[i]);
+        if (item == NULL) {
             Py_DECREF(out);
             return NULL;
         }
-        PyTuple_SET_ITEM(out, i, s);
+        PyTuple_SET_ITEM(out, i, item);
     }
     return out;
 }
@@ -188,7 +191,7 @@ static PyObject *model_fields(PyObject *mod, PyObject *noargs)
     static const char *names[] = {TINY_MODEL_ARRAYS(FIELD_NAME)};
     (void)mod;
     (void)noargs;
-    return names_tuple(names, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
+    return layout_tuple(names, NULL, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
 }
 
 static PyObject *sets_fields(PyObject *mod, PyObject *noargs)
@@ -196,30 +199,13 @@ static PyObject *sets_fields(PyObject *mod, PyObject *noargs)
     static const char *names[] = {TINY_SETS_ARRAYS(FIELD_NAME)};
     (void)mod;
     (void)noargs;
-    return names_tuple(names, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
+    return layout_tuple(names, NULL, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
 }
 
 #define WS_NAME(name, count) #name,
 #define WS_COUNT(name, count) (Py_ssize_t)(count),
 #define WS_PTR(name, count) &w->name,
 static const char *ws_names[NUM_WS] = {TINY_WORKSPACE_ARRAYS(WS_NAME)};
-
-/* ((name, count), ...) of a layout list (workspace_layout, polish_layout). */
-static PyObject *layout_tuple(const char *const *names, const Py_ssize_t *counts, int len)
-{
-    PyObject *out = PyTuple_New(len);
-    int i;
-    if (out == NULL) return NULL;
-    for (i = 0; i < len; ++i) {
-        PyObject *item = Py_BuildValue("(sn)", names[i], counts[i]);
-        if (item == NULL) {
-            Py_DECREF(out);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(out, i, item);
-    }
-    return out;
-}
 
 /* workspace_layout(n, m, N, px, pu) -> ((name, count), ...): TINY_WORKSPACE_ARRAYS, the
  * order Core() takes the workspace arrays in. */
@@ -369,7 +355,7 @@ static PyObject *settings_fields(PyObject *mod, PyObject *noargs)
     static const char *names[] = {TINY_SETTINGS_NUMBERS(SETTING_NAME)};
     (void)mod;
     (void)noargs;
-    return names_tuple(names, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
+    return layout_tuple(names, NULL, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
 }
 
 /* solve(rho_index, settings, verbose, polish): settings a dict with every name of

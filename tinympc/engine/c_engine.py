@@ -175,15 +175,17 @@ def project(prob, caches, ws, which, k, v):
     return z, nu
 
 
-def _polish_result(ws, verified, primal, dual, sign, gscale):
-    """A :class:`~tinympc.polish.PolishResult` from the core's polish arrays (copies)."""
+def _polish_result(ws, verified, primal, dual, sign, gscale, point=True):
+    """A :class:`~tinympc.polish.PolishResult` from the core's polish arrays (copies).
+
+    ``point=False`` leaves out x and u (a solve has already put them in ``ws.x, ws.u``)."""
     from ..polish import PolishResult
 
     pa = ws.polish
     duals = dict(x_box=pa.lam_x.copy(), u_box=pa.lam_u.copy(), x_rows=pa.eta_x.copy(),
                  u_rows=pa.eta_u.copy(), dynamics=pa.mu.copy())
-    return PolishResult(bool(verified), pa.x.copy(), pa.u.copy(), duals, primal, dual, sign,
-                        None, gscale)
+    x, u = (pa.x.copy(), pa.u.copy()) if point else (None, None)
+    return PolishResult(bool(verified), x, u, duals, primal, dual, sign, None, gscale)
 
 
 def polish(prob, caches, ws, polisher, rho, settings, repairs=None, act=None):
@@ -255,7 +257,7 @@ def _solve(b, caches, settings, ws, x0_feasible, polisher):
     result = None
     if polished:
         polisher.factorizations += factored
-        result = _polish_result(ws, True, pri, dua, 0.0, 1.0)
+        result = _polish_result(ws, True, pri, dua, 0.0, 1.0, point=False)
     elif on:
         polisher.factorizations += factored
     return dict(status=status, iterations=it, primal_residual=pri, dual_residual=dua,
