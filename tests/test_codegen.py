@@ -423,3 +423,16 @@ def test_generated_data_names_every_model_and_set_array(tmp_path):
         sets = data.split(f".{block} = {{", 1)[1].split("}", 1)[0]
         for name in _core.sets_fields():
             assert f".{name} = " in sets, (block, name)
+
+
+def test_polish_needs_the_compiled_core(tmp_path, monkeypatch):
+    from tinympc.codegen import generator
+    solver = tinympc.TinyMPC(_rich_problem())
+    monkeypatch.setattr(generator, "_has_core", lambda: False)
+    with pytest.raises(tinympc.DataError, match="^polish: generating the polish needs the "
+                                                "compiled C core"):
+        solver.codegen(str(tmp_path / "p"), use_float=False, polish=True)
+    # the default then generates no polish instead of failing
+    folder = solver.codegen(str(tmp_path / "d"), use_float=False)
+    with open(os.path.join(folder, "tinympc_data.c")) as fh:
+        assert ".polish = NULL" in fh.read()

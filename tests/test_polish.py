@@ -406,3 +406,12 @@ def test_c_polish_rejects_and_repairs_a_forced_wrong_guess():
     assert same.verified
     np.testing.assert_allclose(same.u, good.u, rtol=0, atol=1e-12)
     np.testing.assert_allclose(same.duals["u_box"], good.duals["u_box"], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("value", [-1, 1.5, True])
+def test_polish_stable_must_be_a_non_negative_integer(value):
+    with pytest.raises(tinympc.SettingsError) as info:
+        tinympc.Settings(polish_stable=value)
+    assert info.value.argument == "polish_stable"
+    assert str(info.value).startswith("polish_stable: must be a non-negative integer")
+    assert tinympc.Settings(polish_stable=0).polish_stable == 0
