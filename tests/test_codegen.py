@@ -376,6 +376,10 @@ def test_generated_workspace_matches_the_cores_layout(tmp_path):
     layout = _core.workspace_layout(problem.n, problem.m, problem.N, px, pu)
     init = text.split("tiny_workspace tinympc_ws = {", 1)[1].split("};", 1)[0]
     for name, count in layout:
+        if count == 0:                          # the cones' copy of a problem without cones
+            assert f".{name} = NULL" in init, name
+            assert getattr(solver.workspace, name).size == 0, name
+            continue
         assert f".{name} = ws_{name}" in init, name
         sized = re.search(rf"tiny_float ws_{name}\[(\d+)\]", text)
         if sized:                               # q and r are written with their values

@@ -101,10 +101,12 @@ def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL
 def riccati_cache(problem, rho, tol=RICCATI_TOL):
     """Build the exact Riccati cache of ``problem`` for penalty ``rho``."""
     n, m = problem.n, problem.m
-    Qr = problem.Q + rho * np.eye(n)
-    Rr = problem.R + rho * np.eye(m)
+    cx, cu = problem.penalty_copies   # one rho per consensus copy (cones add one)
+    Qr = problem.Q + cx * rho * np.eye(n)
+    Rr = problem.R + cu * rho * np.eye(m)
     return riccati_recursion(problem.A, problem.B, problem.f, problem.N,
-                             problem.Qf + rho * np.eye(n), lambda k: Qr, lambda k: Rr, rho, tol)
+                             problem.Qf + cx * rho * np.eye(n), lambda k: Qr, lambda k: Rr, rho,
+                             tol)
 
 
 def build_caches(problem, rho_values):

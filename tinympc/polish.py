@@ -348,6 +348,23 @@ def _violation(sets, V, first):
     return viol
 
 
+def cone_violation(prob, x, u):
+    """Largest cone violation of ``x`` (stages 2..N) and ``u``: a polish solves on the boxes'
+    and halfspaces' active set with every cone inactive, so it verifies only a point strictly
+    feasible for the cones (see :func:`cones_active`)."""
+    viol = 0.0
+    for cones, V, first in ((prob.x_cones, x, 1), (prob.u_cones, u, 0)):
+        if cones:
+            viol = max(viol, *(cones.violation(k, V[k]) for k in range(first, len(V))))
+    return viol
+
+
+def cones_active(ws):
+    """Whether ADMM's cone copies carry a multiplier (a cone is active): a polish is not
+    attempted then (the polish is linear: an active curved boundary is left to ADMM)."""
+    return bool(np.any(ws.yc[1:]) or np.any(ws.gc))
+
+
 def kkt_residuals(prob, q, r, x, u, duals):
     """KKT residuals of ``(x, u)`` with multipliers ``duals`` for the stated problem.
 
@@ -360,7 +377,7 @@ def kkt_residuals(prob, q, r, x, u, duals):
     """
     A, B, N = prob.A, prob.B, prob.N
     xs, us = prob.x_sets, prob.u_sets
-    primal = max(_violation(xs, x, 1), _violation(us, u, 0))
+    primal = max(_violation(xs, x, 1), _violation(us, u, 0), cone_violation(prob, x, u))
     dyn = x[1:] - x[:-1] @ A.T - u @ B.T - prob.f
     primal = max(primal, _amax(dyn))
     grad_x = x @ prob.Q + q

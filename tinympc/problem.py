@@ -19,7 +19,7 @@ import scipy.linalg
 
 from ._validate import as_matrix, as_stagewise, check_symmetric_psd
 from .errors import DataError
-from .sets import StageSets
+from .sets import ConeSets, StageSets
 
 
 def _positive_int(name, value, minimum):
@@ -85,6 +85,11 @@ class MPCProblem:
     x_halfspaces, u_halfspaces : tuple (G, h), optional
         Halfspaces ``G x_k <= h`` with ``G`` of shape (p, n) or (N, p, n) and ``h``
         of shape (p,) or (N, p) (inputs: N-1 stages); ``h = +inf`` disables a row.
+    x_cones, u_cones : sequence of (indices, c), optional
+        Second-order cones ``||v[indices[:-1]]|| <= c v[indices[-1]]`` on the states
+        (inputs) at every stage (``c`` a positive scalar or one value per stage, ``inf``
+        for no cone there); the cones of one side use disjoint components
+        (:class:`~tinympc.sets.ConeSets`).
     x_ref : (n,) or (N, n) array_like, optional
         State reference: the cost is 1/2 (x_k - x_ref_k)' Q (x_k - x_ref_k).
     u_ref : (m,) or (N-1, m) array_like, optional
@@ -97,7 +102,7 @@ class MPCProblem:
 
     def __init__(self, A, B, Q, R, N, Qf=None, f=None, x_min=None, x_max=None,
                  u_min=None, u_max=None, x_halfspaces=None, u_halfspaces=None,
-                 x_ref=None, u_ref=None, q=None, r=None):
+                 x_ref=None, u_ref=None, q=None, r=None, x_cones=None, u_cones=None):
         self.N = _positive_int("N", N, 2)
         A = as_matrix("A", A, np.shape(A))
         if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] == 0:
@@ -125,6 +130,8 @@ class MPCProblem:
         self.f = np.zeros(n) if f is None else as_matrix("f", f, (n,))
         self.x_sets = StageSets("x", self.N, n, x_min, x_max, x_halfspaces)
         self.u_sets = StageSets("u", self.N - 1, m, u_min, u_max, u_halfspaces)
+        self.x_cones = ConeSets("x", self.N, n, x_cones or ())
+        self.u_cones = ConeSets("u", self.N - 1, m, u_cones or ())
         self.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r, replace=True)
 
     # ------------------------------------------------------------------ data
@@ -141,8 +148,13 @@ class MPCProblem:
             self.r = as_stagewise("r", r, N - 1, m, 0.0, allow_inf=False)
 
     def set_constraints(self, x_min=None, x_max=None, u_min=None, u_max=None,
-                        x_halfspaces=None, u_halfspaces=None):
-        """Replace constraint data; an argument left as ``None`` keeps its current value."""
+                        x_halfspaces=None, u_halfspaces=None, x_cones=None, u_cones=None):
+        """Replace constraint data; an argument left as ``None`` keeps its current value
+        (``x_cones=()`` removes the state cones)."""
+        if x_cones is not None:
+            self.x_cones = ConeSets("x", self.N, self.n, x_cones)
+        if u_cones is not None:
+            self.u_cones = ConeSets("u", self.N - 1, self.m, u_cones)
         xs, us = self.x_sets, self.u_sets
         new_x = StageSets("x", self.N, self.n,
                           xs.lower if x_min is None else x_min,
@@ -200,11 +212,23 @@ class MPCProblem:
 
         new = copy.deepcopy(self)
         if frozen:
-            for owner in (new, new.x_sets, new.u_sets):
+            for owner in (new, new.x_sets, new.u_sets, new.x_cones, new.u_cones):
                 for value in vars(owner).values():
                     if isinstance(value, np.ndarray):
                         value.setflags(write=False)
         return new
+
+    @property
+    def penalty_copies(self):
+        """``(c_x, c_u)``: the consensus copies ADMM keeps of the states and the inputs (one
+        for the boxes and halfspaces, one more where cones are present); the primal step's
+        weights are ``Q + c_x rho I`` and ``R + c_u rho I``."""
+        return 1 + bool(self.x_cones), 1 + bool(self.u_cones)
+
+    def state_violation(self, k, v):
+        """``(amount, description)`` of the worst violation of stage ``k``'s state constraints."""
+        return max(self.x_sets.worst_violation(k, v), self.x_cones.worst_violation(k, v),
+                   key=lambda found: found[0])
 
     def rollout(self, x0, u):
         """States ``x`` (N, n) produced by the inputs ``u`` (N-1, m) from ``x_1 = x0``."""
@@ -226,4 +250,5 @@ class MPCProblem:
     def __repr__(self):
         return (f"MPCProblem(n={self.n}, m={self.m}, N={self.N}, "
                 f"x halfspaces={self.x_sets.num_halfspaces}, "
-                f"u halfspaces={self.u_sets.num_halfspaces})")
+                f"u halfspaces={self.u_sets.num_halfspaces}, x cones={self.x_cones.num_cones}, "
+                f"u cones={self.u_cones.num_cones})")

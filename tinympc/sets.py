@@ -322,3 +322,138 @@ class StageSets:
         value = box_support(rc, self.lower[k], self.upper[k])
         used = nu > 0
         return value + float(self.h[k][used] @ nu[used])
+
+
+# ---------------------------------------------------------------------------- cones
+def project_cone(y, t, c):
+    """Euclidean projection of ``(y, t)`` onto ``{(y, t) : ||y|| <= c t}`` (``c > 0``).
+
+    Returns ``(y_proj, t_proj)``. Inside: unchanged; in the polar cone
+    ``{c ||y|| <= -t}``: the apex 0; otherwise onto the boundary ray through ``y``:
+    ``alpha (c y / ||y||, 1)`` with ``alpha = (c ||y|| + t) / (1 + c^2)``.
+    """
+    s = float(np.sqrt(y @ y))
+    if s <= c * t:
+        return y, t
+    if c * s <= -t:
+        return np.zeros_like(y), 0.0
+    alpha = (c * s + t) / (1.0 + c * c)
+    return (alpha * c / s) * y, alpha
+
+
+class ConeSets:
+    """Per-stage second-order cones on selected components, one consensus copy.
+
+    Cone ``j`` is ``{v : ||v[I_j]|| <= c_jk v[a_j]}``: ``indices_j = I_j + [a_j]`` lists
+    the components, the last one the axis; the coefficient ``c_jk > 0`` may vary by
+    stage, ``c_jk = inf`` leaves the cone out at stage ``k``. The cones of one
+    :class:`ConeSets` must use disjoint components, so the set is a product of cones
+    (components in no cone are free) and its projection is exact and separable.
+
+    The interface is :class:`StageSets`' (``project``, ``violation``,
+    ``worst_violation``, ``support_bound``, ``is_unconstrained``): the engines iterate
+    on a second consensus copy of the states (inputs) for it, see docs/algorithm.md.
+
+    Parameters
+    ----------
+    name : str
+        ``"x"`` or ``"u"``: error messages name ``x_cones`` / ``u_cones`` and stages
+        ``x_1 .. x_N``, ``u_1 .. u_{N-1}``.
+    stages, dim : int
+    cones : sequence of ``(indices, c)``
+        ``indices``: at least two distinct component indices, the last the axis;
+        ``c``: a positive scalar or an array of shape (stages,) (``inf``: no cone there).
+    """
+
+    def __init__(self, name, stages, dim, cones=()):
+        self.name = name
+        self.stages = stages
+        self.dim = dim
+        arg = f"{name}_cones"
+        self.indices = []
+        coefs = []
+        used = {}
+        try:
+            items = list(cones)
+        except TypeError:
+            raise DataError(arg, f"must be a sequence of (indices, c) pairs, got "
+                                 f"{type(cones).__name__}") from None
+        for j, cone in enumerate(items):
+            try:
+                idx, c = cone
+            except (TypeError, ValueError):
+                raise DataError(arg, f"cone {j} must be a pair (indices, c), got {cone!r}") \
+                    from None
+            idx = np.array(idx)
+            if idx.ndim != 1 or idx.size < 2 or not np.issubdtype(idx.dtype, np.integer):
+                raise DataError(arg, f"cone {j}: indices must be at least two integers "
+                                     f"(the last the axis), got {cone[0]!r}")
+            if np.any(idx < 0) or np.any(idx >= dim):
+                raise DataError(arg, f"cone {j}: indices must lie in 0..{dim - 1}, got "
+                                     f"{idx.tolist()}")
+            for i in idx.tolist():
+                if i in used:
+                    raise DataError(arg, f"cone {j} uses component {i}, which cone "
+                                         f"{used[i]} uses already (cones must be disjoint)")
+                used[i] = j
+            cvec = as_stagewise(f"{arg}[{j}] coefficient", np.reshape(c, (-1, 1))
+                                if np.ndim(c) == 1 else c, stages, 1, 0.0, allow_inf=True)[:, 0]
+            if np.any(~(cvec > 0.0)):
+                raise DataError(arg, f"cone {j}: the coefficient c must be positive "
+                                     f"(inf: no cone at that stage), got {c!r}")
+            self.indices.append(idx.astype(np.intc))
+            coefs.append(cvec)
+        self.coef = (np.ascontiguousarray(np.stack(coefs, axis=1)) if coefs
+                     else np.zeros((stages, 0)))
+
+    @property
+    def num_cones(self):
+        return len(self.indices)
+
+    def __bool__(self):
+        """Whether there are cones (then ADMM keeps a consensus copy for them)."""
+        return self.num_cones > 0
+
+    def is_unconstrained(self, k):
+        return not np.any(np.isfinite(self.coef[k]))
+
+    def project(self, k, v):
+        """Projection of ``v`` onto stage ``k``'s cones: returns ``(z, nu)`` (``nu`` empty)."""
+        z = np.array(v, dtype=np.float64)
+        for idx, c in zip(self.indices, self.coef[k]):
+            if np.isfinite(c):
+                y, t = project_cone(z[idx[:-1]], float(z[idx[-1]]), float(c))
+                z[idx[:-1]] = y
+                z[idx[-1]] = t
+        return z, np.zeros(0)
+
+    def _gaps(self, k, v):
+        for j, (idx, c) in enumerate(zip(self.indices, self.coef[k])):
+            if np.isfinite(c):
+                s = float(np.linalg.norm(v[idx[:-1]]))
+                yield j, s, float(c), float(v[idx[-1]]), s - c * float(v[idx[-1]])
+
+    def violation(self, k, v):
+        """Largest ``||v[I_j]|| - c_j v[a_j]`` at stage ``k`` (0 when inside)."""
+        return max([0.0] + [gap for *_, gap in self._gaps(k, v)])
+
+    def worst_violation(self, k, v):
+        """``(amount, description)`` of the most violated cone, like :class:`StageSets`'."""
+        found = (0.0, None)
+        for j, s, c, t, gap in self._gaps(k, v):
+            if gap > found[0]:
+                found = (gap, f"{self.name}_cones[{j}] at {self.name}_{k + 1}: "
+                              f"||.|| = {s:.6g} > {c:.6g} * {t:.6g}")
+        return found
+
+    def support_bound(self, k, d, nu, tol):
+        """Support function of stage ``k``'s set at ``d``: 0 when ``d`` is (within ``tol``)
+        in the polar set (zero on free components, ``c ||d_I|| <= -d_a`` on each cone),
+        ``+inf`` otherwise."""
+        free = np.ones(self.dim, dtype=bool)
+        for idx, c in zip(self.indices, self.coef[k]):
+            if np.isfinite(c):
+                free[idx] = False
+                if c * float(np.linalg.norm(d[idx[:-1]])) + float(d[idx[-1]]) > tol:
+                    return np.inf
+        return 0.0 if not np.any(np.abs(d[free]) > tol) else np.inf

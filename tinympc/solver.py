@@ -126,13 +126,20 @@ class TinyMPC(compat.OfficialAPI):
 
     # ------------------------------------------------------------- updates
     def update(self, x_min=None, x_max=None, u_min=None, u_max=None, x_halfspaces=None,
-               u_halfspaces=None, x_ref=None, u_ref=None, q=None, r=None):
-        """Change constraints and references between solves (no new setup)."""
+               u_halfspaces=None, x_ref=None, u_ref=None, q=None, r=None, x_cones=None,
+               u_cones=None):
+        """Change constraints and references between solves (no new setup; cones that
+        appear or go change the primal step's weights and rebuild the caches)."""
         self._require_setup()
-        if any(v is not None for v in (x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces)):
-            self.problem.set_constraints(x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces)
+        sets = (x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces, x_cones, u_cones)
+        if any(v is not None for v in sets):
+            copies = self.problem.penalty_copies
+            self.problem.set_constraints(*sets)
             self.workspace.resize_halfspaces(self.problem)
-            self._bind()   # the new sets (and multiplier arrays)
+            if self.problem.penalty_copies != copies:
+                self._build_caches()   # binds too
+            else:
+                self._bind()   # the new sets (and multiplier arrays)
         if any(v is not None for v in (x_ref, u_ref, q, r)):
             self.problem.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r)
             self._refresh_linear_terms()
@@ -164,12 +171,16 @@ class TinyMPC(compat.OfficialAPI):
             if u.shape != (prob.N - 1, prob.m) or not np.all(np.isfinite(u)):
                 raise DataError("u", f"must be a finite array of shape ({prob.N - 1}, {prob.m})")
         if x is not None:
-            ws.z[...] = x
-            ws.y[...] = 0.0
+            for slack, dual in ((ws.z, ws.y), (ws.zc, ws.yc)):
+                if len(slack):
+                    slack[...] = x
+                    dual[...] = 0.0
             ws.nu_x[...] = 0.0
         if u is not None:
-            ws.w[...] = u
-            ws.g[...] = 0.0
+            for slack, dual in ((ws.w, ws.g), (ws.wc, ws.gc)):
+                if len(slack):
+                    slack[...] = u
+                    dual[...] = 0.0
             ws.nu_u[...] = 0.0
         ws.has_solution = True
         self._skip_shift = True
@@ -221,8 +232,9 @@ class TinyMPC(compat.OfficialAPI):
         self._skip_shift = False
         ws.x0[...] = x0
         # x_1 = x0 is data: its set is checked here, at the primal tolerance, not iterated on.
-        x0_feasible = prob.x_sets.is_unconstrained(0) or prob.x_sets.violation(0, x0) <= (
-            st.abs_pri_tol + st.rel_pri_tol * float(np.max(np.abs(x0))))
+        tol = st.abs_pri_tol + st.rel_pri_tol * float(np.max(np.abs(x0)))
+        x0_feasible = ((prob.x_sets.is_unconstrained(0) or prob.x_sets.violation(0, x0) <= tol)
+                       and prob.x_cones.violation(0, x0) <= tol)
         info = self._bound.solve(st, x0_feasible=x0_feasible, polisher=self.polisher)
         ws.has_solution = True
         status = PRIMAL_INFEASIBLE if not x0_feasible else info["status"]
@@ -244,7 +256,7 @@ class TinyMPC(compat.OfficialAPI):
         st = self.settings
         if not x0_feasible:
             return ("x0 is outside the stage-1 state set: "
-                    + self.problem.x_sets.worst_violation(0, x0)[1])
+                    + self.problem.state_violation(0, x0)[1])
         if status == SOLVED:
             return ("polished: the stated problem's KKT conditions hold to polish_tol"
                     if polished else "ADMM's residuals meet the tolerances (not polished)")

@@ -24,6 +24,9 @@ class Workspace:
     qt, rt : (N, n), (N-1, m)   linear cost of the primal step, q + rho (y - z) and r + rho (g - w)
     p, d : (N, n), (N-1, m)   linear cost-to-go and feedforward of the Riccati passes
     z_prev, w_prev : previous slacks (for the dual residual)
+    zc, yc, zc_prev, wc, gc, wc_prev : the cones' consensus copy (slack, scaled dual, previous
+        slack) of the states and of the inputs: shape (N, n), (N-1, m) with cones on that
+        side, (0, n), (0, m) without
     rho_index : int   position of the current rho in the cached ladder
     """
 
@@ -41,27 +44,41 @@ class Workspace:
         self.qt, self.rt = z((N, n)), z((N - 1, m))
         self.p, self.d = z((N, n)), z((N - 1, m))
         self.z_prev, self.w_prev = z((N, n)), z((N - 1, m))
+        self._cone_copies(problem)
         self.rho_index = 0
         self.has_solution = False
         layout = _polish_layout(problem)
         self.polish = PolishArrays(problem, layout) if layout is not None else None
 
+    def _cone_copies(self, problem):
+        N, n, m = problem.N, problem.n, problem.m
+        kx = N if problem.x_cones else 0
+        ku = N - 1 if problem.u_cones else 0
+        self.zc, self.yc, self.zc_prev = (np.zeros((kx, n)) for _ in range(3))
+        self.wc, self.gc, self.wc_prev = (np.zeros((ku, m)) for _ in range(3))
+
     def reset(self):
         """Cold start: zero slacks, duals and multipliers."""
         for arr in (self.x, self.u, self.z, self.w, self.y, self.g, self.nu_x, self.nu_u,
-                    self.nu_x_prev, self.nu_u_prev, self.qt, self.rt, self.p, self.d, self.z_prev, self.w_prev):
+                    self.nu_x_prev, self.nu_u_prev, self.qt, self.rt, self.p, self.d, self.z_prev,
+                    self.w_prev, self.zc, self.yc, self.zc_prev, self.wc, self.gc, self.wc_prev):
             arr[...] = 0.0
         self.has_solution = False
 
     def shift(self):
         """Receding-horizon warm start: move every stage one step earlier, repeat the last."""
-        for arr in (self.z, self.w, self.y, self.g, self.nu_x, self.nu_u):
+        for arr in (self.z, self.w, self.y, self.g, self.nu_x, self.nu_u, self.zc, self.yc,
+                    self.wc, self.gc):
             if len(arr) > 1:
                 arr[:-1] = arr[1:]   # NumPy buffers overlapping copies
 
     def resize_halfspaces(self, problem):
-        """Reallocate multipliers when the number of halfspace rows changes."""
+        """Reallocate multipliers when the number of halfspace rows changes, and the cones'
+        copies when cones appear or go (a copy that stays keeps its warm start)."""
         N = problem.N
+        if (len(self.zc) > 0) != bool(problem.x_cones) or \
+                (len(self.wc) > 0) != bool(problem.u_cones):
+            self._cone_copies(problem)
         px, pu = problem.x_sets.num_halfspaces, problem.u_sets.num_halfspaces
         if self.nu_x.shape[1] != px:
             self.nu_x, self.nu_x_prev = np.zeros((N, px)), np.zeros((N, px))

@@ -132,6 +132,7 @@ int main(int argc, char **argv)
     {
 #define DRIVER_WS_PTR(name, count) &ws.name,
 #define DRIVER_WS_COUNT(name, count) (long)(count),
+        const int kx = 0, ku = 0;   /* the driver's problems have no cones */
         double **p[NWS] = {TINY_WORKSPACE_ARRAYS(DRIVER_WS_PTR)};
         long l[NWS] = {TINY_WORKSPACE_ARRAYS(DRIVER_WS_COUNT)};
         for (i = 0; i < NWS; ++i) {

@@ -106,6 +106,9 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
         raise DataError("constant_sets", f"must be True or False, got {constant_sets!r}")
     steps = _int("steps", steps, 1)
     prob, st = solver.problem, solver.settings
+    if prob.x_cones or prob.u_cones:
+        raise DataError("problem", "has second-order cones (x_cones/u_cones), which generated "
+                                   "code does not support yet; the extension solves them")
     x0 = np.zeros(prob.n) if x0 is None else prob.check_x0(x0)
     sources = core_sources()
     if not any(p.endswith(".c") for p in sources):
@@ -282,13 +285,16 @@ def _data_source(solver, w, constant_sets, polish):
     sizes = dict(x0=n, x=N * n, u=(N - 1) * m, z=N * n, w=(N - 1) * m, y=N * n, g=(N - 1) * m,
                  nu_x=max(1, N * px), nu_u=max(1, (N - 1) * pu), nu_x_prev=max(1, N * px),
                  nu_u_prev=max(1, (N - 1) * pu), qt=N * n, rt=(N - 1) * m, p=N * n,
-                 d=(N - 1) * m, z_prev=N * n, w_prev=(N - 1) * m)
+                 d=(N - 1) * m, z_prev=N * n, w_prev=(N - 1) * m,
+                 # the cones' consensus copy: none (generate() refuses cones for now)
+                 zc=0, yc=0, zc_prev=0, wc=0, gc=0, wc_prev=0)
     for name, size in sizes.items():
-        out.append(f"static tiny_float ws_{name}[{size}];")
+        if size:
+            out.append(f"static tiny_float ws_{name}[{size}];")
     out.append(f"static tiny_float ws_scratch[TINY_SCRATCH_SIZE({n}, {m}, {px}, {pu})];")
     names = ["x0", "q", "r", *list(sizes)[1:]]
-    fields = ",\n    ".join(", ".join(f".{k} = ws_{k}" for k in names[i:i + 5])
-                           for i in range(0, len(names), 5))
+    inits = [f".{k} = ws_{k}" if sizes.get(k, 1) else f".{k} = NULL" for k in names]
+    fields = ",\n    ".join(", ".join(inits[i:i + 5]) for i in range(0, len(inits), 5))
     pw = "NULL"
     if polish:
         out.append(_polish_workspace(prob, px, pu, keep_p=not w.use_float))

@@ -35,7 +35,8 @@
 #define NUM_WS (0 TINY_WORKSPACE_ARRAYS(WS_ONE))
 #define POLISH_ONE(name, count) +1
 #define NUM_POLISH (0 TINY_POLISH_ARRAYS(POLISH_ONE))
-#define NUM_BUFFERS (NUM_MODEL + 2 * NUM_SETS + NUM_CACHE + NUM_WS + NUM_POLISH)
+#define NUM_CONES 3   /* index, offset, coef (tiny_cones) */
+#define NUM_BUFFERS (NUM_MODEL + 2 * NUM_SETS + 2 * NUM_CONES + NUM_CACHE + NUM_WS + NUM_POLISH)
 
 typedef struct {
     PyObject_HEAD
@@ -78,30 +79,86 @@ static void log_line(void *ctx, int it, double pri, double eps_pri, double dua, 
                       eps_pri, dua, eps_dua, rho);
 }
 
+/* Take a C-contiguous view of obj with exactly `count` items of type code `code` ('d':
+ * float64, 'i': C int) and item size `size`. */
+static void *take_typed(CoreObject *self, PyObject *obj, Py_ssize_t count, int writable,
+                        const char *what, char code, Py_ssize_t size)
+{
+    Py_buffer *view = &self->views[self->num_views];
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    const char *type = code == 'd' ? "float64" : "int32";
+    const char *fmt;
+    if (PyObject_GetBuffer(obj, view, flags) != 0) {
+        PyErr_Format(PyExc_ValueError, "%s: need a C-contiguous%s %s array", what,
+                     writable ? " writable" : "", type);
+        return NULL;
+    }
+    self->num_views++;
+    fmt = view->format;
+    if (fmt != NULL && (fmt[0] == '<' || fmt[0] == '=')) ++fmt;
+    if (view->itemsize != size || fmt == NULL || fmt[0] != code || fmt[1] != '\0') {
+        PyErr_Format(PyExc_ValueError, "%s: need %s data", what, type);
+        return NULL;
+    }
+    if (view->len != count * size) {
+        PyErr_Format(PyExc_ValueError, "%s: has %zd numbers, expected %zd", what,
+                     view->len / size, count);
+        return NULL;
+    }
+    return view->buf;
+}
+
 /* Take a float64 C-contiguous view of obj with exactly `count` numbers. */
 static double *take(CoreObject *self, PyObject *obj, Py_ssize_t count, int writable,
                     const char *what)
 {
-    Py_buffer *view = &self->views[self->num_views];
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(obj, view, flags) != 0) {
-        PyErr_Format(PyExc_ValueError, "%s: need a C-contiguous%s float64 array", what,
-                     writable ? " writable" : "");
-        return NULL;
+    return (double *)take_typed(self, obj, count, writable, what, 'd',
+                                (Py_ssize_t)sizeof(double));
+}
+
+/* The cones of one side from None or (index, offset, coef) (tinympc.sets.ConeSets):
+ * num_cones = len(offset) - 1. */
+static int take_cones(CoreObject *self, PyObject *obj, tiny_cones *cones, int stages, int dim,
+                      const char *what)
+{
+    PyObject *it[NUM_CONES];
+    Py_ssize_t nc, total, j;
+    cones->stages = stages;
+    cones->dim = dim;
+    cones->num_cones = 0;
+    cones->index = cones->offset = NULL;
+    cones->coef = NULL;
+    if (obj == Py_None) return 0;
+    if (!PyTuple_Check(obj) || PyTuple_GET_SIZE(obj) != NUM_CONES) {
+        PyErr_Format(PyExc_TypeError, "%s: need None or a tuple (index, offset, coef)", what);
+        return -1;
     }
-    self->num_views++;
-    if (view->itemsize != (Py_ssize_t)sizeof(double) || view->format == NULL
-        || !(strcmp(view->format, "d") == 0 || strcmp(view->format, "<d") == 0
-             || strcmp(view->format, "=d") == 0)) {
-        PyErr_Format(PyExc_ValueError, "%s: need float64 data", what);
-        return NULL;
+    for (j = 0; j < NUM_CONES; ++j) it[j] = PyTuple_GET_ITEM(obj, j);
+    nc = PyObject_Length(it[1]) - 1;
+    if (nc < 1) {
+        PyErr_Format(PyExc_ValueError, "%s: offset needs at least 2 entries", what);
+        return -1;
     }
-    if (view->len != count * (Py_ssize_t)sizeof(double)) {
-        PyErr_Format(PyExc_ValueError, "%s: has %zd numbers, expected %zd", what,
-                     view->len / (Py_ssize_t)sizeof(double), count);
-        return NULL;
+    if (!(cones->offset = take_typed(self, it[1], nc + 1, 0, "offset", 'i', sizeof(int))))
+        return -1;
+    total = cones->offset[nc];
+    if (!(cones->index = take_typed(self, it[0], total, 0, "index", 'i', sizeof(int))))
+        return -1;
+    if (!(cones->coef = take(self, it[2], (Py_ssize_t)stages * nc, 0, "coef"))) return -1;
+    for (j = 0; j < nc; ++j) {
+        if (cones->offset[j + 1] - cones->offset[j] < 2) {
+            PyErr_Format(PyExc_ValueError, "%s: cone %zd has fewer than 2 components", what, j);
+            return -1;
+        }
     }
-    return (double *)view->buf;
+    for (j = 0; j < total; ++j) {
+        if (cones->index[j] < 0 || cones->index[j] >= dim) {
+            PyErr_Format(PyExc_ValueError, "%s: component index out of range", what);
+            return -1;
+        }
+    }
+    cones->num_cones = (int)nc;
+    return 0;
 }
 
 static void release_all(CoreObject *self)
@@ -207,26 +264,30 @@ static PyObject *sets_fields(PyObject *mod, PyObject *noargs)
 #define WS_PTR(name, count) &w->name,
 static const char *ws_names[NUM_WS] = {TINY_WORKSPACE_ARRAYS(WS_NAME)};
 
-/* workspace_layout(n, m, N, px, pu) -> ((name, count), ...): TINY_WORKSPACE_ARRAYS, the
- * order Core() takes the workspace arrays in. */
+/* workspace_layout(n, m, N, px, pu, x_cones=0, u_cones=0) -> ((name, count), ...):
+ * TINY_WORKSPACE_ARRAYS, the order Core() takes the workspace arrays in (x_cones, u_cones:
+ * whether that side has cones, so the cones' copy). */
 static PyObject *workspace_layout(PyObject *mod, PyObject *args)
 {
-    int n, m, N, px, pu;
+    int n, m, N, px, pu, kx = 0, ku = 0;
     (void)mod;
-    if (!PyArg_ParseTuple(args, "iiiii", &n, &m, &N, &px, &pu)) return NULL;
+    if (!PyArg_ParseTuple(args, "iiiii|pp", &n, &m, &N, &px, &pu, &kx, &ku)) return NULL;
+    kx = kx ? N : 0;
+    ku = ku ? N - 1 : 0;
     {
         const Py_ssize_t counts[NUM_WS] = {TINY_WORKSPACE_ARRAYS(WS_COUNT)};
         return layout_tuple(ws_names, counts, NUM_WS);
     }
 }
 
-/* Core(dims, model, x_sets, u_sets, cache_rho, cache_k_conv, cache_arrays, workspace):
- * model, x_sets, u_sets dicts of arrays by the C names (TINY_MODEL_ARRAYS,
- * TINY_SETS_ARRAYS), the workspace a tuple in the order of TINY_WORKSPACE_ARRAYS. */
+/* Core(dims, model, x_sets, u_sets, cache_rho, cache_k_conv, cache_arrays, workspace,
+ * cones=None): model, x_sets, u_sets dicts of arrays by the C names (TINY_MODEL_ARRAYS,
+ * TINY_SETS_ARRAYS), the workspace a tuple in the order of TINY_WORKSPACE_ARRAYS, cones
+ * None or (x_cones, u_cones), each None or (index, offset, coef) (take_cones). */
 static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
 {
-    int n, m, N, px, pu;
-    PyObject *model, *xsets, *usets, *rhos, *kconvs, *carrays, *wsarrays;
+    int n, m, N, px, pu, kx, ku;
+    PyObject *model, *xsets, *usets, *rhos, *kconvs, *carrays, *wsarrays, *cones = Py_None;
     PyObject *it[NUM_WS];
     Py_ssize_t nc, i, total;
     tiny_float **wsp[NUM_WS];
@@ -234,8 +295,8 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
     const double *K, *C1, *Pf;
     (void)kwds;
     release_all(self);
-    if (!PyArg_ParseTuple(args, "(iiiii)OOOOOOO", &n, &m, &N, &px, &pu, &model, &xsets, &usets,
-                          &rhos, &kconvs, &carrays, &wsarrays))
+    if (!PyArg_ParseTuple(args, "(iiiii)OOOOOOO|O", &n, &m, &N, &px, &pu, &model, &xsets,
+                          &usets, &rhos, &kconvs, &carrays, &wsarrays, &cones))
         return -1;
     if (n < 1 || m < 1 || N < 2 || px < 0 || pu < 0) {
         PyErr_SetString(PyExc_ValueError, "bad dimensions");
@@ -253,6 +314,17 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
     TINY_MODEL_ARRAYS(TAKE_MODEL)
     if (take_sets(self, xsets, &self->data.x_sets, N, n, px, "x_sets") != 0) goto fail;
     if (take_sets(self, usets, &self->data.u_sets, N - 1, m, pu, "u_sets") != 0) goto fail;
+    if (cones != Py_None && (!PyTuple_Check(cones) || PyTuple_GET_SIZE(cones) != 2)) {
+        PyErr_SetString(PyExc_TypeError, "cones: need None or a pair (x_cones, u_cones)");
+        goto fail;
+    }
+    if (take_cones(self, cones == Py_None ? Py_None : PyTuple_GET_ITEM(cones, 0),
+                   &self->data.x_cones, N, n, "x_cones") != 0
+        || take_cones(self, cones == Py_None ? Py_None : PyTuple_GET_ITEM(cones, 1),
+                      &self->data.u_cones, N - 1, m, "u_cones") != 0)
+        goto fail;
+    kx = self->data.x_cones.num_cones ? N : 0;
+    ku = self->data.u_cones.num_cones ? N - 1 : 0;
 
     /* the ladder: rho and k_conv per cache, K / C1 / Pf of all caches packed */
     if (!PyTuple_Check(rhos) || !PyTuple_Check(kconvs)
@@ -587,7 +659,8 @@ static PyMethodDef module_methods[] = {
      "settings_fields() -> the setting names Core.solve takes (TINY_SETTINGS_NUMBERS of "
      "tinympc_core.h)."},
     {"workspace_layout", workspace_layout, METH_VARARGS,
-     "workspace_layout(n, m, N, px, pu) -> ((name, count), ...): the workspace arrays in "
+     "workspace_layout(n, m, N, px, pu, x_cones=False, u_cones=False) -> ((name, count), "
+     "...): the workspace arrays in "
      "the order Core() takes them (TINY_WORKSPACE_ARRAYS of tinympc_core.h)."},
     {"polish_layout", polish_layout, METH_VARARGS,
      "polish_layout(n, m, N, px, pu) -> ((name, count), ...): the polishing arrays "

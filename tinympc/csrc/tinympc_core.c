@@ -135,6 +135,10 @@ void tiny_update_linear_cost(const tiny_data *data, tiny_workspace *ws, tiny_flo
     int i;
     for (i = 0; i < nx; ++i) ws->qt[i] = (ws->y[i] - ws->z[i]) * rho + ws->q[i];
     for (i = 0; i < nu; ++i) ws->rt[i] = (ws->g[i] - ws->w[i]) * rho + ws->r[i];
+    if (data->x_cones.num_cones)
+        for (i = 0; i < nx; ++i) ws->qt[i] += (ws->yc[i] - ws->zc[i]) * rho;
+    if (data->u_cones.num_cones)
+        for (i = 0; i < nu; ++i) ws->rt[i] += (ws->gc[i] - ws->wc[i]) * rho;
 }
 
 static int cache_index(const tiny_cache *cache, int k)
@@ -212,11 +216,34 @@ void tiny_forward_pass(const tiny_data *data, const tiny_cache *cache, tiny_work
     }
 }
 
+/* Rounds of alternating projections that put the output inside both the input cones and
+ * the boxes and halfspaces (numpy_engine.OUTPUT_PROJECTIONS, OUTPUT_CONE_TOL). */
+#define TINY_OUTPUT_PROJECTIONS 50
+#define TINY_OUTPUT_CONE_TOL TINY_LIT(1e-12)
+
 void tiny_output_slack(const tiny_data *data, tiny_workspace *ws)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     int k;
     copy_vec(ws->u, ws->w, (N - 1) * m);
+    if (data->u_cones.num_cones) {
+        /* w is in the boxes and halfspaces, wc in the cones: alternate from w */
+        const tiny_sets *us = &data->u_sets;
+        tiny_float *v = ws->scratch, *nu = v + m, *scr = nu + us->num_halfspaces;
+        for (k = 0; k < N - 1; ++k) {
+            tiny_float *uk = ws->u + (long)k * m;
+            int round, i;
+            for (round = 0; round < TINY_OUTPUT_PROJECTIONS; ++round) {
+                tiny_float scale = 1;
+                for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(uk[i]));
+                if (tiny_cone_violation(&data->u_cones, k, uk) <= TINY_OUTPUT_CONE_TOL * scale)
+                    break;
+                copy_vec(v, uk, m);
+                tiny_project_cones(&data->u_cones, k, v);
+                if (tiny_project(us, k, v, uk, nu, scr) != TINY_OK) break;
+            }
+        }
+    }
     copy_vec(ws->x, ws->x0, n);
     for (k = 0; k < N - 1; ++k)
         step_dynamics(data, ws->x + (long)k * n, ws->u + (long)k * m, ws->x + (long)(k + 1) * n,
@@ -517,6 +544,58 @@ static int project_all(const tiny_sets *sets, int first, const tiny_float *X, co
     return TINY_OK;
 }
 
+void tiny_project_cones(const tiny_cones *cones, int k, tiny_float *v)
+{
+    int j, i;
+    for (j = 0; j < cones->num_cones; ++j) {
+        const tiny_float c = cones->coef[(long)k * cones->num_cones + j];
+        const int *idx = cones->index + cones->offset[j];
+        const int q = cones->offset[j + 1] - cones->offset[j] - 1;   /* axis: idx[q] */
+        tiny_float ss = 0, s, t = v[idx[q]], alpha;
+        if (!isfinite(c)) continue;
+        for (i = 0; i < q; ++i) ss += v[idx[i]] * v[idx[i]];
+        s = TINY_SQRT(ss);
+        if (s <= c * t) continue;                 /* inside */
+        if (c * s <= -t) {                        /* in the polar cone: the apex */
+            for (i = 0; i <= q; ++i) v[idx[i]] = 0;
+            continue;
+        }
+        alpha = (c * s + t) / (1 + c * c);        /* onto the boundary ray through v */
+        for (i = 0; i < q; ++i) v[idx[i]] *= alpha * c / s;
+        v[idx[q]] = alpha;
+    }
+}
+
+tiny_float tiny_cone_violation(const tiny_cones *cones, int k, const tiny_float *v)
+{
+    tiny_float viol = 0;
+    int j, i;
+    for (j = 0; j < cones->num_cones; ++j) {
+        const tiny_float c = cones->coef[(long)k * cones->num_cones + j];
+        const int *idx = cones->index + cones->offset[j];
+        const int q = cones->offset[j + 1] - cones->offset[j] - 1;
+        tiny_float ss = 0;
+        if (!isfinite(c)) continue;
+        for (i = 0; i < q; ++i) ss += v[idx[i]] * v[idx[i]];
+        viol = tiny_max(viol, TINY_SQRT(ss) - c * v[idx[q]]);
+    }
+    return viol;
+}
+
+/* The cones' copy of one side: Zc[k] = proj_cones_k(X[k] + Yc[k]), k = first..stages-1. */
+static void project_cones_all(const tiny_cones *cones, int first, const tiny_float *X,
+                              const tiny_float *Yc, tiny_float *Zc, tiny_float *Zc_prev)
+{
+    const int d = cones->dim;
+    int k, j;
+    copy_vec(Zc_prev, Zc, cones->stages * d);
+    for (k = first; k < cones->stages; ++k) {
+        const long o = (long)k * d;
+        for (j = 0; j < d; ++j) Zc[o + j] = X[o + j] + Yc[o + j];
+        tiny_project_cones(cones, k, Zc + o);
+    }
+}
+
 int tiny_update_slacks(const tiny_data *data, tiny_workspace *ws)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
@@ -530,6 +609,12 @@ int tiny_update_slacks(const tiny_data *data, tiny_workspace *ws)
     if (project_all(&data->u_sets, 0, ws->u, ws->g, ws->w, ws->nu_u, ws->scratch) != TINY_OK)
         return TINY_ERROR_EMPTY_SET;
     copy_vec(ws->z, ws->x, n);
+    if (data->x_cones.num_cones) {
+        project_cones_all(&data->x_cones, 1, ws->x, ws->yc, ws->zc, ws->zc_prev);
+        copy_vec(ws->zc, ws->x, n);
+    }
+    if (data->u_cones.num_cones)
+        project_cones_all(&data->u_cones, 0, ws->u, ws->gc, ws->wc, ws->wc_prev);
     return TINY_OK;
 }
 
@@ -539,6 +624,10 @@ void tiny_update_duals(const tiny_data *data, tiny_workspace *ws)
     int i;
     for (i = n; i < N * n; ++i) ws->y[i] += ws->x[i] - ws->z[i];
     for (i = 0; i < (N - 1) * m; ++i) ws->g[i] += ws->u[i] - ws->w[i];
+    if (data->x_cones.num_cones)
+        for (i = n; i < N * n; ++i) ws->yc[i] += ws->x[i] - ws->zc[i];
+    if (data->u_cones.num_cones)
+        for (i = 0; i < (N - 1) * m; ++i) ws->gc[i] += ws->u[i] - ws->wc[i];
 }
 
 /* -------------------------------------------------------------- residuals */
@@ -579,6 +668,24 @@ static void residual_pass(const tiny_float *restrict a, const tiny_float *restri
     out[4] = tiny_max(d0, d1);
 }
 
+/* The cones' copy in a block's residuals (numpy_engine.residuals): r[0] max= |a - zc|,
+ * r[1] = max |(b - c) + (zc - zc_prev)| (the step of both copies together), r[3] max= |zc|,
+ * r[4] max= |yc|. */
+static void cone_residual_pass(const tiny_float *a, const tiny_float *b, const tiny_float *c,
+                               const tiny_float *zc, const tiny_float *zcp, const tiny_float *yc,
+                               int len, tiny_float r[5])
+{
+    tiny_float step = 0;
+    int i;
+    for (i = 0; i < len; ++i) {
+        TINY_MAXTO(r[0], TINY_FABS(a[i] - zc[i]));
+        TINY_MAXTO(step, TINY_FABS((b[i] - c[i]) + (zc[i] - zcp[i])));
+        TINY_MAXTO(r[3], TINY_FABS(zc[i]));
+        TINY_MAXTO(r[4], TINY_FABS(yc[i]));
+    }
+    r[1] = step;
+}
+
 tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, tiny_float rho)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
@@ -591,6 +698,16 @@ tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, ti
     residual_pass(ws->x + (long)(N - 1) * n, ws->z + (long)(N - 1) * n,
                   ws->z_prev + (long)(N - 1) * n, ws->y + (long)(N - 1) * n, n, r[1]);
     residual_pass(ws->u, ws->w, ws->w_prev, ws->g, (N - 1) * m, r[2]);
+    if (data->x_cones.num_cones) {
+        const long l = (long)(N - 1) * n;
+        cone_residual_pass(ws->x + n, ws->z + n, ws->z_prev + n, ws->zc + n, ws->zc_prev + n,
+                           ws->yc + n, (N - 2) * n, r[0]);
+        cone_residual_pass(ws->x + l, ws->z + l, ws->z_prev + l, ws->zc + l, ws->zc_prev + l,
+                           ws->yc + l, n, r[1]);
+    }
+    if (data->u_cones.num_cones)
+        cone_residual_pass(ws->u, ws->w, ws->w_prev, ws->wc, ws->wc_prev, ws->gc, (N - 1) * m,
+                           r[2]);
     res.pri = res.dua = res.pri_scale = res.dua_scale = 0;
     for (b = 0; b < TINY_BLOCKS; ++b) {
         res.pri_block[b] = r[b][0];
@@ -678,37 +795,89 @@ static tiny_float support_bound(const tiny_sets *sets, int k, const tiny_float *
     return pos + neg + hnu;
 }
 
+/* Support function of stage k's cones' set at d (ConeSets.support_bound): 0 when d is,
+ * within tol, in the polar set (zero off the cones, c ||d_I|| <= -d_a on each), else +inf.
+ * free: dim scratch. */
+static tiny_float cone_support_bound(const tiny_cones *cones, int k, const tiny_float *d,
+                                     tiny_float tol, tiny_float *free)
+{
+    int j, i;
+    for (i = 0; i < cones->dim; ++i) free[i] = 1;
+    for (j = 0; j < cones->num_cones; ++j) {
+        const tiny_float c = cones->coef[(long)k * cones->num_cones + j];
+        const int *idx = cones->index + cones->offset[j];
+        const int q = cones->offset[j + 1] - cones->offset[j] - 1;
+        tiny_float ss = 0;
+        if (!isfinite(c)) continue;
+        for (i = 0; i <= q; ++i) free[idx[i]] = 0;
+        for (i = 0; i < q; ++i) ss += d[idx[i]] * d[idx[i]];
+        if (c * TINY_SQRT(ss) + d[idx[q]] > tol) return TINY_INF;
+    }
+    for (i = 0; i < cones->dim; ++i)
+        if (free[i] != 0 && TINY_FABS(d[i]) > tol) return TINY_INF;
+    return 0;
+}
+
+/* The dual step of stage k of one side, rho (v - slack), summed over its copies into sum
+ * (and the cones' copy alone into dc when there is one). */
+static void dual_step(const tiny_float *v, const tiny_float *slack, const tiny_float *slack_c,
+                      int has_cones, int d, tiny_float rho, tiny_float *sum, tiny_float *dc)
+{
+    int i;
+    for (i = 0; i < d; ++i) sum[i] = rho * (v[i] - slack[i]);
+    if (!has_cones) return;
+    for (i = 0; i < d; ++i) {
+        dc[i] = rho * (v[i] - slack_c[i]);
+        sum[i] += dc[i];
+    }
+}
+
 int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace *ws,
                                           tiny_float rho, tiny_float eps)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
+    const int cx = data->x_cones.num_cones > 0, cu = data->u_cones.num_cones > 0;
     const tiny_float *A = data->model.A, *B = data->model.B, *f = data->model.f;
     tiny_float *mu = ws->scratch;              /* n */
     tiny_float *mu1 = mu + n;                  /* n */
-    tiny_float *dx = mu1 + n;                  /* n */
+    tiny_float *dx = mu1 + n;                  /* n: the sum of the copies' steps */
     tiny_float *du = dx + n;                   /* m */
     tiny_float *cbuf = du + m;                 /* max(n, m) */
     tiny_float *nud = cbuf + n + m;            /* max(px, pu) */
+    tiny_float *dxc = nud + (px > pu ? px : pu) + 1;   /* n: the cones' copy's step */
+    tiny_float *duc = dxc + n;                 /* m */
     tiny_float norm = 0, orth = 0, support = 0, b_mu = 0;
     int k, i;
-    for (i = n; i < N * n; ++i) norm = tiny_max(norm, TINY_FABS(rho * (ws->x[i] - ws->z[i])));
-    for (i = 0; i < (N - 1) * m; ++i)
+    for (i = n; i < N * n; ++i) {
+        norm = tiny_max(norm, TINY_FABS(rho * (ws->x[i] - ws->z[i])));
+        if (cx) norm = tiny_max(norm, TINY_FABS(rho * (ws->x[i] - ws->zc[i])));
+    }
+    for (i = 0; i < (N - 1) * m; ++i) {
         norm = tiny_max(norm, TINY_FABS(rho * (ws->u[i] - ws->w[i])));
+        if (cu) norm = tiny_max(norm, TINY_FABS(rho * (ws->u[i] - ws->wc[i])));
+    }
     if (norm <= TINY_TINY) return 0;
-    for (i = 0; i < n; ++i) mu[i] = rho * (ws->x[(long)(N - 1) * n + i] - ws->z[(long)(N - 1) * n + i]);
+    {
+        const long o = (long)(N - 1) * n;
+        dual_step(ws->x + o, ws->z + o, cx ? ws->zc + o : NULL, cx, n, rho, mu, dxc);
+    }
     for (k = N - 1; k >= 1; --k) {
         /* mu = mu_{k+1} (1-based numbering of the certificate, row k of E) */
         const long ox = (long)k * n, ou = (long)(k - 1) * m;
-        for (i = 0; i < n; ++i) dx[i] = rho * (ws->x[ox + i] - ws->z[ox + i]);
+        dual_step(ws->x + ox, ws->z + ox, cx ? ws->zc + ox : NULL, cx, n, rho, dx, dxc);
+        /* the boxes' and halfspaces' copy: its own step (the sum minus the cones' part) */
+        if (cx)
+            for (i = 0; i < n; ++i) dx[i] -= dxc[i];
         for (i = 0; i < px; ++i) {
             const tiny_float dn = ws->nu_x[(long)k * px + i] - ws->nu_x_prev[(long)k * px + i];
             nud[i] = (dn > 0 ? dn : 0) * rho;
         }
         support += support_bound(&data->x_sets, k, dx, nud, eps * norm, cbuf);
+        if (cx) support += cone_support_bound(&data->x_cones, k, dxc, eps * norm, cbuf);
         if (!isfinite(support)) return 0;
         b_mu += dot(mu, f, n);
-        for (i = 0; i < m; ++i) du[i] = rho * (ws->u[ou + i] - ws->w[ou + i]);
+        dual_step(ws->u + ou, ws->w + ou, cu ? ws->wc + ou : NULL, cu, m, rho, du, duc);
         mat_t_vec(cbuf, B, mu, n, m);
         for (i = 0; i < m; ++i) orth = tiny_max(orth, TINY_FABS(du[i] + cbuf[i]));
         /* orth only grows and must end <= eps norm: stop as soon as it cannot */
@@ -718,12 +887,16 @@ int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace 
                                   - ws->nu_u_prev[(long)(k - 1) * pu + i];
             nud[i] = (dn > 0 ? dn : 0) * rho;
         }
+        if (cu)
+            for (i = 0; i < m; ++i) du[i] -= duc[i];
         support += support_bound(&data->u_sets, k - 1, du, nud, eps * norm, cbuf);
+        if (cu) support += cone_support_bound(&data->u_cones, k - 1, duc, eps * norm, cbuf);
         if (!isfinite(support)) return 0;
         mat_t_vec(mu1, A, mu, n, n);
         if (k > 1) {
             const long op = (long)(k - 1) * n;
-            for (i = 0; i < n; ++i) mu1[i] = rho * (ws->x[op + i] - ws->z[op + i]) + mu1[i];
+            dual_step(ws->x + op, ws->z + op, cx ? ws->zc + op : NULL, cx, n, rho, dx, dxc);
+            for (i = 0; i < n; ++i) mu1[i] += dx[i];
         }
         copy_vec(mu, mu1, n);
     }
@@ -766,6 +939,8 @@ void tiny_switch_rho(const tiny_data *data, tiny_workspace *ws, tiny_float old_r
     scale_vec(ws->nu_u, s, (N - 1) * pu);
     scale_vec(ws->nu_x_prev, s, N * px);
     scale_vec(ws->nu_u_prev, s, (N - 1) * pu);
+    if (data->x_cones.num_cones) scale_vec(ws->yc, s, N * n);
+    if (data->u_cones.num_cones) scale_vec(ws->gc, s, (N - 1) * m);
 }
 
 /* ------------------------------------------------------------ warm start */
@@ -785,6 +960,14 @@ void tiny_shift(const tiny_data *data, tiny_workspace *ws)
     shift_rows(ws->g, N - 1, m);
     shift_rows(ws->nu_x, N, px);
     shift_rows(ws->nu_u, N - 1, pu);
+    if (data->x_cones.num_cones) {
+        shift_rows(ws->zc, N, n);
+        shift_rows(ws->yc, N, n);
+    }
+    if (data->u_cones.num_cones) {
+        shift_rows(ws->wc, N - 1, m);
+        shift_rows(ws->gc, N - 1, m);
+    }
 }
 
 void tiny_reset(const tiny_data *data, tiny_workspace *ws)
@@ -808,6 +991,16 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws)
     zero_vec(ws->d, lu);
     zero_vec(ws->z_prev, lx);
     zero_vec(ws->w_prev, lu);
+    if (data->x_cones.num_cones) {
+        zero_vec(ws->zc, lx);
+        zero_vec(ws->yc, lx);
+        zero_vec(ws->zc_prev, lx);
+    }
+    if (data->u_cones.num_cones) {
+        zero_vec(ws->wc, lu);
+        zero_vec(ws->gc, lu);
+        zero_vec(ws->wc_prev, lu);
+    }
 }
 
 /* ------------------------------------------------------------- the solve */
@@ -831,6 +1024,11 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     tiny_polish_info pinfo;
     long i;
     int same = ps->have_guess;
+    /* an active cone (its copy carries a multiplier) is left to ADMM (polish.cones_active) */
+    for (i = n; data->x_cones.num_cones && i < (long)N * n; ++i)
+        if (ws->yc[i] != 0) return 0;
+    for (i = 0; data->u_cones.num_cones && i < (long)(N - 1) * m; ++i)
+        if (ws->gc[i] != 0) return 0;
     tiny_polish_guess(data, ws, rho, pw);
     ps->have_guess = 1;
     for (i = 0; i < pw->active_len; ++i) {
@@ -1348,6 +1546,10 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     tiny_float primal, dual = 0, gscale = 1, pscale, sign = 0;
     int k, i, l;
     primal = tiny_max(block_violation(xs, pw->x, 1), block_violation(us, pw->u, 0));
+    for (k = 1; data->x_cones.num_cones && k < N; ++k)
+        primal = tiny_max(primal, tiny_cone_violation(&data->x_cones, k, pw->x + (long)k * n));
+    for (k = 0; data->u_cones.num_cones && k < N - 1; ++k)
+        primal = tiny_max(primal, tiny_cone_violation(&data->u_cones, k, pw->u + (long)k * m));
     for (k = 0; k < N - 1; ++k) {
         /* dynamics residual of the rolled-out states */
         step_dynamics(data, pw->x + (long)k * n, pw->u + (long)k * m, tmp, tmp + n);

@@ -114,6 +114,19 @@ typedef struct {
     TINY_SETS_ARRAYS(TINY_CONST_FIELD)
 } tiny_sets;
 
+/* Second-order cones on selected components (tinympc.sets.ConeSets), the set of the
+ * cones' consensus copy: cone j uses the components index[offset[j]] ..
+ * index[offset[j + 1] - 1], the last one the axis a_j, and at stage k reads
+ * ||v[I_j]|| <= coef[k * num_cones + j] v[a_j]; coef = +INFINITY: no cone there.  The
+ * cones of one side use disjoint components (the set is their product, free elsewhere).
+ * num_cones == 0: no cones and no copy (the arrays may be NULL). */
+typedef struct {
+    int stages, dim, num_cones;
+    const int *index;         /* offset[num_cones] component indices */
+    const int *offset;        /* num_cones + 1 */
+    const tiny_float *coef;   /* (stages, num_cones) */
+} tiny_cones;
+
 /* Riccati cache of one rho (tinympc.cache.RhoCache): the exact tail.
  * Entry j = 0..length-1 belongs to stage k = k_conv + j (k = 0..N-2);
  * stages k < k_conv use entry 0.  length = N - 1 - k_conv.
@@ -132,6 +145,8 @@ typedef struct {
     tiny_model model;
     tiny_sets x_sets;         /* stages = N, dim = n */
     tiny_sets u_sets;         /* stages = N-1, dim = m */
+    tiny_cones x_cones;       /* stages = N, dim = n; with cones the caches are those of */
+    tiny_cones u_cones;       /* Q + 2 rho I (R + 2 rho I): one rho per consensus copy */
     const tiny_cache *caches; /* the rho ladder, ascending rho */
     int num_caches;           /* >= 1 */
 } tiny_data;
@@ -152,7 +167,10 @@ struct tiny_polish_workspace_s;
  *   nu_x, nu_u     (N, px), (N-1, pu) scaled halfspace multipliers
  *   nu_x_prev, nu_u_prev              the same, previous projection
  *   qt, rt         linear cost of the primal step;  p, d  linear cost-to-go, feedforward
- *   z_prev, w_prev previous slacks */
+ *   z_prev, w_prev previous slacks
+ *   zc, yc, zc_prev (kx, n); wc, gc, wc_prev (ku, m): the cones' consensus copy (slack,
+ *                  scaled dual, previous slack), kx = N with state cones, else 0 (NULL),
+ *                  ku = N-1 with input cones, else 0 */
 #define TINY_WORKSPACE_ARRAYS(X) \
     X(x0, (n)) \
     X(q, (N) * (n)) X(r, ((N) - 1) * (m)) \
@@ -163,7 +181,9 @@ struct tiny_polish_workspace_s;
     X(nu_x_prev, (N) * (px)) X(nu_u_prev, ((N) - 1) * (pu)) \
     X(qt, (N) * (n)) X(rt, ((N) - 1) * (m)) \
     X(p, (N) * (n)) X(d, ((N) - 1) * (m)) \
-    X(z_prev, (N) * (n)) X(w_prev, ((N) - 1) * (m))
+    X(z_prev, (N) * (n)) X(w_prev, ((N) - 1) * (m)) \
+    X(zc, (kx) * (n)) X(yc, (kx) * (n)) X(zc_prev, (kx) * (n)) \
+    X(wc, (ku) * (m)) X(gc, (ku) * (m)) X(wc_prev, (ku) * (m))
 
 #define TINY_WORKSPACE_FIELD(name, count) tiny_float *name;
 
@@ -263,7 +283,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *settings,
 
 /* ---- the algorithm steps (numpy_engine.py) ------------------------------ */
 
-/* q~ = q + rho (y - z), r~ = r + rho (g - w). */
+/* q~ = q + rho (y - z), r~ = r + rho (g - w) (+ rho (yc - zc), rho (gc - wc) with cones). */
 void tiny_update_linear_cost(const tiny_data *data, tiny_workspace *ws, tiny_float rho);
 /* Riccati backward pass for the feedforward d_k and the linear cost-to-go p_k. */
 void tiny_backward_pass(const tiny_data *data, const tiny_cache *cache, tiny_workspace *ws);
@@ -303,8 +323,13 @@ void tiny_switch_rho(const tiny_data *data, tiny_workspace *ws, tiny_float old_r
  * Returns TINY_OK or TINY_ERROR_EMPTY_SET. */
 int tiny_project(const tiny_sets *sets, int k, const tiny_float *v, tiny_float *z,
                  tiny_float *nu, tiny_float *scratch);
-/* Receding-horizon warm start (Workspace.shift): move z, w, y, g, nu_x, nu_u
- * one stage earlier, repeating the last stage. */
+/* Projection of v (dim) onto stage k of the cones, in place (exact: the cones are
+ * disjoint, each projected in closed form, tinympc.sets.project_cone). */
+void tiny_project_cones(const tiny_cones *cones, int k, tiny_float *v);
+/* Largest ||v[I_j]|| - c_j v[a_j] of stage k's cones (0 when inside). */
+tiny_float tiny_cone_violation(const tiny_cones *cones, int k, const tiny_float *v);
+/* Receding-horizon warm start (Workspace.shift): move z, w, y, g, nu_x, nu_u (and the
+ * cones' copies) one stage earlier, repeating the last stage. */
 void tiny_shift(const tiny_data *data, tiny_workspace *ws);
 /* Cold start (Workspace.reset): zero every iterate; rho_index is untouched. */
 void tiny_reset(const tiny_data *data, tiny_workspace *ws);

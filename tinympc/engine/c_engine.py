@@ -73,6 +73,16 @@ def _sets_arrays(name, sets, stages, dim, p):
                 h=_f64(f"{name}_halfspaces", sets.h, (stages, p)))
 
 
+def _cones_arrays(cones):
+    """A ConeSets' arrays in the core's layout (tiny_cones): ``(index, offset, coef)`` as C
+    ints, C ints and float64, or ``None`` without cones."""
+    if not cones.num_cones:
+        return None
+    offset = np.concatenate([[0], np.cumsum([len(i) for i in cones.indices])]).astype(np.intc)
+    return (np.ascontiguousarray(np.concatenate(cones.indices), dtype=np.intc), offset,
+            np.ascontiguousarray(cones.coef, dtype=np.float64))
+
+
 class _Binding:
     """A ``tinympc._core.Core`` and the Python objects it points into."""
 
@@ -99,15 +109,18 @@ class _Binding:
                     and arr.flags.c_contiguous and arr.flags.writeable):
                 raise DataError(name, "workspace arrays must be writable C-contiguous float64")
             arrays.append(arr)
+        self.x_cones, self.u_cones = prob.x_cones, prob.u_cones
+        self.cones = (_cones_arrays(prob.x_cones), _cones_arrays(prob.u_cones))
         self.core = _core.Core((n, m, N, px, pu), self.model, self.xsets, self.usets,
                                packed.rho, packed.k_conv, (packed.K, packed.C1, packed.Pf),
-                               tuple(arrays))
+                               tuple(arrays), self.cones)
         self.polish = ws.polish
         self.core.bind_polish(tuple(getattr(ws.polish, name) for name in ws.polish.fields))
 
     def matches(self, prob, caches, ws):
         return (self.prob is prob and self.packed.caches is caches
                 and self.x_sets is prob.x_sets and self.u_sets is prob.u_sets
+                and self.x_cones is prob.x_cones and self.u_cones is prob.u_cones
                 and self.nu_x is ws.nu_x and self.nu_u is ws.nu_u and self.polish is ws.polish)
 
 

@@ -11,17 +11,36 @@ import time
 
 import numpy as np
 
+from ..sets import StageSets
 from ..solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, TIME_LIMIT_REACHED
 
 
+def copies(prob, ws):
+    """The consensus copies ADMM keeps: ``(state copies, input copies)``, each a list of
+    ``(sets, slack, scaled dual, previous slack)``. The first copy of each side belongs to the
+    boxes and halfspaces (:class:`~tinympc.sets.StageSets`, projected exactly together); the
+    cones (:class:`~tinympc.sets.ConeSets`), where present, have a copy of their own, so the
+    primal step's weight is ``rho`` per copy (:attr:`MPCProblem.penalty_copies`)."""
+    xc = [(prob.x_sets, ws.z, ws.y, ws.z_prev)]
+    uc = [(prob.u_sets, ws.w, ws.g, ws.w_prev)]
+    if len(ws.zc):
+        xc.append((prob.x_cones, ws.zc, ws.yc, ws.zc_prev))
+    if len(ws.wc):
+        uc.append((prob.u_cones, ws.wc, ws.gc, ws.wc_prev))
+    return xc, uc
+
+
 def update_linear_cost(prob, ws, rho):
-    """Linear cost of the primal step: q~ = q + rho (y - z), r~ = r + rho (g - w)."""
-    np.subtract(ws.y, ws.z, out=ws.qt)
-    ws.qt *= rho
-    ws.qt += ws.q
-    np.subtract(ws.g, ws.w, out=ws.rt)
-    ws.rt *= rho
-    ws.rt += ws.r
+    """Linear cost of the primal step: q~ = q + rho sum_c (y_c - z_c), r~ = r + rho sum_c (g_c - w_c)
+    over the consensus copies (one without cones: q + rho (y - z))."""
+    xc, uc = copies(prob, ws)
+    for out, lin, side in ((ws.qt, ws.q, xc), (ws.rt, ws.r, uc)):
+        np.subtract(side[0][2], side[0][1], out=out)
+        for _, slack, dual, _ in side[1:]:
+            out += dual
+            out -= slack
+        out *= rho
+        out += lin
 
 
 def backward_pass(prob, cache, ws):
@@ -48,34 +67,65 @@ def forward_pass(prob, cache, ws):
 
 
 def _project_all(sets, first, V, Z, NU):
-    if sets.num_halfspaces == 0:
+    if isinstance(sets, StageSets) and sets.num_halfspaces == 0:
         np.clip(V[first:], sets.lower[first:], sets.upper[first:], out=Z[first:])
         return
     for k in range(first, sets.stages):
-        Z[k], NU[k] = sets.project(k, V[k])
+        Z[k], nu = sets.project(k, V[k])
+        if NU is not None:
+            NU[k] = nu
 
 
 def update_slacks(prob, ws):
-    """z = proj_X(x + y) (stages 2..N), w = proj_U(u + g)."""
-    ws.z_prev[...] = ws.z
-    ws.w_prev[...] = ws.w
+    """z_c = proj_{X_c}(x + y_c) (stages 2..N), w_c = proj_{U_c}(u + g_c), for every copy c."""
     ws.nu_x_prev[...] = ws.nu_x
     ws.nu_u_prev[...] = ws.nu_u
-    _project_all(prob.x_sets, 1, ws.x + ws.y, ws.z, ws.nu_x)
-    _project_all(prob.u_sets, 0, ws.u + ws.g, ws.w, ws.nu_u)
-    ws.z[0] = ws.x[0]
+    xc, uc = copies(prob, ws)
+    for c, (sets, slack, dual, prev) in enumerate(xc):
+        prev[...] = slack
+        _project_all(sets, 1, ws.x + dual, slack, ws.nu_x if c == 0 else None)
+        slack[0] = ws.x[0]
+    for c, (sets, slack, dual, prev) in enumerate(uc):
+        prev[...] = slack
+        _project_all(sets, 0, ws.u + dual, slack, ws.nu_u if c == 0 else None)
 
 
 def output_slack(prob, ws):
-    """The output of a solve: u = w (inside the input sets), x rolled out from x0 with it."""
-    ws.u[...] = ws.w
-    ws.x[...] = prob.rollout(ws.x0, ws.w)
+    """The output of a solve: u = w (inside the input sets), x rolled out from x0 with it.
+
+    With input cones, ``w`` is in the boxes and halfspaces but only the cones' copy ``wc``
+    is in the cones: alternating projections from ``w`` (cones, then boxes and halfspaces,
+    at most :data:`OUTPUT_PROJECTIONS` rounds) make the output meet the cones too, up to
+    the cone violation that remains; the boxes and halfspaces hold exactly.
+    """
+    u = ws.w.copy()
+    if len(ws.wc):
+        _intersect_cones(prob.u_sets, prob.u_cones, u)
+    ws.u[...] = u
+    ws.x[...] = prob.rollout(ws.x0, u)
+
+
+#: Rounds of alternating projections that put the output inside both the cones and the boxes.
+OUTPUT_PROJECTIONS = 50
+OUTPUT_CONE_TOL = 1e-12
+
+
+def _intersect_cones(sets, cones, u):
+    for k in range(len(u)):
+        for _ in range(OUTPUT_PROJECTIONS):
+            scale = max(1.0, float(np.max(np.abs(u[k]))))
+            if cones.violation(k, u[k]) <= OUTPUT_CONE_TOL * scale:
+                break
+            u[k] = sets.project(k, cones.project(k, u[k])[0])[0]
 
 
 def update_duals(prob, ws):
-    """Scaled dual update y += x - z, g += u - w."""
-    ws.y[1:] += ws.x[1:] - ws.z[1:]
-    ws.g += ws.u - ws.w
+    """Scaled dual update y_c += x - z_c, g_c += u - w_c for every copy c."""
+    xc, uc = copies(prob, ws)
+    for _, slack, dual, _ in xc:
+        dual[1:] += ws.x[1:] - slack[1:]
+    for _, slack, dual, _ in uc:
+        dual += ws.u - slack
 
 
 def _amax(*arrays):
@@ -95,20 +145,27 @@ def _state_blocks(arr):
 def residuals(prob, ws, rho):
     """Primal and dual residuals and the cheap part of their relative scales (infinity norms).
 
-    Returns ``(pri, dua, pri_scale, dua_scale, blocks)``: overall ``r_pri = max |x - z|,
-    |u - w|`` (states from stage 2), ``r_dua = rho max |z - z_prev|, |w - w_prev|``, primal
-    scale ``max(|x|, |z|, |u|, |w|)``, dual scale ``rho max |y|, |g|`` (the dual estimate),
-    and ``blocks``: the same four per block (:data:`BLOCKS`) as lists. The full dual scale
-    also includes the cost gradient, see :func:`gradient_scales`; it is only computed when
-    the decision needs it.
+    Returns ``(pri, dua, pri_scale, dua_scale, blocks)``: overall ``r_pri = max |x - z_c|,
+    |u - w_c|`` over the copies (states from stage 2), ``r_dua = rho max |sum_c (z_c -
+    z_c_prev)|, |sum_c (w_c - w_c_prev)|`` (the primal step's stationarity error), primal
+    scale ``max(|x|, |z_c|, |u|, |w_c|)``, dual scale ``rho max |y_c|, |g_c|`` (the dual
+    estimate), and ``blocks``: the same four per block (:data:`BLOCKS`) as lists. The full
+    dual scale also includes the cost gradient, see :func:`gradient_scales`; it is only
+    computed when the decision needs it.
     """
-    xs, zs, zp, ys = (_state_blocks(a) for a in (ws.x, ws.z, ws.z_prev, ws.y))
+    xc, uc = copies(prob, ws)
+    sides = []
+    for v, side, split in ((ws.x, xc, _state_blocks), (ws.u, uc, lambda a: (a,))):
+        step = sum(slack - prev for _, slack, _, prev in side)
+        for b, vb in enumerate(split(v)):
+            sides.append((vb, [split(c[1])[b] for c in side], split(step)[b],
+                          [split(c[2])[b] for c in side]))
     pri_b, dua_b, pscale_b, dscale_b = [], [], [], []
-    for x, z, z_prev, y in list(zip(xs, zs, zp, ys)) + [(ws.u, ws.w, ws.w_prev, ws.g)]:
-        pri_b.append(_amax(x - z))
-        dua_b.append(rho * _amax(z - z_prev))
-        pscale_b.append(_amax(x, z))
-        dscale_b.append(rho * _amax(y))
+    for v, slacks, step, duals in sides:
+        pri_b.append(_amax(*(v - z for z in slacks)))
+        dua_b.append(rho * _amax(step))
+        pscale_b.append(_amax(v, *slacks))
+        dscale_b.append(rho * _amax(*duals))
     return (max(pri_b), max(dua_b), max(pscale_b), max(dscale_b),
             [pri_b, dua_b, pscale_b, dscale_b])
 
@@ -131,19 +188,22 @@ def _blocks_pass(res, scale, abs_tol, rel_tol, t=1.0):
 
 
 def primal_infeasibility_certificate(prob, ws, rho, eps):
-    """OSQP-style certificate from the dual step ``delta = rho (x - z, u - w)``.
+    """OSQP-style certificate from the dual steps ``delta_c = rho (x - z_c, u - w_c)``.
 
-    ADMM's dual step converges to ``v* - z*``, the gap between the closest points
-    of the dynamics' affine set D and the constraint set C. It proves D and C
-    disjoint when (1) it is orthogonal to D's directions, i.e. ``delta = E' mu``
-    for the dynamics matrix E (checked by a backward recursion for mu and the
-    residual on the input components), and (2) the support function of C at
-    delta stays below ``inf_{v in D} delta' v = mu' b`` (b: x0 and f).
+    ADMM's dual steps converge to the gaps between the dynamics' affine set D and the
+    constraint sets of the copies. They prove D and the sets' intersection disjoint when
+    (1) their sum is orthogonal to D's directions, i.e. ``sum_c delta_c = E' mu`` for the
+    dynamics matrix E (checked by a backward recursion for mu and the residual on the
+    input components), and (2) the sum of the sets' support functions at their delta_c
+    stays below ``inf_{v in D} delta' v = mu' b`` (b: x0 and f).
     """
-    dx = rho * (ws.x - ws.z)
-    dx[0] = 0.0
-    du = rho * (ws.u - ws.w)
-    norm = _amax(dx, du)
+    xc, uc = copies(prob, ws)
+    dxs = [rho * (ws.x - slack) for _, slack, _, _ in xc]
+    dus = [rho * (ws.u - slack) for _, slack, _, _ in uc]
+    for dx in dxs:
+        dx[0] = 0.0
+    dx, du = sum(dxs), sum(dus)
+    norm = _amax(*dxs, *dus)
     if norm <= 1e-30:
         return False
     A, B, f, N = prob.A, prob.B, prob.f, prob.N
@@ -154,16 +214,21 @@ def primal_infeasibility_certificate(prob, ws, rho, eps):
     xs, us = prob.x_sets, prob.u_sets
     nu_x_d = np.maximum(ws.nu_x - ws.nu_x_prev, 0.0) * rho if xs.num_halfspaces else None
     nu_u_d = np.maximum(ws.nu_u - ws.nu_u_prev, 0.0) * rho if us.num_halfspaces else None
+    empty = np.zeros(0)
     for k in range(N - 1, 0, -1):
         # here mu = mu_{k+1} in the 1-based numbering of the certificate (row k of E)
-        support += xs.support_bound(k, dx[k], nu_x_d[k] if nu_x_d is not None else np.zeros(0),
+        support += xs.support_bound(k, dxs[0][k], nu_x_d[k] if nu_x_d is not None else empty,
                                     eps * norm)
+        support += sum(c[0].support_bound(k, d[k], empty, eps * norm)
+                       for c, d in zip(xc[1:], dxs[1:]))
         if not math.isfinite(support):
             return False
         b_mu += float(mu @ f)
         orth = max(orth, float(np.max(np.abs(du[k - 1] + B.T @ mu))))
-        support += us.support_bound(k - 1, du[k - 1],
-                                    nu_u_d[k - 1] if nu_u_d is not None else np.zeros(0), eps * norm)
+        support += us.support_bound(k - 1, dus[0][k - 1],
+                                    nu_u_d[k - 1] if nu_u_d is not None else empty, eps * norm)
+        support += sum(c[0].support_bound(k - 1, d[k - 1], empty, eps * norm)
+                       for c, d in zip(uc[1:], dus[1:]))
         if not math.isfinite(support):
             return False
         mu = dx[k - 1] + A.T @ mu if k > 1 else A.T @ mu
@@ -174,7 +239,7 @@ def primal_infeasibility_certificate(prob, ws, rho, eps):
 def switch_rho(ws, old_rho, new_rho):
     """Rescale the scaled duals so that the unscaled ones, rho y, are unchanged."""
     s = old_rho / new_rho
-    for arr in (ws.y, ws.g, ws.nu_x, ws.nu_u, ws.nu_x_prev, ws.nu_u_prev):
+    for arr in (ws.y, ws.g, ws.nu_x, ws.nu_u, ws.nu_x_prev, ws.nu_u_prev, ws.yc, ws.gc):
         arr *= s
 
 
@@ -219,9 +284,11 @@ class _PolishAtChecks:
         self.attempts = 0
 
     def __call__(self, ws, rho, converged):
-        from ..polish import guess_active_set
+        from ..polish import cones_active, guess_active_set
 
         st = self.settings
+        if cones_active(ws):
+            return None
         act = guess_active_set(self.prob, ws, rho)
         if act.key == self.key:
             self.stable += 1

@@ -1,0 +1,236 @@
+"""Second-order cones as a constraint set (tinympc.sets.ConeSets): the projection, the
+problem's cone arguments, and solves of both engines against Clarabel on the stated SOCP."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+import tinympc
+from tinympc.errors import DataError
+from tinympc.sets import ConeSets, project_cone
+
+cp = pytest.importorskip("cvxpy")
+
+ENGINES = ["numpy", "c"]
+TIGHT = dict(abs_pri_tol=1e-9, abs_dua_tol=1e-9, rel_pri_tol=0.0, rel_dua_tol=0.0,
+             max_iter=50000)
+
+
+def _engine(name):
+    if name == "c":
+        pytest.importorskip("tinympc._core")
+    return name
+
+
+# ------------------------------------------------------------------ projection
+@pytest.mark.parametrize("c", [0.25, 1.0, 3.0])
+def test_cone_projection_is_the_euclidean_projection(c):
+    """KKT of the projection: z in K, v - z in the polar cone, z'(v - z) = 0, for points
+    inside, in the polar cone and in between; and the distance agrees with Clarabel."""
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        v = rng.normal(size=4) * rng.choice([0.1, 1.0, 10.0])
+        y, t = project_cone(v[:3], float(v[3]), c)
+        z = np.append(y, t)
+        d = v - z
+        assert np.linalg.norm(z[:3]) <= c * z[3] + 1e-12 * max(1.0, abs(v).max())
+        assert c * np.linalg.norm(d[:3]) <= -d[3] + 1e-12 * max(1.0, abs(v).max())
+        assert abs(z @ d) <= 1e-12 * max(1.0, v @ v)
+    v = np.array([1.0, -2.0, 0.5, 0.3])
+    zv = cp.Variable(4)
+    cp.Problem(cp.Minimize(cp.sum_squares(zv - v)), [cp.norm(zv[:3]) <= c * zv[3]]).solve(
+        solver="CLARABEL", tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    y, t = project_cone(v[:3], float(v[3]), c)
+    assert np.allclose(np.append(y, t), zv.value, atol=1e-7)
+
+
+def test_cone_sets_project_selected_components_and_leave_the_rest():
+    cones = ConeSets("u", 2, 5, [([3, 0, 1], 0.5)])
+    v = np.array([2.0, 0.0, 7.0, 1.0, -4.0])
+    z, nu = cones.project(0, v)
+    assert nu.size == 0
+    assert z[2] == 7.0 and z[4] == -4.0          # components in no cone are free
+    y, t = project_cone(v[[3, 0]], v[1], 0.5)
+    assert np.allclose(z[[3, 0]], y) and np.isclose(z[1], t)
+    assert cones.violation(0, z) <= 1e-15
+    assert np.isclose(cones.violation(0, v), np.hypot(1.0, 2.0) - 0.0)
+    amount, text = cones.worst_violation(1, v)
+    assert amount > 0 and text.startswith("u_cones[0] at u_2:")
+
+
+@pytest.mark.parametrize("cones, message", [
+    ([([0, 1], 0.5), ([1, 2], 1.0)], "cone 1 uses component 1, which cone 0 uses already"),
+    ([([0, 7], 0.5)], "indices must lie in 0..2"),
+    ([([0], 0.5)], "at least two integers"),
+    ([([0, 1], -1.0)], "coefficient c must be positive"),
+    ([([0, 1], [1.0, 2.0])], "has shape (2, 1), expected (1,) or (4, 1)"),
+    ([[0, 1, 2]], "must be a pair (indices, c)"),
+    (3, "must be a sequence of (indices, c) pairs"),
+])
+def test_bad_cones_are_refused_in_the_users_terms(cones, message):
+    with pytest.raises(DataError) as err:
+        tinympc.MPCProblem(np.eye(3), np.eye(3), np.eye(3), np.eye(3), N=5, u_cones=cones)
+    assert "u_cones" in str(err.value) and message in str(err.value)
+
+
+# ------------------------------------------------------------------ solves
+def rocket(N=20, **kw):
+    """A small landing problem: thrust cone on u, glide-slope cone on the position."""
+    dt = 0.1
+    A = np.eye(6)
+    A[:3, 3:] = dt * np.eye(3)
+    B = np.vstack([0.5 * dt * dt * np.eye(3), dt * np.eye(3)])
+    f = np.zeros(6)
+    f[2], f[5] = -0.5 * 9.81 * dt * dt, -9.81 * dt
+    Q = np.diag([1.0, 1.0, 1.0, 0.1, 0.1, 0.1])
+    args = dict(Qf=10 * Q, f=f, u_min=[-10, -10, 0], u_max=[10, 10, 15],
+                u_cones=[([0, 1, 2], 0.25)], x_cones=[([0, 1, 2], 0.5)])
+    args.update(kw)
+    return tinympc.MPCProblem(A, B, Q, 0.1 * np.eye(3), N, **args)
+
+
+def reference(prob, x0):
+    """The stated SOCP, solved by Clarabel as tightly as it goes. At its usual 1e-12 gap the
+    inputs are only determined to sqrt(2 gap / lambda_min(R)) ~ 1e-5 here; at 1e-14 with a
+    smaller regularisation it reaches ~1e-8 (and may call that "optimal_inaccurate")."""
+    N, n, m = prob.N, prob.n, prob.m
+    x, u = cp.Variable((N, n)), cp.Variable((N - 1, m))
+    q, r, const = prob.linear_terms()
+    cost = 0.5 * cp.quad_form(x[N - 1], prob.Qf) + q[N - 1] @ x[N - 1]
+    cons = [x[0] == x0]
+    for k in range(N - 1):
+        cost += (0.5 * cp.quad_form(x[k], prob.Q) + q[k] @ x[k]
+                 + 0.5 * cp.quad_form(u[k], prob.R) + r[k] @ u[k])
+        cons.append(x[k + 1] == prob.A @ x[k] + prob.B @ u[k] + prob.f)
+    for V, sets, cones, first in ((x, prob.x_sets, prob.x_cones, 1),
+                                  (u, prob.u_sets, prob.u_cones, 0)):
+        for k in range(first, sets.stages):
+            for j in np.flatnonzero(np.isfinite(sets.lower[k])):
+                cons.append(V[k, j] >= sets.lower[k, j])
+            for j in np.flatnonzero(np.isfinite(sets.upper[k])):
+                cons.append(V[k, j] <= sets.upper[k, j])
+            for idx, c in zip(cones.indices, cones.coef[k]):
+                if np.isfinite(c):
+                    cons.append(cp.norm(V[k][list(idx[:-1])]) <= c * V[k, int(idx[-1])])
+    P = cp.Problem(cp.Minimize(cost), cons)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        P.solve(solver="CLARABEL", tol_gap_abs=1e-14, tol_gap_rel=1e-14, tol_feas=1e-14,
+                tol_ktratio=1e-10, static_regularization_constant=1e-12, max_iter=1000)
+    status = "optimal" if P.status == "optimal_inaccurate" else P.status
+    return status, x.value, u.value, P.value + const
+
+
+X0 = np.array([1.0, 0.5, 5.0, -0.5, 0.3, -1.0])
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_active_cones_agree_with_clarabel(engine):
+    prob = rocket()
+    status, xr, ur, obj = reference(prob, X0)
+    assert status == "optimal"
+    # both cones are active somewhere at the optimum (else this tests nothing)
+    assert prob.u_cones.violation(0, ur[0]) > -1e-6
+    sol = tinympc.TinyMPC(prob, engine=_engine(engine), **TIGHT).solve(X0)
+    assert sol.status == "solved" and not sol.polished
+    assert np.abs(sol.u - ur).max() <= 1e-6
+    assert np.abs(sol.x - xr).max() <= 1e-6
+    assert abs(sol.objective - obj) <= 1e-6 * max(1.0, abs(obj))
+    # the returned inputs hold the box exactly and the cone to rounding
+    assert np.all(sol.u >= prob.u_sets.lower) and np.all(sol.u <= prob.u_sets.upper)
+    assert max(prob.u_cones.violation(k, sol.u[k]) for k in range(prob.N - 1)) <= 1e-12 * 15
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_inactive_cones_are_polished_to_the_optimum(engine):
+    """A thrust cone the box implies (||u_xy|| <= sqrt(2) <= 5 * 0.5): inactive at the optimum,
+    so the polish solves on the boxes' active set, checks the cone and returns the optimum."""
+    prob = rocket(u_cones=[([0, 1, 2], 5.0)], x_cones=None, u_min=[-1, -1, 0.5],
+                  u_max=[1, 1, 15])
+    status, xr, ur, obj = reference(prob, X0)
+    sol = tinympc.TinyMPC(prob, engine=_engine(engine)).solve(X0)
+    assert sol.status == "solved" and sol.polished
+    assert np.abs(sol.u - ur).max() <= 1e-6
+    assert abs(sol.objective - obj) <= 1e-7 * max(1.0, abs(obj))
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_engines_agree_iterate_by_iterate(engine):
+    prob = rocket()
+    a = tinympc.TinyMPC(prob, engine="numpy", max_iter=40, polishing=False).solve(X0)
+    b = tinympc.TinyMPC(prob, engine=_engine(engine), max_iter=40, polishing=False).solve(X0)
+    assert a.iterations == b.iterations == 40
+    assert np.allclose(a.u, b.u, atol=1e-10) and np.allclose(a.x, b.x, atol=1e-10)
+    assert a.status == b.status
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("max_iter", [1, 3, 10])
+def test_returned_inputs_meet_box_and_cone_at_any_budget(engine, max_iter):
+    prob = rocket()
+    sol = tinympc.TinyMPC(prob, engine=_engine(engine), max_iter=max_iter).solve(X0)
+    assert np.all(sol.u >= prob.u_sets.lower) and np.all(sol.u <= prob.u_sets.upper)
+    assert max(prob.u_cones.violation(k, sol.u[k]) for k in range(prob.N - 1)) <= 1e-9
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_cone_and_box_that_do_not_meet_are_certified_infeasible(engine):
+    """||u_xy|| <= u_z needs u_z >= 0; the box asks u_z <= -1: no input exists."""
+    prob = rocket(u_min=[-10, -10, -5], u_max=[10, 10, -1], x_cones=None)
+    sol = tinympc.TinyMPC(prob, engine=_engine(engine), max_iter=5000).solve(X0)
+    assert sol.status == "primal_infeasible"
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_x0_outside_the_state_cone_names_the_cone(engine):
+    prob = rocket()
+    x0 = np.array([3.0, 0.0, 1.0, 0.0, 0.0, 0.0])   # ||(3, 0)|| > 0.5 * 1
+    sol = tinympc.TinyMPC(prob, engine=_engine(engine)).solve(x0)
+    assert sol.status == "primal_infeasible"
+    assert "x_cones[0] at x_1" in sol.reason
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_warm_start_shift_and_update_of_cones(engine):
+    prob = rocket()
+    s = tinympc.TinyMPC(prob, engine=_engine(engine), **TIGHT)
+    first = s.solve(X0)
+    x1 = first.x[1]
+    status, xr, ur, obj = reference(prob, x1)
+    wc = s.workspace.wc.copy()
+    s.update_settings(max_iter=1)
+    s.solve(x1)                             # the shift moves the cones' copy too
+    assert np.allclose(s.workspace.wc_prev[:-1], wc[1:]) and np.allclose(
+        s.workspace.wc_prev[-1], wc[-1])
+    s.update_settings(max_iter=TIGHT["max_iter"])
+    s.solve(first.x[0])
+    again = s.solve(x1)                     # shifted warm start
+    assert again.status == "solved" and np.abs(again.u - ur).max() <= 1e-6
+    # a wider thrust cone: new coefficient, same copies (caches kept)
+    caches = s.caches
+    s.update(u_cones=[([0, 1, 2], 0.5)])
+    assert s.caches is caches
+    status, xr, ur, obj = reference(s.problem, X0)
+    assert np.abs(s.solve(X0).u - ur).max() <= 1e-6
+    # no cones: one copy less, the caches are rebuilt, the QP's optimum is found
+    s.update(u_cones=(), x_cones=())
+    assert s.caches is not caches and len(s.workspace.wc) == 0
+    status, xr, ur, obj = reference(s.problem, X0)
+    sol = s.solve(X0)
+    assert sol.polished and np.abs(sol.u - ur).max() <= 1e-7
+
+
+def test_per_stage_coefficients_and_stages_without_a_cone():
+    c = np.full(19, 0.25)
+    c[10:] = np.inf          # no thrust cone from u_11 on
+    prob = rocket(u_cones=[([0, 1, 2], c)], x_cones=None)
+    status, xr, ur, obj = reference(prob, X0)
+    sol = tinympc.TinyMPC(prob, **TIGHT).solve(X0)
+    assert np.abs(sol.u - ur).max() <= 1e-6
+
+
+def test_codegen_refuses_cones_clearly(tmp_path):
+    s = tinympc.TinyMPC(rocket())
+    with pytest.raises(DataError, match="second-order cones"):
+        s.codegen(str(tmp_path / "out"))
