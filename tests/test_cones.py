@@ -230,7 +230,32 @@ def test_per_stage_coefficients_and_stages_without_a_cone():
     assert np.abs(sol.u - ur).max() <= 1e-6
 
 
-def test_codegen_refuses_cones_clearly(tmp_path):
-    s = tinympc.TinyMPC(rocket())
-    with pytest.raises(DataError, match="second-order cones"):
-        s.codegen(str(tmp_path / "out"))
+def test_generated_code_solves_cones_like_the_extension_on_host(tmp_path):
+    """Generated C (double) with the rocket's cones: the closed loop of the example program
+    gives, step by step, the Python solver's statuses, iterations and first inputs."""
+    from test_codegen import _compare_closed_loop, _need, _records
+    from tinympc.codegen import mcu
+    _need("host")
+    prob = rocket(N=12)
+    folder = tinympc.TinyMPC(prob).codegen(str(tmp_path / "rocket"), use_float=False, x0=X0,
+                                           steps=6)
+    with open(folder + "/tinympc_data.c") as fh:
+        text = fh.read()
+    assert "u_cone_index" in text and "x_cone_coef" in text
+    records = _records(mcu.run(mcu.build(folder, "host"), "host"))
+    assert len(records) == 6
+    _compare_closed_loop(records, tinympc.TinyMPC(rocket(N=12), engine="numpy"), atol=1e-9)
+    for _, _, _, u0 in records:
+        assert prob.u_cones.violation(0, u0) <= 1e-9 and np.all(u0 <= prob.u_sets.upper[0])
+
+
+def test_generated_code_solves_cones_in_float32_on_the_emulator(tmp_path):
+    from test_codegen import _compare_closed_loop, _need, _records
+    from tinympc.codegen import mcu
+    _need("cm4", "qemu")
+    folder = tinympc.TinyMPC(rocket(N=12)).codegen(str(tmp_path / "rocket32"), use_float=True,
+                                                   x0=X0, steps=4)
+    records = _records(mcu.run(mcu.build(folder, "cm4"), "cm4"))
+    reference = tinympc.TinyMPC(rocket(N=12), engine="numpy", polishing=False)
+    # float32 against float64 over ~130 iterations: measured 8e-6 (inputs of size ~6)
+    _compare_closed_loop(records, reference, atol=5e-5, same_iterations=False)

@@ -67,6 +67,25 @@ class _Writer:
         return f"{qual}tiny_float {name}[{values.size}] = {{\n    {body}\n}};\n"
 
 
+def _int_array(name, values):
+    values = [int(v) for v in np.ravel(values)]
+    return f"static const int {name}[{len(values)}] = {{ {', '.join(map(str, values))} }};\n"
+
+
+def _cones_source(w, cones, side):
+    """The C arrays of a side's cones (tiny_cones) and its initialiser, or ``{0}`` without."""
+    if not cones:
+        return [], "{ 0 }"
+    from ..engine.c_engine import _cones_arrays
+    index, offset, coef = _cones_arrays(cones)
+    out = [_int_array(f"{side}_cone_index", index), _int_array(f"{side}_cone_offset", offset),
+           "static " + w.array(f"{side}_cone_coef", coef)]
+    init = (f"{{ .stages = {cones.stages}, .dim = {cones.dim}, .num_cones = {cones.num_cones}, "
+            f".index = {side}_cone_index,\n                 .offset = {side}_cone_offset, "
+            f".coef = {side}_cone_coef }}")
+    return out, init
+
+
 def _int(name, value, minimum):
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
         raise DataError(name, f"must be an integer, got {type(value).__name__}")
@@ -106,9 +125,6 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
         raise DataError("constant_sets", f"must be True or False, got {constant_sets!r}")
     steps = _int("steps", steps, 1)
     prob, st = solver.problem, solver.settings
-    if prob.x_cones or prob.u_cones:
-        raise DataError("problem", "has second-order cones (x_cones/u_cones), which generated "
-                                   "code does not support yet; the extension solves them")
     x0 = np.zeros(prob.n) if x0 is None else prob.check_x0(x0)
     sources = core_sources()
     if not any(p.endswith(".c") for p in sources):
@@ -229,6 +245,13 @@ def _data_source(solver, w, constant_sets, polish):
     if pu:
         out.append(w.array("tinympc_u_G", us.G, const=not mutable))
         out.append(w.array("tinympc_u_h", us.h, const=not mutable))
+    cone_inits = []
+    for cones, side in ((prob.x_cones, "x"), (prob.u_cones, "u")):
+        arrays, init = _cones_source(w, cones, side)
+        if arrays:
+            out.append(f"/* Second-order cones on {side} (tinympc/sets.py ConeSets). */")
+        out.extend(arrays)
+        cone_inits.append(init)
     if fl["has_linear"]:
         out.append("/* The stated linear cost q_k, r_k (references are folded in on top). */")
         out.append(w.array("tinympc_q_lin", prob.q))
@@ -254,6 +277,8 @@ def _data_source(solver, w, constant_sets, polish):
     .u_sets = {{ .stages = {N - 1}, .dim = {m}, .num_halfspaces = {pu},
                 .lower = tinympc_u_lower, .upper = tinympc_u_upper,
                 .G = {'tinympc_u_G' if pu else 'NULL'}, .h = {'tinympc_u_h' if pu else 'NULL'} }},
+    .x_cones = {cone_inits[0]},
+    .u_cones = {cone_inits[1]},
     .caches = caches,
     .num_caches = {len(solver.caches)}
 }};
@@ -286,8 +311,9 @@ def _data_source(solver, w, constant_sets, polish):
                  nu_x=max(1, N * px), nu_u=max(1, (N - 1) * pu), nu_x_prev=max(1, N * px),
                  nu_u_prev=max(1, (N - 1) * pu), qt=N * n, rt=(N - 1) * m, p=N * n,
                  d=(N - 1) * m, z_prev=N * n, w_prev=(N - 1) * m,
-                 # the cones' consensus copy: none (generate() refuses cones for now)
-                 zc=0, yc=0, zc_prev=0, wc=0, gc=0, wc_prev=0)
+                 # the cones' consensus copy (none without cones)
+                 **{k: (N * n if prob.x_cones else 0) for k in ("zc", "yc", "zc_prev")},
+                 **{k: ((N - 1) * m if prob.u_cones else 0) for k in ("wc", "gc", "wc_prev")})
     for name, size in sizes.items():
         if size:
             out.append(f"static tiny_float ws_{name}[{size}];")
