@@ -1015,6 +1015,20 @@ typedef struct {
     int tried;         /* the current guess was polished already */
 } polish_state;
 
+/* Whether a cone's copy carries a multiplier (polish.cones_active): the polish is linear, so
+ * an active curved boundary is left to ADMM (no polish attempt; ADMM's convergence ends the
+ * solve). */
+static int cones_active(const tiny_data *data, const tiny_workspace *ws)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    long i;
+    for (i = n; data->x_cones.num_cones && i < (long)N * n; ++i)
+        if (ws->yc[i] != 0) return 1;
+    for (i = 0; data->u_cones.num_cones && i < (long)(N - 1) * m; ++i)
+        if (ws->gc[i] != 0) return 1;
+    return 0;
+}
+
 static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                            tiny_float rho, int converged, polish_state *ps, tiny_info *info)
 {
@@ -1024,11 +1038,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     tiny_polish_info pinfo;
     long i;
     int same = ps->have_guess;
-    /* an active cone (its copy carries a multiplier) is left to ADMM (polish.cones_active) */
-    for (i = n; data->x_cones.num_cones && i < (long)N * n; ++i)
-        if (ws->yc[i] != 0) return 0;
-    for (i = 0; data->u_cones.num_cones && i < (long)(N - 1) * m; ++i)
-        if (ws->gc[i] != 0) return 0;
+    if (cones_active(data, ws)) return 0;
     tiny_polish_guess(data, ws, rho, pw);
     ps->have_guess = 1;
     for (i = 0; i < pw->active_len; ++i) {
@@ -1129,7 +1139,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
             if (converged) {
                 /* without polishing, or after a polish failed: a tenth of the tolerances,
                  * six times at most (then the iterate is as good as ADMM gets it) */
-                if (!polishing || tighten < TINY_LIT(2e-6)) {
+                if (!polishing || tighten < TINY_LIT(2e-6) || cones_active(data, ws)) {
                     status = TINY_SOLVED;
                     break;
                 }

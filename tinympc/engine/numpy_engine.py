@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from ..polish import cones_active
 from ..sets import StageSets
 from ..solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, TIME_LIMIT_REACHED
 
@@ -366,8 +367,9 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
                     break
             if converged:
                 # Without polishing, or after a polish failed: a tenth of the tolerances,
-                # six times at most (then the iterate is as good as ADMM gets it).
-                if not polishing or tighten < 2e-6:
+                # six times at most (then the iterate is as good as ADMM gets it). With a
+                # cone active no polish is tried: ADMM's convergence ends the solve.
+                if not polishing or tighten < 2e-6 or cones_active(ws):
                     status = SOLVED
                     break
                 tighten *= 0.1
