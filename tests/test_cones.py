@@ -103,6 +103,7 @@ def reference(prob, x0):
         cost += (0.5 * cp.quad_form(x[k], prob.Q) + q[k] @ x[k]
                  + 0.5 * cp.quad_form(u[k], prob.R) + r[k] @ u[k])
         cons.append(x[k + 1] == prob.A @ x[k] + prob.B @ u[k] + prob.f)
+    cone_cons = {}
     for V, sets, cones, first in ((x, prob.x_sets, prob.x_cones, 1),
                                   (u, prob.u_sets, prob.u_cones, 0)):
         for k in range(first, sets.stages):
@@ -110,15 +111,17 @@ def reference(prob, x0):
                 cons.append(V[k, j] >= sets.lower[k, j])
             for j in np.flatnonzero(np.isfinite(sets.upper[k])):
                 cons.append(V[k, j] <= sets.upper[k, j])
-            for idx, c in zip(cones.indices, cones.coef[k]):
+            for j, (idx, c) in enumerate(zip(cones.indices, cones.coef[k])):
                 if np.isfinite(c):
                     cons.append(cp.norm(V[k][list(idx[:-1])]) <= c * V[k, int(idx[-1])])
+                    cone_cons[cones.name, k, j] = cons[-1]
     P = cp.Problem(cp.Minimize(cost), cons)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         P.solve(solver="CLARABEL", tol_gap_abs=1e-14, tol_gap_rel=1e-14, tol_feas=1e-14,
                 tol_ktratio=1e-10, static_regularization_constant=1e-12, max_iter=1000)
     status = "optimal" if P.status == "optimal_inaccurate" else P.status
+    reference.cone_multipliers = {key: float(c.dual_value) for key, c in cone_cons.items()}
     return status, x.value, u.value, P.value + const
 
 
@@ -140,6 +143,27 @@ def test_active_cones_agree_with_clarabel(engine):
     # the returned inputs hold the box exactly and the cone to rounding
     assert np.all(sol.u >= prob.u_sets.lower) and np.all(sol.u <= prob.u_sets.upper)
     assert max(prob.u_cones.violation(k, sol.u[k]) for k in range(prob.N - 1)) <= 1e-12 * 15
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_cone_duals_are_the_cone_multipliers(engine):
+    """On cone j's components the dual is eta (y / ||y||, -c): eta against Clarabel's
+    multiplier of ||y|| <= c t, and the direction along the active boundary."""
+    prob = rocket()
+    reference(prob, X0)
+    eta_ref = reference.cone_multipliers
+    sol = tinympc.TinyMPC(prob, engine=_engine(engine), **TIGHT).solve(X0)
+    scale = max(eta_ref.values())
+    for (side, k, j), eta_k in eta_ref.items():
+        cones = prob.u_cones if side == "u" else prob.x_cones
+        dual = (sol.u_cone_dual if side == "u" else sol.x_cone_dual)[k]
+        idx, c = cones.indices[j], cones.coef[k, j]
+        eta = -dual[idx[-1]] / c
+        assert abs(eta - eta_k) <= 1e-6 * scale, (side, k)
+        y = (sol.u if side == "u" else sol.x)[k][idx[:-1]]
+        if eta_k > 1e-3 * scale and np.linalg.norm(y) > 1e-6:   # on the boundary, not the apex
+            assert np.allclose(dual[idx[:-1]], eta * y / np.linalg.norm(y), atol=1e-6 * scale)
+    assert np.all(sol.x_cone_dual[0] == 0.0)
 
 
 @pytest.mark.parametrize("engine", ENGINES)

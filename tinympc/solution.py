@@ -17,7 +17,8 @@ class DualSource:
     by ``update``, so holding them is safe).
     """
 
-    __slots__ = ("A", "Q", "Qf", "q", "x_sets", "u_sets", "rho", "y", "g", "nu_x", "nu_u")
+    __slots__ = ("A", "Q", "Qf", "q", "x_sets", "u_sets", "rho", "y", "g", "nu_x", "nu_u", "yc",
+                 "gc")
 
     def __init__(self, problem, workspace, rho):
         self.A, self.Q, self.Qf = problem.A, problem.Q, problem.Qf
@@ -26,6 +27,10 @@ class DualSource:
         self.rho = rho
         self.y, self.g = workspace.y.copy(), workspace.g.copy()
         self.nu_x, self.nu_u = workspace.nu_x.copy(), workspace.nu_u.copy()
+        N, n, m = problem.N, problem.n, problem.m
+        # the cones' copies (zero without cones)
+        self.yc = workspace.yc.copy() if len(workspace.yc) else np.zeros((N, n))
+        self.gc = workspace.gc.copy() if len(workspace.gc) else np.zeros((N - 1, m))
 
     def duals(self, x):
         """Dual estimates from the ADMM duals, the projection multipliers and stationarity."""
@@ -38,6 +43,10 @@ class DualSource:
         hu = rho * self.nu_u
         x_box = lam_x - np.einsum("kpn,kp->kn", self.x_sets.G, hx)
         u_box = lam_u - np.einsum("kpm,kp->km", self.u_sets.G, hu)
+        x_cone = rho * self.yc
+        x_cone[0] = 0.0
+        u_cone = rho * self.gc
+        lam_x = lam_x + x_cone
         # Stationarity in x: Q x_k + q_k + lam_k + mu_k - A' mu_{k+1} = 0 (Qf at k = N).
         N = x.shape[0]
         grad = x @ self.Q + self.q + lam_x
@@ -48,7 +57,8 @@ class DualSource:
         for k in range(N - 2, -1, -1):
             mu[k] = At @ mu[k + 1] - grad[k]
         return dict(dynamics_dual=mu, x_box_dual=x_box, u_box_dual=u_box,
-                    x_halfspace_dual=hx, u_halfspace_dual=hu)
+                    x_halfspace_dual=hx, u_halfspace_dual=hu, x_cone_dual=x_cone,
+                    u_cone_dual=u_cone)
 
 
 class Solution:
@@ -86,7 +96,11 @@ class Solution:
       ``x_{k+1} - A x_k - B u_k = f``;
     - ``x_box_dual`` (N, n), ``u_box_dual`` (N-1, m): positive where an upper
       bound is active, negative where a lower bound is;
-    - ``x_halfspace_dual`` (N, p_x), ``u_halfspace_dual`` (N-1, p_u): >= 0.
+    - ``x_halfspace_dual`` (N, p_x), ``u_halfspace_dual`` (N-1, p_u): >= 0;
+    - ``x_cone_dual`` (N, n), ``u_cone_dual`` (N-1, m): the cones' term of the stationarity,
+      per component (on cone j's components a vector ``eta (y / ||y||, -c_j)``, ``eta >= 0``,
+      at an active cone; zero elsewhere and when polished, since a polish needs every cone
+      inactive).
 
     The stage-1 state duals are zero (x_1 is fixed by x0).
 
@@ -94,7 +108,8 @@ class Solution:
     ``sol["controls_all"]``, ``sol["controls"]``.
     """
 
-    _DUALS = ("dynamics_dual", "x_box_dual", "u_box_dual", "x_halfspace_dual", "u_halfspace_dual")
+    _DUALS = ("dynamics_dual", "x_box_dual", "u_box_dual", "x_halfspace_dual", "u_halfspace_dual",
+              "x_cone_dual", "u_cone_dual")
     _OFFICIAL_KEYS = ("states_all", "controls_all", "controls")
 
     def __init__(self, status, x, u, iterations, primal_residual, dual_residual, rho,
@@ -118,7 +133,9 @@ class Solution:
         if duals is not None:
             self._duals = dict(dynamics_dual=duals["dynamics"], x_box_dual=duals["x_box"],
                                u_box_dual=duals["u_box"], x_halfspace_dual=duals["x_rows"],
-                               u_halfspace_dual=duals["u_rows"])
+                               u_halfspace_dual=duals["u_rows"],
+                               x_cone_dual=np.zeros_like(duals["x_box"]),
+                               u_cone_dual=np.zeros_like(duals["u_box"]))
 
     @property
     def objective(self):
@@ -136,6 +153,8 @@ class Solution:
     u_box_dual = property(lambda self: self._dual("u_box_dual"))
     x_halfspace_dual = property(lambda self: self._dual("x_halfspace_dual"))
     u_halfspace_dual = property(lambda self: self._dual("u_halfspace_dual"))
+    x_cone_dual = property(lambda self: self._dual("x_cone_dual"))
+    u_cone_dual = property(lambda self: self._dual("u_cone_dual"))
 
     @property
     def solved(self):
