@@ -1,38 +1,86 @@
-"""Compatibility with the official ``tinympc`` Python API.
+"""Compatibility with the official ``tinympc`` Python API (PyPI ``tinympc`` 0.0.8).
 
 Code written for the official wrapper runs unchanged::
 
     prob = tinympc.TinyMPC()
-    prob.setup(A, B, Q, R, N, rho=1.0, x_min=..., x_max=..., u_min=..., u_max=..., max_iter=100)
+    prob.setup(A, B, Q, R, N, rho=1.0, fdyn=f, x_min=..., x_max=..., u_min=..., u_max=...,
+               max_iter=100, adaptive_rho=0)
     prob.set_x0(x0)
     prob.set_x_ref(x_ref)          # (nx,) or (nx, N), as in the official API
-    solution = prob.solve()
-    solution["controls"], solution["states_all"], solution["controls_all"]
-    prob.codegen("out_dir")        # standalone C project (TinyMPC.codegen, tinympc.codegen)
+    solution = prob.solve()        # a dict: "states_all", "controls_all", "controls"
+    prob.update_settings(en_input_bound=0, max_iter=50)
+    Kinf, Pinf, Quu_inv, AmBKt = prob.compute_cache_terms()
+    prob.codegen("out")            # C project; ``pip install ./out`` gives ``import tinympcgen``
 
 Arrays follow the official orientation here: bounds and references are
 (dim,) or (dim, stages); ``states_all`` is (N, nx) and ``controls_all`` (N-1, nu).
 
-One deliberate difference: the official solver's terminal cost is the
-infinite-horizon cost-to-go of ``(Q + rho I, R + rho I)``, so its solution
-depends on rho. Ours solves the stated problem: the terminal weight is the LQR
-cost-to-go of ``(A, B, Q, R)`` (``Qf=None``), and rho only affects convergence.
+Every remaining difference from the official solver is listed in ``docs/compat.md``;
+the main one: the official solver's terminal cost is the infinite-horizon
+cost-to-go of ``(Q + rho I, R + rho I)``, so its solution depends on rho. Ours
+solves the stated problem: the terminal weight is the LQR cost-to-go of
+``(A, B, Q, R)`` (``Qf=None``), and rho only affects convergence.
+
+The constraints given through this API are kept in their official terms by
+:class:`OfficialConstraints`, whose :meth:`~OfficialConstraints.set_arguments` is the
+one place that turns them (and the official ``en_*`` flags) into
+:class:`~tinympc.problem.MPCProblem` set arguments.
 """
 
 import numpy as np
+import scipy.linalg
 
-from .errors import DataError
+from .errors import DataError, SettingsError
 
-# Official settings that have no counterpart here because they are implied by the data.
-_OFFICIAL_FLAGS = ("en_state_bound", "en_input_bound", "en_state_linear", "en_input_linear")
+#: The official ``TinySettings`` fields, every one accepted by ``setup`` and ``update_settings``.
+OFFICIAL_SETTINGS = ("abs_pri_tol", "abs_dua_tol", "max_iter", "check_termination",
+                     "en_state_bound", "en_input_bound", "en_state_soc", "en_input_soc",
+                     "en_state_linear", "en_input_linear", "adaptive_rho", "adaptive_rho_min",
+                     "adaptive_rho_max", "adaptive_rho_enable_clipping")
+
+#: Official enable flag -> the constraint family of :class:`OfficialConstraints` it switches.
+ENABLE_FLAGS = {"en_state_bound": "x_bounds", "en_input_bound": "u_bounds",
+                "en_state_linear": "x_linear", "en_input_linear": "u_linear",
+                "en_state_soc": "x_cones", "en_input_soc": "u_cones"}
+
+#: The official defaults where they differ from :class:`tinympc.Settings` (absolute
+#: tolerances only, 1000 iterations); the official ``rho`` default is 1.0, as ours.
+OFFICIAL_DEFAULTS = dict(abs_pri_tol=1e-3, abs_dua_tol=1e-3, rel_pri_tol=0.0, rel_dua_tol=0.0,
+                         max_iter=1000)
+
+# The official adaptive-rho clipping interval (tiny_set_default_settings).
+_RHO_CLIP_DEFAULTS = dict(adaptive_rho_min=1.0, adaptive_rho_max=100.0,
+                          adaptive_rho_enable_clipping=True)
+
+_NOT_YET = ("second-order cone constraints are not supported by this version of tinympc "
+            "yet (its constraint sets are boxes and halfspaces)")
+_NO_EQUALITIES = ("equality constraints are not supported by this version of tinympc yet; "
+                  "the official API turns them into the pair Aeq v <= beq, -Aeq v <= -beq, "
+                  "which this solver does not imitate (it states equalities exactly once "
+                  "they are a constraint set)")
+
+
+def official_flag(name, value):
+    """An official 0/1 flag (``adaptive_rho=0``, ``en_input_bound=1``) as a bool."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)) and value in (0, 1):
+        return bool(value)
+    raise SettingsError(name, f"must be 0, 1, True or False (an official tinympc flag), "
+                              f"got {value!r}")
 
 
 def _official_stagewise(name, value, dim, stages):
-    """Official orientation (dim,) or (dim, stages) -> ours (dim,) or (stages, dim)."""
+    """Official orientation (dim,), (dim, 1) or (dim, stages) -> ours (dim,) or (stages, dim).
+
+    Scalars are passed through (this package's broadcast).
+    """
     if value is None:
         return None
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 2:
+        if arr.shape == (dim, 1):
+            return arr[:, 0]
         if arr.shape != (dim, stages):
             raise DataError(name, f"has shape {arr.shape}, expected ({dim},) or ({dim}, {stages}) "
                                   "(official tinympc orientation)")
@@ -40,43 +88,258 @@ def _official_stagewise(name, value, dim, stages):
     return arr
 
 
+def _fdyn(fdyn, n):
+    """The official affine term ``fdyn`` ((nx,) or (nx, 1)) as our ``f`` (n,)."""
+    if fdyn is None:
+        return None
+    f = np.asarray(fdyn, dtype=np.float64)
+    if f.shape == (n, 1):
+        f = f[:, 0]
+    if f.shape != (n,):
+        raise DataError("fdyn", f"has shape {f.shape}, expected ({n},) or ({n}, 1)")
+    return f
+
+
+class OfficialConstraints:
+    """The constraints given through the official API, in its terms.
+
+    Each family (``x_bounds``, ``u_bounds``, ``x_linear``, ``u_linear``, ``x_cones``,
+    ``u_cones``) holds its data and an ``enabled`` flag (the official ``en_*`` settings).
+    :meth:`set_arguments` converts the enabled families into the full set of
+    :meth:`MPCProblem.set_constraints <tinympc.problem.MPCProblem.set_constraints>`
+    arguments (a disabled family becomes "no constraint"): adding a constraint kind
+    means one ``set_*`` method here and one entry there.
+    """
+
+    def __init__(self, n, m, N):
+        self.n, self.m, self.N = n, m, N
+        self.data = dict(x_bounds=(None, None), u_bounds=(None, None),
+                         x_linear=None, u_linear=None, x_cones=None, u_cones=None)
+        self.enabled = dict.fromkeys(self.data, False)
+
+    def set_bounds(self, x_min, x_max, u_min, u_max):
+        """Official ``set_bound_constraints``: ``None`` means unbounded; enables both families."""
+        n, m, N = self.n, self.m, self.N
+        self.data["x_bounds"] = (_official_stagewise("x_min", x_min, n, N),
+                                 _official_stagewise("x_max", x_max, n, N))
+        self.data["u_bounds"] = (_official_stagewise("u_min", u_min, m, N - 1),
+                                 _official_stagewise("u_max", u_max, m, N - 1))
+        self.enabled["x_bounds"] = self.enabled["u_bounds"] = True
+
+    def set_linear(self, Alin_x, blin_x, Alin_u, blin_u):
+        """Official ``set_linear_constraints``: ``Alin_x x_k <= blin_x`` at every stage.
+
+        A family with no rows (or ``None``) is disabled, as in the official API.
+        """
+        for fam, A, b, dim in (("x_linear", Alin_x, blin_x, self.n),
+                               ("u_linear", Alin_u, blin_u, self.m)):
+            name = "Alin_x" if fam == "x_linear" else "Alin_u"
+            if A is None and b is None:
+                self.data[fam], self.enabled[fam] = None, False
+                continue
+            if A is None or b is None:
+                raise DataError(name, "needs both the matrix and its right-hand side "
+                                      f"({name}, {name.replace('A', 'b')})")
+            A = np.asarray(A, dtype=np.float64)
+            b = np.ravel(np.asarray(b, dtype=np.float64))   # the official (p, 1) or (p,)
+            A = A.reshape(0, dim) if A.size == 0 else A
+            self.data[fam] = (A, b)
+            self.enabled[fam] = A.size > 0 and b.size > 0
+
+    def set_cones(self, **cones):
+        """Official ``set_cone_constraints`` (``Acu, qcu, cu, Acx, qcx, cx``): not yet."""
+        raise DataError("cone_constraints", _NOT_YET)
+
+    def set_equalities(self, **equalities):
+        """Official ``set_equality_constraints``: not yet."""
+        raise DataError("set_equality_constraints", _NO_EQUALITIES)
+
+    def set_arguments(self):
+        """The enabled families as :class:`~tinympc.problem.MPCProblem` set arguments."""
+        d, on = self.data, self.enabled
+        x_min, x_max = d["x_bounds"] if on["x_bounds"] else (None, None)
+        u_min, u_max = d["u_bounds"] if on["u_bounds"] else (None, None)
+        no_x_rows = (np.zeros((0, self.n)), np.zeros(0))
+        no_u_rows = (np.zeros((0, self.m)), np.zeros(0))
+        return dict(x_min=-np.inf if x_min is None else x_min,
+                    x_max=np.inf if x_max is None else x_max,
+                    u_min=-np.inf if u_min is None else u_min,
+                    u_max=np.inf if u_max is None else u_max,
+                    x_halfspaces=d["x_linear"] if on["x_linear"] else no_x_rows,
+                    u_halfspaces=d["u_linear"] if on["u_linear"] else no_u_rows)
+
+
+class OfficialSolution(dict):
+    """What the official ``solve()`` returns: a dict with exactly its three keys.
+
+    ``states_all`` (N, nx), ``controls_all`` (N-1, nu) and ``controls`` (nu,), the
+    first input. The native :class:`~tinympc.solution.Solution` is ``.native``; its
+    attributes (``status``, ``iterations``, duals, ...) are also read through this object.
+    """
+
+    def __init__(self, solution):
+        super().__init__(states_all=solution.x, controls_all=solution.u,
+                         controls=solution.u[0])
+        self.native = solution
+
+    def __getattr__(self, name):
+        if name == "native":     # not yet set (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.native, name)
+
+
+def lqr_cache_terms(A, B, Q, R, rho):
+    """The official cache terms: the infinite-horizon LQR of ``(Q + rho I, R + rho I)``.
+
+    Returns ``(Kinf (m, n), Pinf (n, n), Quu_inv (m, m), AmBKt (n, n))`` with ``Pinf``
+    the stabilizing solution of the discrete algebraic Riccati equation (the official
+    wrapper iterates the recursion to it), ``Quu_inv = (R + rho I + B' Pinf B)^-1``,
+    ``Kinf = Quu_inv B' Pinf A`` and ``AmBKt = (A - B Kinf)'``.
+    """
+    n, m = B.shape
+    Qr, Rr = Q + rho * np.eye(n), R + rho * np.eye(m)
+    P = scipy.linalg.solve_discrete_are(A, B, Qr, Rr)
+    P = 0.5 * (P + P.T)
+    Quu_inv = np.linalg.inv(Rr + B.T @ P @ B)
+    Quu_inv = 0.5 * (Quu_inv + Quu_inv.T)
+    K = Quu_inv @ (B.T @ P @ A)
+    return K, P, Quu_inv, (A - B @ K).T
+
+
+def lqr_cache_sensitivity(A, B, Q, R, rho):
+    """Exact derivatives ``(dK, dP, dC1, dC2)`` of :func:`lqr_cache_terms` with respect to rho.
+
+    Differentiating the Riccati equation at the optimal gain (the terms in dK vanish):
+    ``dP = Acl' dP Acl + I + K'K`` (a Stein equation, ``Acl = A - B K``), then
+    ``dC1 = -C1 (I + B' dP B) C1``, ``dK = C1 (B' dP A - (I + B' dP B) K)`` and
+    ``dC2 = -(B dK)'``.
+    """
+    K, P, C1, AmBKt = lqr_cache_terms(A, B, Q, R, rho)
+    n, m = B.shape
+    dP = scipy.linalg.solve_discrete_lyapunov(AmBKt, np.eye(n) + K.T @ K)
+    dP = 0.5 * (dP + dP.T)
+    dH = np.eye(m) + B.T @ dP @ B
+    dC1 = -C1 @ dH @ C1
+    dK = C1 @ (B.T @ dP @ A - dH @ K)
+    return dK, dP, dC1, -(B @ dK).T
+
+
 class OfficialAPI:
     """Mixin giving :class:`tinympc.TinyMPC` the official wrapper's methods."""
 
-    def setup(self, A, B, Q, R, N, rho=1.0, x_min=None, x_max=None, u_min=None, u_max=None,
-              verbose=False, **settings):
-        """Official ``setup``: build the problem and the caches."""
+    _official = None   # OfficialConstraints once setup(...) was called
+
+    # ----------------------------------------------------------------- setup
+    def setup(self, A, B, Q, R, N, rho=1.0, fdyn=None, x_min=None, x_max=None, u_min=None,
+              u_max=None, cone_constraints=None, verbose=False, **settings):
+        """Official ``setup``: build the problem and the caches.
+
+        ``settings`` takes every official setting name (:data:`OFFICIAL_SETTINGS`; flags as
+        0/1 or bools) and this package's own (:class:`tinympc.Settings`). As in the
+        official wrapper, bounds given here are enabled whatever ``en_state_bound`` /
+        ``en_input_bound`` say (it sets them after the settings).
+        """
         from .problem import MPCProblem
         from .settings import Settings
 
-        flags = {k: settings.pop(k) for k in _OFFICIAL_FLAGS if k in settings}
-        rho_min = settings.pop("adaptive_rho_min", None)
-        rho_max = settings.pop("adaptive_rho_max", None)
-        settings.pop("adaptive_rho_enable_clipping", None)
+        if cone_constraints is not None:
+            raise DataError("cone_constraints", _NOT_YET)
         A = np.asarray(A, dtype=np.float64)
-        n = A.shape[0] if A.ndim == 2 else 0
         B = np.asarray(B, dtype=np.float64)
+        n = A.shape[0] if A.ndim == 2 else 0
         m = B.shape[1] if B.ndim == 2 else 0
-        if flags.get("en_state_bound") is False:
-            x_min = x_max = None
-        if flags.get("en_input_bound") is False:
-            u_min = u_max = None
-        problem = MPCProblem(A, B, Q, R, N,
-                             x_min=_official_stagewise("x_min", x_min, n, N),
-                             x_max=_official_stagewise("x_max", x_max, n, N),
-                             u_min=_official_stagewise("u_min", u_min, m, N - 1),
-                             u_max=_official_stagewise("u_max", u_max, m, N - 1))
-        # The official solver has absolute tolerances only.
-        settings.setdefault("rel_pri_tol", 0.0)
-        settings.setdefault("rel_dua_tol", 0.0)
-        st = Settings(rho=rho, verbose=bool(verbose), **settings)
-        if rho_min is not None or rho_max is not None:
-            lo = (rho_min if rho_min is not None else 0.0) / rho
-            hi = (rho_max if rho_max is not None else np.inf) / rho
-            st.rho_ladder = tuple(f for f in st.rho_ladder if lo <= f <= hi) or (1.0,)
+        cons = OfficialConstraints(n, m, N)
+        self._rho_clip = dict(_RHO_CLIP_DEFAULTS)
+        native = self._official_settings(dict(settings), cons, rho=rho)
+        if any(v is not None for v in (x_min, x_max, u_min, u_max)):
+            cons.set_bounds(x_min, x_max, u_min, u_max)
+        problem = MPCProblem(A, B, Q, R, N, f=_fdyn(fdyn, n), **cons.set_arguments())
+        st = Settings(rho=rho, verbose=bool(verbose), **{**OFFICIAL_DEFAULTS, **native})
         self._setup(problem, st)
-        self._x0 = None
+        self._official = cons
+        self._sensitivity = None
+        self._x0 = np.zeros(problem.n)    # the official workspace starts at x = 0
 
+    def _official_settings(self, kwargs, cons=None, rho=None):
+        """Consume the official setting names of ``kwargs``; return this package's settings.
+
+        ``en_*`` flags switch constraint families of the official constraints (only for a
+        solver set up with ``setup``); ``adaptive_rho*`` map onto ``adaptive_rho`` and the
+        cached rho ladder. Called by ``setup`` and by ``update_settings``.
+        """
+        flags = {k: official_flag(k, kwargs.pop(k)) for k in ENABLE_FLAGS if k in kwargs}
+        if flags:
+            cons = cons if cons is not None else self._official
+            if cons is None:
+                name = next(iter(flags))
+                raise SettingsError(name, "is an official tinympc setting that switches the "
+                                          "constraints given through setup(...)/set_*_constraints"
+                                          "; this solver was built from an MPCProblem: change "
+                                          "its constraints with update(...)")
+            for k, on in flags.items():
+                cons.enabled[ENABLE_FLAGS[k]] = on
+            if cons is self._official:
+                self.update(**cons.set_arguments())
+        if "adaptive_rho" in kwargs:
+            kwargs["adaptive_rho"] = official_flag("adaptive_rho", kwargs["adaptive_rho"])
+        clip_keys = [k for k in _RHO_CLIP_DEFAULTS if k in kwargs]
+        official = cons is not None or self._official is not None
+        if clip_keys or (official and kwargs.get("adaptive_rho") is True):
+            if not hasattr(self, "_rho_clip"):
+                self._rho_clip = dict(_RHO_CLIP_DEFAULTS)
+            for k in clip_keys:
+                v = kwargs.pop(k)
+                if k == "adaptive_rho_enable_clipping":
+                    v = official_flag(k, v)
+                elif not (isinstance(v, (int, float, np.number)) and not isinstance(v, bool)
+                          and v > 0 and np.isfinite(v)):
+                    raise SettingsError(k, f"must be a finite positive number, got {v!r}")
+                self._rho_clip[k] = v
+            if "rho_ladder" not in kwargs:
+                kwargs["rho_ladder"] = self._clipped_ladder(kwargs.get("rho", rho))
+        return kwargs
+
+    def _clipped_ladder(self, rho):
+        """The default ladder restricted to [adaptive_rho_min, adaptive_rho_max] (clipping on)."""
+        from .settings import Settings
+
+        ladder = Settings._defaults["rho_ladder"]
+        c = self._rho_clip
+        if rho is None:
+            rho = self.settings.rho
+        if c["adaptive_rho_min"] > c["adaptive_rho_max"]:
+            raise SettingsError("adaptive_rho_min", f"exceeds adaptive_rho_max "
+                                f"({c['adaptive_rho_min']:g} > {c['adaptive_rho_max']:g})")
+        if not c["adaptive_rho_enable_clipping"]:
+            return ladder
+        inside = tuple(f for f in ladder
+                       if c["adaptive_rho_min"] <= rho * f <= c["adaptive_rho_max"])
+        return tuple(sorted(set(inside) | {1.0}))
+
+    # --------------------------------------------------------------- results
+    def _present(self, solution):
+        """The official dict after ``setup(...)``; the native Solution otherwise."""
+        return solution if self._official is None else OfficialSolution(solution)
+
+    @property
+    def nx(self):
+        """Number of states (official attribute)."""
+        self._require_setup()
+        return self.problem.n
+
+    @property
+    def nu(self):
+        """Number of inputs (official attribute)."""
+        self._require_setup()
+        return self.problem.m
+
+    @property
+    def N(self):
+        """Horizon: number of knot points (official attribute)."""
+        self._require_setup()
+        return self.problem.N
+
+    # ------------------------------------------------------------- setters
     def set_x0(self, x0):
         """Official ``set_x0``: the initial state used by ``solve()``."""
         self._require_setup()
@@ -92,18 +355,101 @@ class OfficialAPI:
         self._require_setup()
         self.update(u_ref=_official_stagewise("u_ref", u_ref, self.problem.m, self.problem.N - 1))
 
-    def set_bound_constraints(self, x_min=None, x_max=None, u_min=None, u_max=None):
-        """Official ``set_bound_constraints``: (dim,) or (dim, stages) arrays."""
+    def _constraints(self, method):
         self._require_setup()
-        p = self.problem
-        self.update(x_min=_official_stagewise("x_min", x_min, p.n, p.N),
-                    x_max=_official_stagewise("x_max", x_max, p.n, p.N),
-                    u_min=_official_stagewise("u_min", u_min, p.m, p.N - 1),
-                    u_max=_official_stagewise("u_max", u_max, p.m, p.N - 1))
+        if self._official is None:
+            raise DataError("problem", f"{method} is the official API's setter for a solver "
+                                       "set up with setup(...); this solver was built from an "
+                                       "MPCProblem: change its constraints with update(...)")
+        return self._official
+
+    def set_bound_constraints(self, x_min=None, x_max=None, u_min=None, u_max=None):
+        """Official ``set_bound_constraints``: (dim,) or (dim, stages) arrays, ``None`` unbounded.
+
+        As in the official API it replaces all four bounds and enables both families.
+        """
+        cons = self._constraints("set_bound_constraints")
+        cons.set_bounds(x_min, x_max, u_min, u_max)
+        self.update(**cons.set_arguments())
 
     def set_linear_constraints(self, Alin_x=None, blin_x=None, Alin_u=None, blin_u=None):
-        """Official ``set_linear_constraints``: ``Alin_x x_k <= blin_x`` at every stage."""
+        """Official ``set_linear_constraints``: ``Alin_x x_k <= blin_x``, ``Alin_u u_k <= blin_u``
+        at every stage (exact: the projection onto the box intersected with the halfspaces)."""
+        cons = self._constraints("set_linear_constraints")
+        cons.set_linear(Alin_x, blin_x, Alin_u, blin_u)
+        self.update(**cons.set_arguments())
+
+    def set_cone_constraints(self, Acu, qcu, cu, Acx, qcx, cx):
+        """Official ``set_cone_constraints``: refused until cones are a constraint set here."""
+        self._constraints("set_cone_constraints").set_cones(Acu=Acu, qcu=qcu, cu=cu, Acx=Acx,
+                                                            qcx=qcx, cx=cx)
+
+    def set_equality_constraints(self, Aeq_x, beq_x, Aeq_u=None, beq_u=None):
+        """Official ``set_equality_constraints``: refused until equalities are a constraint set."""
+        self._constraints("set_equality_constraints").set_equalities(
+            Aeq_x=Aeq_x, beq_x=beq_x, Aeq_u=Aeq_u, beq_u=beq_u)
+
+    # -------------------------------------------------------- cache terms
+    def compute_cache_terms(self):
+        """Official ``compute_cache_terms``: ``(Kinf, Pinf, Quu_inv, AmBKt)`` for the setup rho.
+
+        Same shapes and meaning as the official's: the infinite-horizon LQR of
+        ``(Q + rho I, R + rho I)`` (:func:`lqr_cache_terms`), computed exactly (the
+        stabilizing DARE solution). Informational here: the official wrapper loads them
+        into its solver, this solver keeps its own caches, which are the exact
+        finite-horizon Riccati matrices of every cached rho (:mod:`tinympc.cache`). Their
+        stages before the convergence stage ``k_conv`` equal these ``Kinf`` and
+        ``Quu_inv`` (to the recursion's tolerance); the stages near the horizon end
+        differ, because the ADMM step is started from ``Qf + rho I``, not ``Pinf``.
+        """
         self._require_setup()
-        xh = None if Alin_x is None else (Alin_x, blin_x)
-        uh = None if Alin_u is None else (Alin_u, blin_u)
-        self.update(x_halfspaces=xh, u_halfspaces=uh)
+        p = self.problem
+        return lqr_cache_terms(p.A, p.B, p.Q, p.R, self.settings.rho)
+
+    def compute_sensitivity_autograd(self):
+        """Official ``compute_sensitivity_autograd``: ``(dK, dP, dC1, dC2)``, d/d rho of
+        :meth:`compute_cache_terms`.
+
+        Computed exactly by differentiating the Riccati equation
+        (:func:`lqr_cache_sensitivity`), without autograd. This solver does not need them:
+        it caches the exact matrices of every rho on its ladder and switches between
+        them, instead of the official first-order update ``K + dK (rho' - rho)``.
+        """
+        self._require_setup()
+        p = self.problem
+        return lqr_cache_sensitivity(p.A, p.B, p.Q, p.R, self.settings.rho)
+
+    def set_sensitivity_matrices(self, dK, dP, dC1, dC2):
+        """Official ``set_sensitivity_matrices``: shapes are checked, the matrices are kept
+        (``.sensitivity``) but unused: adaptive rho here switches between exact caches."""
+        self._require_setup()
+        n, m = self.problem.n, self.problem.m
+        mats = {}
+        for name, value, shape in (("dK", dK, (m, n)), ("dP", dP, (n, n)),
+                                   ("dC1", dC1, (m, m)), ("dC2", dC2, (n, n))):
+            arr = np.asarray(value, dtype=np.float64)
+            if arr.shape != shape:
+                raise DataError(name, f"has shape {arr.shape}, expected {shape}")
+            if not np.all(np.isfinite(arr)):
+                raise DataError(name, "contains NaN or inf")
+            mats[name] = arr
+        self._sensitivity = mats
+
+    @property
+    def sensitivity(self):
+        """The matrices given to ``set_sensitivity_matrices`` (dict) or ``None``."""
+        return getattr(self, "_sensitivity", None)
+
+    def codegen_with_sensitivity(self, codegen_folder, dK, dP, dC1, dC2, verbose=False,
+                                 **codegen_options):
+        """Official ``codegen_with_sensitivity``: the same project as :meth:`codegen`.
+
+        The official solver generates ``dK, dP, dC1, dC2`` to update its single cache to
+        first order in rho when adaptive rho is on. This solver needs no sensitivity
+        matrices: it caches (and generates) the exact Riccati matrices of every rho on its
+        ladder. They are checked for shape and kept (:attr:`sensitivity`), then the
+        project is written as by ``codegen(codegen_folder, verbose)`` (``codegen_options``:
+        ``use_float``, ``polish``, ...).
+        """
+        self.set_sensitivity_matrices(dK, dP, dC1, dC2)
+        return self.codegen(codegen_folder, verbose=verbose, **codegen_options)

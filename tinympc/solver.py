@@ -140,6 +140,7 @@ class TinyMPC(compat.OfficialAPI):
     def update_settings(self, **kwargs):
         """Change settings; a change of ``rho`` or ``rho_ladder`` rebuilds the caches."""
         self._require_setup()
+        kwargs = self._official_settings(kwargs)   # official names (compat): flags, rho clip
         old = {k: getattr(self.settings, k) for k in _CACHE_SETTINGS}
         trial = self.settings.copy().update(**kwargs)
         engine = _load_engine(trial.engine)
@@ -200,9 +201,10 @@ class TinyMPC(compat.OfficialAPI):
     def solve(self, x0=None, x_ref=None, u_ref=None):
         """Solve from the initial state ``x0`` and return a :class:`Solution`.
 
-        ``x0`` may be left out when it was given by ``set_x0`` (official API). The
-        returned Solution is also a mapping with the official API's keys
-        ``states_all``, ``controls_all`` and ``controls``.
+        ``x0`` may be left out when it was given by ``set_x0`` (official API). After the
+        official ``setup(...)`` the result is the official dict
+        (:class:`tinympc.compat.OfficialSolution`: keys ``states_all``, ``controls_all``,
+        ``controls``; the Solution's attributes read through it).
         """
         self._require_setup()
         prob, ws, st = self.problem, self.workspace, self.settings
@@ -234,10 +236,10 @@ class TinyMPC(compat.OfficialAPI):
                       cost=prob.objective_function(),
                       reason=self._reason(status, polished is not None, x0_feasible, x0))
         if polished is not None:
-            return Solution(**common, duals=polished.duals, polished=True)
+            return self._present(Solution(**common, duals=polished.duals, polished=True))
         # Not polished: the engine's output, the input slack w (inside the input sets)
         # and the states it produces (on the dynamics; in the state sets up to the residual).
-        return Solution(**common, dual_source=DualSource(prob, ws, info["rho"]))
+        return self._present(Solution(**common, dual_source=DualSource(prob, ws, info["rho"])))
 
     def _reason(self, status, polished, x0_feasible, x0):
         """Why the solve ended, in the user's terms (:attr:`Solution.reason`)."""
