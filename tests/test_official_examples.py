@@ -275,3 +275,75 @@ def test_generated_module_build_ext_inplace(tmp_path):
     assert any(f.startswith("_solver") and f.endswith((".so", ".pyd"))
                for f in os.listdir(os.path.join(folder, "tinympcgen")))
     _compare(_run_workflow(tmp_path, folder, 1000), 1000)
+
+
+_MODULE_CHECKS = textwrap.dedent("""
+    import json
+    import sys
+    import numpy as np
+    import tinympcgen
+
+    errors = {}
+    for name, call in [("x0", lambda: tinympcgen.set_x0(np.zeros(3))),
+                       ("x_ref", lambda: tinympcgen.set_x_ref(np.zeros((4, 7)))),
+                       ("u_ref", lambda: tinympcgen.set_u_ref(np.zeros((2, 19)))),
+                       ("bounds", lambda: tinympcgen.set_bound_constraints(
+                           None, None, np.array([0.5]), np.array([-0.5]))),
+                       ("nan", lambda: tinympcgen.set_x0(np.array([np.nan, 0, 0, 0]))),
+                       ("rows", lambda: tinympcgen.set_linear_constraints(
+                           np.zeros((2, 4)), np.zeros(2), None, None)),
+                       ("raw", lambda: tinympcgen._solver.set_x0(b"abc"))]:
+        try:
+            call()
+            errors[name] = None
+        except Exception as exc:
+            errors[name] = type(exc).__name__ + ": " + str(exc)
+    tinympcgen.set_linear_constraints(np.array([[1.0, 0, 0, 0]]), np.array([0.42]), None, None)
+    tinympcgen.set_x0(np.array([0.4, 0.1, 0.0, 0.0]))
+    sol = tinympcgen.solve()
+    json.dump(dict(errors=errors, u=sol["controls_all"].tolist(), x=sol["states_all"].tolist(),
+                   status=tinympcgen.status(), dtype=str(tinympcgen.dtype)), open(sys.argv[1], "w"))
+""")
+
+
+def test_generated_module_float32_checks_its_input_and_runs_the_generated_c(tmp_path):
+    """Single precision, a halfspace row: wrong input is a Python exception naming the
+    argument, and the module returns what the generated C (loaded through ctypes) returns."""
+    _need_c_compiler()
+    import json
+
+    from tinympc.codegen import mcu
+    prob = tinympc.TinyMPC()
+    prob.setup(A, B, Q, R, N, rho=1, max_iter=200, u_min=np.array([-0.5]),
+               u_max=np.array([0.5]))
+    prob.set_linear_constraints(np.array([[1.0, 0, 0, 0]]), np.array([0.45]), None, None)
+    folder = prob.codegen(str(tmp_path / "out"))                     # float32, the default
+    proc = subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--inplace"],
+                          cwd=folder, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    script = tmp_path / "checks.py"
+    script.write_text(_MODULE_CHECKS)
+    out = tmp_path / "checks.json"
+    proc = subprocess.run([sys.executable, str(script), str(out)], cwd=str(tmp_path),
+                          env=dict(os.environ, PYTHONPATH=folder), capture_output=True,
+                          text=True)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(out.read_text())
+    err = got["errors"]
+    assert err["x0"] == "ValueError: x0: has shape (3,), expected (4,)"
+    assert err["x_ref"] == "ValueError: x_ref: has shape (4, 7), expected (4,) or (4, 20)"
+    assert err["u_ref"] == "ValueError: u_ref: has shape (2, 19), expected (1,) or (1, 19)"
+    assert err["bounds"].startswith("ValueError: u_min: refused by the generated solver")
+    assert err["nan"] == "ValueError: x0: refused by the generated solver (must be finite)"
+    assert err["rows"].startswith("ValueError: Alin_x: expected (1, 4) and (1,)")
+    assert err["raw"] == "ValueError: x0: expected 4 contiguous float32 numbers"
+    assert got["dtype"] == "<class 'numpy.float32'>"
+    if mcu.missing_tools_message("host"):
+        return
+    loaded = tinympc.codegen.load(folder)
+    loaded.set_x_halfspaces(np.array([[1.0, 0, 0, 0]]), np.array([0.42]))
+    loaded.solve(np.array([0.4, 0.1, 0.0, 0.0]))
+    assert got["status"] == loaded.status
+    np.testing.assert_allclose(got["u"], loaded.u, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(got["x"], loaded.x, rtol=0, atol=1e-6)
+    assert np.max(np.abs(got["u"])) <= 0.5                  # inputs inside their bounds
