@@ -237,7 +237,7 @@ def test_set_bound_constraints_replaces_all_four(engine):
 
 
 def test_cones_and_equalities_are_refused_until_they_are_constraint_sets():
-    cones = dict(Acu=[0], qcu=[1], cu=[1.0], Acx=[], qcx=[], cx=[])
+    cones = dict(Acu=[], qcu=[], cu=[], Acx=[0], qcx=[3], cx=[0.5])
     with pytest.raises(tinympc.DataError, match="^cone_constraints: second-order cone "
                                                 "constraints are not supported"):
         _official(cone_constraints=cones)
@@ -247,6 +247,21 @@ def test_cones_and_equalities_are_refused_until_they_are_constraint_sets():
     with pytest.raises(tinympc.DataError, match="^set_equality_constraints: equality "
                                                 "constraints are not supported"):
         prob.set_equality_constraints(np.eye(4)[:1], np.zeros(1))
+    # The official arguments are checked first, in the official names.
+    with pytest.raises(tinympc.DataError, match="^qcx: Acx, qcx and cx must have one entry "
+                                                "per cone, got 1, 2 and 1"):
+        prob.set_cone_constraints([], [], [], [0], [3, 2], [0.5])
+    with pytest.raises(tinympc.DataError, match=r"^qcu: cone 0: entries 0..1 \(size 2, at "
+                                                r"least 2\) must lie in 0..0"):
+        prob.set_cone_constraints([0], [2], [1.0], [], [], [])
+    with pytest.raises(tinympc.DataError, match="^cx: cone 0: the coefficient must be finite "
+                                                "and positive, got -1.0"):
+        prob.set_cone_constraints([], [], [], [1], [3], [-1.0])
+    with pytest.raises(tinympc.DataError, match=r"^beq_x: has 2 entries, expected 1"):
+        prob.set_equality_constraints(np.eye(4)[:1], np.zeros(2))
+    prob.set_cone_constraints([], [], [], [], [], [])          # no cone: nothing to refuse
+    prob.set_x0(np.array([0.5, 0, 0, 0]))
+    assert prob.solve()["controls"].shape == (1,)
 
 
 def _official_iteration(A, B, Q, R, rho):

@@ -100,6 +100,51 @@ def _fdyn(fdyn, n):
     return f
 
 
+def _rows(a_name, A, b_name, b, dim):
+    """A checked pair ``(A (p, dim), b (p,))`` of official row constraints, or ``None``."""
+    if A is None and b is None:
+        return None
+    if A is None or b is None:
+        raise DataError(a_name, f"needs both {a_name} and {b_name}")
+    A = np.asarray(A, dtype=np.float64)
+    b = np.ravel(np.asarray(b, dtype=np.float64))     # the official (p, 1) or (p,)
+    A = A.reshape(0, dim) if A.size == 0 else A
+    if A.ndim != 2 or A.shape[1] != dim:
+        raise DataError(a_name, f"has shape {A.shape}, expected (p, {dim})")
+    if b.shape != (A.shape[0],):
+        raise DataError(b_name, f"has {b.size} entries, expected {A.shape[0]} (the rows of "
+                                f"{a_name})")
+    return A, b
+
+
+def official_cones(a_name, A, q_name, q, c_name, c, dim):
+    """Official cone arguments of one family as ``(start, size, coefficient)`` triples.
+
+    ``A`` (start indices), ``q`` (sizes, the last entry of each cone is its axis) and
+    ``c`` (coefficients) are equally long; cone j is
+    ``||v[A_j : A_j + q_j - 1]|| <= c_j v[A_j + q_j - 1]`` on a vector of length ``dim``.
+    """
+    A, q, c = (np.ravel(np.asarray([] if v is None else v)) for v in (A, q, c))
+    if not (A.size == q.size == c.size):
+        raise DataError(q_name, f"{a_name}, {q_name} and {c_name} must have one entry per "
+                                f"cone, got {A.size}, {q.size} and {c.size}")
+    cones = []
+    for j in range(A.size):
+        start, size = A[j], q[j]
+        if start != int(start) or size != int(size):
+            raise DataError(a_name, f"cone {j}: start and size must be integers, got "
+                                    f"{start!r} and {size!r}")
+        start, size, coef = int(start), int(size), float(c[j])
+        if size < 2 or start < 0 or start + size > dim:
+            raise DataError(q_name, f"cone {j}: entries {start}..{start + size - 1} (size "
+                                    f"{size}, at least 2) must lie in 0..{dim - 1}")
+        if not (np.isfinite(coef) and coef > 0):
+            raise DataError(c_name, f"cone {j}: the coefficient must be finite and positive, "
+                                    f"got {coef!r}")
+        cones.append((start, size, coef))
+    return cones
+
+
 class OfficialConstraints:
     """The constraints given through the official API, in its terms.
 
@@ -131,27 +176,38 @@ class OfficialConstraints:
 
         A family with no rows (or ``None``) is disabled, as in the official API.
         """
-        for fam, A, b, dim in (("x_linear", Alin_x, blin_x, self.n),
-                               ("u_linear", Alin_u, blin_u, self.m)):
-            name = "Alin_x" if fam == "x_linear" else "Alin_u"
-            if A is None and b is None:
-                self.data[fam], self.enabled[fam] = None, False
-                continue
-            if A is None or b is None:
-                raise DataError(name, "needs both the matrix and its right-hand side "
-                                      f"({name}, {name.replace('A', 'b')})")
-            A = np.asarray(A, dtype=np.float64)
-            b = np.ravel(np.asarray(b, dtype=np.float64))   # the official (p, 1) or (p,)
-            A = A.reshape(0, dim) if A.size == 0 else A
-            self.data[fam] = (A, b)
-            self.enabled[fam] = A.size > 0 and b.size > 0
+        x = _rows("Alin_x", Alin_x, "blin_x", blin_x, self.n)
+        u = _rows("Alin_u", Alin_u, "blin_u", blin_u, self.m)
+        for fam, pair in (("x_linear", x), ("u_linear", u)):
+            self.data[fam] = pair
+            self.enabled[fam] = pair is not None and pair[0].shape[0] > 0
 
-    def set_cones(self, **cones):
-        """Official ``set_cone_constraints`` (``Acu, qcu, cu, Acx, qcx, cx``): not yet."""
+    def set_cones(self, Acu, qcu, cu, Acx, qcx, cx):
+        """Official ``set_cone_constraints``: checked and converted, then refused (not yet).
+
+        Cone j of a family: ``||v[A_j : A_j + q_j - 1]|| <= c_j v[A_j + q_j - 1]`` (the
+        ``q_j`` entries starting at ``A_j``, the last one the axis), at every stage.
+        :func:`official_cones` gives them as ``(start, size, coefficient)`` triples. To wire
+        cone sets: store them in ``self.data["x_cones"]`` / ``["u_cones"]``, enable a
+        family when it has cones (as the official does), and pass them from
+        :meth:`set_arguments`.
+        """
+        u = official_cones("Acu", Acu, "qcu", qcu, "cu", cu, self.m)
+        x = official_cones("Acx", Acx, "qcx", qcx, "cx", cx, self.n)
+        if not (u or x):        # no cone at all: both families off, as in the official
+            self.enabled["u_cones"] = self.enabled["x_cones"] = False
+            return
         raise DataError("cone_constraints", _NOT_YET)
 
-    def set_equalities(self, **equalities):
-        """Official ``set_equality_constraints``: not yet."""
+    def set_equalities(self, Aeq_x, beq_x, Aeq_u=None, beq_u=None):
+        """Official ``set_equality_constraints``: checked, then refused (not yet).
+
+        ``Aeq_x x_k = beq_x`` and ``Aeq_u u_k = beq_u`` at every stage; to wire equality
+        sets, store the checked pairs like ``set_linear`` does and pass them from
+        :meth:`set_arguments`.
+        """
+        _rows("Aeq_x", Aeq_x, "beq_x", beq_x, self.n)
+        _rows("Aeq_u", Aeq_u, "beq_u", beq_u, self.m)
         raise DataError("set_equality_constraints", _NO_EQUALITIES)
 
     def set_arguments(self):
@@ -242,13 +298,17 @@ class OfficialAPI:
         from .problem import MPCProblem
         from .settings import Settings
 
-        if cone_constraints is not None:
-            raise DataError("cone_constraints", _NOT_YET)
         A = np.asarray(A, dtype=np.float64)
         B = np.asarray(B, dtype=np.float64)
         n = A.shape[0] if A.ndim == 2 else 0
         m = B.shape[1] if B.ndim == 2 else 0
         cons = OfficialConstraints(n, m, N)
+        if cone_constraints is not None:
+            if not isinstance(cone_constraints, dict):
+                raise DataError("cone_constraints", "must be a dict with the keys Acu, qcu, "
+                                f"cu, Acx, qcx, cx, got {type(cone_constraints).__name__}")
+            cons.set_cones(**{k: cone_constraints.get(k) for k in
+                              ("Acu", "qcu", "cu", "Acx", "qcx", "cx")})
         self._rho_clip = dict(_RHO_CLIP_DEFAULTS)
         native = self._official_settings(dict(settings), cons, rho=rho)
         if any(v is not None for v in (x_min, x_max, u_min, u_max)):
