@@ -317,7 +317,7 @@ def test_codegen_with_sensitivity_writes_the_codegen_project(tmp_path):
     dK, dP, dC1, dC2 = prob.compute_sensitivity_autograd()
     a = prob.codegen_with_sensitivity(str(tmp_path / "a"), dK, dP, dC1, dC2, verbose=0)
     b = prob.codegen(str(tmp_path / "b"))
-    for name in ("tinympc_data.c", "tinympc_data.h", "setup.py", "tinympcgen/__init__.py"):
+    for name in ("tinympc_data.c", "tinympc_data.h", "setup.py", "tinympcgen_api.py"):
         with open(os.path.join(a, name)) as fa, open(os.path.join(b, name)) as fb:
             assert fa.read() == fb.read(), name
     with pytest.raises(tinympc.DataError, match=r"^dP: has shape \(3, 3\)"):

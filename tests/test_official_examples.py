@@ -104,7 +104,7 @@ def test_cartpole_example_code_generation(tmp_path, monkeypatch):
     prob.setup(A, B, Q, R, N, rho=1, max_iter=10, u_min=u_min, u_max=u_max)
     prob.codegen("out", verbose=1)
     for name in ("tinympc_data.c", "tinympc_solver.h", "setup.py", "pyproject.toml",
-                 "tinympcgen/__init__.py", "tinympcgen/_solver.c"):
+                 "tinympcgen_api.py", "tinympcgen.c"):
         assert os.path.exists(os.path.join("out", name)), name
     with open(os.path.join("out", "tinympc_data.h")) as fh:
         header = fh.read()
@@ -156,7 +156,7 @@ def test_quadrotor_hover_code_generation(tmp_path, monkeypatch, enable_adaptive_
         prob.codegen_with_sensitivity("out", dK, dP, dC1, dC2, verbose=1)
     else:
         prob.codegen("out", verbose=1)
-    assert os.path.exists(os.path.join("out", "tinympcgen", "__init__.py"))
+    assert os.path.exists(os.path.join("out", "tinympcgen.c"))
     # The solver the project was generated from hovers from a displaced state.
     x0 = np.zeros(12)
     x0[:3] = [0.1, -0.1, 0.2]
@@ -272,8 +272,9 @@ def test_generated_module_build_ext_inplace(tmp_path):
     proc = subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--inplace"],
                           cwd=folder, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert any(f.startswith("_solver") and f.endswith((".so", ".pyd"))
-               for f in os.listdir(os.path.join(folder, "tinympcgen")))
+    # The official test's check: the built module tinympcgen*.so in the folder.
+    assert any(f.startswith("tinympcgen") and f.endswith((".so", ".pyd"))
+               for f in os.listdir(folder))
     _compare(_run_workflow(tmp_path, folder, 1000), 1000)
 
 
@@ -292,7 +293,7 @@ _MODULE_CHECKS = textwrap.dedent("""
                        ("nan", lambda: tinympcgen.set_x0(np.array([np.nan, 0, 0, 0]))),
                        ("rows", lambda: tinympcgen.set_linear_constraints(
                            np.zeros((2, 4)), np.zeros(2), None, None)),
-                       ("raw", lambda: tinympcgen._solver.set_x0(b"abc"))]:
+                       ("raw", lambda: tinympcgen._c_set_x0(b"abc"))]:
         try:
             call()
             errors[name] = None

@@ -122,7 +122,8 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
     tdir = mcu.templates_dir()
     for name in ("tinympc_solver.h", "tinympc_solver.c"):
         shutil.copy(os.path.join(tdir, name), os.path.join(folder, name))
-    # setup.py, pyproject.toml, tinympcgen/: `pip install <folder>` gives `import tinympcgen`.
+    # setup.py, pyproject.toml, tinympcgen.c, tinympcgen_api.py: `pip install <folder>` (or
+    # `python setup.py build_ext --inplace` in it) gives `import tinympcgen`.
     shutil.copytree(os.path.join(tdir, "python"), folder, dirs_exist_ok=True)
     with open(os.path.join(tdir, "main.c"), encoding="utf-8") as fh:
         main = fh.read()

@@ -4,7 +4,8 @@
     python -c "import tinympcgen; print(tinympcgen.solve()['controls'])"
 
 It compiles the same C sources as ``make shared`` (the solver, its data, the C core and the
-host clock) with the precision chosen at generation (config.mk), plus tinympcgen/_solver.c.
+host clock) with the precision chosen at generation (config.mk), plus the binding
+tinympcgen.c; the extension module is ``tinympcgen`` and its Python side ``tinympcgen_api``.
 """
 
 import glob
@@ -25,7 +26,7 @@ def _macros():
         return [(name, None) for name in re.findall(r"-D(\w+)", fh.read())]
 
 
-sources = (["tinympcgen/_solver.c"]
+sources = (["tinympcgen.c"]
            + _rel(glob.glob(os.path.join(HERE, "tinympc_*.c")))
            + _rel(glob.glob(os.path.join(HERE, "src", "*.c")))
            + ["platform/platform_common.c", "platform/platform_host.c", "platform/clock_host.c"])
@@ -34,9 +35,10 @@ setup(
     name="tinympcgen",
     version="0.1.0",
     description="A tinympc generated MPC solver",
-    packages=["tinympcgen"],
+    py_modules=["tinympcgen_api"],
     install_requires=["numpy"],
-    ext_modules=[Extension("tinympcgen._solver", sources=sources, include_dirs=[".", "src", "platform"],
-                           define_macros=_macros(), libraries=["m"])],
+    ext_modules=[Extension("tinympcgen", sources=sources,
+                           include_dirs=[".", "src", "platform"], define_macros=_macros(),
+                           libraries=["m"])],
     zip_safe=False,
 )

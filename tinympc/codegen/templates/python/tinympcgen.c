@@ -1,9 +1,11 @@
-/* CPython binding of a tinympc generated solver (tinympc_solver.h): module tinympcgen._solver.
+/* CPython binding of a tinympc generated solver (tinympc_solver.h): the module tinympcgen.
  *
- * Written by tinympc codegen. Arrays cross as C-contiguous buffers of tiny_float
- * (row-major, stage-major, as in tinympc_solver.h); tinympcgen/__init__.py converts the
- * official tinympc orientation and checks shapes, this file checks the byte counts again
- * so that a wrong call is a Python exception, never a write past an array.
+ * Written by tinympc codegen. This file holds the C functions (named _c_*); at import it
+ * runs tinympcgen_api.install(module), which adds the public functions (set_x0, solve,
+ * ...) written in Python. Arrays cross as C-contiguous buffers of tiny_float (row-major,
+ * stage-major, as in tinympc_solver.h); tinympcgen_api converts the official tinympc
+ * orientation and checks shapes, this file checks the byte counts again so that a wrong
+ * call is a Python exception, never a write past an array.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -175,33 +177,44 @@ static PyObject *py_dims(PyObject *self, PyObject *noargs)
 }
 
 static PyMethodDef methods[] = {
-    {"dims", py_dims, METH_NOARGS, "Dimensions and options of the generated solver."},
-    {"set_x0", py_set_x0, METH_VARARGS, "tinympc_set_x0(buffer)"},
-    {"set_x_ref", py_set_x_ref, METH_VARARGS, "tinympc_set_x_ref(buffer, stagewise)"},
-    {"set_u_ref", py_set_u_ref, METH_VARARGS, "tinympc_set_u_ref(buffer, stagewise)"},
+    {"_c_dims", py_dims, METH_NOARGS, "Dimensions and options of the generated solver."},
+    {"_c_set_x0", py_set_x0, METH_VARARGS, "tinympc_set_x0(buffer)"},
+    {"_c_set_x_ref", py_set_x_ref, METH_VARARGS, "tinympc_set_x_ref(buffer, stagewise)"},
+    {"_c_set_u_ref", py_set_u_ref, METH_VARARGS, "tinympc_set_u_ref(buffer, stagewise)"},
 #if !TINYMPC_CONSTANT_SETS
-    {"set_x_bounds", py_set_x_bounds, METH_VARARGS, "tinympc_set_x_bounds(lo, hi, stagewise)"},
-    {"set_u_bounds", py_set_u_bounds, METH_VARARGS, "tinympc_set_u_bounds(lo, hi, stagewise)"},
+    {"_c_set_x_bounds", py_set_x_bounds, METH_VARARGS, "tinympc_set_x_bounds(lo, hi, stagewise)"},
+    {"_c_set_u_bounds", py_set_u_bounds, METH_VARARGS, "tinympc_set_u_bounds(lo, hi, stagewise)"},
 #if TINYMPC_PX > 0
-    {"set_x_halfspaces", py_set_x_halfspaces, METH_VARARGS, "tinympc_set_x_halfspaces"},
+    {"_c_set_x_halfspaces", py_set_x_halfspaces, METH_VARARGS, "tinympc_set_x_halfspaces"},
 #endif
 #if TINYMPC_PU > 0
-    {"set_u_halfspaces", py_set_u_halfspaces, METH_VARARGS, "tinympc_set_u_halfspaces"},
+    {"_c_set_u_halfspaces", py_set_u_halfspaces, METH_VARARGS, "tinympc_set_u_halfspaces"},
 #endif
 #endif
-    {"solve", py_solve, METH_NOARGS, "tinympc_solve(): (return code, status, iterations)"},
-    {"trajectories", py_trajectories, METH_NOARGS, "(x bytes, u bytes)"},
-    {"reset", py_reset, METH_NOARGS, "tinympc_reset()"},
-    {"rho", py_rho, METH_NOARGS, "tinympc_rho()"},
+    {"_c_solve", py_solve, METH_NOARGS, "tinympc_solve(): (return code, status, iterations)"},
+    {"_c_trajectories", py_trajectories, METH_NOARGS, "(x bytes, u bytes)"},
+    {"_c_reset", py_reset, METH_NOARGS, "tinympc_reset()"},
+    {"_c_rho", py_rho, METH_NOARGS, "tinympc_rho()"},
     {NULL, NULL, 0, NULL}
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, "_solver", "A tinympc generated solver (tinympc_solver.h).", -1,
-    methods, NULL, NULL, NULL, NULL
+    PyModuleDef_HEAD_INIT, "tinympcgen", NULL, -1, methods, NULL, NULL, NULL, NULL
 };
 
-PyMODINIT_FUNC PyInit__solver(void)
+PyMODINIT_FUNC PyInit_tinympcgen(void)
 {
-    return PyModule_Create(&module);
+    PyObject *m = PyModule_Create(&module), *api, *ret;
+    if (m == NULL) {
+        return NULL;
+    }
+    api = PyImport_ImportModule("tinympcgen_api");
+    ret = api == NULL ? NULL : PyObject_CallMethod(api, "install", "O", m);
+    Py_XDECREF(api);
+    if (ret == NULL) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    Py_DECREF(ret);
+    return m;
 }

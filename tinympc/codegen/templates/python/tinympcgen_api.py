@@ -1,6 +1,8 @@
-"""A tinympc generated solver as a Python module (written by tinympc codegen).
+"""The Python side of the module ``tinympcgen``, a tinympc generated solver (tinympc codegen).
 
-The official tinympc "test generated code" workflow::
+``import tinympcgen`` loads the compiled module (tinympcgen.c, the C functions ``_c_*``),
+which calls :func:`install`: the functions below become ``tinympcgen``'s. The official
+tinympc "test generated code" workflow::
 
     import tinympcgen
     tinympcgen.set_x_ref(x_ref)        # (nx,), (nx, 1) or (nx, N)
@@ -16,16 +18,29 @@ float64, as generated); results are float64 arrays. ``status()``, ``iterations()
 
 import numpy as np
 
-from . import _solver
-
-_DIMS = _solver.dims()
-nx, nu, N = _DIMS["nx"], _DIMS["nu"], _DIMS["N"]
-use_float = bool(_DIMS["use_float"])
-dtype = np.float32 if use_float else np.float64
-
 _STATUS = {1: "solved", 2: "max_iter_reached", 3: "time_limit_reached", 4: "primal_infeasible"}
-_ERROR_DATA = -2
 _last = {"status": None, "iterations": 0}
+_c = None          # the compiled module, set by install()
+nx = nu = N = 0
+dtype = np.float64
+_DIMS = {}
+
+PUBLIC = ("set_x0", "set_x_ref", "set_u_ref", "set_bound_constraints", "set_linear_constraints",
+          "solve", "status", "iterations", "rho", "reset")
+
+
+def install(module):
+    """Bind to the compiled ``module`` and give it the public functions and constants."""
+    global _c, nx, nu, N, dtype, _DIMS
+    _c = module
+    _DIMS = module._c_dims()
+    nx, nu, N = _DIMS["nx"], _DIMS["nu"], _DIMS["N"]
+    dtype = np.float32 if _DIMS["use_float"] else np.float64
+    for name in PUBLIC:
+        setattr(module, name, globals()[name])
+    module.nx, module.nu, module.N, module.dtype = nx, nu, N, dtype
+    module.use_float = bool(_DIMS["use_float"])
+    module.__doc__ = __doc__
 
 
 def _stagewise(name, value, dim, stages, fill=None):
@@ -52,24 +67,24 @@ def set_x0(x0):
     arr = np.asarray(x0, dtype=np.float64)
     if arr.shape != (nx,):
         raise ValueError(f"x0: has shape {arr.shape}, expected ({nx},)")
-    _check("x0", _solver.set_x0(np.ascontiguousarray(arr, dtype=dtype)))
+    _check("x0", _c._c_set_x0(np.ascontiguousarray(arr, dtype=dtype)))
 
 
 def set_x_ref(x_ref):
     """State reference, (nx,) or (nx, N)."""
-    _check("x_ref", _solver.set_x_ref(*_stagewise("x_ref", x_ref, nx, N)))
+    _check("x_ref", _c._c_set_x_ref(*_stagewise("x_ref", x_ref, nx, N)))
 
 
 def set_u_ref(u_ref):
     """Input reference, (nu,) or (nu, N-1)."""
-    _check("u_ref", _solver.set_u_ref(*_stagewise("u_ref", u_ref, nu, N - 1)))
+    _check("u_ref", _c._c_set_u_ref(*_stagewise("u_ref", u_ref, nu, N - 1)))
 
 
 def _need(name):
-    if not hasattr(_solver, name):
+    if not hasattr(_c, "_c_" + name):
         raise RuntimeError(f"this solver was generated without {name} (constant_sets=True or "
                            "no halfspace rows)")
-    return getattr(_solver, name)
+    return getattr(_c, "_c_" + name)
 
 
 def _pair(setter, lo_name, lo, hi_name, hi, dim, stages):
@@ -110,11 +125,11 @@ def set_linear_constraints(Alin_x=None, blin_x=None, Alin_u=None, blin_u=None):
 
 def solve():
     """Solve from the current x0: the official dict ``states_all``, ``controls_all``, ``controls``."""
-    ret, status, iterations = _solver.solve()
+    ret, status, iterations = _c._c_solve()
     _last["status"], _last["iterations"] = _STATUS.get(status, status), iterations
     if ret != 0:
         raise RuntimeError(f"tinympc_solve returned {ret} (a constraint set is empty)")
-    xb, ub = _solver.trajectories()
+    xb, ub = _c._c_trajectories()
     x = np.frombuffer(xb, dtype=dtype).reshape(N, nx).astype(np.float64)
     u = np.frombuffer(ub, dtype=dtype).reshape(N - 1, nu).astype(np.float64)
     return {"states_all": x, "controls_all": u, "controls": u[0].copy()}
@@ -132,9 +147,9 @@ def iterations():
 
 def rho():
     """The rho in use (from the generated ladder)."""
-    return _solver.rho()
+    return _c._c_rho()
 
 
 def reset():
     """Forget the previous solution: the next solve starts cold."""
-    _solver.reset()
+    _c._c_reset()
