@@ -322,3 +322,20 @@ def test_codegen_with_sensitivity_writes_the_codegen_project(tmp_path):
             assert fa.read() == fb.read(), name
     with pytest.raises(tinympc.DataError, match=r"^dP: has shape \(3, 3\)"):
         prob.codegen_with_sensitivity(str(tmp_path / "c"), dK, np.eye(3), dC1, dC2)
+
+
+def test_refused_changes_leave_the_solver_unchanged():
+    prob = _official(u_min=np.array([-0.2]), u_max=np.array([0.2]), max_iter=77)
+    before = prob.problem.u_sets.upper.copy()
+    with pytest.raises(tinympc.DataError, match="^u_min: exceeds u_max"):
+        prob.set_bound_constraints(None, None, np.array([0.5]), np.array([-0.5]))
+    np.testing.assert_array_equal(prob.problem.u_sets.upper, before)
+    with pytest.raises(tinympc.SettingsError, match="^max_iter: must be a positive integer"):
+        prob.update_settings(en_input_bound=0, adaptive_rho_max=3.0, max_iter=-1)
+    np.testing.assert_array_equal(prob.problem.u_sets.upper, before)    # still bounded
+    assert prob.settings.max_iter == 77
+    assert prob.settings.rho_ladder == tinympc.Settings().rho_ladder    # no clip applied
+    prob.update_settings(en_input_bound=0)          # the kept data: switched off, then on
+    assert np.all(np.isinf(prob.problem.u_sets.upper))
+    prob.update_settings(en_input_bound=1)
+    np.testing.assert_array_equal(prob.problem.u_sets.upper, before)

@@ -162,6 +162,14 @@ class OfficialConstraints:
                          x_linear=None, u_linear=None, x_cones=None, u_cones=None)
         self.enabled = dict.fromkeys(self.data, False)
 
+    def saved(self):
+        """A copy of the data and flags, for :meth:`restore` (the values are replaced,
+        never mutated)."""
+        return dict(self.data), dict(self.enabled)
+
+    def restore(self, saved):
+        self.data, self.enabled = dict(saved[0]), dict(saved[1])
+
     def set_bounds(self, x_min, x_max, u_min, u_max):
         """Official ``set_bound_constraints``: ``None`` means unbounded; enables both families."""
         n, m, N = self.n, self.m, self.N
@@ -244,6 +252,18 @@ class OfficialSolution(dict):
         return getattr(self.native, name)
 
 
+def clipped_ladder(clip, rho):
+    """The default rho ladder restricted to ``[adaptive_rho_min, adaptive_rho_max]`` (absolute
+    rho values) when ``adaptive_rho_enable_clipping`` is on; the multiplier 1 always stays."""
+    from .settings import Settings
+
+    ladder = Settings._defaults["rho_ladder"]
+    if not clip["adaptive_rho_enable_clipping"]:
+        return ladder
+    lo, hi = clip["adaptive_rho_min"], clip["adaptive_rho_max"]
+    return tuple(sorted({f for f in ladder if lo <= rho * f <= hi} | {1.0}))
+
+
 def lqr_cache_terms(A, B, Q, R, rho):
     """The official cache terms: the infinite-horizon LQR of ``(Q + rho I, R + rho I)``.
 
@@ -284,6 +304,7 @@ class OfficialAPI:
     """Mixin giving :class:`tinympc.TinyMPC` the official wrapper's methods."""
 
     _official = None   # OfficialConstraints once setup(...) was called
+    _rho_clip = _RHO_CLIP_DEFAULTS   # the official adaptive-rho clipping (replaced, never mutated)
 
     # ----------------------------------------------------------------- setup
     def setup(self, A, B, Q, R, N, rho=1.0, fdyn=None, x_min=None, x_max=None, u_min=None,
@@ -309,8 +330,8 @@ class OfficialAPI:
                                 f"cu, Acx, qcx, cx, got {type(cone_constraints).__name__}")
             cons.set_cones(**{k: cone_constraints.get(k) for k in
                               ("Acu", "qcu", "cu", "Acx", "qcx", "cx")})
-        self._rho_clip = dict(_RHO_CLIP_DEFAULTS)
-        native = self._official_settings(dict(settings), cons, rho=rho)
+        self._rho_clip = _RHO_CLIP_DEFAULTS
+        native = self._official_settings(settings, cons, rho=rho)
         if any(v is not None for v in (x_min, x_max, u_min, u_max)):
             cons.set_bounds(x_min, x_max, u_min, u_max)
         problem = MPCProblem(A, B, Q, R, N, f=_fdyn(fdyn, n), **cons.set_arguments())
@@ -325,56 +346,66 @@ class OfficialAPI:
 
         ``en_*`` flags switch constraint families of the official constraints (only for a
         solver set up with ``setup``); ``adaptive_rho*`` map onto ``adaptive_rho`` and the
-        cached rho ladder. Called by ``setup`` and by ``update_settings``.
+        cached rho ladder. Called by ``setup`` (with its new ``cons``) and by
+        ``update_settings``, where everything is checked before anything changes.
         """
+        kwargs = dict(kwargs)
         flags = {k: official_flag(k, kwargs.pop(k)) for k in ENABLE_FLAGS if k in kwargs}
-        if flags:
-            cons = cons if cons is not None else self._official
-            if cons is None:
-                name = next(iter(flags))
-                raise SettingsError(name, "is an official tinympc setting that switches the "
-                                          "constraints given through setup(...)/set_*_constraints"
-                                          "; this solver was built from an MPCProblem: change "
-                                          "its constraints with update(...)")
-            for k, on in flags.items():
-                cons.enabled[ENABLE_FLAGS[k]] = on
-            if cons is self._official:
-                self.update(**cons.set_arguments())
+        target = cons if cons is not None else self._official
+        if flags and target is None:
+            raise SettingsError(next(iter(flags)),
+                                "is an official tinympc setting that switches the constraints "
+                                "given through setup(...)/set_*_constraints; this solver was "
+                                "built from an MPCProblem: change its constraints with "
+                                "update(...)")
         if "adaptive_rho" in kwargs:
             kwargs["adaptive_rho"] = official_flag("adaptive_rho", kwargs["adaptive_rho"])
-        clip_keys = [k for k in _RHO_CLIP_DEFAULTS if k in kwargs]
-        official = cons is not None or self._official is not None
-        if clip_keys or (official and kwargs.get("adaptive_rho") is True):
-            if not hasattr(self, "_rho_clip"):
-                self._rho_clip = dict(_RHO_CLIP_DEFAULTS)
-            for k in clip_keys:
-                v = kwargs.pop(k)
-                if k == "adaptive_rho_enable_clipping":
-                    v = official_flag(k, v)
-                elif not (isinstance(v, (int, float, np.number)) and not isinstance(v, bool)
-                          and v > 0 and np.isfinite(v)):
-                    raise SettingsError(k, f"must be a finite positive number, got {v!r}")
-                self._rho_clip[k] = v
-            if "rho_ladder" not in kwargs:
-                kwargs["rho_ladder"] = self._clipped_ladder(kwargs.get("rho", rho))
+        clip = self._rho_clip_update(kwargs)
+        if clip is not None or (target is not None and kwargs.get("adaptive_rho") is True):
+            clip = clip if clip is not None else self._rho_clip
+            if rho is None:
+                rho = kwargs.get("rho", self.settings.rho)
+            kwargs.setdefault("rho_ladder", clipped_ladder(clip, rho))
+        if cons is None:
+            self.settings.copy().update(**kwargs)   # the rest is valid: now change things
+        if clip is not None:
+            self._rho_clip = clip
+        if flags and target is self._official:
+            self._change_official(lambda c: c.enabled.update(
+                {ENABLE_FLAGS[k]: on for k, on in flags.items()}))
+        elif flags:
+            target.enabled.update({ENABLE_FLAGS[k]: on for k, on in flags.items()})
         return kwargs
 
-    def _clipped_ladder(self, rho):
-        """The default ladder restricted to [adaptive_rho_min, adaptive_rho_max] (clipping on)."""
-        from .settings import Settings
-
-        ladder = Settings._defaults["rho_ladder"]
-        c = self._rho_clip
-        if rho is None:
-            rho = self.settings.rho
-        if c["adaptive_rho_min"] > c["adaptive_rho_max"]:
+    def _rho_clip_update(self, kwargs):
+        """Pop the ``adaptive_rho_min/max/enable_clipping`` of ``kwargs``: the new clip or None."""
+        keys = [k for k in _RHO_CLIP_DEFAULTS if k in kwargs]
+        if not keys:
+            return None
+        clip = dict(self._rho_clip)
+        for k in keys:
+            v = kwargs.pop(k)
+            if k == "adaptive_rho_enable_clipping":
+                v = official_flag(k, v)
+            elif not (isinstance(v, (int, float, np.number)) and not isinstance(v, bool)
+                      and v > 0 and np.isfinite(v)):
+                raise SettingsError(k, f"must be a finite positive number, got {v!r}")
+            clip[k] = v
+        if clip["adaptive_rho_min"] > clip["adaptive_rho_max"]:
             raise SettingsError("adaptive_rho_min", f"exceeds adaptive_rho_max "
-                                f"({c['adaptive_rho_min']:g} > {c['adaptive_rho_max']:g})")
-        if not c["adaptive_rho_enable_clipping"]:
-            return ladder
-        inside = tuple(f for f in ladder
-                       if c["adaptive_rho_min"] <= rho * f <= c["adaptive_rho_max"])
-        return tuple(sorted(set(inside) | {1.0}))
+                                f"({clip['adaptive_rho_min']:g} > {clip['adaptive_rho_max']:g})")
+        return clip
+
+    def _change_official(self, change):
+        """Apply ``change`` to the official constraints and the problem, or neither."""
+        cons = self._official
+        saved = cons.saved()
+        change(cons)
+        try:
+            self.update(**cons.set_arguments())
+        except Exception:
+            cons.restore(saved)
+            raise
 
     # --------------------------------------------------------------- results
     def _present(self, solution):
@@ -428,16 +459,14 @@ class OfficialAPI:
 
         As in the official API it replaces all four bounds and enables both families.
         """
-        cons = self._constraints("set_bound_constraints")
-        cons.set_bounds(x_min, x_max, u_min, u_max)
-        self.update(**cons.set_arguments())
+        self._constraints("set_bound_constraints")
+        self._change_official(lambda c: c.set_bounds(x_min, x_max, u_min, u_max))
 
     def set_linear_constraints(self, Alin_x=None, blin_x=None, Alin_u=None, blin_u=None):
         """Official ``set_linear_constraints``: ``Alin_x x_k <= blin_x``, ``Alin_u u_k <= blin_u``
         at every stage (exact: the projection onto the box intersected with the halfspaces)."""
-        cons = self._constraints("set_linear_constraints")
-        cons.set_linear(Alin_x, blin_x, Alin_u, blin_u)
-        self.update(**cons.set_arguments())
+        self._constraints("set_linear_constraints")
+        self._change_official(lambda c: c.set_linear(Alin_x, blin_x, Alin_u, blin_u))
 
     def set_cone_constraints(self, Acu, qcu, cu, Acx, qcx, cx):
         """Official ``set_cone_constraints``: refused until cones are a constraint set here."""
