@@ -348,3 +348,27 @@ def test_generated_module_float32_checks_its_input_and_runs_the_generated_c(tmp_
     np.testing.assert_allclose(got["u"], loaded.u, rtol=0, atol=1e-6)
     np.testing.assert_allclose(got["x"], loaded.x, rtol=0, atol=1e-6)
     assert np.max(np.abs(got["u"])) <= 0.5                  # inputs inside their bounds
+
+
+def test_official_readme_usage(tmp_path, monkeypatch):
+    """The official README's "Basic MPC workflow" and "Code generation" snippets."""
+    monkeypatch.chdir(tmp_path)
+    solver = tinympc.TinyMPC()
+    solver.setup(A, B, Q, R, N, rho=1.0, verbose=False)
+    x0 = np.array([0.5, 0, 0, 0])
+    x_ref = np.zeros((A.shape[0], N))
+    u_ref = np.zeros((B.shape[1], N - 1))
+    solver.set_x0(x0)
+    solver.set_x_ref(x_ref)
+    solver.set_u_ref(u_ref)
+    solution = solver.solve()  # dict
+    u0 = solution["controls"]
+    assert u0.shape == (1,) and solution["states_all"].T.shape == (4, N)
+    solver = tinympc.TinyMPC()
+    solver.setup(A, B, Q, R, N, rho=1.0)
+    u_min, u_max = -0.5, 0.5
+    solver.set_bound_constraints([], [], u_min, u_max)      # [] for "no state bounds"
+    assert np.all(np.isinf(solver.problem.x_sets.upper))
+    assert np.all(solver.problem.u_sets.upper == 0.5)
+    solver.codegen("out")
+    assert os.path.exists(os.path.join("out", "tinympcgen.c"))

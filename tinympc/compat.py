@@ -171,8 +171,11 @@ class OfficialConstraints:
         self.data, self.enabled = dict(saved[0]), dict(saved[1])
 
     def set_bounds(self, x_min, x_max, u_min, u_max):
-        """Official ``set_bound_constraints``: ``None`` means unbounded; enables both families."""
+        """Official ``set_bound_constraints``: ``None`` (or ``[]``, as in the official README)
+        means unbounded, scalars apply to every entry; enables both families."""
         n, m, N = self.n, self.m, self.N
+        x_min, x_max, u_min, u_max = (None if v is not None and np.size(v) == 0 else v
+                                      for v in (x_min, x_max, u_min, u_max))
         self.data["x_bounds"] = (_official_stagewise("x_min", x_min, n, N),
                                  _official_stagewise("x_max", x_max, n, N))
         self.data["u_bounds"] = (_official_stagewise("u_min", u_min, m, N - 1),
