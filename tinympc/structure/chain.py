@@ -1,17 +1,21 @@
-"""Recovering the stage chain of an MPC problem from the equality rows of a QP.
+"""The stage graph of an MPC problem written as a QP: stages from the equality rows.
 
-Two steps, see docs/detection.md:
+The equality rows and the QP's variables form a bipartite graph; detection reads the
+stages off it (docs/detection.md, *How*):
 
-1. *Peel* (structure only): starting from a seed set of state variables at one end of the
-   horizon, the equality rows touching the current state layer form the next block of
-   dynamics rows; the variables they add and that appear in rows not yet used form the next
-   state layer. The result is the sequence of row blocks R_1, ..., R_K in time order.
-2. *Align* (numbers): in each block the rows are normalized by the inverse of their
-   coefficient matrix on the states they define, giving x_{k+1} - A_k x_k - B_k u_k = f_k.
-   The states of consecutive stages are paired at one block (signatures of their rows and
-   columns, then an assignment on |A|), and the pairing is propagated along the chain by
-   matching rows and columns of A_k and B_k to those of A and B (Hungarian assignment). Every
-   block must reproduce A and B to a relative tolerance: the dynamics are time-invariant.
+1. *Peel* (:func:`peel`, structure only): breadth-first layers from a seed at one end of
+   the horizon. The equality rows touching the current state layer are the next block of
+   dynamics rows; its new variables that appear in rows not yet used are the next layer.
+2. *Stage layers* (:func:`stage_layers`, structure only): a variable in the rows of two
+   consecutive blocks is a state shared by them, a variable in one block only is an input
+   (or, at the ends, x_1 or x_N); every variable in at most two consecutive blocks.
+3. *Per-stage reading* (:func:`read_chain`, numbers): every block's rows, normalized by
+   the inverse of their coefficients on the states they define, read
+   ``x_{k+1} = A_k x_k + B_k u_k + f_k`` (all blocks at once). The numbering of each
+   stage's states and inputs is then aligned with its neighbour's (kept when the blocks
+   already agree, an assignment otherwise), so that equal blocks read as equal. Nothing
+   here requires equal blocks: :class:`Chain` holds every ``A_k``, ``B_k``, and
+   :func:`time_variation` says where they differ.
 """
 
 import numpy as np
@@ -49,18 +53,23 @@ def fill_in(template, variables, shown=5):
     return template.format(variables=listed, variable=idx[0])
 
 
+def gather(M, lines):
+    """The entries of rows (CSR) or columns (CSC) ``lines`` of ``M``: ``(indices, values,
+    owner)``, ``owner`` the position in ``lines`` of each entry (vectorized slicing)."""
+    lines = np.asarray(lines, dtype=np.int64)
+    starts = M.indptr[lines]
+    lens = M.indptr[lines + 1] - starts
+    owner = np.repeat(np.arange(len(lines)), lens)
+    idx = np.arange(int(lens.sum())) + np.repeat(starts - (np.cumsum(lens) - lens), lens)
+    return M.indices[idx], M.data[idx], owner
+
+
 def _vars_of_rows(E, rows):
-    if len(rows) == 0:
-        return np.zeros(0, dtype=np.int64)
-    parts = [E.indices[E.indptr[r]:E.indptr[r + 1]] for r in rows]
-    return np.unique(np.concatenate(parts))
+    return np.unique(gather(E, rows)[0])
 
 
 def _rows_of_vars(Ec, cols):
-    if len(cols) == 0:
-        return np.zeros(0, dtype=np.int64)
-    parts = [Ec.indices[Ec.indptr[c]:Ec.indptr[c + 1]] for c in cols]
-    return np.unique(np.concatenate(parts))
+    return np.unique(gather(Ec, cols)[0])
 
 
 def peel(E, Ec, multi, single_rows_of_var, seed, n):
@@ -71,9 +80,13 @@ def peel(E, Ec, multi, single_rows_of_var, seed, n):
     dynamics rows reduce to ``x_2,i = c_i``). Returns a list of row-index arrays, or raises
     :class:`DetectionFailure`.
     """
-    me, nv = E.shape
-    used = ~multi.copy()
+    nv = E.shape[1]
+    used = ~multi
     single_used = set()
+    with_single = np.zeros(nv, dtype=bool)
+    with_single[list(single_rows_of_var)] = True
+    # how many multi-variable rows not yet used each variable appears in
+    open_rows = np.bincount(gather(E, np.flatnonzero(multi))[0], minlength=nv)
     assigned = np.zeros(nv, dtype=bool)
     cur = np.asarray(seed, dtype=np.int64)
     assigned[cur] = True
@@ -84,33 +97,35 @@ def peel(E, Ec, multi, single_rows_of_var, seed, n):
         if len(rows) == 0:
             break
         if len(rows) < n:
-            extra = []
-            for v in cur:
-                for r in single_rows_of_var.get(int(v), ()):
-                    if r not in single_used:
-                        extra.append(r)
-                        single_used.add(r)
-                        break
-            rows = np.concatenate([rows, np.asarray(extra, dtype=np.int64)])
+            rows = np.concatenate([rows, _single_rows(cur, single_rows_of_var, single_used)])
         used[rows] = True
+        np.subtract.at(open_rows, gather(E, rows[multi[rows]])[0], 1)
         W = _vars_of_rows(E, rows)
         W = W[~assigned[W]]
         assigned[W] = True
-        free_rows = np.flatnonzero(~used)
-        later = np.zeros(nv, dtype=bool)
-        if len(free_rows):
-            later[_vars_of_rows(E, free_rows)] = True
-        for v in W:
-            if any(r not in single_used for r in single_rows_of_var.get(int(v), ())):
-                later[v] = True
+        later = open_rows[W] > 0
+        for i in np.flatnonzero(with_single[W]):
+            later[i] |= any(r not in single_used for r in single_rows_of_var[int(W[i])])
         blocks.append(np.sort(rows))
-        cur = W[later[W]]
+        cur = W[later]
     left = np.flatnonzero(multi & ~used)
     if len(left):
         raise DetectionFailure(1, "chain", f"equality rows {_short(left)} are not reached from the "
                                            "state layer at the end of the horizon: they do not "
                                            "form a chain of stages")
     return blocks
+
+
+def _single_rows(layer, single_rows_of_var, single_used):
+    """One unused single-variable equality row per variable of ``layer`` that has one."""
+    extra = []
+    for v in layer:
+        for r in single_rows_of_var.get(int(v), ()):
+            if r not in single_used:
+                extra.append(r)
+                single_used.add(r)
+                break
+    return np.asarray(extra, dtype=np.int64)
 
 
 def _short(idx, k=5):
@@ -123,313 +138,397 @@ def _transition(k):
     return f"x_{k + 1} -> x_{k + 2}"
 
 
-def _multiset_equal(a, b, scale):
-    if a is None or b is None:
-        return True
-    if a.shape != b.shape:
-        return False
-    return bool(np.all(np.abs(a - b) <= TOL * scale))
-
-
 def _assign(cost):
+    """Assignment minimizing ``cost``: ``perm`` with column j matched to row ``perm[j]``."""
     from scipy.optimize import linear_sum_assignment   # imported on first detection only
 
     r, c = linear_sum_assignment(cost)
-    return r, c
+    perm = np.empty(len(c), dtype=np.int64)
+    perm[c] = r
+    return perm
+
+
+# ------------------------------------------------------------------ stage layers
+
+def _split(values, groups, count):
+    """``values`` (sorted by ``groups``) split into ``count`` groups 0..count-1."""
+    bounds = np.searchsorted(groups, np.arange(count + 1))
+    return [values[bounds[k]:bounds[k + 1]] for k in range(count)]
+
+
+def _memberships(E, blocks):
+    """(block, variable) pairs of the chain, sorted by block then variable."""
+    nv = E.shape[1]
+    cols, _, owner = gather(E, np.concatenate(blocks))
+    blk = np.repeat(np.arange(len(blocks)), [len(b) for b in blocks])[owner]
+    key = np.unique(blk * nv + cols)
+    return key // nv, key % nv
+
+
+def _check_consecutive(blk, var):
+    """Every variable appears in the rows of at most two consecutive blocks."""
+    order = np.lexsort((blk, var))
+    v, b = var[order], blk[order]
+    start = np.r_[True, v[1:] != v[:-1]]
+    first = b[np.maximum.accumulate(np.where(start, np.arange(len(v)), 0))]
+    bad = np.flatnonzero(~start & (b != first + 1))
+    if len(bad):
+        j = bad[np.lexsort((v[bad], b[bad]))[0]]
+        raise failure_naming(2, "stage-coupling",
+                             "variable {variable} appears in the dynamics rows of "
+                             f"{_transition(int(first[j]))} and {_transition(int(b[j]))}, "
+                             "which are not consecutive", v[j])
+
+
+class Layers:
+    """The stages of a chain of row blocks (structure only).
+
+    ``V[k]`` the variables of block k; ``S[k]`` the states of stage k (sorted; ``None``
+    where the blocks do not tell: x_1, and x_N without a terminal seed); ``U[k]`` the
+    inputs of block k (``None`` likewise); ``X[k]`` the variables of block k alone.
+    """
+
+    def __init__(self, E, blocks, start, end, fixed=None, leaf=None):
+        K = len(blocks)
+        if K < 2:
+            raise DetectionFailure(2, "too-few-stages",
+                                   f"{K} block of dynamics rows found; at least 2 (N >= 3 "
+                                   "knot points) are needed to tell time-invariant dynamics")
+        blk, var = _memberships(E, blocks)
+        _check_consecutive(blk, var)
+        count = np.bincount(var, minlength=E.shape[1])[var]
+        self.K = K
+        self.V = _split(var, blk, K)
+        # a shared variable's lower block: its first appearance in (block, variable) order
+        low = np.zeros(len(var), dtype=bool)
+        idx = np.flatnonzero(count == 2)
+        low[idx[np.unique(var[idx], return_index=True)[1]]] = True
+        self.I = _split(var[low], blk[low], K - 1)
+        self.X = _split(var[count == 1], blk[count == 1], K)
+        self.n = len(self.I[0])
+        self._check_regular(blocks)
+        self.S = [None] + list(self.I) + [None]
+        start, end = self._ends_from_data(start, end, fixed, leaf)
+        for k, given in ((0, start), (K, end)):
+            if given is not None:
+                self.S[k] = np.sort(np.asarray(given, dtype=np.int64))
+                if len(self.S[k]) != self.n:
+                    raise DetectionFailure(2, "irregular-stages", f"stage {k + 1} has "
+                                           f"{len(self.S[k])} states, stage 2 has {self.n}")
+        self.U = self._inputs()
+
+    def _ends_from_data(self, start, end, fixed, leaf):
+        """An end not seeded: x_1 are the first block's own variables that the data fix, x_N
+        the last block's own variables in no other row, when there are n of them (else the
+        end block is split by its neighbour's dynamics, see :class:`_Reader`)."""
+        X, n = self.X, self.n
+        if start is None and fixed is not None and np.count_nonzero(fixed[X[0]]) == n:
+            start = X[0][fixed[X[0]]]
+        if end is None and leaf is not None:
+            own = leaf[X[-1]] & ~fixed[X[-1]]
+            if np.count_nonzero(own) == n:
+                end = X[-1][own]
+        return start, end
+
+    def _check_regular(self, blocks):
+        for k, Ik in enumerate(self.I):
+            if len(Ik) != self.n:
+                raise DetectionFailure(2, "irregular-stages",
+                                       f"stage {k + 2} has {len(Ik)} states shared by its two "
+                                       f"blocks of dynamics rows, stage 2 has {self.n}")
+        for k, rows in enumerate(blocks):
+            if len(rows) != self.n:
+                raise DetectionFailure(2, "irregular-stages",
+                                       f"the transition {_transition(k)} has {len(rows)} "
+                                       f"dynamics rows, expected {self.n} (one per state)")
+
+    def _inputs(self):
+        K, S, X = self.K, self.S, self.X
+        U = [X[k] if 0 < k < K - 1 else None for k in range(K)]
+        for k, s, rule, what in ((0, S[0], "initial-state", "initial"),
+                                 (K - 1, S[K], "chain", "terminal")):
+            if s is None:
+                continue
+            if not np.all(np.isin(s, X[k])):
+                where = "first" if k == 0 else "last"
+                raise DetectionFailure(2, rule, f"the {what} state does not appear in the "
+                                                f"{where} block of dynamics rows")
+            U[k] = np.setdiff1d(X[k], s)
+        ms = {len(u) for u in U if u is not None}
+        if len(ms) > 1:
+            raise DetectionFailure(2, "irregular-stages", "the number of inputs differs "
+                                                          f"between stages ({sorted(ms)})")
+        self.m = ms.pop() if ms else None
+        return U
+
+
+def stage_layers(E, blocks, start=None, end=None, fixed=None, leaf=None):
+    """The :class:`Layers` of the row blocks ``blocks`` (time order); ``fixed`` and ``leaf``
+    (masks over the variables: fixed by the data, in a single equality row) tell the ends
+    that are not seeded."""
+    return Layers(E, blocks, start, end, fixed, leaf)
+
+
+# -------------------------------------------------------------- per-stage reading
+
+class _LocalRows:
+    """The chain's rows as dense blocks ``L[k]`` (n, w) on the variables ``V[k]`` of block k."""
+
+    def __init__(self, E, blocks, V):
+        K, n, nv = len(blocks), len(blocks[0]), E.shape[1]
+        self.nv = nv
+        self.keys = np.concatenate([k * nv + V[k] for k in range(K)])     # sorted
+        self.off = np.cumsum([0] + [len(v) for v in V])
+        cols, vals, owner = gather(E, np.concatenate(blocks))
+        blk = owner // n
+        self.L = np.zeros((K, n, max(len(v) for v in V)))
+        self.L[blk, owner % n, self.loc(blk, cols)] = vals
+
+    def loc(self, k, variables):
+        """Columns of ``variables`` in the local block(s) ``k`` (broadcast)."""
+        return np.searchsorted(self.keys, np.asarray(k) * self.nv + variables) - self.off[k]
+
+    def columns(self, k, M, variables):
+        """``M[:, variables]`` for the local rows ``M`` of block k."""
+        return M[:, self.loc(k, variables)]
+
+
+def _singular(k):
+    return DetectionFailure(2, "dynamics-rows", f"the dynamics rows of {_transition(k)} do not "
+                                                f"determine x_{k + 2} (singular coefficient "
+                                                "matrix)")
+
+
+def _normalize(rows, ks, S):
+    """Rows of blocks ``ks`` divided by their coefficients on the (sorted) states ``S[k+1]``
+    they define, all at once: ``M[k]`` (rows in the order of ``S[k+1]``)."""
+    if not len(ks):
+        return
+    ks = np.asarray(ks, dtype=np.int64)
+    nxt = np.array([S[k + 1] for k in ks])
+    cols = rows.loc(ks[:, None], nxt)
+    D = np.take_along_axis(rows.L[ks], cols[:, None, :], axis=2)
+    bad = np.flatnonzero(np.linalg.cond(D) > 1e12)
+    if len(bad):
+        raise _singular(int(ks[bad[0]]))
+    rows.M[ks] = np.linalg.solve(D, rows.L[ks])
+
+
+def _unequal(a, b, tol):
+    """(len(a), len(b)) mask: row i of ``a`` differs from row j of ``b`` (False if one is None)."""
+    if a is None or b is None:
+        return 0.0
+    if a.shape[1] != b.shape[1]:
+        return 1.0
+    return np.any(np.abs(a[:, None, :] - b[None, :, :]) > tol, axis=2).astype(float)
+
+
+class _Reader:
+    """Reads ``A_k``, ``B_k`` block by block, aligning each stage's numbering with its
+    neighbour's (the reference block ``k0`` is in the middle of the horizon)."""
+
+    def __init__(self, E, blocks, lay):
+        self.lay, self.K, self.n, self.m = lay, lay.K, lay.n, lay.m
+        self.rows = _LocalRows(E, blocks, lay.V)
+        self.rows.M = np.full_like(self.rows.L, np.nan)
+        self.S = list(lay.S)
+        self.U = list(lay.U)
+        self.order_S = [None] * (self.K + 1)
+        self.order_U = [None] * self.K
+        m = self.m or 0
+        self.A = np.full((self.K, self.n, self.n), np.nan)
+        self.B = np.zeros((self.K, self.n, m))
+
+    # ---- reading one block in a given numbering
+    def M(self, k):
+        """Block k's normalized rows in the order of ``order_S[k+1]``."""
+        perm = np.searchsorted(self.S[k + 1], self.order_S[k + 1])
+        return self.rows.M[k][perm]
+
+    def part(self, k, M, variables):
+        return -self.rows.columns(k, M, variables)
+
+    # ---- the reference block: which state of stage k0+1 continues which of stage k0
+    def reference(self, k0):
+        S, U, V, n = self.S, self.U, self.lay.V, self.n
+        M0 = self.rows.M[k0]
+        A0, B0 = self.part(k0, M0, S[k0]), self.part(k0, M0, U[k0])
+        tol = TOL * max(1.0, float(np.max(np.abs(M0))))
+        Ap = Bp = An = None
+        if k0 >= 1 and S[k0 - 1] is not None:
+            Ap = self.part(k0 - 1, self.rows.M[k0 - 1], S[k0 - 1])
+            Bp = self.part(k0 - 1, self.rows.M[k0 - 1], U[k0 - 1])
+        elif k0 == 1:       # an eliminated initial state: block 0 has inputs only
+            others = np.setdiff1d(V[0], S[1])
+            if len(others) == (self.m or 0):
+                Bp = self.part(0, self.rows.M[0], others)
+        if k0 + 1 < self.K and S[k0 + 2] is not None:
+            An = self.part(k0 + 1, self.rows.M[k0 + 1], S[k0 + 1])
+        srt = lambda X, axis=1: None if X is None else np.sort(X, axis=axis)   # noqa: E731
+        mismatch = (_unequal(srt(A0), srt(Ap), tol) + _unequal(srt(B0), srt(Bp), tol)
+                    + _unequal(srt(An, 0).T if An is not None else None, srt(A0, 0).T, tol))
+        mismatch = mismatch * np.ones((n, n))
+        amax = max(float(np.max(np.abs(A0))), 1e-300)
+        perm = _assign(1e3 * mismatch - np.abs(A0) / amax)
+        self.order_S[k0] = S[k0]
+        self.order_S[k0 + 1] = S[k0 + 1][perm]
+        self.order_U[k0] = U[k0]
+        self.A[k0], self.B[k0] = A0[perm], B0[perm]
+        scale = max(1.0, float(np.max(np.abs(A0))),
+                    float(np.max(np.abs(B0))) if B0.size else 1.0)
+        self.tol = TOL * scale
+
+    # ---- alignment with the neighbour (identity when the blocks already agree)
+    def _same(self, X, Y):
+        return X.shape == Y.shape and bool(np.all(np.abs(X - Y) <= self.tol))
+
+    def align_inputs(self, k, Bk, inputs, ref):
+        """Order of ``inputs`` (columns of Bk) matching the columns of ``ref``."""
+        if not Bk.size or self._same(Bk, ref):
+            self.order_U[k], self.B[k] = inputs, Bk
+            return
+        perm = _assign(np.max(np.abs(Bk[:, :, None] - ref[:, None, :]), axis=0))
+        self.order_U[k], self.B[k] = inputs[perm], Bk[:, perm]
+
+    def forward(self, k):
+        """Block k > k0: its rows (the states of stage k+1) matched to block k-1's."""
+        if self.S[k + 1] is None:
+            self.split_last(k)
+        Araw = self.part(k, self.rows.M[k], self.order_S[k])
+        Braw = self.part(k, self.rows.M[k], self.U[k])
+        Aref, Bref = self.A[k - 1], self.B[k - 1]
+        if self._same(Araw, Aref) and self._same(np.sort(Braw, 1), np.sort(Bref, 1)):
+            perm = np.arange(self.n)
+        else:
+            cost = np.max(np.abs(Araw[:, None, :] - Aref[None, :, :]), axis=2)
+            if Bref.size:
+                cost = cost + np.max(np.abs(np.sort(Braw, 1)[:, None, :]
+                                            - np.sort(Bref, 1)[None, :, :]), axis=2)
+            perm = _assign(cost)
+        self.order_S[k + 1] = self.S[k + 1][perm]
+        self.A[k] = Araw[perm]
+        self.align_inputs(k, Braw[perm], self.U[k], Bref)
+
+    def split_last(self, k):
+        """The last block without a terminal seed: its new variables split into x_N and
+        u_{N-1} by the coefficients the neighbour's A, B predict (D = -C A^{-1})."""
+        A, B, n, m = self.A[k - 1], self.B[k - 1], self.n, self.m or 0
+        if np.linalg.cond(A) > 1e10:
+            raise DetectionFailure(3, "terminal-split",
+                                   "cannot tell terminal states from inputs in the last block "
+                                   "(A is singular); give the initial state as fixed variables")
+        L = self.rows.L[k]
+        D = -self.rows.columns(k, L, self.order_S[k]) @ np.linalg.inv(A)
+        T = np.hstack([D, -D @ B])
+        cand = self.lay.X[k]
+        if len(cand) != n + m:
+            raise DetectionFailure(3, "irregular-stages",
+                                   f"the last block has {len(cand)} new variables, "
+                                   f"expected {n} states and {m} inputs")
+        cols = self.rows.columns(k, L, cand)
+        target = cand[_assign(np.max(np.abs(cols[:, :, None] - T[:, None, :]), axis=0))]
+        self.S[k + 1], self.U[k] = np.sort(target[:n]), np.sort(target[n:])
+        _normalize(self.rows, [k], self.S)
+
+    def backward(self, k):
+        """Block k < k0: the states of stage k matched to the columns of block k+1's A."""
+        M = self.M(k)
+        Aref, Bref = self.A[k + 1], self.B[k + 1]
+        if self.S[k] is None:
+            self.split_first(M, Aref, Bref)
+        else:
+            Ak = self.part(k, M, self.S[k])
+            self.order_S[k] = self.S[k] if self._same(Ak, Aref) else self.S[k][_assign(
+                np.max(np.abs(Ak[:, :, None] - Aref[:, None, :]), axis=0))]
+        if self.order_S[k] is not None:
+            self.A[k] = self.part(k, M, self.order_S[k])
+        self.align_inputs(k, self.part(k, M, self.U[k]), self.U[k], Bref)
+
+    def split_first(self, M, A, B):
+        """Block 0 without a fixed x_1: inputs only (x_1 eliminated), or x_1 and u_1 split by
+        the neighbour's A, B."""
+        n, m = self.n, self.m or 0
+        others = np.setdiff1d(self.lay.V[0], self.order_S[1])
+        if len(others) == m:
+            self.U[0] = others             # eliminated initial state
+            return
+        if len(others) != n + m:
+            raise DetectionFailure(3, "initial-state",
+                                   f"the first block of dynamics rows has {len(others)} "
+                                   f"variables besides the states it defines; expected {m} "
+                                   f"inputs (initial state eliminated) or {n} states and {m} "
+                                   "inputs")
+        cols = self.part(0, M, others)
+        T = np.hstack([A, B])
+        target = others[_assign(np.max(np.abs(cols[:, :, None] - T[:, None, :]), axis=0))]
+        self.order_S[0], self.U[0] = target[:n], np.sort(target[n:])
 
 
 class Chain:
-    """Aligned chain: stage-ordered variable indices, A, B and the row blocks.
+    """The stages read off a chain of row blocks (per stage; nothing assumes time invariance).
 
-    Attributes
-    ----------
-    K : int          number of dynamics blocks (N = K + 1 knot points)
-    n, m : int
-    states : list of K+1 arrays (n,) of variable indices (``None`` for an eliminated x_1)
-    inputs : list of K arrays (m,)
-    blocks : list of K arrays of equality-row indices, ordered so that ``D_k = E[rows, states[k+1]]``
-    A, B : dynamics
+    ``K`` blocks (N = K + 1 knot points); ``states[k]`` the QP variables of x_{k+1} in the
+    detected numbering (``None`` for an eliminated x_1); ``inputs[k]`` those of u_{k+1};
+    ``blocks[k]`` the equality rows of the transition x_{k+1} -> x_{k+2}; ``A`` (K, n, n) and
+    ``B`` (K, n, m) every stage's dynamics (``A[0]`` NaN for an eliminated x_1); ``Dinv``
+    (K, n, n) the inverse of each block's coefficients on the states it defines
+    (``f_k = Dinv_k b_rows``); ``k0`` the reference block; ``tol`` the tolerance of equality
+    of blocks.
     """
 
+    def __init__(self, reader, blocks, k0):
+        self.K, self.n, self.m = reader.K, reader.n, reader.m or 0
+        self.states, self.inputs = reader.order_S, reader.order_U
+        self.blocks = [np.asarray(b) for b in blocks]
+        self.A, self.B, self.k0, self.tol = reader.A, reader.B, k0, reader.tol
+        rows = reader.rows
+        ks = np.arange(self.K)
+        nxt = np.array(self.states[1:])
+        D = np.take_along_axis(rows.L, rows.loc(ks[:, None], nxt)[:, None, :], axis=2)
+        self.Dinv = np.linalg.inv(D)
+        self.variation = time_variation(self)
 
-def _dense_rows(E, rows):
-    return E[rows].toarray()
 
-
-def align(E, blocks, start=None, end=None):
-    """Align the chain ``blocks`` (time order) and return a :class:`Chain`."""
-    K = len(blocks)
-    me, nv = E.shape
-    if K < 2:
-        raise DetectionFailure(2, "too-few-stages", f"{K} block of dynamics rows found; at least 2 "
-                                                    "(N >= 3 knot points) are needed to tell "
-                                                    "time-invariant dynamics")
-    V = [_vars_of_rows(E, rows) for rows in blocks]
-    owner_count = np.zeros(nv, dtype=np.int64)
-    first_owner = np.full(nv, -1)
-    for k, vk in enumerate(V):
-        twice = vk[owner_count[vk] > 0]
-        if len(twice):
-            bad = twice[first_owner[twice] != k - 1]
-            if len(bad):
-                raise failure_naming(2, "stage-coupling",
-                                     "variable {variable} appears in the dynamics rows of "
-                                     f"{_transition(int(first_owner[bad[0]]))} and "
-                                     f"{_transition(k)}, which are not consecutive", bad[0])
-        owner_count[vk] += 1
-        first_owner[vk[first_owner[vk] < 0]] = k
-    if np.any(owner_count > 2):
-        v = int(np.flatnonzero(owner_count > 2)[0])
-        raise failure_naming(2, "stage-coupling", "variable {variable} appears in the dynamics "
-                                                  "rows of more than two stages", v)
-    I = [np.intersect1d(V[k], V[k + 1]) for k in range(K - 1)]
-    n = len(I[0])
-    for k, Ik in enumerate(I):
-        if len(Ik) != n:
-            raise DetectionFailure(2, "irregular-stages",
-                                   f"stage {k + 2} has {len(Ik)} states shared by its two blocks of "
-                                   f"dynamics rows, stage 2 has {n}")
-    for k, rows in enumerate(blocks):
-        if len(rows) != n:
-            raise DetectionFailure(2, "irregular-stages",
-                                   f"the transition {_transition(k)} has {len(rows)} dynamics "
-                                   f"rows, expected {n} (one per state)")
-    S = [None] * (K + 1)
-    for k in range(1, K):
-        S[k] = I[k - 1]
-    if start is not None:
-        S[0] = np.sort(np.asarray(start, dtype=np.int64))
-    if end is not None:
-        S[K] = np.sort(np.asarray(end, dtype=np.int64))
-    for k in (0, K):
-        if S[k] is not None and len(S[k]) != n:
-            raise DetectionFailure(2, "irregular-stages",
-                                   f"stage {k + 1} has {len(S[k])} states, stage 2 has {n}")
-    X = []
-    for k in range(K):
-        x = V[k]
-        if k > 0:
-            x = np.setdiff1d(x, I[k - 1])
-        if k < K - 1:
-            x = np.setdiff1d(x, I[k])
-        X.append(x)
-    U = [None] * K
-    for k in range(K):
-        x = X[k]
-        if k == 0 and S[0] is not None:
-            if not np.all(np.isin(S[0], x)):
-                raise DetectionFailure(2, "initial-state", "the initial state does not appear in "
-                                                           "the first block of dynamics rows")
-            x = np.setdiff1d(x, S[0])
-        if k == K - 1 and S[K] is not None:
-            if not np.all(np.isin(S[K], x)):
-                raise DetectionFailure(2, "chain", "the terminal state does not appear in the "
-                                                   "last block of dynamics rows")
-            x = np.setdiff1d(x, S[K])
-        if (0 < k < K - 1) or (k == 0 and S[0] is not None) or (k == K - 1 and S[K] is not None):
-            U[k] = x
-    ms = {len(U[k]) for k in range(K) if U[k] is not None}
-    if len(ms) > 1:
-        raise DetectionFailure(2, "irregular-stages", "the number of inputs differs between "
-                                                      f"stages ({sorted(ms)})")
-    m = ms.pop() if ms else None
-
-    rows_local = [_dense_rows(E, rows) for rows in blocks]
-
-    def normalized(k, next_states):
-        """Rows of block k divided by D = E[rows, next_states]: returns (M, D)."""
-        D = rows_local[k][:, next_states]
-        if D.shape[0] != D.shape[1] or np.linalg.cond(D) > 1e12:
-            raise DetectionFailure(2, "dynamics-rows",
-                                   f"the dynamics rows of {_transition(k)} do not determine "
-                                   f"x_{k + 2} (singular coefficient matrix)")
-        return np.linalg.solve(D, rows_local[k]), D
-
-    known = [S[k] is not None for k in range(K + 1)]
-    cand = [k for k in range(K) if known[k] and known[k + 1] and U[k] is not None]
+def _reference_block(lay):
+    known = [s is not None for s in lay.S]
+    cand = [k for k in range(lay.K) if known[k] and known[k + 1] and lay.U[k] is not None]
     if not cand:
-        raise DetectionFailure(2, "too-few-stages", "no block of dynamics rows with known states on "
-                                                    "both sides")
-    mid = (K - 1) / 2.0
-    k0 = min(cand, key=lambda k: (abs(k - mid), k))
+        raise DetectionFailure(2, "too-few-stages", "no block of dynamics rows with known "
+                                                    "states on both sides")
+    mid = (lay.K - 1) / 2.0
+    return min(cand, key=lambda k: (abs(k - mid), k))
 
-    order_S = [None] * (K + 1)
-    order_U = [None] * K
-    Mk = [None] * K
-    Dk = [None] * K
 
-    # ---- pairing at block k0: which state of stage k0+1 is which state of stage k0
-    M0, _ = normalized(k0, S[k0 + 1])
-    A0 = -M0[:, S[k0]]
-    B0 = -M0[:, U[k0]]
-    scale = max(1.0, float(np.max(np.abs(M0))))
-    sig_next = [(np.sort(A0[i]), np.sort(B0[i])) for i in range(n)]
-    # signatures of S[k0]: its own defining row (block k0-1) and its column in block k0
-    sig_prev_def = [None] * n
-    if k0 >= 1 and known[k0 - 1] and U[k0 - 1] is not None:
-        Mp, _ = normalized(k0 - 1, S[k0])
-        Ap, Bp = -Mp[:, S[k0 - 1]], -Mp[:, U[k0 - 1]]
-        sig_prev_def = [(np.sort(Ap[i]), np.sort(Bp[i])) for i in range(n)]
-    elif k0 >= 1 and S[k0 - 1] is None and k0 - 1 == 0:
-        Mp, _ = normalized(k0 - 1, S[k0])
-        others = np.setdiff1d(V[k0 - 1], S[k0])
-        if len(others) == (m or 0):  # eliminated initial state: inputs only
-            Bp = -Mp[:, others]
-            sig_prev_def = [(None, np.sort(Bp[i])) for i in range(n)]
-    col_prev = [np.sort(A0[:, j]) for j in range(n)]
-    col_next = [None] * n
-    if k0 + 1 < K and known[k0 + 2] and U[k0 + 1] is not None:
-        Mn, _ = normalized(k0 + 1, S[k0 + 2])
-        An = -Mn[:, S[k0 + 1]]
-        col_next = [np.sort(An[:, i]) for i in range(n)]
-    mismatch = np.zeros((n, n))
-    for i in range(n):          # i: variable of S[k0+1] (row of A0)
-        for j in range(n):      # j: variable of S[k0]
-            bad = 0
-            a_prev, b_prev = sig_prev_def[j] if sig_prev_def[j] is not None else (None, None)
-            if not _multiset_equal(sig_next[i][0], a_prev, scale):
-                bad += 1
-            if not _multiset_equal(sig_next[i][1], b_prev, scale):
-                bad += 1
-            if not _multiset_equal(col_next[i], col_prev[j], scale):
-                bad += 1
-            mismatch[i, j] = bad
-    amax = max(float(np.max(np.abs(A0))), 1e-300)
-    cost = 1e3 * mismatch - np.abs(A0) / amax
-    r, c = _assign(cost)
-    # state numbering: the order of S[k0] by variable index; S[k0+1] follows the pairing
-    perm_next = np.empty(n, dtype=np.int64)
-    perm_next[c] = r        # state j of S[k0] <-> row r of A0
-    order_S[k0] = S[k0]
-    order_S[k0 + 1] = S[k0 + 1][perm_next]
-    Mk[k0], Dk[k0] = normalized(k0, order_S[k0 + 1])
-    order_U[k0] = U[k0]
-    A = -Mk[k0][:, order_S[k0]]
-    B = -Mk[k0][:, order_U[k0]]
-    scale = max(1.0, float(np.max(np.abs(A))), float(np.max(np.abs(B))) if B.size else 1.0)
-    tol = TOL * scale
-
-    def check(k, M, prev_states, inputs):
-        errA = float(np.max(np.abs(-M[:, prev_states] - A))) if prev_states is not None else 0.0
-        errB = float(np.max(np.abs(-M[:, inputs] - B))) if B.size else 0.0
-        if errA > tol or errB > tol:
-            raise DetectionFailure(3, "time-varying-dynamics",
-                                   f"the dynamics of the transition {_transition(k)} differ from "
-                                   f"those of {_transition(k0)} (max difference "
-                                   f"{max(errA, errB):.3g} in {'A' if errA > tol else 'B'})")
-        used = np.concatenate([x for x in (prev_states, inputs) if x is not None] +
-                              [Mk_next_states[k]])
-        rest = np.setdiff1d(np.arange(M.shape[1]), used)
-        if len(rest) and float(np.max(np.abs(M[:, rest]))) > tol:
-            raise DetectionFailure(3, "stage-coupling", f"the dynamics rows of {_transition(k)} "
-                                                        "touch variables of other stages")
-
-    Mk_next_states = [None] * K
-    Mk_next_states[k0] = order_S[k0 + 1]
-    check(k0, Mk[k0], order_S[k0], order_U[k0])
-
-    # ---- forward: blocks k0+1 .. K-1
-    for k in range(k0 + 1, K):
-        prev = order_S[k]
-        if S[k + 1] is not None:
-            M, _ = normalized(k, S[k + 1])
-            Ak = -M[:, prev]
-            inputs = U[k]
-            Bk = -M[:, inputs]
-            cost = np.max(np.abs(Ak[:, None, :] - A[None, :, :]), axis=2)
-            if B.size:
-                cost = cost + np.max(np.abs(np.sort(Bk, axis=1)[:, None, :]
-                                            - np.sort(B, axis=1)[None, :, :]), axis=2)
-            r, c = _assign(cost)
-            perm = np.empty(n, dtype=np.int64)
-            perm[c] = r
-            order_S[k + 1] = S[k + 1][perm]
-        else:
-            # last block, terminal states unknown: D = -E[rows, prev] A^{-1}
-            if np.linalg.cond(A) > 1e10:
-                raise DetectionFailure(3, "terminal-split",
-                                       "cannot tell terminal states from inputs in the last block "
-                                       "(A is singular); give the initial state as fixed variables")
-            Cs = rows_local[k][:, prev]
-            D = -Cs @ np.linalg.inv(A)
-            T = np.hstack([D, -D @ B])
-            cand_vars = X[k]
-            if len(cand_vars) != n + (m or 0):
-                raise DetectionFailure(3, "irregular-stages",
-                                       f"the last block has {len(cand_vars)} new variables, "
-                                       f"expected {n} states and {m} inputs")
-            cols = rows_local[k][:, cand_vars]
-            cost = np.max(np.abs(cols[:, :, None] - T[:, None, :]), axis=0)
-            r, c = _assign(cost)
-            target = np.empty(n + m, dtype=np.int64)
-            target[c] = cand_vars[r]
-            order_S[k + 1] = target[:n]
-            U[k] = np.sort(target[n:])
-        M, D = normalized(k, order_S[k + 1])
-        Bk = -M[:, U[k]]
-        if B.size:
-            cost = np.max(np.abs(Bk[:, :, None] - B[:, None, :]), axis=0)
-            r, c = _assign(cost)
-            ou = np.empty(m, dtype=np.int64)
-            ou[c] = U[k][r]
-            order_U[k] = ou
-        else:
-            order_U[k] = U[k]
-        Mk[k], Dk[k] = M, D
-        Mk_next_states[k] = order_S[k + 1]
-        check(k, M, prev, order_U[k])
-
-    # ---- backward: blocks k0-1 .. 0
+def read_chain(E, blocks, start=None, end=None, fixed=None, leaf=None):
+    """Read the chain ``blocks`` (time order) stage by stage; returns a :class:`Chain`."""
+    lay = stage_layers(E, blocks, start, end, fixed, leaf)
+    k0 = _reference_block(lay)
+    rd = _Reader(E, blocks, lay)
+    _normalize(rd.rows, [k for k in range(lay.K) if lay.S[k + 1] is not None], lay.S)
+    rd.reference(k0)
+    for k in range(k0 + 1, lay.K):
+        rd.forward(k)
     for k in range(k0 - 1, -1, -1):
-        M, D = normalized(k, order_S[k + 1])
-        Mk[k], Dk[k] = M, D
-        Mk_next_states[k] = order_S[k + 1]
-        if S[k] is not None:
-            Ak = -M[:, S[k]]
-            cost = np.max(np.abs(Ak[:, :, None] - A[:, None, :]), axis=0)
-            r, c = _assign(cost)
-            os_ = np.empty(n, dtype=np.int64)
-            os_[c] = S[k][r]
-            order_S[k] = os_
-            inputs = U[k]
-        else:
-            others = np.setdiff1d(V[k], order_S[k + 1])
-            if len(others) == m:
-                order_S[k] = None      # eliminated initial state
-                inputs = others
-            elif len(others) == n + m:
-                T = np.hstack([A, B])
-                cols = -M[:, others]
-                cost = np.max(np.abs(cols[:, :, None] - T[:, None, :]), axis=0)
-                r, c = _assign(cost)
-                target = np.empty(n + m, dtype=np.int64)
-                target[c] = others[r]
-                order_S[k] = target[:n]
-                inputs = np.sort(target[n:])
-            else:
-                raise DetectionFailure(3, "initial-state",
-                                       f"the first block of dynamics rows has {len(others)} "
-                                       f"variables besides the states it defines; expected {m} "
-                                       f"inputs (initial state eliminated) or {n} states and {m} "
-                                       "inputs")
-            U[k] = inputs
-        Bk = -M[:, inputs]
-        if B.size:
-            cost = np.max(np.abs(Bk[:, :, None] - B[:, None, :]), axis=0)
-            r, c = _assign(cost)
-            ou = np.empty(m, dtype=np.int64)
-            ou[c] = inputs[r]
-            order_U[k] = ou
-        else:
-            order_U[k] = inputs
-        check(k, M, order_S[k], order_U[k])
+        rd.backward(k)
+    return Chain(rd, blocks, k0)
 
-    chain = Chain()
-    chain.K, chain.n, chain.m = K, n, m
-    chain.states = order_S
-    chain.inputs = order_U
-    chain.A, chain.B = A, B
-    # Dynamics rows in the order matching D's rows; D_k maps normalized duals back.
-    chain.blocks = [np.asarray(rows) for rows in blocks]
-    chain.D = Dk
-    return chain
+
+def time_variation(chain):
+    """Where the stages' dynamics differ from the reference block's: ``None`` when every
+    block agrees, else ``(k, what, difference)`` for the first transition that does not."""
+    dA = np.abs(chain.A - chain.A[chain.k0])
+    errA = np.max(np.where(np.isnan(dA), 0.0, dA), axis=(1, 2))
+    errB = (np.max(np.abs(chain.B - chain.B[chain.k0]), axis=(1, 2)) if chain.B.size
+            else np.zeros(chain.K))
+    bad = np.flatnonzero((errA > chain.tol) | (errB > chain.tol))
+    if not len(bad):
+        return None
+    k = int(bad[0])
+    return k, "A" if errA[k] > chain.tol else "B", float(max(errA[k], errB[k]))
+
+
+def time_variation_message(chain):
+    """The message of ``time-varying-dynamics`` for :attr:`Chain.variation`."""
+    k, what, diff = chain.variation
+    return (f"the dynamics of the transition {_transition(k)} differ from those of "
+            f"{_transition(chain.k0)} (max difference {diff:.3g} in {what})")

@@ -1,20 +1,24 @@
 """Structure detection: from a standard-form QP to an :class:`~tinympc.MPCProblem` and back.
 
 The rules (each with the name carried by :class:`~tinympc.NotMPCStructuredError`) are
-documented in docs/detection.md. In short: single-variable rows become bounds; the equality
-rows must form a chain of identical dynamics blocks (:mod:`tinympc.structure.chain`); the
-first state is either fixed by the data (equality rows or ``lb == ub``) or eliminated (the
-first block then reads x_2 - B u_1 = A x0 + f and x0 is recovered from it); the cost may only
-couple variables of one stage and one kind (states or inputs), anything touching the fixed
-x_1 is folded into linear terms; inequality rows must touch one stage's states or inputs.
+documented in docs/detection.md. The stages are read off the stage graph of the QP
+(:mod:`tinympc.structure.chain`): the equality rows give the chain of stages and every
+stage's ``A_k``, ``B_k``, ``f_k``; the cost gives every stage's ``Q_k``, ``R_k``, ``q_k``,
+``r_k`` (P may only couple variables of one stage and one kind, anything touching the fixed
+x_1 is folded into linear terms); inequality rows must touch one stage's states or inputs.
+The per-stage data become an :class:`~tinympc.MPCProblem` in one place,
+:meth:`Structure.make_problem`, which today requires them to be time-invariant.
 """
+
+import itertools
 
 import numpy as np
 import scipy.sparse as sp
 
 from ..errors import DataError, NotMPCStructuredError
 from ..problem import MPCProblem
-from .chain import TOL, DetectionFailure, _transition, align, failure_naming, peel
+from .chain import (TOL, DetectionFailure, _transition, failure_naming, gather, peel,
+                    read_chain, time_variation_message)
 
 # bound sources
 _BOX, _GROW, _EROW = 0, 1, 2
@@ -108,6 +112,50 @@ def _clusters(E, vars_):
     return [np.array(sorted(g)) for g in groups.values()]
 
 
+def _leaf_keys(an, leaves):
+    """The kind of each single-row variable's row (sorted |coefficients|, scaled) and its
+    relative coefficient in it."""
+    E = an.E
+    cols, _, owner = gather(an.Ec, leaves)
+    row_of = np.full(len(leaves), -1)
+    multi = an.multi[cols]
+    row_of[owner[multi]] = cols[multi]
+    keys = []
+    for v, r in zip(leaves, row_of):
+        vals = np.abs(E.data[E.indptr[r]:E.indptr[r + 1]])
+        scale = float(np.max(vals))
+        own = float(vals[E.indices[E.indptr[r]:E.indptr[r + 1]] == v][0]) / scale
+        keys.append((tuple(np.round(np.sort(vals) / scale, 9)), round(own, 9)))
+    return keys, row_of
+
+
+def _leaf_class_seeds(an, free_leaves):
+    """Terminal states among single-row variables: unions of classes of them (an input that
+    appears in a single row does so at every stage, with the same key)."""
+    keys, _ = _leaf_keys(an, free_leaves)
+    classes = {}
+    for v, k in zip(free_leaves, keys):
+        classes.setdefault(k, []).append(int(v))
+    groups = list(classes.values())
+    if not 1 < len(groups) <= 6:
+        return []
+    subsets = [np.array(sorted(v for i in combo for v in groups[i]))
+               for size in range(len(groups) - 1, 0, -1)
+               for combo in itertools.combinations(range(len(groups)), size)]
+    subsets.sort(key=lambda a: -len(a))
+    return [("backward", sub) for sub in subsets]
+
+
+def _input_seeds(an, free_leaves):
+    """An eliminated x_1 with inputs in a single row: the inputs of the first block (its
+    rows lack the A part, so they have the fewest nonzeros)."""
+    _, row_of = _leaf_keys(an, free_leaves)
+    sizes = np.diff(an.E.indptr)[row_of]
+    seeds = [("inputs", free_leaves[sizes == sizes.min()])]
+    seeds += [("inputs", np.array([v])) for v in free_leaves[np.argsort(sizes, kind="stable")][:4]]
+    return seeds
+
+
 def _attempts(an):
     """Seeds to try, most plausible first: (direction, seed variables)."""
     seeds = []
@@ -122,52 +170,13 @@ def _attempts(an):
     if len(fixed_multi):
         seeds.append(("forward", fixed_multi))
         cl = sorted(_clusters(an.E, fixed_multi), key=lambda g: (-len(g), g[0]))
-        for g in cl[:6]:
-            seeds.append(("forward", g))
+        seeds += [("forward", g) for g in cl[:6]]
     if len(leaves) and len(leaves) != len(free_leaves):
         seeds.append(("backward", leaves))
-    # terminal states among single-row variables: group them by the kind of their row (sorted
-    # |coefficients|) and their relative coefficient, and try unions of groups (an input that
-    # appears in a single row does so at every stage, with the same key)
     if len(free_leaves) > 1:
-        E = an.E
-        keys = []
-        for v in free_leaves:
-            rows = an.Ec.indices[an.Ec.indptr[v]:an.Ec.indptr[v + 1]]
-            r = int(rows[an.multi[rows]][0])
-            vals = np.abs(E.data[E.indptr[r]:E.indptr[r + 1]])
-            scale = float(np.max(vals))
-            cols = E.indices[E.indptr[r]:E.indptr[r + 1]]
-            own = float(vals[cols == v][0]) / scale
-            keys.append((tuple(np.round(np.sort(vals) / scale, 9)), round(own, 9)))
-        counts = {}
-        for k in keys:
-            counts[k] = counts.get(k, 0) + 1
-        classes = {}
-        for v, k in zip(free_leaves, keys):
-            classes.setdefault(k, []).append(int(v))
-        groups = list(classes.values())
-        if 1 < len(groups) <= 6:
-            import itertools
-            subsets = []
-            for size in range(len(groups) - 1, 0, -1):
-                for combo in itertools.combinations(range(len(groups)), size):
-                    subsets.append(np.array(sorted(v for i in combo for v in groups[i])))
-            subsets.sort(key=lambda a: -len(a))
-            for sub in subsets:
-                seeds.append(("backward", sub))
-    # eliminated x_1 with inputs that appear in a single row: start from the inputs of the
-    # first block (its rows lack the A part, so they have the fewest nonzeros)
+        seeds += _leaf_class_seeds(an, free_leaves)
     if len(free_leaves):
-        E = an.E
-        row_of = {int(v): int(an.Ec.indices[an.Ec.indptr[v]:an.Ec.indptr[v + 1]][
-            an.multi[an.Ec.indices[an.Ec.indptr[v]:an.Ec.indptr[v + 1]]]][0]) for v in free_leaves}
-        nnz = np.diff(E.indptr)
-        sizes = np.array([nnz[row_of[int(v)]] for v in free_leaves])
-        smallest = free_leaves[sizes == sizes.min()]
-        seeds.append(("inputs", smallest))
-        for v in free_leaves[np.argsort(sizes, kind="stable")][:4]:
-            seeds.append(("inputs", np.array([v])))
+        seeds += _input_seeds(an, free_leaves)
     out, seen = [], set()
     for d, s in seeds:
         key = (d, tuple(map(int, s)))
@@ -177,45 +186,61 @@ def _attempts(an):
     return out
 
 
+def _orientations(direction, blocks, seed):
+    """The chains a peel gives: ``(blocks in time order, x_1 seed, x_N seed)``, the
+    plausible time order first."""
+    if direction == "backward":
+        blocks = blocks[::-1]
+        return [(blocks, None, seed), (blocks[::-1], seed, None)]
+    if direction == "inputs":
+        # the peel started with the inputs u_1 of an eliminated x_1: their block comes first
+        return [(blocks, None, None)]
+    return [(blocks, seed, None), (blocks[::-1], None, seed)]
+
+
+def _read_seed(an, direction, seed):
+    """The chain read from one seed whose x_1 is fixed or eliminated, or raises."""
+    n = len(seed) if direction != "inputs" else 0
+    blocks = peel(an.E, an.Ec, an.multi, an.single_rows_of_var, seed, n)
+    last = None
+    for bl, start, end in _orientations(direction, blocks, seed):
+        try:
+            chain = read_chain(an.E, bl, start=start, end=end, fixed=an.fixed,
+                               leaf=an.multi_count == 1)
+        except DetectionFailure as exc:
+            # the first orientation is the plausible time order: at equal depth its
+            # failure is reported (its stage numbers run forwards)
+            if last is None or last.rule == "initial-state" or exc.depth > last.depth:
+                last = exc
+            continue
+        x1 = chain.states[0]
+        if x1 is None or np.all(an.fixed[x1]):
+            return chain
+        last = DetectionFailure(3, "initial-state",
+                                "the states at both ends of the horizon are free: the initial "
+                                "state must be fixed (equality rows or lb == ub) or eliminated")
+    raise last
+
+
 def _find_chain(an):
-    """Try every seed; return the first aligned chain whose initial state is fixed or eliminated."""
+    """The chain of stages: the first seed's reading with time-invariant dynamics, else the
+    first reading at all (its per-stage dynamics differ), else the deepest failure."""
     if not np.any(an.multi):
         _fail(1, "no-dynamics", "the QP has no equality rows linking two or more variables, "
                                 + NO_DYNAMICS)
-    best = None
+    best, varying = None, None
     for direction, seed in _attempts(an):
         try:
-            n = len(seed) if direction != "inputs" else 0
-            blocks = peel(an.E, an.Ec, an.multi, an.single_rows_of_var, seed, n)
-            if direction == "backward":
-                blocks = blocks[::-1]
-                orientations = [(blocks, None, seed), (blocks[::-1], seed, None)]
-            elif direction == "inputs":
-                # the peel started with the inputs u_1 of an eliminated x_1: their block comes first
-                orientations = [(blocks, None, None)]
-            else:
-                orientations = [(blocks, seed, None), (blocks[::-1], None, seed)]
-            last = None
-            for bl, start, end in orientations:
-                try:
-                    chain = align(an.E, bl, start=start, end=end)
-                except DetectionFailure as exc:
-                    # the first orientation is the plausible time order: at equal depth its
-                    # failure is reported (its stage numbers run forwards)
-                    if last is None or last.rule == "initial-state" or exc.depth > last.depth:
-                        last = exc
-                    continue
-                x1 = chain.states[0]
-                if x1 is None or np.all(an.fixed[x1]):
-                    return chain
-                last = DetectionFailure(3, "initial-state",
-                                        "the states at both ends of the horizon are free: the "
-                                        "initial state must be fixed (equality rows or lb == ub) "
-                                        "or eliminated")
-            raise last
+            chain = _read_seed(an, direction, seed)
         except DetectionFailure as exc:
             if best is None or exc.depth > best.depth:
                 best = exc
+            continue
+        if chain.variation is None:
+            return chain
+        varying = varying or chain
+    if varying is not None:
+        return varying
     if best is None:
         best = DetectionFailure(1, "chain", "no end of the horizon found: no fixed initial state "
                                             "and no terminal state (a variable in exactly one "
@@ -227,210 +252,264 @@ def _stage_name(kind, k):
     return f"{'x' if kind == 0 else 'u'}_{k + 1}"
 
 
+def _index_maps(chain):
+    """QP variable of each state (N, n) (``-1`` for an eliminated x_1) and input (N-1, m)."""
+    x_index = np.full((chain.K + 1, chain.n), -1, dtype=np.int64)
+    for k, s in enumerate(chain.states):
+        if s is not None:
+            x_index[k] = s
+    u_index = np.array(chain.inputs, dtype=np.int64).reshape(chain.K, chain.m)
+    return x_index, u_index
+
+
+class _Stages:
+    """Stage, kind (0 state, 1 input) and position in it of every QP variable;
+    ``group`` is one id per (stage, kind)."""
+
+    def __init__(self, x_index, u_index, nv):
+        N, n = x_index.shape
+        K, m = u_index.shape
+        self.kind, self.stage, self.pos = (np.full(nv, -1) for _ in range(3))
+        valid = x_index >= 0
+        xs, us = x_index[valid], u_index.ravel()
+        self.kind[xs], self.kind[us] = 0, 1
+        self.stage[xs] = np.repeat(np.arange(N), n).reshape(N, n)[valid]
+        self.stage[us] = np.repeat(np.arange(K), m)
+        self.pos[xs] = np.tile(np.arange(n), (N, 1))[valid]
+        self.pos[us] = np.tile(np.arange(m), K)
+        missing = np.flatnonzero(self.kind < 0)
+        if len(missing):
+            raise failure_naming(4, "unassigned-variable", "variables {variables} belong to no "
+                                 "stage (they appear in no dynamics row)", missing)
+        self.group = self.kind + 2 * self.stage
+        self.is_x1 = np.zeros(nv, dtype=bool)
+        if valid[0].all():
+            self.is_x1[x_index[0]] = True
+
+    def name(self, v):
+        return _stage_name(self.kind[v], self.stage[v])
+
+
+def _cost_blocks(P, st, N, n, m):
+    """Every stage's state weight ``Q_k`` (N, n, n) and input weight ``R_k`` (N-1, m, m);
+    P may couple only variables of one stage and one kind (entries touching x_1 excepted:
+    they are folded)."""
+    C = P.tocoo()
+    i, j, v = C.row, C.col, C.data
+    own = ~(st.is_x1[i] | st.is_x1[j])
+    bad = np.flatnonzero(own & (st.group[i] != st.group[j]))
+    if len(bad):
+        a, b = int(i[bad[0]]), int(j[bad[0]])
+        what = "two stages" if st.stage[a] != st.stage[b] else "states with inputs"
+        _fail(4, "cost-coupling", f"P couples {what}: variable {a} ({st.name(a)}) with "
+                                  f"variable {b} ({st.name(b)})")
+    Q, R = np.zeros((N, n, n)), np.zeros((N - 1, m, m))
+    for W, kind in ((Q, 0), (R, 1)):
+        e = own & (st.kind[i] == kind)
+        W[st.stage[i[e]], st.pos[i[e]], st.pos[j[e]]] = v[e]
+    return Q, R
+
+
+def _check_convex(Q, R):
+    """Every stage's Q_k (k >= 2; x_1's weight is a constant), Qf and R_k are PSD."""
+    for name, W in (("Q", Q[1:-1]), ("Qf", Q[-1:]), ("R", R)):
+        if not W.size:
+            continue
+        lam = np.linalg.eigvalsh(W)[:, 0]
+        scale = np.maximum(1.0, np.max(np.abs(W), axis=(1, 2)))
+        bad = np.flatnonzero(lam < -1e-9 * scale)
+        if len(bad):
+            _fail(4, "non-convex", f"the {name} block of P has a negative eigenvalue "
+                                   f"({lam[bad[0]]:.3g}): the QP is not convex")
+
+
+def _first_differing(stack, tol):
+    """Index of the first block of ``stack`` that differs from block 0 by more than tol."""
+    bad = np.flatnonzero(np.max(np.abs(stack - stack[:1]), axis=(1, 2)) > tol)
+    return int(bad[0]) if len(bad) else None
+
+
+def _fold_matrix(P, x1):
+    """``P[:, x_1]`` without x_1's own rows: q_eff = q + P_fold x0 (``None`` without x_1)."""
+    if x1 is None:
+        return None
+    Pf = sp.csr_matrix(P[:, x1]).tolil()
+    Pf[x1, :] = 0.0
+    Pf = sp.csr_matrix(Pf)
+    Pf.eliminate_zeros()
+    return Pf
+
+
+def _bound_sources(an, dyn_rows):
+    """Every source of an upper and a lower bound: ``(var, kind, idx, coef)`` arrays, the
+    nv ``lb``/``ub`` entries first, then single-variable rows of G, then single-variable
+    equality rows that are not dynamics rows (they fix a variable)."""
+    nv = an.qp.nv
+    fix = ~np.isin(an.single_rows, dyn_rows)
+    fix_rows, fix_var, fix_coef = an.single_rows[fix], an.single_var[fix], an.single_coef[fix]
+    pos = an.gsingle_coef > 0
+    sources = []
+    for side in (pos, ~pos):
+        sources.append(tuple(np.concatenate(a) for a in (
+            (np.arange(nv), an.gsingle_var[side], fix_var),
+            (np.full(nv, _BOX), np.full(int(side.sum()), _GROW), np.full(len(fix_rows), _EROW)),
+            (np.arange(nv), an.gsingle_rows[side], fix_rows),
+            (np.ones(nv), an.gsingle_coef[side], fix_coef))))
+    return sources[0], sources[1], fix_var
+
+
+def _coupled_row(G, r, st):
+    cols = G.indices[G.indptr[r]:G.indptr[r + 1]]
+    own = cols[~st.is_x1[cols]]
+    a, b = own[0], own[st.group[own] != st.group[own[0]]][0]
+    _fail(4, "constraint-coupling",
+          f"inequality row {int(r)} couples {st.name(a)} with {st.name(b)}: halfspaces must "
+          "touch one stage's states or one stage's inputs")
+
+
+class _Halfspaces:
+    """Inequality rows with two or more variables as halfspaces of one stage's states or
+    inputs (x_1's part folded into h): ``hs = (rows, kind, stage, slot)``, ``Gx`` (N, p_x, n),
+    ``Gu`` (N-1, p_u, m), ``fold_rows`` and ``G_fold`` (h -= G_fold x0 on them)."""
+
+    def __init__(self, G, rows, st, N, n, m):
+        cols, vals, owner = gather(G, rows)
+        own = ~st.is_x1[cols]
+        g = np.where(own, st.group[cols], -1)
+        gmax = np.full(len(rows), -1)
+        np.maximum.at(gmax, owner, g)
+        gmin = np.full(len(rows), np.iinfo(np.int64).max)
+        np.minimum.at(gmin, owner[own], g[own])
+        coupled = np.flatnonzero((gmax >= 0) & (gmin != gmax))
+        if len(coupled):
+            _coupled_row(G, rows[coupled[0]], st)
+        x1_only = gmax < 0                 # a stage-1 state halfspace
+        kind, stage = np.where(x1_only, 0, gmax % 2), np.where(x1_only, 0, gmax // 2)
+        key = kind * N + stage
+        order = np.argsort(key, kind="stable")
+        first = np.searchsorted(key[order], key[order])
+        slot = np.empty(len(rows), dtype=np.int64)
+        slot[order] = np.arange(len(rows)) - first
+        count = lambda k: int(slot[kind == k].max()) + 1 if np.any(kind == k) else 0  # noqa
+        self.p_x, self.p_u = count(0), count(1)
+        self.Gx, self.Gu = np.zeros((N, self.p_x, n)), np.zeros((N - 1, self.p_u, m))
+        keep = own | x1_only[owner]
+        for W, k in ((self.Gx, 0), (self.Gu, 1)):
+            e = keep & (kind[owner] == k)
+            W[stage[owner[e]], slot[owner[e]], st.pos[cols[e]]] = vals[e]
+        self.hs = (np.asarray(rows, dtype=np.int64), kind, stage, slot)
+        folded = np.zeros(len(rows), dtype=bool)
+        folded[owner[~own]] = True
+        self.fold_rows = np.asarray(rows, dtype=np.int64)[folded & ~x1_only]
+
+
 class Structure:
     """The MPC structure of one QP family (fixed P, A, G; changing q, h, b, lb, ub).
 
-    Holds every index map needed to turn the QP's vectors into MPC data (per call, without
+    Holds every stage's data read from the matrices (``chain``: ``A_k``, ``B_k``; ``Q_k``,
+    ``R_k``) and the index maps that turn the QP's vectors into MPC data (per call, without
     re-detection) and an MPC solution back into the QP's variables and duals.
     """
 
     def __init__(self, qp):
         an = _Analysis(qp)
         self.nv, self.me, self.mi = qp.nv, qp.A.shape[0], qp.G.shape[0]
-        chain = _find_chain(an)
-        self._build(qp, an, chain)
-
-    # ---------------------------------------------------------------- build
-    def _build(self, qp, an, chain):
-        K, n, m = chain.K, chain.n, chain.m
-        N = K + 1
-        self.N, self.n, self.m = N, n, m
-        self.A, self.B = chain.A, chain.B
+        self.chain = chain = _find_chain(an)
+        self.N, self.n, self.m = chain.K + 1, chain.n, chain.m
         self.eliminated = chain.states[0] is None
-        x_index = np.full((N, n), -1, dtype=np.int64)
-        for k in range(N):
-            if chain.states[k] is not None:
-                x_index[k] = chain.states[k]
-        u_index = np.array([chain.inputs[k] for k in range(K)], dtype=np.int64).reshape(K, m)
-        self.x_index, self.u_index = x_index, u_index
-        nv = qp.nv
-        kind = np.full(nv, -1)
-        stage = np.full(nv, -1)
-        pos = np.full(nv, -1)
-        valid = x_index >= 0
-        kind[x_index[valid]] = 0
-        stage[x_index[valid]] = np.repeat(np.arange(N), n).reshape(N, n)[valid]
-        pos[x_index[valid]] = np.tile(np.arange(n), (N, 1))[valid]
-        kind[u_index.ravel()] = 1
-        stage[u_index.ravel()] = np.repeat(np.arange(K), m)
-        pos[u_index.ravel()] = np.tile(np.arange(m), K)
-        missing = np.flatnonzero(kind < 0)
-        if len(missing):
-            raise failure_naming(4, "unassigned-variable", "variables {variables} belong to no "
-                                 "stage (they appear in no dynamics row)", missing)
-        self.kind, self.stage, self.pos = kind, stage, pos
-        self.x1 = None if self.eliminated else x_index[0].copy()
-        is_x1 = np.zeros(nv, dtype=bool)
-        if self.x1 is not None:
-            is_x1[self.x1] = True
-        self.is_x1 = is_x1
-        group = kind + 2 * stage   # one id per (stage, kind)
-
-        # ---- dynamics rows
-        self.blocks = chain.blocks
-        self.Dinv = [np.linalg.inv(D) for D in chain.D]
-        self.block_rows = np.array(self.blocks, dtype=np.int64)          # (K, n)
-        self.Dinv_all = np.array(self.Dinv)                               # (K, n, n)
-        self.DinvT_all = np.ascontiguousarray(np.transpose(self.Dinv_all, (0, 2, 1)))
-        used_single = set()
-        for rows in self.blocks:
-            used_single.update(int(r) for r in rows if not an.multi[r])
-        self.dyn_single = used_single
-
-        # ---- cost
-        P = qp.P.tocoo()
-        fold = is_x1[P.row] | is_x1[P.col]
-        bad = (~fold) & (group[P.row] != group[P.col])
-        if np.any(bad):
-            i, j = int(P.row[bad][0]), int(P.col[bad][0])
-            a, b = _stage_name(kind[i], stage[i]), _stage_name(kind[j], stage[j])
-            what = "two stages" if stage[i] != stage[j] else "states with inputs"
-            _fail(4, "cost-coupling", f"P couples {what}: variable {i} ({a}) with variable {j} "
-                                      f"({b})")
-        Pd = qp.P
-
-        def block(ix):
-            return Pd[ix][:, ix].toarray()
-
-        scaleP = max(1.0, float(np.max(np.abs(qp.P.data))) if qp.P.nnz else 1.0)
-        tolP = TOL * scaleP
-        first_mid = 1
-        mids = [block(x_index[k]) for k in range(first_mid, N - 1)]
-        Qf = block(x_index[N - 1])
-        Q = mids[0] if mids else Qf
-        for k, Qk in enumerate(mids):
-            if np.max(np.abs(Qk - Q)) > tolP:
-                _fail(4, "time-varying-cost", f"the state weight of x_{k + first_mid + 1} "
-                                              f"differs from that of x_{first_mid + 1}")
-        Rs = [block(u_index[k]) for k in range(K)]
-        R = Rs[0]
-        for k, Rk in enumerate(Rs):
-            if np.max(np.abs(Rk - R)) > tolP:
-                _fail(4, "time-varying-cost", f"the input weight of u_{k + 1} differs from "
-                                              "that of u_1")
-        for name, W in (("Q", Q), ("Qf", Qf), ("R", R)):
-            lam = np.linalg.eigvalsh(W)[0] if W.size else 0.0
-            if lam < -1e-9 * max(1.0, float(np.max(np.abs(W))) if W.size else 1.0):
-                _fail(4, "non-convex", f"the {name} block of P has a negative eigenvalue "
-                                       f"({lam:.3g}): the QP is not convex")
-        self.Q, self.Qf, self.R = Q, Qf, R
-        if self.x1 is not None:
-            # q_eff = q + P[:, x1] x0 on the other variables (x_1's own rows do not matter)
-            Pf = sp.csr_matrix(Pd[:, self.x1]).tolil()
-            Pf[self.x1, :] = 0.0
-            self.P_fold = sp.csr_matrix(Pf)
-            self.P_fold.eliminate_zeros()
-        else:
-            self.P_fold = None
-
-        # ---- bounds: sources per variable
-        up_var, up_kind, up_idx, up_coef = [np.arange(nv)], [np.full(nv, _BOX)], [np.arange(nv)], [np.ones(nv)]
-        lo_var, lo_kind, lo_idx, lo_coef = [np.arange(nv)], [np.full(nv, _BOX)], [np.arange(nv)], [np.ones(nv)]
-        gpos = an.gsingle_coef > 0
-        up_var.append(an.gsingle_var[gpos]); up_kind.append(np.full(gpos.sum(), _GROW))
-        up_idx.append(an.gsingle_rows[gpos]); up_coef.append(an.gsingle_coef[gpos])
-        lo_var.append(an.gsingle_var[~gpos]); lo_kind.append(np.full((~gpos).sum(), _GROW))
-        lo_idx.append(an.gsingle_rows[~gpos]); lo_coef.append(an.gsingle_coef[~gpos])
-        fix_rows = np.array([r for r in an.single_rows if int(r) not in used_single], dtype=np.int64)
-        fix_var = an.E.indices[an.E.indptr[fix_rows]] if len(fix_rows) else np.zeros(0, np.int64)
-        fix_coef = an.E.data[an.E.indptr[fix_rows]] if len(fix_rows) else np.zeros(0)
-        for L in ((up_var, up_kind, up_idx, up_coef), (lo_var, lo_kind, lo_idx, lo_coef)):
-            L[0].append(fix_var); L[1].append(np.full(len(fix_rows), _EROW))
-            L[2].append(fix_rows); L[3].append(fix_coef)
-        self.up = tuple(np.concatenate(a) for a in (up_var, up_kind, up_idx, up_coef))
-        self.lo = tuple(np.concatenate(a) for a in (lo_var, lo_kind, lo_idx, lo_coef))
-
-        # ---- inequality rows with two or more variables: halfspaces of one group
-        G = qp.G
-        self.zero_g = an.zero_g
-        self.zero_eq = an.zero_eq
-        slots = {}
-        hs_rows, hs_kind, hs_stage, hs_slot = [], [], [], []
-        hs_coef = []
-        fold_rows, fold_x1 = [], []
-        for r in an.gmulti:
-            cols = G.indices[G.indptr[r]:G.indptr[r + 1]]
-            vals = G.data[G.indptr[r]:G.indptr[r + 1]]
-            own = ~is_x1[cols]
-            groups = np.unique(group[cols[own]])
-            if len(groups) > 1:
-                a, b = cols[own][0], cols[own][group[cols[own]] != group[cols[own][0]]][0]
-                _fail(4, "constraint-coupling",
-                      f"inequality row {int(r)} couples {_stage_name(kind[a], stage[a])} with "
-                      f"{_stage_name(kind[b], stage[b])}: halfspaces must touch one stage's "
-                      "states or one stage's inputs")
-            if len(groups) == 0:      # only x_1: a stage-1 state halfspace
-                kd, st = 0, 0
-                keep = np.ones(len(cols), dtype=bool)
-            else:
-                g0 = int(groups[0])
-                kd, st = g0 % 2, g0 // 2
-                keep = own
-                if np.any(~own):
-                    fold_rows.append(r)
-            key = (kd, st)
-            slot = slots.get(key, 0)
-            slots[key] = slot + 1
-            coef = np.zeros(n if kd == 0 else m)
-            coef[pos[cols[keep]]] = vals[keep]
-            hs_rows.append(r); hs_kind.append(kd); hs_stage.append(st); hs_slot.append(slot)
-            hs_coef.append(coef)
-        self.p_x = max([s for (kd, st), s in slots.items() if kd == 0], default=0)
-        self.p_u = max([s for (kd, st), s in slots.items() if kd == 1], default=0)
-        Gx = np.zeros((N, self.p_x, n))
-        Gu = np.zeros((K, self.p_u, m))
-        for r, kd, st, sl, c in zip(hs_rows, hs_kind, hs_stage, hs_slot, hs_coef):
-            (Gx if kd == 0 else Gu)[st, sl] = c
-        self.Gx, self.Gu = Gx, Gu
-        hs_rows = np.asarray(hs_rows, dtype=np.int64)
-        hs_kind = np.asarray(hs_kind, dtype=np.int64)
-        self.hs = (hs_rows, hs_kind, np.asarray(hs_stage, dtype=np.int64),
-                   np.asarray(hs_slot, dtype=np.int64))
-        if fold_rows and self.x1 is not None:
-            self.G_fold_rows = np.asarray(fold_rows, dtype=np.int64)
-            self.G_fold = sp.csr_matrix(G[self.G_fold_rows][:, self.x1])
-        else:
-            self.G_fold_rows, self.G_fold = np.zeros(0, dtype=np.int64), None
-        self.G = G
-        self.E = an.E
-        self.P = qp.P
-        # x_1 fixing sources (for x0 and for its dual)
-        if self.x1 is not None:
-            self.x1_eqrow = np.full(n, -1, dtype=np.int64)
-            self.x1_eqcoef = np.zeros(n)
-            for i, v in enumerate(self.x1):
-                rows = [r for r in an.single_rows_of_var.get(int(v), []) if r not in used_single]
-                if rows:
-                    self.x1_eqrow[i] = rows[0]
-                    self.x1_eqcoef[i] = an.E.data[an.E.indptr[rows[0]]]
-
+        self.x_index, self.u_index = _index_maps(chain)
+        st = _Stages(self.x_index, self.u_index, qp.nv)
+        self.x1 = None if self.eliminated else self.x_index[0].copy()
+        self.block_rows = np.array(chain.blocks, dtype=np.int64)          # (K, n)
+        self.DinvT = np.ascontiguousarray(np.transpose(chain.Dinv, (0, 2, 1)))
+        self.Q, self.R = _cost_blocks(qp.P, st, self.N, self.n, self.m)
+        _check_convex(self.Q, self.R)
+        self.tolP = TOL * max(1.0, float(np.max(np.abs(qp.P.data))) if qp.P.nnz else 1.0)
+        self.P_fold = _fold_matrix(qp.P, self.x1)
+        self.up, self.lo, fix_var = _bound_sources(an, self.block_rows.ravel())
+        self.zero_g, self.zero_eq = an.zero_g, an.zero_eq
+        hs = _Halfspaces(qp.G, an.gmulti, st, self.N, self.n, self.m)
+        self.hs, self.Gx, self.Gu, self.p_x, self.p_u = hs.hs, hs.Gx, hs.Gu, hs.p_x, hs.p_u
+        self.G_fold_rows = hs.fold_rows if self.x1 is not None else hs.fold_rows[:0]
+        self.G_fold = (sp.csr_matrix(qp.G[self.G_fold_rows][:, self.x1])
+                       if len(self.G_fold_rows) else None)
         # variables bounded by more than lb/ub (rows of G or A with one variable)
-        self.has_extra_source = np.zeros(nv, dtype=bool)
-        self.has_extra_source[self.up[0][nv:]] = True
-        self.has_extra_source[self.lo[0][nv:]] = True
-        if self.x1 is not None:
-            self.P_x1 = sp.csr_matrix(qp.P[self.x1])
-            self.ET_x1 = sp.csr_matrix(an.E.T.tocsr()[self.x1])
-            self.GT_x1 = sp.csr_matrix(qp.G.T.tocsr()[self.x1])
+        self.has_extra_source = np.zeros(qp.nv, dtype=bool)
+        self.has_extra_source[self.up[0][qp.nv:]] = True
+        self.has_extra_source[self.lo[0][qp.nv:]] = True
+        self._x1_sources(qp, an)
         # x0 alone carries a new b when nothing else depends on it
         nonx1_fix = np.setdiff1d(fix_var, self.x1) if self.x1 is not None else fix_var
         self.x0_only = (len(nonx1_fix) == 0 and self.G_fold is None
                         and (self.P_fold is None or self.P_fold.nnz == 0))
         self._last_f = None
-        # x_1 components fixed by lb = ub alone: a new x0 arrives through lb and ub
-        self.x1_box = (self.x1[(self.x1_eqrow < 0) & an.box_fixed[self.x1]]
-                       if self.x1 is not None else np.zeros(0, dtype=np.int64))
 
+    def _x1_sources(self, qp, an):
+        """What fixes x_1 (for x0 and for its dual): its equality row (``x1_eqrow``, -1 for
+        none) or ``lb = ub`` alone (``x1_box``); its rows of P, A', G'."""
+        self.x1_box = np.zeros(0, dtype=np.int64)
+        if self.x1 is None:
+            return
+        dyn = set(self.block_rows.ravel().tolist())
+        self.x1_eqrow = np.full(self.n, -1, dtype=np.int64)
+        self.x1_eqcoef = np.zeros(self.n)
+        for i, v in enumerate(self.x1):
+            rows = [r for r in an.single_rows_of_var.get(int(v), []) if r not in dyn]
+            if rows:
+                self.x1_eqrow[i] = rows[0]
+                self.x1_eqcoef[i] = an.E.data[an.E.indptr[rows[0]]]
+        self.x1_box = self.x1[(self.x1_eqrow < 0) & an.box_fixed[self.x1]]
+        self.P_x1 = sp.csr_matrix(qp.P[self.x1])
+        self.ET_x1 = sp.csr_matrix(an.E.T.tocsr()[self.x1])
+        self.GT_x1 = sp.csr_matrix(qp.G.T.tocsr()[self.x1])
+
+    # ------------------------------------------------------- the MPC model
+    def model(self, f):
+        """The model arguments of :class:`~tinympc.MPCProblem` from the per-stage data
+        (``A_k``, ``B_k`` of the chain, ``Q_k``, ``R_k`` of the cost, ``f_k`` (K', n) of the
+        current ``b``): the one place where the stages become the model.
+
+        MPCProblem takes time-invariant data, so stages that differ raise
+        ``time-varying-dynamics``, ``time-varying-cost`` or ``time-varying-affine``. (When it
+        takes per-stage data, this returns the stacks instead: ``A = chain.A[first:]``, ...)
+        """
+        chain, Q, R = self.chain, self.Q, self.R
+        first = 1 if self.eliminated else 0
+        if chain.variation is not None:
+            raise NotMPCStructuredError("time-varying-dynamics", time_variation_message(chain))
+        k = _first_differing(Q[1:-1], self.tolP)
+        if k is not None:
+            raise NotMPCStructuredError("time-varying-cost", f"the state weight of x_{k + 2} "
+                                                             "differs from that of x_2")
+        k = _first_differing(R, self.tolP)
+        if k is not None:
+            raise NotMPCStructuredError("time-varying-cost", f"the input weight of u_{k + 1} "
+                                                             "differs from that of u_1")
+        scale = max(1.0, float(np.max(np.abs(f[0]))))
+        k = _first_differing(f[:, None, :], 1e-8 * scale)
+        if k is not None:
+            raise NotMPCStructuredError(
+                "time-varying-affine", f"the affine term of the transition "
+                                       f"{_transition(k + first)} differs from that of "
+                                       f"{_transition(first)}")
+        return dict(A=chain.A[chain.k0], B=chain.B[chain.k0], Q=Q[1], R=R[0], Qf=Q[-1], f=f[0])
+
+    def make_problem(self, data):
+        """The :class:`~tinympc.MPCProblem` of the per-call ``data`` (:meth:`mpc_data`)."""
+        kw = dict(data)
+        if self.p_x == 0:
+            kw.pop("x_halfspaces")
+        if self.p_u == 0:
+            kw.pop("u_halfspaces")
+        kw.update(self.model(kw.pop("f")))
+        try:
+            return MPCProblem(N=self.N, **kw)
+        except DataError as exc:
+            if exc.argument in ("Q", "R", "Qf"):
+                raise NotMPCStructuredError("non-convex", str(exc)) from None
+            raise
+
+    # --------------------------------------------------------- per-call data
     def x0_fast(self, qp):
         """x0 for a new ``b`` when :attr:`x0_only` (None if the fast path does not apply)."""
         if len(self.zero_eq) and np.any(qp.b[self.zero_eq] != 0.0):
@@ -439,10 +518,7 @@ class Structure:
         if self._last_f is None or not np.array_equal(f, self._last_f):
             return None
         if self.eliminated:
-            x0, *_ = np.linalg.lstsq(self.A, c - f, rcond=None)
-            if np.max(np.abs(self.A @ x0 - (c - f))) > 1e-8 * max(1.0, float(np.max(np.abs(c)))):
-                return None
-            return x0
+            return self.x0_eliminated(f, c)
         lo = hi = None
         if np.any(self.x1_eqrow < 0):
             lo, hi = self.bounds(qp)
@@ -508,18 +584,19 @@ class Structure:
         return x0
 
     def affine(self, qp):
-        """f (from the full dynamics blocks) and, for an eliminated x_1, c = A x0 + f."""
-        fs = np.einsum("kij,kj->ki", self.Dinv_all, qp.b[self.block_rows])
-        first = 1 if self.eliminated else 0
-        f = fs[first]
-        scale = max(1.0, float(np.max(np.abs(f))))
-        dev = np.max(np.abs(fs[first:] - f), axis=1)
-        if np.any(dev > 1e-8 * scale):
-            k = first + int(np.flatnonzero(dev > 1e-8 * scale)[0])
-            raise NotMPCStructuredError(
-                "time-varying-affine", f"the affine term of the transition {_transition(k)} "
-                                       f"differs from that of {_transition(first)}")
-        return f.copy(), (fs[0] if self.eliminated else None)
+        """Every block's f_k (K', n) of the current ``b`` and, for an eliminated x_1,
+        c = A x0 + f (the first block's right-hand side)."""
+        fs = np.einsum("kij,kj->ki", self.chain.Dinv, qp.b[self.block_rows])
+        return (fs[1:], fs[0]) if self.eliminated else (fs, None)
+
+    def x0_eliminated(self, f, c):
+        """x0 from the first block x_2 = A x0 + B u_1 + f (``None`` if c - f is not in the
+        range of A)."""
+        A = self.chain.A[self.chain.k0]
+        x0, *_ = np.linalg.lstsq(A, c - f[0], rcond=None)
+        if np.max(np.abs(A @ x0 - (c - f[0]))) > 1e-8 * max(1.0, float(np.max(np.abs(c)))):
+            return None
+        return x0
 
     def mpc_data(self, qp):
         """MPC data (dict of MPCProblem arguments) and x0 for the QP's current vectors.
@@ -532,8 +609,8 @@ class Structure:
         f, c = self.affine(qp)
         self._last_f = f
         if self.eliminated:
-            x0, *_ = np.linalg.lstsq(self.A, c - f, rcond=None)
-            if np.max(np.abs(self.A @ x0 - (c - f))) > 1e-8 * max(1.0, float(np.max(np.abs(c)))):
+            x0 = self.x0_eliminated(f, c)
+            if x0 is None:
                 raise NotMPCStructuredError("initial-state",
                                             "the first dynamics block reads x_2 = B u_1 + c but "
                                             "c - f is not in the range of A: no initial state "
@@ -582,19 +659,6 @@ class Structure:
         data = dict(f=f, x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max,
                     x_halfspaces=(self.Gx, hx), u_halfspaces=(self.Gu, hu), q=q_x, r=r_u)
         return (None if infeasible else data), x0
-
-    def make_problem(self, data):
-        kw = dict(data)
-        if self.p_x == 0:
-            kw.pop("x_halfspaces")
-        if self.p_u == 0:
-            kw.pop("u_halfspaces")
-        try:
-            return MPCProblem(self.A, self.B, self.Q, self.R, self.N, Qf=self.Qf, **kw)
-        except DataError as exc:
-            if exc.argument in ("Q", "R", "Qf"):
-                raise NotMPCStructuredError("non-convex", str(exc)) from None
-            raise
 
     # ------------------------------------------------------- back to the QP
     def primal(self, x, u):
@@ -645,7 +709,7 @@ class Structure:
             z[rows[~sel]] = sol.u_halfspace_dual[st[~sel], sl[~sel]]
         z = np.maximum(z, 0.0)
         mu = sol.dynamics_dual
-        y[self.block_rows] = np.einsum("kij,kj->ki", self.DinvT_all, mu[1:])
+        y[self.block_rows] = np.einsum("kij,kj->ki", self.DinvT, mu[1:])
         if self.x1 is not None:
             # x_1's dual from stationarity of the QP itself (its weight may differ from Q)
             rx = (self.P_x1 @ v + qp.q[self.x1] + self.ET_x1 @ y + self.GT_x1 @ z
