@@ -285,3 +285,46 @@ def test_a_failed_solve_drops_its_structure_and_none_disables_the_cache(box_case
     second = qpsolvers.solve_problem(problem, solver="tinympc", structure_cache=None)
     assert first.extras["structure"] is not second.extras["structure"]
     np.testing.assert_allclose(first.x, second.x)
+
+
+@pytest.mark.parametrize("x0_mode", ["eq", "box", "eliminated"])
+def test_a_matrix_changed_in_place_is_never_missed(x0_mode):
+    # the cache looks structures up with a probe of the caller's own arrays: an entry of P
+    # or A changed in place between two calls is a new structure, and x0 moving through b or
+    # lb = ub alone is the fast path (the answer is the QP's own either way)
+    rng = np.random.default_rng(23)
+    prob, x0 = active_case(rng, n=3, m=2, N=6)
+    qp, x_index, _ = build(prob, x0, rng, order="permuted", x0_mode=x0_mode)
+    qp = {k: (v.copy() if v is not None else None) for k, v in qp.items()}
+    cache = StructureCache()
+
+    def solve():
+        sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc",
+                                      structure_cache=cache, **TIGHT)
+        ref = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="clarabel")
+        np.testing.assert_allclose(sol.x, ref.x, atol=1e-5)
+        np.testing.assert_allclose(sol.obj, ref.obj, rtol=1e-6, atol=1e-6)
+        return sol
+
+    first = solve()
+    qp["P"].data *= 1.5                              # same object, new values
+    second = solve().extras["structure"]
+    assert second is not first.extras["structure"]
+    assert (cache.misses, cache.hits) == (2, 0)
+    a = qp["A"].copy()
+    qp["A"].data[np.argmax(np.abs(qp["A"].data))] *= 1.01    # a dynamics coefficient
+    assert a.nnz == qp["A"].nnz
+    with pytest.raises(tinympc.NotMPCStructuredError, match="time-varying-dynamics"):
+        solve()
+    assert cache.misses == 3
+    qp["A"] = a                                      # back to time-invariant dynamics
+    before = solve()
+    assert before.extras["structure"] is second and cache.hits == 1
+    if x0_mode == "box":
+        qp["lb"][x_index[0]] += 0.1
+        qp["ub"][x_index[0]] += 0.1
+    else:
+        qp["b"] = qp["b"] * 1.1                      # x0 and f move together: rebuilt
+    after = solve()
+    assert after.extras["structure"] is second
+    assert (cache.misses, cache.hits) == (3, 2)

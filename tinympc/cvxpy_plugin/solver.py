@@ -153,7 +153,7 @@ class TINYMPC(QpSolver):
         # CVXPY's OSQP interface keeps its OSQP object: a re-solve with the same matrices
         # (new Parameter values for x0, references or bounds) only updates the vectors.
         start = time.perf_counter()
-        key = _structure.fingerprint(P, F, A, g, lb, ub)
+        key = _structure.fingerprint(P, F, A, g, lb, ub, copy=False)   # a probe
         entry = solver_cache.get(self.name()) if solver_cache is not None else None
         try:
             if entry is not None and entry.key == key:
@@ -161,7 +161,7 @@ class TINYMPC(QpSolver):
                 same_key = True
             else:
                 structure = _structure.detect(P, q, F, g, A, b, lb, ub)
-                entry = _CacheEntry(key, structure, (entry.setups if entry else 0))
+                entry = _CacheEntry(key.frozen(), structure, (entry.setups if entry else 0))
                 if solver_cache is not None:
                     solver_cache[self.name()] = entry
                 same_key = False

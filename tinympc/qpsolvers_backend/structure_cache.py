@@ -71,9 +71,10 @@ class StructureCache:
         vectors; otherwise the QP is detected anew. On leaving the block the structure is
         put back, unless the block (or the update) raised: then it is dropped.
         """
-        key = fingerprint(P, G, A, h, lb, ub)
+        key = fingerprint(P, G, A, h, lb, ub, copy=False)    # a probe: copies nothing
         st = self._take(key)
         if st is None:
+            key = key.frozen()       # kept: the caller may change its arrays afterwards
             st = detect(P, q, G, h, A, b, lb, ub)
         else:
             st.update(q, h, b, lb, ub)

@@ -31,7 +31,7 @@ from ..solver import TinyMPC
 from .chain import DetectionFailure, fill_in
 from .auxiliary import reductions
 from .detector import NO_DYNAMICS, Structure
-from .qpdata import QPData, fingerprint
+from .qpdata import QPData, _vector, fingerprint
 
 __all__ = ["detect", "MPCStructure", "QPResult", "fingerprint"]
 
@@ -73,18 +73,17 @@ class QPResult:
         return self.structure.residuals(self.x, self.y, self.z, self.z_box)
 
 
-def _same(new, old, default=0.0, skip=None):
-    """``new`` (user input, possibly None) equals the stored vector ``old`` (except at ``skip``)."""
+def _same(new, old, default=0.0, keep=None):
+    """``new`` (user input, possibly None) equals the stored vector ``old`` bit for bit (only
+    at the entries ``keep``, when given)."""
     if new is None:
         return bool(np.all(old == default))
     new = np.asarray(new).reshape(-1)
-    if new.shape != old.shape:
+    if new.shape != old.shape or new.dtype != old.dtype:
         return False
-    if skip is not None and len(skip):
-        mask = np.ones(old.shape, dtype=bool)
-        mask[skip] = False
-        return bool(np.array_equal(new[mask], old[mask]))
-    return bool(np.array_equal(new, old))
+    if keep is not None:
+        return new[keep].tobytes() == old[keep].tobytes()
+    return new.tobytes() == old.tobytes()
 
 
 def _only_defines_auxiliaries(qp):
@@ -202,38 +201,43 @@ class MPCStructure:
     def update(self, q=None, h=None, b=None, lb=None, ub=None):
         """New vectors for the same matrices (the next MPC step). ``None`` means no entries.
 
-        When only ``b`` changed and it only moves x0 (the usual MPC step), only x0 is
-        recomputed; otherwise the stage data are rebuilt and the solver updated in place.
+        When only x0 moved (through its rows of ``b``, or ``lb = ub`` on x_1: the usual MPC
+        step), only x0 is recomputed; otherwise the stage data are rebuilt and the solver
+        updated in place with what changed.
         """
         if self._red is not None:
             self._orig.set_vectors(q, h, b, lb, ub)
             self._red.update(self._orig)
             self._set_data()
-            return self
-        qp = self._qp
-        box = self._s.x1_box
-        if (self._data is not None and self._s.x0_only
-                and _same(q, qp.q) and _same(h, qp.h, np.inf)
-                and _same(lb, qp.lb, -np.inf, box) and _same(ub, qp.ub, np.inf, box)):
-            old = qp.lb[box], qp.ub[box], qp.b
-            qp.set_b(b)
-            if len(box):
-                new_lb = np.asarray(lb, dtype=np.float64).reshape(-1)[box]
-                new_ub = np.asarray(ub, dtype=np.float64).reshape(-1)[box]
-                if not (np.all(np.isfinite(new_lb)) and np.array_equal(new_lb, new_ub)):
-                    qp.lb[box], qp.ub[box], qp.b = old
-                    qp.set_vectors(q, h, b, lb, ub)
-                    self._set_data()
-                    return self
-                qp.lb[box] = new_lb
-                qp.ub[box] = new_ub
-            x0 = self._s.x0_fast(qp)
-            if x0 is not None:
-                self.x0 = x0
-                return self
-        qp.set_vectors(q, h, b, lb, ub)
-        self._set_data()
+        elif not self._new_x0_only(q, h, b, lb, ub):
+            self._qp.set_vectors(q, h, b, lb, ub)
+            self._set_data()
         return self
+
+    def _new_x0_only(self, q, h, b, lb, ub):
+        """Take the new vectors when they only move x0 (True), else change nothing (False)."""
+        s, qp = self._s, self._qp
+        box, fast = s.x1_box, s.fast_x0
+        if (self._data is None or fast is None or not _same(q, qp.q) or not _same(h, qp.h, np.inf)
+                or not _same(lb, qp.lb, -np.inf, fast.lb_keep)
+                or not _same(ub, qp.ub, np.inf, fast.lb_keep)
+                or not _same(b, qp.b, 0.0, fast.b_keep)):
+            return False
+        b = _vector("b", b, len(qp.b), 0.0)
+        lo = hi = None
+        if len(box):
+            lo = np.asarray(lb, dtype=np.float64).reshape(-1)[box]
+            hi = np.asarray(ub, dtype=np.float64).reshape(-1)[box]
+            if not (np.all(np.isfinite(lo)) and np.array_equal(lo, hi)):
+                return False
+        x0 = s.x0_fast(b, lo)
+        if x0 is None:
+            return False
+        qp.b = b
+        if len(box):
+            qp.lb[box], qp.ub[box] = lo, hi
+        self.x0 = x0
+        return True
 
     def _set_data(self):
         s = self._s

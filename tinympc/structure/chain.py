@@ -139,8 +139,14 @@ def _transition(k):
 
 
 def _assign(cost):
-    """Assignment minimizing ``cost``: ``perm`` with column j matched to row ``perm[j]``."""
-    from scipy.optimize import linear_sum_assignment   # imported on first detection only
+    """Assignment minimizing ``cost``: ``perm`` with column j matched to row ``perm[j]``.
+
+    When every column's cheapest row is a different row, that is the assignment (the sum of
+    the column minima bounds every other one); otherwise the Hungarian method."""
+    best = np.argmin(cost, axis=0)
+    if len(np.unique(best)) == len(best):
+        return best
+    from scipy.optimize import linear_sum_assignment   # imported when first needed
 
     r, c = linear_sum_assignment(cost)
     perm = np.empty(len(c), dtype=np.int64)

@@ -156,34 +156,32 @@ def _input_seeds(an, free_leaves):
     return seeds
 
 
-def _attempts(an):
-    """Seeds to try, most plausible first: (direction, seed variables)."""
-    seeds = []
+def _seed_groups(an):
+    """Seeds to try, most plausible first, in groups computed only when reached."""
     fixed_multi = np.flatnonzero(an.fixed & an.in_multi)
     leaves = np.flatnonzero(an.in_multi & (an.multi_count == 1))
     free_leaves = leaves[~an.fixed[leaves]]
-    if len(free_leaves):
-        seeds.append(("backward", free_leaves))
     eq_fixed = np.flatnonzero(an.eq_fixed & an.in_multi)
-    if len(eq_fixed):
-        seeds.append(("forward", eq_fixed))
+    yield [("backward", free_leaves)] if len(free_leaves) else []
+    yield [("forward", eq_fixed)] if len(eq_fixed) else []
     if len(fixed_multi):
-        seeds.append(("forward", fixed_multi))
+        yield [("forward", fixed_multi)]
         cl = sorted(_clusters(an.E, fixed_multi), key=lambda g: (-len(g), g[0]))
-        seeds += [("forward", g) for g in cl[:6]]
-    if len(leaves) and len(leaves) != len(free_leaves):
-        seeds.append(("backward", leaves))
-    if len(free_leaves) > 1:
-        seeds += _leaf_class_seeds(an, free_leaves)
-    if len(free_leaves):
-        seeds += _input_seeds(an, free_leaves)
-    out, seen = [], set()
-    for d, s in seeds:
-        key = (d, tuple(map(int, s)))
-        if key not in seen:
-            seen.add(key)
-            out.append((d, np.asarray(s, dtype=np.int64)))
-    return out
+        yield [("forward", g) for g in cl[:6]]
+    yield [("backward", leaves)] if len(leaves) and len(leaves) != len(free_leaves) else []
+    yield _leaf_class_seeds(an, free_leaves) if len(free_leaves) > 1 else []
+    yield _input_seeds(an, free_leaves) if len(free_leaves) else []
+
+
+def _attempts(an):
+    """Seeds to try, most plausible first: (direction, seed variables), each once (lazily)."""
+    seen = set()
+    for group in _seed_groups(an):
+        for d, s in group:
+            key = (d, tuple(map(int, s)))
+            if key not in seen:
+                seen.add(key)
+                yield d, np.asarray(s, dtype=np.int64)
 
 
 def _orientations(direction, blocks, seed):
@@ -333,9 +331,9 @@ def _fold_matrix(P, x1):
     """``P[:, x_1]`` without x_1's own rows: q_eff = q + P_fold x0 (``None`` without x_1)."""
     if x1 is None:
         return None
-    Pf = sp.csr_matrix(P[:, x1]).tolil()
-    Pf[x1, :] = 0.0
-    Pf = sp.csr_matrix(Pf)
+    others = np.ones(P.shape[0])
+    others[x1] = 0.0
+    Pf = sp.csr_matrix(sp.diags(others) @ P[:, x1])
     Pf.eliminate_zeros()
     return Pf
 
@@ -437,12 +435,14 @@ class Structure:
         self.has_extra_source = np.zeros(qp.nv, dtype=bool)
         self.has_extra_source[self.up[0][qp.nv:]] = True
         self.has_extra_source[self.lo[0][qp.nv:]] = True
+        self._any_extra = bool(np.any(self.has_extra_source))
         self._x1_sources(qp, an)
         # x0 alone carries a new b when nothing else depends on it
         nonx1_fix = np.setdiff1d(fix_var, self.x1) if self.x1 is not None else fix_var
         self.x0_only = (len(nonx1_fix) == 0 and self.G_fold is None
                         and (self.P_fold is None or self.P_fold.nnz == 0))
-        self._last_f = None
+        self.fast_x0 = self._fast_x0_plan()
+        self._A_pinv = self._f0 = None
 
     def _x1_sources(self, qp, an):
         """What fixes x_1 (for x0 and for its dual): its equality row (``x1_eqrow``, -1 for
@@ -459,9 +459,9 @@ class Structure:
                 self.x1_eqrow[i] = rows[0]
                 self.x1_eqcoef[i] = an.E.data[an.E.indptr[rows[0]]]
         self.x1_box = self.x1[(self.x1_eqrow < 0) & an.box_fixed[self.x1]]
-        self.P_x1 = sp.csr_matrix(qp.P[self.x1])
-        self.ET_x1 = sp.csr_matrix(an.E.T.tocsr()[self.x1])
-        self.GT_x1 = sp.csr_matrix(qp.G.T.tocsr()[self.x1])
+        # x_1's rows of [P A' G']: its stationarity gives its dual
+        self.KKT_x1 = sp.csr_matrix(sp.hstack([qp.P[self.x1], an.E.tocsc()[:, self.x1].T,
+                                               qp.G.tocsc()[:, self.x1].T]))
 
     # ------------------------------------------------------- the MPC model
     def model(self, f):
@@ -509,20 +509,36 @@ class Structure:
                 raise NotMPCStructuredError("non-convex", str(exc)) from None
             raise
 
-    # --------------------------------------------------------- per-call data
-    def x0_fast(self, qp):
-        """x0 for a new ``b`` when :attr:`x0_only` (None if the fast path does not apply)."""
-        if len(self.zero_eq) and np.any(qp.b[self.zero_eq] != 0.0):
-            return None                       # 0 = b_r != 0: the full path reports infeasibility
-        f, c = self.affine(qp)
-        if self._last_f is None or not np.array_equal(f, self._last_f):
+    # --------------------------------------------------------- the MPC step
+    def _fast_x0_plan(self):
+        """Which entries of b, lb, ub may change in a call that only moves x0 (``b_keep``,
+        ``lb_keep``: those that may not), or ``None`` when x0 moves more than that (a
+        folded cost or halfspace, x_1 fixed by rows of G, fixing rows on other variables)."""
+        if not self.x0_only:
             return None
         if self.eliminated:
-            return self.x0_eliminated(f, c)
-        lo = hi = None
-        if np.any(self.x1_eqrow < 0):
-            lo, hi = self.bounds(qp)
-        return self.x0_from(qp, lo, hi)
+            x0_rows = self.block_rows[0]
+        else:
+            eq = self.x1_eqrow >= 0
+            if np.any(~eq & ~np.isin(self.x1, self.x1_box)):
+                return None
+            x0_rows = self.x1_eqrow[eq]
+        plan = lambda: None   # noqa: E731  (a namespace)
+        plan.b_keep = np.setdiff1d(np.arange(self.me), x0_rows)
+        plan.lb_keep = np.setdiff1d(np.arange(self.nv), self.x1_box)
+        return plan
+
+    def x0_fast(self, b, box_values):
+        """x0 for a new ``b`` (and values of lb = ub on :attr:`x1_box`) that only moves x0
+        (:attr:`fast_x0`); ``None`` if it is not in the range of the first block's A."""
+        if self.eliminated:
+            c = self.chain.Dinv[0] @ b[self.block_rows[0]]
+            return self.x0_eliminated(self._f0, c)
+        eq = self.x1_eqrow >= 0
+        x0 = np.empty(self.n)
+        x0[eq] = b[self.x1_eqrow[eq]] / self.x1_eqcoef[eq]
+        x0[~eq] = box_values if box_values is not None else 0.0
+        return x0
 
     # --------------------------------------------------------- per-call data
     def _source_values(self, qp, src, box_values):
@@ -589,73 +605,80 @@ class Structure:
         fs = np.einsum("kij,kj->ki", self.chain.Dinv, qp.b[self.block_rows])
         return (fs[1:], fs[0]) if self.eliminated else (fs, None)
 
-    def x0_eliminated(self, f, c):
-        """x0 from the first block x_2 = A x0 + B u_1 + f (``None`` if c - f is not in the
-        range of A)."""
+    def x0_eliminated(self, f1, c):
+        """x0 from the first block x_2 = A x0 + B u_1 + f (``c = A x0 + f_1``; the A of the
+        reference block); ``None`` if c - f_1 is not in the range of A."""
         A = self.chain.A[self.chain.k0]
-        x0, *_ = np.linalg.lstsq(A, c - f[0], rcond=None)
-        if np.max(np.abs(A @ x0 - (c - f[0]))) > 1e-8 * max(1.0, float(np.max(np.abs(c)))):
+        if self._A_pinv is None:
+            self._A_pinv = np.linalg.pinv(A)
+        x0 = self._A_pinv @ (c - f1)
+        if np.max(np.abs(A @ x0 - (c - f1))) > 1e-8 * max(1.0, float(np.max(np.abs(c)))):
             return None
         return x0
 
-    def mpc_data(self, qp):
-        """MPC data (dict of MPCProblem arguments) and x0 for the QP's current vectors.
+    def _x0(self, qp, lo, hi, f, c):
+        """x0 of the current vectors (``f``, ``c``: :meth:`affine`)."""
+        if not self.eliminated:
+            return self.x0_from(qp, lo, hi)
+        x0 = self.x0_eliminated(f[0], c)
+        if x0 is None:
+            raise NotMPCStructuredError("initial-state",
+                                        "the first dynamics block reads x_2 = B u_1 + c but "
+                                        "c - f is not in the range of A: no initial state "
+                                        "gives it")
+        return x0
 
-        Returns ``(data, x0)``; ``data`` is ``None`` when the bounds are inconsistent (the QP
-        is then primal infeasible).
-        """
-        N, n, m = self.N, self.n, self.m
-        lo, hi = self.bounds(qp)
-        f, c = self.affine(qp)
-        self._last_f = f
-        if self.eliminated:
-            x0 = self.x0_eliminated(f, c)
-            if x0 is None:
-                raise NotMPCStructuredError("initial-state",
-                                            "the first dynamics block reads x_2 = B u_1 + c but "
-                                            "c - f is not in the range of A: no initial state "
-                                            "gives it")
-        else:
-            x0 = self.x0_from(qp, lo, hi)
-        infeasible = False
-        # zero rows
-        if len(self.zero_eq) and np.any(np.abs(qp.b[self.zero_eq]) > 0):
-            infeasible = True
-        if len(self.zero_g) and np.any(qp.h[self.zero_g] < 0):
-            infeasible = True
-        lo_v, hi_v = lo.copy(), hi.copy()
-        close = (lo_v > hi_v) & (lo_v - hi_v <= TOL * np.maximum(1.0, np.abs(lo_v)))
-        hi_v[close] = lo_v[close]
-        if np.any(lo_v > hi_v):
-            infeasible = True
-        x_min = np.full((N, n), -np.inf)
-        x_max = np.full((N, n), np.inf)
+    def _stage_bounds(self, qp, lo, hi):
+        """Per-stage boxes ``(x_min, x_max, u_min, u_max)`` and whether they are inconsistent."""
+        lo, hi = lo.copy(), hi.copy()
+        close = (lo > hi) & (lo - hi <= TOL * np.maximum(1.0, np.abs(lo)))
+        hi[close] = lo[close]
+        x_min = np.full((self.N, self.n), -np.inf)
+        x_max = np.full((self.N, self.n), np.inf)
         valid = self.x_index >= 0
-        x_min[valid] = lo_v[self.x_index[valid]]
-        x_max[valid] = hi_v[self.x_index[valid]]
+        x_min[valid] = lo[self.x_index[valid]]
+        x_max[valid] = hi[self.x_index[valid]]
         if self.x1 is not None:
             # x_1 = x0 is data: keep its other bounds (checked against x0), not the fixing
             # (a component fixed by lb = ub alone carries no other bound: x0 is that value)
             x_min[0] = np.where(self.x1_eqrow >= 0, qp.lb[self.x1], -np.inf)
             x_max[0] = np.where(self.x1_eqrow >= 0, qp.ub[self.x1], np.inf)
             x_min[0] = np.minimum(x_min[0], x_max[0])
-        u_min = lo_v[self.u_index]
-        u_max = hi_v[self.u_index]
-        qv = qp.q
-        if self.x1 is not None:
-            qv = qv + self.P_fold @ x0
-        q_x = np.zeros((N, n))
+        return (x_min, x_max, lo[self.u_index], hi[self.u_index]), bool(np.any(lo > hi))
+
+    def _stage_terms(self, qp, x0):
+        """Per-stage linear terms ``(q, r)`` and halfspace right-hand sides ``(hx, hu)``, with
+        x_1's couplings folded in."""
+        qv = qp.q if self.x1 is None else qp.q + self.P_fold @ x0
+        q_x = np.zeros((self.N, self.n))
+        valid = self.x_index >= 0
         q_x[valid] = qv[self.x_index[valid]]
-        r_u = qv[self.u_index]
         rows, kd, st, sl = self.hs
-        hx = np.full((N, self.p_x), np.inf)
-        hu = np.full((N - 1, self.p_u), np.inf)
+        hx = np.full((self.N, self.p_x), np.inf)
+        hu = np.full((self.N - 1, self.p_u), np.inf)
         hv = qp.h.copy()
         if self.G_fold is not None:
             hv[self.G_fold_rows] -= self.G_fold @ x0
         sel = kd == 0
         hx[st[sel], sl[sel]] = hv[rows[sel]]
         hu[st[~sel], sl[~sel]] = hv[rows[~sel]]
+        return q_x, qv[self.u_index], hx, hu
+
+    def mpc_data(self, qp):
+        """MPC data (dict of MPCProblem arguments, with ``f`` per stage: (K', n)) and x0 for
+        the QP's current vectors.
+
+        Returns ``(data, x0)``; ``data`` is ``None`` when the bounds are inconsistent (the QP
+        is then primal infeasible).
+        """
+        lo, hi = self.bounds(qp)
+        f, c = self.affine(qp)
+        self._f0 = f[0]
+        x0 = self._x0(qp, lo, hi, f, c)
+        (x_min, x_max, u_min, u_max), crossed = self._stage_bounds(qp, lo, hi)
+        infeasible = (crossed or bool(np.any(qp.b[self.zero_eq] != 0.0))
+                      or bool(np.any(qp.h[self.zero_g] < 0)))
+        q_x, r_u, hx, hu = self._stage_terms(qp, x0)
         data = dict(f=f, x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max,
                     x_halfspaces=(self.Gx, hx), u_halfspaces=(self.Gu, hu), q=q_x, r=r_u)
         return (None if infeasible else data), x0
@@ -668,12 +691,8 @@ class Structure:
         v[self.u_index] = u
         return v
 
-    def duals(self, qp, sol, v):
-        """Equality, inequality and box duals in qpsolvers' signs (P v + q + A'y + G'z + z_box = 0)."""
-        y = np.zeros(self.me)
-        z = np.zeros(self.mi)
-        z_box = np.zeros(self.nv)
-        # box duals -> their tightest source
+    def _box_duals(self, sol):
+        """TinyMPC's box duals per QP variable (x_1's are 0: its dual comes from the QP)."""
         d = np.zeros(self.nv)
         valid = self.x_index >= 0
         if sol.x_box_dual is not None:
@@ -682,14 +701,11 @@ class Structure:
             d[self.u_index] = sol.u_box_dual
         if self.x1 is not None:
             d[self.x1] = 0.0
-        nz = d != 0.0
-        plain = nz & ~self.has_extra_source
-        z_box[plain] = d[plain]
-        if np.any(nz & self.has_extra_source):
-            lo_src, hi_src = self.sources(qp)
-            d = np.where(self.has_extra_source, d, 0.0)
-        else:
-            lo_src = hi_src = np.zeros(0, dtype=np.int64)
+        return d
+
+    def _source_duals(self, qp, d, y, z, z_box):
+        """Box duals ``d`` of variables bounded by rows too, to their tightest source."""
+        lo_src, hi_src = self.sources(qp)
         for src_all, srcs, sign in ((self.up, hi_src, d > 0), (self.lo, lo_src, d < 0)):
             var, kd, idx, coef = (a[srcs] for a in src_all)
             act = sign[var]
@@ -701,19 +717,30 @@ class Structure:
             np.add.at(z, idx[g], val[g] / coef[g])
             e = kd == _EROW
             np.add.at(y, idx[e], val[e] / coef[e])
+
+    def _halfspace_duals(self, sol, z):
         rows, kd, st, sl = self.hs
         sel = kd == 0
         if sol.x_halfspace_dual is not None and np.any(sel):
             z[rows[sel]] = sol.x_halfspace_dual[st[sel], sl[sel]]
         if sol.u_halfspace_dual is not None and np.any(~sel):
             z[rows[~sel]] = sol.u_halfspace_dual[st[~sel], sl[~sel]]
-        z = np.maximum(z, 0.0)
-        mu = sol.dynamics_dual
-        y[self.block_rows] = np.einsum("kij,kj->ki", self.DinvT, mu[1:])
+
+    def duals(self, qp, sol, v):
+        """Equality, inequality and box duals in qpsolvers' signs (P v + q + A'y + G'z + z_box = 0)."""
+        y, z = np.zeros(self.me), np.zeros(self.mi)
+        d = self._box_duals(sol)
+        extra = self.has_extra_source
+        z_box = np.where(extra, 0.0, d)
+        if self._any_extra and np.any(d[extra] != 0.0):
+            self._source_duals(qp, np.where(extra, d, 0.0), y, z, z_box)
+        if len(self.hs[0]):
+            self._halfspace_duals(sol, z)
+        np.maximum(z, 0.0, out=z)
+        y[self.block_rows] = np.matmul(self.DinvT, sol.dynamics_dual[1:, :, None])[:, :, 0]
         if self.x1 is not None:
             # x_1's dual from stationarity of the QP itself (its weight may differ from Q)
-            rx = (self.P_x1 @ v + qp.q[self.x1] + self.ET_x1 @ y + self.GT_x1 @ z
-                  + z_box[self.x1])
+            rx = self.KKT_x1 @ np.concatenate([v, y, z]) + qp.q[self.x1] + z_box[self.x1]
             eq = self.x1_eqrow >= 0
             y[self.x1_eqrow[eq]] -= rx[eq] / self.x1_eqcoef[eq]
             z_box[self.x1[~eq]] -= rx[~eq]

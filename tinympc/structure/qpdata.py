@@ -99,46 +99,63 @@ class QPData:
 
 
 def _matrix_parts(M):
-    """What identifies a matrix: its kind and shape (small) and its arrays as bytes."""
+    """What identifies a matrix: its kind, shape and dtypes (small) and its arrays (the
+    caller's own, not copied)."""
     if M is None:
         return ("none",), ()
     if sp.issparse(M):
         if M.format not in ("csr", "csc"):
             M = M.tocsr()
         arrays = (M.indptr, M.indices, M.data)
-        return ((M.format, M.shape) + tuple(a.dtype.str for a in arrays),
-                tuple(np.ascontiguousarray(a).tobytes() for a in arrays))
+        return (M.format, M.shape) + tuple(a.dtype.str for a in arrays), arrays
     M = np.asarray(M, dtype=np.float64)
-    return ("dense", M.shape), (np.ascontiguousarray(M).tobytes(),)
+    return ("dense", M.shape), (M,)
 
 
-def _pattern(v, what):
-    if v is None:
-        return ("none",), ()
-    v = np.asarray(v, dtype=np.float64).reshape(-1)
-    return (v.size,), (what(v).tobytes(),)
+def _vector_parts(h, lb, ub):
+    """Which entries of h, lb, ub are finite and which variables have lb == ub."""
+    parts = []
+    for v in (h, lb, ub):
+        v = None if v is None else np.asarray(v, dtype=np.float64).reshape(-1)
+        parts.append((("none",), ()) if v is None else ((v.size,), (np.isfinite(v),)))
+    if lb is not None and ub is not None:
+        lbv = np.asarray(lb, dtype=np.float64).reshape(-1)
+        ubv = np.asarray(ub, dtype=np.float64).reshape(-1)
+        if lbv.shape == ubv.shape:
+            parts.append(((lbv.size,), (lbv == ubv,)))
+    return parts
+
+
+def _bytes(a):
+    return a if isinstance(a, bytes) else np.ascontiguousarray(a).tobytes()
 
 
 class Fingerprint:
     """The structure of a QP, compared exactly (see :func:`fingerprint`).
 
-    Hashable (by kinds and shapes, cheap) and equal to another exactly when the values and
-    sparsity of ``P``, ``G``, ``A`` and the patterns of ``h``, ``lb``, ``ub`` are the same. It
-    holds copies (bytes): changing the caller's arrays afterwards does not change it.
+    Hashable (by kinds, shapes and dtypes: cheap) and equal to another exactly when the
+    values and sparsity of ``P``, ``G``, ``A`` (their arrays, bit for bit) and the patterns of
+    ``h``, ``lb``, ``ub`` are the same. A *probe* (``copy=False``) refers to the caller's
+    arrays, for a look-up that copies nothing; :meth:`frozen` (and ``copy=True``, the
+    default) holds copies, so that changing the caller's arrays afterwards does not change
+    it: a cache keeps only frozen fingerprints.
     """
 
     __slots__ = ("_static", "_data")
 
-    def __init__(self, P, G, A, h=None, lb=None, ub=None):
-        parts = [_matrix_parts(P), _matrix_parts(G), _matrix_parts(A), _pattern(h, np.isfinite),
-                 _pattern(lb, np.isfinite), _pattern(ub, np.isfinite)]
-        if lb is not None and ub is not None:
-            lbv = np.asarray(lb, dtype=np.float64).reshape(-1)
-            ubv = np.asarray(ub, dtype=np.float64).reshape(-1)
-            if lbv.shape == ubv.shape:
-                parts.append(((lbv.size,), ((lbv == ubv).tobytes(),)))
+    def __init__(self, P, G, A, h=None, lb=None, ub=None, copy=True):
+        parts = [_matrix_parts(P), _matrix_parts(G), _matrix_parts(A)] + _vector_parts(h, lb, ub)
         self._static = tuple(p[0] for p in parts)
-        self._data = tuple(p[1] for p in parts)
+        self._data = tuple(a for p in parts for a in p[1])
+        if copy:
+            self._data = tuple(map(_bytes, self._data))
+
+    def frozen(self):
+        """This fingerprint holding its own copies of the arrays (as bytes)."""
+        out = Fingerprint.__new__(Fingerprint)
+        out._static = self._static
+        out._data = tuple(map(_bytes, self._data))
+        return out
 
     def __hash__(self):
         return hash(self._static)
@@ -146,18 +163,21 @@ class Fingerprint:
     def __eq__(self, other):
         if not isinstance(other, Fingerprint):
             return NotImplemented
-        return self._static == other._static and self._data == other._data
+        return (self._static == other._static and len(self._data) == len(other._data)
+                and all(_bytes(a) == _bytes(b) for a, b in zip(self._data, other._data)))
 
     def __repr__(self):
         return f"Fingerprint({self._static!r})"
 
 
-def fingerprint(P, G, A, h=None, lb=None, ub=None):
+def fingerprint(P, G, A, h=None, lb=None, ub=None, copy=True):
     """The structure of a QP: the values and sparsity of ``P``, ``G``, ``A``, which entries of
     ``h``, ``lb``, ``ub`` are finite and which variables have ``lb == ub``
     (a :class:`Fingerprint`, compared exactly).
 
     Two QPs with equal fingerprints differ at most in ``q``, ``b`` and the finite values of
     ``h``, ``lb``, ``ub``: the detected structure (and the solver built on it) can be reused.
+    ``copy=False`` gives a probe for a look-up (it refers to the arrays passed; freeze it
+    with :meth:`Fingerprint.frozen` before keeping it).
     """
-    return Fingerprint(P, G, A, h, lb, ub)
+    return Fingerprint(P, G, A, h, lb, ub, copy=copy)
