@@ -45,6 +45,46 @@ def _allowed(nv, only):
     return mask
 
 
+def _defined(qp, allowed):
+    """The equality-defined auxiliaries among the ``allowed`` variables: ``(variables, their
+    defining rows, their coefficients in them)``."""
+    E, Ec = qp.A, qp.A.tocsc()
+    nv, me = qp.nv, E.shape[0]
+    rnnz = np.diff(E.indptr)
+    cnt = np.diff(Ec.indptr)
+    cand = np.zeros(nv, dtype=bool)
+    for j in np.flatnonzero((cnt == 1) & allowed):
+        r = _rows_with(Ec, j)[0]
+        if rnnz[r] >= 2:
+            cand[j] = True
+    # rows with exactly one candidate define it; the others of the row must appear in
+    # equality rows without candidates (keeps terminal states x_N, defined by the last
+    # dynamics rows, out of it)
+    clean_rows = np.ones(me, dtype=bool)
+    for j in np.flatnonzero(cand):
+        clean_rows[_rows_with(Ec, j)] = False
+    in_clean = np.zeros(nv, dtype=bool)
+    if np.any(clean_rows):
+        in_clean[np.unique(E[np.flatnonzero(clean_rows)].indices)] = True
+    elim, def_row, coef = [], [], []
+    used_rows = set()
+    for j in np.flatnonzero(cand):
+        r = int(_rows_with(Ec, j)[0])
+        cols = E.indices[E.indptr[r]:E.indptr[r + 1]]
+        others = cols[cols != j]
+        if r in used_rows or np.any(cand[others]):
+            continue
+        # a copy of one variable (t = c w + d: CVXPY's sum_squares/quad_form argument), or a
+        # combination of variables that all appear in equality rows free of candidates
+        if len(others) != 1 and not np.all(in_clean[others]):
+            continue
+        used_rows.add(r)
+        elim.append(int(j))
+        def_row.append(r)
+        coef.append(float(E[r, j]))
+    return elim, def_row, coef
+
+
 class Substitution:
     """Substitute equality-defined auxiliary variables out of the QP.
 
@@ -53,45 +93,14 @@ class Substitution:
     """
 
     def __init__(self, qp, only=None, exclude=None):
-        E, Ec = qp.A, qp.A.tocsc()
+        E = qp.A
         nv, me = qp.nv, E.shape[0]
-        rnnz = np.diff(E.indptr)
-        cnt = np.diff(Ec.indptr)
         # ``only`` and ``exclude`` say which variables are known not to be auxiliaries (stage
         # variables): they are not candidates, and their rows do not block others
         allowed = _allowed(nv, only)
         if exclude is not None:
             allowed[np.asarray(exclude, dtype=np.int64)] = False
-        cand = np.zeros(nv, dtype=bool)
-        for j in np.flatnonzero((cnt == 1) & allowed):
-            r = _rows_with(Ec, j)[0]
-            if rnnz[r] >= 2:
-                cand[j] = True
-        # rows with exactly one candidate define it; the others of the row must appear in
-        # equality rows without candidates (keeps terminal states x_N, defined by the last
-        # dynamics rows, out of it)
-        clean_rows = np.ones(me, dtype=bool)
-        for j in np.flatnonzero(cand):
-            clean_rows[_rows_with(Ec, j)] = False
-        in_clean = np.zeros(nv, dtype=bool)
-        if np.any(clean_rows):
-            in_clean[np.unique(E[np.flatnonzero(clean_rows)].indices)] = True
-        elim, def_row, coef = [], [], []
-        used_rows = set()
-        for j in np.flatnonzero(cand):
-            r = int(_rows_with(Ec, j)[0])
-            cols = E.indices[E.indptr[r]:E.indptr[r + 1]]
-            others = cols[cols != j]
-            if r in used_rows or np.any(cand[others]):
-                continue
-            # a copy of one variable (t = c w + d: CVXPY's sum_squares/quad_form argument), or a
-            # combination of variables that all appear in equality rows free of candidates
-            if len(others) != 1 and not np.all(in_clean[others]):
-                continue
-            used_rows.add(r)
-            elim.append(int(j))
-            def_row.append(r)
-            coef.append(float(E[r, j]))
+        elim, def_row, coef = _defined(qp, allowed)
         self.elim = np.array(elim, dtype=np.int64)
         self.found = len(elim) > 0
         if not self.found:
@@ -99,7 +108,7 @@ class Substitution:
         self.def_row = np.array(def_row, dtype=np.int64)
         self.coef = np.array(coef)
         keep = np.setdiff1d(np.arange(nv), self.elim)
-        self.keep, self.nv, self.nr = keep, nv, len(keep)
+        self.keep, self.nv = keep, nv
         pos = np.full(nv, -1)
         pos[keep] = np.arange(len(keep))
         # v = T v_r + S b
@@ -115,7 +124,6 @@ class Substitution:
         self.T = sp.csr_matrix((vals, (rows, cols)), shape=(nv, len(keep)))
         self.S = sp.csr_matrix((1.0 / self.coef, (self.elim, self.def_row)), shape=(nv, me))
         self.keep_eq = np.setdiff1d(np.arange(me), self.def_row)
-        Tt = self.T[self.elim]
         self.ub_rows = self.elim[np.isfinite(qp.ub[self.elim])]
         self.lb_rows = self.elim[np.isfinite(qp.lb[self.elim])]
         self.mi = qp.G.shape[0]
@@ -127,7 +135,6 @@ class Substitution:
         if len(self.lb_rows):
             Gb.append(-self.T[self.lb_rows])
         self.G_r = sp.csr_matrix(sp.vstack(Gb)) if Gb else sp.csr_matrix((0, len(keep)))
-        self._Tt = Tt
 
     def vectors(self, qp):
         s = self.S @ qp.b
@@ -157,6 +164,39 @@ class Substitution:
         return v, y, z, z_box
 
 
+def _epigraph_plans(qp, Gc, cand):
+    """The candidates (zero-cost, in no equality row) bounded on one side by a single row
+    or bound: ``(variables, plans)``, a plan ``(t, side, single source, other sources)``
+    with sources ``("g", row, a) | ("ub", t, +1) | ("lb", t, -1)``."""
+    G = qp.G
+    active_row = np.isfinite(qp.h)
+    # a row may carry only one eliminated variable: a candidate sharing a row with one
+    # taken before waits for the next round (a chain t_i <= s <= 1: CVXPY's max(abs(u)))
+    taken = np.zeros(G.shape[0], dtype=bool)
+    elim, plans = [], []
+    for t in np.flatnonzero(cand):
+        all_rows = _rows_with(Gc, t)
+        if np.any(taken[all_rows]):
+            continue
+        rows = all_rows[active_row[all_rows]]
+        a = np.array([G[r, t] for r in rows])
+        up = [("g", int(r), float(x)) for r, x in zip(rows, a) if x > 0]
+        lo = [("g", int(r), float(x)) for r, x in zip(rows, a) if x < 0]
+        if np.isfinite(qp.ub[t]):
+            up.append(("ub", int(t), 1.0))
+        if np.isfinite(qp.lb[t]):
+            lo.append(("lb", int(t), -1.0))
+        if len(up) <= 1:
+            plans.append((int(t), "up", up, lo))
+        elif len(lo) <= 1:
+            plans.append((int(t), "lo", lo, up))
+        else:
+            continue
+        taken[all_rows] = True
+        elim.append(int(t))
+    return elim, plans
+
+
 class FourierMotzkin:
     """Eliminate zero-cost variables bounded by a single row on one side (epigraph variables).
 
@@ -173,33 +213,8 @@ class FourierMotzkin:
         pnnz = np.diff(Pc.indptr)
         cand = ((~in_eq) & (pnnz == 0) & (qp.q == 0.0) & (np.diff(Gc.indptr) > 0)
                 & _allowed(nv, only))
-        active_row = np.isfinite(qp.h)
-        # a row may carry only one eliminated variable: a candidate sharing a row with one
-        # taken before waits for the next round (a chain t_i <= s <= 1: CVXPY's max(abs(u)))
-        taken = np.zeros(mi, dtype=bool)
         self.mi, self.nv = mi, nv
-        elim, plans = [], []
-        for t in np.flatnonzero(cand):
-            all_rows = _rows_with(Gc, t)
-            if np.any(taken[all_rows]):
-                continue
-            rows = all_rows[active_row[all_rows]]
-            a = np.array([G[r, t] for r in rows])
-            # sources: ("g", row, a) | ("ub", t, +1) | ("lb", t, -1)
-            up = [("g", int(r), float(x)) for r, x in zip(rows, a) if x > 0]
-            lo = [("g", int(r), float(x)) for r, x in zip(rows, a) if x < 0]
-            if np.isfinite(qp.ub[t]):
-                up.append(("ub", int(t), 1.0))
-            if np.isfinite(qp.lb[t]):
-                lo.append(("lb", int(t), -1.0))
-            if len(up) <= 1:
-                plans.append((int(t), "up", up, lo))
-            elif len(lo) <= 1:
-                plans.append((int(t), "lo", lo, up))
-            else:
-                continue
-            taken[all_rows] = True
-            elim.append(int(t))
+        elim, plans = _epigraph_plans(qp, Gc, cand)
         self.found = len(elim) > 0
         if not self.found:
             return
