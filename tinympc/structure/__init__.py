@@ -77,7 +77,7 @@ def _same(new, old, default=0.0, keep=None):
     """``new`` (user input, possibly None) equals the stored vector ``old`` bit for bit (only
     at the entries ``keep``, when given)."""
     if new is None:
-        return bool(np.all(old == default))
+        return bool((old == default).all())
     new = np.asarray(new).reshape(-1)
     if new.shape != old.shape or new.dtype != old.dtype:
         return False
@@ -228,7 +228,7 @@ class MPCStructure:
         if len(box):
             lo = np.asarray(lb, dtype=np.float64).reshape(-1)[box]
             hi = np.asarray(ub, dtype=np.float64).reshape(-1)[box]
-            if not (np.all(np.isfinite(lo)) and np.array_equal(lo, hi)):
+            if not (np.isfinite(lo).all() and lo.tobytes() == hi.tobytes()):
                 return False
         x0 = s.x0_fast(b, lo)
         if x0 is None:

@@ -91,17 +91,23 @@ def peel(E, Ec, multi, single_rows_of_var, seed, n):
     cur = np.asarray(seed, dtype=np.int64)
     assigned[cur] = True
     blocks = []
+    touched_rows = np.zeros(len(multi), dtype=bool)
+    touched_vars = np.zeros(nv, dtype=bool)
     while len(cur):
-        rows = _rows_of_vars(Ec, cur)
-        rows = rows[~used[rows]]
+        touched_rows[:] = False
+        touched_rows[gather(Ec, cur)[0]] = True
+        rows = np.flatnonzero(touched_rows & ~used)
         if len(rows) == 0:
             break
         if len(rows) < n:
             rows = np.concatenate([rows, _single_rows(cur, single_rows_of_var, single_used)])
         used[rows] = True
-        np.subtract.at(open_rows, gather(E, rows[multi[rows]])[0], 1)
-        W = _vars_of_rows(E, rows)
-        W = W[~assigned[W]]
+        cols = gather(E, rows)[0]
+        open_rows -= np.bincount(cols[np.repeat(multi[rows], np.diff(E.indptr)[rows])],
+                                 minlength=nv)
+        touched_vars[:] = False
+        touched_vars[cols] = True
+        W = np.flatnonzero(touched_vars & ~assigned)
         assigned[W] = True
         later = open_rows[W] > 0
         for i in np.flatnonzero(with_single[W]):

@@ -327,15 +327,17 @@ def _first_differing(stack, tol):
     return int(bad[0]) if len(bad) else None
 
 
-def _fold_matrix(P, x1):
-    """``P[:, x_1]`` without x_1's own rows: q_eff = q + P_fold x0 (``None`` without x_1)."""
+def _fold_matrix(Pc, x1):
+    """``P[:, x_1]`` (``Pc``: P as CSC) without x_1's own rows: q_eff = q + P_fold x0
+    (``None`` without x_1)."""
     if x1 is None:
         return None
-    others = np.ones(P.shape[0])
+    others = np.ones(Pc.shape[0])
     others[x1] = 0.0
-    Pf = sp.csr_matrix(sp.diags(others) @ P[:, x1])
+    Pf = Pc[:, x1]
+    Pf.data = Pf.data * others[Pf.indices]
     Pf.eliminate_zeros()
-    return Pf
+    return Pf.tocsr()
 
 
 def _bound_sources(an, dyn_rows):
@@ -416,6 +418,8 @@ class Structure:
         self.N, self.n, self.m = chain.K + 1, chain.n, chain.m
         self.eliminated = chain.states[0] is None
         self.x_index, self.u_index = _index_maps(chain)
+        self.x_valid = self.x_index >= 0                  # False for an eliminated x_1
+        self.x_vars = self.x_index[self.x_valid]
         st = _Stages(self.x_index, self.u_index, qp.nv)
         self.x1 = None if self.eliminated else self.x_index[0].copy()
         self.block_rows = np.array(chain.blocks, dtype=np.int64)          # (K, n)
@@ -423,7 +427,8 @@ class Structure:
         self.Q, self.R = _cost_blocks(qp.P, st, self.N, self.n, self.m)
         _check_convex(self.Q, self.R)
         self.tolP = TOL * max(1.0, float(np.max(np.abs(qp.P.data))) if qp.P.nnz else 1.0)
-        self.P_fold = _fold_matrix(qp.P, self.x1)
+        Pc = qp.P.tocsc()
+        self.P_fold = _fold_matrix(Pc, self.x1)
         self.up, self.lo, fix_var = _bound_sources(an, self.block_rows.ravel())
         self.zero_g, self.zero_eq = an.zero_g, an.zero_eq
         hs = _Halfspaces(qp.G, an.gmulti, st, self.N, self.n, self.m)
@@ -435,8 +440,11 @@ class Structure:
         self.has_extra_source = np.zeros(qp.nv, dtype=bool)
         self.has_extra_source[self.up[0][qp.nv:]] = True
         self.has_extra_source[self.lo[0][qp.nv:]] = True
-        self._any_extra = bool(np.any(self.has_extra_source))
-        self._x1_sources(qp, an)
+        extra = self.has_extra_source.copy()
+        if self.x1 is not None:
+            extra[self.x1] = False         # x_1's dual comes from the QP's stationarity
+        self.extra_vars = np.flatnonzero(extra)
+        self._x1_sources(qp, an, Pc)
         # x0 alone carries a new b when nothing else depends on it
         nonx1_fix = np.setdiff1d(fix_var, self.x1) if self.x1 is not None else fix_var
         self.x0_only = (len(nonx1_fix) == 0 and self.G_fold is None
@@ -444,7 +452,7 @@ class Structure:
         self.fast_x0 = self._fast_x0_plan()
         self._A_pinv = self._f0 = None
 
-    def _x1_sources(self, qp, an):
+    def _x1_sources(self, qp, an, Pc):
         """What fixes x_1 (for x0 and for its dual): its equality row (``x1_eqrow``, -1 for
         none) or ``lb = ub`` alone (``x1_box``); its rows of P, A', G'."""
         self.x1_box = np.zeros(0, dtype=np.int64)
@@ -459,40 +467,53 @@ class Structure:
                 self.x1_eqrow[i] = rows[0]
                 self.x1_eqcoef[i] = an.E.data[an.E.indptr[rows[0]]]
         self.x1_box = self.x1[(self.x1_eqrow < 0) & an.box_fixed[self.x1]]
+        eq = self.x1_eqrow >= 0
+        self.x1_dual_map = (eq, self.x1_eqrow[eq], self.x1_eqcoef[eq], self.x1[~eq])
         # x_1's rows of [P A' G']: its stationarity gives its dual
-        self.KKT_x1 = sp.csr_matrix(sp.hstack([qp.P[self.x1], an.E.tocsc()[:, self.x1].T,
-                                               qp.G.tocsc()[:, self.x1].T]))
+        cols = [M[:, self.x1] for M in (Pc, an.Ec, qp.G.tocsc())]   # P is symmetric
+        self.KKT_x1 = sp.vstack(cols, format="csc").T.tocsr()
 
     # ------------------------------------------------------- the MPC model
+    def stages(self, f):
+        """Every stage's model data, in the shapes of a time-varying :class:`MPCProblem`:
+        ``A`` (N-1, n, n), ``B`` (N-1, n, m), ``f`` (K', n) of the current ``b``, ``Q``
+        (N-1, n, n; x_1's weight is a constant, read as 0), ``R`` (N-1, m, m), ``Qf``.
+        (An eliminated x_1 has no ``A_1`` (NaN) and no ``f_1``: K' = N-2.)"""
+        return dict(A=self.chain.A, B=self.chain.B, f=f, Q=self.Q[:-1], R=self.R, Qf=self.Q[-1])
+
     def model(self, f):
-        """The model arguments of :class:`~tinympc.MPCProblem` from the per-stage data
-        (``A_k``, ``B_k`` of the chain, ``Q_k``, ``R_k`` of the cost, ``f_k`` (K', n) of the
-        current ``b``): the one place where the stages become the model.
+        """The model arguments of :class:`~tinympc.MPCProblem` (A, B, f, Q, R, Qf) from the
+        per-stage data: the one place where the stages become the model.
 
         MPCProblem takes time-invariant data, so stages that differ raise
-        ``time-varying-dynamics``, ``time-varying-cost`` or ``time-varying-affine``. (When it
-        takes per-stage data, this returns the stacks instead: ``A = chain.A[first:]``, ...)
+        ``time-varying-dynamics``, ``time-varying-cost`` or ``time-varying-affine``; when it
+        takes per-stage arrays, the line below becomes ``return self.stages(f)``.
         """
-        chain, Q, R = self.chain, self.Q, self.R
-        first = 1 if self.eliminated else 0
+        return self._time_invariant(self.stages(f))
+
+    def _time_invariant(self, st):
+        """The stages' common A, B, f, Q, R, Qf, or the rule naming the first that differs."""
+        chain, first = self.chain, 1 if self.eliminated else 0
         if chain.variation is not None:
             raise NotMPCStructuredError("time-varying-dynamics", time_variation_message(chain))
-        k = _first_differing(Q[1:-1], self.tolP)
+        k = _first_differing(st["Q"][1:], self.tolP)
         if k is not None:
             raise NotMPCStructuredError("time-varying-cost", f"the state weight of x_{k + 2} "
                                                              "differs from that of x_2")
-        k = _first_differing(R, self.tolP)
+        k = _first_differing(st["R"], self.tolP)
         if k is not None:
             raise NotMPCStructuredError("time-varying-cost", f"the input weight of u_{k + 1} "
                                                              "differs from that of u_1")
-        scale = max(1.0, float(np.max(np.abs(f[0]))))
-        k = _first_differing(f[:, None, :], 1e-8 * scale)
+        f = st["f"]
+        k = _first_differing(f[:, None, :], 1e-8 * max(1.0, float(np.max(np.abs(f[0])))))
         if k is not None:
             raise NotMPCStructuredError(
                 "time-varying-affine", f"the affine term of the transition "
                                        f"{_transition(k + first)} differs from that of "
                                        f"{_transition(first)}")
-        return dict(A=chain.A[chain.k0], B=chain.B[chain.k0], Q=Q[1], R=R[0], Qf=Q[-1], f=f[0])
+        k0 = chain.k0
+        return dict(A=st["A"][k0], B=st["B"][k0], Q=st["Q"][1], R=st["R"][0], Qf=st["Qf"],
+                    f=f[0])
 
     def make_problem(self, data):
         """The :class:`~tinympc.MPCProblem` of the per-call ``data`` (:meth:`mpc_data`)."""
@@ -685,18 +706,16 @@ class Structure:
 
     # ------------------------------------------------------- back to the QP
     def primal(self, x, u):
-        v = np.zeros(self.nv)
-        valid = self.x_index >= 0
-        v[self.x_index[valid]] = x[valid]
+        v = np.empty(self.nv)
+        v[self.x_vars] = x[self.x_valid]
         v[self.u_index] = u
         return v
 
     def _box_duals(self, sol):
         """TinyMPC's box duals per QP variable (x_1's are 0: its dual comes from the QP)."""
         d = np.zeros(self.nv)
-        valid = self.x_index >= 0
         if sol.x_box_dual is not None:
-            d[self.x_index[valid]] = sol.x_box_dual[valid]
+            d[self.x_vars] = sol.x_box_dual[self.x_valid]
         if sol.u_box_dual is not None:
             d[self.u_index] = sol.u_box_dual
         if self.x1 is not None:
@@ -721,9 +740,9 @@ class Structure:
     def _halfspace_duals(self, sol, z):
         rows, kd, st, sl = self.hs
         sel = kd == 0
-        if sol.x_halfspace_dual is not None and np.any(sel):
+        if sol.x_halfspace_dual is not None and sel.any():
             z[rows[sel]] = sol.x_halfspace_dual[st[sel], sl[sel]]
-        if sol.u_halfspace_dual is not None and np.any(~sel):
+        if sol.u_halfspace_dual is not None and not sel.all():
             z[rows[~sel]] = sol.u_halfspace_dual[st[~sel], sl[~sel]]
 
     def duals(self, qp, sol, v):
@@ -732,7 +751,7 @@ class Structure:
         d = self._box_duals(sol)
         extra = self.has_extra_source
         z_box = np.where(extra, 0.0, d)
-        if self._any_extra and np.any(d[extra] != 0.0):
+        if len(self.extra_vars) and (d[self.extra_vars] != 0.0).any():
             self._source_duals(qp, np.where(extra, d, 0.0), y, z, z_box)
         if len(self.hs[0]):
             self._halfspace_duals(sol, z)
@@ -741,7 +760,7 @@ class Structure:
         if self.x1 is not None:
             # x_1's dual from stationarity of the QP itself (its weight may differ from Q)
             rx = self.KKT_x1 @ np.concatenate([v, y, z]) + qp.q[self.x1] + z_box[self.x1]
-            eq = self.x1_eqrow >= 0
-            y[self.x1_eqrow[eq]] -= rx[eq] / self.x1_eqcoef[eq]
-            z_box[self.x1[~eq]] -= rx[~eq]
+            eq, rows, coef, free = self.x1_dual_map
+            y[rows] -= rx[eq] / coef
+            z_box[free] -= rx[~eq]
         return y, z, z_box

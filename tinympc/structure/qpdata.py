@@ -45,11 +45,13 @@ def _vector(name, v, size, default, allow_pos_inf=False, allow_neg_inf=False):
         raise DataError(name, f"cannot be converted to a float vector ({exc})") from None
     if v.shape != (size,):
         raise DataError(name, f"has {v.size} entries, expected {size}")
-    if np.any(np.isnan(v)):
+    if np.isfinite(v).all():
+        return v
+    if np.isnan(v).any():
         raise DataError(name, "contains NaN")
-    if not allow_pos_inf and np.any(v == np.inf):
+    if not allow_pos_inf and (v == np.inf).any():
         raise DataError(name, "contains +inf")
-    if not allow_neg_inf and np.any(v == -np.inf):
+    if not allow_neg_inf and (v == -np.inf).any():
         raise DataError(name, "contains -inf")
     return v
 
@@ -107,22 +109,19 @@ def _matrix_parts(M):
         if M.format not in ("csr", "csc"):
             M = M.tocsr()
         arrays = (M.indptr, M.indices, M.data)
-        return (M.format, M.shape) + tuple(a.dtype.str for a in arrays), arrays
+        return (M.format, M.shape, M.indptr.dtype, M.indices.dtype, M.data.dtype), arrays
     M = np.asarray(M, dtype=np.float64)
     return ("dense", M.shape), (M,)
 
 
 def _vector_parts(h, lb, ub):
     """Which entries of h, lb, ub are finite and which variables have lb == ub."""
-    parts = []
-    for v in (h, lb, ub):
-        v = None if v is None else np.asarray(v, dtype=np.float64).reshape(-1)
-        parts.append((("none",), ()) if v is None else ((v.size,), (np.isfinite(v),)))
-    if lb is not None and ub is not None:
-        lbv = np.asarray(lb, dtype=np.float64).reshape(-1)
-        ubv = np.asarray(ub, dtype=np.float64).reshape(-1)
-        if lbv.shape == ubv.shape:
-            parts.append(((lbv.size,), (lbv == ubv,)))
+    h, lb, ub = (None if v is None else np.asarray(v, dtype=np.float64).reshape(-1)
+                 for v in (h, lb, ub))
+    parts = [(("none",), ()) if v is None else ((v.size,), (np.isfinite(v),))
+             for v in (h, lb, ub)]
+    if lb is not None and ub is not None and lb.shape == ub.shape:
+        parts.append(((lb.size,), (lb == ub,)))
     return parts
 
 
