@@ -77,6 +77,13 @@ def test_per_stage_dynamics_and_weights_are_read(order, x0_mode):
     f, _ = st.affine(QPData(**qp))
     for k in range(len(f)):
         np.testing.assert_allclose(f[k], prob.f[px[k + 1]], atol=1e-10)
+    # the per-stage model data, in the shapes of a time-varying MPCProblem
+    stages = st.stages(f)
+    assert stages["A"].shape == (N - 1, n, n) and stages["B"].shape == (N - 1, n, m)
+    assert stages["Q"].shape == (N - 1, n, n) and stages["R"].shape == (N - 1, m, m)
+    assert stages["f"].shape == (N - 1 - first, n) and stages["Qf"].shape == (n, n)
+    np.testing.assert_allclose(stages["Q"][2], Q[2][np.ix_(px[2 - first], px[2 - first])],
+                               atol=1e-10)
     # MPCProblem takes time-invariant data: the QP is refused, naming the first transition
     with pytest.raises(tinympc.NotMPCStructuredError) as info:
         tinympc.structure.detect(**qp)

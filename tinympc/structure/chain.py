@@ -284,7 +284,9 @@ def stage_layers(E, blocks, start=None, end=None, fixed=None, leaf=None):
 # -------------------------------------------------------------- per-stage reading
 
 class _LocalRows:
-    """The chain's rows as dense blocks ``L[k]`` (n, w) on the variables ``V[k]`` of block k."""
+    """The chain's rows as dense blocks ``L[k]`` (n, w) on the variables ``V[k]`` of block k,
+    and ``M[k]``, the same normalized (``D_k^{-1} L[k]``, rows in the order of the sorted
+    states they define)."""
 
     def __init__(self, E, blocks, V):
         K, n, nv = len(blocks), len(blocks[0]), E.shape[1]
@@ -295,6 +297,7 @@ class _LocalRows:
         blk = owner // n
         self.L = np.zeros((K, n, max(len(v) for v in V)))
         self.L[blk, owner % n, self.loc(blk, cols)] = vals
+        self.M = np.full_like(self.L, np.nan)     # normalized rows (:func:`_normalize`)
 
     def loc(self, k, variables):
         """Columns of ``variables`` in the local block(s) ``k`` (broadcast)."""
@@ -326,6 +329,13 @@ def _normalize(rows, ks, S):
     rows.M[ks] = np.linalg.solve(D, rows.L[ks])
 
 
+def _sorted_rows(X, columns=False):
+    """Each row (or column) of ``X`` sorted: a signature independent of the numbering."""
+    if X is None:
+        return None
+    return np.sort(X.T if columns else X, axis=1)
+
+
 def _unequal(a, b, tol):
     """(len(a), len(b)) mask: row i of ``a`` differs from row j of ``b`` (False if one is None)."""
     if a is None or b is None:
@@ -342,7 +352,6 @@ class _Reader:
     def __init__(self, E, blocks, lay):
         self.lay, self.K, self.n, self.m = lay, lay.K, lay.n, lay.m
         self.rows = _LocalRows(E, blocks, lay.V)
-        self.rows.M = np.full_like(self.rows.L, np.nan)
         self.S = list(lay.S)
         self.U = list(lay.U)
         self.order_S = [None] * (self.K + 1)
@@ -376,9 +385,10 @@ class _Reader:
                 Bp = self.part(0, self.rows.M[0], others)
         if k0 + 1 < self.K and S[k0 + 2] is not None:
             An = self.part(k0 + 1, self.rows.M[k0 + 1], S[k0 + 1])
-        srt = lambda X, axis=1: None if X is None else np.sort(X, axis=axis)   # noqa: E731
-        mismatch = (_unequal(srt(A0), srt(Ap), tol) + _unequal(srt(B0), srt(Bp), tol)
-                    + _unequal(srt(An, 0).T if An is not None else None, srt(A0, 0).T, tol))
+        mismatch = (_unequal(_sorted_rows(A0), _sorted_rows(Ap), tol)
+                    + _unequal(_sorted_rows(B0), _sorted_rows(Bp), tol)
+                    + _unequal(_sorted_rows(An, columns=True), _sorted_rows(A0, columns=True),
+                               tol))
         mismatch = mismatch * np.ones((n, n))
         amax = max(float(np.max(np.abs(A0))), 1e-300)
         perm = _assign(1e3 * mismatch - np.abs(A0) / amax)

@@ -11,6 +11,7 @@ The per-stage data become an :class:`~tinympc.MPCProblem` in one place,
 """
 
 import itertools
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.sparse as sp
@@ -390,8 +391,8 @@ class _Halfspaces:
         first = np.searchsorted(key[order], key[order])
         slot = np.empty(len(rows), dtype=np.int64)
         slot[order] = np.arange(len(rows)) - first
-        count = lambda k: int(slot[kind == k].max()) + 1 if np.any(kind == k) else 0  # noqa
-        self.p_x, self.p_u = count(0), count(1)
+        self.p_x, self.p_u = (int(slot[kind == k].max()) + 1 if np.any(kind == k) else 0
+                              for k in (0, 1))
         self.Gx, self.Gu = np.zeros((N, self.p_x, n)), np.zeros((N - 1, self.p_u, m))
         keep = own | x1_only[owner]
         for W, k in ((self.Gx, 0), (self.Gu, 1)):
@@ -544,10 +545,8 @@ class Structure:
             if np.any(~eq & ~np.isin(self.x1, self.x1_box)):
                 return None
             x0_rows = self.x1_eqrow[eq]
-        plan = lambda: None   # noqa: E731  (a namespace)
-        plan.b_keep = np.setdiff1d(np.arange(self.me), x0_rows)
-        plan.lb_keep = np.setdiff1d(np.arange(self.nv), self.x1_box)
-        return plan
+        return SimpleNamespace(b_keep=np.setdiff1d(np.arange(self.me), x0_rows),
+                               lb_keep=np.setdiff1d(np.arange(self.nv), self.x1_box))
 
     def x0_fast(self, b, box_values):
         """x0 for a new ``b`` (and values of lb = ub on :attr:`x1_box`) that only moves x0
