@@ -328,3 +328,6 @@ def test_a_matrix_changed_in_place_is_never_missed(x0_mode):
     after = solve()
     assert after.extras["structure"] is second
     assert (cache.misses, cache.hits) == (3, 2)
+    qp["P"].data *= 2.0                  # changed in place after hits: still a new structure
+    assert solve().extras["structure"] is not second
+    assert (cache.misses, cache.hits) == (4, 2)

@@ -49,7 +49,8 @@ class StructureCache:
         self.hits = 0
         self.misses = 0
         self._lock = threading.Lock()
-        self._idle = collections.OrderedDict()     # key -> [MPCStructure, ...], LRU first
+        # frozen key -> (the same key, [MPCStructure, ...]), least recently used first
+        self._idle = collections.OrderedDict()
         self._count = 0
 
     def __len__(self):
@@ -69,39 +70,42 @@ class StructureCache:
 
         A cached structure with the same fingerprint is taken out and updated with the new
         vectors; otherwise the QP is detected anew. On leaving the block the structure is
-        put back, unless the block (or the update) raised: then it is dropped.
+        put back (under the cache's own frozen key, never the look-up's probe), unless the
+        block (or the update) raised: then it is dropped.
         """
-        key = fingerprint(P, G, A, h, lb, ub, copy=False)    # a probe: copies nothing
-        st = self._take(key)
+        probe = fingerprint(P, G, A, h, lb, ub, copy=False)    # copies nothing
+        key, st = self._take(probe)
         if st is None:
-            key = key.frozen()       # kept: the caller may change its arrays afterwards
+            key = probe.frozen()     # kept: the caller may change its arrays afterwards
             st = detect(P, q, G, h, A, b, lb, ub)
         else:
             st.update(q, h, b, lb, ub)
         yield st
         self._put(key, st)
 
-    def _take(self, key):
+    def _take(self, probe):
+        """``(frozen key, structure)`` of an idle structure matching ``probe``, or
+        ``(None, None)``."""
         with self._lock:
-            idle = self._idle.get(key)
-            if not idle:
+            entry = self._idle.get(probe)        # the one comparison of the arrays
+            if not entry:
                 self.misses += 1
-                return None
+                return None, None
+            key, idle = entry
             st = idle.pop()
             if not idle:
-                del self._idle[key]
+                del self._idle[key]               # found by identity: no comparison
             self._count -= 1
             self.hits += 1
-            return st
+            return key, st
 
     def _put(self, key, st):
         with self._lock:
-            self._idle.setdefault(key, []).append(st)
+            self._idle.setdefault(key, (key, []))[1].append(st)
             self._idle.move_to_end(key)
             self._count += 1
             while self._count > self.maxsize:
-                oldest = next(iter(self._idle))
-                idle = self._idle[oldest]
+                oldest, idle = next(iter(self._idle.values()))
                 idle.pop(0)
                 if not idle:
                     del self._idle[oldest]
