@@ -185,57 +185,82 @@ def obstacle_avoidance(duration=2.2, engine="auto", out=None, dt=0.01, N=20, set
     (the previous MPC solution, shifted): :func:`quadrotor.obstacle_halfspaces`.
     The halfspaces of stage 1 are disabled (``x_1 = x0`` is data).
     """
-    g = dict(OBSTACLE, **(geometry or {}))
-    ball = qx.SwingingBall(pivot=g["pivot"], length=g["length"],
-                           amplitude=np.radians(g["amplitude_deg"]), period=g["period"],
-                           phase=g["phase"], radius=g["radius"], plane="yz")
-    safe = g["radius"] + g["drone_radius"]
-    hover = np.asarray(g["hover"], dtype=float)
-    prob = cf.hover_problem(dt, N)
-    steps = np.arange(N) * dt
+    setup = ObstacleSetup(dt, N, engine, settings, geometry)
+    ctrl, hover = setup.controller, setup.hover
+    res = qx.simulate(ctrl, cf.hover_state(hover), qx.HoverReference(hover), duration, dt,
+                      substeps=5, on_step=setup.on_step)
+    row = setup.metrics(res)
+    files = []
+    if out:
+        files.append(qx_plots().plot_obstacle(
+            res, setup.ball, setup.safe, setup.plane_x,
+            f"Swinging-ball avoidance with the plane x <= {setup.plane_x:g}: 100 Hz, N = {N}",
+            out, "obstacle_avoidance.png"))
+    return [row], [res], files
 
-    def halfspaces(t, position, last):
-        centers = ball.center(t)[0] + steps[:, None] * ball.velocity(t)[0]
+
+class ObstacleSetup:
+    """The obstacle experiment's ball, its MPC controller and per-step halfspace update.
+
+    ``on_step(k, t, x12, controller)`` re-linearizes the ball into the controller's
+    halfspaces at every step (the hook of :func:`quadrotor.simulate`); ``metrics(res)``
+    gives the experiment's row of a closed loop flown with it.
+    """
+
+    def __init__(self, dt, N, engine, settings, geometry):
+        g = dict(OBSTACLE, **(geometry or {}))
+        self.ball = qx.SwingingBall(pivot=g["pivot"], length=g["length"],
+                                    amplitude=np.radians(g["amplitude_deg"]),
+                                    period=g["period"], phase=g["phase"], radius=g["radius"],
+                                    plane="yz")
+        self.safe = g["radius"] + g["drone_radius"]
+        self.hover = np.asarray(g["hover"], dtype=float)
+        self.plane_x = g["plane_x"]
+        self.N, self.steps = N, np.arange(N) * dt
+        prob = cf.hover_problem(dt, N)
+        prob.set_constraints(x_halfspaces=self.halfspaces(0.0, self.hover, None))
+        self.controller = _make("tinympc", prob, engine, settings or OBSTACLE_SETTINGS)
+        self.reachable = []
+
+    def halfspaces(self, t, position, last):
+        ball = self.ball
+        centers = ball.center(t)[0] + self.steps[:, None] * ball.velocity(t)[0]
         if last is None:
-            predicted = np.tile(position, (N, 1))
+            predicted = np.tile(position, (self.N, 1))
         else:
             xs = last.x[:, 0:3]
             predicted = np.vstack([position, xs[2:], xs[-1:]])
-        return qx.obstacle_halfspaces(predicted, centers, safe, g["plane_x"])
+        return qx.obstacle_halfspaces(predicted, centers, self.safe, self.plane_x)
 
-    prob.set_constraints(x_halfspaces=halfspaces(0.0, hover, None))
-    ctrl = _make("tinympc", prob, engine, settings or OBSTACLE_SETTINGS)
+    def on_step(self, k, t, e, controller):
+        controller.solver.update(x_halfspaces=self.halfspaces(t, e[0:3], controller.last))
+        self.reachable.append(stage2_least_violation(controller.solver.problem, e))
 
-    reachable = []
+    def metrics(self, res):
+        """The row of the closed loop ``res`` flown by :attr:`controller`."""
+        row = clearance_metrics(res, self.ball, self.safe, self.plane_x, self.hover)
+        ctrl = self.controller
+        # the MPC problem's own constraints, by every returned solution (row 0: the sphere's
+        # tangent halfspace, row 1: the plane; see quadrotor.obstacle_halfspaces)
+        row.update(qx.solver_metrics(ctrl.checks, row_names=("sphere", "plane")))
+        # steps whose QP is infeasible already at stage 2 (no input in the box meets a row)
+        least = np.array(self.reachable)
+        row.update(stage2_infeasible=int(np.sum(np.any(least > 0, axis=1))),
+                   stage2_least_violation=float(max(0.0, np.max(least))))
+        res.extra.update(checks=ctrl.checks, stage2_least_violation=least)
+        return row
 
-    def on_step(k, t, e, controller):
-        controller.solver.update(x_halfspaces=halfspaces(t, e[0:3], controller.last))
-        reachable.append(stage2_least_violation(controller.solver.problem, e))
 
-    res = qx.simulate(ctrl, cf.hover_state(hover), qx.HoverReference(hover), duration, dt,
-                      substeps=5, on_step=on_step)
+def clearance_metrics(res, ball, safe, plane_x, hover):
+    """Tracking metrics plus the ball's clearance and the plane's violation of a closed loop."""
     dist = np.linalg.norm(res.positions - ball.center(res.times), axis=1)
     row = qx.tracking_metrics(res)
     row.update(min_clearance_m=float(np.min(dist) - safe),
                penetration_m=float(max(0.0, safe - np.min(dist))),
-               plane_violation_m=float(max(0.0, np.max(res.positions[:, 0]) - g["plane_x"])),
+               plane_violation_m=float(max(0.0, np.max(res.positions[:, 0]) - plane_x)),
                final_err_m=float(np.linalg.norm(res.positions[-1] - hover)))
-    # the MPC problem's own constraints, by every returned solution (row 0: the sphere's
-    # tangent halfspace, row 1: the plane; see quadrotor.obstacle_halfspaces)
-    row.update(qx.solver_metrics(ctrl.checks, row_names=("sphere", "plane")))
-    # steps whose QP is infeasible already at stage 2 (no input in the box meets a row)
-    least = np.array(reachable)
-    row.update(stage2_infeasible=int(np.sum(np.any(least > 0, axis=1))),
-               stage2_least_violation=float(max(0.0, np.max(least))))
-    res.extra.update(ball=ball, safe_distance=safe, distance=dist, checks=ctrl.checks,
-                     stage2_least_violation=least)
-    files = []
-    if out:
-        files.append(qx_plots().plot_obstacle(
-            res, ball, safe, g["plane_x"],
-            f"Swinging-ball avoidance with the plane x <= {g['plane_x']:g}: 100 Hz, N = {N}",
-            out, "obstacle_avoidance.png"))
-    return [row], [res], files
+    res.extra.update(ball=ball, safe_distance=safe, distance=dist)
+    return row
 
 
 def stage2_least_violation(problem, x0):

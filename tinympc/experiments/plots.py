@@ -7,8 +7,10 @@ import numpy as np
 
 from ..models import crazyflie as cf
 
-COLORS = {"TinyMPC": "tab:blue", "OSQP": "tab:orange", "LQR + clipping": "tab:red"}
-STYLES = {"TinyMPC": "-", "OSQP": "--", "LQR + clipping": ":"}
+COLORS = {"TinyMPC": "tab:blue", "OSQP": "tab:orange", "LQR + clipping": "tab:red",
+          "PID (firmware)": "tab:green", "Mellinger (firmware)": "tab:purple"}
+STYLES = {"TinyMPC": "-", "OSQP": "--", "LQR + clipping": ":", "PID (firmware)": "-.",
+          "Mellinger (firmware)": "-"}
 MOTOR_COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:purple"]
 
 
@@ -185,4 +187,59 @@ def plot_obstacle(res, ball, safe_distance, plane_x, title, out, name):
     _inputs(axes[1, 0], res, "TinyMPC motor commands")
     _iterations(axes[1, 1], [res])
     fig.suptitle(title, fontsize=13)
+    return _save(fig, out, name)
+
+
+def _precip_commands(ax, res):
+    """Pre-clip motor commands of one flight against the limits 0 and 1 (the paper's Fig. 4)."""
+    t = res.times[:len(res.commands)]
+    for i in range(4):
+        ax.plot(t, res.commands[:, i], color=MOTOR_COLORS[i], lw=0.8, label=f"M{i + 1}")
+    ax.axhline(1.0, color="k", lw=1.2, ls="--", label="limits")
+    ax.axhline(0.0, color="k", lw=1.2, ls="--")
+    lo = min(-0.1, float(np.min(res.commands, initial=0.0)) - 0.05)
+    hi = max(1.1, float(np.max(res.commands, initial=1.0)) + 0.05)
+    ax.set_ylim(max(lo, -2.0), min(hi, 3.0))
+    crash = res.extra.get("crash")
+    title = res.name + ("" if crash is None else f" (crash at {crash[0]:.2f} s)")
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel("time [s]")
+
+
+def plot_flights(results, title, out, name, top_view=True):
+    """The baselines' flights: path (top view x-y, or side view y-z), position error, and
+    each controller's motor commands before clipping against the limits [0, 1]."""
+    plt = _plt()
+    n = len(results)
+    fig = plt.figure(figsize=(max(12, 3.2 * n), 8.5))
+    grid = fig.add_gridspec(2, 2 * n)
+    ax = fig.add_subplot(grid[0, :n])
+    i, j = (0, 1) if top_view else (1, 2)
+    ref = results[0].references
+    ax.plot(ref[:, i], ref[:, j], color="k", lw=3, alpha=0.25, label="reference")
+    for res in results:
+        ax.plot(res.positions[:, i], res.positions[:, j], label=res.name, **_style(res.name))
+        if res.extra.get("crash") is not None:
+            ax.plot(*res.positions[-1, [i, j]], "x", color=COLORS.get(res.name, "k"), ms=9)
+    ax.plot(*results[0].positions[0, [i, j]], "ko", ms=5, label="start")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("xyz"[i] + " [m]")
+    ax.set_ylabel("xyz"[j] + " [m]")
+    ax.set_title("trajectory, " + ("top view" if top_view else "side view") + " (x: crash)")
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(grid[0, n:])
+    for res in results:
+        err = np.linalg.norm(res.positions - res.references[:, 0:3], axis=1)
+        ax.plot(res.times, 100 * err, label=res.name, **_style(res.name))
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("position error [cm]")
+    ax.set_title("distance from the reference")
+    ax.legend(fontsize=8)
+    for k, res in enumerate(results):
+        ax = fig.add_subplot(grid[1, 2 * k:2 * k + 2])
+        _precip_commands(ax, res)
+        if k == 0:
+            ax.set_ylabel("motor command before clipping")
+            ax.legend(fontsize=7, ncol=3, loc="upper right")
+    fig.suptitle(title, fontsize=12)
     return _save(fig, out, name)

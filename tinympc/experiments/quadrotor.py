@@ -353,7 +353,8 @@ def tracking_metrics(res, skip=0.0):
 
 
 COLUMNS = {
-    "controller": ("controller", "{:<16s}"),
+    "controller": ("controller", "{:<20s}"),
+    "crash": ("crash", "{:>24s}"),
     "rmse_m": ("RMSE [m]", "{:>9.4f}"),
     "rmse_after_1s_m": ("RMSE t>1s [m]", "{:>13.4f}"),
     "max_err_m": ("max err [m]", "{:>11.4f}"),
@@ -361,8 +362,10 @@ COLUMNS = {
     "max_speed_mps": ("max speed [m/s]", "{:>15.2f}"),
     "u_violation": ("max u viol", "{:>10.1e}"),
     "saturated_pct": ("sat. steps [%]", "{:>14.1f}"),
+    "outside_pct": ("steps u outside [%]", "{:>19.1f}"),
     "iters_mean": ("iters mean", "{:>10.1f}"),
     "iters_max": ("iters max", "{:>9d}"),
+    "iters_max_warm": ("iters max after 1st", "{:>19d}"),
     "solve_ms_mean": ("solve mean [ms]", "{:>15.3f}"),
     "solve_ms_max": ("solve max [ms]", "{:>14.3f}"),
     "not_solved": ("not solved", "{:>10d}"),
