@@ -1,8 +1,10 @@
 """Demos behind ``python -m tinympc demo``.
 
-The default is the fast figure eight of the Crazyflie 2.1 model (the TinyMPC paper's
-hardware experiment, in simulation); ``demo --list`` names the others. Each prints its
-metrics table and writes its plots to ``--out``.
+The default is the 90 deg attitude recovery of the Crazyflie 2.1 model against the
+firmware's controllers on the harder plant (the TinyMPC paper's hardware experiment, in
+simulation; the experiment where the difference shows best, docs/experiments.md section
+4); ``demo --list`` names the others. Each prints its metrics table and writes its plots
+to ``--out``.
 """
 
 import time
@@ -100,14 +102,63 @@ def obstacle(out=DEFAULT_OUT):
     return _report("", rows, ex.OBSTACLE_COLUMNS, files, start)
 
 
+def _baselines(title, run, columns, out):
+    start = time.perf_counter()
+    print(title + " ...")
+    rows, results, files = run(out)
+    code = _report("", rows, columns, files, start)
+    for res in results:
+        crash = res.extra.get("crash")
+        if crash is not None:
+            print(f"{res.name}: crashed at t = {crash[0]:.2f} s ({crash[1]})")
+    return code
+
+
+_HARDER = ("harder plant: 30 ms motor lag, 4 ms delay, +3 % mass, +5 % inertia, noisy "
+           "100 Hz estimates (seed 0)")
+
+
+def recovery_baselines(out=DEFAULT_OUT):
+    """90 deg roll recovery, harder plant: TinyMPC vs the firmware's PID and Mellinger."""
+    from .experiments import baselines as bl
+
+    return _baselines("Crazyflie 2.1, recovery from a 90 deg roll error, 2 s; " + _HARDER
+                      + "; TinyMPC 500 Hz N = 15, OSQP, LQR + clipping, firmware PID and "
+                        "Mellinger", lambda o: bl.attitude_recovery(out=o),
+                      bl.FLIGHT_COLUMNS, out)
+
+
+def figure_eight_baselines(out=DEFAULT_OUT):
+    """Fast figure eight (1.5 m/s), harder plant: TinyMPC vs the firmware's PID, Mellinger."""
+    from .experiments import baselines as bl
+
+    return _baselines("Crazyflie 2.1, fast figure eight (1.5 m/s peak), one period; " + _HARDER
+                      + "; TinyMPC 500 Hz N = 15, OSQP, LQR + clipping, firmware PID and "
+                        "Mellinger", lambda o: bl.figure_eight("fast", out=o),
+                      bl.FLIGHT_COLUMNS, out)
+
+
+def obstacle_baselines(out=DEFAULT_OUT):
+    """Swinging ball and plane x <= 0, harder plant: TinyMPC vs the firmware's controllers."""
+    from .experiments import baselines as bl
+
+    return _baselines("Crazyflie 2.1, swinging-ball avoidance with the plane x <= 0, 2.2 s; "
+                      + _HARDER + "; TinyMPC 100 Hz N = 20, firmware PID and Mellinger "
+                                  "(holding the hover point)",
+                      lambda o: bl.obstacle(out=o), bl.OBSTACLE_COLUMNS, out)
+
+
 DEMOS = {
+    "attitude-recovery-baselines": recovery_baselines,
+    "figure-eight-baselines": figure_eight_baselines,
+    "obstacle-baselines": obstacle_baselines,
     "figure-eight": figure_eight_fast,
     "figure-eight-slow": figure_eight_slow,
     "attitude-recovery": attitude_recovery,
     "obstacle": obstacle,
     "double-integrator": double_integrator,
 }
-DEFAULT = "figure-eight"
+DEFAULT = "attitude-recovery-baselines"
 
 
 def run_demo(name=None, list_only=False, out=DEFAULT_OUT):

@@ -180,6 +180,10 @@ def flight_metrics(res):
     row["outside_pct"] = 100.0 * outside_fraction(res.commands)
     row["iters_max_warm"] = int(np.max(res.iterations[1:])) if len(res.iterations) > 1 else 0
     row["min_height_m"] = float(np.min(res.states[:, 2]))
+    if not np.any(res.iterations):         # no solver (LQR, the firmware's): no solver columns
+        for key in ("iters_mean", "iters_max", "iters_max_warm", "solve_ms_mean",
+                    "solve_ms_max", "not_solved"):
+            row.pop(key)
     return row
 
 
@@ -250,11 +254,13 @@ def obstacle(duration=2.2, controllers=("tinympc", "pid", "mellinger"), conditio
             ctrl, hook = make(kind, dt), None
         res = fly(ctrl, cf.hover_state(setup.hover), qx.HoverReference(setup.hover), duration,
                   dt, conditions, seed, on_step=hook)
+        row = flight_metrics(res)
         if kind == "tinympc":
-            row = setup.metrics(res)
+            more = setup.metrics(res)
         else:
-            row = ex.clearance_metrics(res, setup.ball, setup.safe, setup.plane_x, setup.hover)
-        row.update({k: v for k, v in flight_metrics(res).items() if k not in row})
+            more = ex.clearance_metrics(res, setup.ball, setup.safe, setup.plane_x, setup.hover)
+        tracking = qx.tracking_metrics(res)
+        row.update({k: v for k, v in more.items() if k not in tracking})
         rows.append(row)
         results.append(res)
     files = []

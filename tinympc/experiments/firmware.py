@@ -16,10 +16,10 @@ in its units (counts per degree, per rad, ...). The firmware's constants that en
 real vehicle's thrust per count and weight are replaced by the model's, so that every
 controller starts from the same hover thrust:
 
-- PID: ``thrustBase`` 36000 counts -> the model's hover command, 0.450 * 65535 = 29490;
-  ``thrustMin`` 20000 -> scaled by the same ratio, 16383;
+- PID: ``thrustBase`` 36000 counts -> the model's hover command, 0.450 * 65535 = 29491;
+  ``thrustMin`` 20000 -> scaled by the same ratio, 16384;
 - Mellinger: ``mass`` 0.029 kg (``CF_MASS``) -> the model's 0.027 kg; ``massThrust``
-  132000 counts per newton -> ``65535 / (4 k_t)`` = 111345 counts per newton.
+  132000 counts per newton -> ``65535 / (4 k_t)`` = 111340 counts per newton.
 
 Frames: the firmware's "legacy" pitch (positive = nose up, gyro y negated) and its
 propeller spin directions are undone here: roll, pitch and yaw are the right-handed body
@@ -30,6 +30,13 @@ pairs of sign flips cancel, so the closed loops are the firmware's.
 Rates: the PID's attitude and rate loops run at 500 Hz, its position and velocity loops at
 100 Hz (every fifth call; both run on the first call, as at the firmware's tick 0);
 Mellinger runs at 500 Hz. Call the controllers at 500 Hz (``dt = 0.002``).
+
+On the bare model (motors that follow their command instantly, an unfiltered gyro) the
+rate loops' derivative term (kd 2.5) limit-cycles at the 250 Hz Nyquist rate: one count
+of roll command changes the roll rate by 1.0e-3 deg/s in one 2 ms step, so the discrete D
+term's loop gain is 2.5 / 0.002 * 1.0e-3 = 1.27 > 1. On the drone the motors' lag (and the
+80 Hz gyro filter) damps it; any first-order motor lag of 10 ms or more does here
+(tests/test_baselines.py), and the harder plant has one.
 
 Not modelled: the firmware's D-term low-pass filters (on in the position loops, where
 ``kd = 0``, and off in the attitude loops: they change nothing here), the integer rounding
@@ -55,7 +62,7 @@ def counts_per_newton(params=None):
 
 
 def hover_counts(params=None):
-    """The model's hover command in counts (29490 for the defaults)."""
+    """The model's hover command in counts (29491 for the defaults)."""
     return float(cf.hover_input(params)[0] * PWM_MAX)
 
 
