@@ -24,6 +24,7 @@ import numpy as np
 
 from ..bench import report
 from ..models import crazyflie as cf
+from . import baselines as bl
 from . import crazyflie as ex
 from . import plots
 from . import quadrotor as qx
@@ -170,6 +171,107 @@ def settings_check():
     return qx.markdown_table(rows, SETTINGS_DOC), rows
 
 
+# ------------------------------------------------- against the firmware's controllers
+BASELINE_DOC = ["controller", "crash", "max_err_m", "rmse_m", "u_violation", "outside_pct",
+                "saturated_pct", "iters_mean", "iters_max", "iters_max_warm", "solve_ms_mean",
+                "not_solved", "steps", "polished", "mpc_u_violation"]
+BASELINE_OBSTACLE_DOC = ["controller", "crash", "min_clearance_m", "penetration_m",
+                         "plane_violation_m", "max_err_m", "u_violation", "outside_pct",
+                         "iters_mean", "iters_max", "not_solved", "steps", "polished",
+                         "at_budget", "stage2_infeasible"]
+#: Seeds of the recovery's repeat (the noise; the plant is the same).
+RECOVERY_SEEDS = (0, 1, 2, 3, 4)
+
+
+def plant_table():
+    """The harder plant's conditions, from :data:`tinympc.models.plant.HARDER`."""
+    from ..models.plant import HARDER
+    c = HARDER
+    rows = [("motor time constant (first order)", f"{1e3 * c.motor_time_constant:g} ms"),
+            ("command delay", f"{1e3 * c.delay:g} ms"),
+            ("estimate updates (motion capture)", f"{c.mocap_rate:g} Hz; between them position "
+             "predicted with the estimated velocity, attitude integrated with the gyro"),
+            ("noise (std): position, velocity, attitude, gyro",
+             f"{1e3 * c.position_noise:g} mm, {1e2 * c.velocity_noise:g} cm/s, "
+             f"{np.degrees(c.attitude_noise):g} deg, {c.gyro_noise:g} rad/s"),
+            ("plant mass, inertia vs the controllers' model",
+             f"{100 * c.mass_error:+g} %, {100 * c.inertia_error:+g} %"),
+            ("integration", f"RK4 steps of at most {1e3 * c.max_step:g} ms, motors exact")]
+    return "| condition | value |\n|---|---|\n" + "".join(f"| {a} | {b} |\n" for a, b in rows)
+
+
+def _crash_lines(rows):
+    crashed = [f"{r['controller']} at {r['crash']}" for r in rows if r["crash"] != "no"]
+    return "crashed: " + ("; ".join(crashed) if crashed else "none") + "."
+
+
+def _row(rows, name):
+    return next(r for r in rows if r["controller"] == name)
+
+
+def baselines_figure_eight(out):
+    rows, results, files = bl.figure_eight("fast", out=out)
+    mpc = _row(rows, "TinyMPC")
+    text = [f"Fast figure eight (1.5 m/s peak), one period ({len(results[0].iterations)} steps "
+            "at 500 Hz), from hover at rest at its centre; seed 0:", "",
+            qx.markdown_table(rows, BASELINE_DOC),
+            f"TinyMPC: {_first_and_warm(results[0])} (the issue's target: at most 7 after "
+            f"the first step); {_crash_lines(rows)}"]
+    return "\n".join(text), {"baselines, fast figure eight": f for f in files}, rows
+
+
+def baselines_recovery(out):
+    rows, results, files = bl.attitude_recovery(90.0, duration=2.0, out=out)
+    kinds = ("tinympc", "lqr", "pid", "mellinger")
+    repeat = {}
+    for seed in RECOVERY_SEEDS:
+        got, _, _ = bl.attitude_recovery(90.0, duration=2.0, controllers=kinds, seed=seed)
+        for r in got:
+            repeat.setdefault(r["controller"], []).append(r)
+    lines = ["| controller | crashes | max err median [m] | max err worst [m] | max u viol worst |",
+             "|---|---|---|---|---|"]
+    for name, got in repeat.items():
+        errs = [r["max_err_m"] for r in got]
+        lines.append(f"| {name} | {sum(r['crashed_bool'] for r in got)} of {len(got)} | "
+                     f"{np.median(errs):.4f} | {np.max(errs):.4f} | "
+                     f"{max(r['u_violation'] for r in got):.1e} |")
+    text = ["Recovery from a 90 deg roll error at the hover point (1 m), 2 s at 500 Hz; seed 0:",
+            "", qx.markdown_table(rows, BASELINE_DOC),
+            f"TinyMPC: {_first_and_warm(results[0])}; {_crash_lines(rows)}", "",
+            f"The same with the noise seeds {', '.join(map(str, RECOVERY_SEEDS))} (crashes are "
+            "counted, the errors are up to the crash):", "", "\n".join(lines) + "\n"]
+    return "\n".join(text), {"baselines, attitude recovery": f for f in files}, rows
+
+
+def baselines_obstacle(out):
+    from dataclasses import replace
+    from ..models.plant import HARDER, NOMINAL
+    rows, _, files = bl.obstacle(out=out)
+    text = ["Swinging ball and the plane x <= 0, 2.2 s; TinyMPC at 100 Hz with its budget of "
+            f"{ex.OBSTACLE_SETTINGS['max_iter']} iterations, the firmware's controllers at "
+            "500 Hz holding the hover point; seed 0:", "",
+            qx.markdown_table(rows, BASELINE_OBSTACLE_DOC), _crash_lines(rows), "",
+            "TinyMPC alone, each effect of the harder plant and the iteration budget varied:",
+            ""]
+    variants = [("nominal plant (the model, exact state)", NOMINAL),
+                ("harder plant", HARDER),
+                ("harder plant without motor lag", replace(HARDER, motor_time_constant=0.0)),
+                ("harder plant with a 15 ms motor lag", replace(HARDER, motor_time_constant=0.015)),
+                ("harder plant without delay", replace(HARDER, delay=0.0)),
+                ("harder plant, exact state", replace(HARDER, mocap_rate=None)),
+                ("harder plant without mass/inertia error",
+                 replace(HARDER, mass_error=0.0, inertia_error=0.0))]
+    ablation = []
+    for label, conditions in variants:
+        for budget in (ex.OBSTACLE_SETTINGS["max_iter"], 1000):
+            got, _, _ = bl.obstacle(controllers=("tinympc",), conditions=conditions,
+                                    settings=dict(ex.OBSTACLE_SETTINGS, max_iter=budget))
+            got[0]["controller"] = f"{label}, max_iter {budget}"
+            ablation.append(got[0])
+    text.append(qx.markdown_table(ablation, BASELINE_OBSTACLE_DOC))
+    return "\n".join(text), {"baselines, obstacle": f for f in files}, rows + ablation
+
+
 def demo_times():
     """Wall time of ``python -m tinympc demo NAME`` for every demo (a new process each)."""
     from ..demos import DEMOS, DEFAULT
@@ -219,6 +321,17 @@ def _run(doc, out, demos, log):
     log("obstacle ...")
     md, files, _ = obstacle(out)
     blocks["obstacle"] = (md, files)
+    log("baselines: plant ...")
+    blocks["baselines-plant"] = (plant_table(), {})
+    log("baselines: figure eight ...")
+    md, files, _ = baselines_figure_eight(out)
+    blocks["baselines-figure-eight"] = (md, files)
+    log("baselines: attitude recovery ...")
+    md, files, _ = baselines_recovery(out)
+    blocks["baselines-recovery"] = (md, files)
+    log("baselines: obstacle ...")
+    md, files, _ = baselines_obstacle(out)
+    blocks["baselines-obstacle"] = (md, files)
     log("settings ...")
     md, _ = settings_check()
     blocks["settings"] = (md, {})
@@ -242,7 +355,8 @@ def _run(doc, out, demos, log):
 
 
 SECTIONS = ("run", "figure-eight-slow", "figure-eight-fast", "attitude-recovery", "obstacle",
-            "settings", "demo-times")
+            "baselines-plant", "baselines-figure-eight", "baselines-recovery",
+            "baselines-obstacle", "settings", "demo-times")
 
 
 def main(argv=None):
