@@ -1,9 +1,10 @@
 """The TinyMPC paper's three Crazyflie experiments against the firmware's controllers.
 
 On the harder plant (motor lag, delay, mass/inertia mismatch, noisy 100 Hz estimates;
-tinympc.models.plant.HARDER): TinyMPC, OSQP and LQR + clipping against the firmware's
-cascaded PID and Mellinger controllers (tinympc.experiments.firmware). Prints a table per
-experiment and writes the plots (trajectories, pre-clip motor commands against the limits).
+tinympc.models.plant.HARDER): TinyMPC (also with the motor lag in its model), OSQP and
+LQR + clipping against the firmware's cascaded PID and Mellinger controllers
+(tinympc.experiments.firmware). Prints a table per experiment and writes the plots
+(trajectories, pre-clip motor commands against the limits).
 
     python examples/crazyflie_baselines.py [--out DIR] [--seed N]
         [--experiment figure-eight|recovery|obstacle|all] [--nominal]

@@ -208,7 +208,8 @@ def test_fast_figure_eight_mpc_iterations_and_limits_short():
     rows, results, _ = bl.figure_eight("fast", duration=0.3, controllers=("tinympc",))
     row, res = rows[0], results[0]
     assert row["crash"] == "no" and row["u_violation"] == 0.0
-    assert row["iters_max_warm"] <= 7 and row["iters_max_warm"] == np.max(res.iterations[1:])
+    # warm-started steps stay short (the full runs' counts per seed: docs/experiments.md, 4a)
+    assert row["iters_max_warm"] <= 10 and row["iters_max_warm"] == np.max(res.iterations[1:])
     assert row["saturated_pct"] > 0                 # the catch-up does reach the limits
 
 
@@ -226,3 +227,53 @@ def test_the_default_demo_is_the_baseline_recovery(capsys):
     assert lines[0].startswith("attitude-recovery-baselines") and lines[0].endswith("(default)")
     names = [line.split()[0] for line in lines]
     assert {"figure-eight-baselines", "obstacle-baselines", "figure-eight"} <= set(names)
+
+
+# ------------------------------------------------------- TinyMPC with motor lag
+def test_motor_linearization_blocks_and_its_fast_motor_limit():
+    dt, tc = 0.01, 0.03
+    A, B = cf.motor_linearization(dt, tc)
+    a = np.exp(-dt / tc)
+    assert A.shape == (16, 16) and B.shape == (16, 4)
+    assert np.allclose(A[12:, 12:], a * np.eye(4)) and np.allclose(B[12:], (1 - a) * np.eye(4))
+    assert np.allclose(A[12:, :12], 0.0)
+    A12, B12 = cf.hover_linearization(dt)
+    assert np.allclose(A[:12, :12], A12, atol=1e-12)
+    # motors much faster than the period: the command acts at once, as in the 12-state model
+    Af, Bf = cf.motor_linearization(dt, 1e-6)
+    assert np.max(np.abs(Bf[:12] - B12)) < 1e-3 * np.max(np.abs(B12))
+    with pytest.raises(ValueError, match="time_constant: must be a positive number"):
+        cf.motor_linearization(dt, 0.0)
+
+
+def test_motor_linearization_predicts_the_plant_with_motor_lag():
+    dt, tc = 0.01, 0.03
+    A, B = cf.motor_linearization(dt, tc)
+    plant = Plant(cf.hover_state([0, 0, 1]), PlantConditions(motor_time_constant=tc))
+    du = 1e-3 * np.array([1.0, -0.5, 0.3, 0.2])
+    x0 = cf.to_error_state(plant.x)
+    z = np.concatenate([x0, np.zeros(4)])
+    for _ in range(5):
+        plant.step(cf.hover_input() + du, dt)
+        z = A @ z + B @ du
+    assert np.allclose(z[12:], plant.motors - cf.hover_input(), atol=1e-12)
+    true, linear = cf.to_error_state(plant.x) - x0, z[:12] - x0
+    assert np.max(np.abs(true)) > 1e-4                   # it did move
+    assert np.max(np.abs(linear - true)) < 1e-3 * np.max(np.abs(true))
+
+
+def test_motor_aware_controller_predicts_its_motors_from_its_commands():
+    from tinympc.experiments import crazyflie as ex
+    ctrl = bl.make("tinympc-motors", dt=0.002, N=15)
+    inner = ctrl.inner
+    assert isinstance(inner, ex.MotorAwareController) and inner.problem.n == 16
+    est = cf.hover_state([0.1, 0.0, 1.0])
+    ref = qx.HoverReference((0.0, 0.0, 1.0))
+    motors = np.zeros(4)
+    for k in range(3):
+        u, applied, info = ctrl(est, 0.002 * k, ref)
+        du = u - cf.hover_input()
+        motors = inner.decay * motors + (1 - inner.decay) * du
+        assert info.status == "solved" and np.all((u >= 0) & (u <= 1))
+    assert inner.motors == pytest.approx(motors, abs=1e-15)
+    assert inner.augment(np.ones(12))[12:] == pytest.approx(motors)

@@ -123,8 +123,9 @@ def recovery_baselines(out=DEFAULT_OUT):
     from .experiments import baselines as bl
 
     return _baselines("Crazyflie 2.1, recovery from a 90 deg roll error, 2 s; " + _HARDER
-                      + "; TinyMPC 500 Hz N = 15, OSQP, LQR + clipping, firmware PID and "
-                        "Mellinger", lambda o: bl.attitude_recovery(out=o),
+                      + "; TinyMPC 500 Hz N = 15 (also with the motor lag in its model), OSQP, "
+                        "LQR + clipping, firmware PID and Mellinger",
+                      lambda o: bl.attitude_recovery(out=o),
                       bl.FLIGHT_COLUMNS, out)
 
 
@@ -133,8 +134,9 @@ def figure_eight_baselines(out=DEFAULT_OUT):
     from .experiments import baselines as bl
 
     return _baselines("Crazyflie 2.1, fast figure eight (1.5 m/s peak), one period; " + _HARDER
-                      + "; TinyMPC 500 Hz N = 15, OSQP, LQR + clipping, firmware PID and "
-                        "Mellinger", lambda o: bl.figure_eight("fast", out=o),
+                      + "; TinyMPC 500 Hz N = 15 (also with the motor lag in its model), OSQP, "
+                        "LQR + clipping, firmware PID and Mellinger",
+                      lambda o: bl.figure_eight("fast", out=o),
                       bl.FLIGHT_COLUMNS, out)
 
 
@@ -143,8 +145,8 @@ def obstacle_baselines(out=DEFAULT_OUT):
     from .experiments import baselines as bl
 
     return _baselines("Crazyflie 2.1, swinging-ball avoidance with the plane x <= 0, 2.2 s; "
-                      + _HARDER + "; TinyMPC 100 Hz N = 20, firmware PID and Mellinger "
-                                  "(holding the hover point)",
+                      + _HARDER + "; TinyMPC 100 Hz N = 20 (also with the motor lag in its "
+                                  "model), firmware PID and Mellinger (holding the hover point)",
                       lambda o: bl.obstacle(out=o), bl.OBSTACLE_COLUMNS, out)
 
 

@@ -8,6 +8,8 @@ plant and the same noise (same seed):
 
 - ``tinympc``: the MPC of :mod:`tinympc.experiments.crazyflie` (its setup and settings)
   on the nominal model's hover linearization, fed the state estimate;
+- ``tinympc-motors``: the same with the plant's first-order motor lag in its model
+  (:class:`tinympc.experiments.crazyflie.MotorAwareController`, 16 states);
 - ``osqp``: the same QP solved by OSQP; ``lqr``: LQR with the commands clipped;
 - ``pid``, ``mellinger``: :mod:`tinympc.experiments.firmware` (mixing and capping of
   the firmware's power distribution).
@@ -31,7 +33,10 @@ from . import quadrotor as qx
 #: Distance from the reference (m) counted as a crash (the flight arena's size).
 LOST_DISTANCE = 1.0
 #: The controllers of the comparison, in table order.
-CONTROLLERS = ("tinympc", "osqp", "lqr", "pid", "mellinger")
+CONTROLLERS = ("tinympc", "tinympc-motors", "osqp", "lqr", "pid", "mellinger")
+#: The motor time constant assumed by ``tinympc-motors`` (TinyMPC with the motor lag in its
+#: model): the harder plant's.
+MODEL_MOTOR_LAG = HARDER.motor_time_constant
 
 
 def setpoint(reference, t):
@@ -87,8 +92,13 @@ def make(kind, dt=0.002, N=15, engine="auto", settings=None):
         return FirmwareOnboard(fw.Mellinger(dt))
     if kind in ("tinympc", "lqr", "osqp"):
         return MPCOnboard(ex._make(kind, cf.hover_problem(dt, N), engine, settings), dt)
-    raise ValueError(f"controllers: unknown controller {kind!r} (choose from "
-                     f"{', '.join(CONTROLLERS)})")
+    if kind == "tinympc-motors":
+        inner = ex.MotorAwareController(cf.motor_hover_problem(dt, N, MODEL_MOTOR_LAG), dt,
+                                        MODEL_MOTOR_LAG, engine=engine,
+                                        **(settings or ex.TINYMPC_SETTINGS))
+        return MPCOnboard(inner, dt)
+    names = ", ".join(CONTROLLERS)
+    raise ValueError(f"controllers: unknown controller {kind!r} (choose from {names})")
 
 
 def _safe_error_state(x):
@@ -193,7 +203,7 @@ def _run(kinds, x0, reference, duration, conditions, seed, engine, dt, N, settin
         ctrl = make(kind, dt, N, engine, settings)
         res = fly(ctrl, x0, reference, duration, dt, conditions, seed)
         row = flight_metrics(res)
-        if kind == "tinympc":
+        if kind.startswith("tinympc"):
             row.update(qx.solver_metrics(ctrl.checks))
         rows.append(row)
         results.append(res)
@@ -235,7 +245,8 @@ def attitude_recovery(angle_deg=90.0, duration=2.0, controllers=CONTROLLERS, con
     return rows, results, files
 
 
-def obstacle(duration=2.2, controllers=("tinympc", "pid", "mellinger"), conditions=HARDER,
+def obstacle(duration=2.2, controllers=("tinympc", "tinympc-motors", "pid", "mellinger"),
+             conditions=HARDER,
              seed=0, engine="auto", out=None, settings=None, geometry=None):
     """The swinging ball and the plane x <= 0 (:func:`crazyflie.obstacle_avoidance`).
 
@@ -244,9 +255,10 @@ def obstacle(duration=2.2, controllers=("tinympc", "pid", "mellinger"), conditio
     """
     rows, results = [], []
     for kind in controllers:
-        if kind == "tinympc":
+        if kind in ("tinympc", "tinympc-motors"):
             dt = 0.01
-            setup = ex.ObstacleSetup(dt, 20, engine, settings, geometry)
+            setup = ex.ObstacleSetup(dt, 20, engine, settings, geometry,
+                                     motor_lag=MODEL_MOTOR_LAG if kind != "tinympc" else None)
             ctrl, hook = MPCOnboard(setup.controller, dt), setup.on_step
         else:
             dt = 0.002
@@ -255,7 +267,7 @@ def obstacle(duration=2.2, controllers=("tinympc", "pid", "mellinger"), conditio
         res = fly(ctrl, cf.hover_state(setup.hover), qx.HoverReference(setup.hover), duration,
                   dt, conditions, seed, on_step=hook)
         row = flight_metrics(res)
-        if kind == "tinympc":
+        if kind in ("tinympc", "tinympc-motors"):
             more = setup.metrics(res)
         else:
             more = ex.clearance_metrics(res, setup.ball, setup.safe, setup.plane_x, setup.hover)
@@ -264,11 +276,12 @@ def obstacle(duration=2.2, controllers=("tinympc", "pid", "mellinger"), conditio
         rows.append(row)
         results.append(res)
     files = []
-    if out and results:
-        files.append(_plots().plot_obstacle(
-            results[0], setup.ball, setup.safe, setup.plane_x,
-            "Swinging-ball avoidance with the plane x <= 0, harder plant: TinyMPC, 100 Hz, "
-            "N = 20", out, "baselines_obstacle.png"))
+    for kind, res in zip(controllers, results):
+        if out and kind.startswith("tinympc"):
+            files.append(_plots().plot_obstacle(
+                res, setup.ball, setup.safe, setup.plane_x,
+                f"Swinging-ball avoidance with the plane x <= 0, harder plant: {res.name}, "
+                "100 Hz, N = 20", out, f"baselines_obstacle_{kind}.png"))
     return rows, results, files
 
 

@@ -76,6 +76,33 @@ class _Checked:
         return self.inner.checks
 
 
+class MotorAwareController(qx.TinyMPCController):
+    """TinyMPC on :func:`~tinympc.models.crazyflie.motor_hover_problem` (first-order motors
+    of time constant ``motor_lag`` in the model, 16 states).
+
+    Called like the 12-state controllers, ``(x12, x_ref (H, 12)) -> (du, StepInfo)``: the
+    motor states, which no sensor measures, are the controller's own prediction from its
+    past commands (the model's motor filter, exact for commands held over a period);
+    :meth:`augment` gives the 16-state, the reference's motor deviations are 0.
+    """
+
+    name = "TinyMPC, motor lag in model"
+
+    def __init__(self, problem, dt, motor_lag, **settings):
+        super().__init__(problem, **settings)
+        self.decay = float(np.exp(-dt / motor_lag))
+        self.motors = np.zeros(cf.NU)
+
+    def augment(self, x12):
+        return np.concatenate([x12, self.motors])
+
+    def __call__(self, x, x_ref):
+        x_ref = np.hstack([x_ref, np.zeros((len(x_ref), cf.NU))])
+        du, info = super().__call__(self.augment(x), x_ref)
+        self.motors = self.decay * self.motors + (1.0 - self.decay) * du
+        return du, info
+
+
 def figure_eight(speed="fast", duration=None, controllers=("tinympc", "lqr", "osqp"),
                  engine="auto", out=None, check_osqp=True, dt=0.002, N=15, settings=None):
     """Figure-eight tracking at 500 Hz with N = 15 and the motor limits.
@@ -207,7 +234,7 @@ class ObstacleSetup:
     gives the experiment's row of a closed loop flown with it.
     """
 
-    def __init__(self, dt, N, engine, settings, geometry):
+    def __init__(self, dt, N, engine, settings, geometry, motor_lag=None):
         g = dict(OBSTACLE, **(geometry or {}))
         self.ball = qx.SwingingBall(pivot=g["pivot"], length=g["length"],
                                     amplitude=np.radians(g["amplitude_deg"]),
@@ -217,9 +244,18 @@ class ObstacleSetup:
         self.hover = np.asarray(g["hover"], dtype=float)
         self.plane_x = g["plane_x"]
         self.N, self.steps = N, np.arange(N) * dt
-        prob = cf.hover_problem(dt, N)
-        prob.set_constraints(x_halfspaces=self.halfspaces(0.0, self.hover, None))
-        self.controller = _make("tinympc", prob, engine, settings or OBSTACLE_SETTINGS)
+        settings = settings or OBSTACLE_SETTINGS
+        if motor_lag is None:
+            self.n = cf.NX
+            prob = cf.hover_problem(dt, N)
+            prob.set_constraints(x_halfspaces=self.halfspaces(0.0, self.hover, None))
+            self.controller = _make("tinympc", prob, engine, settings)
+        else:
+            self.n = cf.NX + cf.NU
+            prob = cf.motor_hover_problem(dt, N, motor_lag)
+            prob.set_constraints(x_halfspaces=self.halfspaces(0.0, self.hover, None))
+            self.controller = MotorAwareController(prob, dt, motor_lag, engine=engine,
+                                                   **settings)
         self.reachable = []
 
     def halfspaces(self, t, position, last):
@@ -230,11 +266,15 @@ class ObstacleSetup:
         else:
             xs = last.x[:, 0:3]
             predicted = np.vstack([position, xs[2:], xs[-1:]])
-        return qx.obstacle_halfspaces(predicted, centers, self.safe, self.plane_x)
+        G, h = qx.obstacle_halfspaces(predicted, centers, self.safe, self.plane_x)
+        if self.n > G.shape[2]:                 # the motor states are not constrained
+            G = np.concatenate([G, np.zeros(G.shape[:2] + (self.n - G.shape[2],))], axis=2)
+        return G, h
 
     def on_step(self, k, t, e, controller):
         controller.solver.update(x_halfspaces=self.halfspaces(t, e[0:3], controller.last))
-        self.reachable.append(stage2_least_violation(controller.solver.problem, e))
+        x0 = controller.augment(e) if hasattr(controller, "augment") else e
+        self.reachable.append(stage2_least_violation(controller.solver.problem, x0))
 
     def metrics(self, res):
         """The row of the closed loop ``res`` flown by :attr:`controller`."""

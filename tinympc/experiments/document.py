@@ -181,6 +181,8 @@ BASELINE_OBSTACLE_DOC = ["controller", "crash", "min_clearance_m", "penetration_
                          "at_budget", "stage2_infeasible"]
 #: Seeds of the recovery's repeat (the noise; the plant is the same).
 RECOVERY_SEEDS = (0, 1, 2, 3, 4)
+#: Seeds of the figure eight's iteration count.
+FIGURE_EIGHT_SEEDS = (0, 1, 2)
 
 
 def plant_table():
@@ -212,17 +214,29 @@ def _row(rows, name):
 def baselines_figure_eight(out):
     rows, results, files = bl.figure_eight("fast", out=out)
     mpc = _row(rows, "TinyMPC")
+    lines = ["| seed | " + " | ".join(f"{n}: iters max after 1st, steps > 7" for n in
+                                       ("TinyMPC", "TinyMPC, motor lag in model")) + " |",
+             "|---|---|---|"]
+    for seed in FIGURE_EIGHT_SEEDS:
+        got = results if seed == 0 else bl.figure_eight(
+            "fast", controllers=("tinympc", "tinympc-motors"), seed=seed)[1]
+        cells = []
+        for name in ("TinyMPC", "TinyMPC, motor lag in model"):
+            it = next(r for r in got if r.name == name).iterations[1:]
+            cells.append(f"{int(np.max(it))}, {int(np.sum(it > 7))}")
+        lines.append(f"| {seed} | " + " | ".join(cells) + " |")
     text = [f"Fast figure eight (1.5 m/s peak), one period ({len(results[0].iterations)} steps "
             "at 500 Hz), from hover at rest at its centre; seed 0:", "",
             qx.markdown_table(rows, BASELINE_DOC),
-            f"TinyMPC: {_first_and_warm(results[0])} (the issue's target: at most 7 after "
-            f"the first step); {_crash_lines(rows)}"]
+            f"TinyMPC: {_first_and_warm(results[0])}; {_crash_lines(rows)}", "",
+            "Iterations per step after the first (the issue's target: at most 7) with the noise "
+            f"seeds {', '.join(map(str, FIGURE_EIGHT_SEEDS))}:", "", "\n".join(lines) + "\n"]
     return "\n".join(text), {"baselines, fast figure eight": f for f in files}, rows
 
 
 def baselines_recovery(out):
     rows, results, files = bl.attitude_recovery(90.0, duration=2.0, out=out)
-    kinds = ("tinympc", "lqr", "pid", "mellinger")
+    kinds = ("tinympc", "tinympc-motors", "lqr", "pid", "mellinger")
     repeat = {}
     for seed in RECOVERY_SEEDS:
         got, _, _ = bl.attitude_recovery(90.0, duration=2.0, controllers=kinds, seed=seed)
@@ -251,7 +265,8 @@ def baselines_obstacle(out):
             f"{ex.OBSTACLE_SETTINGS['max_iter']} iterations, the firmware's controllers at "
             "500 Hz holding the hover point; seed 0:", "",
             qx.markdown_table(rows, BASELINE_OBSTACLE_DOC), _crash_lines(rows), "",
-            "TinyMPC alone, each effect of the harder plant and the iteration budget varied:",
+            "TinyMPC alone, each effect of the harder plant and the iteration budget varied "
+            "(last rows: with the motor lag in its model):",
             ""]
     variants = [("nominal plant (the model, exact state)", NOMINAL),
                 ("harder plant", HARDER),
@@ -261,15 +276,21 @@ def baselines_obstacle(out):
                 ("harder plant, exact state", replace(HARDER, mocap_rate=None)),
                 ("harder plant without mass/inertia error",
                  replace(HARDER, mass_error=0.0, inertia_error=0.0))]
+    variants = [(label, c, "tinympc") for label, c in variants]
+    variants.append(("harder plant, TinyMPC with the motor lag in its model", HARDER,
+                     "tinympc-motors"))
     ablation = []
-    for label, conditions in variants:
+    for label, conditions, kind in variants:
         for budget in (ex.OBSTACLE_SETTINGS["max_iter"], 1000):
-            got, _, _ = bl.obstacle(controllers=("tinympc",), conditions=conditions,
+            got, _, _ = bl.obstacle(controllers=(kind,), conditions=conditions,
                                     settings=dict(ex.OBSTACLE_SETTINGS, max_iter=budget))
             got[0]["controller"] = f"{label}, max_iter {budget}"
             ablation.append(got[0])
     text.append(qx.markdown_table(ablation, BASELINE_OBSTACLE_DOC))
-    return "\n".join(text), {"baselines, obstacle": f for f in files}, rows + ablation
+    names = {f: "baselines, obstacle, " + ("TinyMPC" if f.endswith("tinympc.png") else
+                                           "TinyMPC with the motor lag in its model")
+             for f in files}
+    return "\n".join(text), {v: k for k, v in names.items()}, rows + ablation
 
 
 def demo_times():

@@ -8,9 +8,10 @@ import numpy as np
 from ..models import crazyflie as cf
 
 COLORS = {"TinyMPC": "tab:blue", "OSQP": "tab:orange", "LQR + clipping": "tab:red",
-          "PID (firmware)": "tab:green", "Mellinger (firmware)": "tab:purple"}
+          "PID (firmware)": "tab:green", "Mellinger (firmware)": "tab:purple",
+          "TinyMPC, motor lag in model": "tab:cyan"}
 STYLES = {"TinyMPC": "-", "OSQP": "--", "LQR + clipping": ":", "PID (firmware)": "-.",
-          "Mellinger (firmware)": "-"}
+          "Mellinger (firmware)": "-", "TinyMPC, motor lag in model": "--"}
 MOTOR_COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:purple"]
 
 

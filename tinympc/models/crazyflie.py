@@ -334,3 +334,47 @@ def hover_problem(dt=0.002, N=15, Q=None, R=None, params=None, **constraints):
     R = Rd if R is None else R
     lo, hi = delta_input_limits(params)
     return MPCProblem(A, B, Q, R, N=N, u_min=lo, u_max=hi, **constraints)
+
+
+# ------------------------------------------------------- with motor dynamics
+def motor_linearization(dt, time_constant, params=None):
+    """Discrete hover model with first-order motors: 16 states ``[x (12), f - u_hover (4)]``.
+
+    The motors' thrust fractions ``f`` follow the commands with
+    ``df/dt = (u - f) / time_constant`` and the rigid body sees ``f``:
+    ``d[x, f]/dt = [[Ac, Bc], [0, -I / tc]] [x, f] + [0; I / tc] du``, discretized exactly
+    with the command held over each period (zero-order hold). The input is still
+    ``du = u - hover_input()``.
+    """
+    if not (np.isfinite(time_constant) and time_constant > 0):
+        raise ValueError(f"time_constant: must be a positive number of seconds, got "
+                         f"{time_constant!r}")
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: must be a positive number of seconds, got {dt!r}")
+    Ac, Bc = hover_linearization_continuous(params)
+    n = NX + NU
+    M = np.zeros((n + NU, n + NU))
+    M[:NX, :NX] = Ac
+    M[:NX, NX:n] = Bc
+    M[NX:n, NX:n] = -np.eye(NU) / time_constant
+    M[NX:n, n:] = np.eye(NU) / time_constant
+    E = scipy.linalg.expm(M * dt)
+    return E[:n, :n].copy(), E[:n, n:].copy()
+
+
+def motor_hover_problem(dt=0.01, N=20, time_constant=0.03, Q=None, R=None, params=None,
+                        **constraints):
+    """:func:`hover_problem` on :func:`motor_linearization` (n = 16, m = 4).
+
+    ``Q`` (12, 12) weighs the rigid-body states as in :func:`hover_problem`; the motor
+    states get no weight of their own (the inputs' ``R`` already prices the commands).
+    """
+    from ..problem import MPCProblem
+
+    A, B = motor_linearization(dt, time_constant, params)
+    Qd, Rd = hover_cost()
+    Q12 = Qd if Q is None else np.asarray(Q, dtype=float)
+    Qm = np.zeros((NX + NU, NX + NU))
+    Qm[:NX, :NX] = Q12
+    lo, hi = delta_input_limits(params)
+    return MPCProblem(A, B, Qm, Rd if R is None else R, N=N, u_min=lo, u_max=hi, **constraints)

@@ -12,7 +12,7 @@ from one ``numpy.random.Generator`` seeded by ``seed``):
   ``t + delay`` (the command in force before it stays until then);
 - **first-order motor dynamics**: each motor's thrust fraction ``f`` follows its (clipped,
   delayed) command ``u`` with ``df/dt = (u - f) / motor_time_constant``, integrated
-  exactly over each internal step; the rigid body (RK4) sees ``f``;
+  exactly over each internal step; the rigid body (RK4) sees the step's mean of ``f``;
 - **state estimates at the motion-capture rate**: every ``1 / mocap_rate`` s the estimate
   of position, velocity and attitude is reset to the true one plus Gaussian noise (std
   ``position_noise`` m, ``velocity_noise`` m/s, ``attitude_noise`` rad about a random axis);
@@ -158,10 +158,14 @@ class Plant:
         for i in range(n):
             target = self._command_at(self.t + i * h)
             if c.motor_time_constant > 0:
-                self.motors = target + (self.motors - target) * np.exp(-h / c.motor_time_constant)
+                # exact over the step; the rigid body sees the step's mean thrust
+                decay = np.exp(-h / c.motor_time_constant)
+                gap = self.motors - target
+                mean = target + gap * (1.0 - decay) * c.motor_time_constant / h
+                self.motors = target + gap * decay
             else:
-                self.motors = target.copy()
-            self.x = cf.rk4_step(self.x, self.motors, h, self.params)
+                mean = self.motors = target.copy()
+            self.x = cf.rk4_step(self.x, mean, h, self.params)
         self.t += dt
         # drop the commands that can no longer be in force
         while len(self._commands) > 1 and self._commands[1][0] <= self.t - c.delay - dt:
