@@ -13,6 +13,7 @@ LQR + clipping against the firmware's cascaded PID and Mellinger controllers
 import argparse
 import time
 
+from tinympc.demos import DEFAULT_OUT
 from tinympc.experiments import baselines as bl
 from tinympc.experiments.quadrotor import format_table
 from tinympc.models.plant import HARDER, NOMINAL
@@ -28,7 +29,8 @@ EXPERIMENTS = {
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="crazyflie_output")
+    ap.add_argument("--out", default=DEFAULT_OUT,
+                    help=f"folder for the plots (default {DEFAULT_OUT}, git-ignored)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the plant's noise")
     ap.add_argument("--experiment", default="all", choices=["all", *EXPERIMENTS])
     ap.add_argument("--nominal", action="store_true",

@@ -353,8 +353,8 @@ def tracking_metrics(res, skip=0.0):
 
 
 COLUMNS = {
-    "controller": ("controller", "{:<20s}"),
-    "crash": ("crash", "{:>24s}"),
+    "controller": ("controller", "{:<28s}"),
+    "crash": ("crash", "{:>26s}"),
     "rmse_m": ("RMSE [m]", "{:>9.4f}"),
     "rmse_after_1s_m": ("RMSE t>1s [m]", "{:>13.4f}"),
     "max_err_m": ("max err [m]", "{:>11.4f}"),
