@@ -2,7 +2,7 @@
 
 On the harder plant (motor lag, delay, mass/inertia mismatch, noisy 100 Hz estimates;
 tinympc.models.plant.HARDER): TinyMPC (also with the motor lag in its model), OSQP and
-LQR + clipping against the firmware's cascaded PID and Mellinger controllers
+LQR + clipping against the firmware's cascaded PID, Mellinger and Brescianini controllers
 (tinympc.experiments.firmware). Prints a table per experiment and writes the plots
 (trajectories, pre-clip motor commands against the limits).
 

@@ -36,6 +36,21 @@ def test_cap_lowers_every_motor_by_the_excess_then_clips_at_idle():
     assert np.diff(capped * fw.PWM_MAX)[1] == pytest.approx(20000)
 
 
+def test_force_torque_mixing_by_hand_gives_the_wrench_and_clips_negative_forces():
+    p = cf.DEFAULT_PARAMETERS
+    kt = p.thrust_coefficient
+    tau = np.array([1e-3, -2e-3, 1e-4])
+    raw, capped = fw.power_distribution_force_torque(0.3, tau)
+    assert cf.mixer() @ raw == pytest.approx([0.3, *tau], rel=1e-12)
+    arm = p.arm_length / np.sqrt(2)
+    assert raw[0] * kt == pytest.approx(0.075 - 0.25e-3 / arm + 0.5e-3 / arm
+                                        + 0.25e-4 / p.torque_to_thrust)
+    assert np.array_equal(capped, raw)                      # all within [0, 1]: unchanged
+    raw, capped = fw.power_distribution_force_torque(0.05, [0.004, 0.0, 0.0])
+    assert raw[0] < 0 and raw[1] < 0 and capped[0] == capped[1] == 0.0
+    assert capped[2:] == pytest.approx(raw[2:])
+
+
 def test_unit_mapping():
     assert fw.hover_counts() == pytest.approx(cf.hover_input()[0] * 65535)
     assert round(fw.hover_counts()) == 29491
@@ -89,7 +104,7 @@ def test_pid_position_loop_runs_at_100_hz_and_attitude_at_500_hz():
 LAGGED = PlantConditions(motor_time_constant=0.02)
 
 
-@pytest.mark.parametrize("kind", ["pid", "mellinger"])
+@pytest.mark.parametrize("kind", ["pid", "mellinger", "brescianini"])
 def test_firmware_controllers_hover_stably_at_the_setpoint_with_motor_lag(kind):
     target = qx.HoverReference((0.0, 0.0, 1.0))
     res = bl.fly(bl.make(kind), cf.hover_state([0.05, -0.04, 0.95]), target, 3.0, 0.002,
@@ -197,7 +212,7 @@ def test_recovery_rows_mpc_within_limits_firmware_clipping_mellinger_crashes():
     assert np.all((results[1].applied >= 0) & (results[1].applied <= 1))
     assert mpc["max_err_m"] < pid["max_err_m"]
     # Mellinger: the thrust axis is level, the firmware zeroes the command, the drone falls
-    assert mel["crash"].endswith("more than 1 m off") and mel["crashed_bool"]
+    assert mel["crash"].endswith("lost, 1 m off") and mel["crashed_bool"]
     assert len(results[2].commands) < 300 and mel["outside_pct"] == 100.0
     assert "iters_mean" not in pid and "not_solved" not in mel
     text = qx.markdown_table(rows, bl.FLIGHT_COLUMNS)

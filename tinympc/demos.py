@@ -119,23 +119,23 @@ _HARDER = ("harder plant: 30 ms motor lag, 4 ms delay, +3 % mass, +5 % inertia, 
 
 
 def recovery_baselines(out=DEFAULT_OUT):
-    """90 deg roll recovery, harder plant: TinyMPC vs the firmware's PID and Mellinger."""
+    """90 deg roll recovery, harder plant: TinyMPC vs the firmware's PID, Mellinger, ..."""
     from .experiments import baselines as bl
 
     return _baselines("Crazyflie 2.1, recovery from a 90 deg roll error, 2 s; " + _HARDER
                       + "; TinyMPC 500 Hz N = 15 (also with the motor lag in its model), OSQP, "
-                        "LQR + clipping, firmware PID and Mellinger",
+                        "LQR + clipping, firmware PID, Mellinger and Brescianini",
                       lambda o: bl.attitude_recovery(out=o),
                       bl.FLIGHT_COLUMNS, out)
 
 
 def figure_eight_baselines(out=DEFAULT_OUT):
-    """Fast figure eight (1.5 m/s), harder plant: TinyMPC vs the firmware's PID, Mellinger."""
+    """Fast figure eight (1.5 m/s), harder plant: TinyMPC vs the firmware's controllers."""
     from .experiments import baselines as bl
 
     return _baselines("Crazyflie 2.1, fast figure eight (1.5 m/s peak), one period; " + _HARDER
                       + "; TinyMPC 500 Hz N = 15 (also with the motor lag in its model), OSQP, "
-                        "LQR + clipping, firmware PID and Mellinger",
+                        "LQR + clipping, firmware PID, Mellinger and Brescianini",
                       lambda o: bl.figure_eight("fast", out=o),
                       bl.FLIGHT_COLUMNS, out)
 
@@ -146,7 +146,8 @@ def obstacle_baselines(out=DEFAULT_OUT):
 
     return _baselines("Crazyflie 2.1, swinging-ball avoidance with the plane x <= 0, 2.2 s; "
                       + _HARDER + "; TinyMPC 100 Hz N = 20 (also with the motor lag in its "
-                                  "model), firmware PID and Mellinger (holding the hover point)",
+                                  "model), firmware PID, Mellinger, Brescianini (holding the "
+                                  "hover point)",
                       lambda o: bl.obstacle(out=o), bl.OBSTACLE_COLUMNS, out)
 
 

@@ -11,8 +11,8 @@ plant and the same noise (same seed):
 - ``tinympc-motors``: the same with the plant's first-order motor lag in its model
   (:class:`tinympc.experiments.crazyflie.MotorAwareController`, 16 states);
 - ``osqp``: the same QP solved by OSQP; ``lqr``: LQR with the commands clipped;
-- ``pid``, ``mellinger``: :mod:`tinympc.experiments.firmware` (mixing and capping of
-  the firmware's power distribution).
+- ``pid``, ``mellinger``, ``brescianini``: :mod:`tinympc.experiments.firmware` (mixing
+  and capping of the firmware's power distribution).
 
 Every controller's motor command *before* clipping is logged (``commands``), and what
 reaches the motors after the firmware's cap (``applied``). A run **crashes** when the
@@ -33,7 +33,7 @@ from . import quadrotor as qx
 #: Distance from the reference (m) counted as a crash (the flight arena's size).
 LOST_DISTANCE = 1.0
 #: The controllers of the comparison, in table order.
-CONTROLLERS = ("tinympc", "tinympc-motors", "osqp", "lqr", "pid", "mellinger")
+CONTROLLERS = ("tinympc", "tinympc-motors", "osqp", "lqr", "pid", "mellinger", "brescianini")
 #: The motor time constant assumed by ``tinympc-motors`` (TinyMPC with the motor lag in its
 #: model): the harder plant's.
 MODEL_MOTOR_LAG = HARDER.motor_time_constant
@@ -90,6 +90,8 @@ def make(kind, dt=0.002, N=15, engine="auto", settings=None):
         return FirmwareOnboard(fw.CascadedPID(dt))
     if kind == "mellinger":
         return FirmwareOnboard(fw.Mellinger(dt))
+    if kind == "brescianini":
+        return FirmwareOnboard(fw.Brescianini(dt))
     if kind in ("tinympc", "lqr", "osqp"):
         return MPCOnboard(ex._make(kind, cf.hover_problem(dt, N), engine, settings), dt)
     if kind == "tinympc-motors":
@@ -160,7 +162,7 @@ def _crash(x, ref, t):
     if x[2] <= 0.0:
         return (t, "hit the ground")
     if np.linalg.norm(x[0:3] - ref[0:3]) > LOST_DISTANCE:
-        return (t, f"more than {LOST_DISTANCE:g} m off")
+        return (t, f"lost, {LOST_DISTANCE:g} m off")
     return None
 
 
@@ -245,7 +247,8 @@ def attitude_recovery(angle_deg=90.0, duration=2.0, controllers=CONTROLLERS, con
     return rows, results, files
 
 
-def obstacle(duration=2.2, controllers=("tinympc", "tinympc-motors", "pid", "mellinger"),
+def obstacle(duration=2.2, controllers=("tinympc", "tinympc-motors", "pid", "mellinger",
+                                        "brescianini"),
              conditions=HARDER,
              seed=0, engine="auto", out=None, settings=None, geometry=None):
     """The swinging ball and the plane x <= 0 (:func:`crazyflie.obstacle_avoidance`).

@@ -236,7 +236,7 @@ def baselines_figure_eight(out):
 
 def baselines_recovery(out):
     rows, results, files = bl.attitude_recovery(90.0, duration=2.0, out=out)
-    kinds = ("tinympc", "tinympc-motors", "lqr", "pid", "mellinger")
+    kinds = ("tinympc", "tinympc-motors", "lqr", "pid", "mellinger", "brescianini")
     repeat = {}
     for seed in RECOVERY_SEEDS:
         got, _, _ = bl.attitude_recovery(90.0, duration=2.0, controllers=kinds, seed=seed)

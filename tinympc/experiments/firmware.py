@@ -1,10 +1,10 @@
-"""The Crazyflie firmware's controllers, in simulation: cascaded PID and Mellinger.
+"""The Crazyflie firmware's controllers, in simulation: cascaded PID, Mellinger, Brescianini.
 
 Written from the structure and default gains of bitcraze/crazyflie-firmware (read at
 commit 2a18fc2, August 2026): ``src/utils/src/pid.c``, ``controller_pid.c``,
 ``position_controller_pid.c``, ``attitude_pid_controller.c``, ``controller_mellinger.c``,
-``power_distribution_quadrotor.c`` and the gains of ``platform_defaults_cf2.h``. Our own
-code, not a translation; what differs is said below.
+``controller_brescianini.c``, ``power_distribution_quadrotor.c`` and the gains of
+``platform_defaults_cf2.h``. Our own code, not a translation; what differs is said below.
 
 Units
 -----
@@ -29,7 +29,8 @@ pairs of sign flips cancel, so the closed loops are the firmware's.
 
 Rates: the PID's attitude and rate loops run at 500 Hz, its position and velocity loops at
 100 Hz (every fifth call; both run on the first call, as at the firmware's tick 0);
-Mellinger runs at 500 Hz. Call the controllers at 500 Hz (``dt = 0.002``).
+Mellinger runs at 500 Hz; Brescianini's outer loop at 100 Hz, its rate loop at every call
+(1 kHz in the firmware). Call the controllers at 500 Hz (``dt = 0.002``).
 
 On the bare model (motors that follow their command instantly, an unfiltered gyro) the
 rate loops' derivative term (kd 2.5) limit-cycles at the 250 Hz Nyquist rate: one count
@@ -292,3 +293,107 @@ class Mellinger:
             return power_distribution(thrust, 0.0, 0.0, 0.0)
         M = np.clip(M, -32000.0, 32000.0)
         return power_distribution(thrust, *M)
+
+
+# -------------------------------------------------------------- Brescianini
+def power_distribution_force_torque(thrust, torque, params=None):
+    """The firmware's force-torque mixing (powerDistributionForceTorque), then its cap.
+
+    ``thrust`` (N, collective) and ``torque`` (3,) (N m, body axes) give per-motor forces
+    ``T/4 -+ tau_x / (4 a) -+ tau_y / (4 a) +- tau_z / (4 k_m / k_t)`` (``a = L / sqrt(2)``;
+    the signs of the model's motor layout, as in :func:`mix`); a force of ``k_t`` (the
+    firmware's ``THRUST_MAX``, here the model's full-command thrust) is 65535 counts. The
+    firmware clips negative forces to 0 before converting; the cap follows.
+    Returns ``(uncapped, capped)`` normalized commands.
+    """
+    p = cf.DEFAULT_PARAMETERS if params is None else params
+    arm = p.arm_length / np.sqrt(2.0)
+    t, r = 0.25 * thrust, 0.25 * torque[0] / arm
+    q, y = 0.25 * torque[1] / arm, 0.25 * torque[2] / p.torque_to_thrust
+    forces = np.array([t - r - q + y, t - r + q - y, t + r + q + y, t + r - q - y])
+    raw = forces / p.thrust_coefficient
+    return raw, cap(np.maximum(raw, 0.0) * PWM_MAX) / PWM_MAX
+
+
+class Brescianini:
+    """The firmware's Brescianini controller (controller_brescianini.c), default parameters.
+
+    100 Hz: desired acceleration ``(p_err / tau^2 + 2 zeta v_err / tau + a_ref)`` (tau 0.3 s,
+    zeta 0.85; z adds g; each axis within +-18 m/s^2), collective ``a_z / R_22`` in
+    [1, 18] m/s^2 (above 18 the firmware's thrust reduction with fairness 0.25), the full
+    attitude error to the desired thrust direction and yaw (mixing factor 1: the reduced
+    attitude error is not used), body-rate commands ``2 / 0.25 s * q_err.xyz`` with the
+    firmware's rotation heuristic (keep turning at the maximum rate, 30 / 10 rad/s, when
+    already turning the other way faster than 12 / 5 rad/s) and the rates scaled into
+    their limits. Every call (the firmware: 1 kHz; here the loop rate, 500 Hz): torques
+    ``J (w_cmd - w) / tau_rate`` (15 ms roll/pitch, 7.5 ms yaw) with the firmware's
+    inertia, thrust ``mass * collective``, then :func:`power_distribution_force_torque`.
+    The firmware's ``CF_MASS`` (0.029 kg) and ``THRUST_MAX`` are the model's.
+
+    ``controller(estimate (13,), setpoint) -> (uncapped (4,), capped (4,))``, normalized.
+    """
+
+    name = "Brescianini (firmware)"
+    position_divider = 5            # 500 Hz / 100 Hz
+    inertia = 1e-6 * np.array([[16.6, 0.83, 0.72], [0.83, 16.6, 1.8], [0.72, 1.8, 29.3]])
+
+    def __init__(self, dt=0.002, params=None):
+        self.params = cf.DEFAULT_PARAMETERS if params is None else params
+        self.tau, self.zeta = np.array([0.3, 0.3, 0.3]), np.array([0.85, 0.85, 0.85])
+        self.tau_rp, self.tau_rate = 0.25, np.array([0.015, 0.015, 0.0075])
+        self.coll_min, self.coll_max, self.fairness = 1.0, 18.0, 0.25
+        self.omega_max = np.array([30.0, 30.0, 10.0])
+        self.heuristic = np.array([12.0, 12.0, 5.0])
+        self.tick = 0
+        self.omega_cmd = np.zeros(3)
+        self.collective = 0.0
+
+    def _reduce(self, acc):
+        """The firmware's thrust reduction when the collective would exceed its maximum."""
+        g, f = self.params.gravity, self.fairness
+        x, y, z = acc[0], acc[1], acc[2] - g
+        a = x * x + y * y + (z * f) ** 2
+        b = 2 * z * f * ((1 - f) * z + g)
+        c = max(0.0, self.coll_max ** 2 - ((1 - f) * z + g) ** 2)
+        r = 0.0 if abs(a) < 1e-6 else float(np.clip((-b + np.sqrt(b * b + 4 * a * c)) / (2 * a),
+                                                    0.0, 1.0))
+        return np.array([r * x, r * y, (r * f + (1 - f)) * z + g])
+
+    def _outer(self, est, sp, q):
+        g = self.params.gravity
+        acc = (sp.position - est[0:3]) / self.tau ** 2 + 2 * self.zeta / self.tau * (
+            sp.velocity - est[7:10]) + sp.acceleration
+        acc[2] += g
+        acc = np.clip(acc, -self.coll_max, self.coll_max)
+        R22 = cf.quat_to_rotation(q)[2, 2]
+        if abs(acc[2] / R22) > self.coll_max:
+            acc = self._reduce(acc)
+        self.collective = float(np.clip(acc[2] / R22, self.coll_min, self.coll_max))
+        z_des = acc / np.linalg.norm(acc)
+        alpha = float(np.arccos(np.clip(z_des[2], -1.0, 1.0)))
+        if alpha > np.radians(1.0 / 60.0):
+            axis = np.cross([0.0, 0.0, 1.0], z_des)
+            axis /= np.linalg.norm(axis)
+        else:
+            axis = np.array([1.0, 1.0, 0.0])
+        q_tilt = np.concatenate([[np.cos(alpha / 2)], np.sin(alpha / 2) * axis])
+        yaw = np.radians(sp.yaw)
+        q_des = cf.quat_multiply(q_tilt, np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]))
+        err = cf.quat_multiply(q * [1.0, -1.0, -1.0, -1.0], q_des)
+        if err[0] < 0:
+            err = -err
+        err /= np.linalg.norm(err)
+        omega = est[10:13]
+        cmd = 2.0 / self.tau_rp * err[1:]
+        flip = (cmd * omega < 0) & (np.abs(omega) > self.heuristic)
+        cmd[flip] = self.omega_max[flip] * np.sign(omega[flip])
+        self.omega_cmd = cmd / max(1.0, float(np.max(np.abs(cmd) / self.omega_max)))
+
+    def __call__(self, est, sp):
+        q = est[3:7] / np.linalg.norm(est[3:7])
+        if self.tick % self.position_divider == 0:
+            self._outer(est, sp, q)
+        self.tick += 1
+        torque = self.inertia @ ((self.omega_cmd - est[10:13]) / self.tau_rate)
+        return power_distribution_force_torque(self.collective * self.params.mass, torque,
+                                               self.params)
