@@ -14,6 +14,7 @@ from .qp import to_qp
 from .settings import Settings
 from .solution import Solution
 from .solver import TinyMPC
+from .batch import BatchResult, SimulationResult, simulate_batch, solve_batch
 from . import structure  # noqa: E402  (tinympc.structure.detect: QP -> MPCProblem)
 from . import _import_hook, cvxpy_plugin, qpsolvers_backend
 from .cvxpy_plugin import compare
@@ -26,4 +27,5 @@ _import_hook.when_imported("cvxpy", cvxpy_plugin.register)
 _import_hook.when_imported("qpsolvers", qpsolvers_backend.register)
 
 __all__ = ["MPCProblem", "Settings", "Solution", "TinyMPC", "DataError", "SettingsError",
-           "NotMPCStructuredError", "to_qp", "compare", "__version__"]
+           "NotMPCStructuredError", "to_qp", "compare", "solve_batch", "simulate_batch",
+           "BatchResult", "SimulationResult", "__version__"]

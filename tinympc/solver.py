@@ -46,6 +46,13 @@ def _load_engine(name):
     return numpy_engine
 
 
+def x0_inside(prob, settings, x0):
+    """Whether ``x0`` is inside the stage-1 state set: x_1 = x0 is data, so its set is
+    checked here, at the primal tolerance, not iterated on (outside: primal infeasible)."""
+    return prob.x_sets.is_unconstrained(0) or prob.x_sets.violation(0, x0) <= (
+        settings.abs_pri_tol + settings.rel_pri_tol * float(np.max(np.abs(x0))))
+
+
 class TinyMPC(compat.OfficialAPI):
     """ADMM solver for an :class:`MPCProblem`.
 
@@ -220,9 +227,7 @@ class TinyMPC(compat.OfficialAPI):
             self._bound.shift()
         self._skip_shift = False
         ws.x0[...] = x0
-        # x_1 = x0 is data: its set is checked here, at the primal tolerance, not iterated on.
-        x0_feasible = prob.x_sets.is_unconstrained(0) or prob.x_sets.violation(0, x0) <= (
-            st.abs_pri_tol + st.rel_pri_tol * float(np.max(np.abs(x0))))
+        x0_feasible = x0_inside(prob, st, x0)
         info = self._bound.solve(st, x0_feasible=x0_feasible, polisher=self.polisher)
         ws.has_solution = True
         status = PRIMAL_INFEASIBLE if not x0_feasible else info["status"]

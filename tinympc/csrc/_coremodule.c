@@ -343,10 +343,10 @@ static int setting_int(PyObject *dict, const char *name, int *out)
     return 0;
 }
 
-#define SETTING_READ_tiny_float(name) setting_double(dict, #name, &st.name)
-#define SETTING_READ_double(name) setting_double(dict, #name, &st.name)
-#define SETTING_READ_int(name) setting_int(dict, #name, &st.name)
-#define SETTING_READ(name, type) if (SETTING_READ_##type(name) != 0) return NULL;
+#define SETTING_READ_tiny_float(name) setting_double(dict, #name, &st->name)
+#define SETTING_READ_double(name) setting_double(dict, #name, &st->name)
+#define SETTING_READ_int(name) setting_int(dict, #name, &st->name)
+#define SETTING_READ(name, type) if (SETTING_READ_##type(name) != 0) return -1;
 #define SETTING_NAME(name, type) #name,
 
 /* settings_fields() -> the names Core.solve takes (TINY_SETTINGS_NUMBERS). */
@@ -356,6 +356,24 @@ static PyObject *settings_fields(PyObject *mod, PyObject *noargs)
     (void)mod;
     (void)noargs;
     return layout_tuple(names, NULL, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
+}
+
+/* The tiny_settings of a dict with every name of TINY_SETTINGS_NUMBERS, checked against
+ * the Core (rho_index on the ladder), with the clock and, when verbose, the log line. */
+static int read_settings(const CoreObject *self, PyObject *dict, int rho_index, int verbose,
+                         tiny_settings *st)
+{
+    TINY_SETTINGS_NUMBERS(SETTING_READ)
+    if (rho_index < 0 || rho_index >= self->data.num_caches || st->max_iter < 1
+        || st->check_termination < 1 || st->adaptive_rho_interval < 1) {
+        PyErr_SetString(PyExc_ValueError, "settings out of range");
+        return -1;
+    }
+    st->clock = monotonic_seconds;
+    st->clock_ctx = NULL;
+    st->log = verbose ? log_line : NULL;
+    st->log_ctx = NULL;
+    return 0;
 }
 
 /* solve(rho_index, settings, verbose, polish): settings a dict with every name of
@@ -372,21 +390,12 @@ static PyObject *Core_solve(CoreObject *self, PyObject *args)
     }
     if (!PyArg_ParseTuple(args, "iO!pp", &rho_index, &PyDict_Type, &dict, &verbose, &polish))
         return NULL;
-    TINY_SETTINGS_NUMBERS(SETTING_READ)
+    if (read_settings(self, dict, rho_index, verbose, &st) != 0) return NULL;
     if (polish && !self->polish_bound) {
         PyErr_SetString(PyExc_RuntimeError, "polish arrays are not bound");
         return NULL;
     }
     self->ws.polish = polish ? &self->pw : NULL;
-    if (rho_index < 0 || rho_index >= self->data.num_caches || st.max_iter < 1
-        || st.check_termination < 1 || st.adaptive_rho_interval < 1) {
-        PyErr_SetString(PyExc_ValueError, "settings out of range");
-        return NULL;
-    }
-    st.clock = monotonic_seconds;
-    st.clock_ctx = NULL;
-    st.log = verbose ? log_line : NULL;
-    st.log_ctx = NULL;
     self->ws.rho_index = rho_index;
     if (verbose) {
         rc = tiny_solve(&self->data, &st, &self->ws, &info);
@@ -548,6 +557,214 @@ static PyObject *Core_polish(CoreObject *self, PyObject *args)
                          info.dual_residual, info.sign_violation, info.grad_scale);
 }
 
+/* ---- batches: many solves in one call, the GIL released (tinympc/batch.py) ---------- */
+
+/* A float64 ('d') or int32 ('i') C-contiguous buffer of exactly `count` items. */
+static int batch_view(PyObject *obj, Py_buffer *view, Py_ssize_t count, char kind, int writable,
+                      const char *what)
+{
+    const Py_ssize_t size = kind == 'd' ? (Py_ssize_t)sizeof(double) : (Py_ssize_t)sizeof(int);
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    const char *f;
+    if (PyObject_GetBuffer(obj, view, flags) != 0) {
+        PyErr_Format(PyExc_ValueError, "%s: need a C-contiguous%s array", what,
+                     writable ? " writable" : "");
+        return -1;
+    }
+    f = view->format ? view->format : "";
+    if (*f == '<' || *f == '=' || *f == '@') ++f;
+    if (view->itemsize != size || f[0] != kind || f[1] != '\0' || view->len != count * size) {
+        PyErr_Format(PyExc_ValueError, "%s: need %zd %s numbers", what, count,
+                     kind == 'd' ? "float64" : "int32");
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+/* The arrays a warm-started closed loop keeps per state between solves (the ones
+ * tiny_shift moves and the next tiny_solve reads). */
+#define BATCH_WARM_ARRAYS(X) \
+    X(z, (N) * (n)) X(w, ((N) - 1) * (m)) X(y, (N) * (n)) X(g, ((N) - 1) * (m)) \
+    X(nu_x, (N) * (px)) X(nu_u, ((N) - 1) * (pu))
+#define WARM_ONE(name, count) +1
+#define NUM_WARM (0 BATCH_WARM_ARRAYS(WARM_ONE))
+#define WARM_COUNT(name, count) (Py_ssize_t)(count),
+#define WARM_PTR(name, count) &self->ws.name,
+#define BATCH_INTS 7   /* per state: rc, status, iterations, rho_index, switches, polished,
+                          polish_attempts */
+#define BATCH_REALS 2  /* per state: primal_residual, dual_residual */
+
+/* Copy `count` numbers between the workspace and row i of a per-state array. */
+static void copy_row(tiny_float *dst, const tiny_float *src, Py_ssize_t count)
+{
+    if (count > 0) memcpy(dst, src, (size_t)count * sizeof(tiny_float));
+}
+
+/* The polishing arrays as a fresh Workspace has them (zeros, no kept factorisation). */
+static void fresh_polish(CoreObject *self)
+{
+    tiny_polish_workspace *pw = &self->pw;
+    const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
+    tiny_float **ptrs[NUM_POLISH] = {TINY_POLISH_ARRAYS(POLISH_PTR)};
+    Py_ssize_t lens[NUM_POLISH];
+    int i;
+    polish_counts(n, m, N, self->px, self->pu, lens);
+    for (i = 0; i < NUM_POLISH; ++i) {
+        if (*ptrs[i] != NULL && lens[i] > 0)
+            memset(*ptrs[i], 0, (size_t)lens[i] * sizeof(tiny_float));
+    }
+    pw->factor_valid = 0;
+}
+
+typedef struct {
+    Py_ssize_t count;                  /* states */
+    const double *x0, *q, *r;
+    const int *feasible;
+    double *x, *u, *reals;
+    int *ints;
+    double *warm[NUM_WARM];            /* per-state warm arrays (NULL: cold starts) */
+    int *warm_ints;                    /* per state: rho_index, has_solution */
+    int home, polish, shift;
+} batch_job;
+
+/* The loop of solve_batch, without the GIL: state i starts as a fresh solver does (cold:
+ * tiny_reset, rho at home) or from its own warm arrays, then one tiny_solve. */
+static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job *job)
+{
+    const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
+    const int px = self->px, pu = self->pu;
+    const Py_ssize_t lx = (Py_ssize_t)N * n, lu = (Py_ssize_t)(N - 1) * m;
+    const Py_ssize_t wlen[NUM_WARM] = {BATCH_WARM_ARRAYS(WARM_COUNT)};
+    tiny_float **wptr[NUM_WARM] = {BATCH_WARM_ARRAYS(WARM_PTR)};
+    Py_ssize_t i;
+    int j;
+    for (i = 0; i < job->count; ++i) {
+        tiny_info info;
+        int rc, *out = job->ints + i * BATCH_INTS;
+        if (job->warm_ints) {
+            for (j = 0; j < NUM_WARM; ++j) copy_row(*wptr[j], job->warm[j] + i * wlen[j], wlen[j]);
+            self->ws.rho_index = job->warm_ints[2 * i];
+            if (job->shift && job->warm_ints[2 * i + 1]) tiny_shift(&self->data, &self->ws);
+        } else {
+            tiny_reset(&self->data, &self->ws);
+            self->ws.rho_index = job->home;
+        }
+        copy_row(self->ws.x0, job->x0 + i * n, n);
+        if (job->q) {
+            copy_row(self->ws.q, job->q + i * lx, lx);
+            copy_row(self->ws.r, job->r + i * lu, lu);
+        }
+        if (self->polish_bound) fresh_polish(self);
+        self->ws.polish = job->polish && job->feasible[i] ? &self->pw : NULL;
+        rc = tiny_solve(&self->data, st, &self->ws, &info);
+        copy_row(job->x + i * lx, self->ws.x, lx);
+        copy_row(job->u + i * lu, self->ws.u, lu);
+        out[0] = rc;
+        out[1] = info.status;
+        out[2] = info.iterations;
+        out[3] = self->ws.rho_index;
+        out[4] = info.rho_switches;
+        out[5] = info.polished;
+        out[6] = info.polish_attempts;
+        job->reals[2 * i] = info.primal_residual;
+        job->reals[2 * i + 1] = info.dual_residual;
+        if (job->warm_ints) {
+            for (j = 0; j < NUM_WARM; ++j) copy_row(job->warm[j] + i * wlen[j], *wptr[j], wlen[j]);
+            job->warm_ints[2 * i] = self->ws.rho_index;
+            job->warm_ints[2 * i + 1] = 1;
+        }
+    }
+}
+
+/* solve_batch(rho_index, settings, polish, shift, X0, feasible, q, r, warm, x, u, ints,
+ * reals): one tiny_solve per row of X0 (k, n), the GIL released for the whole loop.
+ * feasible (k,) int32: polish state i only when set (x0 inside the stage-1 set); q, r
+ * (k, N, n), (k, N-1, m) per-state linear costs or None (the bound ones); warm None
+ * (cold starts at rho_index) or a tuple of the per-state arrays of BATCH_WARM_ARRAYS and
+ * an int32 (k, 2) of rho_index, has_solution (read and written; shift: tiny_shift a state
+ * that has a solution). Outputs: x (k, N, n), u (k, N-1, m), ints (k, 7) int32 (rc,
+ * status, iterations, rho_index, rho_switches, polished, polish_attempts), reals (k, 2)
+ * (primal, dual residual). The verbose log is off. */
+static PyObject *Core_solve_batch(CoreObject *self, PyObject *args)
+{
+    static const char *warm_names[NUM_WARM + 1] = {"z", "w", "y", "g", "nu_x", "nu_u",
+                                                   "warm state"};
+    tiny_settings st;
+    batch_job job;
+    int rho_index, polish, shift, nviews = 0, ok = 0, j;
+    PyObject *dict, *x0o, *feaso, *qo, *ro, *warmo, *xo, *uo, *into, *realo;
+    Py_buffer views[6 + NUM_WARM + 1];
+    Py_ssize_t k, lx, lu;
+    if (self->caches == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "Core is not initialised");
+        return NULL;
+    }
+    if (!PyArg_ParseTuple(args, "iO!ppOOOOOOOOO", &rho_index, &PyDict_Type, &dict, &polish,
+                          &shift, &x0o, &feaso, &qo, &ro, &warmo, &xo, &uo, &into, &realo))
+        return NULL;
+    if (read_settings(self, dict, rho_index, 0, &st) != 0) return NULL;
+    if (polish && !self->polish_bound) {
+        PyErr_SetString(PyExc_RuntimeError, "polish arrays are not bound");
+        return NULL;
+    }
+    {
+        const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
+        const int px = self->px, pu = self->pu;
+        const Py_ssize_t wlen[NUM_WARM] = {BATCH_WARM_ARRAYS(WARM_COUNT)};
+        if (PyObject_GetBuffer(x0o, &views[0], PyBUF_ND) != 0) return NULL;
+        k = views[0].len / (Py_ssize_t)sizeof(double) / n;
+        PyBuffer_Release(&views[0]);
+        lx = (Py_ssize_t)N * n;
+        lu = (Py_ssize_t)(N - 1) * m;
+        memset(&job, 0, sizeof(job));
+        job.count = k;
+        job.home = rho_index;
+        job.polish = polish;
+        job.shift = shift;
+#define VIEW(obj, cnt, kind, wr, what, dst) \
+        if (batch_view(obj, &views[nviews], cnt, kind, wr, what) != 0) goto done; \
+        dst = views[nviews++].buf;
+        VIEW(x0o, k * n, 'd', 0, "X0", job.x0)
+        VIEW(feaso, k, 'i', 0, "feasible", job.feasible)
+        if ((qo == Py_None) != (ro == Py_None)) {
+            PyErr_SetString(PyExc_TypeError, "q and r: both arrays or both None");
+            goto done;
+        }
+        if (qo != Py_None) {
+            VIEW(qo, k * lx, 'd', 0, "q", job.q)
+            VIEW(ro, k * lu, 'd', 0, "r", job.r)
+        }
+        VIEW(xo, k * lx, 'd', 1, "x", job.x)
+        VIEW(uo, k * lu, 'd', 1, "u", job.u)
+        VIEW(into, k * BATCH_INTS, 'i', 1, "ints", job.ints)
+        VIEW(realo, k * BATCH_REALS, 'd', 1, "reals", job.reals)
+        if (warmo != Py_None) {
+            PyObject *items[NUM_WARM + 1];
+            if (fetch_seq(warmo, NUM_WARM + 1, items, "warm") != 0) goto done;
+            for (j = 0; j < NUM_WARM; ++j) {
+                VIEW(items[j], k * wlen[j], 'd', 1, warm_names[j], job.warm[j])
+            }
+            VIEW(items[NUM_WARM], 2 * k, 'i', 1, warm_names[NUM_WARM], job.warm_ints)
+            for (j = 0; j < k; ++j) {
+                if (job.warm_ints[2 * j] < 0 || job.warm_ints[2 * j] >= self->data.num_caches) {
+                    PyErr_SetString(PyExc_ValueError, "warm state: rho_index out of range");
+                    goto done;
+                }
+            }
+        }
+#undef VIEW
+    }
+    Py_BEGIN_ALLOW_THREADS
+    run_batch(self, &st, &job);
+    Py_END_ALLOW_THREADS
+    ok = 1;
+done:
+    for (j = 0; j < nviews; ++j) PyBuffer_Release(&views[j]);
+    if (!ok) return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef Core_methods[] = {
     {"bind_polish", (PyCFunction)Core_bind_polish, METH_VARARGS,
      "bind_polish(arrays): bind the polishing arrays (tinympc.workspace.PolishArrays)."},
@@ -558,6 +775,9 @@ static PyMethodDef Core_methods[] = {
      "solve(rho_index, settings, verbose, polish) -> (rc, status, iterations, r_pri, r_dua, "
      "rho_index, switches, polished, polish_attempts, factorizations)\n\nRun tiny_solve on "
      "the bound arrays; settings: a dict with the names of settings_fields()."},
+    {"solve_batch", (PyCFunction)Core_solve_batch, METH_VARARGS,
+     "solve_batch(rho_index, settings, polish, shift, X0, feasible, q, r, warm, x, u, ints, "
+     "reals): one tiny_solve per initial state, the GIL released (tinympc/batch.py)."},
     {"shift", (PyCFunction)Core_shift, METH_NOARGS, "tiny_shift on the bound workspace."},
     {"reset", (PyCFunction)Core_reset, METH_NOARGS, "tiny_reset on the bound workspace."},
     {"project", (PyCFunction)Core_project, METH_VARARGS,
