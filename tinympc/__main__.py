@@ -7,7 +7,7 @@ from .demos import DEFAULT_OUT
 
 DESCRIPTION = ("The command line of tinympc: 'demo' runs a demo MPC problem, 'bench' "
                "benchmarks TinyMPC against OSQP (on this machine, or with --mcu on an emulated "
-               "Cortex-M4F).")
+               "Cortex-M4F; --batch: many solves at once).")
 
 
 def main(argv=None):
@@ -19,7 +19,8 @@ def main(argv=None):
     demo.add_argument("--out", default=DEFAULT_OUT,
                       help=f"folder for plot files (default {DEFAULT_OUT})")
     sub.add_parser("bench", help="benchmark against OSQP (--mcu: the generated C code on an "
-                                 "emulated Cortex-M4F; bench --help lists the options)",
+                                 "emulated Cortex-M4F; --batch: solve_batch on threads and "
+                                 "Dask; bench --help lists the options)",
                    add_help=False)
     sub.add_parser("experiments", help="run the Crazyflie experiments of docs/experiments.md "
                                        "(--doc FILE writes their tables into FILE)",

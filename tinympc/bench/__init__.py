@@ -91,6 +91,9 @@ def parse_args(argv=None):
     p.add_argument("--mcu", action="store_true",
                    help="the microcontroller benchmark instead: the generated C code on an "
                         "emulated Cortex-M4F against OSQP's (its options: bench --mcu --help)")
+    p.add_argument("--batch", action="store_true",
+                   help="the batch benchmark instead: solve_batch on threads and Dask against a "
+                        "Python loop of solves (its options: bench --batch --help)")
     p.add_argument("--quick", action="store_true", help="a few small problems, short loops")
     p.add_argument("--out", default="bench_results", help="output folder (table, plots, JSON)")
     p.add_argument("--path", default="native",
@@ -270,10 +273,14 @@ def write_outputs(rows, options, elapsed=None):
 
 
 def main(argv=None):
-    """Command-line entry point of ``python -m tinympc bench`` (``--mcu``: :mod:`.mcu`)."""
+    """Command-line entry point of ``python -m tinympc bench`` (``--mcu``: :mod:`.mcu`,
+    ``--batch``: :mod:`.batch`)."""
     if "--mcu" in (sys.argv[1:] if argv is None else argv):
         from .mcu import main as mcu_main
         return mcu_main(argv)
+    if "--batch" in (sys.argv[1:] if argv is None else argv):
+        from .batch import main as batch_main
+        return batch_main(argv)
     options = parse_args(argv)
     options.command_line = "python -m tinympc bench" + ("" if not argv else " " + " ".join(argv))
     try:

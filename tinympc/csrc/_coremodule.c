@@ -601,22 +601,6 @@ static void copy_row(tiny_float *dst, const tiny_float *src, Py_ssize_t count)
     if (count > 0) memcpy(dst, src, (size_t)count * sizeof(tiny_float));
 }
 
-/* The polishing arrays as a fresh Workspace has them (zeros, no kept factorisation). */
-static void fresh_polish(CoreObject *self)
-{
-    tiny_polish_workspace *pw = &self->pw;
-    const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
-    tiny_float **ptrs[NUM_POLISH] = {TINY_POLISH_ARRAYS(POLISH_PTR)};
-    Py_ssize_t lens[NUM_POLISH];
-    int i;
-    polish_counts(n, m, N, self->px, self->pu, lens);
-    for (i = 0; i < NUM_POLISH; ++i) {
-        if (*ptrs[i] != NULL && lens[i] > 0)
-            memset(*ptrs[i], 0, (size_t)lens[i] * sizeof(tiny_float));
-    }
-    pw->factor_valid = 0;
-}
-
 typedef struct {
     Py_ssize_t count;                  /* states */
     const double *x0, *q, *r;
@@ -629,7 +613,11 @@ typedef struct {
 } batch_job;
 
 /* The loop of solve_batch, without the GIL: state i starts as a fresh solver does (cold:
- * tiny_reset, rho at home) or from its own warm arrays, then one tiny_solve. */
+ * tiny_reset, rho at home) or from its own warm arrays, then one tiny_solve. The polish
+ * keeps its factorisation from state to state, as a solver does from solve to solve: a
+ * factorisation is a function of the active masks and the data only (a partial refactor
+ * recomputes the stages whose masks changed, from the kept stages computed on the same
+ * masks), so reusing it changes no bit of any result. */
 static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job *job)
 {
     const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
@@ -655,7 +643,6 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
             copy_row(self->ws.q, job->q + i * lx, lx);
             copy_row(self->ws.r, job->r + i * lu, lu);
         }
-        if (self->polish_bound) fresh_polish(self);
         self->ws.polish = job->polish && job->feasible[i] ? &self->pw : NULL;
         rc = tiny_solve(&self->data, st, &self->ws, &info);
         copy_row(job->x + i * lx, self->ws.x, lx);
