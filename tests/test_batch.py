@@ -246,3 +246,57 @@ def test_dask_gives_the_single_process_results(case, dask_client):
     # the setup went once to each worker: each built its solver at most once for 14 chunks
     assert sum(built.values()) - before <= 2
     assert_rows_are_fresh_solves(res, prob, X0[:5], x_ref=x_ref[:5])
+
+
+# ------------------------------------------------------------------- the benchmark
+def test_batch_benchmark_writes_its_table_between_the_markers(tmp_path, capsys):
+    from tinympc.__main__ import main
+    from tinympc.bench import batch as bench_batch
+    doc = tmp_path / "batch.md"
+    doc.write_text(f"# Batch\n\nbefore\n\n{bench_batch.DOC_BEGIN}\nold\n{bench_batch.DOC_END}\n\nafter\n")
+    rc = main(["bench", "--batch", "--states", "30", "--repeat", "1", "--no-dask", "--quiet",
+               "--doc", str(doc)])
+    assert rc == 0
+    text = doc.read_text()
+    assert text.startswith("# Batch\n\nbefore\n") and text.endswith("\nafter\n") and "old" not in text
+    block = text.split(bench_batch.DOC_BEGIN)[1].split(bench_batch.DOC_END)[0]
+    rows = [line for line in block.splitlines() if line.startswith("| near hover")
+            or line.startswith("| kicked")]
+    assert len(rows) == 2 and all(row.rstrip().endswith("| yes |") for row in rows)
+    assert "Run: `python -m tinympc bench --batch --states 30" in block
+    assert "target <= 0.5" in block and "target >= " in block
+    assert "| near hover | 30 |" in capsys.readouterr().out
+
+
+def test_batch_benchmark_rejects_bad_options(capsys):
+    from tinympc.bench import batch as bench_batch
+    for argv, match in ((["--workers", "0"], "--workers: comma-separated positive integers"),
+                        (["--workers", "a"], "--workers: comma-separated positive integers"),
+                        (["--states", "0"], "--states and --repeat: must be at least 1")):
+        with pytest.raises(SystemExit):
+            bench_batch.parse_args(argv)
+        assert match in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------- the example
+def test_policy_map_example(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    import importlib.util
+    import pathlib
+    path = pathlib.Path(__file__).parent.parent / "examples" / "double_integrator_policy_map.py"
+    spec = importlib.util.spec_from_file_location("policy_map", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    res, sim = example.main(["--grid", "21", "--out", str(tmp_path), "--save-dataset"])
+    out = capsys.readouterr().out
+    assert "441 states in" in out and "µs per solve" in out
+    assert (tmp_path / "policy_map.png").stat().st_size > 10000
+    data = np.load(tmp_path / "policy_dataset.npz")
+    assert data["X0"].shape == (441, 2) and np.array_equal(data["u0"], res.u[:, 0])
+    _, _, X0 = example.grid(21)
+    inside = np.all(np.abs(X0) <= [example.P_MAX, example.V_MAX], axis=1)
+    assert res.solved[220] and np.all(~res.solved[~inside])   # the origin; outside the box
+    assert 0 < res.solved.sum() < inside.sum()               # near the walls: infeasible
+    assert np.all(np.abs(res.u[res.solved]) <= example.U_MAX)
+    assert np.all(sim.status == "solved")
+    assert np.all(np.abs(sim.x[:, :, 0]) <= example.P_MAX + 1e-3)
