@@ -699,9 +699,8 @@ static PyObject *Core_solve_batch(CoreObject *self, PyObject *args)
         const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
         const int px = self->px, pu = self->pu;
         const Py_ssize_t wlen[NUM_WARM] = {BATCH_WARM_ARRAYS(WARM_COUNT)};
-        if (PyObject_GetBuffer(x0o, &views[0], PyBUF_ND) != 0) return NULL;
-        k = views[0].len / (Py_ssize_t)sizeof(double) / n;
-        PyBuffer_Release(&views[0]);
+        k = PyObject_Length(x0o);   /* rows; X0 must then hold k * n numbers */
+        if (k < 0) return NULL;
         lx = (Py_ssize_t)N * n;
         lu = (Py_ssize_t)(N - 1) * m;
         memset(&job, 0, sizeof(job));
