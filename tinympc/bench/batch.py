@@ -23,6 +23,7 @@ import argparse
 import os
 import sys
 import time
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -41,23 +42,28 @@ def _problem():
 
 
 def _loop(problem, X0):
+    """The Python loop of cold-started solves, as a result like solve_batch's."""
     import tinympc
-    start, cpu = time.perf_counter(), time.process_time()
+    start = time.perf_counter()
     solver = tinympc.TinyMPC(problem, warm_start=False)
     sols = [solver.solve(x0) for x0 in X0]
-    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
-    return wall, cpu, np.array([s.u for s in sols]), np.array([s.iterations for s in sols])
+    return SimpleNamespace(wall_time=time.perf_counter() - start, u=np.array([s.u for s in sols]),
+                           iterations=np.array([s.iterations for s in sols]))
 
 
-def _best(fn, repeat):
-    """The fastest of ``repeat`` calls (its ``cpu_time``: this process's CPU seconds)."""
-    runs = []
+def _fastest(ways, repeat):
+    """Each way's fastest of ``repeat`` runs, the ways taking turns in every round (so that
+    a change of the machine's load hits them alike); ``cpu_time``: this process's CPU
+    seconds over the run (every thread's)."""
+    best = {}
     for _ in range(repeat):
-        cpu = time.process_time()
-        res = fn()
-        res.cpu_time = time.process_time() - cpu
-        runs.append(res)
-    return min(runs, key=lambda r: r.wall_time)
+        for key, fn in ways.items():
+            cpu = time.process_time()
+            res = fn()
+            res.cpu_time = time.process_time() - cpu
+            if key not in best or res.wall_time < best[key].wall_time:
+                best[key] = res
+    return best
 
 
 def _dask_client(workers):
@@ -82,26 +88,25 @@ def run(options):
             tinympc.solve_batch(problem, np.zeros((4, problem.n)), client=client)
         for name, scale in STATE_SETS:
             X0 = scale * rng.standard_normal((options.states, problem.n))
-            loops = [_loop(problem, X0) for _ in range(options.repeat)]
-            loop_wall, loop_cpu, loop_u, loop_it = min(loops, key=lambda r: r[0])
-            row = dict(states=name, K=len(X0), iterations=float(np.mean(loop_it)),
-                       active=float(np.mean(np.any(np.isclose(loop_u[:, 0], u_max)
-                                                   | np.isclose(loop_u[:, 0], -u_max), axis=1))),
-                       loop=loop_wall / len(X0), loop_cpu=loop_cpu / len(X0), identical=True)
-            for workers in options.workers:
-                res = _best(lambda: tinympc.solve_batch(problem, X0, workers=workers),
-                            options.repeat)
-                row[f"w{workers}"] = res.wall_time / len(X0)
-                row[f"w{workers}_cpu"] = res.cpu_time / len(X0)
-                row["identical"] &= bool(np.array_equal(res.u, loop_u))
+            ways = {"loop": lambda: _loop(problem, X0)}
+            for w in options.workers:
+                ways[f"w{w}"] = lambda w=w: tinympc.solve_batch(problem, X0, workers=w)
             if client is not None:
-                res = _best(lambda: tinympc.solve_batch(problem, X0, client=client),
-                            options.repeat)
-                row["dask"] = res.wall_time / len(X0)
+                ways["dask"] = lambda: tinympc.solve_batch(problem, X0, client=client)
+            best = _fastest(ways, options.repeat)
+            loop = best["loop"]
+            row = dict(states=name, K=len(X0), iterations=float(np.mean(loop.iterations)),
+                       active=float(np.mean(np.any(np.isclose(loop.u[:, 0], u_max)
+                                                   | np.isclose(loop.u[:, 0], -u_max), axis=1))),
+                       identical=all(np.array_equal(r.u, loop.u) for r in best.values()))
+            for key, res in best.items():
+                row[key] = res.wall_time / len(X0)
+                row[key + "_cpu"] = res.cpu_time / len(X0)
+            if "dask" in best:
+                res = best["dask"]
                 row["dask_chunks"] = len(res.chunk_times)
                 row["dask_overhead"] = ((res.workers * res.wall_time - sum(res.chunk_times))
                                         / len(res.chunk_times))
-                row["identical"] &= bool(np.array_equal(res.u, loop_u))
             rows.append(row)
             if not options.quiet:
                 print(f"[batch] {name}: done", flush=True)
@@ -117,11 +122,10 @@ def _us(seconds):
 
 
 def format_table(rows, workers):
-    w1 = f"w{workers[0]}"
-    head = ["initial states", "K", "iterations (mean)", "box active at u_1", "loop µs/solve",
-            f"CPU µs/solve: loop, w={workers[0]} (÷)"]
-    for w in workers:
-        head.append(f"batch w={w} µs/solve (÷ loop)")
+    """Times per solve in µs, wall (CPU of this process, every thread) and ratios."""
+    head = ["initial states", "K", "iterations (mean)", "box active at u_1",
+            "loop µs/solve (CPU)"]
+    head += [f"batch w={w} µs/solve (CPU) ÷ loop" for w in workers]
     head.append(f"speedup w={workers[-1]} / w={workers[0]}")
     dask = any("dask" in r for r in rows)
     if dask:
@@ -130,10 +134,10 @@ def format_table(rows, workers):
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["states"], str(r["K"]), f"{r['iterations']:.1f}", f"{r['active']:.0%}",
-                 _us(r["loop"]), f"{_us(r['loop_cpu'])}, {_us(r[w1 + '_cpu'])} "
-                                 f"({r[w1 + '_cpu'] / r['loop_cpu']:.2f})"]
-        cells += [f"{_us(r[f'w{w}'])} ({r[f'w{w}'] / r['loop']:.2f})" for w in workers]
-        cells.append(f"{r[w1] / r[f'w{workers[-1]}']:.2f}x")
+                 f"{_us(r['loop'])} ({_us(r['loop_cpu'])})"]
+        cells += [f"{_us(r[f'w{w}'])} ({_us(r[f'w{w}_cpu'])}) ÷ {r[f'w{w}'] / r['loop']:.2f}"
+                  for w in workers]
+        cells.append(f"{r[f'w{workers[0]}'] / r[f'w{workers[-1]}']:.2f}x")
         if dask:
             cells += ([_us(r["dask"]), f"{r['dask_overhead'] * 1e3:.1f} ms "
                                        f"({r['dask_chunks']} chunks)"] if "dask" in r
@@ -154,7 +158,10 @@ def targets(rows, workers, cores):
         out.append(f"- {r['states']}: batch (w={workers[0]}) / loop = {ratio:.2f} wall time, "
                    f"{cpu:.2f} CPU time (target <= 0.5: "
                    f"{'met' if max(ratio, cpu) <= 0.5 else 'missed'}); threads w={workers[-1]} speedup "
-                   f"{speed:.2f}x (target >= {goal:.1f}x: {'met' if speed >= goal else 'missed'})")
+                   f"{speed:.2f}x (target >= {goal:.1f}x: {'met' if speed >= goal else 'missed'}; "
+                   f"CPU time w={workers[-1]} / w={workers[0]} = "
+                   f"{r[f'w{workers[-1]}_cpu'] / r[f'w{workers[0]}_cpu']:.2f}: the work the "
+                   f"threads add)")
     return "\n".join(out) + "\n"
 
 
