@@ -18,7 +18,6 @@ goes to ``--out`` (default: a new temporary folder); the time per solve is print
 import argparse
 import os
 import tempfile
-import time
 
 import numpy as np
 

@@ -253,12 +253,14 @@ def test_batch_benchmark_writes_its_table_between_the_markers(tmp_path, capsys):
     from tinympc.__main__ import main
     from tinympc.bench import batch as bench_batch
     doc = tmp_path / "batch.md"
-    doc.write_text(f"# Batch\n\nbefore\n\n{bench_batch.DOC_BEGIN}\nold\n{bench_batch.DOC_END}\n\nafter\n")
+    doc.write_text(f"# Batch\n\nbefore\n\n{bench_batch.DOC_BEGIN}\nold\n"
+                   f"{bench_batch.DOC_END}\n\nafter\n")
     rc = main(["bench", "--batch", "--states", "30", "--repeat", "1", "--no-dask", "--quiet",
                "--doc", str(doc)])
     assert rc == 0
     text = doc.read_text()
-    assert text.startswith("# Batch\n\nbefore\n") and text.endswith("\nafter\n") and "old" not in text
+    assert text.startswith("# Batch\n\nbefore\n") and text.endswith("\nafter\n")
+    assert "old" not in text
     block = text.split(bench_batch.DOC_BEGIN)[1].split(bench_batch.DOC_END)[0]
     rows = [line for line in block.splitlines() if line.startswith("| near hover")
             or line.startswith("| kicked")]

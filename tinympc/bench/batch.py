@@ -157,7 +157,8 @@ def targets(rows, workers, cores):
         goal = 0.8 * min(cores, workers[-1])
         out.append(f"- {r['states']}: batch (w={workers[0]}) / loop = {ratio:.2f} wall time, "
                    f"{cpu:.2f} CPU time (target <= 0.5: "
-                   f"{'met' if max(ratio, cpu) <= 0.5 else 'missed'}); threads w={workers[-1]} speedup "
+                   f"{'met' if max(ratio, cpu) <= 0.5 else 'missed'}); "
+                   f"threads w={workers[-1]} speedup "
                    f"{speed:.2f}x (target >= {goal:.1f}x: {'met' if speed >= goal else 'missed'}; "
                    f"CPU time w={workers[-1]} / w={workers[0]} = "
                    f"{r[f'w{workers[-1]}_cpu'] / r[f'w{workers[0]}_cpu']:.2f}: the work the "
@@ -214,7 +215,8 @@ def main(argv=None):
     info = common.machine_info()
     text = "\n".join([
         report.machine_markdown(info, {"c_engine"}, load_start),
-        f"Run: `{command}`, {time.perf_counter() - start:.0f} s; quadrotor n = 12, m = 4, N = 20; times per "
+        f"Run: `{command}`, {time.perf_counter() - start:.0f} s; quadrotor n = 12, m = 4, "
+        f"N = 20; times per "
         f"solve = wall time of the call / K, the fastest of {options.repeat} run(s).", "",
         table, "", "Targets (issue 15):", "", targets(rows, options.workers, info["cores"])])
     print(text)
