@@ -336,3 +336,33 @@ def test_core_solve_batch_checks_its_buffers(case):
             call(**kw)
     with pytest.raises(TypeError, match="q and r: both arrays or both None"):
         call(q=np.zeros((K, N, n)))
+
+
+def test_progress_falls_back_to_rich(case, monkeypatch):
+    import types
+    prob, X0 = case
+    calls = []
+
+    class Progress:            # rich.progress.Progress's calls used by the bar
+        def start(self):
+            calls.append("start")
+
+        def add_task(self, what, total):
+            calls.append(("task", what, total))
+            return 7
+
+        def advance(self, task, count):
+            calls.append(("advance", task, count))
+
+        def stop(self):
+            calls.append("stop")
+
+    rich = types.ModuleType("rich")
+    rich.progress = types.ModuleType("rich.progress")
+    rich.progress.Progress = Progress
+    monkeypatch.setitem(sys.modules, "tqdm", None)
+    monkeypatch.setitem(sys.modules, "rich", rich)
+    monkeypatch.setitem(sys.modules, "rich.progress", rich.progress)
+    tinympc.solve_batch(prob, X0, progress=True, workers=1, chunk_size=16)
+    assert calls == ["start", ("task", "solve", 40), ("advance", 7, 16), ("advance", 7, 16),
+                     ("advance", 7, 8), "stop"]
