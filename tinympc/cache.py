@@ -21,12 +21,18 @@ Per stage we store ``K_k`` (m x n), ``C1_k`` (m x m) and ``Pf_k = P_{k+1} f``
 with ``t_k = B' p^_{k+1} + r_k``, which equals the paper's
 ``C2_k p^_{k+1} - K_k' r_k`` with ``C2 = (A - B K)'`` without storing C2.
 Memory per cached rho: ``L * (m n + m^2 + n)`` numbers, ``L = N - 1 - k_conv``.
+
+Time-varying data (A_k, B_k, f_k, Q_k, R_k per stage): there is no stationary tail,
+so every stage is cached (``k_conv = 0``, ``L = N - 1``), with the recursion above
+written with stage k's matrices.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+
+from .problem import stage_matrix, stage_vector
 
 RICCATI_TOL = 1e-12
 
@@ -44,7 +50,8 @@ class RhoCache:
     K: np.ndarray    # (L, m, n)
     C1: np.ndarray   # (L, m, m)
     Pf: np.ndarray   # (L, n)   P_{k+1} f
-    P_inf: np.ndarray  # (n, n) the cost-to-go at k_conv (converged value if k_conv > 0)
+    P_inf: np.ndarray  # (n, n) the cost-to-go at k_conv (converged value if k_conv > 0);
+    #                    None when the compiled core built the cache (time-varying problems)
 
     @property
     def length(self):
@@ -62,6 +69,8 @@ class RhoCache:
 def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL):
     """Backward Riccati recursion from ``P_N`` with stage weights ``Q_of(k)``, ``R_of(k)``.
 
+    ``A``, ``B``, ``f`` are one matrix (vector) or one per transition (leading axis N-1).
+
     Returns a :class:`RhoCache` labelled ``rho``. With ``converge_tol`` the recursion
     stops at the stage where ``P`` has converged (for constant weights: the stages
     before it reuse that stage's matrices); with ``None`` every stage is cached
@@ -71,18 +80,19 @@ def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL
     Ks, C1s, Pfs = [], [], []
     k_conv = 0
     for k in range(N - 2, -1, -1):
+        Ak, Bk = stage_matrix(A, k), stage_matrix(B, k)
         Rk = R_of(k)
-        H = Rk + B.T @ P @ B
+        H = Rk + Bk.T @ P @ Bk
         chol = scipy.linalg.cho_factor(0.5 * (H + H.T))
-        C1 = scipy.linalg.cho_solve(chol, np.eye(B.shape[1]))
+        C1 = scipy.linalg.cho_solve(chol, np.eye(Bk.shape[1]))
         C1 = 0.5 * (C1 + C1.T)
-        K = C1 @ (B.T @ P @ A)
+        K = C1 @ (Bk.T @ P @ Ak)
         Ks.append(K)
         C1s.append(C1)
-        Pfs.append(P @ f)
+        Pfs.append(P @ stage_vector(f, k))
         if k == 0 and converge_tol is None:
             break   # P_0 is not needed: x_1 = x0 is fixed
-        Acl = A - B @ K
+        Acl = Ak - Bk @ K
         P_new = Q_of(k) + K.T @ Rk @ K + Acl.T @ P @ Acl
         P_new = 0.5 * (P_new + P_new.T)
         converged = (converge_tol is not None and
@@ -99,14 +109,45 @@ def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL
 
 
 def riccati_cache(problem, rho, tol=RICCATI_TOL):
-    """Build the exact Riccati cache of ``problem`` for penalty ``rho``."""
+    """Build the exact Riccati cache of ``problem`` for penalty ``rho`` (every stage when
+    the problem is time-varying)."""
     n, m = problem.n, problem.m
     Qr = problem.Q + rho * np.eye(n)
     Rr = problem.R + rho * np.eye(m)
+    if problem.time_varying:
+        tol = None
     return riccati_recursion(problem.A, problem.B, problem.f, problem.N,
-                             problem.Qf + rho * np.eye(n), lambda k: Qr, lambda k: Rr, rho, tol)
+                             problem.Qf + rho * np.eye(n), lambda k: stage_matrix(Qr, k),
+                             lambda k: stage_matrix(Rr, k), rho, tol)
 
 
-def build_caches(problem, rho_values):
-    """One :class:`RhoCache` per rho value (the adaptive-rho ladder)."""
+def build_caches(problem, rho_values, compiled=True):
+    """One :class:`RhoCache` per rho value (the adaptive-rho ladder).
+
+    A time-varying problem's caches (every stage of every rho) are built by the compiled
+    core when it is available and ``compiled`` (``tiny_riccati_cache``: the recursion of
+    :func:`riccati_cache`, one C sweep per rho, tested equal to it); otherwise here.
+    """
+    if problem.time_varying and compiled:
+        built = _compiled_caches(problem, rho_values)
+        if built is not None:
+            return built
     return [riccati_cache(problem, rho) for rho in rho_values]
+
+
+def _compiled_caches(problem, rho_values):
+    try:
+        from . import _core
+        from .engine.c_engine import _model_arrays
+    except ImportError:
+        return None
+    n, m, N = problem.n, problem.m, problem.N
+    L, c = N - 1, len(rho_values)
+    K, C1, Pf = np.empty((c, L, m, n)), np.empty((c, L, m, m)), np.empty((c, L, n))
+    try:
+        _core.riccati_caches((n, m, N), _model_arrays(problem), tuple(map(float, rho_values)),
+                             K, C1, Pf)
+    except ValueError:
+        return None   # not positive definite: the NumPy recursion raises its own error
+    return [RhoCache(rho=float(rho), k_conv=0, K=K[i], C1=C1[i], Pf=Pf[i], P_inf=None)
+            for i, rho in enumerate(rho_values)]

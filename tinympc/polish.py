@@ -38,6 +38,7 @@ active gets a multiplier of the wrong sign.
 import numpy as np
 
 from .cache import riccati_recursion
+from .problem import stage_matrix, stage_products
 
 # Regularisation of the reduced KKT system, relative to the cost's scale (the largest
 # diagonal entry of Q, R, Qf, at least 1): the penalty sigma on the active rows (on the
@@ -153,13 +154,20 @@ class Polisher:
 
     def __init__(self, prob):
         self.prob = prob
-        scale = max(1.0, *(float(np.max(np.abs(np.diag(W)))) for W in (prob.Q, prob.R, prob.Qf)))
+        self.repairs = POLISH_REPAIRS
+        self.factorizations = 0   # how many factorisations were computed (reuse statistic)
+        self.model_changed()
+
+    def model_changed(self):
+        """The problem's model (A, B, f, Q, R, Qf) was replaced: new regularisation scale,
+        and the kept factorisation is stale."""
+        prob = self.prob
+        scale = max(1.0, *(float(np.max(np.abs(np.diagonal(W, axis1=-2, axis2=-1))))
+                            for W in (prob.Q, prob.R, prob.Qf)))
         self.delta = POLISH_DELTA * scale
         self.sigma = POLISH_SIGMA * scale
-        self.repairs = POLISH_REPAIRS
         self._key = None
         self._cache = None
-        self.factorizations = 0   # how many factorisations were computed (reuse statistic)
 
     # --------------------------------------------------------------- factorisation
     def _factor(self, act):
@@ -175,9 +183,9 @@ class Polisher:
         P_N = _stage_weights(prob.Qf, xs, N - 1, act.x_upper, act.x_lower, act.x_rows, s, dl, sx)
         cache = riccati_recursion(
             prob.A, prob.B, prob.f, N, P_N,
-            lambda k: _stage_weights(prob.Q, xs, k, act.x_upper, act.x_lower, act.x_rows, s, dl,
+            lambda k: _stage_weights(stage_matrix(prob.Q, k), xs, k, act.x_upper, act.x_lower, act.x_rows, s, dl,
                                      sx),
-            lambda k: _stage_weights(prob.R, us, k, act.u_upper, act.u_lower, act.u_rows, s, dl,
+            lambda k: _stage_weights(stage_matrix(prob.R, k), us, k, act.u_upper, act.u_lower, act.u_rows, s, dl,
                                      su),
             rho=0.0, converge_tol=None)
         self._key, self._cache = key, cache
@@ -361,11 +369,12 @@ def kkt_residuals(prob, q, r, x, u, duals):
     A, B, N = prob.A, prob.B, prob.N
     xs, us = prob.x_sets, prob.u_sets
     primal = max(_violation(xs, x, 1), _violation(us, u, 0))
-    dyn = x[1:] - x[:-1] @ A.T - u @ B.T - prob.f
+    dyn = x[1:] - stage_products(A, x[:-1]) - stage_products(B, u) - prob.f
     primal = max(primal, _amax(dyn))
-    grad_x = x @ prob.Q + q
+    grad_x = np.empty_like(x)
+    grad_x[:-1] = stage_products(prob.Q, x[:-1]) + q[:-1]
     grad_x[-1] = prob.Qf @ x[-1] + q[-1]
-    grad_u = u @ prob.R + r
+    grad_u = stage_products(prob.R, u) + r
     cx = duals["x_box"].copy()
     cu = duals["u_box"].copy()
     if xs.num_halfspaces:
@@ -377,9 +386,9 @@ def kkt_residuals(prob, q, r, x, u, duals):
     mu = np.empty_like(x)
     mu[-1] = -(grad_x[-1] + cx[-1])
     for k in range(N - 2, -1, -1):
-        mu[k] = A.T @ mu[k + 1] - grad_x[k] - cx[k]
-    # Stationarity in u_k: grad_u_k + c_u_k - B' mu_{k+1} = 0.
-    res_u = grad_u + cu - mu[1:] @ B
+        mu[k] = stage_matrix(A, k).T @ mu[k + 1] - grad_x[k] - cx[k]
+    # Stationarity in u_k: grad_u_k + c_u_k - B_k' mu_{k+1} = 0.
+    res_u = grad_u + cu - stage_products(B, mu[1:], transpose=True)
     scale = max(1.0, _amax(grad_x[1:]), _amax(grad_u), _amax(cx), _amax(cu))
     return primal, _amax(res_u), mu, scale
 

@@ -6,6 +6,11 @@
     subject to x_{k+1} = A x_k + B u_k + f,   x_1 = x0,
                x_k in X_k (k = 1..N),  u_k in U_k (k = 1..N-1)
 
+Time-varying (LTV) data: ``A``, ``B``, ``f`` may be given per transition
+x_k -> x_{k+1} (k = 1..N-1, leading axis N-1), ``Q`` and ``R`` per stage (Q_k weighs
+x_k for k = 1..N-1, R_k weighs u_k). Q_1 weighs x_1 = x0, which is data: it adds a
+constant to the objective and does not change the solution.
+
 ``N`` is the number of knot points (states x_1..x_N, inputs u_1..u_{N-1}, the
 TinyMPC paper's convention). Arrays are stage-major: ``x`` has shape (N, n)
 and row 0 is x_1 = x0. ``X_k`` and ``U_k`` are :class:`~tinympc.sets.StageSets`
@@ -28,6 +33,37 @@ def _positive_int(name, value, minimum):
     if value < minimum:
         raise DataError(name, f"must be at least {minimum}, got {value}")
     return int(value)
+
+
+def stage_matrix(M, k):
+    """``M_k`` of a matrix given once (2-D) or per stage (3-D); 0-based stage ``k``."""
+    return M[k] if M.ndim == 3 else M
+
+
+def stage_vector(v, k):
+    """``v_k`` of a vector given once (1-D) or per stage (2-D)."""
+    return v[k] if v.ndim == 2 else v
+
+
+def stage_products(M, X, transpose=False):
+    """Rows ``M_k X_k`` (``M_k' X_k`` with ``transpose``) for ``X`` (S, d), ``M`` one matrix
+    or S of them (stage ``k`` of ``X`` with ``M_k``)."""
+    if M.ndim == 2:
+        return X @ (M if transpose else M.T)
+    return np.einsum("kji,kj->ki" if transpose else "kij,kj->ki", M, X)
+
+
+def _stage_data(name, value, shape, stages, per):
+    """``value`` as one array of ``shape`` or ``stages`` of them (leading axis).
+
+    ``per`` names what the leading axis counts, for the message.
+    """
+    arr = as_matrix(name, value, np.shape(value))
+    shape = tuple(shape)
+    if arr.shape == shape or arr.shape == (stages,) + shape:
+        return np.ascontiguousarray(arr)
+    raise DataError(name, f"has shape {arr.shape}, expected {shape} (time-invariant) or "
+                          f"{(stages,) + shape} (one per {per})")
 
 
 def _check_stabilizable(A, B):
@@ -57,27 +93,63 @@ def lqr_cost_to_go(A, B, Q, R):
     return 0.5 * (P + P.T)
 
 
+def _dimensions(A, B, N):
+    """``(n, m)`` of ``A`` (n, n) or (N-1, n, n) and ``B`` (n, m) or (N-1, n, m)."""
+    trans = f"transition x_k -> x_{{k+1}}, k = 1..{N - 1}"
+    A = as_matrix("A", A, np.shape(A))
+    if not (A.ndim in (2, 3) and A.shape[-1] == A.shape[-2] and A.shape[-1] > 0
+            and (A.ndim == 2 or A.shape[0] == N - 1)):
+        raise DataError("A", f"must be a non-empty square matrix (n, n) or one per "
+                             f"{trans} ({N - 1}, n, n), got shape {A.shape}")
+    n = A.shape[-1]
+    B = as_matrix("B", B, np.shape(B))
+    if not (B.ndim in (2, 3) and B.shape[-2] == n and B.shape[-1] > 0
+            and (B.ndim == 2 or B.shape[0] == N - 1)):
+        raise DataError("B", f"must have shape ({n}, m) with m >= 1, or one per {trans} "
+                             f"({N - 1}, {n}, m), got shape {B.shape}")
+    return n, B.shape[-1]
+
+
+def _symmetric_stages(name, M):
+    """Check a weight (one, or one per stage) symmetric PSD; return it symmetrised."""
+    if M.ndim == 2:
+        check_symmetric_psd(name, M)
+    else:
+        for k, Mk in enumerate(M):
+            check_symmetric_psd(f"{name}[{k}] (stage {k + 1})", Mk)
+    return np.ascontiguousarray(0.5 * (M + np.swapaxes(M, -1, -2)))
+
+
+def _quadratic_sum(W, X):
+    """``sum_k X_k' W_k X_k`` (``W`` one matrix or one per row of ``X``)."""
+    return float(np.sum(stage_products(W, X) * X))
+
+
 class MPCProblem:
     """A linear MPC problem with quadratic cost, box and halfspace constraints.
 
     Parameters
     ----------
-    A : (n, n) array_like
-        State transition matrix. Every matrix argument may also be a scipy.sparse matrix
-        (it is stored dense: the core works on dense stage blocks).
-    B : (n, m) array_like
-        Input matrix.
-    Q : (n, n) array_like
-        Stage state weight, symmetric positive semidefinite (dense allowed).
-    R : (m, m) array_like
-        Input weight, symmetric positive semidefinite (``R = 0`` is allowed).
+    A : (n, n) or (N-1, n, n) array_like
+        State transition matrix, or one per transition x_k -> x_{k+1} (k = 1..N-1; LTV).
+        Every matrix argument may also be a scipy.sparse matrix (it is stored dense: the
+        core works on dense stage blocks).
+    B : (n, m) or (N-1, n, m) array_like
+        Input matrix (or one per transition).
+    Q : (n, n) or (N-1, n, n) array_like
+        Stage state weight (or one per stage x_1..x_{N-1}; Q_1 weighs x_1 = x0, a constant
+        of the objective), symmetric positive semidefinite.
+    R : (m, m) or (N-1, m, m) array_like
+        Input weight (or one per input u_1..u_{N-1}), symmetric positive semidefinite
+        (``R = 0`` is allowed).
     N : int
         Number of knot points (N >= 2): states x_1..x_N, inputs u_1..u_{N-1}.
     Qf : (n, n) array_like, optional
         Terminal weight, honoured exactly. ``None`` means the infinite-horizon
-        LQR cost-to-go of (A, B, Q, R).
-    f : (n,) array_like, optional
-        Affine dynamics term: x_{k+1} = A x_k + B u_k + f.
+        LQR cost-to-go of (A, B, Q, R); with time-varying data, of the last stage's
+        (A_{N-1}, B_{N-1}, Q_{N-1}, R_{N-1}), as if they were held after the horizon.
+    f : (n,) or (N-1, n) array_like, optional
+        Affine dynamics term: x_{k+1} = A x_k + B u_k + f (or f_k per transition).
     x_min, x_max : scalar, (n,) or (N, n) array_like, optional
         State bounds (+-inf for none), the same at every stage or per stage.
     u_min, u_max : scalar, (m,) or (N-1, m) array_like, optional
@@ -98,36 +170,67 @@ class MPCProblem:
     def __init__(self, A, B, Q, R, N, Qf=None, f=None, x_min=None, x_max=None,
                  u_min=None, u_max=None, x_halfspaces=None, u_halfspaces=None,
                  x_ref=None, u_ref=None, q=None, r=None):
-        self.N = _positive_int("N", N, 2)
-        A = as_matrix("A", A, np.shape(A))
-        if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] == 0:
-            raise DataError("A", f"must be a non-empty square matrix, got shape {A.shape}")
-        n = A.shape[0]
-        B = as_matrix("B", B, np.shape(B))
-        if B.ndim != 2 or B.shape[0] != n or B.shape[1] == 0:
-            raise DataError("B", f"must have shape ({n}, m) with m >= 1, got shape {B.shape}")
-        m = B.shape[1]
-        self.n, self.m = n, m
-        self.A, self.B = np.ascontiguousarray(A), np.ascontiguousarray(B)
-        self.Q = as_matrix("Q", Q, (n, n))
-        self.R = as_matrix("R", R, (m, m))
-        check_symmetric_psd("Q", self.Q)
-        check_symmetric_psd("R", self.R)
-        self.Q = 0.5 * (self.Q + self.Q.T)
-        self.R = 0.5 * (self.R + self.R.T)
+        self.N = N = _positive_int("N", N, 2)
+        self.n, self.m = _dimensions(A, B, N)   # then the dimensions stay
         self.Qf_is_lqr = Qf is None
-        if Qf is None:
-            self.Qf = lqr_cost_to_go(self.A, self.B, self.Q, self.R)
-        else:
-            self.Qf = as_matrix("Qf", Qf, (n, n))
-            check_symmetric_psd("Qf", self.Qf)
-            self.Qf = 0.5 * (self.Qf + self.Qf.T)
-        self.f = np.zeros(n) if f is None else as_matrix("f", f, (n,))
+        self._set_model(A, B, f, Q, R, Qf)
+        n, m = self.n, self.m
         self.x_sets = StageSets("x", self.N, n, x_min, x_max, x_halfspaces)
         self.u_sets = StageSets("u", self.N - 1, m, u_min, u_max, u_halfspaces)
         self.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r, replace=True)
 
     # ------------------------------------------------------------------ data
+    def set_model(self, A=None, B=None, f=None, Q=None, R=None):
+        """Replace dynamics and weights (a new linearization); ``None`` keeps the current one.
+
+        Each may be given once or per stage as in the constructor (the problem becomes
+        time-varying or time-invariant accordingly). With ``Qf=None`` at construction the
+        terminal weight is recomputed (the LQR cost-to-go of the new last stage).
+        """
+        given = dict(A=A, B=B, f=f, Q=Q, R=R)
+        new = {name: self._model_argument(name, value) for name, value in given.items()
+               if value is not None}
+        for name, value in new.items():
+            setattr(self, name, value)
+        self._finish_model(None if self.Qf_is_lqr else self.Qf, checked=True)
+
+    def _set_model(self, A, B, f, Q, R, Qf):
+        for name, value in dict(A=A, B=B, f=f, Q=Q, R=R).items():
+            setattr(self, name, self._model_argument(name, value))
+        self._finish_model(Qf)
+
+    def _model_argument(self, name, value):
+        """A validated model array: one, or one per transition (A, B, f) / stage (Q, R)."""
+        N, n, m = self.N, self.n, self.m
+        trans = f"transition x_k -> x_{{k+1}}, k = 1..{N - 1}"
+        if name in ("A", "B"):
+            return _stage_data(name, value, (n, n) if name == "A" else (n, m), N - 1, trans)
+        if name == "f":
+            return np.zeros(n) if value is None else _stage_data("f", value, (n,), N - 1, trans)
+        if name == "Q":
+            return _symmetric_stages("Q", _stage_data("Q", value, (n, n), N - 1,
+                                                      f"stage x_k, k = 1..{N - 1}"))
+        return _symmetric_stages("R", _stage_data("R", value, (m, m), N - 1,
+                                                  f"input u_k, k = 1..{N - 1}"))
+
+    def _finish_model(self, Qf, checked=False):
+        """Set Qf (``None``: the LQR cost-to-go of the last stage; ``checked``: Qf is the
+        problem's own, already validated) and ``time_varying``."""
+        A, B, f, Q, R, N, n = self.A, self.B, self.f, self.Q, self.R, self.N, self.n
+        if Qf is None:
+            # LTV: the cost-to-go of the last stage's data, as if it were held forever.
+            last = N - 2
+            Qf = lqr_cost_to_go(stage_matrix(A, last), stage_matrix(B, last),
+                                stage_matrix(Q, last), stage_matrix(R, last))
+        elif not checked:
+            Qf = as_matrix("Qf", Qf, (n, n))
+            check_symmetric_psd("Qf", Qf)
+            Qf = 0.5 * (Qf + Qf.T)
+        self.Qf = Qf
+        #: Whether any of A, B, f, Q, R is given per stage (the caches are then per stage).
+        self.time_varying = any(a.ndim == d + 1 for a, d in (
+            (A, 2), (B, 2), (f, 1), (Q, 2), (R, 2)))
+
     def set_references(self, x_ref=None, u_ref=None, q=None, r=None, replace=False):
         """Set references and linear terms (``None`` keeps the current one unless ``replace``)."""
         N, n, m = self.N, self.n, self.m
@@ -162,14 +265,25 @@ class MPCProblem:
         ``q_eff_k = q_k - Q x_ref_k`` (``Qf`` at the last stage), ``r_eff_k = r_k - R u_ref_k``;
         ``constant`` collects 1/2 x_ref' Q x_ref and 1/2 u_ref' R u_ref.
         """
-        q_eff = self.q - self.x_ref @ self.Q
-        q_eff[-1] = self.q[-1] - self.Qf @ self.x_ref[-1]
-        r_eff = self.r - self.u_ref @ self.R
-        xr, ur = self.x_ref, self.u_ref
-        const = 0.5 * (np.einsum("ki,ij,kj->", xr[:-1], self.Q, xr[:-1])
-                       + xr[-1] @ self.Qf @ xr[-1]
-                       + np.einsum("ki,ij,kj->", ur, self.R, ur))
+        Q, R, xr, ur = self.Q, self.R, self.x_ref, self.u_ref
+        q_eff = self.q.copy()
+        q_eff[:-1] -= stage_products(Q, xr[:-1])
+        q_eff[-1] -= self.Qf @ xr[-1]
+        r_eff = self.r - stage_products(R, ur)
+        const = 0.5 * (_quadratic_sum(Q, xr[:-1]) + xr[-1] @ self.Qf @ xr[-1]
+                       + _quadratic_sum(R, ur))
         return q_eff, r_eff, float(const)
+
+    def model_arrays(self):
+        """``A, B, f, Q, R`` as the C core holds them (``tiny_model``): one entry each
+        (time-invariant) or all of them per stage (``(N-1, ...)``) when any one varies."""
+        arrays = dict(A=self.A, B=self.B, f=self.f, Q=self.Q, R=self.R)
+        if not self.time_varying:
+            return arrays
+        S, n, m = self.N - 1, self.n, self.m
+        shapes = dict(A=(n, n), B=(n, m), f=(n,), Q=(n, n), R=(m, m))
+        return {name: np.ascontiguousarray(np.broadcast_to(arr, (S,) + shapes[name]))
+                for name, arr in arrays.items()}
 
     def objective(self, x, u):
         """Value of the stated cost at a trajectory ``x`` (N, n), ``u`` (N-1, m)."""
@@ -187,8 +301,8 @@ class MPCProblem:
         def cost(x, u):
             dx = x - xr
             du = u - ur
-            val = 0.5 * (np.einsum("ki,ij,kj->", dx[:-1], Q, dx[:-1]) + dx[-1] @ Qf @ dx[-1]
-                         + np.einsum("ki,ij,kj->", du, R, du))
+            val = 0.5 * (_quadratic_sum(Q, dx[:-1]) + dx[-1] @ Qf @ dx[-1]
+                         + _quadratic_sum(R, du))
             return float(val + np.sum(q * x) + np.sum(r * u))
 
         return cost
@@ -210,9 +324,9 @@ class MPCProblem:
         """States ``x`` (N, n) produced by the inputs ``u`` (N-1, m) from ``x_1 = x0``."""
         x = np.empty((self.N, self.n))
         x[0] = x0
-        At, Bt, f = self.A.T, self.B.T, self.f
+        A, B, f = self.A, self.B, self.f
         for k in range(self.N - 1):
-            x[k + 1] = x[k] @ At + u[k] @ Bt + f
+            x[k + 1] = stage_matrix(A, k) @ x[k] + stage_matrix(B, k) @ u[k] + stage_vector(f, k)
         return x
 
     def check_x0(self, x0):
@@ -225,5 +339,6 @@ class MPCProblem:
 
     def __repr__(self):
         return (f"MPCProblem(n={self.n}, m={self.m}, N={self.N}, "
+                f"{'time-varying, ' if self.time_varying else ''}"
                 f"x halfspaces={self.x_sets.num_halfspaces}, "
                 f"u halfspaces={self.u_sets.num_halfspaces})")

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .problem import stage_matrix, stage_vector
+
 
 @dataclass
 class StandardQP:
@@ -58,13 +60,13 @@ def to_qp(problem, x0, order="states_first"):
     P = sp.lil_matrix((nv, nv))
     c = np.zeros(nv)
     for k in range(N):
-        W = p.Qf if k == N - 1 else p.Q
+        W = p.Qf if k == N - 1 else stage_matrix(p.Q, k)
         ix = x_index[k]
         P[np.ix_(ix, ix)] = W
         c[ix] = q_eff[k]
     for k in range(N - 1):
         iu = u_index[k]
-        P[np.ix_(iu, iu)] = p.R
+        P[np.ix_(iu, iu)] = stage_matrix(p.R, k)
         c[iu] = r_eff[k]
     E = sp.lil_matrix((N * n, nv))
     b = np.zeros(N * n)
@@ -73,9 +75,9 @@ def to_qp(problem, x0, order="states_first"):
     for k in range(N - 1):
         rows = range((k + 1) * n, (k + 2) * n)
         E[np.ix_(rows, x_index[k + 1])] = np.eye(n)
-        E[np.ix_(rows, x_index[k])] = -p.A
-        E[np.ix_(rows, u_index[k])] = -p.B
-        b[(k + 1) * n:(k + 2) * n] = p.f
+        E[np.ix_(rows, x_index[k])] = -stage_matrix(p.A, k)
+        E[np.ix_(rows, u_index[k])] = -stage_matrix(p.B, k)
+        b[(k + 1) * n:(k + 2) * n] = stage_vector(p.f, k)
     G_rows, h_vals = [], []
     for sets, index in ((p.x_sets, x_index), (p.u_sets, u_index)):
         for k in range(sets.stages):

@@ -38,15 +38,17 @@ class DualSource:
         hu = rho * self.nu_u
         x_box = lam_x - np.einsum("kpn,kp->kn", self.x_sets.G, hx)
         u_box = lam_u - np.einsum("kpm,kp->km", self.u_sets.G, hu)
-        # Stationarity in x: Q x_k + q_k + lam_k + mu_k - A' mu_{k+1} = 0 (Qf at k = N).
+        # Stationarity in x: Q x_k + q_k + lam_k + mu_k - A' mu_{k+1} = 0 (Qf at k = N; Q_k, A_k per stage when time-varying).
         N = x.shape[0]
-        grad = x @ self.Q + self.q + lam_x
-        grad[-1] = self.Qf @ x[-1] + self.q[-1] + lam_x[-1]
+        from .problem import stage_matrix, stage_products
+
+        grad = self.q + lam_x
+        grad[:-1] += stage_products(self.Q, x[:-1])
+        grad[-1] += self.Qf @ x[-1]
         mu = np.empty_like(x)
         mu[-1] = -grad[-1]
-        At = self.A.T
         for k in range(N - 2, -1, -1):
-            mu[k] = At @ mu[k + 1] - grad[k]
+            mu[k] = stage_matrix(self.A, k).T @ mu[k + 1] - grad[k]
         return dict(dynamics_dual=mu, x_box_dual=x_box, u_box_dual=u_box,
                     x_halfspace_dual=hx, u_halfspace_dual=hu)
 

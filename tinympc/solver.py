@@ -84,6 +84,7 @@ class TinyMPC(compat.OfficialAPI):
         self.settings.update(**kwargs)
         self._engine = _load_engine(self.settings.engine)
         self.setup_time = 0.0
+        self.update_time = 0.0   # the last model update (update(A=...)): its cache rebuild
         self.workspace = Workspace(self.problem)
         self.polisher = Polisher(self.problem)
         self._build_caches()
@@ -126,9 +127,25 @@ class TinyMPC(compat.OfficialAPI):
 
     # ------------------------------------------------------------- updates
     def update(self, x_min=None, x_max=None, u_min=None, u_max=None, x_halfspaces=None,
-               u_halfspaces=None, x_ref=None, u_ref=None, q=None, r=None):
-        """Change constraints and references between solves (no new setup)."""
+               u_halfspaces=None, x_ref=None, u_ref=None, q=None, r=None,
+               A=None, B=None, f=None, Q=None, R=None):
+        """Change constraints, references and the model between solves (no new setup).
+
+        ``A, B, f, Q, R`` (once or per stage, as in :class:`MPCProblem`): a new
+        linearization. It rebuilds the Riccati caches (one backward sweep per rho of the
+        ladder, timed in :attr:`update_time`) and the engine's model, and keeps the warm
+        start: an LTV receding horizon passes the window's new A_k, B_k, f_k here before
+        each solve (the shift moves the iterates, not the data).
+        """
         self._require_setup()
+        if any(v is not None for v in (A, B, f, Q, R)):
+            self.problem.set_model(A=A, B=B, f=f, Q=Q, R=R)
+            self.polisher.model_changed()
+            start = time.perf_counter()
+            self.caches = build_caches(self.problem, self.settings.rho_values)
+            self.update_time = time.perf_counter() - start
+            self._bind()
+            self._refresh_linear_terms()   # q_eff = q - Q x_ref follows Q
         if any(v is not None for v in (x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces)):
             self.problem.set_constraints(x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces)
             self.workspace.resize_halfspaces(self.problem)

@@ -93,7 +93,7 @@ int main(int argc, char **argv)
     st.clock = now; st.clock_ctx = NULL; st.log = NULL; st.log_ctx = NULL;
     lx = (long)N * n;
     lu = (long)(N - 1) * m;
-    data.model.n = n; data.model.m = m; data.model.N = N;
+    data.model.n = n; data.model.m = m; data.model.N = N; data.model.S = 1;
     data.model.A = array((long)n * n); data.model.B = array((long)n * m);
     data.model.f = array(n); data.model.Q = array((long)n * n);
     data.model.Qf = array((long)n * n); data.model.R = array((long)m * m);

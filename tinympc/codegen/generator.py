@@ -211,9 +211,10 @@ def _data_source(solver, w, constant_sets, polish):
            "#include <math.h>", "#include <stddef.h>", "",
            '#include "tinympc_solver.h"', "",
            f"/* Problem: {prob!r}; {'float' if w.use_float else 'double'}. */", ""]
-    for name, arr in (("A", prob.A), ("B", prob.B), ("f", prob.f), ("Q", prob.Q),
-                      ("Qf", prob.Qf), ("R", prob.R)):
-        out.append("static " + w.array(f"model_{name}", arr))
+    # Time-varying: A, B, f, Q, R hold one entry per stage (tiny_model.S = N-1).
+    model = dict(prob.model_arrays(), Qf=prob.Qf)
+    for name in ("A", "B", "f", "Q", "Qf", "R"):
+        out.append("static " + w.array(f"model_{name}", model[name]))
     xs, us = prob.x_sets, prob.u_sets
     out.append("/* Constraint sets (tinympc/sets.py); updated by the tinympc_set_* functions. */")
     out.append(w.array("tinympc_x_lower", xs.lower, const=not mutable))
@@ -243,7 +244,8 @@ def _data_source(solver, w, constant_sets, polish):
     out.append(f"static const tiny_cache caches[{len(solver.caches)}] = {{\n"
                + ",\n".join(cache_inits) + "\n};\n")
     out.append(f"""const tiny_data tinympc_data = {{
-    .model = {{ .n = {n}, .m = {m}, .N = {N}, .A = model_A, .B = model_B, .f = model_f,
+    .model = {{ .n = {n}, .m = {m}, .N = {N}, .S = {N - 1 if prob.time_varying else 1},
+               .A = model_A, .B = model_B, .f = model_f,
                .Q = model_Q, .Qf = model_Qf, .R = model_R }},
     .x_sets = {{ .stages = {N}, .dim = {n}, .num_halfspaces = {px},
                 .lower = tinympc_x_lower, .upper = tinympc_x_upper,

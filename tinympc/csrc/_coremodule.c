@@ -220,12 +220,33 @@ static PyObject *workspace_layout(PyObject *mod, PyObject *args)
     }
 }
 
+/* The entries of the model's per-stage arrays (tiny_model.S) from the size of model["A"]:
+ * 1 (n*n numbers) or N - 1 ((N-1)*n*n); -1 with an exception otherwise. */
+static int model_stages(PyObject *model, int n, int N)
+{
+    PyObject *A = PyDict_GetItemString(model, "A");   /* borrowed */
+    Py_buffer view;
+    Py_ssize_t len;
+    if (A == NULL) {
+        PyErr_SetString(PyExc_KeyError, "model: missing A");
+        return -1;
+    }
+    if (PyObject_GetBuffer(A, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) return -1;
+    len = view.itemsize > 0 ? view.len / view.itemsize : 0;
+    PyBuffer_Release(&view);
+    if (len == (Py_ssize_t)n * n) return 1;
+    if (len == (Py_ssize_t)(N - 1) * n * n) return N - 1;
+    PyErr_Format(PyExc_ValueError, "A: has %zd numbers, expected %zd (time-invariant) or "
+                 "%zd (one per transition)", len, (Py_ssize_t)n * n, (Py_ssize_t)(N - 1) * n * n);
+    return -1;
+}
+
 /* Core(dims, model, x_sets, u_sets, cache_rho, cache_k_conv, cache_arrays, workspace):
  * model, x_sets, u_sets dicts of arrays by the C names (TINY_MODEL_ARRAYS,
  * TINY_SETS_ARRAYS), the workspace a tuple in the order of TINY_WORKSPACE_ARRAYS. */
 static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
 {
-    int n, m, N, px, pu;
+    int n, m, N, px, pu, S;
     PyObject *model, *xsets, *usets, *rhos, *kconvs, *carrays, *wsarrays;
     PyObject *it[NUM_WS];
     Py_ssize_t nc, i, total;
@@ -250,6 +271,9 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
         PyErr_SetString(PyExc_TypeError, "model: need a dict of arrays");
         goto fail;
     }
+    /* S, the entries of the per-stage arrays (1 or N - 1), follows from the size of A */
+    if ((S = model_stages(model, n, N)) < 0) goto fail;
+    self->data.model.S = S;
     TINY_MODEL_ARRAYS(TAKE_MODEL)
     if (take_sets(self, xsets, &self->data.x_sets, N, n, px, "x_sets") != 0) goto fail;
     if (take_sets(self, usets, &self->data.u_sets, N - 1, m, pu, "u_sets") != 0) goto fail;
@@ -578,6 +602,62 @@ static PyTypeObject CoreType = {
     .tp_new = PyType_GenericNew,
 };
 
+/* riccati_caches((n, m, N), model, rhos, K, C1, Pf): the Riccati caches of every rho at
+ * every stage (tiny_riccati_cache), written into K (len(rhos)*(N-1), m, n), C1
+ * (len(rhos)*(N-1), m, m), Pf (len(rhos)*(N-1), n), one rho after the other; model a dict
+ * by the C names as for Core().  The views are held by a Core struct on the stack only for
+ * this call. */
+static PyObject *riccati_caches(PyObject *mod, PyObject *args)
+{
+    int n, m, N, S, ok = 1;
+    PyObject *model, *rhos, *Ko, *C1o, *Pfo, *result = NULL;
+    CoreObject tmp, *self = &tmp;
+    double *K, *C1, *Pf, *scratch = NULL;
+    Py_ssize_t nc, i, L;
+    (void)mod;
+    memset(&tmp, 0, sizeof(tmp));
+    if (!PyArg_ParseTuple(args, "(iii)OOOOO", &n, &m, &N, &model, &rhos, &Ko, &C1o, &Pfo))
+        return NULL;
+    if (n < 1 || m < 1 || N < 2 || !PyDict_Check(model) || !PyTuple_Check(rhos)) {
+        PyErr_SetString(PyExc_ValueError, "riccati_caches: bad dimensions, model or rhos");
+        return NULL;
+    }
+    self->data.model.n = n;
+    self->data.model.m = m;
+    self->data.model.N = N;
+    if ((S = model_stages(model, n, N)) < 0) goto fail;
+    self->data.model.S = S;
+    TINY_MODEL_ARRAYS(TAKE_MODEL)
+    nc = PyTuple_GET_SIZE(rhos);
+    L = N - 1;
+    if (!(K = take(self, Ko, nc * L * m * n, 1, "K"))) goto fail;
+    if (!(C1 = take(self, C1o, nc * L * m * m, 1, "C1"))) goto fail;
+    if (!(Pf = take(self, Pfo, nc * L * n, 1, "Pf"))) goto fail;
+    scratch = PyMem_Calloc((size_t)TINY_RICCATI_SCRATCH(n, m), sizeof(double));
+    if (!scratch) {
+        PyErr_NoMemory();
+        goto fail;
+    }
+    for (i = 0; i < nc && ok; ++i) {
+        const double rho = PyFloat_AsDouble(PyTuple_GET_ITEM(rhos, i));
+        if (PyErr_Occurred()) goto fail;
+        Py_BEGIN_ALLOW_THREADS
+        ok = tiny_riccati_cache(&self->data.model, rho, K + i * L * m * n, C1 + i * L * m * m,
+                                Pf + i * L * n, scratch);
+        Py_END_ALLOW_THREADS
+    }
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "R_k + rho I + B_k'P B_k is not positive definite");
+        goto fail;
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+fail:
+    PyMem_Free(scratch);
+    release_all(self);
+    return result;
+}
+
 static PyMethodDef module_methods[] = {
     {"model_fields", model_fields, METH_NOARGS,
      "model_fields() -> the model arrays Core() takes by name (TINY_MODEL_ARRAYS)."},
@@ -589,6 +669,9 @@ static PyMethodDef module_methods[] = {
     {"workspace_layout", workspace_layout, METH_VARARGS,
      "workspace_layout(n, m, N, px, pu) -> ((name, count), ...): the workspace arrays in "
      "the order Core() takes them (TINY_WORKSPACE_ARRAYS of tinympc_core.h)."},
+    {"riccati_caches", riccati_caches, METH_VARARGS,
+     "riccati_caches((n, m, N), model, rhos, K, C1, Pf): the Riccati caches of every rho at "
+     "every stage (tiny_riccati_cache of tinympc_core.h) into K, C1, Pf."},
     {"polish_layout", polish_layout, METH_VARARGS,
      "polish_layout(n, m, N, px, pu) -> ((name, count), ...): the polishing arrays "
      "(TINY_POLISH_ARRAYS of tinympc_core.h)."},

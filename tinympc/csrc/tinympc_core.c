@@ -145,8 +145,8 @@ static int cache_index(const tiny_cache *cache, int k)
 
 void tiny_backward_pass(const tiny_data *data, const tiny_cache *cache, tiny_workspace *ws)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const tiny_float *A = data->model.A, *B = data->model.B;
+    const tiny_model *md = &data->model;
+    const int n = md->n, m = md->m, N = md->N;
     tiny_float *ph = ws->scratch;       /* n */
     tiny_float *t = ws->scratch + n;    /* m */
     int k, i;
@@ -156,6 +156,8 @@ void tiny_backward_pass(const tiny_data *data, const tiny_cache *cache, tiny_wor
         const tiny_float *K = cache->K + (long)j * m * n;
         const tiny_float *C1 = cache->C1 + (long)j * m * m;
         const tiny_float *Pf = cache->Pf + (long)j * n;
+        const tiny_float *A = TINY_MODEL_STAGE(md, A, k, n * n);
+        const tiny_float *B = TINY_MODEL_STAGE(md, B, k, n * m);
         const tiny_float *p1 = ws->p + (long)(k + 1) * n;
         const tiny_float *rt = ws->rt + (long)k * m;
         tiny_float *dk = ws->d + (long)k * m;
@@ -175,13 +177,17 @@ void tiny_backward_pass(const tiny_data *data, const tiny_cache *cache, tiny_wor
     }
 }
 
-/* x1 = A xk + B uk + f */
-static void step_dynamics(const tiny_data *data, const tiny_float *xk, const tiny_float *uk,
-                          tiny_float *x1, tiny_float *scratch)
+/* x1 = A_k xk + B_k uk + f_k */
+static void step_dynamics(const tiny_data *data, int k, const tiny_float *xk,
+                          const tiny_float *uk, tiny_float *x1, tiny_float *scratch)
 {
-    const int n = data->model.n, m = data->model.m;
-    const tiny_float *A = data->model.A, *B = data->model.B, *f = data->model.f;
-    const tiny_float *At = data->model.Bt ? data->model.At : NULL, *Bt = data->model.Bt;
+    const tiny_model *md = &data->model;
+    const int n = md->n, m = md->m;
+    const tiny_float *A = TINY_MODEL_STAGE(md, A, k, n * n);
+    const tiny_float *B = TINY_MODEL_STAGE(md, B, k, n * m);
+    const tiny_float *f = TINY_MODEL_STAGE(md, f, k, n);
+    const tiny_float *At = md->Bt ? TINY_MODEL_STAGE(md, At, k, n * n) : NULL;
+    const tiny_float *Bt = md->Bt ? TINY_MODEL_STAGE(md, Bt, k, m * n) : NULL;
     int i;
     if (At) {
         /* x1 = f + (A')' x + (B')' u: axpy form */
@@ -208,7 +214,7 @@ void tiny_forward_pass(const tiny_data *data, const tiny_cache *cache, tiny_work
         tiny_float *uk = ws->u + (long)k * m;
         mat_vec(uk, K, xk, m, n);
         for (i = 0; i < m; ++i) uk[i] = -uk[i] - dk[i];
-        step_dynamics(data, xk, uk, ws->x + (long)(k + 1) * n, ws->scratch);
+        step_dynamics(data, k, xk, uk, ws->x + (long)(k + 1) * n, ws->scratch);
     }
 }
 
@@ -219,8 +225,8 @@ void tiny_output_slack(const tiny_data *data, tiny_workspace *ws)
     copy_vec(ws->u, ws->w, (N - 1) * m);
     copy_vec(ws->x, ws->x0, n);
     for (k = 0; k < N - 1; ++k)
-        step_dynamics(data, ws->x + (long)k * n, ws->u + (long)k * m, ws->x + (long)(k + 1) * n,
-                      ws->scratch);
+        step_dynamics(data, k, ws->x + (long)k * n, ws->u + (long)k * m,
+                      ws->x + (long)(k + 1) * n, ws->scratch);
 }
 
 /* ------------------------------------------------------------ projections */
@@ -608,18 +614,19 @@ tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, ti
 void tiny_gradient_scales(const tiny_data *data, const tiny_workspace *ws,
                           tiny_float out[TINY_BLOCKS])
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const tiny_float *Q = data->model.Q, *Qf = data->model.Qf, *R = data->model.R;
+    const tiny_model *md = &data->model;
+    const int n = md->n, m = md->m, N = md->N;
     int k, i;
     out[0] = out[1] = out[2] = 0;
     for (k = 1; k < N; ++k) {
-        const tiny_float *M = k < N - 1 ? Q : Qf;
+        const tiny_float *M = k < N - 1 ? TINY_MODEL_STAGE(md, Q, k, n * n) : md->Qf;
         const tiny_float *xk = ws->x + (long)k * n, *qk = ws->q + (long)k * n;
         tiny_float *o = k < N - 1 ? &out[0] : &out[1];
         for (i = 0; i < n; ++i) *o = tiny_max(*o, TINY_FABS(dot(M + (long)i * n, xk, n) + qk[i]));
     }
     for (k = 0; k < N - 1; ++k) {
         const tiny_float *uk = ws->u + (long)k * m, *rk = ws->r + (long)k * m;
+        const tiny_float *R = TINY_MODEL_STAGE(md, R, k, m * m);
         for (i = 0; i < m; ++i)
             out[2] = tiny_max(out[2], TINY_FABS(dot(R + (long)i * m, uk, m) + rk[i]));
     }
@@ -683,7 +690,7 @@ int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace 
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
-    const tiny_float *A = data->model.A, *B = data->model.B, *f = data->model.f;
+    const tiny_model *md = &data->model;
     tiny_float *mu = ws->scratch;              /* n */
     tiny_float *mu1 = mu + n;                  /* n */
     tiny_float *dx = mu1 + n;                  /* n */
@@ -700,6 +707,10 @@ int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace 
     for (k = N - 1; k >= 1; --k) {
         /* mu = mu_{k+1} (1-based numbering of the certificate, row k of E) */
         const long ox = (long)k * n, ou = (long)(k - 1) * m;
+        /* the transition x_{k-1} -> x_k (0-based) */
+        const tiny_float *A = TINY_MODEL_STAGE(md, A, k - 1, n * n);
+        const tiny_float *B = TINY_MODEL_STAGE(md, B, k - 1, n * m);
+        const tiny_float *f = TINY_MODEL_STAGE(md, f, k - 1, n);
         for (i = 0; i < n; ++i) dx[i] = rho * (ws->x[ox + i] - ws->z[ox + i]);
         for (i = 0; i < px; ++i) {
             const tiny_float dn = ws->nu_x[(long)k * px + i] - ws->nu_x_prev[(long)k * px + i];
@@ -1147,62 +1158,133 @@ static void transpose(tiny_float *restrict out, const tiny_float *restrict M, in
  * P <- Q_k + A'PA - (B'PA)' K (symmetrised), P_k stored. Every product with A takes A
  * as the coefficient matrix (A'P, A'(PB), A'(A'P)'), so a sparse A costs its nonzeros.
  * Returns 0 when an H is not positive definite. */
+/* The upper triangle (j >= i) of C (d x d) += sign * A' Bm, A (k x d), Bm (k x d). */
+static void upper_at_b_acc(tiny_float *restrict C, const tiny_float *restrict A,
+                           const tiny_float *restrict Bm, int d, int k, tiny_float sign)
+{
+    int i, l, j;
+    for (i = 0; i < d; ++i) {
+        tiny_float *ci = C + (long)i * d;
+        for (l = 0; l < k; ++l) {
+            const tiny_float a = sign * A[(long)l * d + i];
+            const tiny_float *bl = Bm + (long)l * d;
+            if (a == 0) continue;
+            for (j = i; j < d; ++j) ci[j] += a * bl[j];
+        }
+    }
+}
+
+/* Numbers of the work array of riccati_stage. */
+#define RICCATI_STAGE_WORK(n, m) (2 * (n) * (n) + 4 * (m) * (n) + (m))
+
+/* One stage k of the backward Riccati recursion from P = P_{k+1}: with H the input weight
+ * of stage k on entry (overwritten by the factor of H + B_k'P B_k), K_k = C1_k B_k'P A_k,
+ * C1_k = (H + B_k'P B_k)^-1, Pf_k = P f_k and, when Pk is not NULL (holding the state
+ * weight of stage k on entry), P_k = Pk + A_k'P A_k - (B_k'P A_k)' K_k.  work:
+ * RICCATI_STAGE_WORK(n, m).  Returns 0 when H + B_k'P B_k is not positive definite. */
+static int riccati_stage(const tiny_model *md, int k, const tiny_float *P, tiny_float *H,
+                         tiny_float *K, tiny_float *C1, tiny_float *Pf, tiny_float *Pk,
+                         tiny_float *work)
+{
+    const int n = md->n, m = md->m;
+    const long nn = (long)n * n;
+    const tiny_float *A = TINY_MODEL_STAGE(md, A, k, nn);
+    const tiny_float *B = TINY_MODEL_STAGE(md, B, k, n * m);
+    const tiny_float *f = TINY_MODEL_STAGE(md, f, k, n);
+    tiny_float *U = work, *BtP = U + 2 * nn;
+    tiny_float *PB = BtP + (long)m * n, *W = PB + (long)m * n, *BtPA = W + (long)m * n;
+    tiny_float *col = BtPA + (long)m * n;
+    int i, j;
+    zero_vec(BtP, m * n);
+    mat_mul_acc(BtP, B, 1, P, m, n, n, 1);          /* B' P */
+    mat_mul_acc(H, BtP, 0, B, m, n, m, 1);          /* H = R_k + B'P B */
+    transpose(PB, BtP, m, n);                       /* P B */
+    zero_vec(W, n * m);
+    mat_mul_acc(W, A, 1, PB, n, n, m, 1);           /* A' P B */
+    transpose(BtPA, W, n, m);                       /* B' P A */
+    symmetrize(H, m);
+    if (!cholesky(H, m)) return 0;
+    for (j = 0; j < m; ++j) {
+        for (i = 0; i < m; ++i) col[i] = i == j ? 1 : 0;
+        cholesky_solve(H, col, m);
+        for (i = 0; i < m; ++i) C1[(long)i * m + j] = col[i];
+    }
+    symmetrize(C1, m);
+    zero_vec(K, m * n);
+    mat_mul_acc(K, C1, 0, BtPA, m, m, n, 1);        /* K = C1 B'PA */
+    mat_vec(Pf, P, f, n, n);
+    if (Pk) {
+        /* P_k is symmetric: its upper triangle only, then mirrored */
+        zero_vec(U, n * n);
+        mat_mul_acc(U, P, 0, A, n, n, n, 1);        /* P A (P symmetric) */
+        upper_at_b_acc(Pk, A, U, n, n, 1);          /* + A' P A */
+        upper_at_b_acc(Pk, BtPA, K, n, m, -1);      /* - (B'PA)' K */
+        for (i = 0; i < n; ++i)
+            for (j = 0; j < i; ++j) Pk[(long)i * n + j] = Pk[(long)j * n + i];
+    }
+    return 1;
+}
+
 static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_float sigma,
                          tiny_float delta, int k_start)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const tiny_float *A = data->model.A, *B = data->model.B, *f = data->model.f;
+    const tiny_model *md = &data->model;
+    const int n = md->n, m = md->m, N = md->N;
     const long nn = (long)n * n;
-    tiny_float *U = pw->scratch, *Ut = U + nn, *BtP = Ut + nn;
-    tiny_float *PB = BtP + (long)m * n, *W = PB + (long)m * n, *BtPA = W + (long)m * n;
-    tiny_float *H = BtPA + (long)m * n, *col = H + (long)m * m;
+    tiny_float *H = pw->scratch + RICCATI_STAGE_WORK(n, m);
     /* without pw->P (generated code short of RAM), P_{k+1} and P_k alternate between two
      * scratch matrices and every factorisation starts from P_N */
-    tiny_float *ping = col + m;
-    int k, i, j;
+    tiny_float *ping = H + (long)m * m;
+    int k;
     if (pw->P == NULL) k_start = N - 1;
     if (k_start >= N - 1) {
         k_start = N - 2;
-        polish_stage_weight(pw->P ? pw->P + (long)(N - 1) * nn : ping, data->model.Qf,
+        polish_stage_weight(pw->P ? pw->P + (long)(N - 1) * nn : ping, md->Qf,
                             &data->x_sets, N - 1, pw->x_upper, pw->x_lower, pw->x_rows, sigma,
                             delta);
     }
     for (k = k_start; k >= 0; --k) {
         const tiny_float *P = pw->P ? pw->P + (long)(k + 1) * nn
                                     : ping + ((N - 1 - (k + 1)) % 2) * nn;
-        tiny_float *K = pw->K + (long)k * m * n, *C1 = pw->C1 + (long)k * m * m;
-        polish_stage_weight(H, data->model.R, &data->u_sets, k, pw->u_upper, pw->u_lower,
-                            pw->u_rows, sigma, delta);
-        zero_vec(BtP, m * n);
-        mat_mul_acc(BtP, B, 1, P, m, n, n, 1);          /* B' P */
-        mat_mul_acc(H, BtP, 0, B, m, n, m, 1);          /* H = R_k + B'P B */
-        transpose(PB, BtP, m, n);                       /* P B */
-        zero_vec(W, n * m);
-        mat_mul_acc(W, A, 1, PB, n, n, m, 1);           /* A' P B */
-        transpose(BtPA, W, n, m);                       /* B' P A */
-        symmetrize(H, m);
-        if (!cholesky(H, m)) return 0;
-        for (j = 0; j < m; ++j) {
-            for (i = 0; i < m; ++i) col[i] = i == j ? 1 : 0;
-            cholesky_solve(H, col, m);
-            for (i = 0; i < m; ++i) C1[(long)i * m + j] = col[i];
-        }
-        symmetrize(C1, m);
-        zero_vec(K, m * n);
-        mat_mul_acc(K, C1, 0, BtPA, m, m, n, 1);        /* K = C1 B'PA */
-        mat_vec(pw->Pf + (long)k * n, P, f, n, n);
-        if (k == 0) break;   /* P_0 is not needed: x_1 = x0 is fixed */
-        {
-            tiny_float *Pk = pw->P ? pw->P + (long)k * nn : ping + ((N - 1 - k) % 2) * nn;
-            polish_stage_weight(Pk, data->model.Q, &data->x_sets, k, pw->x_upper, pw->x_lower,
-                                pw->x_rows, sigma, delta);
-            zero_vec(U, n * n);
-            mat_mul_acc(U, A, 1, P, n, n, n, 1);        /* A' P */
-            transpose(Ut, U, n, n);                     /* P A */
-            mat_mul_acc(Pk, A, 1, Ut, n, n, n, 1);      /* + A' P A */
-            mat_mul_acc(Pk, BtPA, 1, K, n, m, n, -1);   /* - (B'PA)' K */
-            symmetrize(Pk, n);
-        }
+        /* P_0 is not needed: x_1 = x0 is fixed */
+        tiny_float *Pk = k == 0 ? NULL
+                                : pw->P ? pw->P + (long)k * nn : ping + ((N - 1 - k) % 2) * nn;
+        polish_stage_weight(H, TINY_MODEL_STAGE(md, R, k, m * m), &data->u_sets, k, pw->u_upper,
+                            pw->u_lower, pw->u_rows, sigma, delta);
+        if (Pk)
+            polish_stage_weight(Pk, TINY_MODEL_STAGE(md, Q, k, nn), &data->x_sets, k,
+                                pw->x_upper, pw->x_lower, pw->x_rows, sigma, delta);
+        if (!riccati_stage(md, k, P, H, pw->K + (long)k * m * n, pw->C1 + (long)k * m * m,
+                           pw->Pf + (long)k * n, Pk, pw->scratch))
+            return 0;
+    }
+    return 1;
+}
+
+/* W + rho I into M (n x n). */
+static void weight_plus_rho(tiny_float *M, const tiny_float *W, int d, tiny_float rho)
+{
+    int i;
+    copy_vec(M, W, d * d);
+    for (i = 0; i < d; ++i) M[(long)i * d + i] += rho;
+}
+
+int tiny_riccati_cache(const tiny_model *md, tiny_float rho, tiny_float *K, tiny_float *C1,
+                       tiny_float *Pf, tiny_float *scratch)
+{
+    const int n = md->n, m = md->m, N = md->N;
+    const long nn = (long)n * n;
+    tiny_float *H = scratch + RICCATI_STAGE_WORK(n, m), *ping = H + (long)m * m;
+    int k;
+    weight_plus_rho(ping, md->Qf, n, rho);               /* P_N */
+    for (k = N - 2; k >= 0; --k) {
+        const tiny_float *P = ping + ((N - 1 - (k + 1)) % 2) * nn;
+        tiny_float *Pk = k == 0 ? NULL : ping + ((N - 1 - k) % 2) * nn;
+        weight_plus_rho(H, TINY_MODEL_STAGE(md, R, k, m * m), m, rho);
+        if (Pk) weight_plus_rho(Pk, TINY_MODEL_STAGE(md, Q, k, nn), n, rho);
+        if (!riccati_stage(md, k, P, H, K + (long)k * m * n, C1 + (long)k * m * m,
+                           Pf + (long)k * n, Pk, scratch))
+            return 0;
     }
     return 1;
 }
@@ -1342,7 +1424,8 @@ static void block_constraint_gradient(const tiny_sets *s, int k, const tiny_floa
 static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
                           tiny_polish_workspace *pw, tiny_float tol, tiny_polish_info *info)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    const tiny_model *md = &data->model;
+    const int n = md->n, m = md->m, N = md->N;
     const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
     tiny_float *gx = pw->scratch, *cx = gx + n, *gu = cx + n, *cu = gu + m, *tmp = cu + m;
     tiny_float primal, dual = 0, gscale = 1, pscale, sign = 0;
@@ -1350,14 +1433,15 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     primal = tiny_max(block_violation(xs, pw->x, 1), block_violation(us, pw->u, 0));
     for (k = 0; k < N - 1; ++k) {
         /* dynamics residual of the rolled-out states */
-        step_dynamics(data, pw->x + (long)k * n, pw->u + (long)k * m, tmp, tmp + n);
+        step_dynamics(data, k, pw->x + (long)k * n, pw->u + (long)k * m, tmp, tmp + n);
         for (i = 0; i < n; ++i)
             primal = tiny_max(primal, TINY_FABS(pw->x[(long)(k + 1) * n + i] - tmp[i]));
     }
     /* mu_N = -(grad_N + c_N); mu_k = A' mu_{k+1} - grad_k - c_k (c_1 = 0) */
     for (k = N - 1; k >= 0; --k) {
         tiny_float *mu = pw->mu + (long)k * n;
-        mat_vec(gx, k == N - 1 ? data->model.Qf : data->model.Q, pw->x + (long)k * n, n, n);
+        mat_vec(gx, k == N - 1 ? md->Qf : TINY_MODEL_STAGE(md, Q, k, n * n),
+                pw->x + (long)k * n, n, n);
         for (i = 0; i < n; ++i) gx[i] += ws->q[(long)k * n + i];
         if (k > 0) {
             block_constraint_gradient(xs, k, pw->lam_x, pw->eta_x, cx);
@@ -1369,18 +1453,18 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         if (k == N - 1) {
             for (i = 0; i < n; ++i) mu[i] = -(gx[i] + cx[i]);
         } else {
-            mat_t_vec(mu, data->model.A, mu + n, n, n);
+            mat_t_vec(mu, TINY_MODEL_STAGE(md, A, k, n * n), mu + n, n, n);
             for (i = 0; i < n; ++i) mu[i] -= gx[i] + cx[i];
         }
     }
     /* stationarity in u_k: R u + r + c_u - B' mu_{k+1} */
     for (k = 0; k < N - 1; ++k) {
-        mat_vec(gu, data->model.R, pw->u + (long)k * m, m, m);
+        mat_vec(gu, TINY_MODEL_STAGE(md, R, k, m * m), pw->u + (long)k * m, m, m);
         for (i = 0; i < m; ++i) gu[i] += ws->r[(long)k * m + i];
         block_constraint_gradient(us, k, pw->lam_u, pw->eta_u, cu);
         gscale = tiny_max(gscale, amax(gu, m));
         gscale = tiny_max(gscale, amax(cu, m));
-        mat_t_vec(tmp, data->model.B, pw->mu + (long)(k + 1) * n, n, m);
+        mat_t_vec(tmp, TINY_MODEL_STAGE(md, B, k, n * m), pw->mu + (long)(k + 1) * n, n, m);
         for (i = 0; i < m; ++i) dual = tiny_max(dual, TINY_FABS(gu[i] + cu[i] - tmp[i]));
     }
     pscale = tiny_max(1, tiny_max(amax(pw->x, (long)N * n), amax(pw->u, (long)(N - 1) * m)));
@@ -1479,7 +1563,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
         for (i = 0; i < lu; ++i) pw->u[i] = clip1(pw->u[i], us->lower[i], us->upper[i]);
         copy_vec(pw->x, ws->x0, n);
         for (it = 0; it < N - 1; ++it)
-            step_dynamics(data, pw->x + (long)it * n, pw->u + (long)it * m,
+            step_dynamics(data, it, pw->x + (long)it * n, pw->u + (long)it * m,
                           pw->x + (long)(it + 1) * n, pw->scratch);
     }
 }

@@ -77,24 +77,34 @@ typedef double tiny_float;
 #define TINY_SCRATCH_SIZE(n, m, px, pu) \
     (6 * ((n) + (m)) + (px) * (px) + (pu) * (pu) + 4 * ((px) + (pu)) + 8)
 
-/* The dynamics and cost: x_{k+1} = A x_k + B u_k + f, stage cost
- * 1/2 x'Q x + q_k'x + 1/2 u'R u + r_k'u, terminal 1/2 x'Qf x + q_N'x.
- * Q, Qf, R symmetric (exactly: the core uses rows for columns).  TINY_MODEL_ARRAYS(X)
- * lists the arrays, X(name, count) in n, m: A (n, n), B (n, m), f (n), Q (n, n),
- * Qf (n, n), R (m, m), and the optional copies At = A' (n, n), Bt = B' (m, n), for speed
- * (with them the forward pass runs in vectorizable axpy form; NULL: the core uses A and
- * B).  The struct and the Python binding (which takes them by name,
- * tinympc._core.model_fields) are expanded from it. */
+/* The dynamics and cost: x_{k+1} = A_k x_k + B_k u_k + f_k, stage cost
+ * 1/2 x'Q_k x + q_k'x + 1/2 u'R_k u + r_k'u, terminal 1/2 x'Qf x + q_N'x.
+ * Q, Qf, R symmetric (exactly: the core uses rows for columns).  The per-stage arrays
+ * A, B, f, Q, R, At, Bt hold S entries one after the other: S = 1 (time-invariant: one
+ * entry for every stage) or S = N-1 (time-varying, LTV: entry k for the transition
+ * x_k -> x_{k+1} and the weights of x_k, u_k, k = 0..N-2); TINY_MODEL_STAGE gives stage
+ * k's entry.  TINY_MODEL_ARRAYS(X) lists the arrays, X(name, count) in n, m, S: A (S, n,
+ * n), B (S, n, m), f (S, n), Q (S, n, n), Qf (n, n), R (S, m, m), and the optional copies
+ * At = A' (S, n, n), Bt = B' (S, m, n), for speed (with them the forward pass runs in
+ * vectorizable axpy form; NULL: the core uses A and B).  The struct and the Python
+ * binding (which takes them by name, tinympc._core.model_fields, and S from the size of
+ * A) are expanded from it. */
 #define TINY_MODEL_ARRAYS(X) \
-    X(A, (n) * (n)) X(B, (n) * (m)) X(f, (n)) X(Q, (n) * (n)) X(Qf, (n) * (n)) \
-    X(R, (m) * (m)) X(At, (n) * (n)) X(Bt, (m) * (n))
+    X(A, (S) * (n) * (n)) X(B, (S) * (n) * (m)) X(f, (S) * (n)) X(Q, (S) * (n) * (n)) \
+    X(Qf, (n) * (n)) X(R, (S) * (m) * (m)) X(At, (S) * (n) * (n)) X(Bt, (S) * (m) * (n))
 
 #define TINY_CONST_FIELD(name, count) const tiny_float *name;
 
 typedef struct {
     int n, m, N;              /* n >= 1, m >= 1, N >= 2 */
+    int S;                    /* entries of the per-stage arrays: 1 or N - 1 */
     TINY_MODEL_ARRAYS(TINY_CONST_FIELD)
 } tiny_model;
+
+/* Stage k's entry (0-based, k = 0..N-2) of the per-stage model array `name` whose
+ * entries are `size` numbers: the only entry when the model is time-invariant. */
+#define TINY_MODEL_STAGE(model, name, k, size) \
+    ((model)->name + ((model)->S > 1 ? (long)(k) * (long)(size) : 0L))
 
 /* Per-stage sets { lower <= v <= upper, G v <= h } (tinympc.sets.StageSets).
  * lower may hold -INFINITY, upper +INFINITY (no bound); lower <= upper.
@@ -294,6 +304,19 @@ int tiny_choose_rho(const tiny_data *data, int index, const tiny_residual *res,
 /* Rescale the scaled duals (y, g, nu_*) for a change of rho. */
 void tiny_switch_rho(const tiny_data *data, tiny_workspace *ws, tiny_float old_rho,
                      tiny_float new_rho);
+
+/* ---- caches ------------------------------------------------------------ */
+
+/* Number of tiny_float of the scratch of tiny_riccati_cache. */
+#define TINY_RICCATI_SCRATCH(n, m) (4 * (n) * (n) + 4 * (m) * (n) + (m) * (m) + (m))
+
+/* The Riccati cache of one rho at every stage (tinympc.cache.riccati_cache of a
+ * time-varying problem: k_conv = 0, length N-1): the recursion from P_N = Qf + rho I with
+ * stage k's A_k, B_k, f_k, Q_k + rho I, R_k + rho I, into K (N-1, m, n), C1 (N-1, m, m),
+ * Pf (N-1, n); one backward sweep (a new linearization on the host, or on the target).
+ * Returns 1, or 0 when some R_k + rho I + B_k'P_{k+1}B_k is not positive definite. */
+int tiny_riccati_cache(const tiny_model *model, tiny_float rho, tiny_float *K, tiny_float *C1,
+                       tiny_float *Pf, tiny_float *scratch);
 
 /* ---- sets and warm start ------------------------------------------------ */
 

@@ -65,6 +65,21 @@ class PackedCaches:
         return self.K.nbytes + self.C1.nbytes + self.Pf.nbytes
 
 
+def _model_arrays(prob):
+    """The problem's model by the core's names (TINY_MODEL_ARRAYS): A, B, f, Q, R with one
+    entry or one per stage (:meth:`MPCProblem.model_arrays`), Qf, and A', B' of each stage
+    (tiny_model.At, Bt: the forward pass in axpy form)."""
+    n, m = prob.n, prob.m
+    arrays = prob.model_arrays()
+    S = () if not prob.time_varying else (prob.N - 1,)
+    shapes = dict(A=(n, n), B=(n, m), f=(n,), Q=(n, n), R=(m, m))
+    model = {name: _f64(name, arrays[name], S + shape) for name, shape in shapes.items()}
+    model["Qf"] = _f64("Qf", prob.Qf, (n, n))
+    model["At"] = np.ascontiguousarray(np.swapaxes(model["A"], -1, -2))
+    model["Bt"] = np.ascontiguousarray(np.swapaxes(model["B"], -1, -2))
+    return {name: model[name] for name in _core.model_fields()}
+
+
 def _sets_arrays(name, sets, stages, dim, p):
     """A StageSets' arrays by the core's names (TINY_SETS_ARRAYS)."""
     return dict(lower=_f64(f"{name}_min", sets.lower, (stages, dim)),
@@ -84,11 +99,8 @@ class _Binding:
         self.nu_x, self.nu_u = ws.nu_x, ws.nu_u
         # Problem data by the core's names (TINY_MODEL_ARRAYS, TINY_SETS_ARRAYS): already
         # validated float64 arrays, copied only if not contiguous.
-        self.model = dict(A=_f64("A", prob.A, (n, n)), B=_f64("B", prob.B, (n, m)),
-                          f=_f64("f", prob.f, (n,)), Q=_f64("Q", prob.Q, (n, n)),
-                          Qf=_f64("Qf", prob.Qf, (n, n)), R=_f64("R", prob.R, (m, m)),
-                          # A' and B' (tiny_model.At, Bt): the forward pass in axpy form
-                          At=np.ascontiguousarray(prob.A.T), Bt=np.ascontiguousarray(prob.B.T))
+        # Time-varying: every per-stage array holds N-1 entries (tiny_model.S).
+        self.model = _model_arrays(prob)
         self.xsets = _sets_arrays("x", xs, N, n, px)
         self.usets = _sets_arrays("u", us, N - 1, m, pu)
         # Workspace arrays: the Workspace's own, never copies.

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from ..problem import stage_matrix, stage_products, stage_vector
 from ..solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, TIME_LIMIT_REACHED
 
 
@@ -31,20 +32,21 @@ def backward_pass(prob, cache, ws):
     for k in range(N - 2, -1, -1):
         j = cache.index(k)
         ph = ws.p[k + 1] + cache.Pf[j]
-        t = B.T @ ph + ws.rt[k]
+        t = stage_matrix(B, k).T @ ph + ws.rt[k]
         ws.d[k] = cache.C1[j] @ t
         if k > 0:
-            ws.p[k] = ws.qt[k] + A.T @ ph - cache.K[j].T @ t
+            ws.p[k] = ws.qt[k] + stage_matrix(A, k).T @ ph - cache.K[j].T @ t
 
 
 def forward_pass(prob, cache, ws):
-    """Roll out u_k = -K_k x_k - d_k, x_{k+1} = A x_k + B u_k + f from x_1 = x0."""
+    """Roll out u_k = -K_k x_k - d_k, x_{k+1} = A_k x_k + B_k u_k + f_k from x_1 = x0."""
     A, B, f = prob.A, prob.B, prob.f
     ws.x[0] = ws.x0
     for k in range(prob.N - 1):
         j = cache.index(k)
         ws.u[k] = -(cache.K[j] @ ws.x[k]) - ws.d[k]
-        ws.x[k + 1] = A @ ws.x[k] + B @ ws.u[k] + f
+        ws.x[k + 1] = (stage_matrix(A, k) @ ws.x[k] + stage_matrix(B, k) @ ws.u[k]
+                       + stage_vector(f, k))
 
 
 def _project_all(sets, first, V, Z, NU):
@@ -115,9 +117,10 @@ def residuals(prob, ws, rho):
 
 def gradient_scales(prob, ws):
     """``max |Q x_k + q_k|`` (x_2..x_{N-1}), ``|Qf x_N + q_N|``, ``max |R u_k + r_k|``."""
-    grad_x = ws.x[1:-1] @ prob.Q + ws.q[1:-1]
+    Q = prob.Q if prob.Q.ndim == 2 else prob.Q[1:]
+    grad_x = stage_products(Q, ws.x[1:-1]) + ws.q[1:-1]
     grad_N = prob.Qf @ ws.x[-1] + ws.q[-1]
-    grad_u = ws.u @ prob.R + ws.r
+    grad_u = stage_products(prob.R, ws.u) + ws.r
     return [_amax(grad_x), _amax(grad_N), _amax(grad_u)]
 
 
@@ -160,13 +163,14 @@ def primal_infeasibility_certificate(prob, ws, rho, eps):
                                     eps * norm)
         if not math.isfinite(support):
             return False
-        b_mu += float(mu @ f)
-        orth = max(orth, float(np.max(np.abs(du[k - 1] + B.T @ mu))))
+        b_mu += float(mu @ stage_vector(f, k - 1))
+        orth = max(orth, float(np.max(np.abs(du[k - 1] + stage_matrix(B, k - 1).T @ mu))))
         support += us.support_bound(k - 1, du[k - 1],
                                     nu_u_d[k - 1] if nu_u_d is not None else np.zeros(0), eps * norm)
         if not math.isfinite(support):
             return False
-        mu = dx[k - 1] + A.T @ mu if k > 1 else A.T @ mu
+        At_mu = stage_matrix(A, k - 1).T @ mu
+        mu = dx[k - 1] + At_mu if k > 1 else At_mu
     b_mu += float(mu @ ws.x0)
     return orth <= eps * norm and support - b_mu < -eps * norm
 
