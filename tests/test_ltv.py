@@ -323,3 +323,26 @@ def _generated_data(folder):
     for root, _, files in os.walk(folder):
         texts += [open(os.path.join(root, f)).read() for f in files if f.endswith(".c")]
     return "\n".join(texts)
+
+
+# ------------------------------------------------------------------ benchmark and demo
+
+def test_ltv_bench_writes_its_table_into_the_doc(tmp_path):
+    pytest.importorskip("tinympc._core")
+    from tinympc.bench import ltv as bench
+
+    doc = tmp_path / "ltv.md"
+    doc.write_text(f"intro\n\n{bench.DOC_BEGIN}\nold\n{bench.DOC_END}\n\ntail\n")
+    bench.SIZES, saved = ((3, 1, 6),), bench.SIZES
+    try:
+        assert bench.main(["--repeat", "2", "--iters", "5", "--doc", str(doc)]) == 0
+    finally:
+        bench.SIZES = saved
+    text = doc.read_text()
+    assert text.startswith("intro") and text.rstrip().endswith("tail") and "old" not in text
+    assert "| 3 | 1 | 6 |" in text and "bench --ltv --doc" in text
+    row = bench.measure(3, 1, 6, iters=5, repeat=2)
+    assert row["rungs"] == len(tinympc.Settings().rho_values)
+    assert row["bytes_ltv"] == row["rungs"] * 5 * (3 + 1 + 3) * 8
+    assert row["iter_ltv"] > 0 and row["update_rebuild"] > 0
+    assert row["rebuild_per_rho"] == pytest.approx(row["update_rebuild"] / row["rungs"])

@@ -91,6 +91,10 @@ def parse_args(argv=None):
     p.add_argument("--mcu", action="store_true",
                    help="the microcontroller benchmark instead: the generated C code on an "
                         "emulated Cortex-M4F against OSQP's (its options: bench --mcu --help)")
+    p.add_argument("--ltv", action="store_true",
+                   help="time-varying problems in the C core: per-iteration cost against LTI, "
+                        "setup, cache memory and update() of a new linearization (its "
+                        "options: bench --ltv --help)")
     p.add_argument("--quick", action="store_true", help="a few small problems, short loops")
     p.add_argument("--out", default="bench_results", help="output folder (table, plots, JSON)")
     p.add_argument("--path", default="native",
@@ -274,6 +278,9 @@ def main(argv=None):
     if "--mcu" in (sys.argv[1:] if argv is None else argv):
         from .mcu import main as mcu_main
         return mcu_main(argv)
+    if "--ltv" in (sys.argv[1:] if argv is None else argv):
+        from .ltv import main as ltv_main
+        return ltv_main(argv)
     options = parse_args(argv)
     options.command_line = "python -m tinympc bench" + ("" if not argv else " " + " ".join(argv))
     try:
