@@ -346,3 +346,59 @@ def test_ltv_bench_writes_its_table_into_the_doc(tmp_path):
     assert row["bytes_ltv"] == row["rungs"] * 5 * (3 + 1 + 3) * 8
     assert row["iter_ltv"] > 0 and row["update_rebuild"] > 0
     assert row["rebuild_per_rho"] == pytest.approx(row["update_rebuild"] / row["rungs"])
+
+
+def test_reference_linearization_is_the_rk4_steps():
+    """The LTV model passes through the reference step and is its first-order expansion."""
+    from tinympc.experiments import ltv as lx
+    from tinympc.experiments import quadrotor as qx
+    from tinympc.models import crazyflie as cf
+
+    ref = qx.FigureEight.with_peak_speed(2.5)
+    dt = 0.002
+    times = dt * np.arange(4)
+    A, B, f, du_ref = lx.linearize_along(ref, times, dt, every=1)
+    x_ref = ref.state_reference(times)
+    u_ref = du_ref + cf.hover_input()
+    rng = np.random.default_rng(0)
+    for k in range(len(times)):
+        step = lx._step12(x_ref[k], u_ref[k], dt)
+        np.testing.assert_allclose(A[k] @ x_ref[k] + B[k] @ du_ref[k] + f[k], step,
+                                   rtol=0, atol=1e-12)
+        errs = []
+        for scale in (1e-2, 1e-3):
+            dx, du = scale * rng.standard_normal(12), scale * rng.standard_normal(4)
+            exact = lx._step12(x_ref[k] + dx, u_ref[k] + du, dt)
+            errs.append(np.max(np.abs(exact - (step + A[k] @ dx + B[k] @ du))))
+        assert errs[1] < 0.03 * errs[0]   # second order: 100x smaller for a 10x smaller step
+    # The reference thrust is m |a + g e_z|, equal on the four motors (no torque).
+    _, _, acc, _ = ref.derivatives(times)
+    p = cf.DEFAULT_PARAMETERS
+    thrust = p.mass * np.linalg.norm(acc + [0.0, 0.0, p.gravity], axis=1)
+    np.testing.assert_allclose((cf.mixer() @ u_ref.T).T, np.column_stack(
+        [thrust, np.zeros((len(times), 3))]), rtol=0, atol=1e-12)
+
+
+def test_ltv_figure_eight_tracks_better_than_hover_lti_where_it_degrades():
+    """A short closed loop at 2.5 m/s from the reference: both solve every step (polished,
+    inside the motor limits); the LTV MPC's position error is the smaller one."""
+    pytest.importorskip("tinympc._core")
+    from tinympc.experiments import ltv as lx
+
+    rows, results, _ = lx.figure_eight_ltv(2.5, duration=0.4, start="reference")
+    lti, ltv = rows
+    assert (lti["controller"], ltv["controller"]) == ("TinyMPC hover LTI", "TinyMPC LTV")
+    for row in rows:
+        assert row["not_solved"] == 0 and row["polished"] == row["steps"] == 200
+        assert row["mpc_u_violation"] == 0.0
+    assert ltv["rmse_m"] < 0.8 * lti["rmse_m"]
+    assert ltv["update_ms_mean"] > 0.0
+    with pytest.raises(ValueError, match="^start: must be 'rest' or 'reference'"):
+        lx.figure_eight_ltv(2.5, duration=0.01, start="moving")
+
+
+def test_ltv_demo_is_listed(capsys):
+    from tinympc.demos import run_demo
+
+    assert run_demo(list_only=True) == 0
+    assert "figure-eight-ltv" in capsys.readouterr().out

@@ -100,9 +100,28 @@ def obstacle(out=DEFAULT_OUT):
     return _report("", rows, ex.OBSTACLE_COLUMNS, files, start)
 
 
+def figure_eight_ltv(out=DEFAULT_OUT):
+    """Crazyflie figure eight at 1.5 and 2.5 m/s: LTV MPC along the reference vs hover LTI."""
+    from .experiments import ltv as lx
+
+    start = time.perf_counter()
+    print("Crazyflie 2.1 model, figure eight from the reference, MPC at 500 Hz, N = 15: the "
+          "hover-LTI MPC against the LTV MPC linearized along the reference (RK4 Jacobians, "
+          "solver.update(A=, B=, f=) every step) ...")
+    files = []
+    for speed in lx.DEMO_SPEEDS:
+        rows, _, fs = lx.figure_eight_ltv(speed, start="reference", out=out)
+        print(f"\n{speed:g} m/s peak, one period:")
+        from .experiments.quadrotor import format_table
+        print(format_table(rows, lx.LTV_COLUMNS))
+        files += fs
+    return _report("", [], None, files, start)
+
+
 DEMOS = {
     "figure-eight": figure_eight_fast,
     "figure-eight-slow": figure_eight_slow,
+    "figure-eight-ltv": figure_eight_ltv,
     "attitude-recovery": attitude_recovery,
     "obstacle": obstacle,
     "double-integrator": double_integrator,

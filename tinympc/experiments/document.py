@@ -193,13 +193,56 @@ def _load():
         return "unknown"
 
 
-def run(doc=None, out=None, demos=True, log=print):
-    """Run every section; returns ``{key: (markdown, files)}`` and writes ``doc`` if given."""
+def ltv(out):
+    """The LTV MPC against the hover-LTI MPC on the figure eight (:mod:`.ltv`)."""
+    from . import ltv as lx
+
+    text, files = [], {}
+    for speed in lx.DEMO_SPEEDS:
+        rows, results, fs = lx.figure_eight_ltv(speed, start="reference", out=out)
+        ref = qx.FigureEight.with_peak_speed(speed)
+        text += [f"{speed:g} m/s peak, one period ({ref.period:.2f} s, "
+                 f"{len(results[0].iterations)} steps), starting on the reference:", "",
+                 qx.markdown_table(rows, lx.LTV_COLUMNS), ""]
+        files.update({f"figure eight LTV {speed:g} m/s": f for f in fs})
+    return "\n".join(text), files
+
+
+def run(doc=None, out=None, demos=True, log=print, only=None):
+    """Run every section (or the keys in ``only``); returns ``{key: (markdown, files)}`` and
+    writes ``doc`` if given."""
     if out is None:
         out = os.path.join(os.path.dirname(os.path.abspath(doc)), "img") if doc else \
             "crazyflie_output"
     with plots.doc_style() if doc else contextlib.nullcontext():
+        if only:
+            return _run_only(doc, out, only, log)
         return _run(doc, out, demos, log)
+
+
+#: Sections run only on request (``--only``), with the function that makes their block.
+EXTRA_SECTIONS = {"ltv": ltv}
+
+
+def _run_only(doc, out, keys, log):
+    blocks = {}
+    for key in keys:
+        if key not in EXTRA_SECTIONS:
+            raise ValueError(f"--only: unknown section {key!r} (choose from "
+                             f"{', '.join(EXTRA_SECTIONS)})")
+        start, load_start = time.perf_counter(), _load()
+        log(f"{key} ...")
+        md, files = EXTRA_SECTIONS[key](out)
+        md = (f"Run {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC: `python -m "
+              f"tinympc experiments --only {key}{' --doc ' + doc if doc else ''}`, "
+              f"{time.perf_counter() - start:.0f} s; engine `{_engine_name()}`; load average "
+              f"{load_start} at the start, {_load()} at the end.\n\n" + md)
+        blocks[key] = (md, files)
+        log(f"\n[{key}]\n{md}")
+        if doc:
+            begin, end = markers(key)
+            report.update_doc(doc, md, files, begin=begin, end=end)
+    return blocks
 
 
 def _run(doc, out, demos, log):
@@ -258,6 +301,12 @@ def main(argv=None):
                         "crazyflie_output)")
     p.add_argument("--no-demo-times", dest="demos", action="store_false",
                    help="skip timing the demos")
+    p.add_argument("--only", default=None,
+                   help="comma-separated sections run on request instead of the others: "
+                        + ", ".join(EXTRA_SECTIONS) + " (e.g. --only ltv --doc docs/ltv.md)")
     args = p.parse_args(argv)
-    run(args.doc, args.out, args.demos)
+    only = [k.strip() for k in args.only.split(",") if k.strip()] if args.only else None
+    if only and any(k not in EXTRA_SECTIONS for k in only):
+        p.error(f"--only: choose from {', '.join(EXTRA_SECTIONS)}")
+    run(args.doc, args.out, args.demos, only=only)
     return 0

@@ -7,8 +7,10 @@ import numpy as np
 
 from ..models import crazyflie as cf
 
-COLORS = {"TinyMPC": "tab:blue", "OSQP": "tab:orange", "LQR + clipping": "tab:red"}
-STYLES = {"TinyMPC": "-", "OSQP": "--", "LQR + clipping": ":"}
+COLORS = {"TinyMPC": "tab:blue", "OSQP": "tab:orange", "LQR + clipping": "tab:red",
+          "TinyMPC hover LTI": "tab:blue", "TinyMPC LTV": "tab:green"}
+STYLES = {"TinyMPC": "-", "OSQP": "--", "LQR + clipping": ":", "TinyMPC hover LTI": "--",
+          "TinyMPC LTV": "-"}
 MOTOR_COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:purple"]
 
 

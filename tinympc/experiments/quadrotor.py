@@ -365,6 +365,7 @@ COLUMNS = {
     "iters_max": ("iters max", "{:>9d}"),
     "solve_ms_mean": ("solve mean [ms]", "{:>15.3f}"),
     "solve_ms_max": ("solve max [ms]", "{:>14.3f}"),
+    "update_ms_mean": ("update mean [ms]", "{:>16.3f}"),
     "not_solved": ("not solved", "{:>10d}"),
     "max_du_vs_osqp": ("max |u-u_OSQP|", "{:>14.1e}"),
     "min_clearance_m": ("min clearance [m]", "{:>17.4f}"),
