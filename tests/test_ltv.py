@@ -257,6 +257,7 @@ def test_update_of_the_model_rebuilds_caches_and_keeps_the_rest(engine):
     assert rel_err(sol.x, x_ref) < 1e-6 and rel_err(sol.u, u_ref) < 1e-6
     assert abs(sol.objective - obj_ref) <= 1e-6 * max(1.0, abs(obj_ref))
     assert not lti.time_varying   # the caller's problem is untouched
+    assert not solver.problem.A.flags.writeable   # the solver's copy stays read-only
     with pytest.raises(tinympc.DataError, match=r"^A: has shape \(3, 3\), expected \(4, 4\) \(time-invariant\) or "
                                              r"\(9, 4, 4\) \(one per transition"):
         solver.update(A=np.eye(3))

@@ -190,9 +190,13 @@ class MPCProblem:
         given = dict(A=A, B=B, f=f, Q=Q, R=R)
         new = {name: self._model_argument(name, value) for name, value in given.items()
                if value is not None}
+        frozen = not self.A.flags.writeable   # a solver's own copy stays read-only
         for name, value in new.items():
             setattr(self, name, value)
         self._finish_model(None if self.Qf_is_lqr else self.Qf, checked=True)
+        if frozen:
+            for arr in (*new.values(), self.Qf):
+                arr.setflags(write=False)
 
     def _set_model(self, A, B, f, Q, R, Qf):
         for name, value in dict(A=A, B=B, f=f, Q=Q, R=R).items():
