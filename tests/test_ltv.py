@@ -403,3 +403,53 @@ def test_ltv_demo_is_listed(capsys):
 
     assert run_demo(list_only=True) == 0
     assert "figure-eight-ltv" in capsys.readouterr().out
+
+
+LTV_REF_MAIN = r"""
+#include <stdio.h>
+#include "tinympc_solver.h"
+
+int main(void)
+{
+    tiny_float x0[TINYMPC_NX] = {@X0@};
+    tiny_float xr[TINYMPC_N * TINYMPC_NX] = {@XR@};
+    tiny_float ur[TINYMPC_NU] = {@UR@};
+    int i, ret;
+    tinympc_set_x0(x0);
+    printf("S %d %d\n", tinympc_set_x_ref(xr, 1), tinympc_set_u_ref(ur, 0));
+    ret = tinympc_solve();
+    printf("A %d %d %d", ret, tinympc_status(), tinympc_iterations());
+    for (i = 0; i < TINYMPC_NU; ++i) printf(" %a", tinympc_u0()[i]);
+    printf("\n");
+    return 0;
+}
+"""
+
+
+def test_ltv_codegen_reference_setters_use_each_stages_weights(tmp_path):
+    """tinympc_set_x_ref / set_u_ref fold references with Q_k, R_k of their own stage."""
+    from test_codegen import STATUS, _need
+    from tinympc.codegen import mcu
+
+    _need("host")
+    rng = np.random.default_rng(33)
+    prob = ltv_problem(rng, 4, 2, 10)
+    x0 = feasible_x0(rng, prob, 0.3)
+    x_ref, u_ref = 0.5 * rng.standard_normal((10, 4)), 0.05 * rng.standard_normal(2)
+    settings = dict(eps_abs=1e-7, eps_rel=1e-7, max_iter=3000)
+    folder = tinympc.TinyMPC(prob, **settings).codegen(str(tmp_path / "ltvref"),
+                                                        use_float=False, polish=False)
+    lit = lambda v: ", ".join(float(a).hex() for a in np.ravel(v))  # noqa: E731
+    with open(os.path.join(folder, "refs.c"), "w") as fh:
+        fh.write(LTV_REF_MAIN.replace("@X0@", lit(x0)).replace("@XR@", lit(x_ref))
+                 .replace("@UR@", lit(u_ref)))
+    lines = mcu.run(mcu.build(folder, "host", main="refs.c", build_dir="b"), "host")
+    out = {line.split()[0]: line.split()[1:] for line in lines if line.strip()}
+    assert out["S"] == ["0", "0"]
+    ref = tinympc.TinyMPC(prob, engine="numpy", polishing=False, **settings)
+    ref.update(x_ref=x_ref, u_ref=u_ref)
+    sol = ref.solve(x0)
+    ret, status, iters, *u = out["A"]
+    assert int(ret) == 0 and STATUS[int(status)] == sol.status == "solved"
+    assert int(iters) == sol.iterations
+    np.testing.assert_allclose([float.fromhex(v) for v in u], sol.u[0], rtol=0, atol=1e-9)

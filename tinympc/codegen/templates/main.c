@@ -84,6 +84,7 @@ int main(void)
         platform_puts("\n");
         put_values("X", x, TINYMPC_NX);
         put_values("U", u0, TINYMPC_NU);
+        /* the plant: the model's first stage (x_1 -> x_2 when the model is time-varying) */
         for (i = 0; i < TINYMPC_NX; ++i) {
             tiny_float s = model->f[i];
             for (j = 0; j < TINYMPC_NX; ++j) {

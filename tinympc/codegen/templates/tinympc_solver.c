@@ -44,7 +44,8 @@ int tinympc_set_x0(const tiny_float *x0)
     return TINY_OK;
 }
 
-/* q_k = q_lin_k - W x_ref_k with W = Q (Qf at the last stage). */
+/* q_k = q_lin_k - W x_ref_k with W = Q_k (Qf at the last stage; Q_k per stage when the
+ * model is time-varying). */
 int tinympc_set_x_ref(const tiny_float *x_ref, int stagewise)
 {
     int k, i, j;
@@ -53,7 +54,8 @@ int tinympc_set_x_ref(const tiny_float *x_ref, int stagewise)
     }
     for (k = 0; k < NK; ++k) {
         const tiny_float *xr = stagewise ? x_ref + k * NX : x_ref;
-        const tiny_float *W = (k == NK - 1) ? tinympc_data.model.Qf : tinympc_data.model.Q;
+        const tiny_float *W = (k == NK - 1) ? tinympc_data.model.Qf
+                              : TINY_MODEL_STAGE(&tinympc_data.model, Q, k, NX * NX);
         for (i = 0; i < NX; ++i) {
             tiny_float s = 0;
             for (j = 0; j < NX; ++j) {
@@ -77,10 +79,11 @@ int tinympc_set_u_ref(const tiny_float *u_ref, int stagewise)
     }
     for (k = 0; k < NK - 1; ++k) {
         const tiny_float *ur = stagewise ? u_ref + k * NU : u_ref;
+        const tiny_float *R = TINY_MODEL_STAGE(&tinympc_data.model, R, k, NU * NU);
         for (i = 0; i < NU; ++i) {
             tiny_float s = 0;
             for (j = 0; j < NU; ++j) {
-                s += tinympc_data.model.R[i * NU + j] * ur[j];
+                s += R[i * NU + j] * ur[j];
             }
 #if TINYMPC_HAS_LINEAR_COST
             tinympc_ws.r[k * NU + i] = tinympc_r_lin[k * NU + i] - s;
