@@ -453,3 +453,83 @@ def test_ltv_codegen_reference_setters_use_each_stages_weights(tmp_path):
     assert int(ret) == 0 and STATUS[int(status)] == sol.status == "solved"
     assert int(iters) == sol.iterations
     np.testing.assert_allclose([float.fromhex(v) for v in u], sol.u[0], rtol=0, atol=1e-9)
+
+
+LTV_SETTER_MAIN = r"""
+#include <math.h>
+#include <stdio.h>
+#include "tinympc_solver.h"
+
+static void report(const char *tag)
+{
+    int ret = tinympc_solve(), i;
+    printf("%s %d %d %d", tag, ret, tinympc_status(), tinympc_iterations());
+    for (i = 0; i < TINYMPC_NU; ++i) printf(" %a", tinympc_u0()[i]);
+    printf("\n");
+}
+
+int main(void)
+{
+    static const tiny_float x0[TINYMPC_NX] = {@X0@};
+    static const tiny_float A[] = {@A@}, B[] = {@B@}, f[] = {@F@};
+    static const tiny_float K[] = {@K@}, C1[] = {@C1@}, Pf[] = {@PF@};
+    static tiny_float bad[sizeof(A) / sizeof(A[0])];
+    tinympc_set_x0(x0);
+    report("A");
+    bad[3] = NAN;   /* the rest zero: only the NaN makes it invalid */
+    printf("E %d\n", tinympc_set_linearization(bad, B, f, K, C1, Pf));
+    report("B");                                  /* unchanged by the refused data */
+    printf("S %d\n", tinympc_set_linearization(A, B, f, K, C1, Pf));
+    report("C");
+    return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("polish", [True, False])
+def test_ltv_codegen_setter_of_a_host_linearization(tmp_path, polish):
+    """tinympc_set_linearization takes A_k, B_k, f_k and the caches the host computed
+    (solver.update(A=, B=, f=) then solver.caches): the generated solver then gives the
+    Python solver's answer on the new model; invalid data is refused and changes nothing."""
+    from test_codegen import STATUS, _need
+    from tinympc.codegen import mcu
+
+    _need("host")
+    rng = np.random.default_rng(34)
+    prob = ltv_problem(rng, 4, 2, 10, halfspaces=1)
+    # A new linearization around the same trajectory: the data move a little.
+    A2 = prob.A + 0.02 * rng.standard_normal(prob.A.shape)
+    B2 = prob.B * (1.0 + 0.2 * rng.standard_normal(prob.B.shape))
+    f2 = prob.f + 0.01 * rng.standard_normal(prob.f.shape)
+    x0 = feasible_x0(rng, prob, 0.3)
+    settings = dict(eps_abs=1e-7, eps_rel=1e-7, max_iter=3000)
+    solver = tinympc.TinyMPC(prob, **settings)
+    folder = solver.codegen(str(tmp_path / "ltvset"), use_float=False, polish=polish)
+    host = tinympc.TinyMPC(prob, **settings)
+    host.update(A=A2, B=B2, f=f2)
+    lit = lambda v: ", ".join(float(a).hex() for a in np.ravel(v))  # noqa: E731
+    caches = {name: np.concatenate([getattr(c, name) for c in host.caches])
+              for name in ("K", "C1", "Pf")}
+    main = (LTV_SETTER_MAIN.replace("@X0@", lit(x0)).replace("@A@", lit(A2))
+            .replace("@B@", lit(B2)).replace("@F@", lit(f2)).replace("@K@", lit(caches["K"]))
+            .replace("@C1@", lit(caches["C1"])).replace("@PF@", lit(caches["Pf"])))
+    with open(os.path.join(folder, "setter.c"), "w") as fh:
+        fh.write(main)
+    lines = mcu.run(mcu.build(folder, "host", main="setter.c", build_dir="b"), "host")
+    out = {line.split()[0]: line.split()[1:] for line in lines if line.strip()}
+    assert out["E"] == ["-2"] and out["S"] == ["0"]
+    ref = tinympc.TinyMPC(prob, engine="numpy", polishing=polish, **settings)
+
+    def check(tag, sol):
+        ret, status, iters, *u = out[tag]
+        assert int(ret) == 0 and STATUS[int(status)] == sol.status == "solved"
+        assert int(iters) == sol.iterations
+        np.testing.assert_allclose([float.fromhex(v) for v in u], sol.u[0], rtol=0, atol=1e-9)
+
+    check("A", ref.solve(x0))
+    check("B", ref.solve(x0))
+    ref.update(A=A2, B=B2, f=f2)
+    new = ref.solve(x0)
+    check("C", new)
+    _, _, u_clarabel, _, _ = clarabel_reference(ref.problem, x0, tol=1e-12)
+    assert rel_err(new.u, u_clarabel) < 1e-5

@@ -176,6 +176,7 @@ def _data_header(solver, w, constant_sets):
         f"#define TINYMPC_TIME_LIMIT {int(fl['time_limit'])}",
         f"#define TINYMPC_WARM_START {int(st.warm_start)}",
         f"#define TINYMPC_SHIFT_WARM_START {int(st.shift_warm_start)}",
+        f"#define TINYMPC_TIME_VARYING {int(prob.time_varying)}  /* A_k, B_k, f_k, caches per stage */",
         "/* Slack of the 'halfspace meets the box' check of the setters. */",
         f"#define TINYMPC_SET_TOL ((tiny_float){'1e-6' if w.use_float else '1e-12'})",
         "",
@@ -197,6 +198,10 @@ def _data_header(solver, w, constant_sets):
         lines.append(f"extern {c}tiny_float tinympc_u_G[], tinympc_u_h[];")
     if fl["has_linear"]:
         lines.append("extern const tiny_float tinympc_q_lin[], tinympc_r_lin[];")
+    if prob.time_varying:
+        lines += ["/* The per-stage dynamics and the caches of every rho (tinympc_set_linearization). */",
+                  "extern tiny_float tinympc_model_A[], tinympc_model_B[], tinympc_model_f[];",
+                  "extern tiny_float tinympc_cache_K[], tinympc_cache_C1[], tinympc_cache_Pf[];"]
     lines += ["", "#endif", ""]
     return "\n".join(lines)
 
@@ -211,10 +216,16 @@ def _data_source(solver, w, constant_sets, polish):
            "#include <math.h>", "#include <stddef.h>", "",
            '#include "tinympc_solver.h"', "",
            f"/* Problem: {prob!r}; {'float' if w.use_float else 'double'}. */", ""]
-    # Time-varying: A, B, f, Q, R hold one entry per stage (tiny_model.S = N-1).
+    # Time-varying: A, B, f, Q, R hold one entry per stage (tiny_model.S = N-1); A, B, f and
+    # the caches are then in RAM for tinympc_set_linearization.
     model = dict(prob.model_arrays(), Qf=prob.Qf)
+    tv = prob.time_varying
     for name in ("A", "B", "f", "Q", "Qf", "R"):
-        out.append("static " + w.array(f"model_{name}", model[name]))
+        if tv and name in ("A", "B", "f"):
+            out.append(w.array(f"tinympc_model_{name}", model[name], const=False))
+        else:
+            out.append("static " + w.array(f"model_{name}", model[name]))
+    dyn = {name: f"tinympc_model_{name}" if tv else f"model_{name}" for name in ("A", "B", "f")}
     xs, us = prob.x_sets, prob.u_sets
     out.append("/* Constraint sets (tinympc/sets.py); updated by the tinympc_set_* functions. */")
     out.append(w.array("tinympc_x_lower", xs.lower, const=not mutable))
@@ -234,18 +245,29 @@ def _data_source(solver, w, constant_sets, polish):
     out.append("/* Riccati caches (tinympc/cache.py), one per rho of the ladder: the exact\n"
                " * finite-horizon tail, entry j at stage k_conv + j. */")
     cache_inits = []
+    if tv:
+        # Every stage of every rho (k_conv = 0), one rho after the other.
+        L, (m_, n_) = N - 1, (prob.m, prob.n)
+        for name in ("K", "C1", "Pf"):
+            out.append(w.array(f"tinympc_cache_{name}",
+                               np.concatenate([getattr(c, name) for c in solver.caches]),
+                               const=False))
+        ptr = {i: (f"tinympc_cache_K + {i * L * m_ * n_}", f"tinympc_cache_C1 + {i * L * m_ * m_}",
+                   f"tinympc_cache_Pf + {i * L * n_}") for i in range(len(solver.caches))}
     for i, cache in enumerate(solver.caches):
-        out.append("static " + w.array(f"cache{i}_K", cache.K))
-        out.append("static " + w.array(f"cache{i}_C1", cache.C1))
-        out.append("static " + w.array(f"cache{i}_Pf", cache.Pf))
+        if not tv:
+            out.append("static " + w.array(f"cache{i}_K", cache.K))
+            out.append("static " + w.array(f"cache{i}_C1", cache.C1))
+            out.append("static " + w.array(f"cache{i}_Pf", cache.Pf))
+        K, C1, Pf = ptr[i] if tv else (f"cache{i}_K", f"cache{i}_C1", f"cache{i}_Pf")
         cache_inits.append(f"    {{ .rho = {w.lit(cache.rho)}, .k_conv = {cache.k_conv}, "
-                           f".length = {cache.length},\n      .K = cache{i}_K, "
-                           f".C1 = cache{i}_C1, .Pf = cache{i}_Pf }}")
+                           f".length = {cache.length},\n      .K = {K}, "
+                           f".C1 = {C1}, .Pf = {Pf} }}")
     out.append(f"static const tiny_cache caches[{len(solver.caches)}] = {{\n"
                + ",\n".join(cache_inits) + "\n};\n")
     out.append(f"""const tiny_data tinympc_data = {{
     .model = {{ .n = {n}, .m = {m}, .N = {N}, .S = {N - 1 if prob.time_varying else 1},
-               .A = model_A, .B = model_B, .f = model_f,
+               .A = {dyn['A']}, .B = {dyn['B']}, .f = {dyn['f']},
                .Q = model_Q, .Qf = model_Qf, .R = model_R }},
     .x_sets = {{ .stages = {N}, .dim = {n}, .num_halfspaces = {px},
                 .lower = tinympc_x_lower, .upper = tinympc_x_upper,

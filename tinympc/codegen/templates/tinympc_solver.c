@@ -95,6 +95,37 @@ int tinympc_set_u_ref(const tiny_float *u_ref, int stagewise)
     return TINY_OK;
 }
 
+#if TINYMPC_TIME_VARYING
+static void copy_into(tiny_float *dst, const tiny_float *src, long count)
+{
+    long i;
+    for (i = 0; i < count; ++i) {
+        dst[i] = src[i];
+    }
+}
+
+int tinympc_set_linearization(const tiny_float *A, const tiny_float *B, const tiny_float *f,
+                              const tiny_float *K, const tiny_float *C1, const tiny_float *Pf)
+{
+    const long S = NK - 1, R = TINYMPC_NUM_RHO;
+    if (!all_finite(A, (int)(S * NX * NX)) || !all_finite(B, (int)(S * NX * NU))
+        || !all_finite(f, (int)(S * NX)) || !all_finite(K, (int)(R * S * NU * NX))
+        || !all_finite(C1, (int)(R * S * NU * NU)) || !all_finite(Pf, (int)(R * S * NX))) {
+        return TINYMPC_ERROR_DATA;
+    }
+    copy_into(tinympc_model_A, A, S * NX * NX);
+    copy_into(tinympc_model_B, B, S * NX * NU);
+    copy_into(tinympc_model_f, f, S * NX);
+    copy_into(tinympc_cache_K, K, R * S * NU * NX);
+    copy_into(tinympc_cache_C1, C1, R * S * NU * NU);
+    copy_into(tinympc_cache_Pf, Pf, R * S * NX);
+    if (tinympc_ws.polish != NULL) {
+        tinympc_ws.polish->factor_valid = 0;   /* the kept factorisation is of the old model */
+    }
+    return TINY_OK;
+}
+#endif
+
 #if !TINYMPC_CONSTANT_SETS
 /* One stage of a set is valid (tinympc/sets.py StageSets): lower <= upper, no
  * +inf lower / -inf upper, no NaN; used halfspace rows finite, nonzero and

@@ -39,6 +39,16 @@ int tinympc_set_u_halfspaces(const tiny_float *G, const tiny_float *h, int stage
 #endif
 #endif
 
+#if TINYMPC_TIME_VARYING
+/* A new linearization computed on the host (tinympc.TinyMPC.update(A=..., B=..., f=...)):
+ * A (N-1, n, n), B (N-1, n, m), f (N-1, n) per transition and the Riccati caches of every
+ * rho of the ladder, K (NUM_RHO, N-1, m, n), C1 (NUM_RHO, N-1, m, m), Pf (NUM_RHO, N-1, n)
+ * (the solver's caches[i].K, C1, Pf one rho after the other). Copied in; the warm start is
+ * kept. Q_k, R_k, Qf and the references are unchanged. */
+int tinympc_set_linearization(const tiny_float *A, const tiny_float *B, const tiny_float *f,
+                              const tiny_float *K, const tiny_float *C1, const tiny_float *Pf);
+#endif
+
 /* Solve from the current x0. Returns TINY_OK or TINY_ERROR_EMPTY_SET; the
  * outcome is tinympc_status(): TINY_SOLVED, TINY_MAX_ITER_REACHED,
  * TINY_TIME_LIMIT_REACHED or TINY_PRIMAL_INFEASIBLE. */
