@@ -203,11 +203,13 @@ N_BAD = 6
     ("A", np.zeros((N_BAD - 2, 3, 3)), r"^A: .*one per transition x_k -> x_\{k\+1\}, k = 1\.\.5 "
                                        r"\(5, n, n\), got shape \(4, 3, 3\)"),
     ("A", np.zeros((N_BAD - 1, 3, 2)), r"^A: must be a non-empty square matrix"),
-    ("B", np.zeros((N_BAD, 3, 1)), r"^B: .*one per transition .*\(5, 3, m\), got shape \(6, 3, 1\)"),
+    ("B", np.zeros((N_BAD, 3, 1)),
+     r"^B: .*one per transition .*\(5, 3, m\), got shape \(6, 3, 1\)"),
     ("f", np.zeros((N_BAD, 3)), r"^f: has shape \(6, 3\), expected \(3,\) \(time-invariant\) or "
                                 r"\(5, 3\) \(one per transition x_k -> x_\{k\+1\}, k = 1\.\.5\)"),
-    ("Q", np.zeros((N_BAD, 3, 3)), r"^Q: has shape \(6, 3, 3\), expected \(3, 3\) \(time-invariant\)"
-                                   r" or \(5, 3, 3\) \(one per stage x_k, k = 1\.\.5\)"),
+    ("Q", np.zeros((N_BAD, 3, 3)),
+     r"^Q: has shape \(6, 3, 3\), expected \(3, 3\) \(time-invariant\)"
+     r" or \(5, 3, 3\) \(one per stage x_k, k = 1\.\.5\)"),
     ("R", np.zeros((N_BAD - 1, 2, 2)), r"^R: has shape \(5, 2, 2\), expected \(1, 1\)"),
     ("Q", np.array([np.eye(3)] * 3 + [-np.eye(3)] + [np.eye(3)]),
      r"^Q\[3\] \(stage 4\): must be positive semidefinite"),
@@ -258,8 +260,9 @@ def test_update_of_the_model_rebuilds_caches_and_keeps_the_rest(engine):
     assert abs(sol.objective - obj_ref) <= 1e-6 * max(1.0, abs(obj_ref))
     assert not lti.time_varying   # the caller's problem is untouched
     assert not solver.problem.A.flags.writeable   # the solver's copy stays read-only
-    with pytest.raises(tinympc.DataError, match=r"^A: has shape \(3, 3\), expected \(4, 4\) \(time-invariant\) or "
-                                             r"\(9, 4, 4\) \(one per transition"):
+    with pytest.raises(tinympc.DataError, match=r"^A: has shape \(3, 3\), expected \(4, 4\) "
+                                                r"\(time-invariant\) or \(9, 4, 4\) \(one per "
+                                                r"transition"):
         solver.update(A=np.eye(3))
     with pytest.raises(tinympc.DataError, match=r"^B: .*one per transition"):
         solver.update(B=np.zeros((N, n, m)))

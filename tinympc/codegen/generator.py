@@ -199,7 +199,8 @@ def _data_header(solver, w, constant_sets):
     if fl["has_linear"]:
         lines.append("extern const tiny_float tinympc_q_lin[], tinympc_r_lin[];")
     if prob.time_varying:
-        lines += ["/* The per-stage dynamics and the caches of every rho (tinympc_set_linearization). */",
+        lines += ["/* The per-stage dynamics and the caches of every rho "
+                  "(tinympc_set_linearization). */",
                   "extern tiny_float tinympc_model_A[], tinympc_model_B[], tinympc_model_f[];",
                   "extern tiny_float tinympc_cache_K[], tinympc_cache_C1[], tinympc_cache_Pf[];"]
     lines += ["", "#endif", ""]
