@@ -271,6 +271,16 @@ def test_update_of_the_model_rebuilds_caches_and_keeps_the_rest(engine):
     # A refused update leaves the solver as it was.
     again = solver.solve(x0)
     assert rel_err(again.u, u_ref) < 1e-6
+    # New weights alone: the references' linear terms (q - Q_k x_ref_k) follow them.
+    Q2 = np.array([2.0 * Qk for Qk in prob.Q])
+    solver.update(Q=Q2)
+    sol = solver.solve(x0)
+    stated = tinympc.MPCProblem(prob.A, prob.B, Q2, prob.R, N, Qf=prob.Qf, f=prob.f,
+                                u_min=-0.3, u_max=0.3, x_min=-1.5, x_max=1.5, x_ref=prob.x_ref,
+                                u_ref=prob.u_ref, x_halfspaces=(prob.x_sets.G, prob.x_sets.h))
+    _, _, u_ref2, obj_ref2, _ = clarabel_reference(stated, x0, tol=1e-12)
+    assert rel_err(sol.u, u_ref2) < 1e-6 and rel_err(u_ref2, u_ref) > 1e-3
+    assert abs(sol.objective - obj_ref2) <= 1e-6 * max(1.0, abs(obj_ref2))
 
 
 # ------------------------------------------------------------------ generated C code

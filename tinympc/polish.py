@@ -158,14 +158,15 @@ class Polisher:
         self.factorizations = 0   # how many factorisations were computed (reuse statistic)
         self.model_changed()
 
-    def model_changed(self):
-        """The problem's model (A, B, f, Q, R, Qf) was replaced: new regularisation scale,
-        and the kept factorisation is stale."""
+    def model_changed(self, weights=True):
+        """The problem's model (A, B, f, Q, R, Qf) was replaced: the kept factorisation is
+        stale; with ``weights`` (Q, R or Qf changed) also the regularisation's scale."""
         prob = self.prob
-        scale = max(1.0, *(float(np.max(np.abs(np.diagonal(W, axis1=-2, axis2=-1))))
-                            for W in (prob.Q, prob.R, prob.Qf)))
-        self.delta = POLISH_DELTA * scale
-        self.sigma = POLISH_SIGMA * scale
+        if weights:
+            scale = max(1.0, *(float(np.max(np.abs(np.diagonal(W, axis1=-2, axis2=-1))))
+                                for W in (prob.Q, prob.R, prob.Qf)))
+            self.delta = POLISH_DELTA * scale
+            self.sigma = POLISH_SIGMA * scale
         self._key = None
         self._cache = None
 

@@ -284,10 +284,20 @@ class MPCProblem:
         arrays = dict(A=self.A, B=self.B, f=self.f, Q=self.Q, R=self.R)
         if not self.time_varying:
             return arrays
+        # A solver's read-only copy: its arrays are replaced, never written, so the
+        # broadcast copies are kept while the arrays are the same objects.
+        key = tuple(map(id, arrays.values()))
+        kept = getattr(self, "_model_arrays", None)
+        if kept is not None and kept[0] == key:
+            return kept[1]
         S, n, m = self.N - 1, self.n, self.m
         shapes = dict(A=(n, n), B=(n, m), f=(n,), Q=(n, n), R=(m, m))
-        return {name: np.ascontiguousarray(np.broadcast_to(arr, (S,) + shapes[name]))
-                for name, arr in arrays.items()}
+        out = {name: arr if arr.shape == (S,) + shapes[name]
+               else np.ascontiguousarray(np.broadcast_to(arr, (S,) + shapes[name]))
+               for name, arr in arrays.items()}
+        if not any(arr.flags.writeable for arr in arrays.values()):
+            self._model_arrays = (key, out, arrays)   # holding them keeps the ids unique
+        return out
 
     def objective(self, x, u):
         """Value of the stated cost at a trajectory ``x`` (N, n), ``u`` (N-1, m)."""

@@ -138,21 +138,26 @@ class TinyMPC(compat.OfficialAPI):
         each solve (the shift moves the iterates, not the data).
         """
         self._require_setup()
-        if any(v is not None for v in (A, B, f, Q, R)):
+        model = any(v is not None for v in (A, B, f, Q, R))
+        sets = any(v is not None for v in (x_min, x_max, u_min, u_max, x_halfspaces,
+                                           u_halfspaces))
+        refs = any(v is not None for v in (x_ref, u_ref, q, r))
+        if model:
+            weights = Q is not None or R is not None or self.problem.Qf_is_lqr
             self.problem.set_model(A=A, B=B, f=f, Q=Q, R=R)
-            self.polisher.model_changed()
+            self.polisher.model_changed(weights)
             start = time.perf_counter()
             self.caches = build_caches(self.problem, self.settings.rho_values)
             self.update_time = time.perf_counter() - start
-            self._bind()
-            self._refresh_linear_terms()   # q_eff = q - Q x_ref follows Q
-        if any(v is not None for v in (x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces)):
+        if sets:
             self.problem.set_constraints(x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces)
             self.workspace.resize_halfspaces(self.problem)
-            self._bind()   # the new sets (and multiplier arrays)
-        if any(v is not None for v in (x_ref, u_ref, q, r)):
+        if model or sets:
+            self._bind()   # the new model and caches, the new sets (and multiplier arrays)
+        if refs:
             self.problem.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r)
-            self._refresh_linear_terms()
+        if refs or (model and (Q is not None or self.problem.Qf_is_lqr)):
+            self._refresh_linear_terms()   # q_eff = q - Q x_ref also follows Q (and Qf)
 
     def update_settings(self, **kwargs):
         """Change settings; a change of ``rho`` or ``rho_ladder`` rebuilds the caches."""

@@ -71,13 +71,22 @@ def _model_arrays(prob):
     (tiny_model.At, Bt: the forward pass in axpy form)."""
     n, m = prob.n, prob.m
     arrays = prob.model_arrays()
+    # Kept on a solver's read-only copy while its arrays are the same objects (an update
+    # replaces them): the cache build and the binding of one update share it.
+    key = (tuple(map(id, arrays.values())), id(prob.Qf))
+    kept = getattr(prob, "_core_model", None)
+    if kept is not None and kept[0] == key:
+        return kept[1]
     S = () if not prob.time_varying else (prob.N - 1,)
     shapes = dict(A=(n, n), B=(n, m), f=(n,), Q=(n, n), R=(m, m))
     model = {name: _f64(name, arrays[name], S + shape) for name, shape in shapes.items()}
     model["Qf"] = _f64("Qf", prob.Qf, (n, n))
     model["At"] = np.ascontiguousarray(np.swapaxes(model["A"], -1, -2))
     model["Bt"] = np.ascontiguousarray(np.swapaxes(model["B"], -1, -2))
-    return {name: model[name] for name in _core.model_fields()}
+    model = {name: model[name] for name in _core.model_fields()}
+    if not (prob.Qf.flags.writeable or any(a.flags.writeable for a in arrays.values())):
+        prob._core_model = (key, model, (arrays, prob.Qf))
+    return model
 
 
 def _sets_arrays(name, sets, stages, dim, p):
