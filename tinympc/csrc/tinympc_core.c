@@ -1152,12 +1152,6 @@ static void transpose(tiny_float *restrict out, const tiny_float *restrict M, in
         for (j = 0; j < c; ++j) out[(long)j * r + i] = M[(long)i * c + j];
 }
 
-/* The Riccati recursion of the polish (cache.riccati_recursion with every stage cached)
- * from step k_start down (k_start = N - 1: from P_N = W_N; else from the stored
- * P_{k_start+1}): per step H = R_k + B'PB, C1 = H^-1, K = C1 B'PA, Pf = P f,
- * P <- Q_k + A'PA - (B'PA)' K (symmetrised), P_k stored. Every product with A takes A
- * as the coefficient matrix (A'P, A'(PB), A'(A'P)'), so a sparse A costs its nonzeros.
- * Returns 0 when an H is not positive definite. */
 /* The upper triangle (j >= i) of C (d x d) += sign * A' Bm, A (k x d), Bm (k x d). */
 static void upper_at_b_acc(tiny_float *restrict C, const tiny_float *restrict A,
                            const tiny_float *restrict Bm, int d, int k, tiny_float sign)
@@ -1191,7 +1185,7 @@ static int riccati_stage(const tiny_model *md, int k, const tiny_float *P, tiny_
     const tiny_float *A = TINY_MODEL_STAGE(md, A, k, nn);
     const tiny_float *B = TINY_MODEL_STAGE(md, B, k, n * m);
     const tiny_float *f = TINY_MODEL_STAGE(md, f, k, n);
-    tiny_float *U = work, *BtP = U + 2 * nn;
+    tiny_float *U = work, *Ut = U + nn, *BtP = Ut + nn;
     tiny_float *PB = BtP + (long)m * n, *W = PB + (long)m * n, *BtPA = W + (long)m * n;
     tiny_float *col = BtPA + (long)m * n;
     int i, j;
@@ -1216,8 +1210,9 @@ static int riccati_stage(const tiny_model *md, int k, const tiny_float *P, tiny_
     if (Pk) {
         /* P_k is symmetric: its upper triangle only, then mirrored */
         zero_vec(U, n * n);
-        mat_mul_acc(U, P, 0, A, n, n, n, 1);        /* P A (P symmetric) */
-        upper_at_b_acc(Pk, A, U, n, n, 1);          /* + A' P A */
+        mat_mul_acc(U, A, 1, P, n, n, n, 1);        /* A' P */
+        transpose(Ut, U, n, n);                     /* P A */
+        upper_at_b_acc(Pk, A, Ut, n, n, 1);         /* + A' P A */
         upper_at_b_acc(Pk, BtPA, K, n, m, -1);      /* - (B'PA)' K */
         for (i = 0; i < n; ++i)
             for (j = 0; j < i; ++j) Pk[(long)i * n + j] = Pk[(long)j * n + i];
@@ -1225,6 +1220,12 @@ static int riccati_stage(const tiny_model *md, int k, const tiny_float *P, tiny_
     return 1;
 }
 
+/* The Riccati recursion of the polish (cache.riccati_recursion with every stage cached)
+ * from step k_start down (k_start = N - 1: from P_N = W_N; else from the stored
+ * P_{k_start+1}): per step H = R_k + B'PB, C1 = H^-1, K = C1 B'PA, Pf = P f,
+ * P <- Q_k + A'PA - (B'PA)' K (symmetrised), P_k stored. Every product with A takes A
+ * as the coefficient matrix (riccati_stage: A'P, A'(PB), A'(PA)), so a sparse A costs its nonzeros.
+ * Returns 0 when an H is not positive definite. */
 static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_float sigma,
                          tiny_float delta, int k_start)
 {
