@@ -8,6 +8,7 @@ import pytest
 
 import tinympc
 from tinympc.errors import DataError
+from tinympc.problem import stage_matrix, stage_vector
 from tinympc.sets import ConeSets, project_cone
 
 cp = pytest.importorskip("cvxpy")
@@ -100,9 +101,10 @@ def reference(prob, x0):
     cost = 0.5 * cp.quad_form(x[N - 1], prob.Qf) + q[N - 1] @ x[N - 1]
     cons = [x[0] == x0]
     for k in range(N - 1):
-        cost += (0.5 * cp.quad_form(x[k], prob.Q) + q[k] @ x[k]
-                 + 0.5 * cp.quad_form(u[k], prob.R) + r[k] @ u[k])
-        cons.append(x[k + 1] == prob.A @ x[k] + prob.B @ u[k] + prob.f)
+        cost += (0.5 * cp.quad_form(x[k], stage_matrix(prob.Q, k)) + q[k] @ x[k]
+                 + 0.5 * cp.quad_form(u[k], stage_matrix(prob.R, k)) + r[k] @ u[k])
+        cons.append(x[k + 1] == stage_matrix(prob.A, k) @ x[k] + stage_matrix(prob.B, k) @ u[k]
+                    + stage_vector(prob.f, k))
     cone_cons = {}
     for V, sets, cones, first in ((x, prob.x_sets, prob.x_cones, 1),
                                   (u, prob.u_sets, prob.u_cones, 0)):
@@ -243,6 +245,24 @@ def test_warm_start_shift_and_update_of_cones(engine):
     status, xr, ur, obj = reference(s.problem, X0)
     sol = s.solve(X0)
     assert sol.polished and np.abs(sol.u - ur).max() <= 1e-7
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_cones_with_time_varying_dynamics(engine):
+    """Thrust and glide cones on an LTV problem (the mass burns: B_k grows along the
+    horizon): the same consensus copies over per-stage caches, against Clarabel."""
+    base = rocket()
+    N = base.N
+    scale = np.linspace(1.0, 1.3, N - 1)[:, None, None]
+    prob = tinympc.MPCProblem(base.A, base.B[None] * scale, base.Q, base.R, N, Qf=base.Qf,
+                              f=base.f, u_min=[-10, -10, 0], u_max=[10, 10, 15],
+                              u_cones=[([0, 1, 2], 0.25)], x_cones=[([0, 1, 2], 0.5)])
+    assert prob.time_varying
+    status, xr, ur, obj = reference(prob, X0)
+    sol = tinympc.TinyMPC(prob, engine=_engine(engine), **TIGHT).solve(X0)
+    assert sol.status == "solved"
+    assert np.abs(sol.u - ur).max() <= 1e-6 and np.abs(sol.x - xr).max() <= 1e-6
+    assert abs(sol.objective - obj) <= 1e-6 * max(1.0, abs(obj))
 
 
 def test_per_stage_coefficients_and_stages_without_a_cone():

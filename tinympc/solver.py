@@ -92,6 +92,7 @@ class TinyMPC(compat.OfficialAPI):
         self.settings.update(**kwargs)
         self._engine = _load_engine(self.settings.engine)
         self.setup_time = 0.0
+        self.update_time = 0.0   # the last model update (update(A=...)): its cache rebuild
         self.workspace = Workspace(self.problem)
         self.polisher = Polisher(self.problem)
         self._build_caches()
@@ -135,22 +136,39 @@ class TinyMPC(compat.OfficialAPI):
     # ------------------------------------------------------------- updates
     def update(self, x_min=None, x_max=None, u_min=None, u_max=None, x_halfspaces=None,
                u_halfspaces=None, x_ref=None, u_ref=None, q=None, r=None, x_cones=None,
-               u_cones=None):
-        """Change constraints and references between solves (no new setup; cones that
-        appear or go change the primal step's weights and rebuild the caches)."""
+               u_cones=None, A=None, B=None, f=None, Q=None, R=None):
+        """Change constraints, references and the model between solves (no new setup).
+
+        ``A, B, f, Q, R`` (once or per stage, as in :class:`MPCProblem`): a new
+        linearization. It rebuilds the Riccati caches (one backward sweep per rho of the
+        ladder, timed in :attr:`update_time`) and the engine's model, and keeps the warm
+        start: an LTV receding horizon passes the window's new A_k, B_k, f_k here before
+        each solve (the shift moves the iterates, not the data). Cones that appear or go
+        change the primal step's weights and rebuild the caches too.
+        """
         self._require_setup()
-        sets = (x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces, x_cones, u_cones)
-        if any(v is not None for v in sets):
-            copies = self.problem.penalty_copies
-            self.problem.set_constraints(*sets)
+        model = any(v is not None for v in (A, B, f, Q, R))
+        constraints = (x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces, x_cones, u_cones)
+        sets = any(v is not None for v in constraints)
+        refs = any(v is not None for v in (x_ref, u_ref, q, r))
+        copies = self.problem.penalty_copies
+        if model:
+            weights = Q is not None or R is not None or self.problem.Qf_is_lqr
+            self.problem.set_model(A=A, B=B, f=f, Q=Q, R=R)
+            self.polisher.model_changed(weights)
+        if sets:
+            self.problem.set_constraints(*constraints)
             self.workspace.resize_halfspaces(self.problem)
-            if self.problem.penalty_copies != copies:
-                self._build_caches()   # binds too
-            else:
-                self._bind()   # the new sets (and multiplier arrays)
-        if any(v is not None for v in (x_ref, u_ref, q, r)):
+        if model or self.problem.penalty_copies != copies:
+            start = time.perf_counter()
+            self.caches = build_caches(self.problem, self.settings.rho_values)
+            self.update_time = time.perf_counter() - start
+        if model or sets:
+            self._bind()   # the new model and caches, the new sets (and multiplier arrays)
+        if refs:
             self.problem.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r)
-            self._refresh_linear_terms()
+        if refs or (model and (Q is not None or self.problem.Qf_is_lqr)):
+            self._refresh_linear_terms()   # q_eff = q - Q x_ref also follows Q (and Qf)
 
     def update_settings(self, **kwargs):
         """Change settings; a change of ``rho`` or ``rho_ladder`` rebuilds the caches."""

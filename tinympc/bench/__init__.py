@@ -94,6 +94,10 @@ def parse_args(argv=None):
     p.add_argument("--batch", action="store_true",
                    help="the batch benchmark instead: solve_batch on threads and Dask against a "
                         "Python loop of solves (its options: bench --batch --help)")
+    p.add_argument("--ltv", action="store_true",
+                   help="time-varying problems in the C core: per-iteration cost against LTI, "
+                        "setup, cache memory and update() of a new linearization (its "
+                        "options: bench --ltv --help)")
     p.add_argument("--quick", action="store_true", help="a few small problems, short loops")
     p.add_argument("--out", default="bench_results", help="output folder (table, plots, JSON)")
     p.add_argument("--path", default="native",
@@ -281,6 +285,9 @@ def main(argv=None):
     if "--batch" in (sys.argv[1:] if argv is None else argv):
         from .batch import main as batch_main
         return batch_main(argv)
+    if "--ltv" in (sys.argv[1:] if argv is None else argv):
+        from .ltv import main as ltv_main
+        return ltv_main(argv)
     options = parse_args(argv)
     options.command_line = "python -m tinympc bench" + ("" if not argv else " " + " ".join(argv))
     try:

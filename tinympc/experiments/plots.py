@@ -9,9 +9,11 @@ from ..models import crazyflie as cf
 
 COLORS = {"TinyMPC": "tab:blue", "OSQP": "tab:orange", "LQR + clipping": "tab:red",
           "PID (firmware)": "tab:green", "Mellinger (firmware)": "tab:purple",
-          "TinyMPC, motor lag in model": "tab:cyan"}
+          "TinyMPC, motor lag in model": "tab:cyan", "TinyMPC hover LTI": "tab:blue",
+          "TinyMPC LTV": "tab:green"}
 STYLES = {"TinyMPC": "-", "OSQP": "--", "LQR + clipping": ":", "PID (firmware)": "-.",
-          "Mellinger (firmware)": "-", "TinyMPC, motor lag in model": "--"}
+          "Mellinger (firmware)": "-", "TinyMPC, motor lag in model": "--",
+          "TinyMPC hover LTI": "--", "TinyMPC LTV": "-"}
 MOTOR_COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:purple"]
 
 
