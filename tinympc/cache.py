@@ -52,6 +52,11 @@ class RhoCache:
     Pf: np.ndarray   # (L, n)   P_{k+1} f
     P_inf: np.ndarray  # (n, n) the cost-to-go at k_conv (converged value if k_conv > 0);
     #                    None when the compiled core built the cache (time-varying problems)
+    rho_u: float = None   # the inputs' penalty (rho * input_rho_ratio; None: rho)
+
+    def __post_init__(self):
+        if self.rho_u is None:
+            self.rho_u = self.rho
 
     @property
     def length(self):
@@ -108,33 +113,78 @@ def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL
                     Pf=np.ascontiguousarray(Pfs[::-1]), P_inf=P)
 
 
-def riccati_cache(problem, rho, tol=RICCATI_TOL):
-    """Build the exact Riccati cache of ``problem`` for penalty ``rho`` (every stage when
-    the problem is time-varying)."""
+def riccati_cache(problem, rho, tol=RICCATI_TOL, input_rho_ratio=1.0):
+    """Build the exact Riccati cache of ``problem`` for penalty ``rho`` on the states and
+    ``rho * input_rho_ratio`` on the inputs (every stage when the problem is time-varying)."""
     n, m = problem.n, problem.m
     cx, cu = problem.penalty_copies   # one rho per consensus copy (cones add one)
+    rho_u = rho * input_rho_ratio
     Qr = problem.Q + cx * rho * np.eye(n)
-    Rr = problem.R + cu * rho * np.eye(m)
+    Rr = problem.R + cu * rho_u * np.eye(m)
     if problem.time_varying:
         tol = None
-    return riccati_recursion(problem.A, problem.B, problem.f, problem.N,
-                             problem.Qf + cx * rho * np.eye(n), lambda k: stage_matrix(Qr, k),
-                             lambda k: stage_matrix(Rr, k), rho, tol)
+    cache = riccati_recursion(problem.A, problem.B, problem.f, problem.N,
+                              problem.Qf + cx * rho * np.eye(n), lambda k: stage_matrix(Qr, k),
+                              lambda k: stage_matrix(Rr, k), rho, tol)
+    cache.rho_u = float(rho_u)
+    return cache
 
 
-def build_caches(problem, rho_values, compiled=True):
-    """One :class:`RhoCache` per rho value (the adaptive-rho ladder).
+def build_caches(problem, rho_values, compiled=True, input_rho_ratio=1.0):
+    """One :class:`RhoCache` per rho value (the adaptive-rho ladder), ``rho *
+    input_rho_ratio`` on the inputs.
 
     A time-varying problem's caches (every stage of every rho) are built by the compiled
     core when it is available and ``compiled`` (``tiny_riccati_cache``: the recursion of
     :func:`riccati_cache`, one C sweep per rho, tested equal to it); otherwise here.
     """
-    if problem.time_varying and compiled and problem.penalty_copies == (1, 1):
-        # (the compiled sweep weighs both sides with rho once: not for the cones' copies)
+    if (problem.time_varying and compiled and problem.penalty_copies == (1, 1)
+            and input_rho_ratio == 1.0):
+        # (the compiled sweep weighs both sides with rho once: not for the cones' copies or
+        # a separate input penalty)
         built = _compiled_caches(problem, rho_values)
         if built is not None:
             return built
-    return [riccati_cache(problem, rho) for rho in rho_values]
+    return [riccati_cache(problem, rho, input_rho_ratio=input_rho_ratio) for rho in rho_values]
+
+
+def penalty_scales(problem, scaling="auto"):
+    """``(s_x, s_u)``: the scales of the states' and the inputs' penalties.
+
+    ``scaling``: ``"none"`` gives (1, 1); a pair is returned as given; ``"auto"``
+    equilibrates the rows of the constraints ``x = z``, ``u = w`` of the condensed QP (the
+    states as functions of the inputs, ``x = Gamma u`` + const, Hessian ``H = R_blk +
+    Gamma' Q_blk Gamma``): in the variables scaled by ``D = diag(H)^-1/2`` a state row is
+    ``Gamma_i D`` and an input row ``D_jj``, and a row's penalty should go as one over its
+    squared norm, so ``s_x = 1 / mean_i ||Gamma_i D||^2``, ``s_u = 1 / mean_j D_jj^2``
+    (OSQP reaches a similar balance by Ruiz equilibration). Cost: one dense condensing at
+    setup, O(N^2 n^2 m).
+    """
+    if scaling == "none":
+        return 1.0, 1.0
+    if not isinstance(scaling, str):
+        return float(scaling[0]), float(scaling[1])
+    N, n, m = problem.N, problem.n, problem.m
+    A = [stage_matrix(problem.A, k) for k in range(N - 1)]
+    B = [stage_matrix(problem.B, k) for k in range(N - 1)]
+    gamma = np.zeros(((N - 1) * n, (N - 1) * m))
+    for j in range(N - 1):        # the response of x_{k+2} (row block k) to u_{j+1}
+        block = B[j]
+        for k in range(j, N - 1):
+            if k > j:
+                block = A[k] @ block
+            gamma[k * n:(k + 1) * n, j * m:(j + 1) * m] = block
+    h = np.concatenate([np.diag(stage_matrix(problem.R, j)) for j in range(N - 1)])
+    for k in range(N - 1):
+        W = problem.Qf if k == N - 2 else stage_matrix(problem.Q, k + 1)
+        rows = gamma[k * n:(k + 1) * n]
+        h = h + np.einsum("ij,ik,kj->j", rows, W, rows)
+    big = max(1.0, float(np.max(h)))
+    h = np.where(h > 1e-12 * big, h, big)
+    scaled = gamma / np.sqrt(h)
+    s_x = 1.0 / max(float(np.mean(np.sum(scaled ** 2, axis=1))), 1e-300)
+    s_u = 1.0 / float(np.mean(1.0 / h))
+    return s_x, s_u
 
 
 def _compiled_caches(problem, rho_values):

@@ -168,6 +168,25 @@ def figure_eight_ltv(out=DEFAULT_OUT):
     return _report("", [], None, files, start)
 
 
+def rocket_landing(out=DEFAULT_OUT):
+    """Rocket landing with thrust and glide-slope cones (the official example), exact."""
+    import os
+
+    from .experiments import rocket as rk
+
+    start = time.perf_counter()
+    print("Rocket landing (the official TinyMPC example's model, 20 Hz): thrust cone "
+          "||u_xy|| <= 0.25 u_z, glide slope ||p_xy|| <= 0.5 p_z, box; every first input "
+          "checked against Clarabel ...")
+    records = {name: rk.landing(name) for name in rk.CONFIGS}
+    print(rk.format_summary([rec["summary"] for rec in records.values()]))
+    os.makedirs(out, exist_ok=True)
+    path = rk.plot(records, os.path.join(out, "rocket_landing.png"))
+    print(f"\n{time.perf_counter() - start:.1f} s wall time")
+    print(f"plot written to {path}")
+    return 0
+
+
 DEMOS = {
     "attitude-recovery-baselines": recovery_baselines,
     "figure-eight-baselines": figure_eight_baselines,
@@ -178,6 +197,7 @@ DEMOS = {
     "attitude-recovery": attitude_recovery,
     "obstacle": obstacle,
     "double-integrator": double_integrator,
+    "rocket": rocket_landing,
 }
 DEFAULT = "attitude-recovery-baselines"
 

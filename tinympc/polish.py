@@ -102,10 +102,12 @@ def _guess_block(sets, slack, dual, nu, rho, first):
     return upper, lower, rows
 
 
-def guess_active_set(prob, ws, rho):
-    """The active set suggested by the ADMM slacks and duals in ``ws`` at penalty ``rho``."""
+def guess_active_set(prob, ws, rho, rho_u=None):
+    """The active set suggested by the ADMM slacks and duals in ``ws`` at penalty ``rho``
+    (``rho_u`` on the inputs, default ``rho``)."""
     xu, xl, xr = _guess_block(prob.x_sets, ws.z, ws.y, ws.nu_x, rho, 1)
-    uu, ul, ur = _guess_block(prob.u_sets, ws.w, ws.g, ws.nu_u, rho, 0)
+    uu, ul, ur = _guess_block(prob.u_sets, ws.w, ws.g, ws.nu_u, rho if rho_u is None else rho_u,
+                              0)
     return ActiveSet(xu, xl, xr, uu, ul, ur)
 
 
@@ -194,7 +196,7 @@ class Polisher:
         return cache
 
     # ------------------------------------------------------------------ the polish
-    def polish(self, ws, rho, tol, refine_iter, repairs=POLISH_REPAIRS, act=None):
+    def polish(self, ws, rho, tol, refine_iter, repairs=POLISH_REPAIRS, act=None, rho_u=None):
         """Polish the ADMM iterate in ``ws``; returns a :class:`PolishResult`.
 
         A guess that fails the verification is repaired up to ``repairs`` times (the
@@ -203,18 +205,18 @@ class Polisher:
         overrides the guessed active set (tests force wrong guesses with it).
         """
         if act is None:
-            act = guess_active_set(self.prob, ws, rho)
-        result = self.solve_on(act, ws, rho, tol, refine_iter)
+            act = guess_active_set(self.prob, ws, rho, rho_u)
+        result = self.solve_on(act, ws, rho, tol, refine_iter, rho_u)
         for _ in range(repairs):
             if result.verified:
                 break
             act = repair_active_set(self.prob, result, tol)
             if act is None:
                 break
-            result = self.solve_on(act, ws, rho, tol, refine_iter)
+            result = self.solve_on(act, ws, rho, tol, refine_iter, rho_u)
         return result
 
-    def solve_on(self, act, ws, rho, tol, refine_iter):
+    def solve_on(self, act, ws, rho, tol, refine_iter, rho_u=None):
         """The equality-constrained problem on the active set ``act``, then its verification.
 
         Starts from the ADMM slacks and the ADMM multipliers of the active rows in ``ws``.
@@ -233,10 +235,11 @@ class Polisher:
         pu = ws.w.copy()
         lam_x = np.where(bx, rho * (ws.y - (np.einsum("kpn,kp->kn", xs.G, ws.nu_x)
                                             if xs.num_halfspaces else 0.0)), 0.0)
-        lam_u = np.where(bu, rho * (ws.g - (np.einsum("kpm,kp->km", us.G, ws.nu_u)
+        rho_u = rho if rho_u is None else rho_u
+        lam_u = np.where(bu, rho_u * (ws.g - (np.einsum("kpm,kp->km", us.G, ws.nu_u)
                                             if us.num_halfspaces else 0.0)), 0.0)
         eta_x = np.where(act.x_rows, rho * ws.nu_x, 0.0)
-        eta_u = np.where(act.u_rows, rho * ws.nu_u, 0.0)
+        eta_u = np.where(act.u_rows, rho_u * ws.nu_u, 0.0)
         hx = np.where(act.x_rows, xs.h, 0.0)
         hu = np.where(act.u_rows, us.h, 0.0)
         sx, su = row_penalties(xs, s), row_penalties(us, s)

@@ -11,6 +11,22 @@ from .errors import SettingsError
 from .options import ALIASES  # noqa: E402
 
 
+def _rho_scaling(given, value):
+    if isinstance(value, str):
+        if value not in ("none", "auto"):
+            raise SettingsError(given, f"must be 'none', 'auto' or a pair (s_x, s_u) of positive "
+                                       f"numbers, got {value!r}")
+        return value
+    try:
+        sx, su = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise SettingsError(given, f"must be 'none', 'auto' or a pair (s_x, s_u) of positive "
+                                   f"numbers, got {value!r}") from None
+    if not (sx > 0 and su > 0 and math.isfinite(sx) and math.isfinite(su)):
+        raise SettingsError(given, f"the scales must be finite and positive, got {value!r}")
+    return (sx, su)
+
+
 #: Integer settings for which 0 is meaningful (off).
 _NON_NEGATIVE_INTS = ("polish_stable",)
 
@@ -42,6 +58,14 @@ class Settings:
         residual-ratio rule.
     rho_ladder : sequence of float
         Multipliers of ``rho`` whose caches are precomputed at setup. Must contain 1.
+    rho_scaling : "none", "auto" or (s_x, s_u)
+        The penalties of the states' and the inputs' copies are ``rho * s_x`` and
+        ``rho * s_u`` (the ladder scales both). ``"none"`` (default): ``s_x = s_u = 1``, one
+        rho, as the official TinyMPC. ``"auto"``: from the problem, by equilibrating the
+        constraint rows of the condensed QP (:func:`tinympc.cache.penalty_scales`): for
+        problems whose states and inputs live on very different scales (a small B) a single
+        rho makes ADMM crawl on active state constraints (docs/algorithm.md, "Penalty per
+        side").
     adaptive_rho_tolerance : float
         Switch only when the ideal rho differs from the current one by this factor.
     adaptive_rho_interval : int
@@ -90,6 +114,7 @@ class Settings:
         time_limit=0.0,
         adaptive_rho=True,
         rho_ladder=(0.001, 0.01, 0.1, 1.0, 10.0, 100.0, 1000.0),
+        rho_scaling="none",
         adaptive_rho_tolerance=5.0,
         adaptive_rho_interval=10,
         warm_start=True,
@@ -164,6 +189,8 @@ class Settings:
                 raise SettingsError(given, "must be non-empty, with positive finite multipliers")
             if 1.0 not in value:
                 raise SettingsError(given, "must contain 1.0 (the multiplier of rho itself)")
+        elif key == "rho_scaling":
+            value = _rho_scaling(given, value)
         elif key == "engine":
             if value not in ("auto", "c", "numpy"):
                 raise SettingsError(given, f"must be 'auto', 'c' or 'numpy', got {value!r}")

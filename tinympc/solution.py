@@ -17,14 +17,16 @@ class DualSource:
     by ``update``, so holding them is safe).
     """
 
-    __slots__ = ("A", "Q", "Qf", "q", "x_sets", "u_sets", "rho", "y", "g", "nu_x", "nu_u", "yc",
+    __slots__ = ("A", "Q", "Qf", "q", "x_sets", "u_sets", "rho", "rho_u", "y", "g", "nu_x",
+                 "nu_u", "yc",
                  "gc")
 
-    def __init__(self, problem, workspace, rho):
+    def __init__(self, problem, workspace, rho, rho_u=None):
         self.A, self.Q, self.Qf = problem.A, problem.Q, problem.Qf
         self.x_sets, self.u_sets = problem.x_sets, problem.u_sets
         self.q = workspace.q.copy()
         self.rho = rho
+        self.rho_u = rho if rho_u is None else rho_u
         self.y, self.g = workspace.y.copy(), workspace.g.copy()
         self.nu_x, self.nu_u = workspace.nu_x.copy(), workspace.nu_u.copy()
         N, n, m = problem.N, problem.n, problem.m
@@ -37,15 +39,16 @@ class DualSource:
         rho = self.rho
         lam_x = rho * self.y
         lam_x[0] = 0.0
-        lam_u = rho * self.g
+        rho_u = self.rho_u
+        lam_u = rho_u * self.g
         hx = rho * self.nu_x
         hx[0] = 0.0
-        hu = rho * self.nu_u
+        hu = rho_u * self.nu_u
         x_box = lam_x - np.einsum("kpn,kp->kn", self.x_sets.G, hx)
         u_box = lam_u - np.einsum("kpm,kp->km", self.u_sets.G, hu)
         x_cone = rho * self.yc
         x_cone[0] = 0.0
-        u_cone = rho * self.gc
+        u_cone = rho_u * self.gc
         lam_x = lam_x + x_cone
         # Stationarity in x: Q x_k + q_k + lam_k + mu_k - A' mu_{k+1} = 0 (Qf at k = N; Q_k,
         # A_k per stage when time-varying).

@@ -12,7 +12,7 @@ import warnings
 import numpy as np
 
 from . import compat
-from .cache import build_caches
+from .cache import build_caches, penalty_scales
 from .engine import numpy_engine
 from .errors import DataError, SettingsError
 from .polish import Polisher
@@ -21,7 +21,7 @@ from .settings import Settings
 from .solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, Solution
 from .workspace import Workspace
 
-_CACHE_SETTINGS = ("rho", "rho_ladder")
+_CACHE_SETTINGS = ("rho", "rho_ladder", "rho_scaling")
 
 
 _WARNED_NO_CORE = []
@@ -101,10 +101,16 @@ class TinyMPC(compat.OfficialAPI):
 
     def _build_caches(self):
         start = time.perf_counter()
-        self.caches = build_caches(self.problem, self.settings.rho_values)
+        self.caches = self._caches()
         self._rho_home = self.settings.rho_ladder.index(1.0)
         self._bind()
         self.setup_time = time.perf_counter() - start
+
+    def _caches(self):
+        """The Riccati caches of the ladder, with the penalties of ``rho_scaling``."""
+        sx, su = penalty_scales(self.problem, self.settings.rho_scaling)
+        return build_caches(self.problem, [r * sx for r in self.settings.rho_values],
+                            input_rho_ratio=su / sx)
 
     def _bind(self):
         """The engine bound to the current problem, caches and workspace (owned here)."""
@@ -161,7 +167,7 @@ class TinyMPC(compat.OfficialAPI):
             self.workspace.resize_halfspaces(self.problem)
         if model or self.problem.penalty_copies != copies:
             start = time.perf_counter()
-            self.caches = build_caches(self.problem, self.settings.rho_values)
+            self.caches = self._caches()
             self.update_time = time.perf_counter() - start
         if model or sets:
             self._bind()   # the new model and caches, the new sets (and multiplier arrays)
@@ -274,7 +280,9 @@ class TinyMPC(compat.OfficialAPI):
             return self._present(Solution(**common, duals=polished.duals, polished=True))
         # Not polished: the engine's output, the input slack w (inside the input sets)
         # and the states it produces (on the dynamics; in the state sets up to the residual).
-        return self._present(Solution(**common, dual_source=DualSource(prob, ws, info["rho"])))
+        cache = self.caches[ws.rho_index]
+        return self._present(Solution(**common, dual_source=DualSource(prob, ws, cache.rho,
+                                                                       cache.rho_u)))
 
     def _reason(self, status, polished, x0_feasible, x0):
         """Why the solve ended, in the user's terms (:attr:`Solution.reason`)."""

@@ -117,6 +117,8 @@ int main(int argc, char **argv)
     data.u_sets.stages = N - 1; data.u_sets.dim = m; data.u_sets.num_halfspaces = pu;
     data.u_sets.lower = array(lu); data.u_sets.upper = array(lu);
     data.u_sets.G = array(lu * pu); data.u_sets.h = array((long)(N - 1) * pu);
+    data.x_cones.num_cones = data.u_cones.num_cones = 0;   /* the driver's problems: none */
+    data.input_rho_ratio = 1;                              /* and one rho on both sides */
     caches = malloc(sizeof(tiny_cache) * (size_t)nc);
     if (!caches) return 3;
     for (i = 0; i < nc; ++i) {

@@ -308,7 +308,8 @@ def _data_source(solver, w, constant_sets, polish):
     .x_cones = {cone_inits[0]},
     .u_cones = {cone_inits[1]},
     .caches = caches,
-    .num_caches = {len(solver.caches)}
+    .num_caches = {len(solver.caches)},
+    .input_rho_ratio = {w.lit(solver.caches[0].rho_u / solver.caches[0].rho)}
 }};
 """)
     out.append("/* Settings (tinympc/settings.py). */")

@@ -302,13 +302,15 @@ static int model_stages(PyObject *model, int n, int N)
 }
 
 /* Core(dims, model, x_sets, u_sets, cache_rho, cache_k_conv, cache_arrays, workspace,
- * cones=None): model, x_sets, u_sets dicts of arrays by the C names (TINY_MODEL_ARRAYS,
- * TINY_SETS_ARRAYS), the workspace a tuple in the order of TINY_WORKSPACE_ARRAYS, cones
- * None or (x_cones, u_cones), each None or (index, offset, coef) (take_cones). */
+ * cones=None, input_rho_ratio=1): model, x_sets, u_sets dicts of arrays by the C names
+ * (TINY_MODEL_ARRAYS, TINY_SETS_ARRAYS), the workspace a tuple in the order of
+ * TINY_WORKSPACE_ARRAYS, cones None or (x_cones, u_cones), each None or (index, offset,
+ * coef) (take_cones); input_rho_ratio as tiny_data's. */
 static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
 {
     int n, m, N, px, pu, S, kx, ku;
     PyObject *model, *xsets, *usets, *rhos, *kconvs, *carrays, *wsarrays, *cones = Py_None;
+    double ratio = 1.0;
     PyObject *it[NUM_WS];
     Py_ssize_t nc, i, total;
     tiny_float **wsp[NUM_WS];
@@ -316,9 +318,13 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
     const double *K, *C1, *Pf;
     (void)kwds;
     release_all(self);
-    if (!PyArg_ParseTuple(args, "(iiiii)OOOOOOO|O", &n, &m, &N, &px, &pu, &model, &xsets,
-                          &usets, &rhos, &kconvs, &carrays, &wsarrays, &cones))
+    if (!PyArg_ParseTuple(args, "(iiiii)OOOOOOO|Od", &n, &m, &N, &px, &pu, &model, &xsets,
+                          &usets, &rhos, &kconvs, &carrays, &wsarrays, &cones, &ratio))
         return -1;
+    if (!(ratio > 0) || !isfinite(ratio)) {
+        PyErr_SetString(PyExc_ValueError, "input_rho_ratio: must be finite and positive");
+        return -1;
+    }
     if (n < 1 || m < 1 || N < 2 || px < 0 || pu < 0) {
         PyErr_SetString(PyExc_ValueError, "bad dimensions");
         return -1;
@@ -390,6 +396,7 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
     }
     self->data.caches = self->caches;
     self->data.num_caches = (int)nc;
+    self->data.input_rho_ratio = ratio;
 
     /* the workspace arrays, in the order of TINY_WORKSPACE_ARRAYS */
     {

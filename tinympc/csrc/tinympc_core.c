@@ -134,11 +134,12 @@ void tiny_update_linear_cost(const tiny_data *data, tiny_workspace *ws, tiny_flo
     const int nu = (data->model.N - 1) * data->model.m;
     int i;
     for (i = 0; i < nx; ++i) ws->qt[i] = (ws->y[i] - ws->z[i]) * rho + ws->q[i];
-    for (i = 0; i < nu; ++i) ws->rt[i] = (ws->g[i] - ws->w[i]) * rho + ws->r[i];
+    const tiny_float rho_u = rho * data->input_rho_ratio;
+    for (i = 0; i < nu; ++i) ws->rt[i] = (ws->g[i] - ws->w[i]) * rho_u + ws->r[i];
     if (data->x_cones.num_cones)
         for (i = 0; i < nx; ++i) ws->qt[i] += (ws->yc[i] - ws->zc[i]) * rho;
     if (data->u_cones.num_cones)
-        for (i = 0; i < nu; ++i) ws->rt[i] += (ws->gc[i] - ws->wc[i]) * rho;
+        for (i = 0; i < nu; ++i) ws->rt[i] += (ws->gc[i] - ws->wc[i]) * rho_u;
 }
 
 static int cache_index(const tiny_cache *cache, int k)
@@ -716,10 +717,12 @@ tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, ti
                            r[2]);
     res.pri = res.dua = res.pri_scale = res.dua_scale = 0;
     for (b = 0; b < TINY_BLOCKS; ++b) {
+        /* the inputs' block (2) with the inputs' penalty */
+        const tiny_float rb = b == 2 ? rho * data->input_rho_ratio : rho;
         res.pri_block[b] = r[b][0];
-        res.dua_block[b] = rho * r[b][1];
+        res.dua_block[b] = rb * r[b][1];
         res.pri_scale_block[b] = tiny_max(r[b][2], r[b][3]);
-        res.dua_scale_block[b] = rho * r[b][4];
+        res.dua_scale_block[b] = rb * r[b][4];
         res.pri = tiny_max(res.pri, res.pri_block[b]);
         res.dua = tiny_max(res.dua, res.dua_block[b]);
         res.pri_scale = tiny_max(res.pri_scale, res.pri_scale_block[b]);
@@ -846,6 +849,7 @@ int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace 
     const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
     const int cx = data->x_cones.num_cones > 0, cu = data->u_cones.num_cones > 0;
     const tiny_model *md = &data->model;
+    const tiny_float rho_u = rho * data->input_rho_ratio;
     tiny_float *mu = ws->scratch;              /* n */
     tiny_float *mu1 = mu + n;                  /* n */
     tiny_float *dx = mu1 + n;                  /* n: the sum of the copies' steps */
@@ -861,8 +865,8 @@ int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace 
         if (cx) norm = tiny_max(norm, TINY_FABS(rho * (ws->x[i] - ws->zc[i])));
     }
     for (i = 0; i < (N - 1) * m; ++i) {
-        norm = tiny_max(norm, TINY_FABS(rho * (ws->u[i] - ws->w[i])));
-        if (cu) norm = tiny_max(norm, TINY_FABS(rho * (ws->u[i] - ws->wc[i])));
+        norm = tiny_max(norm, TINY_FABS(rho_u * (ws->u[i] - ws->w[i])));
+        if (cu) norm = tiny_max(norm, TINY_FABS(rho_u * (ws->u[i] - ws->wc[i])));
     }
     if (norm <= TINY_TINY) return 0;
     {
@@ -888,7 +892,7 @@ int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace 
         if (cx) support += cone_support_bound(&data->x_cones, k, dxc, eps * norm, cbuf);
         if (!isfinite(support)) return 0;
         b_mu += dot(mu, f, n);
-        dual_step(ws->u + ou, ws->w + ou, cu ? ws->wc + ou : NULL, cu, m, rho, du, duc);
+        dual_step(ws->u + ou, ws->w + ou, cu ? ws->wc + ou : NULL, cu, m, rho_u, du, duc);
         mat_t_vec(cbuf, B, mu, n, m);
         for (i = 0; i < m; ++i) orth = tiny_max(orth, TINY_FABS(du[i] + cbuf[i]));
         /* orth only grows and must end <= eps norm: stop as soon as it cannot */
@@ -896,7 +900,7 @@ int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace 
         for (i = 0; i < pu; ++i) {
             const tiny_float dn = ws->nu_u[(long)(k - 1) * pu + i]
                                   - ws->nu_u_prev[(long)(k - 1) * pu + i];
-            nud[i] = (dn > 0 ? dn : 0) * rho;
+            nud[i] = (dn > 0 ? dn : 0) * rho_u;
         }
         if (cu)
             for (i = 0; i < m; ++i) du[i] -= duc[i];
@@ -1263,8 +1267,8 @@ void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_flo
 {
     polish_guess_block(&data->x_sets, ws->z, ws->y, ws->nu_x, rho, 1, pw->x_upper, pw->x_lower,
                        pw->x_rows);
-    polish_guess_block(&data->u_sets, ws->w, ws->g, ws->nu_u, rho, 0, pw->u_upper, pw->u_lower,
-                       pw->u_rows);
+    polish_guess_block(&data->u_sets, ws->w, ws->g, ws->nu_u, rho * data->input_rho_ratio, 0,
+                       pw->u_upper, pw->u_lower, pw->u_rows);
 }
 
 /* M = W + delta I + sigma (diag of the active box components + G_a' G_a) of stage k. */
@@ -1745,7 +1749,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     copy_vec(pw->u_prev, ws->w, (int)lu);
     polish_start_multipliers(xs, ws->y, ws->nu_x, rho, pw->x_upper, pw->x_lower, pw->x_rows,
                              pw->lam_x, pw->eta_x);
-    polish_start_multipliers(us, ws->g, ws->nu_u, rho, pw->u_upper, pw->u_lower, pw->u_rows,
+    polish_start_multipliers(us, ws->g, ws->nu_u, rho * data->input_rho_ratio, pw->u_upper, pw->u_lower, pw->u_rows,
                              pw->lam_u, pw->eta_u);
     for (it = 0; it < st->refine_iter; ++it) {
         tiny_float step, moved;

@@ -159,6 +159,8 @@ typedef struct {
     tiny_cones u_cones;       /* Q + 2 rho I (R + 2 rho I): one rho per consensus copy */
     const tiny_cache *caches; /* the rho ladder, ascending rho */
     int num_caches;           /* >= 1 */
+    tiny_float input_rho_ratio;  /* the inputs' penalty is rho * input_rho_ratio (> 0; 1: the
+                                    same rho on states and inputs), tinympc.cache.RhoCache.rho_u */
 } tiny_data;
 
 struct tiny_polish_workspace_s;

@@ -134,7 +134,8 @@ class _Binding:
         self.cones = (_cones_arrays(prob.x_cones), _cones_arrays(prob.u_cones))
         self.core = _core.Core((n, m, N, px, pu), self.model, self.xsets, self.usets,
                                packed.rho, packed.k_conv, (packed.K, packed.C1, packed.Pf),
-                               tuple(arrays), self.cones)
+                               tuple(arrays), self.cones,
+                               packed.caches[0].rho_u / packed.caches[0].rho)
         self.polish = ws.polish
         self.core.bind_polish(tuple(getattr(ws.polish, name) for name in ws.polish.fields))
 

@@ -32,11 +32,13 @@ def copies(prob, ws):
     return xc, uc
 
 
-def update_linear_cost(prob, ws, rho):
-    """Linear cost of the primal step: q~ = q + rho sum_c (y_c - z_c), r~ = r + rho sum_c (g_c - w_c)
-    over the consensus copies (one without cones: q + rho (y - z))."""
+def update_linear_cost(prob, ws, rho, rho_u=None):
+    """Linear cost of the primal step: q~ = q + rho sum_c (y_c - z_c), r~ = r + rho_u sum_c
+    (g_c - w_c) over the consensus copies (one without cones: q + rho (y - z)); ``rho_u``, the
+    inputs' penalty, defaults to ``rho``."""
     xc, uc = copies(prob, ws)
-    for out, lin, side in ((ws.qt, ws.q, xc), (ws.rt, ws.r, uc)):
+    rho_u = rho if rho_u is None else rho_u
+    for out, lin, side, rho in ((ws.qt, ws.q, xc, rho), (ws.rt, ws.r, uc, rho_u)):
         np.subtract(side[0][2], side[0][1], out=out)
         for _, slack, dual, _ in side[1:]:
             out += dual
@@ -145,7 +147,7 @@ def _state_blocks(arr):
     return arr[1:-1], arr[-1:]
 
 
-def residuals(prob, ws, rho):
+def residuals(prob, ws, rho, rho_u=None):
     """Primal and dual residuals and the cheap part of their relative scales (infinity norms).
 
     Returns ``(pri, dua, pri_scale, dua_scale, blocks)``: overall ``r_pri = max |x - z_c|,
@@ -154,17 +156,19 @@ def residuals(prob, ws, rho):
     scale ``max(|x|, |z_c|, |u|, |w_c|)``, dual scale ``rho max |y_c|, |g_c|`` (the dual
     estimate), and ``blocks``: the same four per block (:data:`BLOCKS`) as lists. The full
     dual scale also includes the cost gradient, see :func:`gradient_scales`; it is only
-    computed when the decision needs it.
+    computed when the decision needs it. The inputs' block uses their penalty ``rho_u``
+    (default ``rho``).
     """
     xc, uc = copies(prob, ws)
+    rho_u = rho if rho_u is None else rho_u
     sides = []
-    for v, side, split in ((ws.x, xc, _state_blocks), (ws.u, uc, lambda a: (a,))):
+    for v, side, split, r in ((ws.x, xc, _state_blocks, rho), (ws.u, uc, lambda a: (a,), rho_u)):
         step = sum(slack - prev for _, slack, _, prev in side)
         for b, vb in enumerate(split(v)):
             sides.append((vb, [split(c[1])[b] for c in side], split(step)[b],
-                          [split(c[2])[b] for c in side]))
+                          [split(c[2])[b] for c in side], r))
     pri_b, dua_b, pscale_b, dscale_b = [], [], [], []
-    for v, slacks, step, duals in sides:
+    for v, slacks, step, duals, rho in sides:
         pri_b.append(_amax(*(v - z for z in slacks)))
         dua_b.append(rho * _amax(step))
         pscale_b.append(_amax(v, *slacks))
@@ -191,7 +195,7 @@ def _blocks_pass(res, scale, abs_tol, rel_tol, t=1.0):
     return all(r <= t * (abs_tol + rel_tol * s) for r, s in zip(res, scale))
 
 
-def primal_infeasibility_certificate(prob, ws, rho, eps):
+def primal_infeasibility_certificate(prob, ws, rho, eps, rho_u=None):
     """OSQP-style certificate from the dual steps ``delta_c = rho (x - z_c, u - w_c)``.
 
     ADMM's dual steps converge to the gaps between the dynamics' affine set D and the
@@ -202,8 +206,9 @@ def primal_infeasibility_certificate(prob, ws, rho, eps):
     stays below ``inf_{v in D} delta' v = mu' b`` (b: x0 and f).
     """
     xc, uc = copies(prob, ws)
+    rho_u = rho if rho_u is None else rho_u
     dxs = [rho * (ws.x - slack) for _, slack, _, _ in xc]
-    dus = [rho * (ws.u - slack) for _, slack, _, _ in uc]
+    dus = [rho_u * (ws.u - slack) for _, slack, _, _ in uc]
     for dx in dxs:
         dx[0] = 0.0
     dx, du = sum(dxs), sum(dus)
@@ -217,7 +222,7 @@ def primal_infeasibility_certificate(prob, ws, rho, eps):
     b_mu = 0.0
     xs, us = prob.x_sets, prob.u_sets
     nu_x_d = np.maximum(ws.nu_x - ws.nu_x_prev, 0.0) * rho if xs.num_halfspaces else None
-    nu_u_d = np.maximum(ws.nu_u - ws.nu_u_prev, 0.0) * rho if us.num_halfspaces else None
+    nu_u_d = np.maximum(ws.nu_u - ws.nu_u_prev, 0.0) * rho_u if us.num_halfspaces else None
     empty = np.zeros(0)
     for k in range(N - 1, 0, -1):
         # here mu = mu_{k+1} in the 1-based numbering of the certificate (row k of E)
@@ -288,13 +293,13 @@ class _PolishAtChecks:
         self.tried = False
         self.attempts = 0
 
-    def __call__(self, ws, rho, converged):
+    def __call__(self, ws, rho, converged, rho_u=None):
         from ..polish import cones_active, guess_active_set
 
         st = self.settings
         if cones_active(ws):
             return None
-        act = guess_active_set(self.prob, ws, rho)
+        act = guess_active_set(self.prob, ws, rho, rho_u)
         if act.key == self.key:
             self.stable += 1
         else:
@@ -305,7 +310,7 @@ class _PolishAtChecks:
         self.tried = True
         self.attempts += 1
         result = self.polisher.polish(ws, rho, st.polish_tol, st.polish_refine_iter,
-                                      self.polisher.repairs, act=act)
+                                      self.polisher.repairs, act=act, rho_u=rho_u)
         return result if result.verified else None
 
 
@@ -334,15 +339,15 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
     next_adapt = settings.adaptive_rho_interval
     for it in range(1, settings.max_iter + 1):
         cache = caches[ws.rho_index]
-        rho = cache.rho
-        update_linear_cost(prob, ws, rho)
+        rho, rho_u = cache.rho, cache.rho_u
+        update_linear_cost(prob, ws, rho, rho_u)
         backward_pass(prob, cache, ws)
         forward_pass(prob, cache, ws)
         update_slacks(prob, ws)
         update_duals(prob, ws)
         if it % settings.check_termination == 0 or it == settings.max_iter:
             pri, dua, pri_scale, dua_scale, (pri_b, dua_b, pscale_b, dscale_b) = \
-                residuals(prob, ws, rho)
+                residuals(prob, ws, rho, rho_u)
             st = settings
             eps_pri = st.abs_pri_tol + st.rel_pri_tol * pri_scale
             eps_dua = st.abs_dua_tol + st.rel_dua_tol * dua_scale
@@ -365,7 +370,7 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
                          and _blocks_pass(dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol,
                                           tighten))
             if polishing:
-                polished = at_check(ws, rho, converged)
+                polished = at_check(ws, rho, converged, rho_u)
                 if polished is not None:
                     status = SOLVED
                     break
@@ -387,7 +392,7 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
                 break
             if (settings.check_infeasibility and it % settings.infeasibility_check_interval == 0
                     and primal_infeasibility_certificate(
-                        prob, ws, rho, settings.eps_primal_infeasible)):
+                        prob, ws, rho, settings.eps_primal_infeasible, rho_u)):
                 status = PRIMAL_INFEASIBLE
                 break
             if adapt and full_scale:
@@ -403,7 +408,7 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
                 status = SOLVED   # the last iterate meets the stated tolerances
         if settings.time_limit > 0 and time.perf_counter() - start >= settings.time_limit:
             if it % settings.check_termination != 0:
-                pri, dua, _, _, _ = residuals(prob, ws, rho)
+                pri, dua, _, _, _ = residuals(prob, ws, rho, rho_u)
             status = TIME_LIMIT_REACHED
             break
     if polished is not None:
