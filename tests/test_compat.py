@@ -236,18 +236,24 @@ def test_set_bound_constraints_replaces_all_four(engine):
                                                                                   -1, 1)
 
 
-def test_cones_and_equalities_are_refused_until_they_are_constraint_sets():
+def test_cones_are_constraint_sets_and_equalities_are_refused():
     cones = dict(Acu=[], qcu=[], cu=[], Acx=[0], qcx=[3], cx=[0.5])
-    with pytest.raises(tinympc.DataError, match="^cone_constraints: second-order cone "
-                                                "constraints are not supported"):
-        _official(cone_constraints=cones)
+    prob = _official(cone_constraints=cones)
+    assert prob.problem.x_cones.num_cones == 1 and prob.problem.u_cones.num_cones == 0
+    assert prob.problem.x_cones.indices[0].tolist() == [0, 1, 2]
+    assert prob.problem.x_cones.coef[0, 0] == 0.5
     prob = _official()
-    with pytest.raises(tinympc.DataError, match="^cone_constraints: second-order cone"):
-        prob.set_cone_constraints(**cones)
+    prob.set_cone_constraints(**cones)
+    assert prob.problem.x_cones.num_cones == 1
+    prob.update_settings(en_state_soc=0)          # the official flag switches the family off
+    assert prob.problem.x_cones.num_cones == 0
+    prob.update_settings(en_state_soc=1)
+    assert prob.problem.x_cones.num_cones == 1
     with pytest.raises(tinympc.DataError, match="^set_equality_constraints: equality "
                                                 "constraints are not supported"):
         prob.set_equality_constraints(np.eye(4)[:1], np.zeros(1))
-    # The official arguments are checked first, in the official names.
+    # The official arguments are checked first, in the official names; a refused change
+    # leaves the cones as they were.
     with pytest.raises(tinympc.DataError, match="^qcx: Acx, qcx and cx must have one entry "
                                                 "per cone, got 1, 2 and 1"):
         prob.set_cone_constraints([], [], [], [0], [3, 2], [0.5])
@@ -257,9 +263,11 @@ def test_cones_and_equalities_are_refused_until_they_are_constraint_sets():
     with pytest.raises(tinympc.DataError, match="^cx: cone 0: the coefficient must be finite "
                                                 "and positive, got -1.0"):
         prob.set_cone_constraints([], [], [], [1], [3], [-1.0])
+    assert prob.problem.x_cones.num_cones == 1
     with pytest.raises(tinympc.DataError, match=r"^beq_x: has 2 entries, expected 1"):
         prob.set_equality_constraints(np.eye(4)[:1], np.zeros(2))
-    prob.set_cone_constraints([], [], [], [], [], [])          # no cone: nothing to refuse
+    prob.set_cone_constraints([], [], [], [], [], [])          # no cone: both families off
+    assert prob.problem.x_cones.num_cones == 0
     prob.set_x0(np.array([0.5, 0, 0, 0]))
     assert prob.solve()["controls"].shape == (1,)
 

@@ -1,8 +1,7 @@
 """The official tinympc (PyPI 0.0.8) examples' API calls, run unchanged.
 
 Each test repeats the calls of one official example (``examples/*.py`` of the official
-wrapper; the plotting left out) and checks what they produce. The rocket-landing example
-(cones) is not here yet: cones are not a constraint set of this package yet.
+wrapper; the plotting left out) and checks what they produce.
 Generated code: the official "test generated code" workflow imports the generated
 project as the module ``tinympcgen``; here it is ``pip install``-ed (or built in place)
 from the project that ``codegen`` writes and compared with the Python solver.
@@ -372,3 +371,52 @@ def test_official_readme_usage(tmp_path, monkeypatch):
     assert np.all(solver.problem.u_sets.upper == 0.5)
     solver.codegen("out")
     assert os.path.exists(os.path.join("out", "tinympcgen.c"))
+
+
+def test_rocket_landing_example_with_cones():
+    """The official rocket_landing_constraints.py calls, unchanged (its
+    ``set_cone_constraints(Acx, qcx, cx, Acu, qcu, cu)`` passes the states' arrays in the
+    inputs' places, as the official signature is (Acu, qcu, cu, Acx, qcx, cx): both
+    solvers then put the 0.5 cone on the thrust and 0.25 on the glide slope)."""
+    from test_cones import reference
+
+    A = np.eye(6)
+    A[:3, 3:] = 0.05 * np.eye(3)
+    B = np.vstack([0.000125 * np.eye(3), 0.005 * np.eye(3)])
+    fdyn = np.array([0.0, 0.0, -0.0122625, 0.0, 0.0, -0.4905]).reshape(-1, 1)
+    Q = np.diag([101.0] * 6)
+    R = np.diag([2.0] * 3)
+    x_min = np.array([-5.0, -5.0, -0.5, -10.0, -10.0, -20.0])
+    x_max = np.array([5.0, 5.0, 100.0, 10.0, 10.0, 20.0])
+    u_min = np.array([-10.0, -10.0, -10.0])
+    u_max = np.array([105.0, 105.0, 105.0])
+    cx, cu = np.array([0.5]), np.array([0.25])
+    Acx, Acu, qcx, qcu = np.array([0]), np.array([0]), np.array([3]), np.array([3])
+    solver = tinympc.TinyMPC()
+    solver.setup(A, B, Q, R, 10, rho=1.0, fdyn=fdyn, x_min=x_min, x_max=x_max, u_min=u_min,
+                 u_max=u_max, max_iter=100, abs_pri_tol=2e-3, verbose=False)
+    solver.set_cone_constraints(Acx, qcx, cx, Acu, qcu, cu)
+    assert solver.problem.u_cones.coef[0, 0] == 0.5 and solver.problem.x_cones.coef[0, 0] == 0.25
+    xinit, xgoal = np.array([4.0, 2.0, 20.0, -3.0, 2.0, -4.5]), np.zeros(6)
+    x_ref, u_ref = np.zeros((6, 10)), np.zeros((3, 9))
+    u_ref[2, :] = 10.0
+    x = xinit * 1.1
+    statuses = []
+    for k in range(30):
+        solver.set_x0(x)
+        for i in range(10):
+            x_ref[:, i] = xinit + (xgoal - xinit) * (i + k) / 99
+        solver.set_x_ref(x_ref)
+        solver.set_u_ref(u_ref)
+        solution = solver.solve()
+        statuses.append(solution.status)
+        if k == 0:    # the stated problem's optimum (polished), not a rho-dependent answer
+            status, _, u_opt, _ = reference(solver.problem, x)
+            assert status == "optimal" and solution.native.polished
+            assert np.max(np.abs(solution["controls_all"] - u_opt)) <= 1e-6
+        u = solution["controls"]
+        assert np.all(u >= u_min) and np.all(u <= u_max)
+        assert solver.problem.u_cones.violation(0, u) <= 1e-9
+        x = A @ x + B @ u + fdyn.ravel()
+    # its u_ref of 10 N (hover: 98.1 N) makes the rocket fall: the status says so
+    assert statuses[0] == "solved" and "primal_infeasible" in statuses

@@ -52,8 +52,6 @@ OFFICIAL_DEFAULTS = dict(abs_pri_tol=1e-3, abs_dua_tol=1e-3, rel_pri_tol=0.0, re
 _RHO_CLIP_DEFAULTS = dict(adaptive_rho_min=1.0, adaptive_rho_max=100.0,
                           adaptive_rho_enable_clipping=True)
 
-_NOT_YET = ("second-order cone constraints are not supported by this version of tinympc "
-            "yet (its constraint sets are boxes and halfspaces)")
 _NO_EQUALITIES = ("equality constraints are not supported by this version of tinympc yet; "
                   "the official API turns them into the pair Aeq v <= beq, -Aeq v <= -beq, "
                   "which this solver does not imitate (it states equalities exactly once "
@@ -194,21 +192,20 @@ class OfficialConstraints:
             self.enabled[fam] = pair is not None and pair[0].shape[0] > 0
 
     def set_cones(self, Acu, qcu, cu, Acx, qcx, cx):
-        """Official ``set_cone_constraints``: checked and converted, then refused (not yet).
+        """Official ``set_cone_constraints`` (inputs first, then states, as the official).
 
         Cone j of a family: ``||v[A_j : A_j + q_j - 1]|| <= c_j v[A_j + q_j - 1]`` (the
-        ``q_j`` entries starting at ``A_j``, the last one the axis), at every stage.
-        :func:`official_cones` gives them as ``(start, size, coefficient)`` triples. To wire
-        cone sets: store them in ``self.data["x_cones"]`` / ``["u_cones"]``, enable a
-        family when it has cones (as the official does), and pass them from
-        :meth:`set_arguments`.
+        ``q_j`` entries starting at ``A_j``, the last one the axis), at every stage; a
+        family is enabled when it has cones, as in the official. They become
+        :class:`~tinympc.sets.ConeSets` (exact projection for any coefficient; the
+        official's is exact only for c = 1).
         """
         u = official_cones("Acu", Acu, "qcu", qcu, "cu", cu, self.m)
         x = official_cones("Acx", Acx, "qcx", qcx, "cx", cx, self.n)
-        if not (u or x):        # no cone at all: both families off, as in the official
-            self.enabled["u_cones"] = self.enabled["x_cones"] = False
-            return
-        raise DataError("cone_constraints", _NOT_YET)
+        for fam, cones in (("u_cones", u), ("x_cones", x)):
+            self.data[fam] = [(list(range(start, start + size)), coef)
+                              for start, size, coef in cones] or None
+            self.enabled[fam] = bool(cones)
 
     def set_equalities(self, Aeq_x, beq_x, Aeq_u=None, beq_u=None):
         """Official ``set_equality_constraints``: checked, then refused (not yet).
@@ -233,7 +230,9 @@ class OfficialConstraints:
                     u_min=-np.inf if u_min is None else u_min,
                     u_max=np.inf if u_max is None else u_max,
                     x_halfspaces=d["x_linear"] if on["x_linear"] else no_x_rows,
-                    u_halfspaces=d["u_linear"] if on["u_linear"] else no_u_rows)
+                    u_halfspaces=d["u_linear"] if on["u_linear"] else no_u_rows,
+                    x_cones=d["x_cones"] if on["x_cones"] and d["x_cones"] else (),
+                    u_cones=d["u_cones"] if on["u_cones"] and d["u_cones"] else ())
 
 
 class OfficialSolution(dict):
@@ -472,9 +471,13 @@ class OfficialAPI:
         self._change_official(lambda c: c.set_linear(Alin_x, blin_x, Alin_u, blin_u))
 
     def set_cone_constraints(self, Acu, qcu, cu, Acx, qcx, cx):
-        """Official ``set_cone_constraints``: refused until cones are a constraint set here."""
-        self._constraints("set_cone_constraints").set_cones(Acu=Acu, qcu=qcu, cu=cu, Acx=Acx,
-                                                            qcx=qcx, cx=cx)
+        """Official ``set_cone_constraints(Acu, qcu, cu, Acx, qcx, cx)``: second-order cones
+        on the inputs and the states at every stage (:meth:`OfficialConstraints.set_cones`).
+        As in the official, the arguments are taken in this order (the official rocket
+        example passes the states' arrays first, so its coefficients swap sides in both)."""
+        self._constraints("set_cone_constraints")
+        self._change_official(lambda c: c.set_cones(Acu=Acu, qcu=qcu, cu=cu, Acx=Acx, qcx=qcx,
+                                                    cx=cx))
 
     def set_equality_constraints(self, Aeq_x, beq_x, Aeq_u=None, beq_u=None):
         """Official ``set_equality_constraints``: refused until equalities are a constraint set."""
