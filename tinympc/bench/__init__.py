@@ -98,6 +98,9 @@ def parse_args(argv=None):
                    help="time-varying problems in the C core: per-iteration cost against LTI, "
                         "setup, cache memory and update() of a new linearization (its "
                         "options: bench --ltv --help)")
+    p.add_argument("--cones", action="store_true",
+                   help="second-order cone problems (the rocket) against Clarabel and SCS "
+                        "(its options: bench --cones --help)")
     p.add_argument("--quick", action="store_true", help="a few small problems, short loops")
     p.add_argument("--out", default="bench_results", help="output folder (table, plots, JSON)")
     p.add_argument("--path", default="native",
@@ -276,18 +279,19 @@ def write_outputs(rows, options, elapsed=None):
     return files
 
 
+#: The benchmarks of their own, by flag: each module's ``main(argv)`` takes the command line.
+SUB_BENCHMARKS = {"--mcu": "mcu", "--batch": "batch", "--ltv": "ltv", "--cones": "cones"}
+
+
 def main(argv=None):
-    """Command-line entry point of ``python -m tinympc bench`` (``--mcu``: :mod:`.mcu`,
-    ``--batch``: :mod:`.batch`)."""
-    if "--mcu" in (sys.argv[1:] if argv is None else argv):
-        from .mcu import main as mcu_main
-        return mcu_main(argv)
-    if "--batch" in (sys.argv[1:] if argv is None else argv):
-        from .batch import main as batch_main
-        return batch_main(argv)
-    if "--ltv" in (sys.argv[1:] if argv is None else argv):
-        from .ltv import main as ltv_main
-        return ltv_main(argv)
+    """Command-line entry point of ``python -m tinympc bench`` (``--mcu``, ``--batch``,
+    ``--ltv``, ``--cones``: the modules of :data:`SUB_BENCHMARKS`)."""
+    import importlib
+
+    args = sys.argv[1:] if argv is None else argv
+    for flag, module in SUB_BENCHMARKS.items():
+        if flag in args:
+            return importlib.import_module(f".{module}", __name__).main(argv)
     options = parse_args(argv)
     options.command_line = "python -m tinympc bench" + ("" if not argv else " " + " ".join(argv))
     try:
