@@ -22,7 +22,7 @@ from .._import_hook import when_imported
 
 SOLVER_NAME = "TINYMPC"
 
-__all__ = ["TINYMPC", "SOLVER_NAME", "register", "autoregister", "is_registered", "compare"]
+__all__ = ["TINYMPC", "TINYMPCConic", "SOLVER_NAME", "register", "autoregister", "is_registered", "compare"]
 
 
 def register():
@@ -35,12 +35,20 @@ def register():
     """
     from cvxpy.reductions.solvers import defines
 
-    from .solver import TINYMPC
+    from .solver import TINYMPC, TINYMPCConic
 
     if not isinstance(defines.SOLVER_MAP_QP.get(SOLVER_NAME), TINYMPC):
         defines.SOLVER_MAP_QP[SOLVER_NAME] = TINYMPC()
     if SOLVER_NAME not in defines.QP_SOLVERS:
         defines.QP_SOLVERS.append(SOLVER_NAME)
+    # problems with second-order cones: CVXPY's conic table (it takes the QP interface
+    # whenever that one can solve the problem)
+    if not isinstance(defines.SOLVER_MAP_CONIC.get(SOLVER_NAME), TINYMPCConic):
+        defines.SOLVER_MAP_CONIC[SOLVER_NAME] = TINYMPCConic()
+    if SOLVER_NAME not in defines.CONIC_SOLVERS:
+        defines.CONIC_SOLVERS.append(SOLVER_NAME)
+    if SOLVER_NAME not in defines.INSTALLED_CONIC_SOLVERS:
+        defines.INSTALLED_CONIC_SOLVERS.append(SOLVER_NAME)
     if SOLVER_NAME not in defines.INSTALLED_SOLVERS:
         defines.INSTALLED_SOLVERS.append(SOLVER_NAME)
     return True
@@ -71,7 +79,7 @@ def compare(prob, solvers=("TINYMPC", "OSQP", "CLARABEL"), **kwargs):
 
 
 def __getattr__(name):
-    if name == "TINYMPC":
-        from .solver import TINYMPC
-        return TINYMPC
+    if name in ("TINYMPC", "TINYMPCConic"):
+        from . import solver
+        return getattr(solver, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

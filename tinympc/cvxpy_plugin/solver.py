@@ -35,6 +35,8 @@ import cvxpy.settings as s
 from cvxpy.error import SolverError
 from cvxpy.reductions.solution import Solution, failure_solution
 from cvxpy.reductions.solvers import utilities
+from cvxpy.constraints import SOC
+from cvxpy.reductions.solvers.conic_solvers.conic_solver import ConicSolver
 from cvxpy.reductions.solvers.qp_solvers.qp_solver import QpSolver
 
 from .. import solution as _sol
@@ -101,14 +103,9 @@ class _CacheEntry:
         self.n_auxiliary = None
 
 
-class TINYMPC(QpSolver):
-    """CVXPY interface of the TinyMPC ADMM solver for MPC-structured QPs.
-
-    Use ``prob.solve(solver="TINYMPC", eps_abs=..., max_iter=...)`` after
-    ``import tinympc``, or pass an instance: ``prob.solve(solver=TINYMPC())``.
-    A problem without MPC structure raises :class:`cvxpy.error.SolverError` whose
-    message is that of the :class:`tinympc.NotMPCStructuredError` (its ``__cause__``).
-    """
+class _Interface:
+    """What the two CVXPY interfaces of TinyMPC share: the solve on the detected structure
+    and the inversion (duals in CVXPY's sign convention, as for OSQP and Clarabel)."""
 
     MIP_CAPABLE = False
     BOUNDED_VARIABLES = True
@@ -126,6 +123,9 @@ class TINYMPC(QpSolver):
     def import_solver(self) -> None:
         import tinympc  # noqa: F401
 
+    def supports_quad_obj(self) -> bool:
+        return True
+
     def cite(self, data):
         return ("@inproceedings{nguyen2024tinympc,\n"
                 "  title={TinyMPC: Model-Predictive Control on Resource-Constrained "
@@ -136,32 +136,33 @@ class TINYMPC(QpSolver):
                 "  year={2024}\n}\n")
 
     # ------------------------------------------------------------------ solve
-    def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts,
-                       solver_cache=None):
+    def _solve(self, data, qp, soc, warm_start, verbose, solver_opts, solver_cache):
+        """Detect (or update) the structure of ``qp`` = (P, q, A, b, F, g, lb, ub) with the
+        cone rows ``soc`` = (C, d, dims) or ``None``, and solve."""
         opts = settings_from_options(solver_opts, verbose)
         from .. import structure as _structure
 
-        n = int(data["n_var"])
-        P = sp.csc_array(data[s.P]) if data[s.P] is not None else sp.csc_array((n, n))
-        q = np.asarray(data[s.Q], dtype=np.float64)
-        A, b = sp.csc_array(data[s.A]), np.asarray(data[s.B], dtype=np.float64)
-        F, g = sp.csc_array(data[s.F]), np.asarray(data[s.G], dtype=np.float64)
-        lb = _bounds(data, s.LOWER_BOUNDS, n, -np.inf)
-        ub = _bounds(data, s.UPPER_BOUNDS, n, np.inf)
-
+        P, q, A, b, F, g, lb, ub = qp
         # One structure (and solver) per CVXPY problem, kept in its solver cache like
         # CVXPY's OSQP interface keeps its OSQP object: a re-solve with the same matrices
         # (new Parameter values for x0, references or bounds) only updates the vectors.
         start = time.perf_counter()
-        key = _structure.fingerprint(P, F, A, g, lb, ub, copy=False)   # a probe
+        if soc is None:
+            key = (None, _structure.fingerprint(P, F, A, g, lb, ub, copy=False))   # a probe
+        else:
+            key = (tuple(soc[2]), _structure.fingerprint(P, sp.vstack([F, soc[0]], format="csr"),
+                                                         A, np.concatenate([g, soc[1]]), lb,
+                                                         ub, copy=False))
         entry = solver_cache.get(self.name()) if solver_cache is not None else None
         try:
             if entry is not None and entry.key == key:
-                structure = entry.structure.update(q, g, b, lb, ub)
+                vectors = (q, g, b, lb, ub) + (() if soc is None else (soc[1],))
+                structure = entry.structure.update(*vectors)
                 same_key = True
             else:
-                structure = _structure.detect(P, q, F, g, A, b, lb, ub)
-                entry = _CacheEntry(key.frozen(), structure, (entry.setups if entry else 0))
+                structure = _structure.detect(P, q, F, g, A, b, lb, ub, soc=soc)
+                entry = _CacheEntry((key[0], key[1].frozen()), structure,
+                                    (entry.setups if entry else 0))
                 if solver_cache is not None:
                     solver_cache[self.name()] = entry
                 same_key = False
@@ -212,7 +213,8 @@ class TINYMPC(QpSolver):
         if entry.n_auxiliary is None:
             entry.n_auxiliary = len(structure.auxiliary)
         extra["eliminated_auxiliary"] = entry.n_auxiliary
-        y = None if y is None else np.concatenate([y, z])
+        if y is not None:
+            y = np.concatenate([y, z] + ([] if res.z_soc is None else [res.z_soc]))
         return {"status": status, "x": v, "y": y, "objective": objective,
                 "solve_time": res.solve_time, "setup_time": 0.0 if reused else setup_time,
                 "num_iters": res.iterations, "extra": extra}
@@ -232,6 +234,60 @@ class TINYMPC(QpSolver):
         primal_vars = {self.VAR_ID: solution["x"]}
         opt_val = solution["objective"] + inverse_data[s.OFFSET]
         return Solution(status, opt_val, primal_vars, dual_vars, attr)
+
+
+class TINYMPC(_Interface, QpSolver):
+    """CVXPY interface of the TinyMPC ADMM solver for MPC-structured QPs.
+
+    Use ``prob.solve(solver="TINYMPC", eps_abs=..., max_iter=...)`` after
+    ``import tinympc``, or pass an instance: ``prob.solve(solver=TINYMPC())``.
+    A problem without MPC structure raises :class:`cvxpy.error.SolverError` whose
+    message is that of the :class:`tinympc.NotMPCStructuredError` (its ``__cause__``).
+    Problems with second-order cones go to :class:`TINYMPCConic` (the same name in
+    CVXPY's conic table).
+    """
+
+    def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts,
+                       solver_cache=None):
+        n = int(data["n_var"])
+        P = sp.csc_array(data[s.P]) if data[s.P] is not None else sp.csc_array((n, n))
+        qp = (P, np.asarray(data[s.Q], dtype=np.float64),
+              sp.csc_array(data[s.A]), np.asarray(data[s.B], dtype=np.float64),
+              sp.csc_array(data[s.F]), np.asarray(data[s.G], dtype=np.float64),
+              _bounds(data, s.LOWER_BOUNDS, n, -np.inf), _bounds(data, s.UPPER_BOUNDS, n, np.inf))
+        return self._solve(data, qp, None, warm_start, verbose, solver_opts, solver_cache)
+
+
+class TINYMPCConic(_Interface, ConicSolver):
+    """CVXPY's conic interface of TinyMPC: Zero, NonNeg and SOC cones (per-stage cones on
+    states or inputs, read by :class:`tinympc.structure.ConeStructure`).
+
+    Registered under the same name, ``"TINYMPC"``, in CVXPY's conic table: CVXPY takes the
+    QP interface (:class:`TINYMPC`) for a problem without cones and this one for a problem
+    with ``cp.norm(., 2) <= ...`` or ``cp.SOC`` (:meth:`can_solve` requires cones). As an
+    instance: ``prob.solve(solver=TINYMPCConic())``.
+    """
+
+    SUPPORTED_CONSTRAINTS = ConicSolver.SUPPORTED_CONSTRAINTS + [SOC]
+
+    def can_solve(self, problem_form) -> bool:
+        """Only problems with second-order cones: the others keep the QP interface (CVXPY
+        would otherwise try this one first for a problem without a quadratic objective)."""
+        return SOC in problem_form.cones(quad_obj=True) and super().can_solve(problem_form)
+
+    def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts,
+                       solver_cache=None):
+        dims = data[self.DIMS]
+        C = sp.csr_array(data[s.A])
+        d = np.asarray(data[s.B], dtype=np.float64)
+        q = np.asarray(data[s.C], dtype=np.float64)
+        n = q.size
+        P = sp.csc_array(data[s.P]) if data.get(s.P) is not None else sp.csc_array((n, n))
+        z, l = dims.zero, dims.zero + dims.nonneg
+        qp = (P, q, C[:z], d[:z], C[z:l], d[z:l],
+              _bounds(data, s.LOWER_BOUNDS, n, -np.inf), _bounds(data, s.UPPER_BOUNDS, n, np.inf))
+        soc = (C[l:], d[l:], list(dims.soc)) if dims.soc else None
+        return self._solve(data, qp, soc, warm_start, verbose, solver_opts, solver_cache)
 
 
 def variable_names(param_prob, indices):

@@ -30,10 +30,11 @@ from ..solution import PRIMAL_INFEASIBLE, SOLVED
 from ..solver import TinyMPC
 from .chain import DetectionFailure, fill_in
 from .auxiliary import reductions
+from .cones import Epigraphs, SOCRows, StageCones
 from .detector import NO_DYNAMICS, Structure
 from .qpdata import QPData, _vector, fingerprint
 
-__all__ = ["detect", "MPCStructure", "QPResult", "fingerprint"]
+__all__ = ["detect", "MPCStructure", "ConeStructure", "QPResult", "fingerprint"]
 
 
 @dataclass
@@ -43,6 +44,8 @@ class QPResult:
     ``x`` (primal), ``y`` (equality duals), ``z`` (inequality duals, >= 0), ``z_box`` (bound
     duals: > 0 at an active upper bound, < 0 at a lower one) follow qpsolvers' convention
     ``P x + q + A'y + G'z + z_box = 0``. ``obj`` is the QP's own objective 1/2 x'Px + q'x.
+    With cone rows (``detect(..., soc=...)``) ``z_soc`` are their duals, in the cones, with
+    ``+ C'z_soc`` in that sum.
     """
 
     found: bool
@@ -56,6 +59,7 @@ class QPResult:
     iterations: int = 0
     solve_time: float = 0.0
     structure: object = field(repr=False, default=None)
+    z_soc: Optional[np.ndarray] = None
 
     @property
     def primal_residual(self):
@@ -70,7 +74,8 @@ class QPResult:
     def _residuals(self):
         if self.x is None:
             return np.inf, np.inf
-        return self.structure.residuals(self.x, self.y, self.z, self.z_box)
+        extra = () if self.z_soc is None else (self.z_soc,)
+        return self.structure.residuals(self.x, self.y, self.z, self.z_box, *extra)
 
 
 def _same(new, old, default=0.0, keep=None):
@@ -134,6 +139,7 @@ class MPCStructure:
             self._qp = qp
         except DetectionFailure as first:
             self._s, self._qp, self._red = self._with_reductions(qp, first)
+        self._cones = self._stage_cones()
         self._solver = None
         self._settings_given = None
         self.problem = None
@@ -172,7 +178,12 @@ class MPCStructure:
             ) from None
         raise _as_error(best, best_red) from None
 
+    def _stage_cones(self):
+        """The cones of the QP on its stages (:class:`ConeStructure`; none here)."""
+        return None
+
     # ------------------------------------------------------------ properties
+    num_variables = property(lambda self: self._orig.nv, doc="Variables of the QP as given.")
     N = property(lambda self: self._s.N)
     n = property(lambda self: self._s.n)
     m = property(lambda self: self._s.m)
@@ -242,6 +253,8 @@ class MPCStructure:
     def _set_data(self):
         s = self._s
         data, x0 = s.mpc_data(self._qp)
+        if data is not None and self._cones is not None:
+            data.update(self._cones.sets())
         self.x0 = x0
         old = self._data
         self._data = data
@@ -307,8 +320,9 @@ class MPCStructure:
         solver = self.solver(**settings)
         if initvals is not None:
             v = np.asarray(initvals, dtype=np.float64).reshape(-1)
-            if v.shape != (self._orig.nv,):
-                raise DataError("initvals", f"has {v.size} entries, expected {self._orig.nv}")
+            if v.shape != (self.num_variables,):
+                raise DataError("initvals", f"has {v.size} entries, expected "
+                                            f"{self.num_variables}")
             x = np.zeros((self.N, self.n))
             xi = self.x_index
             valid = xi >= 0
@@ -354,14 +368,90 @@ class MPCStructure:
         return QPResult(found=sol.status == SOLVED, status=sol.status, x=v, y=y, z=z,
                         z_box=z_box, obj=self.objective(v), solution=sol,
                         iterations=sol.iterations, solve_time=sol.solve_time,
-                        structure=self)
+                        structure=self, z_soc=self._soc_duals(sol))
+
+    def _soc_duals(self, sol):
+        return None
 
     def __repr__(self):
         return (f"MPCStructure(N={self.N}, n={self.n}, m={self.m}, "
                 f"x1={'eliminated' if self.eliminated_x1 else 'fixed'})")
 
 
-def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None):
+class ConeStructure(MPCStructure):
+    """The MPC structure of a conic program: a QP and second-order cone rows
+    ``d - C v in SOC(dims)`` (:mod:`tinympc.structure.cones`), read as per-stage cones on
+    states and inputs (``x_cones``, ``u_cones`` of the :class:`~tinympc.MPCProblem`).
+
+    Norm epigraph variables are eliminated first (:class:`~tinympc.structure.cones.Epigraphs`);
+    the indices, results and errors are in the numbering of the program as given.
+    """
+
+    def __init__(self, qp, soc):
+        self._full, self._soc_full = qp, soc
+        self._epi = Epigraphs(qp, soc)
+        reduced, self._soc = self._epi.reduce(qp, soc)
+        try:
+            super().__init__(reduced)
+        except NotMPCStructuredError as exc:
+            if exc.template is None:
+                raise
+            variables = self._epi.keep[exc.variables]
+            raise NotMPCStructuredError(exc.rule, fill_in(exc.template, variables), variables,
+                                        exc.template) from None
+
+    def _stage_cones(self):
+        return StageCones(self._soc, MPCStructure.x_index.fget(self),
+                          MPCStructure.u_index.fget(self))
+
+    num_variables = property(lambda self: self._full.nv)
+
+    @property
+    def x_index(self):
+        xi = MPCStructure.x_index.fget(self)
+        return np.where(xi >= 0, self._epi.keep[np.maximum(xi, 0)], -1)
+
+    @property
+    def u_index(self):
+        return self._epi.keep[MPCStructure.u_index.fget(self)]
+
+    @property
+    def auxiliary(self):
+        return np.union1d(self._epi.vars, self._epi.keep[MPCStructure.auxiliary.fget(self)])
+
+    def update(self, q=None, h=None, b=None, lb=None, ub=None, d=None):
+        """New vectors (``d``: the cone rows' offsets, which must stay zero on the stages)."""
+        self._full.set_vectors(q, h, b, lb, ub)
+        self._soc_full.set_offsets(d)
+        vectors, d_r = self._epi.vectors(self._full, self._soc_full)
+        self._cones.check(d_r)
+        return super().update(*vectors)
+
+    def _lifted(self, solution):
+        v, y, z, z_box = super()._lifted(solution)
+        return self._epi.lift(self._full, v, y, z, z_box, self._cones.duals(solution))
+
+    def _soc_duals(self, sol):
+        return self._cones.duals(sol)
+
+    def objective(self, v):
+        return self._full.objective(np.asarray(v, dtype=np.float64))
+
+    def residuals(self, v, y, z, z_box, z_soc=None):
+        """Primal (with the cones' violation) and dual residuals of the conic program."""
+        qp, soc = self._full, self._soc_full
+        pri = max(0.0,
+                  float(np.max(qp.G @ v - qp.h, initial=0.0)),
+                  float(np.max(np.abs(qp.A @ v - qp.b), initial=0.0)),
+                  float(np.max(qp.lb - v, initial=0.0)),
+                  float(np.max(v - qp.ub, initial=0.0)), soc.violation(v))
+        r = qp.P @ v + qp.q + qp.A.T @ y + qp.G.T @ z + z_box
+        if z_soc is not None:
+            r = r + soc.C.T @ z_soc
+        return pri, float(np.max(np.abs(r), initial=0.0))
+
+
+def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, soc=None):
     """Detect the MPC structure of a QP (dense or ``scipy.sparse`` matrices).
 
     Parameters
@@ -369,6 +459,10 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None):
     P, q, G, h, A, b, lb, ub :
         The QP ``min 1/2 v'Pv + q'v  s.t.  G v <= h, A v = b, lb <= v <= ub`` (qpsolvers'
         names; ``None`` for an absent constraint).
+    soc : (C, d, dims), optional
+        Second-order cone rows ``d - C v in SOC(dims[0]) x SOC(dims[1]) x ...`` (CVXPY's
+        conic form, ``SOC(p) = {(t, y) : ||y|| <= t}``): per-stage cones on states or inputs
+        (docs/detection.md, "Cones"); the result is then a :class:`ConeStructure`.
 
     Returns
     -------
@@ -383,4 +477,8 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None):
     DataError
         Malformed input (shapes, NaN).
     """
-    return MPCStructure(QPData(P, q, G, h, A, b, lb, ub))
+    qp = QPData(P, q, G, h, A, b, lb, ub)
+    if soc is None:
+        return MPCStructure(qp)
+    C, d, dims = soc
+    return ConeStructure(qp, SOCRows(C, d, dims, qp.nv))
