@@ -192,8 +192,11 @@ class StageCones:
             sl = slice(a0, a0 + p)
             if np.any(self.used[sl] & (col[sl] >= 0) & (kind[np.maximum(col[sl], 0)] < 0)):
                 v = int(col[sl][self.used[sl] & (kind[np.maximum(col[sl], 0)] < 0)][0])
-                _fail("cone-variable", f"cone {j} uses variable {v}, which is no state or "
-                                       "input of a stage")
+                template = (f"cone {j} uses variable {{variable}}, which is no state or input "
+                            "of a stage (nor the bound of a norm that can be eliminated: a "
+                            "zero-cost variable in one inequality row)")
+                raise NotMPCStructuredError("cone-variable", template.format(variable=v),
+                                            np.array([v]), template)
             if not self.used[a0] or -coef[a0] <= 0:
                 _fail("cone-form", f"cone {j}: its axis (first) row must be a positive multiple "
                                    "of one state or input")

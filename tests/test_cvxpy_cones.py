@@ -1,0 +1,221 @@
+"""CVXPY problems with second-order cones through ``solver="TINYMPC"`` (the conic interface,
+tinympc.cvxpy_plugin.TINYMPCConic, and tinympc.structure.cones): the rocket of test_cones.py
+written the ways users write it, against Clarabel at tight tolerances, and every refusal rule."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+import tinympc
+
+cp = pytest.importorskip("cvxpy")
+from cvxpy.error import SolverError  # noqa: E402
+
+from test_cones import X0, rocket  # noqa: E402
+
+TIGHT = dict(eps_abs=1e-9, eps_rel=0.0, max_iter=50000)
+CLARABEL_TIGHT = dict(tol_gap_abs=1e-14, tol_gap_rel=1e-14, tol_feas=1e-14, tol_ktratio=1e-10,
+                      static_regularization_constant=1e-12, max_iter=1000)
+MODEL = rocket()
+U_LO, U_HI = np.array([-10.0, -10.0, 0.0]), np.array([10.0, 10.0, 15.0])
+
+
+def _half(M):
+    return np.linalg.cholesky(M).T
+
+
+def rows_per_stage(x0=X0, N=20):
+    """x (N, n), u (N-1, m); per-stage constraints, cp.norm on slices, quad_form costs."""
+    p = MODEL
+    x, u = cp.Variable((N, p.n), name="x"), cp.Variable((N - 1, p.m), name="u")
+    cost = 0.5 * cp.quad_form(x[N - 1], p.Qf)
+    cons, cones = [x[0] == x0], []
+    for k in range(N - 1):
+        cost += 0.5 * cp.quad_form(x[k], p.Q) + 0.5 * cp.quad_form(u[k], p.R)
+        cons += [x[k + 1] == p.A @ x[k] + p.B @ u[k] + p.f, u[k] >= U_LO, u[k] <= U_HI]
+        cones.append(cp.norm(u[k, :2]) <= 0.25 * u[k, 2])
+    for k in range(1, N):
+        cones.append(cp.norm(x[k, :2], 2) <= 0.5 * x[k, 2])
+    return cp.Problem(cp.Minimize(cost), cons + cones), x, u, cones
+
+
+def columns_vectorized(x0=X0, N=20):
+    """x (n, N) column per stage as in CVXPY's MPC example; vectorized dynamics and box,
+    cp.SOC for the glide cone, a scaled norm for the thrust cone."""
+    p = MODEL
+    x, u = cp.Variable((p.n, N), name="x"), cp.Variable((p.m, N - 1), name="u")
+    cost = (0.5 * cp.sum_squares(_half(p.Q) @ x[:, :-1]) + 0.5 * cp.sum_squares(_half(p.R) @ u)
+            + 0.5 * cp.sum_squares(_half(p.Qf) @ x[:, -1]))
+    cons = [x[:, 0] == x0, x[:, 1:] == p.A @ x[:, :-1] + p.B @ u + p.f[:, None],
+            u >= U_LO[:, None], u <= U_HI[:, None]]
+    cones = [4 * cp.norm(u[:2, k]) <= u[2, k] for k in range(N - 1)]
+    cones += [cp.SOC(0.5 * x[2, k], x[:2, k]) for k in range(1, N)]
+    return cp.Problem(cp.Minimize(cost), cons + cones), x.T, u.T, cones
+
+
+def axis_vectorized(x0=X0, N=20):
+    """One constraint per cone family: cp.norm(., axis=1) and cp.SOC(..., axis=1); the
+    thrust cone written with an equally scaled argument (||2 u_xy|| <= 0.5 u_z)."""
+    p = MODEL
+    x, u = cp.Variable((N, p.n), name="x"), cp.Variable((N - 1, p.m), name="u")
+    cost = 0.5 * (cp.sum([cp.quad_form(x[k], p.Q) for k in range(N - 1)])
+                  + cp.quad_form(x[N - 1], p.Qf) + cp.sum_squares(u @ _half(p.R).T))
+    cons = [x[0] == x0, x[1:].T == p.A @ x[:-1].T + p.B @ u.T + p.f[:, None],
+            cp.abs(u[:, :2]) <= 10, u[:, 2] >= 0, u[:, 2] <= 15]
+    cones = [cp.norm(2 * u[:, :2], 2, axis=1) <= 0.5 * u[:, 2],
+             cp.SOC(0.5 * x[1:, 2], x[1:, :2], axis=1)]
+    return cp.Problem(cp.Minimize(cost), cons + cones), x, u, cones
+
+
+STYLES = [rows_per_stage, columns_vectorized, axis_vectorized]
+
+
+def _dual(c):
+    v = c.dual_value
+    parts = v if isinstance(v, (list, tuple)) else [v]
+    return np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a in parts])
+
+
+def _clarabel(prob, x, u, cones):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prob.solve(solver="CLARABEL", **CLARABEL_TIGHT)
+    assert prob.status in ("optimal", "optimal_inaccurate")
+    return x.value.copy(), u.value.copy(), prob.value, [_dual(c) for c in cones]
+
+
+@pytest.mark.parametrize("style", STYLES, ids=lambda f: f.__name__)
+def test_cone_problems_agree_with_clarabel(style):
+    prob, x, u, cones = style()
+    xr, ur, obj, duals = _clarabel(prob, x, u, cones)
+    prob.solve(solver="TINYMPC", **TIGHT)
+    assert prob.status == "optimal"
+    assert type(prob.solver_stats.extra_stats["structure"]).__name__ == "ConeStructure"
+    problem = prob.solver_stats.extra_stats["problem"]
+    assert problem.u_cones.num_cones == 1 and problem.x_cones.num_cones == 1
+    assert np.allclose(problem.u_cones.coef, 0.25) and np.allclose(problem.x_cones.coef[1:], 0.5)
+    assert np.abs(u.value - ur).max() <= 1e-6
+    assert np.abs(x.value - xr).max() <= 1e-6
+    assert abs(prob.value - obj) <= 1e-6 * max(1.0, abs(obj))
+    # both cones are active somewhere (else the duals test nothing)
+    scale = max(np.abs(d).max() for d in duals)
+    assert np.abs(duals[0]).max() > 1e-3 * scale and np.abs(duals[-1]).max() > 1e-3 * scale
+    for c, ref in zip(cones, duals):
+        assert np.abs(_dual(c) - ref).max() <= 1e-6 * scale, str(c)
+
+
+def test_dpp_resolves_reuse_the_setup_and_agree_with_clarabel():
+    x0 = cp.Parameter(6)
+    prob, x, u, cones = rows_per_stage(x0=x0)
+    x0.value = X0
+    prob.solve(solver="TINYMPC", **TIGHT)
+    nxt = x.value[1].copy()
+    x0.value = nxt
+    prob.solve(solver="TINYMPC", **TIGHT)
+    stats = prob.solver_stats.extra_stats
+    assert stats["setup_reused"] and stats["setups"] == 1
+    ut, xt, vt = u.value.copy(), x.value.copy(), prob.value
+    xr, ur, obj, _ = _clarabel(prob, x, u, cones)
+    assert np.abs(ut - ur).max() <= 1e-6 and np.abs(xt - xr).max() <= 1e-6
+    assert abs(vt - obj) <= 1e-6 * max(1.0, abs(obj))
+
+
+def test_x0_outside_the_glide_cone_is_infeasible():
+    prob, x, u, cones = rows_per_stage(x0=np.array([3.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+    prob.constraints.append(cp.norm(x[0, :2]) <= 0.5 * x[0, 2])    # a cone on x_1 itself
+    prob = cp.Problem(prob.objective, prob.constraints)
+    prob.solve(solver="TINYMPC")
+    assert prob.status == "infeasible"
+
+
+def test_problems_without_cones_keep_the_qp_interface():
+    from tinympc.cvxpy_plugin import TINYMPC, TINYMPCConic
+    prob, x, u, cones = rows_per_stage()
+    plain = cp.Problem(prob.objective, prob.constraints[:-len(cones)])
+    assert type(plain.get_problem_data(solver="TINYMPC")[1].solver) is TINYMPC
+    assert type(prob.get_problem_data(solver="TINYMPC")[1].solver) is TINYMPCConic
+    lp = cp.Problem(cp.Minimize(cp.sum(u[:, 2])), plain.constraints)   # no quadratic objective
+    assert type(lp.get_problem_data(solver="TINYMPC")[1].solver) is TINYMPC
+    plain.solve(solver="TINYMPC", **TIGHT)
+    assert type(plain.solver_stats.extra_stats["structure"]).__name__ == "MPCStructure"
+    prob.solve(solver=TINYMPCConic(), **TIGHT)      # an instance works too
+    assert prob.status == "optimal"
+
+
+def test_compare_on_a_cone_problem():
+    prob, x, u, cones = rows_per_stage()
+    table = tinympc.compare(prob, solvers=("TINYMPC", "CLARABEL"), verbose=False,
+                            options={"TINYMPC": TIGHT, "CLARABEL": CLARABEL_TIGHT})
+    tiny, clar = table.row("TINYMPC"), table.row("CLARABEL")
+    assert tiny.status == "optimal" and not tiny.error
+    assert clar.status in ("optimal", "optimal_inaccurate")
+    assert tiny.distance <= 1e-6
+    assert abs(tiny.objective - clar.objective) <= 1e-6 * abs(clar.objective)
+    assert tiny.max_violation <= 1e-8
+
+
+# ------------------------------------------------------------------ refusals
+def _with(extra, drop_cones=True, N=6):
+    prob, x, u, cones = rows_per_stage(N=N)
+    base = prob.constraints[:-len(cones)] if drop_cones else prob.constraints
+    return cp.Problem(prob.objective, base + extra(x, u))
+
+
+REFUSALS = [
+    ("cone-coupling", "couples two stages (u_2 with u_3)",
+     lambda x, u: [cp.norm(u[1, :2]) <= 0.25 * u[2, 2]]),
+    ("cone-coupling", "couples states with inputs",
+     lambda x, u: [cp.norm(x[2, :2]) <= 0.25 * u[2, 2]]),
+    ("cone-affine", "has a constant term",
+     lambda x, u: [cp.norm(u[1, :2] - np.array([1.0, 0.0])) <= 0.25 * u[1, 2]]),
+    ("cone-affine", "has a constant term",
+     lambda x, u: [cp.norm(u[1, :2]) <= 0.25 * u[1, 2] + 1.0]),
+    ("cone-affine", "combines 2 variables",
+     lambda x, u: [cp.norm(np.array([[1.0, 1.0], [0.0, 1.0]]) @ u[1, :2]) <= u[1, 2]]),
+    ("cone-form", "scales its components differently",
+     lambda x, u: [cp.norm(cp.multiply(np.array([1.0, 2.0]), u[1, :2])) <= u[1, 2]]),
+    ("cone-form", "uses a component twice",
+     lambda x, u: [cp.norm(cp.hstack([u[1, 0], u[1, 0]])) <= u[1, 2]]),
+    ("cone-form", "axis (first) row must be a positive multiple",
+     lambda x, u: [cp.SOC(-u[1, 2], u[1, :2])]),
+    ("cone-overlap", "share component",
+     lambda x, u: [cp.norm(u[1, :2]) <= 0.25 * u[1, 2], cp.norm(u[1, 1:]) <= 2 * u[1, 0]]),
+    ("cone-overlap", "two cones on the same components of u_2",
+     lambda x, u: [cp.norm(u[1, :2]) <= 0.25 * u[1, 2], cp.norm(u[1, [1, 0]]) <= 0.5 * u[1, 2]]),
+    # the same norm bounded twice: CVXPY gives it one epigraph variable in two rows
+    ("cone-variable", "which is no state or input of a stage",
+     lambda x, u: [cp.norm(u[1, :2]) <= 0.25 * u[1, 2], cp.norm(u[1, :2]) <= 0.5 * u[1, 2]]),
+]
+
+
+@pytest.mark.parametrize("rule, text, extra", REFUSALS, ids=[f"{r[0]}-{i}" for i, r in
+                                                                enumerate(REFUSALS)])
+def test_cones_that_do_not_fit_are_refused_with_their_rule(rule, text, extra):
+    prob = _with(extra)
+    with pytest.raises(SolverError) as err:
+        prob.solve(solver="TINYMPC")
+    cause = err.value.__cause__
+    assert isinstance(cause, tinympc.NotMPCStructuredError)
+    assert cause.rule == rule and text in str(cause), str(cause)
+    assert rule in str(err.value)
+
+
+def test_a_cone_on_a_variable_of_no_stage_is_refused():
+    s = cp.Variable(2, name="s")
+    prob = _with(lambda x, u: [cp.SOC(u[1, 2], s), s >= 0.1])
+    with pytest.raises(SolverError) as err:
+        prob.solve(solver="TINYMPC")
+    cause = err.value.__cause__
+    assert cause.rule == "cone-variable"
+    assert "uses variable s[0], which is no state or input of a stage" in str(cause)
+
+
+def test_an_offset_that_appears_in_a_later_call_is_refused():
+    c = cp.Parameter(nonneg=True, value=0.0)
+    prob = _with(lambda x, u: [cp.norm(u[1, :2]) <= 0.25 * u[1, 2] + c])
+    prob.solve(solver="TINYMPC")
+    assert prob.status == "optimal"
+    c.value = 1.0
+    with pytest.raises(SolverError, match="cone-affine"):
+        prob.solve(solver="TINYMPC")
