@@ -219,3 +219,25 @@ def test_an_offset_that_appears_in_a_later_call_is_refused():
     c.value = 1.0
     with pytest.raises(SolverError, match="cone-affine"):
         prob.solve(solver="TINYMPC")
+
+
+def test_per_stage_coefficients_and_stages_without_a_cone():
+    """The thrust cone's coefficient changes along the horizon and the last input has none:
+    one ConeSets cone with per-stage coefficients (inf where there is no cone)."""
+    prob, x, u, cones = rows_per_stage(N=12)
+    coefs = np.where(np.arange(11) < 5, 0.25, 0.3)
+    thrust = [cp.norm(u[k, :2]) <= coefs[k] * u[k, 2] for k in range(10)]
+    prob = cp.Problem(prob.objective, prob.constraints[:-len(cones)] + thrust)
+    xr, ur, obj, duals = _clarabel(prob, x, u, thrust)
+    prob.solve(solver="TINYMPC", **TIGHT)
+    c = prob.solver_stats.extra_stats["problem"].u_cones.coef[:, 0]
+    assert np.allclose(c[:10], coefs[:10]) and c[10] == np.inf
+    assert np.abs(u.value - ur).max() <= 1e-6 and abs(prob.value - obj) <= 1e-6 * abs(obj)
+    # the duals are the QP's KKT multipliers; at the apex u = 0 (u_1 here), where the box's
+    # u_z >= 0 is active too, they are not unique: compared off the apex
+    assert prob.solver_stats.extra_stats["qp_result"].dual_residual <= 1e-8
+    scale = max(np.abs(d).max() for d in duals)
+    off_apex = [k for k in range(10) if np.linalg.norm(ur[k]) > 1e-6]
+    assert len(off_apex) == 9
+    assert max(abs(float(thrust[k].dual_value) - float(duals[k][0])) for k in off_apex) \
+        <= 1e-6 * scale

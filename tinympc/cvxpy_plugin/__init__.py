@@ -1,8 +1,9 @@
 """CVXPY integration: ``prob.solve(solver="TINYMPC")`` for MPC-structured problems.
 
-CVXPY has no plugin mechanism, so TinyMPC is registered in CVXPY's solver table
+CVXPY has no plugin mechanism, so TinyMPC is registered in CVXPY's solver tables
 (``cvxpy.reductions.solvers.defines``: ``SOLVER_MAP_QP``, ``QP_SOLVERS``,
-``INSTALLED_SOLVERS``) in place. ``import tinympc`` calls :func:`autoregister`,
+``INSTALLED_SOLVERS``; for problems with second-order cones ``SOLVER_MAP_CONIC``,
+``CONIC_SOLVERS``, ``INSTALLED_CONIC_SOLVERS``) in place. ``import tinympc`` calls :func:`autoregister`,
 which never imports CVXPY itself (importing CVXPY takes most of a second):
 
 - if CVXPY is already imported, TINYMPC is registered at once;

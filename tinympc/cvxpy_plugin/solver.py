@@ -1,4 +1,6 @@
-"""The CVXPY solver interface ``TINYMPC`` (a :class:`cvxpy...QpSolver`).
+"""The CVXPY solver interfaces ``TINYMPC`` (a :class:`cvxpy...QpSolver`) and
+``TINYMPCConic`` (a :class:`cvxpy...ConicSolver` for problems with second-order cones, whose
+SOC rows :class:`tinympc.structure.ConeStructure` reads as per-stage cones), one name.
 
 CVXPY reduces a problem to the QP (``QpSolver.apply``)
 
