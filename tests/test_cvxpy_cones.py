@@ -241,3 +241,84 @@ def test_per_stage_coefficients_and_stages_without_a_cone():
     assert len(off_apex) == 9
     assert max(abs(float(thrust[k].dual_value) - float(duals[k][0])) for k in off_apex) \
         <= 1e-6 * scale
+
+
+# ------------------------------------------------- the detector's cone rows
+def _rocket_conic_program(x0, order="interleaved"):
+    """The rocket as a conic program without CVXPY: the QP of tinympc.qp.to_qp, the thrust
+    cones as CVXPY writes cp.norm (epigraph variables t_k appended: SOC(t_k, u_k[:2]),
+    t_k - 0.25 u_k[2] <= 0) and the glide cones directly, SOC(0.5 x_k[2], x_k[:2])."""
+    import scipy.sparse as sp
+    from tinympc.qp import to_qp
+    qp = to_qp(rocket(x_cones=None, u_cones=None), x0, order=order)
+    nv, K = len(qp.q), MODEL.N - 1
+    nt = nv + K
+    t = nv + np.arange(K)
+    widen = lambda M: sp.hstack([sp.csr_matrix(M), sp.csr_matrix((M.shape[0], K))]).tocsr()
+    P = sp.block_diag([qp.P, sp.csr_matrix((K, K))]).tocsr()
+    q = np.concatenate([qp.q, np.zeros(K)])
+    G_epi = sp.csr_matrix((np.r_[np.ones(K), -0.25 * np.ones(K)],
+                           (np.r_[np.arange(K), np.arange(K)], np.r_[t, qp.u_index[:, 2]])),
+                          shape=(K, nt))
+    G = sp.vstack([widen(qp.G), G_epi]).tocsr()
+    h = np.concatenate([qp.h, np.zeros(K)])
+    rows, cols, vals = [], [], []
+    for k in range(K):                                   # thrust: (t_k, u_k,0, u_k,1)
+        rows += [3 * k, 3 * k + 1, 3 * k + 2]
+        cols += [t[k], qp.u_index[k, 0], qp.u_index[k, 1]]
+        vals += [-1.0, -1.0, -1.0]
+    for k in range(1, MODEL.N):                          # glide: (0.5 x_k,2, x_k,0, x_k,1)
+        r = 3 * K + 3 * (k - 1)
+        rows += [r, r + 1, r + 2]
+        cols += list(qp.x_index[k, [2, 0, 1]])
+        vals += [-0.5, -1.0, -1.0]
+    C = sp.csr_matrix((vals, (rows, cols)), shape=(3 * (K + MODEL.N - 1), nt))
+    lb = np.concatenate([qp.lb, np.full(K, -np.inf)])
+    ub = np.concatenate([qp.ub, np.full(K, np.inf)])
+    soc = (C, np.zeros(C.shape[0]), [3] * (K + MODEL.N - 1))
+    return (P, q, G, h, widen(qp.A), qp.b, lb, ub), soc, qp, t
+
+
+def test_detect_reads_cone_rows_and_returns_their_duals():
+    """detect(..., soc=...) without CVXPY: the cones, the epigraph variables eliminated,
+    the conic program's KKT conditions at the result (duals in the cones, complementary),
+    the epigraph rows' duals against Clarabel's cone multipliers, and the next MPC step."""
+    from test_cones import TIGHT as NATIVE_TIGHT, reference
+    args, soc, qp, t = _rocket_conic_program(X0)
+    st = tinympc.structure.detect(*args, soc=soc)
+    assert isinstance(st, tinympc.structure.ConeStructure)
+    assert np.array_equal(st.auxiliary, t)
+    assert np.array_equal(st.u_index, qp.u_index) and np.array_equal(st.x_index, qp.x_index)
+    assert st.problem.u_cones.indices[0].tolist() == [0, 1, 2]
+    assert st.problem.x_cones.indices[0].tolist() == [0, 1, 2]
+    for x0 in (X0, None):
+        if x0 is None:           # the next MPC step: a new x0 in b only
+            x0 = res.solution.x[1]
+            b = args[5].copy()
+            b[:6] = x0
+            st.update(args[1], args[3], b, args[6], args[7], soc[1])
+        res = st.solve(**NATIVE_TIGHT)
+        status, xr, ur, obj = reference(st.problem, x0)
+        eta = reference.cone_multipliers
+        assert res.status == "solved"
+        v = res.x
+        assert np.abs(v[qp.u_index] - ur).max() <= 1e-6
+        assert np.abs(v[qp.x_index] - xr).max() <= 1e-6
+        assert res.primal_residual <= 1e-9 and res.dual_residual <= 1e-8
+        s = soc[1] - soc[0] @ v
+        w = res.z_soc
+        for a in range(0, len(w), 3):
+            assert w[a] >= np.linalg.norm(w[a + 1:a + 3]) - 1e-12
+            assert abs(s[a:a + 3] @ w[a:a + 3]) <= 1e-8
+        scale = max(eta.values())
+        z_epi = res.z[-len(t):]
+        assert max(abs(z_epi[k] - eta["u", k, 0]) for k in range(len(t))) <= 1e-6 * scale
+        assert np.allclose(v[t], 0.25 * v[qp.u_index[:, 2]])
+
+
+def test_cone_and_box_that_do_not_meet_are_infeasible_through_cvxpy():
+    """||u_xy|| <= 0.25 u_z needs u_z >= 0; the box asks u_z <= -1."""
+    prob, x, u, cones = rows_per_stage(N=8)
+    prob = cp.Problem(prob.objective, prob.constraints + [u[:, 2] <= -1])
+    prob.solve(solver="TINYMPC", max_iter=5000)
+    assert prob.status == "infeasible"

@@ -92,6 +92,16 @@ def _bounds(data, key, n, fill):
     return np.asarray(v, dtype=np.float64).reshape(n)
 
 
+def _key(P, F, A, g, lb, ub, soc):
+    """The structure of the problem data, as probes (:func:`tinympc.structure.fingerprint`):
+    the QP's, and with cones their dimensions and the fingerprint of their rows."""
+    from ..structure import fingerprint
+    qp = fingerprint(P, F, A, g, lb, ub, copy=False)
+    if soc is None:
+        return (qp,)
+    return (qp, tuple(soc[2]), fingerprint(soc[0], None, None, copy=False))
+
+
 class _CacheEntry:
     """What TINYMPC keeps in CVXPY's ``solver_cache`` between solves of one problem."""
 
@@ -149,12 +159,7 @@ class _Interface:
         # CVXPY's OSQP interface keeps its OSQP object: a re-solve with the same matrices
         # (new Parameter values for x0, references or bounds) only updates the vectors.
         start = time.perf_counter()
-        if soc is None:
-            key = (None, _structure.fingerprint(P, F, A, g, lb, ub, copy=False))   # a probe
-        else:
-            key = (tuple(soc[2]), _structure.fingerprint(P, sp.vstack([F, soc[0]], format="csr"),
-                                                         A, np.concatenate([g, soc[1]]), lb,
-                                                         ub, copy=False))
+        key = _key(P, F, A, g, lb, ub, soc)
         entry = solver_cache.get(self.name()) if solver_cache is not None else None
         try:
             if entry is not None and entry.key == key:
@@ -163,8 +168,8 @@ class _Interface:
                 same_key = True
             else:
                 structure = _structure.detect(P, q, F, g, A, b, lb, ub, soc=soc)
-                entry = _CacheEntry((key[0], key[1].frozen()), structure,
-                                    (entry.setups if entry else 0))
+                frozen = tuple(k.frozen() if hasattr(k, "frozen") else k for k in key)
+                entry = _CacheEntry(frozen, structure, (entry.setups if entry else 0))
                 if solver_cache is not None:
                     solver_cache[self.name()] = entry
                 same_key = False
