@@ -68,7 +68,23 @@ def axis_vectorized(x0=X0, N=20):
     return cp.Problem(cp.Minimize(cost), cons + cones), x, u, cones
 
 
-STYLES = [rows_per_stage, columns_vectorized, axis_vectorized]
+def stage_variables(x0=X0, N=20):
+    """A Variable per stage (x_k, u_k as lists), the box partly as cp.abs, the cones on
+    slices of each stage's Variable."""
+    p = MODEL
+    xs = [cp.Variable(p.n, name=f"x{k + 1}") for k in range(N)]
+    us = [cp.Variable(p.m, name=f"u{k + 1}") for k in range(N - 1)]
+    cost = 0.5 * sum(cp.quad_form(xs[k], p.Q) + cp.quad_form(us[k], p.R) for k in range(N - 1))
+    cost += 0.5 * cp.quad_form(xs[-1], p.Qf)
+    cons = [xs[0] == x0] + [xs[k + 1] == p.A @ xs[k] + p.B @ us[k] + p.f for k in range(N - 1)]
+    cons += [cp.abs(uk[:2]) <= 10 for uk in us] + [uk[2] >= 0 for uk in us]
+    cons += [uk[2] <= 15 for uk in us]
+    cones = [cp.norm(uk[:2]) <= 0.25 * uk[2] for uk in us]
+    cones += [cp.norm(xk[:2]) <= 0.5 * xk[2] for xk in xs[1:]]
+    return cp.Problem(cp.Minimize(cost), cons + cones), cp.vstack(xs), cp.vstack(us), cones
+
+
+STYLES = [rows_per_stage, columns_vectorized, axis_vectorized, stage_variables]
 
 
 def _dual(c):
