@@ -338,3 +338,19 @@ def test_cone_and_box_that_do_not_meet_are_infeasible_through_cvxpy():
     prob = cp.Problem(prob.objective, prob.constraints + [u[:, 2] <= -1])
     prob.solve(solver="TINYMPC", max_iter=5000)
     assert prob.status == "infeasible"
+
+
+def test_a_norm_bound_that_gets_a_cost_later_is_refused():
+    """The epigraph variable of cp.norm was eliminated with zero cost; a Parameter that gives
+    the norm a linear cost in a later call (DPP: same matrices) is refused, not ignored."""
+    w = cp.Parameter(nonneg=True, value=0.0)
+    prob, x, u, cones = rows_per_stage(N=6)
+    thrust = cp.norm(u[1, :2])
+    prob = cp.Problem(cp.Minimize(prob.objective.expr + w * thrust),
+                      prob.constraints[:-len(cones)] + [thrust <= 0.25 * u[1, 2]])
+    prob.solve(solver="TINYMPC")
+    assert prob.status == "optimal"
+    assert prob.solver_stats.extra_stats["problem"].u_cones.num_cones == 1
+    w.value = 1.0
+    with pytest.raises(SolverError, match="auxiliary-variable"):
+        prob.solve(solver="TINYMPC")

@@ -118,6 +118,13 @@ class Epigraphs:
     def vectors(self, qp, soc):
         """The reduced QP's ``(q, h, b, lb, ub)`` and the reduced cone offsets."""
         k, kr = self.keep, self.keep_rows
+        cost = np.flatnonzero(qp.q[self.vars] != 0.0)
+        if len(cost):
+            v = int(self.vars[cost[0]])
+            template = ("variable {variable}, eliminated as the bound of a norm, has a linear "
+                        "cost now")
+            raise NotMPCStructuredError("auxiliary-variable", template.format(variable=v),
+                                        np.array([v]), template)
         d = soc.d + self.M @ qp.h
         return (qp.q[k], qp.h[kr], qp.b, qp.lb[k], qp.ub[k]), d
 
