@@ -3,8 +3,9 @@
 CVXPY has no plugin mechanism, so TinyMPC is registered in CVXPY's solver tables
 (``cvxpy.reductions.solvers.defines``: ``SOLVER_MAP_QP``, ``QP_SOLVERS``,
 ``INSTALLED_SOLVERS``; for problems with second-order cones ``SOLVER_MAP_CONIC``,
-``CONIC_SOLVERS``, ``INSTALLED_CONIC_SOLVERS``) in place. ``import tinympc`` calls :func:`autoregister`,
-which never imports CVXPY itself (importing CVXPY takes most of a second):
+``CONIC_SOLVERS``, ``INSTALLED_CONIC_SOLVERS``) in place. ``import tinympc`` calls
+:func:`autoregister`, which never imports CVXPY itself (importing CVXPY takes most of a
+second):
 
 - if CVXPY is already imported, TINYMPC is registered at once;
 - otherwise, if CVXPY is installed, a finder on ``sys.meta_path`` waits for
@@ -23,7 +24,8 @@ from .._import_hook import when_imported
 
 SOLVER_NAME = "TINYMPC"
 
-__all__ = ["TINYMPC", "TINYMPCConic", "SOLVER_NAME", "register", "autoregister", "is_registered", "compare"]
+__all__ = ["TINYMPC", "TINYMPCConic", "SOLVER_NAME", "register", "autoregister",
+           "is_registered", "compare"]
 
 
 def register():

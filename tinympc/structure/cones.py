@@ -1,4 +1,4 @@
-"""Second-order cone rows of a conic program read as per-stage cones (:class:`~tinympc.sets.ConeSets`).
+"""Second-order cone rows of a conic program, read as per-stage cones (``ConeSets``).
 
 A conic program adds to the QP of :func:`tinympc.structure.detect` the rows
 
