@@ -84,7 +84,22 @@ def stage_variables(x0=X0, N=20):
     return cp.Problem(cp.Minimize(cost), cons + cones), cp.vstack(xs), cp.vstack(us), cones
 
 
-STYLES = [rows_per_stage, columns_vectorized, axis_vectorized, stage_variables]
+def matrix_form(x0=X0, N=20):
+    """Whole-horizon matrix expressions: x[1:] == x[:-1] A' + u B' + f, the box as Variable
+    bounds=, both cone families as cp.norm(., axis=1)."""
+    p = MODEL
+    x = cp.Variable((N, p.n), name="x")
+    u = cp.Variable((N - 1, p.m), name="u", bounds=[np.tile(U_LO, (N - 1, 1)),
+                                                     np.tile(U_HI, (N - 1, 1))])
+    cost = 0.5 * (cp.sum_squares(x[:-1] @ np.linalg.cholesky(p.Q))
+                  + cp.quad_form(x[-1], p.Qf) + cp.sum_squares(u @ np.linalg.cholesky(p.R)))
+    cons = [x[0] == x0, x[1:] == x[:-1] @ p.A.T + u @ p.B.T + p.f]
+    cones = [cp.norm(u[:, :2], axis=1) <= 0.25 * u[:, 2],
+             cp.norm(x[1:, :2], axis=1) <= 0.5 * x[1:, 2]]
+    return cp.Problem(cp.Minimize(cost), cons + cones), x, u, cones
+
+
+STYLES = [rows_per_stage, columns_vectorized, axis_vectorized, stage_variables, matrix_form]
 
 
 def _dual(c):
