@@ -322,29 +322,31 @@ def test_detect_reads_cone_rows_and_returns_their_duals():
     assert np.array_equal(st.u_index, qp.u_index) and np.array_equal(st.x_index, qp.x_index)
     assert st.problem.u_cones.indices[0].tolist() == [0, 1, 2]
     assert st.problem.x_cones.indices[0].tolist() == [0, 1, 2]
-    for x0 in (X0, None):
-        if x0 is None:           # the next MPC step: a new x0 in b only
-            x0 = res.solution.x[1]
-            b = args[5].copy()
-            b[:6] = x0
-            st.update(args[1], args[3], b, args[6], args[7], soc[1])
-        res = st.solve(**NATIVE_TIGHT)
-        status, xr, ur, obj = reference(st.problem, x0)
-        eta = reference.cone_multipliers
-        assert res.status == "solved"
-        v = res.x
-        assert np.abs(v[qp.u_index] - ur).max() <= 1e-6
-        assert np.abs(v[qp.x_index] - xr).max() <= 1e-6
-        assert res.primal_residual <= 1e-9 and res.dual_residual <= 1e-8
-        s = soc[1] - soc[0] @ v
-        w = res.z_soc
-        for a in range(0, len(w), 3):
-            assert w[a] >= np.linalg.norm(w[a + 1:a + 3]) - 1e-12
-            assert abs(s[a:a + 3] @ w[a:a + 3]) <= 1e-8
-        scale = max(eta.values())
-        z_epi = res.z[-len(t):]
-        assert max(abs(z_epi[k] - eta["u", k, 0]) for k in range(len(t))) <= 1e-6 * scale
-        assert np.allclose(v[t], 0.25 * v[qp.u_index[:, 2]])
+    first = _check_conic_result(st, st.solve(**NATIVE_TIGHT), X0, soc, qp, t, reference)
+    x1 = first.solution.x[1]           # the next MPC step: a new x0 in b only
+    b = args[5].copy()
+    b[:6] = x1
+    st.update(args[1], args[3], b, args[6], args[7], soc[1])
+    _check_conic_result(st, st.solve(**NATIVE_TIGHT), x1, soc, qp, t, reference)
+
+
+def _check_conic_result(st, res, x0, soc, qp, t, reference):
+    status, xr, ur, obj = reference(st.problem, x0)
+    eta = reference.cone_multipliers
+    assert res.status == "solved"
+    v = res.x
+    assert np.abs(v[qp.u_index] - ur).max() <= 1e-6
+    assert np.abs(v[qp.x_index] - xr).max() <= 1e-6
+    assert res.primal_residual <= 1e-9 and res.dual_residual <= 1e-8
+    s, w = soc[1] - soc[0] @ v, res.z_soc
+    for a in range(0, len(w), 3):       # duals in the cones, complementary
+        assert w[a] >= np.linalg.norm(w[a + 1:a + 3]) - 1e-12
+        assert abs(s[a:a + 3] @ w[a:a + 3]) <= 1e-8
+    scale = max(eta.values())
+    z_epi = res.z[-len(t):]
+    assert max(abs(z_epi[k] - eta["u", k, 0]) for k in range(len(t))) <= 1e-6 * scale
+    assert np.allclose(v[t], 0.25 * v[qp.u_index[:, 2]])
+    return res
 
 
 def test_cone_and_box_that_do_not_meet_are_infeasible_through_cvxpy():

@@ -156,6 +156,24 @@ def _fail(rule, message):
     raise NotMPCStructuredError(rule, message)
 
 
+_NAMES = {0: "x", 1: "u"}
+
+
+def _stage_maps(nv, x_index, u_index):
+    """Kind (0 state, 1 input, -1 none), stage and position of every variable."""
+    N, n = x_index.shape
+    K, m = u_index.shape
+    kind, stage, pos = (np.full(nv, -1) for _ in range(3))
+    valid = x_index >= 0
+    kind[x_index[valid]] = 0
+    stage[x_index[valid]] = np.repeat(np.arange(N), n).reshape(N, n)[valid]
+    pos[x_index[valid]] = np.tile(np.arange(n), (N, 1))[valid]
+    kind[u_index.ravel()] = 1
+    stage[u_index.ravel()] = np.repeat(np.arange(K), m)
+    pos[u_index.ravel()] = np.tile(np.arange(m), K)
+    return kind, stage, pos
+
+
 class StageCones:
     """The cone rows of a QP whose stages are known, as ``x_cones`` / ``u_cones``.
 
@@ -164,93 +182,93 @@ class StageCones:
     """
 
     def __init__(self, soc, x_index, u_index):
-        nv = soc.C.shape[1]
-        N, n = x_index.shape
-        K, m = u_index.shape
-        kind, stage, pos = (np.full(nv, -1) for _ in range(3))
-        valid = x_index >= 0
-        kind[x_index[valid]] = 0
-        stage[x_index[valid]] = np.repeat(np.arange(N), n).reshape(N, n)[valid]
-        pos[x_index[valid]] = np.tile(np.arange(n), (N, 1))[valid]
-        kind[u_index.ravel()] = 1
-        stage[u_index.ravel()] = np.repeat(np.arange(K), m)
-        pos[u_index.ravel()] = np.tile(np.arange(m), K)
-        self.soc, self.N = soc, N
+        self.soc = soc
         C = soc.C
+        kind, stage, pos = _stage_maps(C.shape[1], x_index, u_index)
         nnz = np.diff(C.indptr)
+        self.used = nnz == 1                       # rows with one variable (others are 0)
         rows = np.flatnonzero(nnz >= 1)
         col = np.full(C.shape[0], -1)
         col[rows] = C.indices[C.indptr[rows]]
-        coef = np.zeros(C.shape[0])
-        coef[rows] = C.data[C.indptr[rows]]
+        self.row_coef = np.zeros(C.shape[0])
+        self.row_coef[rows] = C.data[C.indptr[rows]]
+        self.row_var = col
+        self.row_kind, self.row_stage, self.row_pos = (np.where(col >= 0, a[col], -1)
+                                                       for a in (kind, stage, pos))
         cone = soc.cone_of_rows()
-        for j in np.unique(cone[nnz >= 2]):
-            r = int(np.flatnonzero((cone == j) & (nnz >= 2))[0])
-            _fail("cone-affine", f"cone {j}: row {r - soc.starts[j]} combines "
-                                 f"{int(nnz[r])} variables (a cone argument must select "
-                                 "single states or inputs)")
-        self.row_kind, self.row_stage, self.row_pos = kind[col], stage[col], pos[col]
-        self.row_coef = coef
-        self.used = nnz == 1
-        self.x1_rows = self.used & (self.row_kind == 0) & (self.row_stage == 0) & valid[0].all()
-        names = {0: "x", 1: "u"}
+        multi = np.flatnonzero(nnz >= 2)
+        if len(multi):
+            r, j = int(multi[0]), int(cone[multi[0]])
+            _fail("cone-affine", f"cone {j}: row {r - soc.starts[j]} combines {int(nnz[r])} "
+                                 "variables (a cone argument must select single states or "
+                                 "inputs)")
         found = {}            # (kind, I, a) -> {stage: c}
-        for j, (a0, p) in enumerate(zip(soc.starts, soc.dims)):
-            sl = slice(a0, a0 + p)
-            if np.any(self.used[sl] & (col[sl] >= 0) & (kind[np.maximum(col[sl], 0)] < 0)):
-                v = int(col[sl][self.used[sl] & (kind[np.maximum(col[sl], 0)] < 0)][0])
-                template = (f"cone {j} uses variable {{variable}}, which is no state or input "
-                            "of a stage (nor the bound of a norm that can be eliminated: a "
-                            "zero-cost variable in one inequality row)")
-                raise NotMPCStructuredError("cone-variable", template.format(variable=v),
-                                            np.array([v]), template)
-            if not self.used[a0] or -coef[a0] <= 0:
-                _fail("cone-form", f"cone {j}: its axis (first) row must be a positive multiple "
-                                   "of one state or input")
-            ks = {(int(self.row_kind[r]), int(self.row_stage[r])) for r in range(a0, a0 + p)
-                  if self.used[r]}
-            if len(ks) > 1:
-                (k1, s1), (k2, s2) = sorted(ks)[:2]
-                what = "two stages" if s1 != s2 else "states with inputs"
-                _fail("cone-coupling", f"cone {j} couples {what} ({names[k1]}_{s1 + 1} with "
-                                       f"{names[k2]}_{s2 + 1}): a cone must be on one stage's "
-                                       "states or one stage's inputs")
-            k, s = ks.pop()
-            xr = [r for r in range(a0 + 1, a0 + p) if self.used[r]]
-            comps = [int(self.row_pos[r]) for r in xr]
-            axis = int(self.row_pos[a0])
-            if not xr:
-                _fail("cone-form", f"cone {j} on {names[k]}_{s + 1} has no components besides "
-                                   "its axis (a sign constraint, not a cone)")
-            if len(set(comps)) < len(comps) or axis in comps:
-                _fail("cone-form", f"cone {j} on {names[k]}_{s + 1} uses a component twice")
-            scales = np.abs(coef[xr])
-            if np.ptp(scales) > SCALE_TOL * scales.max():
-                _fail("cone-form", f"cone {j} on {names[k]}_{s + 1} scales its components "
-                                   f"differently (|s| from {scales.min():.6g} to "
-                                   f"{scales.max():.6g}): only ||v_I|| <= c v_a fits")
-            key = (k, tuple(sorted(comps)), axis)
+        for j in range(len(soc.dims)):
+            key, s, c = self._read(j)
             per_stage = found.setdefault(key, {})
             if s in per_stage:
-                _fail("cone-overlap", f"two cones on the same components of {names[k]}_{s + 1}")
-            per_stage[s] = -coef[a0] / float(scales.max())
-        self.x_cones, self.u_cones = [], []
-        for k, stages in ((0, N), (1, K)):
-            keys = [key for key in found if key[0] == k]
-            owner = {}
-            for key in keys:
-                for i in key[1] + (key[2],):
-                    if i in owner:
-                        _fail("cone-overlap", f"two cones on {names[k]} share component {i} "
-                                              f"(cones {list(owner[i][1]) + [owner[i][2]]} and "
-                                              f"{list(key[1]) + [key[2]]}): ConeSets needs "
-                                              "disjoint components")
-                    owner[i] = key
-                c = np.full(stages, np.inf)
-                for s, val in found[key].items():
-                    c[s] = val
-                (self.x_cones if k == 0 else self.u_cones).append((list(key[1]) + [key[2]], c))
+                _fail("cone-overlap", f"two cones on the same components of "
+                                      f"{_NAMES[key[0]]}_{s + 1}")
+            per_stage[s] = c
+        stages = {0: x_index.shape[0], 1: u_index.shape[0]}
+        self.x_cones, self.u_cones = (self._cone_sets(found, k, stages[k]) for k in (0, 1))
+        self.x1_rows = (self.used & (self.row_kind == 0) & (self.row_stage == 0)
+                        & bool((x_index[0] >= 0).all()))
         self.check(soc.d)
+
+    def _read(self, j):
+        """Cone ``j`` as ``((kind, sorted I, a), stage, c)``, or the rule it breaks."""
+        a0, p = int(self.soc.starts[j]), int(self.soc.dims[j])
+        rows = np.arange(a0, a0 + p)[self.used[a0:a0 + p]]
+        stray = rows[self.row_kind[rows] < 0]
+        if len(stray):
+            v = int(self.row_var[stray[0]])
+            template = (f"cone {j} uses variable {{variable}}, which is no state or input "
+                        "of a stage (nor the bound of a norm that can be eliminated: a "
+                        "zero-cost variable in one inequality row)")
+            raise NotMPCStructuredError("cone-variable", template.format(variable=v),
+                                        np.array([v]), template)
+        if not self.used[a0] or -self.row_coef[a0] <= 0:
+            _fail("cone-form", f"cone {j}: its axis (first) row must be a positive multiple "
+                               "of one state or input")
+        groups = sorted({(int(self.row_kind[r]), int(self.row_stage[r])) for r in rows})
+        if len(groups) > 1:
+            (k1, s1), (k2, s2) = groups[:2]
+            what = "two stages" if s1 != s2 else "states with inputs"
+            _fail("cone-coupling", f"cone {j} couples {what} ({_NAMES[k1]}_{s1 + 1} with "
+                                   f"{_NAMES[k2]}_{s2 + 1}): a cone must be on one stage's "
+                                   "states or one stage's inputs")
+        (k, s), where = groups[0], f"cone {j} on {_NAMES[groups[0][0]]}_{groups[0][1] + 1}"
+        comps, axis = self.row_pos[rows[1:]].tolist(), int(self.row_pos[a0])
+        if not comps:
+            _fail("cone-form", f"{where} has no components besides its axis (a sign "
+                               "constraint, not a cone)")
+        if len(set(comps)) < len(comps) or axis in comps:
+            _fail("cone-form", f"{where} uses a component twice")
+        scales = np.abs(self.row_coef[rows[1:]])
+        if np.ptp(scales) > SCALE_TOL * scales.max():
+            _fail("cone-form", f"{where} scales its components differently (|s| from "
+                               f"{scales.min():.6g} to {scales.max():.6g}): only "
+                               "||v_I|| <= c v_a fits")
+        return (k, tuple(sorted(comps)), axis), s, -self.row_coef[a0] / float(scales.max())
+
+    @staticmethod
+    def _cone_sets(found, k, stages):
+        """The ``(indices, c)`` of one side's cones (disjoint components, or the rule)."""
+        cones, owner = [], {}
+        for key in (key for key in found if key[0] == k):
+            indices = list(key[1]) + [key[2]]
+            for i in indices:
+                if i in owner:
+                    _fail("cone-overlap", f"two cones on {_NAMES[k]} share component {i} "
+                                          f"(cones {owner[i]} and {indices}): ConeSets "
+                                          "needs disjoint components")
+                owner[i] = indices
+            c = np.full(stages, np.inf)
+            for s, val in found[key].items():
+                c[s] = val
+            cones.append((indices, c))
+        return cones
 
     def check(self, d):
         """The cones' offsets must be zero (``cone-affine`` otherwise); stores them."""
