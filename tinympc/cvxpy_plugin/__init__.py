@@ -1,9 +1,11 @@
 """CVXPY integration: ``prob.solve(solver="TINYMPC")`` for MPC-structured problems.
 
-CVXPY has no plugin mechanism, so TinyMPC is registered in CVXPY's solver table
+CVXPY has no plugin mechanism, so TinyMPC is registered in CVXPY's solver tables
 (``cvxpy.reductions.solvers.defines``: ``SOLVER_MAP_QP``, ``QP_SOLVERS``,
-``INSTALLED_SOLVERS``) in place. ``import tinympc`` calls :func:`autoregister`,
-which never imports CVXPY itself (importing CVXPY takes most of a second):
+``INSTALLED_SOLVERS``; for problems with second-order cones ``SOLVER_MAP_CONIC``,
+``CONIC_SOLVERS``, ``INSTALLED_CONIC_SOLVERS``) in place. ``import tinympc`` calls
+:func:`autoregister`, which never imports CVXPY itself (importing CVXPY takes most of a
+second):
 
 - if CVXPY is already imported, TINYMPC is registered at once;
 - otherwise, if CVXPY is installed, a finder on ``sys.meta_path`` waits for
@@ -22,7 +24,8 @@ from .._import_hook import when_imported
 
 SOLVER_NAME = "TINYMPC"
 
-__all__ = ["TINYMPC", "SOLVER_NAME", "register", "autoregister", "is_registered", "compare"]
+__all__ = ["TINYMPC", "TINYMPCConic", "SOLVER_NAME", "register", "autoregister",
+           "is_registered", "compare"]
 
 
 def register():
@@ -35,12 +38,20 @@ def register():
     """
     from cvxpy.reductions.solvers import defines
 
-    from .solver import TINYMPC
+    from .solver import TINYMPC, TINYMPCConic
 
     if not isinstance(defines.SOLVER_MAP_QP.get(SOLVER_NAME), TINYMPC):
         defines.SOLVER_MAP_QP[SOLVER_NAME] = TINYMPC()
     if SOLVER_NAME not in defines.QP_SOLVERS:
         defines.QP_SOLVERS.append(SOLVER_NAME)
+    # problems with second-order cones: CVXPY's conic table (it takes the QP interface
+    # whenever that one can solve the problem)
+    if not isinstance(defines.SOLVER_MAP_CONIC.get(SOLVER_NAME), TINYMPCConic):
+        defines.SOLVER_MAP_CONIC[SOLVER_NAME] = TINYMPCConic()
+    if SOLVER_NAME not in defines.CONIC_SOLVERS:
+        defines.CONIC_SOLVERS.append(SOLVER_NAME)
+    if SOLVER_NAME not in defines.INSTALLED_CONIC_SOLVERS:
+        defines.INSTALLED_CONIC_SOLVERS.append(SOLVER_NAME)
     if SOLVER_NAME not in defines.INSTALLED_SOLVERS:
         defines.INSTALLED_SOLVERS.append(SOLVER_NAME)
     return True
@@ -71,7 +82,7 @@ def compare(prob, solvers=("TINYMPC", "OSQP", "CLARABEL"), **kwargs):
 
 
 def __getattr__(name):
-    if name == "TINYMPC":
-        from .solver import TINYMPC
-        return TINYMPC
+    if name in ("TINYMPC", "TINYMPCConic"):
+        from . import solver
+        return getattr(solver, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
