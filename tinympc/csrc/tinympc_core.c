@@ -551,17 +551,30 @@ static int project_all(const tiny_sets *sets, int first, const tiny_float *X, co
     return TINY_OK;
 }
 
+/* Cone j of stage k: 0 when absent there (coefficient +inf); else its coefficient c, its
+ * components idx[0..q] (idx[q] the axis) and the norm of v over idx[0..q-1]. */
+static int cone_at(const tiny_cones *cones, int k, int j, const tiny_float *v, tiny_float *c,
+                   const int **idx, int *q, tiny_float *norm)
+{
+    tiny_float ss = 0;
+    int i;
+    *c = cones->coef[(long)k * cones->num_cones + j];
+    if (!isfinite(*c)) return 0;
+    *idx = cones->index + cones->offset[j];
+    *q = cones->offset[j + 1] - cones->offset[j] - 1;
+    for (i = 0; i < *q; ++i) ss += v[(*idx)[i]] * v[(*idx)[i]];
+    *norm = TINY_SQRT(ss);
+    return 1;
+}
+
 void tiny_project_cones(const tiny_cones *cones, int k, tiny_float *v)
 {
-    int j, i;
+    int j, i, q;
+    const int *idx;
+    tiny_float c, s, t, alpha;
     for (j = 0; j < cones->num_cones; ++j) {
-        const tiny_float c = cones->coef[(long)k * cones->num_cones + j];
-        const int *idx = cones->index + cones->offset[j];
-        const int q = cones->offset[j + 1] - cones->offset[j] - 1;   /* axis: idx[q] */
-        tiny_float ss = 0, s, t = v[idx[q]], alpha;
-        if (!isfinite(c)) continue;
-        for (i = 0; i < q; ++i) ss += v[idx[i]] * v[idx[i]];
-        s = TINY_SQRT(ss);
+        if (!cone_at(cones, k, j, v, &c, &idx, &q, &s)) continue;
+        t = v[idx[q]];
         if (s <= c * t) continue;                 /* inside */
         if (c * s <= -t) {                        /* in the polar cone: the apex */
             for (i = 0; i <= q; ++i) v[idx[i]] = 0;
@@ -575,17 +588,11 @@ void tiny_project_cones(const tiny_cones *cones, int k, tiny_float *v)
 
 tiny_float tiny_cone_violation(const tiny_cones *cones, int k, const tiny_float *v)
 {
-    tiny_float viol = 0;
-    int j, i;
-    for (j = 0; j < cones->num_cones; ++j) {
-        const tiny_float c = cones->coef[(long)k * cones->num_cones + j];
-        const int *idx = cones->index + cones->offset[j];
-        const int q = cones->offset[j + 1] - cones->offset[j] - 1;
-        tiny_float ss = 0;
-        if (!isfinite(c)) continue;
-        for (i = 0; i < q; ++i) ss += v[idx[i]] * v[idx[i]];
-        viol = tiny_max(viol, TINY_SQRT(ss) - c * v[idx[q]]);
-    }
+    tiny_float viol = 0, c, s;
+    const int *idx;
+    int j, q;
+    for (j = 0; j < cones->num_cones; ++j)
+        if (cone_at(cones, k, j, v, &c, &idx, &q, &s)) viol = tiny_max(viol, s - c * v[idx[q]]);
     return viol;
 }
 
@@ -811,17 +818,14 @@ static tiny_float support_bound(const tiny_sets *sets, int k, const tiny_float *
 static tiny_float cone_support_bound(const tiny_cones *cones, int k, const tiny_float *d,
                                      tiny_float tol, tiny_float *free)
 {
-    int j, i;
+    tiny_float c, s;
+    const int *idx;
+    int j, i, q;
     for (i = 0; i < cones->dim; ++i) free[i] = 1;
     for (j = 0; j < cones->num_cones; ++j) {
-        const tiny_float c = cones->coef[(long)k * cones->num_cones + j];
-        const int *idx = cones->index + cones->offset[j];
-        const int q = cones->offset[j + 1] - cones->offset[j] - 1;
-        tiny_float ss = 0;
-        if (!isfinite(c)) continue;
+        if (!cone_at(cones, k, j, d, &c, &idx, &q, &s)) continue;
         for (i = 0; i <= q; ++i) free[idx[i]] = 0;
-        for (i = 0; i < q; ++i) ss += d[idx[i]] * d[idx[i]];
-        if (c * TINY_SQRT(ss) + d[idx[q]] > tol) return TINY_INF;
+        if (c * s + d[idx[q]] > tol) return TINY_INF;
     }
     for (i = 0; i < cones->dim; ++i)
         if (free[i] != 0 && TINY_FABS(d[i]) > tol) return TINY_INF;
