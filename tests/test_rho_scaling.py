@@ -105,3 +105,19 @@ def test_bad_rho_scaling_is_refused(value, message):
     with pytest.raises(SettingsError, match="rho_scaling") as err:
         tinympc.Settings(rho_scaling=value)
     assert message in str(err.value)
+
+
+def test_generated_code_uses_both_penalties(tmp_path):
+    """The generated project carries the inputs' penalty ratio: on the host (double) it runs
+    the Python solver's iterations and first inputs with rho_scaling="auto"."""
+    from test_codegen import _compare_closed_loop, _need, _records
+    from tinympc.codegen import mcu
+    _need("host")
+    prob, x0 = landing_step()
+    settings = dict(rho_scaling="auto", max_iter=2000, eps_abs=1e-6, eps_rel=1e-6)
+    folder = tinympc.TinyMPC(prob, **settings).codegen(str(tmp_path / "r"), use_float=False,
+                                                       x0=x0, steps=3)
+    with open(folder + "/tinympc_data.c") as fh:
+        assert ".input_rho_ratio = 6.47" in fh.read()
+    records = _records(mcu.run(mcu.build(folder, "host"), "host"))
+    _compare_closed_loop(records, tinympc.TinyMPC(prob, engine="numpy", **settings), atol=1e-8)
