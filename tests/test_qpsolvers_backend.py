@@ -314,9 +314,8 @@ def test_a_matrix_changed_in_place_is_never_missed(x0_mode):
     a = qp["A"].copy()
     qp["A"].data[np.argmax(np.abs(qp["A"].data))] *= 1.01    # a dynamics coefficient
     assert a.nnz == qp["A"].nnz
-    with pytest.raises(tinympc.NotMPCStructuredError, match="time-varying-dynamics"):
-        solve()
-    assert cache.misses == 3
+    varying = solve().extras["structure"]          # one stage's dynamics differ: a new one
+    assert varying is not second and cache.misses == 3
     qp["A"] = a                                      # back to time-invariant dynamics
     before = solve()
     assert before.extras["structure"] is second and cache.hits == 1

@@ -72,14 +72,15 @@ def non_convex(P, E, G, h, xi, ui):
 
 
 MUTATIONS = {
-    "time-varying-dynamics": time_varying,
     "cost-coupling": cost_two_stages,
     "cost-coupling/state-input": cost_state_input,
     "constraint-coupling": constraint_two_stages,
     "constraint-coupling/state-input": constraint_state_input,
-    "time-varying-cost": time_varying_cost,
     "non-convex": non_convex,
 }
+
+# still MPC: time-varying data (read into a time-varying MPCProblem)
+TIME_VARYING = {"time-varying/dynamics": time_varying, "time-varying/cost": time_varying_cost}
 
 
 @pytest.mark.parametrize("order", ORDERS)
@@ -101,15 +102,33 @@ def test_each_rule_is_named(name, order):
         assert "x_3" in str(info.value) and "x_4" in str(info.value)
 
 
-def test_time_varying_affine_term():
+def _assert_is_the_qp(st, qp, rng):
+    """Rollouts of the detected problem satisfy the QP's equality rows, and the QP's and the
+    MPC objectives differ by one constant (x_1's terms)."""
+    p, s = st.problem, st._s
+    A, P = sp.csr_matrix(qp["A"]), sp.csr_matrix(qp["P"])
+    offsets = []
+    for _ in range(2):
+        u = rng.uniform(-1, 1, (p.N - 1, p.m))
+        x = p.rollout(st.x0, u)
+        v = s.primal(x, u)
+        assert np.max(np.abs(A @ v - qp["b"])) <= 1e-9 * max(1.0, np.max(np.abs(v)))
+        offsets.append(0.5 * v @ (P @ v) + qp["q"] @ v - p.objective(x, u))
+    assert offsets[0] == pytest.approx(offsets[1], rel=1e-9, abs=1e-9)
+
+
+def test_time_varying_affine_term_is_read_per_stage():
     rng = np.random.default_rng(2)
     prob = random_problem(rng, n=3, m=2, N=6)
     base = tinympc.to_qp(prob, np.zeros(3))
     b = base.b.copy()
-    b[3 * 3] += 0.5                         # f differs at one stage
-    with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        detect(base.P, base.q, base.G, base.h, base.A, b, base.lb, base.ub)
-    assert info.value.rule == "time-varying-affine"
+    b[3 * 3] += 0.5                         # f differs at one stage (rows 9..11 define x_4)
+    st = detect(base.P, base.q, base.G, base.h, base.A, b, base.lb, base.ub)
+    p = st.problem
+    assert p.f.shape == (5, 3) and p.A.shape == (3, 3)     # only f is per stage
+    changed = np.flatnonzero(np.max(np.abs(p.f - p.f[0]), axis=1) > 0.1)
+    assert changed.tolist() == [2]          # the transition x_3 -> x_4
+    np.testing.assert_allclose(np.abs(p.f[2] - p.f[0]).max(), 0.5, rtol=1e-12)
 
 
 def test_free_initial_state():
@@ -155,7 +174,7 @@ def test_qpsolvers_test_problems_are_not_mpc(name):
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 4), m=st.integers(1, 3),
        N=st.integers(3, 7), order=st.sampled_from(ORDERS), x0_mode=st.sampled_from(X0_MODES),
-       mutation=st.sampled_from([None, None, None] + sorted(MUTATIONS)))
+       mutation=st.sampled_from([None, None, None] + sorted(MUTATIONS) + sorted(TIME_VARYING)))
 def test_property_recovers_dynamics_and_weights_or_rejects(seed, n, m, N, order, x0_mode,
                                                           mutation):
     rng = np.random.default_rng(seed)
@@ -167,7 +186,7 @@ def test_property_recovers_dynamics_and_weights_or_rejects(seed, n, m, N, order,
         # x_2 - B u_1 = c and one more block: terminal state and input are both single-row
         # variables of the last block, with no middle block to learn A from (documented limit)
         x0_mode = "eq"
-    mutate = MUTATIONS[mutation] if mutation else None
+    mutate = {**MUTATIONS, **TIME_VARYING}[mutation] if mutation else None
     qp, xi, ui = build(prob, x0, rng, order=order, x0_mode=x0_mode, mutate=mutate)
     if mutation is None:
         stc = detect(**qp)
@@ -189,6 +208,10 @@ def test_property_recovers_dynamics_and_weights_or_rejects(seed, n, m, N, order,
             assert np.max(np.abs(stc.x0 - x0[px])) <= 1e-12
         else:
             assert np.max(np.abs(stc.x0 - x0[px])) <= 1e-8
+    elif mutation in TIME_VARYING:
+        stc = detect(**qp)
+        assert stc.problem.time_varying
+        _assert_is_the_qp(stc, qp, rng)
     else:
         with pytest.raises(tinympc.NotMPCStructuredError) as info:
             detect(**qp)
@@ -247,38 +270,33 @@ def _changed_transition(k):
 
 
 @pytest.mark.parametrize("order", ORDERS)
-@pytest.mark.parametrize("x0_mode", ["eq", "box"])
+@pytest.mark.parametrize("x0_mode", ["eq", "box", "eliminated"])
 @pytest.mark.parametrize("k", [0, 2, 6])
-def test_time_varying_dynamics_names_the_transition_forwards(k, x0_mode, order):
+def test_one_changed_transition_is_read_as_its_own_a(k, x0_mode, order):
+    """A changed A in the transition x_{k+1} -> x_{k+2} (one entry) is that stage's A_k; the
+    other stages keep the time-invariant A (and B, f, Q, R stay single arrays)."""
     rng = np.random.default_rng(5)
     prob = random_problem(rng, n=3, m=2, N=8)
     x0 = rng.uniform(-1, 1, prob.n)
     qp, _, _ = build(prob, x0, rng, order=order, x0_mode=x0_mode, mutate=_changed_transition(k))
-    with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        detect(**qp)
-    assert info.value.rule == "time-varying-dynamics"
-    assert f"the dynamics of the transition x_{k + 1} -> x_{k + 2} differ from those of " \
-           "x_4 -> x_5" in str(info.value)
+    st = detect(**qp)
+    p = st.problem
+    if k == 0 and x0_mode == "eliminated":
+        # the QP has no A_1 to change: the changed entry multiplied x0, a constant
+        assert not p.time_varying
+    else:
+        assert p.A.shape == (7, 3, 3) and p.B.ndim == 2 and p.Q.ndim == 2 and p.R.ndim == 2
+        changed = np.flatnonzero(np.max(np.abs(p.A - p.A[4]), axis=(1, 2)) > 1e-6)
+        assert changed.tolist() == [k]
+    _assert_is_the_qp(st, qp, rng)
 
 
-def test_time_varying_affine_term_names_the_transition():
-    rng = np.random.default_rng(2)
-    prob = random_problem(rng, n=3, m=2, N=6)
-    base = tinympc.to_qp(prob, np.zeros(3))
-    b = base.b.copy()
-    b[3 * 3] += 0.5                         # rows 9..11 define x_4
-    with pytest.raises(tinympc.NotMPCStructuredError,
-                       match="the affine term of the transition x_3 -> x_4 differs from that of "
-                             "x_1 -> x_2"):
-        detect(base.P, base.q, base.G, base.h, base.A, b, base.lb, base.ub)
-
-
-def test_time_varying_cost_names_the_stage_variable():
+def test_time_varying_cost_is_read_per_stage():
     rng = np.random.default_rng(8)
     prob = random_problem(rng, n=3, m=2, N=6)
     x0 = rng.uniform(-1, 1, prob.n)
     qp, _, _ = build(prob, x0, rng, order="states_first", x0_mode="eq", mutate=time_varying_cost)
-    with pytest.raises(tinympc.NotMPCStructuredError,
-                       match=r"\(time-varying-cost\): the state weight of x_3 differs from that "
-                             "of x_2"):
-        detect(**qp)
+    p = detect(**qp).problem
+    assert p.Q.shape == (5, 3, 3) and p.A.ndim == 2
+    changed = np.flatnonzero(np.max(np.abs(p.Q - p.Q[1]), axis=(1, 2)) > 1e-6)
+    assert changed.tolist() == [2]          # the state weight of x_3

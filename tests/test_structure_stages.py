@@ -1,6 +1,6 @@
 """The stage graph reads every stage's data: per-stage A_k, B_k, f_k, Q_k, R_k of a
-time-varying QP are read exactly (in any order, scaled, every x0 form), and the MPC problem
-refuses them with the rule that names the first stage that differs."""
+time-varying QP are read exactly (in any order, scaled, every x0 form) into a time-varying
+MPC problem (per-stage arrays only for what differs)."""
 
 import zlib
 
@@ -84,15 +84,25 @@ def test_per_stage_dynamics_and_weights_are_read(order, x0_mode):
     assert stages["f"].shape == (N - 1 - first, n) and stages["Qf"].shape == (n, n)
     np.testing.assert_allclose(stages["Q"][2], Q[2][np.ix_(px[2 - first], px[2 - first])],
                                atol=1e-10)
-    # MPCProblem takes time-invariant data: the QP is refused, naming the first transition
-    with pytest.raises(tinympc.NotMPCStructuredError) as info:
-        tinympc.structure.detect(**qp)
-    assert info.value.rule == "time-varying-dynamics"
-    assert "the dynamics of the transition x_1 -> x_2 differ from those of" in str(info.value)
+    # the time-varying MPCProblem holds them per stage (x_1's weight is Q_2's, an eliminated
+    # x_1's A_1 the reference block's)
+    p = tinympc.structure.detect(**qp).problem
+    assert p.time_varying and p.A.shape == (N - 1, n, n) and p.B.shape == (N - 1, n, m)
+    for k in range(first, N - 1):
+        np.testing.assert_allclose(p.A[k], st.chain.A[k], atol=1e-12)
+    np.testing.assert_allclose(p.B, st.chain.B, atol=1e-12)
+    np.testing.assert_allclose(p.Q[1:], stages["Q"][1:], atol=1e-12)
+    np.testing.assert_allclose(p.Q[0], stages["Q"][1], atol=1e-12)
+    # (f, R: one array when they agree at every stage in the detected numbering, which
+    # follows B_k's columns for the inputs: per stage otherwise)
+    np.testing.assert_allclose(np.broadcast_to(p.f, (N - 1, n))[first:], f, atol=1e-12)
+    np.testing.assert_allclose(np.broadcast_to(p.R, (N - 1, m, m)), st.R, atol=1e-12)
+    if first:
+        np.testing.assert_allclose(p.A[0], st.chain.A[st.chain.k0], atol=1e-12)
 
 
 @pytest.mark.parametrize("order", ORDERS)
-def test_per_stage_state_weights_are_read_and_refused(order):
+def test_per_stage_state_weights_are_read_into_a_per_stage_q(order):
     rng = np.random.default_rng(zlib.crc32(f"ltv-cost-{order}".encode()))
     n, m, N = 3, 2, 6
     prob = random_problem(rng, n=n, m=m, N=N)
@@ -106,7 +116,9 @@ def test_per_stage_state_weights_are_read_and_refused(order):
     np.testing.assert_allclose(st.chain.A[2], prob.A[np.ix_(px[1], px[1])], atol=1e-10)
     for k in range(1, N - 1):
         np.testing.assert_allclose(st.Q[k], Q[k][np.ix_(px[1], px[1])], atol=1e-10)
-    with pytest.raises(tinympc.NotMPCStructuredError,
-                       match=r"\(time-varying-cost\): the state weight of x_3 differs from "
-                             "that of x_2"):
-        tinympc.structure.detect(**qp)
+    # only Q varies: A, B, f, R stay single arrays
+    p = tinympc.structure.detect(**qp).problem
+    assert p.Q.shape == (N - 1, n, n)
+    assert (p.A.shape, p.B.shape, p.f.shape, p.R.shape) == ((n, n), (n, m), (n,), (m, m))
+    for k in range(1, N - 1):
+        np.testing.assert_allclose(p.Q[k], Q[k][np.ix_(px[1], px[1])], atol=1e-10)

@@ -30,7 +30,7 @@ class NotMPCStructuredError(ValueError):
     ----------
     rule : str
         Short name of the structural rule that failed (for example
-        ``"no-dynamics"`` or ``"time-varying-dynamics"``).
+        ``"no-dynamics"`` or ``"cost-coupling"``).
     variables : ndarray of int or None
         The QP variables the message names (for ``"unassigned-variable"``: every variable
         that belongs to no stage), so that an adapter can name them in its own terms.

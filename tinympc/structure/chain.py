@@ -205,7 +205,7 @@ class Layers:
         if K < 2:
             raise DetectionFailure(2, "too-few-stages",
                                    f"{K} block of dynamics rows found; at least 2 (N >= 3 "
-                                   "knot points) are needed to tell time-invariant dynamics")
+                                   "knot points) are needed to tell states from inputs")
         blk, var = _memberships(E, blocks)
         _check_consecutive(blk, var)
         count = np.bincount(var, minlength=E.shape[1])[var]
@@ -547,10 +547,3 @@ def time_variation(chain):
         return None
     k = int(bad[0])
     return k, "A" if errA[k] > chain.tol else "B", float(max(errA[k], errB[k]))
-
-
-def time_variation_message(chain):
-    """The message of ``time-varying-dynamics`` for :attr:`Chain.variation`."""
-    k, what, diff = chain.variation
-    return (f"the dynamics of the transition {_transition(k)} differ from those of "
-            f"{_transition(chain.k0)} (max difference {diff:.3g} in {what})")

@@ -7,7 +7,8 @@ stage's ``A_k``, ``B_k``, ``f_k``; the cost gives every stage's ``Q_k``, ``R_k``
 ``r_k`` (P may only couple variables of one stage and one kind, anything touching the fixed
 x_1 is folded into linear terms); inequality rows must touch one stage's states or inputs.
 The per-stage data become an :class:`~tinympc.MPCProblem` in one place,
-:meth:`Structure.make_problem`, which today requires them to be time-invariant.
+:meth:`Structure.model`: time-invariant arrays where every stage agrees, per-stage arrays
+(a time-varying problem) where they differ.
 """
 
 import itertools
@@ -18,8 +19,7 @@ import scipy.sparse as sp
 
 from ..errors import DataError, NotMPCStructuredError
 from ..problem import MPCProblem
-from .chain import (TOL, DetectionFailure, _transition, failure_naming, gather, peel,
-                    read_chain, time_variation_message)
+from .chain import TOL, DetectionFailure, failure_naming, gather, peel, read_chain
 
 # bound sources
 _BOX, _GROW, _EROW = 0, 1, 2
@@ -161,7 +161,7 @@ def _seed_groups(an):
     """Seeds to try, most plausible first, in groups computed only when reached."""
     fixed_multi = np.flatnonzero(an.fixed & an.in_multi)
     leaves = np.flatnonzero(an.in_multi & (an.multi_count == 1))
-    free_leaves = leaves[~an.fixed[leaves]]
+    free_leaves = _free_leaves(an)
     eq_fixed = np.flatnonzero(an.eq_fixed & an.in_multi)
     yield [("backward", free_leaves)] if len(free_leaves) else []
     yield [("forward", eq_fixed)] if len(eq_fixed) else []
@@ -221,14 +221,37 @@ def _read_seed(an, direction, seed):
     raise last
 
 
+def _free_leaves(an):
+    """Variables in exactly one dynamics row that the data do not fix (terminal states, and
+    inputs whose column of B has a single nonzero)."""
+    leaves = np.flatnonzero(an.in_multi & (an.multi_count == 1))
+    return leaves[~an.fixed[leaves]]
+
+
+def _same_reading(chain, free_leaves, direction, seed):
+    """Whether the seed would only read ``chain`` again: a forward seed that is its x_1, or,
+    when its terminal states are all the free leaves (no input among them), a seed drawn
+    from them (the seeds that tell single-row inputs from terminal states)."""
+    if direction == "forward":
+        x1 = chain.states[0]
+        return x1 is not None and np.array_equal(np.sort(x1), seed)
+    xN = np.sort(chain.states[-1])
+    return (len(xN) == len(free_leaves) and np.array_equal(xN, free_leaves)
+            and bool(np.all(np.isin(seed, free_leaves))))
+
+
 def _find_chain(an):
     """The chain of stages: the first seed's reading with time-invariant dynamics, else the
-    first reading at all (its per-stage dynamics differ), else the deepest failure."""
+    first reading at all (its per-stage dynamics differ: a time-varying problem), else the
+    deepest failure. After a time-varying reading, the seeds that would read it again are
+    skipped."""
     if not np.any(an.multi):
         _fail(1, "no-dynamics", "the QP has no equality rows linking two or more variables, "
                                 + NO_DYNAMICS)
     best, varying = None, None
     for direction, seed in _attempts(an):
+        if varying is not None and _same_reading(varying, _free_leaves(an), direction, seed):
+            continue
         try:
             chain = _read_seed(an, direction, seed)
         except DetectionFailure as exc:
@@ -322,10 +345,13 @@ def _check_convex(Q, R):
                                    f"({lam[bad[0]]:.3g}): the QP is not convex")
 
 
-def _first_differing(stack, tol):
-    """Index of the first block of ``stack`` that differs from block 0 by more than tol."""
-    bad = np.flatnonzero(np.max(np.abs(stack - stack[:1]), axis=(1, 2)) > tol)
-    return int(bad[0]) if len(bad) else None
+def _compact(stack, ref, tol):
+    """``stack[ref]`` when every entry of ``stack`` (one per stage) agrees with it within
+    ``tol``, else ``stack`` itself: the model argument of a time-invariant or a time-varying
+    :class:`~tinympc.MPCProblem`."""
+    if np.max(np.abs(stack - stack[ref]), initial=0.0) <= tol:
+        return stack[ref]
+    return stack
 
 
 def _fold_matrix(Pc, x1):
@@ -451,7 +477,7 @@ class Structure:
         self.x0_only = (len(nonx1_fix) == 0 and self.G_fold is None
                         and (self.P_fold is None or self.P_fold.nnz == 0))
         self.fast_x0 = self._fast_x0_plan()
-        self._A_pinv = self._f0 = None
+        self._A_pinv = self._f1 = None
 
     def _x1_sources(self, qp, an, Pc):
         """What fixes x_1 (for x0 and for its dual): its equality row (``x1_eqrow``, -1 for
@@ -469,7 +495,10 @@ class Structure:
                 self.x1_eqcoef[i] = an.E.data[an.E.indptr[rows[0]]]
         self.x1_box = self.x1[(self.x1_eqrow < 0) & an.box_fixed[self.x1]]
         eq = self.x1_eqrow >= 0
-        self.x1_dual_map = (eq, self.x1_eqrow[eq], self.x1_eqcoef[eq], self.x1[~eq])
+        # the rest is fixed by lb = ub (its dual goes to z_box) or by rows of G
+        by_box = an.box_fixed[self.x1] & ~eq
+        self.x1_dual_map = (eq, self.x1_eqrow[eq], self.x1_eqcoef[eq], by_box,
+                            self.x1[by_box], ~eq & ~by_box, self.x1[~eq & ~by_box])
         # x_1's rows of [P A' G']: its stationarity gives its dual
         cols = [M[:, self.x1] for M in (Pc, an.Ec, qp.G.tocsc())]   # P is symmetric
         self.KKT_x1 = sp.vstack(cols, format="csc").T.tocsr()
@@ -477,44 +506,31 @@ class Structure:
     # ------------------------------------------------------- the MPC model
     def stages(self, f):
         """Every stage's model data, in the shapes of a time-varying :class:`MPCProblem`:
-        ``A`` (N-1, n, n), ``B`` (N-1, n, m), ``f`` (K', n) of the current ``b``, ``Q``
-        (N-1, n, n; x_1's weight is a constant, read as 0), ``R`` (N-1, m, m), ``Qf``.
-        (An eliminated x_1 has no ``A_1`` (NaN) and no ``f_1``: K' = N-2.)"""
+        ``A`` (N-1, n, n), ``B`` (N-1, n, m), ``f`` (N-1, n) of the current ``b``
+        (:meth:`mpc_data`), ``Q`` (N-1, n, n; x_1's weight is a constant, read as 0), ``R``
+        (N-1, m, m), ``Qf``. (An eliminated x_1 has no ``A_1``: NaN here, see :meth:`model`.)"""
         return dict(A=self.chain.A, B=self.chain.B, f=f, Q=self.Q[:-1], R=self.R, Qf=self.Q[-1])
 
     def model(self, f):
         """The model arguments of :class:`~tinympc.MPCProblem` (A, B, f, Q, R, Qf) from the
         per-stage data: the one place where the stages become the model.
 
-        MPCProblem takes time-invariant data, so stages that differ raise
-        ``time-varying-dynamics``, ``time-varying-cost`` or ``time-varying-affine``; when it
-        takes per-stage arrays, the line below becomes ``return self.stages(f)``.
+        Each of A, B, f, Q, R is one array when every stage agrees with the reference stage
+        to detection's tolerance (then it is the reference stage's, as for a time-invariant
+        QP), else one per stage (a time-varying problem). x_1's weight, a constant, is Q_2;
+        an eliminated x_1's transition is the virtual one of :meth:`virtual_first` (its
+        ``f_1`` is the first row of ``f``).
         """
-        return self._time_invariant(self.stages(f))
-
-    def _time_invariant(self, st):
-        """The stages' common A, B, f, Q, R, Qf, or the rule naming the first that differs."""
-        chain, first = self.chain, 1 if self.eliminated else 0
-        if chain.variation is not None:
-            raise NotMPCStructuredError("time-varying-dynamics", time_variation_message(chain))
-        k = _first_differing(st["Q"][1:], self.tolP)
-        if k is not None:
-            raise NotMPCStructuredError("time-varying-cost", f"the state weight of x_{k + 2} "
-                                                             "differs from that of x_2")
-        k = _first_differing(st["R"], self.tolP)
-        if k is not None:
-            raise NotMPCStructuredError("time-varying-cost", f"the input weight of u_{k + 1} "
-                                                             "differs from that of u_1")
-        f = st["f"]
-        k = _first_differing(f[:, None, :], 1e-8 * max(1.0, float(np.max(np.abs(f[0])))))
-        if k is not None:
-            raise NotMPCStructuredError(
-                "time-varying-affine", f"the affine term of the transition "
-                                       f"{_transition(k + first)} differs from that of "
-                                       f"{_transition(first)}")
-        k0 = chain.k0
-        return dict(A=st["A"][k0], B=st["B"][k0], Q=st["Q"][1], R=st["R"][0], Qf=st["Qf"],
-                    f=f[0])
+        st, chain = self.stages(f), self.chain
+        A, Q = st["A"].copy(), st["Q"].copy()
+        if self.eliminated:
+            A[0] = A[chain.k0]
+        Q[0] = Q[1]
+        first = 1 if self.eliminated else 0        # today's reference of f: f_2 when eliminated
+        ftol = 1e-8 * max(1.0, float(np.max(np.abs(f[first]))))
+        return dict(A=_compact(A, chain.k0, chain.tol), B=_compact(st["B"], chain.k0, chain.tol),
+                    Q=_compact(Q, 1, self.tolP), R=_compact(st["R"], 0, self.tolP), Qf=st["Qf"],
+                    f=_compact(f, first, ftol))
 
     def make_problem(self, data):
         """The :class:`~tinympc.MPCProblem` of the per-call ``data`` (:meth:`mpc_data`)."""
@@ -553,7 +569,7 @@ class Structure:
         (:attr:`fast_x0`); ``None`` if it is not in the range of the first block's A."""
         if self.eliminated:
             c = self.chain.Dinv[0] @ b[self.block_rows[0]]
-            return self.x0_eliminated(self._f0, c)
+            return self.x0_eliminated(self._f1, c)
         eq = self.x1_eqrow >= 0
         x0 = np.empty(self.n)
         x0[eq] = b[self.x1_eqrow[eq]] / self.x1_eqcoef[eq]
@@ -620,13 +636,13 @@ class Structure:
         return x0
 
     def affine(self, qp):
-        """Every block's f_k (K', n) of the current ``b`` and, for an eliminated x_1,
-        c = A x0 + f (the first block's right-hand side)."""
+        """Every block's f_k of the current ``b`` (N-1 of them; N-2 for an eliminated x_1)
+        and, for an eliminated x_1, c = A_1 x0 + f_1 (the first block's right-hand side)."""
         fs = np.einsum("kij,kj->ki", self.chain.Dinv, qp.b[self.block_rows])
         return (fs[1:], fs[0]) if self.eliminated else (fs, None)
 
     def x0_eliminated(self, f1, c):
-        """x0 from the first block x_2 = A x0 + B u_1 + f (``c = A x0 + f_1``; the A of the
+        """x0 from the first block x_2 = A x0 + B u_1 + f_1 (``c = A x0 + f_1``; the A of the
         reference block); ``None`` if c - f_1 is not in the range of A."""
         A = self.chain.A[self.chain.k0]
         if self._A_pinv is None:
@@ -636,17 +652,27 @@ class Structure:
             return None
         return x0
 
+    def virtual_first(self, f2, c):
+        """An eliminated x_1's transition ``x_2 = A_1 x0 + B_1 u_1 + f_1``, of which the QP
+        holds only ``c = A_1 x0 + f_1`` (the first block's right-hand side): ``A_1`` is the
+        reference block's A (:meth:`model`), ``f_1 = f_2`` and x0 solves ``A_1 x0 = c - f_2``
+        (for time-invariant dynamics, the initial state itself); when ``c - f_2`` is outside
+        the range of ``A_1``, x0 is the least-squares solution and ``f_1 = c - A_1 x0``.
+        Either way the first block is reproduced exactly, and a new ``c`` in the range moves
+        x0 alone. Returns ``(x0, f_1)``."""
+        x0 = self.x0_eliminated(f2, c)
+        if x0 is not None:
+            return x0, f2
+        x0 = self._A_pinv @ (c - f2)
+        return x0, c - self.chain.A[self.chain.k0] @ x0
+
     def _x0(self, qp, lo, hi, f, c):
-        """x0 of the current vectors (``f``, ``c``: :meth:`affine`)."""
+        """x0 and every transition's f (N-1, n) of the current vectors (``f``, ``c``:
+        :meth:`affine`)."""
         if not self.eliminated:
-            return self.x0_from(qp, lo, hi)
-        x0 = self.x0_eliminated(f[0], c)
-        if x0 is None:
-            raise NotMPCStructuredError("initial-state",
-                                        "the first dynamics block reads x_2 = B u_1 + c but "
-                                        "c - f is not in the range of A: no initial state "
-                                        "gives it")
-        return x0
+            return self.x0_from(qp, lo, hi), f
+        x0, f1 = self.virtual_first(f[0], c)
+        return x0, np.vstack([f1, f])
 
     def _stage_bounds(self, qp, lo, hi):
         """Per-stage boxes ``(x_min, x_max, u_min, u_max)`` and whether they are inconsistent."""
@@ -685,16 +711,15 @@ class Structure:
         return q_x, qv[self.u_index], hx, hu
 
     def mpc_data(self, qp):
-        """MPC data (dict of MPCProblem arguments, with ``f`` per stage: (K', n)) and x0 for
+        """MPC data (dict of MPCProblem arguments, with ``f`` per stage: (N-1, n)) and x0 for
         the QP's current vectors.
 
         Returns ``(data, x0)``; ``data`` is ``None`` when the bounds are inconsistent (the QP
         is then primal infeasible).
         """
         lo, hi = self.bounds(qp)
-        f, c = self.affine(qp)
-        self._f0 = f[0]
-        x0 = self._x0(qp, lo, hi, f, c)
+        x0, f = self._x0(qp, lo, hi, *self.affine(qp))
+        self._f1 = f[0]                  # an eliminated x_1's f_1 (:meth:`x0_fast`)
         (x_min, x_max, u_min, u_max), crossed = self._stage_bounds(qp, lo, hi)
         infeasible = (crossed or bool(np.any(qp.b[self.zero_eq] != 0.0))
                       or bool(np.any(qp.h[self.zero_g] < 0)))
@@ -759,7 +784,13 @@ class Structure:
         if self.x1 is not None:
             # x_1's dual from stationarity of the QP itself (its weight may differ from Q)
             rx = self.KKT_x1 @ np.concatenate([v, y, z]) + qp.q[self.x1] + z_box[self.x1]
-            eq, rows, coef, free = self.x1_dual_map
+            eq, rows, coef, by_box, box_vars, by_g, g_vars = self.x1_dual_map
             y[rows] -= rx[eq] / coef
-            z_box[free] -= rx[~eq]
+            z_box[box_vars] -= rx[by_box]
+            if len(g_vars):
+                # x_1 fixed by rows of G (g v <= h on both sides): the side its dual's sign
+                # says, through the tightest source
+                dx1 = np.zeros(self.nv)
+                dx1[g_vars] = -rx[by_g]
+                self._source_duals(qp, dx1, y, z, z_box)
         return y, z, z_box
