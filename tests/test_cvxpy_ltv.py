@@ -176,9 +176,27 @@ def halfspaces_per_stage(d):
     return cp.Problem(cp.Minimize(_cost(d, X, U)), cons), {"x0": x0}
 
 
+def outputs_bounded(d):
+    """Zero-cost outputs y_k == C_k x_k (C_k changing along the horizon) with bounds:
+    equality-defined auxiliaries that become state halfspaces."""
+    x0 = _x0(d)
+    x, u = cp.Variable((n, N), name="x"), cp.Variable((m, N - 1), name="u")
+    y = cp.Variable((2, N - 1), name="y")
+    X, U = [x[:, k] for k in range(N)], [u[:, k] for k in range(N - 1)]
+    cons = [x[:, 0] == x0]
+    cons += [x[:, k + 1] == d["A"][k] @ x[:, k] + d["B"][k] @ u[:, k] + d["f"][k]
+             for k in range(N - 1)]
+    for k in range(1, N):
+        C = np.array([[1.0, 0.1 * k, 0.0], [0.0, 0.5, -1.0 - 0.05 * k]])
+        cons += [y[:, k - 1] == C @ x[:, k], cp.abs(y[:, k - 1]) <= np.array([1.78, 1.5])]
+    cons += [cp.abs(u) <= d["u_max"][:, None]]
+    return cp.Problem(cp.Minimize(_cost(d, X, U)), cons), {"x0": x0}
+
+
 STYLES = {f.__name__: f for f in (
     loop_columns, shuffled_stage_variables, stacked_interleaved, matrix_form,
-    x0_as_inequalities, eliminated_x1, tracking_auxiliaries, halfspaces_per_stage)}
+    x0_as_inequalities, eliminated_x1, tracking_auxiliaries, halfspaces_per_stage,
+    outputs_bounded)}
 
 
 def _snapshot(prob):
@@ -224,6 +242,9 @@ def test_ltv_style_agrees_with_clarabel(style):
     stats = prob.solver_stats.extra_stats
     assert stats["status"] == "solved"
     assert stats["problem"].time_varying
+    # every style but the matrix form has auxiliary variables (cp.abs's epigraphs, the
+    # copies of sum_squares, the outputs), eliminated by detection
+    assert (stats["eliminated_auxiliary"] > 0) == (style != "matrix_form")
     _assert_active(stats["solution"])
     _assert_agree(prob, ref, fixed_by_pairs=style == "x0_as_inequalities")
     # the next MPC step: a new x0 through the Parameter (DPP), the same structure

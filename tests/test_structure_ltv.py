@@ -106,6 +106,31 @@ def test_ltv_qp_through_qpsolvers_agrees_with_clarabel(order, x0_mode):
     assert np.max(np.abs(x - ref.x)) <= 1e-6 * max(1.0, float(np.max(np.abs(ref.x))))
 
 
+def _badly_scaled(qp, rng):
+    """Equality and inequality rows scaled by 1e-3..1e3 and the variables by 0.1..10
+    (v = S w: P -> S P S, q -> S q, A -> A S, G -> G S, bounds / S)."""
+    sv = 10.0 ** rng.uniform(-1, 1, qp["P"].shape[0])
+    S = sp.diags(sv)
+    se = sp.diags(10.0 ** rng.uniform(-3, 3, qp["A"].shape[0]))
+    sg = sp.diags(10.0 ** rng.uniform(-3, 3, qp["G"].shape[0]))
+    return dict(P=sp.csc_matrix(S @ qp["P"] @ S), q=sv * qp["q"], A=sp.csc_matrix(se @ qp["A"] @ S),
+                b=se @ qp["b"], G=sp.csc_matrix(sg @ qp["G"] @ S), h=sg @ qp["h"],
+                lb=qp["lb"] / sv, ub=qp["ub"] / sv)
+
+
+@pytest.mark.parametrize("x0_mode", X0_MODES)
+def test_badly_scaled_ltv_qp_agrees_with_clarabel(x0_mode):
+    prob, x0 = ltv_case(_seed("scaled", x0_mode))
+    rng = np.random.default_rng(_seed("scaled-build", x0_mode))
+    qp, xi, ui = build(prob, x0, rng, order="permuted", x0_mode=x0_mode)
+    qp = _badly_scaled(qp, rng)
+    ref = clarabel(qp)
+    assert_active(ref, xi, ui)
+    sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **TIGHT)
+    assert sol.found and sol.extras["structure"].problem.time_varying
+    assert_agrees(sol, ref)
+
+
 @pytest.mark.parametrize("x0_mode", X0_MODES)
 def test_ltv_read_per_stage_exactly(x0_mode):
     """The detected A_k, B_k, f_k, Q_k, R_k are the problem's (in the detected order of each
