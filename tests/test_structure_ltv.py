@@ -352,3 +352,25 @@ def test_ltv_qp_that_is_not_mpc_is_refused_naming_the_rule(rule, mutate, where):
     assert info.value.rule == rule
     for text in where:
         assert text in str(info.value)
+
+
+# -------------------------------------------------------------- the measurement
+
+def test_ltv_detection_bench_writes_its_table_into_the_doc(tmp_path):
+    from tinympc.bench import ltv_detection as bench
+
+    doc = tmp_path / "detection.md"
+    doc.write_text(f"intro\n\n{bench.DOC_BEGIN}\nold\n{bench.DOC_END}\n\ntail\n")
+    bench.QUICK_SIZES, saved = ((3, 1, 6),), bench.QUICK_SIZES
+    try:
+        assert bench.main(["--quick", "--repeat", "1", "--doc", str(doc)]) == 0
+    finally:
+        bench.QUICK_SIZES = saved
+    text = doc.read_text()
+    assert text.startswith("intro") and text.rstrip().endswith("tail") and "old" not in text
+    assert "| 3 | 1 | 6 | rows |" in text and "| 3 | 1 | 6 | eliminated |" in text
+    assert "ltv_detection --doc" in text
+    # the QPs it times are read as what they are (measure raises otherwise)
+    row = bench.measure(3, 1, 6, "eliminated", repeat=1)
+    for k in ("lti", "ltv", "ltvw"):
+        assert row[f"{k}_first"] >= row[f"{k}_detect"] > 0
