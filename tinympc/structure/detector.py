@@ -521,15 +521,20 @@ class Structure:
         an eliminated x_1's transition is the virtual one of :meth:`virtual_first` (its
         ``f_1`` is the first row of ``f``).
         """
-        st, chain = self.stages(f), self.chain
-        A, Q = st["A"].copy(), st["Q"].copy()
-        if self.eliminated:
-            A[0] = A[chain.k0]
-        Q[0] = Q[1]
-        first = 1 if self.eliminated else 0        # today's reference of f: f_2 when eliminated
+        st, chain, k0 = self.stages(f), self.chain, self.chain.k0
+        if chain.variation is None:        # every block agrees (chain.time_variation)
+            A, B = st["A"][k0], st["B"][k0]
+        else:
+            A = st["A"].copy()
+            if self.eliminated:
+                A[0] = A[k0]
+            A, B = _compact(A, k0, chain.tol), _compact(st["B"], k0, chain.tol)
+        Q = _compact(st["Q"][1:], 0, self.tolP)
+        if Q.ndim == 3:
+            Q = np.concatenate([Q[:1], Q])
+        first = 1 if self.eliminated else 0          # f's reference: f_2 for an eliminated x_1
         ftol = 1e-8 * max(1.0, float(np.max(np.abs(f[first]))))
-        return dict(A=_compact(A, chain.k0, chain.tol), B=_compact(st["B"], chain.k0, chain.tol),
-                    Q=_compact(Q, 1, self.tolP), R=_compact(st["R"], 0, self.tolP), Qf=st["Qf"],
+        return dict(A=A, B=B, Q=Q, R=_compact(st["R"], 0, self.tolP), Qf=st["Qf"],
                     f=_compact(f, first, ftol))
 
     def make_problem(self, data):
