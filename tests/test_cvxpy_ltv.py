@@ -248,8 +248,12 @@ def test_ltv_style_agrees_with_clarabel(style):
     _assert_active(stats["solution"])
     _assert_agree(prob, ref, fixed_by_pairs=style == "x0_as_inequalities")
     # the next MPC step: a new x0 through the Parameter (DPP), the same structure
+    solver = stats["structure"].solver(**TIGHT)
     params["x0"].value = np.array([1.2, -0.5, 0.8])
     prob.solve(solver="TINYMPC", **TIGHT)
+    stats = prob.solver_stats.extra_stats
+    assert stats["setup_reused"] and stats["setups"] == 1
+    assert stats["structure"].solver(**TIGHT) is solver          # warm-started, not rebuilt
     again = _snapshot(prob)
     prob.solve(solver="CLARABEL", **CLARABEL)
     ref2 = _snapshot(prob)
