@@ -296,11 +296,11 @@ def test_eliminated_x1_with_single_row_inputs_is_a_clear_error():
         prob.solve(solver="TINYMPC")
 
 
-@pytest.mark.xfail(strict=True, reason="polish verification misses complementarity: the "
-                   "polished point sits 9e-7 inside a bound whose multiplier is 190, and is "
-                   "returned as solved 2.8e-4 above the optimum (native LTV problem, no "
-                   "detection involved; polish.verify and the C core's tiny_polish)")
-def test_known_polish_gap_on_the_native_ltv_problem():
+@pytest.mark.parametrize("engine", ["numpy", "c"])
+def test_polish_verifies_complementarity_on_the_native_ltv_problem(engine):
+    """A polished point 9e-7 inside a bound whose multiplier is 190 used to verify (2.8e-4
+    above the optimum): the verification now also bounds the active constraints' distance
+    from equality."""
     from problems import clarabel_reference
 
     d = ltv_system()
@@ -309,6 +309,6 @@ def test_known_polish_gap_on_the_native_ltv_problem():
     p = tinympc.MPCProblem(d["A"], d["B"], d["Q"], d["R"], N, Qf=d["Qf"], f=d["f"],
                            u_min=-d["u_max"], u_max=d["u_max"], x_min=lo, x_max=-lo)
     status, x, _, obj, _ = clarabel_reference(p, d["x0"], tol=1e-12)
-    sol = tinympc.TinyMPC(p, **TIGHT).solve(d["x0"])
-    assert status == "solved" and sol.status == "solved" and sol.polished
+    sol = tinympc.TinyMPC(p, engine=engine, **TIGHT).solve(d["x0"])
+    assert status == "solved" and sol.status == "solved"
     assert abs(sol.objective - obj) <= 1e-6 * max(1.0, abs(obj))

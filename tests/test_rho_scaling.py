@@ -51,7 +51,7 @@ def test_auto_converges_where_one_rho_crawls(engine):
     ref = rocket.ClarabelReference(prob)
     u_ref, status = ref(x0, prob.x_ref)
     assert status.startswith("optimal")
-    tol = dict(eps_abs=1e-6, eps_rel=1e-6, max_iter=2000)
+    tol = dict(eps_abs=1e-6, eps_rel=1e-6, max_iter=2000, polishing=False)   # ADMM alone
     one = tinympc.TinyMPC(prob, engine=_engine(engine), **tol).solve(x0)
     auto = tinympc.TinyMPC(prob, engine=_engine(engine), rho_scaling="auto", **tol).solve(x0)
     assert one.status == "max_iter_reached"           # measured: still 0.45 off at 5000

@@ -46,7 +46,9 @@ from .problem import stage_matrix, stage_products
 # in fewer steps but puts rounding errors of sigma * 1e-16 into the multipliers (at 1e7
 # they stall at 1e-8; at 1e4 an input halfspace's multiplier stalled at a stationarity
 # residual of 1.2e-8, above polish_tol); at 1e3 a state bound held on consecutive stages
-# needs 25 refinement steps (polish_refine_iter), at 1e4 ten. A smaller delta converges
+# needs 25 refinement steps (polish_refine_iter), at 1e4 ten; an LTV state bound with a
+# multiplier of 190 needed 25 < steps <= 100 (with 25 the verification, once it checked
+# complementarity, failed and ADMM ran 2444 iterations instead of 7). A smaller delta converges
 # faster where the reduced Hessian is small (with delta = 1e-9 every benchmark family's median polish
 # is as fast or faster than with 1e-5, equally accurate; with 1e-5 a problem with R ~ 1e-2
 # and Qf ~ 1e4 never verified).
@@ -414,9 +416,32 @@ def kkt_residuals(prob, q, r, x, u, duals):
     return primal, _amax(res_u), mu, scale
 
 
+def active_residual(prob, x, u, act):
+    """Largest distance of the active constraints from equality: ``|v - bound|`` on the active
+    box components, ``|g'v - h|`` on the active halfspace rows. With a multiplier on it, a
+    constraint the point does not meet with equality breaks complementarity (a point inside
+    a bound that carries a multiplier is not the optimum), so the verification bounds this
+    as it bounds a violation."""
+    res = 0.0
+    for sets, V, upper, lower, rows in ((prob.x_sets, x, act.x_upper, act.x_lower, act.x_rows),
+                                        (prob.u_sets, u, act.u_upper, act.u_lower, act.u_rows)):
+        if upper.any():
+            res = max(res, _amax((V - sets.upper)[upper]))
+        held_low = lower & ~upper
+        if held_low.any():
+            res = max(res, _amax((V - sets.lower)[held_low]))
+        if sets.num_halfspaces and rows.any():
+            gap = np.einsum("kpd,kd->kp", sets.G, V) - np.where(rows, sets.h, 0.0)
+            res = max(res, _amax(gap[rows]))
+    return res
+
+
 def verify(prob, q, r, x, u, act, duals, tol):
-    """Check the KKT conditions of the stated problem at a polished point (see module doc)."""
+    """Check the KKT conditions of the stated problem at a polished point (see module doc):
+    feasibility, the active constraints held with equality (complementarity), stationarity
+    and the multipliers' signs."""
     primal, dual, mu, gscale = kkt_residuals(prob, q, r, x, u, duals)
+    primal = max(primal, active_residual(prob, x, u, act))
     pscale = max(1.0, _amax(x), _amax(u))
     xs, us = prob.x_sets, prob.u_sets
     # Signs: box duals >= 0 at an upper bound, <= 0 at a lower one (free where lower == upper),

@@ -123,7 +123,7 @@ class Settings:
         check_infeasibility=True,
         infeasibility_check_interval=10,
         polishing=True,
-        polish_refine_iter=25,
+        polish_refine_iter=100,
         polish_tol=1e-9,
         polish_stable=2,
         engine="auto",

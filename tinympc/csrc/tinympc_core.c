@@ -1622,6 +1622,33 @@ static tiny_float block_violation(const tiny_sets *s, const tiny_float *V, int f
     return viol;
 }
 
+/* Largest distance of a block's active constraints from equality (polish.active_residual):
+ * |v - upper| (|v - lower|) on the components held at a bound, |g'v - h| on the active rows:
+ * a point inside a constraint that carries a multiplier breaks complementarity. */
+static tiny_float active_residual(const tiny_sets *s, const tiny_float *V,
+                                  const tiny_float *upper, const tiny_float *lower,
+                                  const tiny_float *rows)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    tiny_float res = 0;
+    int k, i, l;
+    for (k = 0; k < s->stages; ++k) {
+        for (i = 0; i < d; ++i) {
+            const long j = (long)k * d + i;
+            if (is_on(upper[j]))
+                res = tiny_max(res, TINY_FABS(V[j] - s->upper[j]));
+            else if (is_on(lower[j]))
+                res = tiny_max(res, TINY_FABS(V[j] - s->lower[j]));
+        }
+        for (l = 0; l < p; ++l) {
+            const long j = (long)k * p + l;
+            if (is_on(rows[j]))
+                res = tiny_max(res, TINY_FABS(dot(s->G + j * d, V + (long)k * d, d) - s->h[j]));
+        }
+    }
+    return res;
+}
+
 /* c = lam + G' eta per stage of a block (the constraint part of the stationarity). */
 static void block_constraint_gradient(const tiny_sets *s, int k, const tiny_float *lam,
                                       const tiny_float *eta, tiny_float *c)
@@ -1648,6 +1675,8 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     tiny_float primal, dual = 0, gscale = 1, pscale, sign = 0;
     int k, i, l;
     primal = tiny_max(block_violation(xs, pw->x, 1), block_violation(us, pw->u, 0));
+    primal = tiny_max(primal, active_residual(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows));
+    primal = tiny_max(primal, active_residual(us, pw->u, pw->u_upper, pw->u_lower, pw->u_rows));
     for (k = 1; data->x_cones.num_cones && k < N; ++k)
         primal = tiny_max(primal, tiny_cone_violation(&data->x_cones, k, pw->x + (long)k * n));
     for (k = 0; data->u_cones.num_cones && k < N - 1; ++k)
