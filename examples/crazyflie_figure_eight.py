@@ -17,7 +17,7 @@ from tinympc.experiments.quadrotor import format_table
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="crazyflie_output")
+    ap.add_argument("--out", default="tinympc_demo_output")
     ap.add_argument("--speed", default="both", choices=["slow", "fast", "both"])
     ap.add_argument("--duration", type=float, default=None,
                     help="simulated seconds (default: one period of the figure eight)")

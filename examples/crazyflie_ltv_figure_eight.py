@@ -18,7 +18,7 @@ from tinympc.experiments.quadrotor import format_table
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="crazyflie_output")
+    ap.add_argument("--out", default="tinympc_demo_output")
     ap.add_argument("--speed", type=float, nargs="+", default=list(lx.DEMO_SPEEDS),
                     help="peak speeds in m/s (default: 1.5 2.5)")
     ap.add_argument("--start", default="reference", choices=["reference", "rest"])

@@ -16,7 +16,7 @@ from tinympc.experiments.quadrotor import format_table
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="crazyflie_output")
+    ap.add_argument("--out", default="tinympc_demo_output")
     ap.add_argument("--duration", type=float, default=2.2)
     ap.add_argument("--engine", default="auto")
     args = ap.parse_args(argv)

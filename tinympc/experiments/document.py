@@ -336,7 +336,7 @@ def run(doc=None, out=None, demos=True, log=print, only=None):
     writes ``doc`` if given."""
     if out is None:
         out = os.path.join(os.path.dirname(os.path.abspath(doc)), "img") if doc else \
-            "crazyflie_output"
+            "tinympc_demo_output"
     with plots.doc_style() if doc else contextlib.nullcontext():
         if only:
             return _run_only(doc, out, only, log)
@@ -433,7 +433,7 @@ def main(argv=None):
                         "-->' (e.g. docs/experiments.md)")
     p.add_argument("--out", default=None,
                    help="folder for the PNG plots (default: img/ next to --doc, else "
-                        "crazyflie_output)")
+                        "tinympc_demo_output, git-ignored)")
     p.add_argument("--no-demo-times", dest="demos", action="store_false",
                    help="skip timing the demos")
     p.add_argument("--only", default=None,
