@@ -236,7 +236,7 @@ def test_set_bound_constraints_replaces_all_four(engine):
                                                                                   -1, 1)
 
 
-def test_cones_are_constraint_sets_and_equalities_are_refused():
+def test_cones_are_constraint_sets():
     cones = dict(Acu=[], qcu=[], cu=[], Acx=[0], qcx=[3], cx=[0.5])
     prob = _official(cone_constraints=cones)
     assert prob.problem.x_cones.num_cones == 1 and prob.problem.u_cones.num_cones == 0
@@ -249,9 +249,6 @@ def test_cones_are_constraint_sets_and_equalities_are_refused():
     assert prob.problem.x_cones.num_cones == 0
     prob.update_settings(en_state_soc=1)
     assert prob.problem.x_cones.num_cones == 1
-    with pytest.raises(tinympc.DataError, match="^set_equality_constraints: equality "
-                                                "constraints are not supported"):
-        prob.set_equality_constraints(np.eye(4)[:1], np.zeros(1))
     # The official arguments are checked first, in the official names; a refused change
     # leaves the cones as they were.
     with pytest.raises(tinympc.DataError, match="^qcx: Acx, qcx and cx must have one entry "
@@ -270,6 +267,33 @@ def test_cones_are_constraint_sets_and_equalities_are_refused():
     assert prob.problem.x_cones.num_cones == 0
     prob.set_x0(np.array([0.5, 0, 0, 0]))
     assert prob.solve()["controls"].shape == (1,)
+
+
+@pytest.mark.parametrize("engine", ["numpy", "c"])
+def test_equality_constraints_hold_exactly_at_the_stated_optimum(engine):
+    """set_equality_constraints: the cart's velocity pinned to 0.1 at x_2..x_N and u's
+    combination with it; the answer is Clarabel's on the stated problem and meets the
+    equalities to the polish's tolerance; the inequalities set before are kept."""
+    # (as a pair of opposite rows the equality slows ADMM and the first polishes: measured
+    # polished at iteration 2673, max_iter_reached at the official default of 1000)
+    prob = _official(engine=engine, abs_pri_tol=1e-6, abs_dua_tol=1e-6, max_iter=20000)
+    prob.set_linear_constraints(np.array([[0.0, 0.0, 1.0, 0.0]]), np.array([0.2]), None, None)
+    Aeq = np.array([[0.0, 1.0, 0.0, 0.0]])
+    prob.set_equality_constraints(Aeq, np.array([0.1]))
+    x0 = np.array([0.5, 0.1, 0.1, 0.0])
+    prob.set_x0(x0)
+    sol = prob.solve()
+    ref = tinympc.MPCProblem(A, B, Q, R, N, x_halfspaces=(
+        np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0]]),
+        np.array([0.2, 0.1, -0.1])))
+    status, _, u_ref, _, _ = clarabel_reference(ref, x0)
+    assert status == "solved" and sol.status == "solved" and sol.polished
+    assert np.max(np.abs(sol["controls_all"] - u_ref)) <= 1e-6
+    assert np.max(np.abs(sol["states_all"][1:] @ Aeq.T - 0.1)) <= 1e-9
+    assert prob.problem.x_sets.num_halfspaces == 3      # the inequality and the pair
+    with pytest.raises(tinympc.DataError, match=r"^beq_u: has 2 entries, expected 1"):
+        prob.set_equality_constraints(Aeq, np.array([0.1]), np.eye(1), np.zeros(2))
+    assert prob.problem.x_sets.num_halfspaces == 3      # a refused change changes nothing
 
 
 def _official_iteration(A, B, Q, R, rho):

@@ -52,10 +52,6 @@ OFFICIAL_DEFAULTS = dict(abs_pri_tol=1e-3, abs_dua_tol=1e-3, rel_pri_tol=0.0, re
 _RHO_CLIP_DEFAULTS = dict(adaptive_rho_min=1.0, adaptive_rho_max=100.0,
                           adaptive_rho_enable_clipping=True)
 
-_NO_EQUALITIES = ("equality constraints are not supported by this version of tinympc yet; "
-                  "the official API turns them into the pair Aeq v <= beq, -Aeq v <= -beq, "
-                  "which this solver does not imitate (it states equalities exactly once "
-                  "they are a constraint set)")
 
 
 def official_flag(name, value):
@@ -115,6 +111,20 @@ def _rows(a_name, A, b_name, b, dim):
     return A, b
 
 
+def _stack_rows(linear, equal, dim):
+    """The halfspace rows ``(G, h)`` of the inequalities ``linear`` and the equalities
+    ``equal`` (each ``(A, b)`` or ``None``): an equality row is the pair ``a'v <= b``,
+    ``-a'v <= -b``."""
+    G, h = [np.zeros((0, dim))], [np.zeros(0)]
+    if linear is not None:
+        G.append(linear[0])
+        h.append(linear[1])
+    if equal is not None:
+        G += [equal[0], -equal[0]]
+        h += [equal[1], -equal[1]]
+    return np.vstack(G), np.concatenate(h)
+
+
 def official_cones(a_name, A, q_name, q, c_name, c, dim):
     """Official cone arguments of one family as ``(start, size, coefficient)`` triples.
 
@@ -157,7 +167,8 @@ class OfficialConstraints:
     def __init__(self, n, m, N):
         self.n, self.m, self.N = n, m, N
         self.data = dict(x_bounds=(None, None), u_bounds=(None, None),
-                         x_linear=None, u_linear=None, x_cones=None, u_cones=None)
+                         x_linear=None, u_linear=None, x_cones=None, u_cones=None,
+                         x_equal=None, u_equal=None)
         self.enabled = dict.fromkeys(self.data, False)
 
     def saved(self):
@@ -208,29 +219,35 @@ class OfficialConstraints:
             self.enabled[fam] = bool(cones)
 
     def set_equalities(self, Aeq_x, beq_x, Aeq_u=None, beq_u=None):
-        """Official ``set_equality_constraints``: checked, then refused (not yet).
+        """Official ``set_equality_constraints``: ``Aeq_x x_k = beq_x``, ``Aeq_u u_k = beq_u``
+        at every stage (the states from x_2: x_1 = x0 is data).
 
-        ``Aeq_x x_k = beq_x`` and ``Aeq_u u_k = beq_u`` at every stage; to wire equality
-        sets, store the checked pairs like ``set_linear`` does and pass them from
-        :meth:`set_arguments`.
+        Unlike the official wrapper, this does not replace the linear inequalities (the
+        official's ``set_linear_constraints`` with the pair overwrites them): equalities are
+        a family of their own. Each equality row enters the halfspace set as the pair
+        ``a'v <= b``, ``-a'v <= -b``, whose intersection with the box is projected exactly,
+        so the answer meets the equality to the polish's tolerance (and ADMM's without it).
         """
-        _rows("Aeq_x", Aeq_x, "beq_x", beq_x, self.n)
-        _rows("Aeq_u", Aeq_u, "beq_u", beq_u, self.m)
-        raise DataError("set_equality_constraints", _NO_EQUALITIES)
+        x = _rows("Aeq_x", Aeq_x, "beq_x", beq_x, self.n)
+        u = _rows("Aeq_u", Aeq_u, "beq_u", beq_u, self.m)
+        for fam, pair in (("x_equal", x), ("u_equal", u)):
+            self.data[fam] = pair
+            self.enabled[fam] = pair is not None and pair[0].shape[0] > 0
 
     def set_arguments(self):
         """The enabled families as :class:`~tinympc.problem.MPCProblem` set arguments."""
         d, on = self.data, self.enabled
         x_min, x_max = d["x_bounds"] if on["x_bounds"] else (None, None)
         u_min, u_max = d["u_bounds"] if on["u_bounds"] else (None, None)
-        no_x_rows = (np.zeros((0, self.n)), np.zeros(0))
-        no_u_rows = (np.zeros((0, self.m)), np.zeros(0))
+        x_rows = _stack_rows(d["x_linear"] if on["x_linear"] else None,
+                             d["x_equal"] if on["x_equal"] else None, self.n)
+        u_rows = _stack_rows(d["u_linear"] if on["u_linear"] else None,
+                             d["u_equal"] if on["u_equal"] else None, self.m)
         return dict(x_min=-np.inf if x_min is None else x_min,
                     x_max=np.inf if x_max is None else x_max,
                     u_min=-np.inf if u_min is None else u_min,
                     u_max=np.inf if u_max is None else u_max,
-                    x_halfspaces=d["x_linear"] if on["x_linear"] else no_x_rows,
-                    u_halfspaces=d["u_linear"] if on["u_linear"] else no_u_rows,
+                    x_halfspaces=x_rows, u_halfspaces=u_rows,
                     x_cones=d["x_cones"] if on["x_cones"] and d["x_cones"] else (),
                     u_cones=d["u_cones"] if on["u_cones"] and d["u_cones"] else ())
 
@@ -480,9 +497,11 @@ class OfficialAPI:
                                                     cx=cx))
 
     def set_equality_constraints(self, Aeq_x, beq_x, Aeq_u=None, beq_u=None):
-        """Official ``set_equality_constraints``: refused until equalities are a constraint set."""
-        self._constraints("set_equality_constraints").set_equalities(
-            Aeq_x=Aeq_x, beq_x=beq_x, Aeq_u=Aeq_u, beq_u=beq_u)
+        """Official ``set_equality_constraints``: ``Aeq_x x_k = beq_x``, ``Aeq_u u_k = beq_u``
+        at every stage (:meth:`OfficialConstraints.set_equalities`)."""
+        self._constraints("set_equality_constraints")
+        self._change_official(lambda c: c.set_equalities(Aeq_x=Aeq_x, beq_x=beq_x, Aeq_u=Aeq_u,
+                                                         beq_u=beq_u))
 
     # -------------------------------------------------------- cache terms
     def compute_cache_terms(self):
