@@ -235,7 +235,9 @@ def test_constant_sets_and_official_api(tmp_path):
     folder = official.codegen(str(tmp_path / "official"))             # official signature
     assert os.path.exists(os.path.join(folder, "tinympc_solver.h"))
     with open(os.path.join(folder, "config.mk")) as fh:
-        assert "-DTINY_USE_FLOAT" in fh.read()
+        config = fh.read()
+    # float32, and no cones: their code is left out (TINY_HAS_CONES is 0 in the core)
+    assert "-DTINY_USE_FLOAT" in config and "-DTINY_NO_CONES" in config
     folder = official.codegen(str(tmp_path / "const"), use_float=False, constant_sets=True,
                               polish=False,
                               x0=[1.0, 0.0], steps=5)

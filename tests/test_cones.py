@@ -286,6 +286,8 @@ def test_generated_code_solves_cones_like_the_extension_on_host(tmp_path):
     with open(folder + "/tinympc_data.c") as fh:
         text = fh.read()
     assert "u_cone_index" in text and "x_cone_coef" in text
+    with open(folder + "/config.mk") as fh:
+        assert "TINY_NO_CONES" not in fh.read()      # the cones' code stays in
     records = _records(mcu.run(mcu.build(folder, "host"), "host"))
     assert len(records) == 6
     _compare_closed_loop(records, tinympc.TinyMPC(rocket(N=12), engine="numpy"), atol=1e-9)

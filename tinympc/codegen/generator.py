@@ -67,6 +67,15 @@ class _Writer:
         return f"{qual}tiny_float {name}[{values.size}] = {{\n    {body}\n}};\n"
 
 
+def _config_mk(prob, use_float):
+    """The core's compile-time options: its number type, and the cones' code left out
+    (``TINY_NO_CONES``) for a problem without cones (1.4 kB of flash on the Cortex-M4)."""
+    defines = (["-DTINY_USE_FLOAT"] if use_float else []) + \
+        ([] if prob.x_cones or prob.u_cones else ["-DTINY_NO_CONES"])
+    return ("# Written by tinympc codegen: the core's number type and the kinds of sets it "
+            "needs.\nDEFINES = " + " ".join(defines) + "\n")
+
+
 def _int_array(name, values):
     values = [int(v) for v in np.ravel(values)]
     return f"static const int {name}[{len(values)}] = {{ {', '.join(map(str, values))} }};\n"
@@ -150,8 +159,7 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
     files = {"main.c": main,
              "tinympc_data.h": _data_header(solver, w, constant_sets),
              "tinympc_data.c": _data_source(solver, w, constant_sets, bool(polish)),
-             "config.mk": ("# Written by tinympc codegen: the core's number type.\n"
-                           + ("DEFINES = -DTINY_USE_FLOAT\n" if use_float else "DEFINES =\n")),
+             "config.mk": _config_mk(solver.problem, use_float),
              MARKER: "written by tinympc.codegen; safe to overwrite\n"}
     for name, text in files.items():
         with open(os.path.join(folder, name), "w", encoding="utf-8") as fh:

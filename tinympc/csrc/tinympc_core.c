@@ -136,9 +136,9 @@ void tiny_update_linear_cost(const tiny_data *data, tiny_workspace *ws, tiny_flo
     for (i = 0; i < nx; ++i) ws->qt[i] = (ws->y[i] - ws->z[i]) * rho + ws->q[i];
     const tiny_float rho_u = rho * data->input_rho_ratio;
     for (i = 0; i < nu; ++i) ws->rt[i] = (ws->g[i] - ws->w[i]) * rho_u + ws->r[i];
-    if (data->x_cones.num_cones)
+    if (TINY_HAS_CONES(data->x_cones))
         for (i = 0; i < nx; ++i) ws->qt[i] += (ws->yc[i] - ws->zc[i]) * rho;
-    if (data->u_cones.num_cones)
+    if (TINY_HAS_CONES(data->u_cones))
         for (i = 0; i < nu; ++i) ws->rt[i] += (ws->gc[i] - ws->wc[i]) * rho_u;
 }
 
@@ -233,7 +233,7 @@ void tiny_output_slack(const tiny_data *data, tiny_workspace *ws)
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     int k;
     copy_vec(ws->u, ws->w, (N - 1) * m);
-    if (data->u_cones.num_cones) {
+    if (TINY_HAS_CONES(data->u_cones)) {
         /* w is in the boxes and halfspaces, wc in the cones: alternate from w */
         const tiny_sets *us = &data->u_sets;
         tiny_float *v = ws->scratch, *nu = v + m, *scr = nu + us->num_halfspaces;
@@ -623,11 +623,11 @@ int tiny_update_slacks(const tiny_data *data, tiny_workspace *ws)
     if (project_all(&data->u_sets, 0, ws->u, ws->g, ws->w, ws->nu_u, ws->scratch) != TINY_OK)
         return TINY_ERROR_EMPTY_SET;
     copy_vec(ws->z, ws->x, n);
-    if (data->x_cones.num_cones) {
+    if (TINY_HAS_CONES(data->x_cones)) {
         project_cones_all(&data->x_cones, 1, ws->x, ws->yc, ws->zc, ws->zc_prev);
         copy_vec(ws->zc, ws->x, n);
     }
-    if (data->u_cones.num_cones)
+    if (TINY_HAS_CONES(data->u_cones))
         project_cones_all(&data->u_cones, 0, ws->u, ws->gc, ws->wc, ws->wc_prev);
     return TINY_OK;
 }
@@ -638,9 +638,9 @@ void tiny_update_duals(const tiny_data *data, tiny_workspace *ws)
     int i;
     for (i = n; i < N * n; ++i) ws->y[i] += ws->x[i] - ws->z[i];
     for (i = 0; i < (N - 1) * m; ++i) ws->g[i] += ws->u[i] - ws->w[i];
-    if (data->x_cones.num_cones)
+    if (TINY_HAS_CONES(data->x_cones))
         for (i = n; i < N * n; ++i) ws->yc[i] += ws->x[i] - ws->zc[i];
-    if (data->u_cones.num_cones)
+    if (TINY_HAS_CONES(data->u_cones))
         for (i = 0; i < (N - 1) * m; ++i) ws->gc[i] += ws->u[i] - ws->wc[i];
 }
 
@@ -712,14 +712,14 @@ tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, ti
     residual_pass(ws->x + (long)(N - 1) * n, ws->z + (long)(N - 1) * n,
                   ws->z_prev + (long)(N - 1) * n, ws->y + (long)(N - 1) * n, n, r[1]);
     residual_pass(ws->u, ws->w, ws->w_prev, ws->g, (N - 1) * m, r[2]);
-    if (data->x_cones.num_cones) {
+    if (TINY_HAS_CONES(data->x_cones)) {
         const long l = (long)(N - 1) * n;
         cone_residual_pass(ws->x + n, ws->z + n, ws->z_prev + n, ws->zc + n, ws->zc_prev + n,
                            ws->yc + n, (N - 2) * n, r[0]);
         cone_residual_pass(ws->x + l, ws->z + l, ws->z_prev + l, ws->zc + l, ws->zc_prev + l,
                            ws->yc + l, n, r[1]);
     }
-    if (data->u_cones.num_cones)
+    if (TINY_HAS_CONES(data->u_cones))
         cone_residual_pass(ws->u, ws->w, ws->w_prev, ws->wc, ws->wc_prev, ws->gc, (N - 1) * m,
                            r[2]);
     res.pri = res.dua = res.pri_scale = res.dua_scale = 0;
@@ -851,7 +851,7 @@ int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace 
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
-    const int cx = data->x_cones.num_cones > 0, cu = data->u_cones.num_cones > 0;
+    const int cx = TINY_HAS_CONES(data->x_cones), cu = TINY_HAS_CONES(data->u_cones);
     const tiny_model *md = &data->model;
     const tiny_float rho_u = rho * data->input_rho_ratio;
     tiny_float *mu = ws->scratch;              /* n */
@@ -958,8 +958,8 @@ void tiny_switch_rho(const tiny_data *data, tiny_workspace *ws, tiny_float old_r
     scale_vec(ws->nu_u, s, (N - 1) * pu);
     scale_vec(ws->nu_x_prev, s, N * px);
     scale_vec(ws->nu_u_prev, s, (N - 1) * pu);
-    if (data->x_cones.num_cones) scale_vec(ws->yc, s, N * n);
-    if (data->u_cones.num_cones) scale_vec(ws->gc, s, (N - 1) * m);
+    if (TINY_HAS_CONES(data->x_cones)) scale_vec(ws->yc, s, N * n);
+    if (TINY_HAS_CONES(data->u_cones)) scale_vec(ws->gc, s, (N - 1) * m);
 }
 
 /* ------------------------------------------------------------ warm start */
@@ -979,11 +979,11 @@ void tiny_shift(const tiny_data *data, tiny_workspace *ws)
     shift_rows(ws->g, N - 1, m);
     shift_rows(ws->nu_x, N, px);
     shift_rows(ws->nu_u, N - 1, pu);
-    if (data->x_cones.num_cones) {
+    if (TINY_HAS_CONES(data->x_cones)) {
         shift_rows(ws->zc, N, n);
         shift_rows(ws->yc, N, n);
     }
-    if (data->u_cones.num_cones) {
+    if (TINY_HAS_CONES(data->u_cones)) {
         shift_rows(ws->wc, N - 1, m);
         shift_rows(ws->gc, N - 1, m);
     }
@@ -1010,12 +1010,12 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws)
     zero_vec(ws->d, lu);
     zero_vec(ws->z_prev, lx);
     zero_vec(ws->w_prev, lu);
-    if (data->x_cones.num_cones) {
+    if (TINY_HAS_CONES(data->x_cones)) {
         zero_vec(ws->zc, lx);
         zero_vec(ws->yc, lx);
         zero_vec(ws->zc_prev, lx);
     }
-    if (data->u_cones.num_cones) {
+    if (TINY_HAS_CONES(data->u_cones)) {
         zero_vec(ws->wc, lu);
         zero_vec(ws->gc, lu);
         zero_vec(ws->wc_prev, lu);
@@ -1041,9 +1041,9 @@ static int cones_active(const tiny_data *data, const tiny_workspace *ws)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     long i;
-    for (i = n; data->x_cones.num_cones && i < (long)N * n; ++i)
+    for (i = n; TINY_HAS_CONES(data->x_cones) && i < (long)N * n; ++i)
         if (ws->yc[i] != 0) return 1;
-    for (i = 0; data->u_cones.num_cones && i < (long)(N - 1) * m; ++i)
+    for (i = 0; TINY_HAS_CONES(data->u_cones) && i < (long)(N - 1) * m; ++i)
         if (ws->gc[i] != 0) return 1;
     return 0;
 }
@@ -1677,9 +1677,9 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     primal = tiny_max(block_violation(xs, pw->x, 1), block_violation(us, pw->u, 0));
     primal = tiny_max(primal, active_residual(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows));
     primal = tiny_max(primal, active_residual(us, pw->u, pw->u_upper, pw->u_lower, pw->u_rows));
-    for (k = 1; data->x_cones.num_cones && k < N; ++k)
+    for (k = 1; TINY_HAS_CONES(data->x_cones) && k < N; ++k)
         primal = tiny_max(primal, tiny_cone_violation(&data->x_cones, k, pw->x + (long)k * n));
-    for (k = 0; data->u_cones.num_cones && k < N - 1; ++k)
+    for (k = 0; TINY_HAS_CONES(data->u_cones) && k < N - 1; ++k)
         primal = tiny_max(primal, tiny_cone_violation(&data->u_cones, k, pw->u + (long)k * m));
     for (k = 0; k < N - 1; ++k) {
         /* dynamics residual of the rolled-out states */

@@ -137,6 +137,15 @@ typedef struct {
     const tiny_float *coef;   /* (stages, num_cones) */
 } tiny_cones;
 
+/* Whether a side has cones (then ADMM keeps their consensus copy).  Built with
+ * TINY_NO_CONES (generated code of a problem without cones) the cones' steps are left out of
+ * the solve altogether (num_cones must then be 0). */
+#ifdef TINY_NO_CONES
+#define TINY_HAS_CONES(cones) 0
+#else
+#define TINY_HAS_CONES(cones) ((cones).num_cones > 0)
+#endif
+
 /* Riccati cache of one rho (tinympc.cache.RhoCache): the exact tail.
  * Entry j = 0..length-1 belongs to stage k = k_conv + j (k = 0..N-2);
  * stages k < k_conv use entry 0.  length = N - 1 - k_conv.
