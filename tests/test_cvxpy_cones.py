@@ -371,3 +371,12 @@ def test_a_norm_bound_that_gets_a_cost_later_is_refused():
     w.value = 1.0
     with pytest.raises(SolverError, match="auxiliary-variable"):
         prob.solve(solver="TINYMPC")
+
+
+def test_compare_picks_conic_peers_for_a_cone_problem():
+    """By default a problem with cones is compared with Clarabel and SCS (OSQP, a QP solver,
+    would only add an error row)."""
+    prob, x, u, cones = rows_per_stage()
+    table = tinympc.compare(prob, verbose=False)
+    assert [r.solver for r in table] == ["TINYMPC", "CLARABEL", "SCS"]
+    assert not any(r.error for r in table)

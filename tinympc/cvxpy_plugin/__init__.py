@@ -75,7 +75,7 @@ def autoregister():
     return when_imported("cvxpy", register)
 
 
-def compare(prob, solvers=("TINYMPC", "OSQP", "CLARABEL"), **kwargs):
+def compare(prob, solvers=None, **kwargs):
     """Solve one CVXPY problem with several solvers; see :func:`tinympc.cvxpy_plugin.compare.compare`."""
     from .compare import compare as _compare
     return _compare(prob, solvers=solvers, **kwargs)

@@ -129,16 +129,22 @@ def _left_as_it_was(prob):
                 prob.__dict__.pop(k, None)
 
 
-def compare(prob, solvers=("TINYMPC", "OSQP", "CLARABEL"), options=None, verbose=True,
-            reference=None):
+#: The default peers: OSQP and Clarabel for a QP; for a problem with cones (not a QP for
+#: CVXPY) the conic ones, Clarabel and SCS.
+DEFAULT_SOLVERS = ("TINYMPC", "OSQP", "CLARABEL")
+DEFAULT_CONIC_SOLVERS = ("TINYMPC", "CLARABEL", "SCS")
+
+
+def compare(prob, solvers=None, options=None, verbose=True, reference=None):
     """Solve ``prob`` with each solver and tabulate the results.
 
     Parameters
     ----------
     prob : cvxpy.Problem
         The problem (any problem CVXPY can send to these solvers).
-    solvers : sequence of str
-        Solver names as in ``prob.solve(solver=...)``.
+    solvers : sequence of str, optional
+        Solver names as in ``prob.solve(solver=...)``. Default: :data:`DEFAULT_SOLVERS`
+        for a QP, :data:`DEFAULT_CONIC_SOLVERS` otherwise (e.g. with second-order cones).
     options : dict, optional
         ``{solver_name: {option: value}}`` passed to that solver's ``prob.solve``.
     verbose : bool
@@ -160,6 +166,8 @@ def compare(prob, solvers=("TINYMPC", "OSQP", "CLARABEL"), options=None, verbose
     import cvxpy as cp  # noqa: F401  (the caller has it)
 
     options = {k.upper(): dict(v) for k, v in (options or {}).items()}
+    if solvers is None:
+        solvers = DEFAULT_SOLVERS if prob.is_qp() else DEFAULT_CONIC_SOLVERS
     with _left_as_it_was(prob):
         rows = _solve_each(prob, solvers, options)
     _measure_distances(rows, reference)
