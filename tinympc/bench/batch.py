@@ -19,7 +19,6 @@ results are checked identical (bit for bit) to the loop's. Times: each way's min
 ``--repeat`` runs; ``wall time`` of the whole call, setup included.
 """
 
-import argparse
 import os
 import sys
 import time
@@ -167,10 +166,8 @@ def targets(rows, workers, cores):
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="python -m tinympc bench --batch",
-                                description=report.plain_text(__doc__),
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--batch", action="store_true", help=argparse.SUPPRESS)
+    p = report.sub_parser("python -m tinympc bench --batch", __doc__, "--batch", DOC_BEGIN, DOC_END,
+                          "docs/batch.md")
     p.add_argument("--states", type=int, default=None,
                    help="initial states per set (default 10000, 1000 with --quick)")
     p.add_argument("--quick", action="store_true", help="1000 states, one run")
@@ -180,9 +177,6 @@ def parse_args(argv=None):
     p.add_argument("--repeat", type=int, default=None,
                    help="runs of each way, the fastest kept (default 3, 1 with --quick)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--doc", default=None,
-                   help=f"also write the table into this markdown file, between the lines "
-                        f"'{DOC_BEGIN}' and '{DOC_END}' (e.g. docs/batch.md)")
     p.add_argument("--quiet", action="store_true")
     options = p.parse_args(argv)
     if options.states is None:

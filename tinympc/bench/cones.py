@@ -21,7 +21,6 @@ reference (median, p99), the statuses, and the time ratio to TinyMPC at matched 
 compare the ratios within one run.
 """
 
-import argparse
 import time
 import warnings
 
@@ -160,16 +159,11 @@ def targets(rows):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m tinympc bench --cones",
-                                description=report.plain_text(__doc__),
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--cones", action="store_true", help=argparse.SUPPRESS)
+    p = report.sub_parser("python -m tinympc bench --cones", __doc__, "--cones", DOC_BEGIN, DOC_END,
+                          "docs/cones.md")
     p.add_argument("--quick", action="store_true", help="10 initial states")
     p.add_argument("--states", type=int, default=None, help="initial states (default 100)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--doc", default=None,
-                   help=f"also write the table into this markdown file, between the lines "
-                        f"'{DOC_BEGIN}' and '{DOC_END}' (e.g. docs/cones.md)")
     options = p.parse_args(argv)
     K = options.states or (10 if options.quick else 100)
     if K < 1:

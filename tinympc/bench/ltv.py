@@ -18,7 +18,6 @@ Times are medians of a noisy shared machine's minima: compare the ratios, measur
 same run, not the absolute numbers.
 """
 
-import argparse
 import sys
 import time
 
@@ -131,17 +130,12 @@ def targets(rows):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m tinympc bench --ltv",
-                                description=report.plain_text(__doc__),
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ltv", action="store_true", help=argparse.SUPPRESS)
+    p = report.sub_parser("python -m tinympc bench --ltv", __doc__, "--ltv", DOC_BEGIN, DOC_END,
+                          "docs/ltv.md")
     p.add_argument("--quick", action="store_true", help="n=12 m=4 N=20 only, fewer repeats")
     p.add_argument("--repeat", type=int, default=None, help="runs per measurement (default 30)")
     p.add_argument("--iters", type=int, default=200, help="iterations per timed solve")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--doc", default=None,
-                   help=f"also write the table into this markdown file, between the lines "
-                        f"'{DOC_BEGIN}' and '{DOC_END}' (e.g. docs/ltv.md)")
     options = p.parse_args(argv)
     if options.iters < 1:
         p.error("--iters: must be at least 1")

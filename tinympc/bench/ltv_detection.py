@@ -14,7 +14,6 @@ whole first call (detection, solver setup with its Riccati caches, solve). The m
 shared: compare the ratios of one run.
 """
 
-import argparse
 import sys
 import time
 
@@ -105,15 +104,11 @@ def format_table(rows):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m tinympc.bench.ltv_detection",
-                                description=report.plain_text(__doc__),
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = report.sub_parser("python -m tinympc.bench.ltv_detection", __doc__, None, DOC_BEGIN, DOC_END,
+                          "docs/detection.md")
     p.add_argument("--quick", action="store_true", help="n=4 m=2 N=10 only, fewer repeats")
     p.add_argument("--repeat", type=int, default=None, help="calls per measurement (default 9)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--doc", default=None,
-                   help=f"also write the table into this markdown file, between the lines "
-                        f"'{DOC_BEGIN}' and '{DOC_END}' (e.g. docs/detection.md)")
     options = p.parse_args(argv)
     repeat = options.repeat or (3 if options.quick else 9)
     if repeat < 1:

@@ -25,7 +25,6 @@ the MCU is driven by the solver under test: ``x_1 = x_init + d_0``, then
 ``x_{t+1} = A x_t + B u_t + f + d_{t+1}`` with the problem's disturbances ``d``.
 """
 
-import argparse
 import json
 import os
 import statistics
@@ -470,10 +469,8 @@ DOC_END = "<!-- bench mcu results end -->"
 
 def main(argv=None):
     """``python -m tinympc.bench.mcu [--quick] [--no-osqp] [--steps S] [--out DIR] [--doc F]``."""
-    p = argparse.ArgumentParser(prog="python -m tinympc bench --mcu",
-                                description=report.plain_text(__doc__),
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--mcu", action="store_true", help=argparse.SUPPRESS)
+    p = report.sub_parser("python -m tinympc bench --mcu", __doc__, "--mcu", DOC_BEGIN, DOC_END,
+                          "docs/codegen.md")
     p.add_argument("--quick", action="store_true", help="the quadrotor and a few sweep points")
     p.add_argument("--no-osqp", dest="osqp", action="store_false", help="tinympc only")
     p.add_argument("--families", default="quadrotor,n,m,N",
@@ -486,9 +483,6 @@ def main(argv=None):
     p.add_argument("--osqp-check-termination", dest="osqp_check_termination", type=int,
                    default=None, help="OSQP's check_termination (default: OSQP's, 25)")
     p.add_argument("--out", default="bench_results", help="folder for mcu.md and mcu.json")
-    p.add_argument("--doc", default=None,
-                   help=f"also write the table into this markdown file, between the lines "
-                        f"'{DOC_BEGIN}' and '{DOC_END}' (e.g. docs/codegen.md)")
     p.add_argument("--quiet", action="store_true")
     options = p.parse_args(argv)
     options.families = tuple(s.strip() for s in options.families.split(",") if s.strip())

@@ -493,3 +493,20 @@ def update_doc(doc, results_markdown, files, begin=DOC_BEGIN, end=DOC_END):
     with open(doc, "w") as fh:
         fh.write(text)
     return doc
+
+
+def sub_parser(prog, module_doc, flag, begin, end, example_doc):
+    """The argument parser of a benchmark of its own (``bench --mcu``, ``--batch``, ...): its
+    module's docstring as the description, its ``flag`` accepted and hidden (the dispatch of
+    ``python -m tinympc bench`` passes it on; ``None``: a module run by itself) and
+    ``--doc``, which writes the table between the lines ``begin`` and ``end``."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog=prog, description=plain_text(module_doc),
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    if flag:
+        p.add_argument(flag, action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--doc", default=None,
+                   help=f"also write the table into this markdown file, between the lines "
+                        f"'{begin}' and '{end}' (e.g. {example_doc})")
+    return p
