@@ -42,6 +42,17 @@ def _inputs(ax, res, title):
     ax.legend(loc="upper right", fontsize=8, ncol=3)
 
 
+def _position_error(ax, results, title):
+    """Each result's distance from its position reference over time, in cm."""
+    for res in results:
+        err = np.linalg.norm(res.positions - res.references[:, 0:3], axis=1)
+        ax.plot(res.times, 100 * err, label=res.name, **_style(res.name))
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("position error [cm]")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+
+
 def _iterations(ax, results):
     for res in results:
         if res.name == "LQR + clipping":
@@ -101,14 +112,7 @@ def plot_tracking(results, title, out, name):
     ax.set_ylabel("y [m]")
     ax.set_title("trajectory, top view")
     ax.legend(fontsize=8)
-    ax = axes[0, 1]
-    for res in results:
-        err = np.linalg.norm(res.positions - res.references[:, 0:3], axis=1)
-        ax.plot(res.times, 100 * err, label=res.name, **_style(res.name))
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("position error [cm]")
-    ax.set_title("tracking error")
-    ax.legend(fontsize=8)
+    _position_error(axes[0, 1], results, "tracking error")
     mpc = next((r for r in results if r.name == "TinyMPC"), results[0])
     _inputs(axes[1, 0], mpc, f"{mpc.name} motor commands")
     _iterations(axes[1, 1], results)
@@ -230,14 +234,7 @@ def plot_flights(results, title, out, name, top_view=True):
     ax.set_ylabel("xyz"[j] + " [m]")
     ax.set_title("trajectory, " + ("top view" if top_view else "side view") + " (x: crash)")
     ax.legend(fontsize=8)
-    ax = fig.add_subplot(grid[0, n:])
-    for res in results:
-        err = np.linalg.norm(res.positions - res.references[:, 0:3], axis=1)
-        ax.plot(res.times, 100 * err, label=res.name, **_style(res.name))
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("position error [cm]")
-    ax.set_title("distance from the reference")
-    ax.legend(fontsize=8)
+    _position_error(fig.add_subplot(grid[0, n:]), results, "distance from the reference")
     for k, res in enumerate(results):
         ax = fig.add_subplot(grid[1, 2 * k:2 * k + 2])
         _precip_commands(ax, res)
