@@ -14,6 +14,11 @@ import os
 
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
+from setuptools.command.build_py import build_py
+
+#: Installed into site-packages: at interpreter start it places the finders that register
+#: tinympc with CVXPY and qpsolvers when they are imported (``_tinympc_hook.at_start``).
+AUTOREGISTER_PTH = "tinympc-autoregister.pth"
 
 GCC_FLAGS = ["-std=c99", "-O3", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 MSVC_FLAGS = ["/O2", "/W3"]
@@ -34,6 +39,23 @@ class BuildExt(build_ext):
         super().build_extensions()
 
 
+class BuildPy(build_py):
+    """Also put :data:`AUTOREGISTER_PTH` at the top of the installation (site-packages).
+
+    A wheel's root is site-packages; an editable install (which builds nothing into
+    ``build_lib``) writes the installation's files straight into its wheel directory,
+    ``install.install_lib``.
+    """
+
+    def run(self):
+        super().run()
+        if getattr(self, "editable_mode", False):
+            target = self.get_finalized_command("install").install_lib
+        else:
+            target = self.build_lib
+        self.copy_file(AUTOREGISTER_PTH, os.path.join(target, AUTOREGISTER_PTH))
+
+
 ext_modules = []
 if os.environ.get("TINYMPC_BUILD_C", "1") != "0":
     ext_modules.append(Extension(
@@ -43,4 +65,4 @@ if os.environ.get("TINYMPC_BUILD_C", "1") != "0":
         depends=["tinympc/csrc/tinympc_core.h"],
     ))
 
-setup(ext_modules=ext_modules, cmdclass={"build_ext": BuildExt})
+setup(ext_modules=ext_modules, cmdclass={"build_ext": BuildExt, "build_py": BuildPy})

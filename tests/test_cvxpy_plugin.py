@@ -23,8 +23,11 @@ OSQP_TIGHT = dict(eps_abs=1e-9, eps_rel=1e-9, max_iter=200000)
 
 
 def _run(code):
-    """Run ``code`` in a fresh interpreter with this worktree first on sys.path."""
-    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    """Run ``code`` in a fresh interpreter with this worktree first on sys.path, without the
+    interpreter-start registration (tests/test_autoregister.py covers that), so the order of
+    the imports matters."""
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               TINYMPC_AUTOREGISTER="0")
     res = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
                          text=True, env=env, cwd=ROOT, timeout=120)
     assert res.returncode == 0, res.stderr
@@ -86,6 +89,17 @@ def test_registered_in_this_process():
     assert tinympc.cvxpy_plugin.is_registered()
     assert tinympc.cvxpy_plugin.register() is True            # idempotent
     assert cp.installed_solvers().count("TINYMPC") == 1
+
+
+def test_verbose_prints_what_detection_found(capsys):
+    prob, _ = styles.cols_list(styles.system())
+    prob.solve(solver="TINYMPC", verbose=True)
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if "MPC structure detected" in ln)
+    assert line.startswith("tinympc: MPC structure detected in ")
+    assert "states" in line and "inputs" in line and "stages" in line
+    prob.solve(solver="TINYMPC")
+    assert "MPC structure detected" not in capsys.readouterr().out
 
 
 # ------------------------------------------------------------------------- options

@@ -145,11 +145,14 @@ def test_initial_state_outside_its_bounds_is_infeasible(x0_mode):
 
 
 def _run_python(code):
+    """Run ``code`` in a fresh interpreter without the interpreter-start registration
+    (tests/test_autoregister.py covers that), so the order of the imports matters."""
+    import os
     import subprocess
     import sys
     import textwrap
     res = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
-                         text=True, timeout=120)
+                         text=True, timeout=120, env=dict(os.environ, TINYMPC_AUTOREGISTER="0"))
     assert res.returncode == 0, res.stderr
     return res.stdout.strip().split("\n")
 
@@ -330,3 +333,16 @@ def test_a_matrix_changed_in_place_is_never_missed(x0_mode):
     qp["P"].data *= 2.0                  # changed in place after hits: still a new structure
     assert solve().extras["structure"] is not second
     assert (cache.misses, cache.hits) == (4, 2)
+
+
+def test_verbose_prints_what_detection_found_once(box_case, capsys):
+    prob, x0, qp, x_index = box_case
+    cache = StructureCache()
+    import qpsolvers
+    for step in range(2):
+        qpsolvers.solve_problem(qpsolvers.Problem(**_with_x0(qp, x_index, x0 * (1 - 0.1 * step))),
+                                solver="tinympc", verbose=True, structure_cache=cache)
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if "MPC structure detected" in ln]
+    assert len(lines) == 1                                    # the second call reused it
+    assert f"n={prob.n} states, m={prob.m} inputs, N={prob.N} stages" in lines[0]
+    assert lines[0].startswith("tinympc: MPC structure detected in ")

@@ -16,15 +16,20 @@ from .solution import Solution
 from .solver import TinyMPC
 from .batch import BatchResult, SimulationResult, simulate_batch, solve_batch
 from . import structure  # noqa: E402  (tinympc.structure.detect: QP -> MPCProblem)
-from . import _import_hook, cvxpy_plugin, qpsolvers_backend
+import _tinympc_hook
+
+from . import cvxpy_plugin, qpsolvers_backend
 from .cvxpy_plugin import compare
 
 __version__ = "0.1.0"
 
-# CVXPY and qpsolvers have no plugin mechanism: TinyMPC is added to their solver tables
-# now if they are imported, else right after their import (never importing them here).
-_import_hook.when_imported("cvxpy", cvxpy_plugin.register)
-_import_hook.when_imported("qpsolvers", qpsolvers_backend.register)
+#: CVXPY and qpsolvers have no plugin mechanism: TinyMPC is added to their solver tables
+#: now if they are imported, else right after their import (never importing them here).
+#: Installed, tinympc also does this without being imported (``_tinympc_hook.at_start``).
+INTEGRATIONS = {"cvxpy": cvxpy_plugin.register, "qpsolvers": qpsolvers_backend.register}
+for _name, _register in INTEGRATIONS.items():
+    _tinympc_hook.when_imported(_name, _register)
+del _name, _register
 
 __all__ = ["MPCProblem", "Settings", "Solution", "TinyMPC", "DataError", "SettingsError",
            "NotMPCStructuredError", "to_qp", "compare", "solve_batch", "simulate_batch",

@@ -20,7 +20,7 @@ CVXPY); ``tinympc.cvxpy_plugin.TINYMPC`` loads it on first access, so
 
 import sys
 
-from .._import_hook import when_imported
+from _tinympc_hook import when_imported
 
 SOLVER_NAME = "TINYMPC"
 

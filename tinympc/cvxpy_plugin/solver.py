@@ -167,7 +167,8 @@ class _Interface:
                 structure = entry.structure.update(*vectors)
                 same_key = True
             else:
-                structure = _structure.detect(P, q, F, g, A, b, lb, ub, soc=soc)
+                structure = _structure.detect(P, q, F, g, A, b, lb, ub, soc=soc,
+                                              verbose=verbose)
                 frozen = tuple(k.frozen() if hasattr(k, "frozen") else k for k in key)
                 entry = _CacheEntry(frozen, structure, (entry.setups if entry else 0))
                 if solver_cache is not None:

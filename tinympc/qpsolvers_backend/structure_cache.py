@@ -65,7 +65,7 @@ class StructureCache:
             self.hits = self.misses = 0
 
     @contextlib.contextmanager
-    def use(self, P, q, G=None, h=None, A=None, b=None, lb=None, ub=None):
+    def use(self, P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, verbose=False):
         """The structure of this QP, for the caller alone until the ``with`` block ends.
 
         A cached structure with the same fingerprint is taken out and updated with the new
@@ -77,7 +77,7 @@ class StructureCache:
         key, st = self._take(probe)
         if st is None:
             key = probe.frozen()     # kept: the caller may change its arrays afterwards
-            st = detect(P, q, G, h, A, b, lb, ub)
+            st = detect(P, q, G, h, A, b, lb, ub, verbose=verbose)
         else:
             st.update(q, h, b, lb, ub)
         yield st

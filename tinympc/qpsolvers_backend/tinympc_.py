@@ -88,12 +88,12 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
     if structure_cache is _THREAD_CACHE:
         structure_cache = thread_cache()
     if structure_cache is None:
-        structure = detect(P, q, G, h, A, b, lb, ub)
+        structure = detect(P, q, G, h, A, b, lb, ub, verbose=verbose)
         solve_start = time.perf_counter()
         result = structure.solve(initvals=initvals, **settings)
         solve_end = time.perf_counter()
     else:
-        with structure_cache.use(P, q, G, h, A, b, lb, ub) as structure:
+        with structure_cache.use(P, q, G, h, A, b, lb, ub, verbose=verbose) as structure:
             solve_start = time.perf_counter()
             result = structure.solve(initvals=initvals, **settings)
             solve_end = time.perf_counter()

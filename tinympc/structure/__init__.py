@@ -451,7 +451,7 @@ class ConeStructure(MPCStructure):
         return pri, float(np.max(np.abs(r), initial=0.0))
 
 
-def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, soc=None):
+def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, soc=None, verbose=False):
     """Detect the MPC structure of a QP (dense or ``scipy.sparse`` matrices).
 
     Parameters
@@ -463,6 +463,10 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, soc=None):
         Second-order cone rows ``d - C v in SOC(dims[0]) x SOC(dims[1]) x ...`` (CVXPY's
         conic form, ``SOC(p) = {(t, y) : ||y|| <= t}``): per-stage cones on states or inputs
         (docs/detection.md, "Cones"); the result is then a :class:`ConeStructure`.
+    verbose : bool
+        Print one line with the dimensions found and the time detection took (the CVXPY
+        and qpsolvers adapters pass their ``verbose``: detection happens once per problem,
+        on the first solve, and can take long on a large one).
 
     Returns
     -------
@@ -479,6 +483,20 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, soc=None):
     """
     qp = QPData(P, q, G, h, A, b, lb, ub)
     if soc is None:
-        return MPCStructure(qp)
-    C, d, dims = soc
-    return ConeStructure(qp, SOCRows(C, d, dims, qp.nv))
+        structure = MPCStructure(qp)
+    else:
+        C, d, dims = soc
+        structure = ConeStructure(qp, SOCRows(C, d, dims, qp.nv))
+    if verbose:
+        print(describe(structure), flush=True)
+    return structure
+
+
+def describe(structure):
+    """One line: what detection found in how long (``detect(..., verbose=True)`` prints it)."""
+    prob = structure.problem
+    found = ("inconsistent bounds (infeasible)" if prob is None else
+             f"n={prob.n} states, m={prob.m} inputs, N={prob.N} stages"
+             + (", time-varying model" if prob.time_varying else ""))
+    return (f"tinympc: MPC structure detected in {structure.detection_time * 1e3:.1f} ms "
+            f"({found}); solves with the same matrices reuse it")

@@ -1,27 +1,36 @@
-"""Register an integration with a third-party package without importing that package.
+"""Registration of tinympc with CVXPY and qpsolvers, without importing either package.
 
-CVXPY and qpsolvers have no plugin mechanism, so tinympc adds itself to their solver
-tables in place. Importing them costs most of a second, so ``import tinympc`` never does:
-:func:`when_imported` runs the registration at once if the package is already imported,
+CVXPY and qpsolvers have no plugin mechanism, so tinympc adds itself to their solver tables
+in place. Importing them costs most of a second, so nothing here ever does:
+:func:`when_imported` runs a registration at once if the package is already imported,
 otherwise a finder on ``sys.meta_path`` waits for the package's import, lets it finish,
 registers, and removes itself. Nothing happens when the package is not installed.
+
+This is a top-level module of the distribution (not part of the ``tinympc`` package) so that
+``tinympc-autoregister.pth``, which the installation puts into site-packages, can call
+:func:`at_start` at every interpreter start without importing tinympc: it only places the
+two finders (a few microseconds). ``import cvxpy`` or ``import qpsolvers`` then imports
+tinympc, which registers, so ``solver="TINYMPC"`` works without ``import tinympc``.
+Set the environment variable ``TINYMPC_AUTOREGISTER=0`` to switch that off.
 """
 
-import importlib.abc
-import importlib.util
+import os
 import sys
-import warnings
+
+#: The packages tinympc registers with; ``tinympc.INTEGRATIONS`` maps each to its registration.
+PACKAGES = ("cvxpy", "qpsolvers")
 
 
 def _call_quietly(name, register):
     try:
         register()
     except Exception as exc:  # never break the user's import of the other package
+        import warnings
         warnings.warn(f"tinympc: could not register with {name}: {exc!r}", RuntimeWarning,
                       stacklevel=3)
 
 
-class _ImportHook(importlib.abc.MetaPathFinder):
+class _ImportHook:
     """Meta-path finder that calls ``register`` once ``import <name>`` has completed.
 
     It finds the package's spec through the other finders and wraps only that spec's
@@ -79,7 +88,34 @@ def when_imported(name, register):
         return "registered"
     if has_hook(name):
         return "deferred"
+    import importlib.util
     if importlib.util.find_spec(name) is None:
         return "unavailable"
     sys.meta_path.insert(0, _ImportHook(name, register))
     return "deferred"
+
+
+def _register_tinympc(name):
+    """What the interpreter-start hook runs after ``import <name>``: import tinympc, whose
+    ``__init__`` registers with every imported package; if tinympc was imported already
+    (its own hook then deferred to this one), run its registration for ``name``."""
+    def register():
+        tinympc = sys.modules.get("tinympc")
+        if tinympc is None:
+            import tinympc  # noqa: F401  (registers)
+            return
+        integrations = getattr(tinympc, "INTEGRATIONS", None)
+        if integrations is not None:       # None: tinympc is being imported; it registers
+            integrations[name]()
+    return register
+
+
+def at_start():
+    """Called by ``tinympc-autoregister.pth`` at interpreter start: wait for CVXPY and
+    qpsolvers without looking for them (no file system access) and without importing
+    tinympc. ``TINYMPC_AUTOREGISTER=0`` switches it off."""
+    if os.environ.get("TINYMPC_AUTOREGISTER", "1").strip() in ("0", "false", "no", "off"):
+        return
+    for name in PACKAGES:
+        if name not in sys.modules and not has_hook(name):
+            sys.meta_path.insert(0, _ImportHook(name, _register_tinympc(name)))
