@@ -229,10 +229,9 @@ def test_compiled_ltv_caches_equal_the_numpy_recursion():
     prob = ltv_problem(rng, 7, 3, 16)
     ladder = tinympc.Settings().rho_values
     fast, ref = build_caches(prob, ladder), build_caches(prob, ladder, compiled=False)
-    assert fast[0].P_inf is None and ref[0].P_inf is not None   # built by the core
     for a, b in zip(fast, ref):
         assert a.rho == b.rho and a.k_conv == b.k_conv == 0
-        for name in ("K", "C1", "Pf"):
+        for name in ("K", "C1", "Pf", "P_inf"):
             x, y = getattr(a, name), getattr(b, name)
             assert x.shape == y.shape
             assert np.max(np.abs(x - y)) <= 1e-11 * max(1.0, np.max(np.abs(y)))

@@ -126,6 +126,31 @@ def test_tail_cache_is_exact_and_converges_on_long_horizons():
     assert rel_err(sol.u, u_ref) < 1e-4
 
 
+@pytest.mark.parametrize("copies, ratio", [((1, 1), 1.0), ((2, 2), 0.3)],
+                         ids=["one_copy", "cone_copies_input_ratio"])
+def test_compiled_caches_equal_the_numpy_recursion_convergence_stage_included(copies, ratio,
+                                                                              monkeypatch):
+    """The C sweep (tiny_riccati_cache) stops at the same stage as cache.riccati_recursion
+    and gives its matrices to round-off, with the cones' extra copy and an input ratio."""
+    pytest.importorskip("tinympc._core")
+    from tinympc.cache import build_caches
+    rng = np.random.default_rng(5)
+    A, B = random_system(rng, 4, 2, dt=0.5)
+    prob = tinympc.MPCProblem(A, B, np.eye(4), np.eye(2), 200, Qf=10 * np.eye(4),
+                              f=rng.normal(size=4) * 0.1, u_min=-0.2, u_max=0.2)
+    monkeypatch.setattr(type(prob), "penalty_copies", property(lambda self: copies))
+    ladder = tinympc.Settings().rho_values
+    fast = build_caches(prob, ladder, input_rho_ratio=ratio)
+    ref = build_caches(prob, ladder, compiled=False, input_rho_ratio=ratio)
+    assert all(0 < c.k_conv < prob.N - 2 for c in ref)
+    for a, b in zip(fast, ref):
+        assert (a.rho, a.rho_u, a.k_conv) == (b.rho, b.rho_u, b.k_conv)
+        for name in ("K", "C1", "Pf", "P_inf"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert x.shape == y.shape
+            assert np.max(np.abs(x - y)) <= 1e-10 * max(1.0, np.max(np.abs(y)))
+
+
 # ----------------------------------------------------------------- statuses
 
 def test_max_iter_status(engine):

@@ -51,7 +51,6 @@ class RhoCache:
     C1: np.ndarray   # (L, m, m)
     Pf: np.ndarray   # (L, n)   P_{k+1} f
     P_inf: np.ndarray  # (n, n) the cost-to-go at k_conv (converged value if k_conv > 0);
-    #                    None when the compiled core built the cache (time-varying problems)
     rho_u: float = None   # the inputs' penalty (rho * input_rho_ratio; None: rho)
 
     def __post_init__(self):
@@ -134,15 +133,13 @@ def build_caches(problem, rho_values, compiled=True, input_rho_ratio=1.0):
     """One :class:`RhoCache` per rho value (the adaptive-rho ladder), ``rho *
     input_rho_ratio`` on the inputs.
 
-    A time-varying problem's caches (every stage of every rho) are built by the compiled
-    core when it is available and ``compiled`` (``tiny_riccati_cache``: the recursion of
-    :func:`riccati_cache`, one C sweep per rho, tested equal to it); otherwise here.
+    Built by the compiled core when it is available and ``compiled``
+    (``tiny_riccati_cache``: the recursion of :func:`riccati_cache`, convergence test
+    included, one C sweep per rho, tested equal to it; 7 rho values of the quadrotor take
+    0.3 ms there against 5 ms here); otherwise by :func:`riccati_cache`.
     """
-    if (problem.time_varying and compiled and problem.penalty_copies == (1, 1)
-            and input_rho_ratio == 1.0):
-        # (the compiled sweep weighs both sides with rho once: not for the cones' copies or
-        # a separate input penalty)
-        built = _compiled_caches(problem, rho_values)
+    if compiled:
+        built = _compiled_caches(problem, rho_values, input_rho_ratio)
         if built is not None:
             return built
     return [riccati_cache(problem, rho, input_rho_ratio=input_rho_ratio) for rho in rho_values]
@@ -187,7 +184,7 @@ def penalty_scales(problem, scaling="auto"):
     return s_x, s_u
 
 
-def _compiled_caches(problem, rho_values):
+def _compiled_caches(problem, rho_values, input_rho_ratio=1.0):
     try:
         from . import _core
         from .engine.c_engine import _model_arrays
@@ -195,11 +192,23 @@ def _compiled_caches(problem, rho_values):
         return None
     n, m, N = problem.n, problem.m, problem.N
     L, c = N - 1, len(rho_values)
+    cx, cu = problem.penalty_copies   # one rho per consensus copy (cones add one)
+    rhos = tuple(map(float, rho_values))
+    tol = 0.0 if problem.time_varying else RICCATI_TOL
     K, C1, Pf = np.empty((c, L, m, n)), np.empty((c, L, m, m)), np.empty((c, L, n))
+    P = np.empty((c, n, n))
     try:
-        _core.riccati_caches((n, m, N), _model_arrays(problem), tuple(map(float, rho_values)),
-                             K, C1, Pf)
+        k_conv = _core.riccati_caches((n, m, N), _model_arrays(problem),
+                                      tuple(cx * r for r in rhos),
+                                      tuple(cu * r * input_rho_ratio for r in rhos), tol,
+                                      K, C1, Pf, P)
     except ValueError:
         return None   # not positive definite: the NumPy recursion raises its own error
-    return [RhoCache(rho=float(rho), k_conv=0, K=K[i], C1=C1[i], Pf=Pf[i], P_inf=None)
-            for i, rho in enumerate(rho_values)]
+    caches = []
+    for i, (rho, kc) in enumerate(zip(rhos, k_conv)):
+        cache = RhoCache(rho=rho, k_conv=kc, K=np.ascontiguousarray(K[i, kc:]),
+                         C1=np.ascontiguousarray(C1[i, kc:]), Pf=np.ascontiguousarray(Pf[i, kc:]),
+                         P_inf=P[i])
+        cache.rho_u = rho * input_rho_ratio
+        caches.append(cache)
+    return caches

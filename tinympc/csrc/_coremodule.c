@@ -891,23 +891,27 @@ static PyTypeObject CoreType = {
     .tp_new = PyType_GenericNew,
 };
 
-/* riccati_caches((n, m, N), model, rhos, K, C1, Pf): the Riccati caches of every rho at
- * every stage (tiny_riccati_cache), written into K (len(rhos)*(N-1), m, n), C1
- * (len(rhos)*(N-1), m, m), Pf (len(rhos)*(N-1), n), one rho after the other; model a dict
- * by the C names as for Core().  The views are held by a Core struct on the stack only for
- * this call. */
+/* riccati_caches((n, m, N), model, rhos_x, rhos_u, tol, K, C1, Pf, P) -> (k_conv, ...): the
+ * Riccati caches of every rho pair (tiny_riccati_cache), written into K (len(rhos)*(N-1), m,
+ * n), C1 (len(rhos)*(N-1), m, m), Pf (len(rhos)*(N-1), n), P (len(rhos), n, n: P_last), one
+ * rho after the other, each at
+ * its stages' places (stages k_conv..N-2); model a dict by the C names as for Core().  The
+ * views are held by a Core struct on the stack only for this call. */
 static PyObject *riccati_caches(PyObject *mod, PyObject *args)
 {
     int n, m, N, S, ok = 1;
-    PyObject *model, *rhos, *Ko, *C1o, *Pfo, *result = NULL;
+    double tol;
+    PyObject *model, *rhos_x, *rhos_u, *Ko, *C1o, *Pfo, *Po, *kconv = NULL, *result = NULL;
     CoreObject tmp, *self = &tmp;
-    double *K, *C1, *Pf, *scratch = NULL;
+    double *K, *C1, *Pf, *Pl, *scratch = NULL;
     Py_ssize_t nc, i, L;
     (void)mod;
     memset(&tmp, 0, sizeof(tmp));
-    if (!PyArg_ParseTuple(args, "(iii)OOOOO", &n, &m, &N, &model, &rhos, &Ko, &C1o, &Pfo))
+    if (!PyArg_ParseTuple(args, "(iii)OOOdOOOO", &n, &m, &N, &model, &rhos_x, &rhos_u, &tol,
+                          &Ko, &C1o, &Pfo, &Po))
         return NULL;
-    if (n < 1 || m < 1 || N < 2 || !PyDict_Check(model) || !PyTuple_Check(rhos)) {
+    if (n < 1 || m < 1 || N < 2 || !PyDict_Check(model) || !PyTuple_Check(rhos_x)
+        || !PyTuple_Check(rhos_u) || PyTuple_GET_SIZE(rhos_x) != PyTuple_GET_SIZE(rhos_u)) {
         PyErr_SetString(PyExc_ValueError, "riccati_caches: bad dimensions, model or rhos");
         return NULL;
     }
@@ -917,31 +921,38 @@ static PyObject *riccati_caches(PyObject *mod, PyObject *args)
     if ((S = model_stages(model, n, N)) < 0) goto fail;
     self->data.model.S = S;
     TINY_MODEL_ARRAYS(TAKE_MODEL)
-    nc = PyTuple_GET_SIZE(rhos);
+    nc = PyTuple_GET_SIZE(rhos_x);
     L = N - 1;
     if (!(K = take(self, Ko, nc * L * m * n, 1, "K"))) goto fail;
     if (!(C1 = take(self, C1o, nc * L * m * m, 1, "C1"))) goto fail;
     if (!(Pf = take(self, Pfo, nc * L * n, 1, "Pf"))) goto fail;
+    if (!(Pl = take(self, Po, nc * n * n, 1, "P"))) goto fail;
     scratch = PyMem_Calloc((size_t)TINY_RICCATI_SCRATCH(n, m), sizeof(double));
-    if (!scratch) {
-        PyErr_NoMemory();
+    if (!scratch || !(kconv = PyTuple_New(nc))) {
+        if (!scratch) PyErr_NoMemory();
         goto fail;
     }
     for (i = 0; i < nc && ok; ++i) {
-        const double rho = PyFloat_AsDouble(PyTuple_GET_ITEM(rhos, i));
+        const double rx = PyFloat_AsDouble(PyTuple_GET_ITEM(rhos_x, i));
+        const double ru = PyFloat_AsDouble(PyTuple_GET_ITEM(rhos_u, i));
+        PyObject *kc;
         if (PyErr_Occurred()) goto fail;
         Py_BEGIN_ALLOW_THREADS
-        ok = tiny_riccati_cache(&self->data.model, rho, K + i * L * m * n, C1 + i * L * m * m,
-                                Pf + i * L * n, scratch);
+        ok = tiny_riccati_cache(&self->data.model, rx, ru, tol, K + i * L * m * n,
+                                C1 + i * L * m * m, Pf + i * L * n, Pl + i * n * n, scratch);
         Py_END_ALLOW_THREADS
+        if (!ok) break;
+        if (!(kc = PyLong_FromLong(ok - 1))) goto fail;
+        PyTuple_SET_ITEM(kconv, i, kc);
     }
     if (!ok) {
         PyErr_SetString(PyExc_ValueError, "R_k + rho I + B_k'P B_k is not positive definite");
         goto fail;
     }
-    Py_INCREF(Py_None);
-    result = Py_None;
+    result = kconv;
+    kconv = NULL;
 fail:
+    Py_XDECREF(kconv);
     PyMem_Free(scratch);
     release_all(self);
     return result;
@@ -960,8 +971,8 @@ static PyMethodDef module_methods[] = {
      "...): the workspace arrays in "
      "the order Core() takes them (TINY_WORKSPACE_ARRAYS of tinympc_core.h)."},
     {"riccati_caches", riccati_caches, METH_VARARGS,
-     "riccati_caches((n, m, N), model, rhos, K, C1, Pf): the Riccati caches of every rho at "
-     "every stage (tiny_riccati_cache of tinympc_core.h) into K, C1, Pf."},
+     "riccati_caches((n, m, N), model, rhos_x, rhos_u, tol, K, C1, Pf, P) -> (k_conv, ...): the "
+     "Riccati caches of every rho pair (tiny_riccati_cache of tinympc_core.h) into K, C1, Pf."},
     {"polish_layout", polish_layout, METH_VARARGS,
      "polish_layout(n, m, N, px, pu) -> ((name, count), ...): the polishing arrays "
      "(TINY_POLISH_ARRAYS of tinympc_core.h)."},

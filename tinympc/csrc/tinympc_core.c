@@ -1486,22 +1486,39 @@ static void weight_plus_rho(tiny_float *M, const tiny_float *W, int d, tiny_floa
     for (i = 0; i < d; ++i) M[(long)i * d + i] += rho;
 }
 
-int tiny_riccati_cache(const tiny_model *md, tiny_float rho, tiny_float *K, tiny_float *C1,
-                       tiny_float *Pf, tiny_float *scratch)
+/* max |Pk - P| <= tol max(1, max |Pk|) (cache.riccati_recursion's convergence test). */
+static int riccati_converged(const tiny_float *Pk, const tiny_float *P, long nn, tiny_float tol)
+{
+    tiny_float diff = 0, size = 1;
+    long i;
+    for (i = 0; i < nn; ++i) {
+        diff = tiny_max(diff, TINY_FABS(Pk[i] - P[i]));
+        size = tiny_max(size, TINY_FABS(Pk[i]));
+    }
+    return diff <= tol * size;
+}
+
+int tiny_riccati_cache(const tiny_model *md, tiny_float rho_x, tiny_float rho_u, tiny_float tol,
+                       tiny_float *K, tiny_float *C1, tiny_float *Pf, tiny_float *P_last,
+                       tiny_float *scratch)
 {
     const int n = md->n, m = md->m, N = md->N;
     const long nn = (long)n * n;
     tiny_float *H = scratch + RICCATI_STAGE_WORK(n, m), *ping = H + (long)m * m;
     int k;
-    weight_plus_rho(ping, md->Qf, n, rho);               /* P_N */
+    weight_plus_rho(ping, md->Qf, n, rho_x);             /* P_N */
     for (k = N - 2; k >= 0; --k) {
         const tiny_float *P = ping + ((N - 1 - (k + 1)) % 2) * nn;
-        tiny_float *Pk = k == 0 ? NULL : ping + ((N - 1 - k) % 2) * nn;
-        weight_plus_rho(H, TINY_MODEL_STAGE(md, R, k, m * m), m, rho);
-        if (Pk) weight_plus_rho(Pk, TINY_MODEL_STAGE(md, Q, k, nn), n, rho);
+        /* P_0 only for P_last of a converging sweep (x_1 = x0 is fixed) */
+        tiny_float *Pk = k == 0 && (!P_last || tol <= 0) ? NULL : ping + ((N - 1 - k) % 2) * nn;
+        weight_plus_rho(H, TINY_MODEL_STAGE(md, R, k, m * m), m, rho_u);
+        if (Pk) weight_plus_rho(Pk, TINY_MODEL_STAGE(md, Q, k, nn), n, rho_x);
         if (!riccati_stage(md, k, P, H, K + (long)k * m * n, C1 + (long)k * m * m,
                            Pf + (long)k * n, Pk, scratch))
             return 0;
+        if (P_last && Pk) copy_vec(P_last, Pk, (int)nn);
+        if (k > 0 && tol > 0 && riccati_converged(Pk, P, nn, tol))
+            return k + 1;     /* stages before k would repeat stage k's entries */
     }
     return 1;
 }

@@ -341,13 +341,19 @@ void tiny_switch_rho(const tiny_data *data, tiny_workspace *ws, tiny_float old_r
 /* Number of tiny_float of the scratch of tiny_riccati_cache. */
 #define TINY_RICCATI_SCRATCH(n, m) (4 * (n) * (n) + 4 * (m) * (n) + (m) * (m) + (m))
 
-/* The Riccati cache of one rho at every stage (tinympc.cache.riccati_cache of a
- * time-varying problem: k_conv = 0, length N-1): the recursion from P_N = Qf + rho I with
- * stage k's A_k, B_k, f_k, Q_k + rho I, R_k + rho I, into K (N-1, m, n), C1 (N-1, m, m),
- * Pf (N-1, n); one backward sweep (a new linearization on the host, or on the target).
- * Returns 1, or 0 when some R_k + rho I + B_k'P_{k+1}B_k is not positive definite. */
-int tiny_riccati_cache(const tiny_model *model, tiny_float rho, tiny_float *K, tiny_float *C1,
-                       tiny_float *Pf, tiny_float *scratch);
+/* The Riccati cache of one rho (tinympc.cache.riccati_cache): the recursion from
+ * P_N = Qf + rho_x I with stage k's A_k, B_k, f_k, Q_k + rho_x I, R_k + rho_u I, into K
+ * (N-1, m, n), C1 (N-1, m, m), Pf (N-1, n) at their stages' places; one backward sweep (at
+ * setup, a new linearization on the host, or on the target).  With tol > 0 (a
+ * time-invariant problem) the sweep stops at the first stage k_conv > 0 where
+ * max |P_k - P_{k+1}| <= tol max(1, max |P_k|): only stages k_conv..N-2 are written, the
+ * stages before reuse k_conv's (the exact-tail cache); with tol <= 0 every stage is.
+ * P_last (n x n, or NULL) receives the last cost-to-go computed: P_{k_conv}, the converged
+ * value when k_conv > 0, else P_0 (P_1 with tol <= 0).  Returns 1 + k_conv, or 0 when some
+ * R_k + rho_u I + B_k'P_{k+1}B_k is not positive definite. */
+int tiny_riccati_cache(const tiny_model *model, tiny_float rho_x, tiny_float rho_u,
+                       tiny_float tol, tiny_float *K, tiny_float *C1, tiny_float *Pf,
+                       tiny_float *P_last, tiny_float *scratch);
 
 /* ---- sets and warm start ------------------------------------------------ */
 
