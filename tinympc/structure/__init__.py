@@ -218,8 +218,10 @@ class MPCStructure:
         """
         if self._red is not None:
             self._orig.set_vectors(q, h, b, lb, ub)
-            self._red.update(self._orig)
-            self._set_data()
+            reduced = self._red.update(self._orig, store=False)
+            if not self._new_x0_only(*reduced):
+                self._qp.set_vectors(*reduced)
+                self._set_data()
         elif not self._new_x0_only(q, h, b, lb, ub):
             self._qp.set_vectors(q, h, b, lb, ub)
             self._set_data()

@@ -111,7 +111,7 @@ class Substitution:
         self.keep, self.nv = keep, nv
         pos = np.full(nv, -1)
         pos[keep] = np.arange(len(keep))
-        # v = T v_r + S b
+        # v = T v_r + S b, S b = b[def_row] / coef at the eliminated variables (_offsets)
         rows, cols, vals = list(keep), list(range(len(keep))), [1.0] * len(keep)
         for t, r, a in zip(self.elim, self.def_row, self.coef):
             cs = E.indices[E.indptr[r]:E.indptr[r + 1]]
@@ -122,7 +122,6 @@ class Substitution:
                     cols.append(pos[c])
                     vals.append(-d / a)
         self.T = sp.csr_matrix((vals, (rows, cols)), shape=(nv, len(keep)))
-        self.S = sp.csr_matrix((1.0 / self.coef, (self.elim, self.def_row)), shape=(nv, me))
         self.keep_eq = np.setdiff1d(np.arange(me), self.def_row)
         self.ub_rows = self.elim[np.isfinite(qp.ub[self.elim])]
         self.lb_rows = self.elim[np.isfinite(qp.lb[self.elim])]
@@ -135,11 +134,23 @@ class Substitution:
         if len(self.lb_rows):
             Gb.append(-self.T[self.lb_rows])
         self.G_r = sp.csr_matrix(sp.vstack(Gb)) if Gb else sp.csr_matrix((0, len(keep)))
+        # for the re-solves (the matrices stay): S b is nonzero only at the eliminated
+        # variables, so only the columns (and rows) of P and G at them are needed
+        self._TT = sp.csr_matrix(self.T.T)
+        self._P_cols, self._G_cols = (sp.csr_matrix(M[:, self.elim]) for M in (qp.P, qp.G))
+        self._P_rows = sp.csr_matrix(qp.P[self.elim])
+        self._GT_cols = sp.csr_matrix(self._G_cols.T)
+
+    def _offsets(self, b):
+        """``S b`` at the eliminated variables (zero elsewhere)."""
+        return b[self.def_row] / self.coef
 
     def vectors(self, qp):
-        s = self.S @ qp.b
-        q_r = self.T.T @ (qp.q + qp.P @ s)
-        h_r = np.concatenate([qp.h - qp.G @ s, qp.ub[self.ub_rows] - s[self.ub_rows],
+        s_e = self._offsets(qp.b)
+        q_r = self._TT @ (qp.q + self._P_cols @ s_e)
+        s = np.zeros(self.nv)
+        s[self.elim] = s_e
+        h_r = np.concatenate([qp.h - self._G_cols @ s_e, qp.ub[self.ub_rows] - s[self.ub_rows],
                               -qp.lb[self.lb_rows] + s[self.lb_rows]])
         return q_r, h_r, qp.b[self.keep_eq], qp.lb[self.keep], qp.ub[self.keep]
 
@@ -148,7 +159,8 @@ class Substitution:
         return QPData(self.P_r, q, self.G_r, h, self.A_r, b, lb, ub)
 
     def lift(self, qp, v_r, y_r, z_r, zb_r):
-        v = self.T @ v_r + self.S @ qp.b
+        v = self.T @ v_r
+        v[self.elim] += self._offsets(qp.b)
         z = z_r[:self.mi].copy()
         z_box = np.zeros(self.nv)
         z_box[self.keep] = zb_r
@@ -159,7 +171,7 @@ class Substitution:
         y = np.zeros(qp.A.shape[0])
         y[self.keep_eq] = y_r
         # stationarity in t: (P v + q)_t + a_t y_r + (G'z)_t + z_box_t = 0
-        g = (qp.P @ v + qp.q + qp.G.T @ z + z_box)[self.elim]
+        g = self._P_rows @ v + qp.q[self.elim] + self._GT_cols @ z + z_box[self.elim]
         y[self.def_row] = -g / self.coef
         return v, y, z, z_box
 
@@ -408,11 +420,21 @@ class Reduction:
         for step in self.steps:
             self.keep = self.keep[step.keep]
 
-    def update(self, qp):
-        """Reduced QP vectors for the original QP's current vectors (chained)."""
+    def update(self, qp, store=True):
+        """Reduced QP vectors for the original QP's current vectors (chained).
+
+        Returns the reduced QP with them (``store``), or only the reduced vectors ``(q, h,
+        b, lb, ub)`` without storing them there (the caller compares them with the ones it
+        holds: a new x0 alone needs no new stage data)."""
         cur, chain = qp, [qp]
-        for step, nxt in zip(self.steps, self._qps):
-            nxt.set_vectors(*step.vectors(cur))
+        last = len(self.steps) - 1
+        for i, (step, nxt) in enumerate(zip(self.steps, self._qps)):
+            vectors = step.vectors(cur)
+            if i == last and not store:
+                chain.append(nxt)
+                self._chain = chain
+                return vectors
+            nxt.set_vectors(*vectors)
             chain.append(nxt)
             cur = nxt
         self._chain = chain
