@@ -168,7 +168,7 @@ class _Interface:
                 same_key = True
             else:
                 structure = _structure.detect(P, q, F, g, A, b, lb, ub, soc=soc,
-                                              verbose=verbose)
+                                              verbose=verbose, auxiliaries_first=True)
                 frozen = tuple(k.frozen() if hasattr(k, "frozen") else k for k in key)
                 entry = _CacheEntry(frozen, structure, (entry.setups if entry else 0))
                 if solver_cache is not None:

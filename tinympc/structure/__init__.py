@@ -130,15 +130,19 @@ class MPCStructure:
         Seconds spent detecting the structure (the first call).
     """
 
-    def __init__(self, qp):
+    def __init__(self, qp, auxiliaries_first=False):
         start = time.perf_counter()
         self._orig = qp
         self._red = None
-        try:
-            self._s = Structure(qp)
-            self._qp = qp
-        except DetectionFailure as first:
-            self._s, self._qp, self._red = self._with_reductions(qp, first)
+        found = self._broadest_reduction(qp) if auxiliaries_first else None
+        if found is not None:
+            self._s, self._qp, self._red = found
+        else:
+            try:
+                self._s = Structure(qp)
+                self._qp = qp
+            except DetectionFailure as first:
+                self._s, self._qp, self._red = self._with_reductions(qp, first)
         self._cones = self._stage_cones()
         self._solver = None
         self._settings_given = None
@@ -146,6 +150,22 @@ class MPCStructure:
         self._data = None
         self._set_data()
         self.detection_time = time.perf_counter() - start
+
+    @staticmethod
+    def _broadest_reduction(qp):
+        """``(Structure, reduced QP, Reduction)`` read after the broadest elimination of
+        auxiliary variables, or ``None`` (then the QP as given is read first, as always).
+
+        A modeling tool's QP (CVXPY's ``t = x - r`` of ``quad_form(x - r, Q)``) has
+        auxiliaries: on such a QP the attempt on the QP as given costs most of the detection
+        (22 of 33 ms on the quadrotor) before it fails. Any reading found is exact."""
+        red = next(reductions(qp), None)
+        if red is None:
+            return None
+        try:
+            return Structure(red.reduced), red.reduced, red
+        except DetectionFailure:
+            return None
 
     @staticmethod
     def _with_reductions(qp, first):
@@ -389,12 +409,12 @@ class ConeStructure(MPCStructure):
     the indices, results and errors are in the numbering of the program as given.
     """
 
-    def __init__(self, qp, soc):
+    def __init__(self, qp, soc, auxiliaries_first=False):
         self._full, self._soc_full = qp, soc
         self._epi = Epigraphs(qp, soc)
         reduced, self._soc = self._epi.reduce(qp, soc)
         try:
-            super().__init__(reduced)
+            super().__init__(reduced, auxiliaries_first)
         except NotMPCStructuredError as exc:
             if exc.template is None:
                 raise
@@ -453,7 +473,8 @@ class ConeStructure(MPCStructure):
         return pri, float(np.max(np.abs(r), initial=0.0))
 
 
-def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, soc=None, verbose=False):
+def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, soc=None, verbose=False,
+           auxiliaries_first=False):
     """Detect the MPC structure of a QP (dense or ``scipy.sparse`` matrices).
 
     Parameters
@@ -465,6 +486,10 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, soc=None, ver
         Second-order cone rows ``d - C v in SOC(dims[0]) x SOC(dims[1]) x ...`` (CVXPY's
         conic form, ``SOC(p) = {(t, y) : ||y|| <= t}``): per-stage cones on states or inputs
         (docs/detection.md, "Cones"); the result is then a :class:`ConeStructure`.
+    auxiliaries_first : bool
+        Try the QP with its auxiliary variables eliminated before the QP as given (the CVXPY
+        adapter: a modeling tool's QP usually has them). The result is the same exact
+        reading; only the detection time differs (33 -> 14 ms on the quadrotor through CVXPY).
     verbose : bool
         Print one line with the dimensions found and the time detection took (the CVXPY
         and qpsolvers adapters pass their ``verbose``: detection happens once per problem,
@@ -485,10 +510,10 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, soc=None, ver
     """
     qp = QPData(P, q, G, h, A, b, lb, ub)
     if soc is None:
-        structure = MPCStructure(qp)
+        structure = MPCStructure(qp, auxiliaries_first)
     else:
         C, d, dims = soc
-        structure = ConeStructure(qp, SOCRows(C, d, dims, qp.nv))
+        structure = ConeStructure(qp, SOCRows(C, d, dims, qp.nv), auxiliaries_first)
     if verbose:
         print(describe(structure), flush=True)
     return structure

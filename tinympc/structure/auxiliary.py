@@ -45,44 +45,40 @@ def _allowed(nv, only):
     return mask
 
 
+def _single_rows(Ec, cols):
+    """The one row of each column of ``cols`` (columns with exactly one entry) and the
+    entry's value."""
+    at = Ec.indptr[cols]
+    return Ec.indices[at], Ec.data[at]
+
+
 def _defined(qp, allowed):
     """The equality-defined auxiliaries among the ``allowed`` variables: ``(variables, their
-    defining rows, their coefficients in them)``."""
+    defining rows, their coefficients in them)``.
+
+    A candidate appears in a single equality row, with at least one other variable. A row
+    with exactly one candidate defines it, when the candidate is a copy of one variable
+    (``t = c w + d``: CVXPY's sum_squares/quad_form argument) or a combination of variables
+    that all appear in equality rows free of candidates (this keeps the terminal states
+    x_N, defined by the last dynamics rows, out of it).
+    """
     E, Ec = qp.A, qp.A.tocsc()
     nv, me = qp.nv, E.shape[0]
     rnnz = np.diff(E.indptr)
-    cnt = np.diff(Ec.indptr)
-    cand = np.zeros(nv, dtype=bool)
-    for j in np.flatnonzero((cnt == 1) & allowed):
-        r = _rows_with(Ec, j)[0]
-        if rnnz[r] >= 2:
-            cand[j] = True
-    # rows with exactly one candidate define it; the others of the row must appear in
-    # equality rows without candidates (keeps terminal states x_N, defined by the last
-    # dynamics rows, out of it)
-    clean_rows = np.ones(me, dtype=bool)
-    for j in np.flatnonzero(cand):
-        clean_rows[_rows_with(Ec, j)] = False
+    single = np.flatnonzero((np.diff(Ec.indptr) == 1) & allowed)
+    rows, vals = _single_rows(Ec, single)
+    is_cand = rnnz[rows] >= 2
+    cand, rows, vals = single[is_cand], rows[is_cand], vals[is_cand]
+    cands_in_row = np.bincount(rows, minlength=me)
+    clean_rows = cands_in_row == 0
     in_clean = np.zeros(nv, dtype=bool)
     if np.any(clean_rows):
         in_clean[np.unique(E[np.flatnonzero(clean_rows)].indices)] = True
-    elim, def_row, coef = [], [], []
-    used_rows = set()
-    for j in np.flatnonzero(cand):
-        r = int(_rows_with(Ec, j)[0])
-        cols = E.indices[E.indptr[r]:E.indptr[r + 1]]
-        others = cols[cols != j]
-        if r in used_rows or np.any(cand[others]):
-            continue
-        # a copy of one variable (t = c w + d: CVXPY's sum_squares/quad_form argument), or a
-        # combination of variables that all appear in equality rows free of candidates
-        if len(others) != 1 and not np.all(in_clean[others]):
-            continue
-        used_rows.add(r)
-        elim.append(int(j))
-        def_row.append(r)
-        coef.append(float(E[r, j]))
-    return elim, def_row, coef
+    entry_row = np.repeat(np.arange(me), rnnz)
+    # entries of each row outside the clean rows' variables (the candidate itself is one)
+    unclean_in_row = np.bincount(entry_row, weights=~in_clean[E.indices], minlength=me)
+    ok = (cands_in_row[rows] == 1) & ((rnnz[rows] == 2) | (unclean_in_row[rows] == 1))
+    return cand[ok].tolist(), rows[ok].tolist(), vals[ok].tolist()
 
 
 class Substitution:
@@ -112,16 +108,14 @@ class Substitution:
         pos = np.full(nv, -1)
         pos[keep] = np.arange(len(keep))
         # v = T v_r + S b, S b = b[def_row] / coef at the eliminated variables (_offsets)
-        rows, cols, vals = list(keep), list(range(len(keep))), [1.0] * len(keep)
-        for t, r, a in zip(self.elim, self.def_row, self.coef):
-            cs = E.indices[E.indptr[r]:E.indptr[r + 1]]
-            ds = E.data[E.indptr[r]:E.indptr[r + 1]]
-            for c, d in zip(cs, ds):
-                if c != t:
-                    rows.append(t)
-                    cols.append(pos[c])
-                    vals.append(-d / a)
-        self.T = sp.csr_matrix((vals, (rows, cols)), shape=(nv, len(keep)))
+        D = E[self.def_row].tocoo()            # row i: the definition of elim[i]
+        other = D.col != self.elim[D.row]
+        t, c = self.elim[D.row[other]], D.col[other]
+        vals = -D.data[other] / self.coef[D.row[other]]
+        self.T = sp.csr_matrix((np.concatenate([np.ones(len(keep)), vals]),
+                                (np.concatenate([keep, t]),
+                                 np.concatenate([np.arange(len(keep)), pos[c]]))),
+                               shape=(nv, len(keep)))
         self.keep_eq = np.setdiff1d(np.arange(me), self.def_row)
         self.ub_rows = self.elim[np.isfinite(qp.ub[self.elim])]
         self.lb_rows = self.elim[np.isfinite(qp.lb[self.elim])]
@@ -463,15 +457,17 @@ def _candidate_classes(qp):
     E, Ec = qp.A, qp.A.tocsc()
     rnnz = np.diff(E.indptr)
     classes, used = {}, set()
+    substituted = set(probe.elim.tolist())
     # every candidate (also those the probe's rules left: an input at the last stage), keyed
-    for j in np.flatnonzero(np.diff(Ec.indptr) == 1):
-        r = _rows_with(Ec, j)[0]
+    single = np.flatnonzero(np.diff(Ec.indptr) == 1)
+    rows, vals = _single_rows(Ec, single)
+    for j, r, a in zip(single.tolist(), rows.tolist(), vals.tolist()):
         if rnnz[r] < 2:
             continue
-        d = E.data[E.indptr[r]:E.indptr[r + 1]] / E[r, j]
-        key = (len(d), tuple(np.round(np.sort(np.abs(d)), 9).tolist()))
-        classes.setdefault(key, []).append(int(j))
-        if j in probe.elim:
+        d = np.sort(np.abs(E.data[E.indptr[r]:E.indptr[r + 1]] / a))
+        key = (len(d), tuple(np.round(d, 9).tolist()))
+        classes.setdefault(key, []).append(j)
+        if j in substituted:
             used.add(key)
     # the classes the probe substitutes something of
     return {k: v for k, v in classes.items() if k in used}
