@@ -59,6 +59,9 @@ INACCURATE_FACTOR = 10.0
 
 
 
+_CHECKED_OPTIONS = {}      # (options, verbose) -> keywords, for options already validated
+
+
 def settings_from_options(solver_opts, verbose=False):
     """Translate CVXPY ``solver_opts`` (OSQP names) into :class:`tinympc.Settings` keywords.
 
@@ -75,6 +78,13 @@ def settings_from_options(solver_opts, verbose=False):
     """
     given = {k: v for k, v in (solver_opts or {}).items() if k not in INTERFACE_OPTIONS}
     try:
+        key = (tuple(sorted(given.items())), bool(verbose))
+        hash(key)
+    except TypeError:                    # an unhashable value: validated every time
+        key = None
+    if key in _CHECKED_OPTIONS:          # a re-solve with the same options (no warning again)
+        return dict(_CHECKED_OPTIONS[key])
+    try:
         opts = dict(CVXPY_OSQP_DEFAULTS, **settings_from_osqp(given, who="TINYMPC",
                                                               stacklevel=5))
         if verbose:
@@ -82,6 +92,9 @@ def settings_from_options(solver_opts, verbose=False):
         Settings(**opts)
     except SettingsError as exc:
         raise SolverError(f"TINYMPC: invalid solver option: {exc}") from exc
+    # (options ignored with a warning are dropped from opts: those warn on every solve)
+    if key is not None and set(given) <= set(opts) and len(_CHECKED_OPTIONS) < 256:
+        _CHECKED_OPTIONS[key] = dict(opts)
     return opts
 
 
