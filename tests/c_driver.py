@@ -6,6 +6,7 @@ import subprocess
 
 import numpy as np
 
+from tinympc import _core
 from tinympc.engine import c_engine
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -32,22 +33,21 @@ def dump(solver, x0, path):
     prob, st, ws = solver.problem, solver.settings, solver.workspace
     ws.x0[...] = x0
     xs, us = prob.x_sets, prob.u_sets
-    parts = [[prob.n, prob.m, prob.N, xs.num_halfspaces, us.num_halfspaces, len(solver.caches),
-              st.abs_pri_tol, st.abs_dua_tol, st.rel_pri_tol, st.rel_dua_tol, st.max_iter,
-              st.check_termination, st.adaptive_rho, st.adaptive_rho_interval,
-              st.adaptive_rho_tolerance,
-              st.infeasibility_check_interval if st.check_infeasibility else 0,
-              st.eps_primal_infeasible,
-              st.time_limit],
-             prob.A, prob.B, prob.f, prob.Q, prob.Qf, prob.R,
-             xs.lower, xs.upper, xs.G, xs.h, us.lower, us.upper, us.G, us.h]
+    px, pu = xs.num_halfspaces, us.num_halfspaces
+    pol = solver.polisher if st.polishing else None
+    # the settings, the model and the sets by name, in the order of the core's X-macro lists
+    settings = c_engine.core_settings(st, pol)
+    model = c_engine._model_arrays(prob)
+    x_sets = c_engine._sets_arrays("x", xs, prob.N, prob.n, px)
+    u_sets = c_engine._sets_arrays("u", us, prob.N - 1, prob.m, pu)
+    parts = [[prob.n, prob.m, prob.N, px, pu, len(solver.caches)],
+             [settings[name] for name in c_engine.CORE_SETTINGS]]
+    parts += [model[name] for name in _core.model_fields()]
+    parts += [sets[name] for sets in (x_sets, u_sets) for name in _core.sets_fields()]
     for c in solver.caches:
         parts += [[c.rho, c.k_conv], c.K, c.C1, c.Pf]
     parts += [getattr(ws, name) for name in WS_FIELDS]
-    parts += [[ws.rho_index]]
-    pol = solver.polisher
-    parts += [[int(st.polishing), pol.sigma, pol.delta, st.polish_tol, st.polish_refine_iter,
-               pol.repairs, st.polish_stable]]
+    parts += [[ws.rho_index], [int(st.polishing)]]
     data = np.concatenate([np.ravel(np.asarray(p, dtype=np.float64)) for p in parts])
     data.astype("<f8").tofile(path)
 

@@ -71,7 +71,7 @@ int main(int argc, char **argv)
     tiny_info info;
     tiny_cache *caches;
     int n, m, N, px, pu, nc, i, rc, repeat;
-    long lx, lu, lens[NWS];
+    long lens[NWS];
     double **ptrs[NWS];
     double *start[NWS];
     FILE *out;
@@ -84,39 +84,33 @@ int main(int argc, char **argv)
     if (!in) return 2;
     n = (int)next(); m = (int)next(); N = (int)next();
     px = (int)next(); pu = (int)next(); nc = (int)next();
-    st.abs_pri_tol = next(); st.abs_dua_tol = next();
-    st.rel_pri_tol = next(); st.rel_dua_tol = next();
-    st.max_iter = (int)next(); st.check_termination = (int)next();
-    st.adaptive_rho = (int)next(); st.adaptive_rho_interval = (int)next();
-    st.adaptive_rho_tolerance = next(); st.check_infeasibility = (int)next();
-    st.eps_primal_infeasible = next(); st.time_limit = next();
+    /* the settings, the model and the sets in the order of their X-macro lists
+     * (tests/c_driver.py writes them in the same lists' order, by name) */
+#define DRIVER_SETTING(name, type) st.name = (type)next();
+    TINY_SETTINGS_NUMBERS(DRIVER_SETTING)
     st.clock = now; st.clock_ctx = NULL; st.log = NULL; st.log_ctx = NULL;
-    lx = (long)N * n;
-    lu = (long)(N - 1) * m;
     data.model.n = n; data.model.m = m; data.model.N = N; data.model.S = 1;
-    data.model.A = array((long)n * n); data.model.B = array((long)n * m);
-    data.model.f = array(n); data.model.Q = array((long)n * n);
-    data.model.Qf = array((long)n * n); data.model.R = array((long)m * m);
-    data.model.At = NULL;
-    data.model.Bt = NULL;
-    if (getenv("TINY_DRIVER_TRANSPOSES")) {   /* the optional A', B' of tiny_model */
-        double *At = malloc(sizeof(double) * (size_t)n * (size_t)n);
-        double *Bt = malloc(sizeof(double) * (size_t)n * (size_t)m);
-        int r, c;
-        if (!At || !Bt) return 3;
-        for (r = 0; r < n; ++r)
-            for (c = 0; c < n; ++c) At[c * n + r] = data.model.A[r * n + c];
-        for (r = 0; r < n; ++r)
-            for (c = 0; c < m; ++c) Bt[c * n + r] = data.model.B[r * m + c];
-        data.model.At = At;
-        data.model.Bt = Bt;
+    {
+        const int S = 1;   /* the driver's problems are time-invariant */
+#define DRIVER_MODEL(name, count) data.model.name = array((long)(count));
+        TINY_MODEL_ARRAYS(DRIVER_MODEL)
+    }
+    if (!getenv("TINY_DRIVER_TRANSPOSES")) {   /* the optional A', B' of tiny_model */
+        data.model.At = NULL;
+        data.model.Bt = NULL;
     }
     data.x_sets.stages = N; data.x_sets.dim = n; data.x_sets.num_halfspaces = px;
-    data.x_sets.lower = array(lx); data.x_sets.upper = array(lx);
-    data.x_sets.G = array(lx * px); data.x_sets.h = array((long)N * px);
     data.u_sets.stages = N - 1; data.u_sets.dim = m; data.u_sets.num_halfspaces = pu;
-    data.u_sets.lower = array(lu); data.u_sets.upper = array(lu);
-    data.u_sets.G = array(lu * pu); data.u_sets.h = array((long)(N - 1) * pu);
+    {
+        int stages = N, dim = n, p = px;
+#define DRIVER_SETS(name, count) data.x_sets.name = array((long)(count));
+        TINY_SETS_ARRAYS(DRIVER_SETS)
+#undef DRIVER_SETS
+        stages = N - 1; dim = m; p = pu;
+#define DRIVER_SETS(name, count) data.u_sets.name = array((long)(count));
+        TINY_SETS_ARRAYS(DRIVER_SETS)
+        (void)stages; (void)dim; (void)p;
+    }
     data.x_cones.num_cones = data.u_cones.num_cones = 0;   /* the driver's problems: none */
     data.input_rho_ratio = 1;                              /* and one rho on both sides */
     caches = malloc(sizeof(tiny_cache) * (size_t)nc);
@@ -146,21 +140,15 @@ int main(int argc, char **argv)
     ws.rho_index = (int)next();
     ws.scratch = malloc(sizeof(double) * (size_t)TINY_SCRATCH_SIZE(n, m, px, pu));
     if (!ws.scratch) return 3;
-    /* polishing: flag, sigma, delta, tol, refine_iter, repairs, stable; every polish array
+    /* polishing: the flag (its settings are among the settings above); every polish array
      * allocated with exactly its size (tinympc.workspace.PolishArrays) */
     ws.polish = NULL;
-    {
-        const int polish = (int)next();
-        st.polish_sigma = next(); st.polish_delta = next(); st.polish_tol = next();
-        st.polish_refine_iter = (int)next(); st.polish_repairs = (int)next();
-        st.polish_stable = (int)next();
-        if (polish) {
-            static tiny_polish_workspace pw;
+    if ((int)next()) {
+        static tiny_polish_workspace pw;
 #define DRIVER_POLISH_ALLOC(name, count) pw.name = unwritten(count);
-            TINY_POLISH_ARRAYS(DRIVER_POLISH_ALLOC)
-            tiny_polish_bind_masks(&pw, n, m, N, px, pu);
-            ws.polish = &pw;
-        }
+        TINY_POLISH_ARRAYS(DRIVER_POLISH_ALLOC)
+        tiny_polish_bind_masks(&pw, n, m, N, px, pu);
+        ws.polish = &pw;
     }
     fclose(in);
     for (i = 0; i < NWS; ++i) {
