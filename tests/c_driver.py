@@ -45,7 +45,7 @@ def dump(solver, x0, path):
     parts += [model[name] for name in _core.model_fields()]
     parts += [sets[name] for sets in (x_sets, u_sets) for name in _core.sets_fields()]
     for c in solver.caches:
-        parts += [[c.rho, c.k_conv], c.K, c.C1, c.Pf]
+        parts += [[c.rho, c.k_conv]] + [getattr(c, name) for name in c_engine.CACHE_FIELDS]
     parts += [getattr(ws, name) for name in WS_FIELDS]
     parts += [[ws.rho_index], [int(st.polishing)]]
     data = np.concatenate([np.ravel(np.asarray(p, dtype=np.float64)) for p in parts])

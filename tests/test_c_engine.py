@@ -495,6 +495,26 @@ def test_polish_arrays_come_from_the_cores_one_description():
         c_engine.bind(solver.problem, solver.caches, solver.workspace)
 
 
+def test_caches_cross_by_the_cores_one_description():
+    """The packed caches hold the arrays TINY_CACHE_ARRAYS lists (tinympc._core.cache_layout),
+    each of the core's size per stage entry; one of another size is refused by its name."""
+    prob = random_problem(4, n=4, m=3, N=6)
+    solver = TinyMPC(prob, engine="c")
+    packed = solver._bound.packed
+    layout = _core.cache_layout(4, 3)
+    assert c_engine.CACHE_FIELDS == tuple(name for name, _ in layout) == ("K", "C1", "Pf")
+    entries = sum(c.length for c in solver.caches)
+    for (name, count), array in zip(layout, packed.arrays):
+        assert array is getattr(packed, name) and array.size == entries * count, name
+        assert all(getattr(c, name).shape[0] == c.length for c in solver.caches)
+    b = solver._bound.binding
+    arrays = list(packed.arrays)
+    arrays[1] = arrays[1][:-1]
+    with pytest.raises(ValueError, match="^C1: has"):
+        _core.Core((4, 3, 6, 0, 0), b.model, b.xsets, b.usets, packed.rho, packed.k_conv,
+                   tuple(arrays), tuple(getattr(solver.workspace, f) for f in c_engine._WS_FIELDS))
+
+
 def test_the_solver_owns_its_bound_engine():
     """Issue 11 item 3: the solver holds the engine bound to its data; nothing is stored on
     the workspace or the problem; update() rebinds to the new sets."""

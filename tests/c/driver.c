@@ -119,9 +119,8 @@ int main(int argc, char **argv)
         caches[i].rho = next();
         caches[i].k_conv = (int)next();
         caches[i].length = N - 1 - caches[i].k_conv;
-        caches[i].K = array((long)caches[i].length * m * n);
-        caches[i].C1 = array((long)caches[i].length * m * m);
-        caches[i].Pf = array((long)caches[i].length * n);
+#define DRIVER_CACHE(name, count) caches[i].name = array((long)caches[i].length * (count));
+        TINY_CACHE_ARRAYS(DRIVER_CACHE)
     }
     data.caches = caches;
     data.num_caches = nc;

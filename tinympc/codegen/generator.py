@@ -282,25 +282,26 @@ def _data_source(solver, w, constant_sets, polish):
         out.append(w.array("tinympc_r_lin", prob.r))
     out.append("/* Riccati caches (tinympc/cache.py), one per rho of the ladder: the exact\n"
                " * finite-horizon tail, entry j at stage k_conv + j. */")
+    from ..engine.c_engine import CACHE_FIELDS      # TINY_CACHE_ARRAYS, in the core's order
+
     cache_inits = []
     if tv:
         # Every stage of every rho (k_conv = 0), one rho after the other.
-        L, (m_, n_) = N - 1, (prob.m, prob.n)
-        for name in ("K", "C1", "Pf"):
+        for name in CACHE_FIELDS:
             out.append(w.array(f"tinympc_cache_{name}",
                                np.concatenate([getattr(c, name) for c in solver.caches]),
                                const=False))
-        ptr = {i: (f"tinympc_cache_K + {i * L * m_ * n_}", f"tinympc_cache_C1 + {i * L * m_ * m_}",
-                   f"tinympc_cache_Pf + {i * L * n_}") for i in range(len(solver.caches))}
     for i, cache in enumerate(solver.caches):
-        if not tv:
-            out.append("static " + w.array(f"cache{i}_K", cache.K))
-            out.append("static " + w.array(f"cache{i}_C1", cache.C1))
-            out.append("static " + w.array(f"cache{i}_Pf", cache.Pf))
-        K, C1, Pf = ptr[i] if tv else (f"cache{i}_K", f"cache{i}_C1", f"cache{i}_Pf")
+        ptrs = []
+        for name in CACHE_FIELDS:
+            if tv:
+                entry = getattr(cache, name)[0].size
+                ptrs.append(f".{name} = tinympc_cache_{name} + {i * (N - 1) * entry}")
+            else:
+                out.append("static " + w.array(f"cache{i}_{name}", getattr(cache, name)))
+                ptrs.append(f".{name} = cache{i}_{name}")
         cache_inits.append(f"    {{ .rho = {w.lit(cache.rho)}, .k_conv = {cache.k_conv}, "
-                           f".length = {cache.length},\n      .K = {K}, "
-                           f".C1 = {C1}, .Pf = {Pf} }}")
+                           f".length = {cache.length},\n      {', '.join(ptrs)} }}")
     out.append(f"static const tiny_cache caches[{len(solver.caches)}] = {{\n"
                + ",\n".join(cache_inits) + "\n};\n")
     out.append(f"""const tiny_data tinympc_data = {{

@@ -30,7 +30,7 @@
 #define ONE_FIELD(name, count) +1
 #define NUM_MODEL (0 TINY_MODEL_ARRAYS(ONE_FIELD))
 #define NUM_SETS (0 TINY_SETS_ARRAYS(ONE_FIELD))
-#define NUM_CACHE 3
+#define NUM_CACHE (0 TINY_CACHE_ARRAYS(ONE_FIELD))
 #define WS_ONE(name, count) +1
 #define NUM_WS (0 TINY_WORKSPACE_ARRAYS(WS_ONE))
 #define POLISH_ONE(name, count) +1
@@ -251,6 +251,21 @@ static PyObject *model_fields(PyObject *mod, PyObject *noargs)
     return layout_tuple(names, NULL, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
 }
 
+/* cache_layout(n, m) -> ((name, numbers per entry), ...) of TINY_CACHE_ARRAYS. */
+static PyObject *cache_layout(PyObject *mod, PyObject *args)
+{
+    static const char *names[] = {TINY_CACHE_ARRAYS(FIELD_NAME)};
+    int n, m;
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "ii", &n, &m)) return NULL;
+    {
+#define CACHE_COUNT(name, count) (Py_ssize_t)(count),
+        const Py_ssize_t counts[NUM_CACHE] = {TINY_CACHE_ARRAYS(CACHE_COUNT)};
+#undef CACHE_COUNT
+        return layout_tuple(names, counts, NUM_CACHE);
+    }
+}
+
 static PyObject *sets_fields(PyObject *mod, PyObject *noargs)
 {
     static const char *names[] = {TINY_SETS_ARRAYS(FIELD_NAME)};
@@ -315,7 +330,7 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
     Py_ssize_t nc, i, total;
     tiny_float **wsp[NUM_WS];
     Py_ssize_t wslen[NUM_WS];
-    const double *K, *C1, *Pf;
+    const double *packed[NUM_CACHE];
     (void)kwds;
     release_all(self);
     if (!PyArg_ParseTuple(args, "(iiiii)OOOOOOO|Od", &n, &m, &N, &px, &pu, &model, &xsets,
@@ -356,7 +371,8 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
     kx = self->data.x_cones.num_cones ? N : 0;
     ku = self->data.u_cones.num_cones ? N - 1 : 0;
 
-    /* the ladder: rho and k_conv per cache, K / C1 / Pf of all caches packed */
+    /* the ladder: rho and k_conv per cache, each TINY_CACHE_ARRAYS array of all caches
+     * packed */
     if (!PyTuple_Check(rhos) || !PyTuple_Check(kconvs)
         || PyTuple_GET_SIZE(rhos) != PyTuple_GET_SIZE(kconvs) || PyTuple_GET_SIZE(rhos) < 1) {
         PyErr_SetString(PyExc_TypeError, "cache_rho and cache_k_conv: tuples of equal length");
@@ -383,15 +399,21 @@ static int Core_init(CoreObject *self, PyObject *args, PyObject *kwds)
         total += c->length;
     }
     if (fetch_seq(carrays, NUM_CACHE, it, "cache_arrays") != 0) goto fail;
-    if (!(K = take(self, it[0], total * m * n, 0, "K"))) goto fail;
-    if (!(C1 = take(self, it[1], total * m * m, 0, "C1"))) goto fail;
-    if (!(Pf = take(self, it[2], total * n, 0, "Pf"))) goto fail;
+    {
+        int j = 0;
+#define TAKE_CACHE(name, count) \
+        if (!(packed[j] = take(self, it[j], total * (count), 0, #name))) goto fail; \
+        ++j;
+        TINY_CACHE_ARRAYS(TAKE_CACHE)
+#undef TAKE_CACHE
+    }
     total = 0;
     for (i = 0; i < nc; ++i) {
         tiny_cache *c = &self->caches[i];
-        c->K = K + total * m * n;
-        c->C1 = C1 + total * m * m;
-        c->Pf = Pf + total * n;
+        int j = 0;
+#define POINT_CACHE(name, count) c->name = packed[j++] + total * (count);
+        TINY_CACHE_ARRAYS(POINT_CACHE)
+#undef POINT_CACHE
         total += c->length;
     }
     self->data.caches = self->caches;
@@ -961,6 +983,9 @@ fail:
 static PyMethodDef module_methods[] = {
     {"model_fields", model_fields, METH_NOARGS,
      "model_fields() -> the model arrays Core() takes by name (TINY_MODEL_ARRAYS)."},
+    {"cache_layout", cache_layout, METH_VARARGS,
+     "cache_layout(n, m) -> ((name, numbers per stage entry), ...): the arrays of a Riccati "
+     "cache Core() takes, in this order (TINY_CACHE_ARRAYS)."},
     {"sets_fields", sets_fields, METH_NOARGS,
      "sets_fields() -> the constraint-set arrays Core() takes by name (TINY_SETS_ARRAYS)."},
     {"settings_fields", settings_fields, METH_NOARGS,

@@ -149,14 +149,20 @@ typedef struct {
 /* Riccati cache of one rho (tinympc.cache.RhoCache): the exact tail.
  * Entry j = 0..length-1 belongs to stage k = k_conv + j (k = 0..N-2);
  * stages k < k_conv use entry 0.  length = N - 1 - k_conv.
- * Memory: length * (m*n + m*m + n) tiny_float. */
+ * TINY_CACHE_ARRAYS(X) lists its arrays, X(name, count per entry) in n, m:
+ *   K  (length, m, n) feedback gains
+ *   C1 (length, m, m) (R + rho I + B'P_{k+1} B)^-1, symmetric
+ *   Pf (length, n)    P_{k+1} f
+ * (the struct, the Python binding's cache table, tinympc.engine.c_engine.PackedCaches
+ * (by name: tinympc._core.cache_layout(n, m)), the code generator and the C test driver are
+ * written from it).  Memory: length * (m*n + m*m + n) tiny_float. */
+#define TINY_CACHE_ARRAYS(X) X(K, (m) * (n)) X(C1, (m) * (m)) X(Pf, (n))
+
 typedef struct {
     tiny_float rho;
     int k_conv;
     int length;
-    const tiny_float *K;      /* (length, m, n) feedback gains */
-    const tiny_float *C1;     /* (length, m, m) (R + rho I + B'P_{k+1} B)^-1, symmetric */
-    const tiny_float *Pf;     /* (length, n)    P_{k+1} f */
+    TINY_CACHE_ARRAYS(TINY_CONST_FIELD)
 } tiny_cache;
 
 /* All read-only data of a solver. */

@@ -39,30 +39,49 @@ def _f64(name, arr, shape):
     return out
 
 
+#: The arrays of a Riccati cache, in the core's order (TINY_CACHE_ARRAYS of tinympc_core.h),
+#: each an attribute of :class:`~tinympc.cache.RhoCache`.
+CACHE_FIELDS = tuple(name for name, _ in _core.cache_layout(1, 1))
+
+
+def cache_entry_shapes(n, m):
+    """``{name: shape of one stage's entry}`` of :data:`CACHE_FIELDS` (the core's counts)."""
+    shapes = dict(K=(m, n), C1=(m, m), Pf=(n,))
+    for name, count in _core.cache_layout(n, m):
+        if name not in shapes or int(np.prod(shapes[name])) != count:
+            raise RuntimeError(f"tinympc._core's cache array {name} ({count} numbers per "
+                               "entry) does not match tinympc.cache.RhoCache")
+    return {name: shapes[name] for name in CACHE_FIELDS}
+
+
 class PackedCaches:
     """The ladder's Riccati caches in the C core's layout.
 
-    ``K`` (sum L_i, m, n), ``C1`` (sum L_i, m, m), ``Pf`` (sum L_i, n): the caches'
-    entries one rho after the other (ascending rho), each in stage order as in
-    :class:`~tinympc.cache.RhoCache`; ``rho`` and ``k_conv`` per cache.
+    For each name of :data:`CACHE_FIELDS` (``K`` (sum L_i, m, n), ``C1`` (sum L_i, m, m),
+    ``Pf`` (sum L_i, n)) an attribute with the caches' entries one rho after the other
+    (ascending rho), each in stage order as in :class:`~tinympc.cache.RhoCache`; ``arrays``
+    in that order; ``rho`` and ``k_conv`` per cache.
     """
 
     def __init__(self, caches, n, m, N):
         self.caches = caches
         self.rho = tuple(float(c.rho) for c in caches)
         self.k_conv = tuple(int(c.k_conv) for c in caches)
+        entry = cache_entry_shapes(n, m)
         for c in caches:
             L = N - 1 - c.k_conv
-            if not (0 <= c.k_conv <= N - 2) or c.K.shape != (L, m, n) or \
-                    c.C1.shape != (L, m, m) or c.Pf.shape != (L, n):
+            if not (0 <= c.k_conv <= N - 2) or any(
+                    getattr(c, name).shape != (L,) + entry[name] for name in CACHE_FIELDS):
                 raise DataError("caches", f"cache of rho={c.rho:g} does not match the problem")
-        self.K = np.ascontiguousarray(np.concatenate([c.K for c in caches]), dtype=np.float64)
-        self.C1 = np.ascontiguousarray(np.concatenate([c.C1 for c in caches]), dtype=np.float64)
-        self.Pf = np.ascontiguousarray(np.concatenate([c.Pf for c in caches]), dtype=np.float64)
+        self.arrays = tuple(
+            np.ascontiguousarray(np.concatenate([getattr(c, name) for c in caches]),
+                                 dtype=np.float64) for name in CACHE_FIELDS)
+        for name, array in zip(CACHE_FIELDS, self.arrays):
+            setattr(self, name, array)
 
     @property
     def nbytes(self):
-        return self.K.nbytes + self.C1.nbytes + self.Pf.nbytes
+        return sum(a.nbytes for a in self.arrays)
 
 
 def _model_arrays(prob):
@@ -133,7 +152,7 @@ class _Binding:
         self.x_cones, self.u_cones = prob.x_cones, prob.u_cones
         self.cones = (_cones_arrays(prob.x_cones), _cones_arrays(prob.u_cones))
         self.core = _core.Core((n, m, N, px, pu), self.model, self.xsets, self.usets,
-                               packed.rho, packed.k_conv, (packed.K, packed.C1, packed.Pf),
+                               packed.rho, packed.k_conv, packed.arrays,
                                tuple(arrays), self.cones,
                                packed.caches[0].rho_u / packed.caches[0].rho)
         self.polish = ws.polish
