@@ -34,7 +34,9 @@ def test_accepted_and_mapped_names_are_settings(name):
 def test_ignored_and_refused_names_are_no_settings_and_have_a_reason():
     for name, option in OSQP_OPTIONS.items():
         if option.kind in (IGNORED, REFUSED):
-            assert name not in SETTINGS and option.reason, name
+            # a name shared with a TinyMPC setting is ignored only for OSQP's kind of value
+            assert (name not in SETTINGS or option.native is not None) and option.reason, name
+    assert OSQP_OPTIONS["scaling"].native is str and "scaling" in SETTINGS
     assert ALIASES["warm_starting"] == "warm_start" and ALIASES["polish"] == "polishing"
     assert "eps_abs" not in ALIASES            # two targets: Settings expands it itself
 

@@ -283,6 +283,10 @@ class _Setup:
     thread running a chunk."""
 
     def __init__(self, problem, settings):
+        if settings.scaling != "none":
+            raise SettingsError("scaling", f"solve_batch and simulate_batch run the problem as "
+                                           f"stated: scaling must be 'none', got "
+                                           f"{settings.scaling!r}")
         self.problem, self.settings = problem, settings
         self._lock = threading.RLock()
         self._solver = None

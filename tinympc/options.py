@@ -39,10 +39,13 @@ class OsqpOption:
     targets: tuple = ()      # MAPPED: the Settings names it sets
     reason: str = ""         # IGNORED, REFUSED: why
     allowed: tuple = ()      # REFUSED: values that ask for what TinyMPC does anyway
+    native: type = None      # a value of this type is TinyMPC's own setting of the same name
 
 
 _NO_LINEAR_SYSTEM = "TinyMPC's linear algebra is a Riccati recursion fixed by the structure"
 _NO_SCALING = "TinyMPC solves the problem as stated, unscaled"
+_OSQP_SCALING = ("OSQP's Ruiz iterations; TinyMPC's own scaling= takes 'none' (default) or "
+                 "'cost' (tinympc.scaling)")
 _TABLE = (
     # the same name and meaning
     OsqpOption("rho", ACCEPTED),
@@ -67,7 +70,7 @@ _TABLE = (
     OsqpOption("alpha", IGNORED, reason="TinyMPC's ADMM has no relaxation"),
     OsqpOption("delta", IGNORED, reason="polishing regularisation of OSQP's KKT system"),
     OsqpOption("linsys_solver", IGNORED, reason=_NO_LINEAR_SYSTEM),
-    OsqpOption("scaling", IGNORED, reason=_NO_SCALING),
+    OsqpOption("scaling", IGNORED, reason=_OSQP_SCALING, native=str),
     OsqpOption("scaled_termination", IGNORED, reason=_NO_SCALING),
     OsqpOption("eps_dual_inf", IGNORED, reason="TinyMPC has no dual-infeasibility certificate"),
     OsqpOption("adaptive_rho_fraction", IGNORED,
@@ -112,6 +115,8 @@ def settings_from_osqp(options, who="tinympc", stacklevel=3):
     for key, value in options.items():
         option = OSQP_OPTIONS.get(key)
         kind = option.kind if option is not None else ACCEPTED
+        if option is not None and option.native is not None and isinstance(value, option.native):
+            kind = ACCEPTED
         if kind == IGNORED:
             ignored.append(key)
         elif kind == REFUSED:

@@ -9,6 +9,7 @@ from .errors import SettingsError
 # OSQP (and CVXPY's OSQP interface) name -> our name, from the one OSQP-options table.
 # eps_abs / eps_rel set both the primal and the dual tolerance, as in OSQP.
 from .options import ALIASES  # noqa: E402
+from .scaling import MODES as SCALING_MODES  # noqa: E402
 
 
 def _rho_scaling(given, value):
@@ -66,6 +67,14 @@ class Settings:
         problems whose states and inputs live on very different scales (a small B) a single
         rho makes ADMM crawl on active state constraints (docs/algorithm.md, "Penalty per
         side").
+    scaling : "none" or "cost"
+        The units ADMM iterates in (:mod:`tinympc.scaling`). ``"none"`` (default): the
+        problem as stated. ``"cost"``: states and inputs scaled by the square roots of the
+        diagonals of Q and R, so that one rho suits every component; for problems whose
+        weights differ by orders of magnitude between components and which have active
+        state constraints (the obstacle experiment's hardest steps: 1272-7197 -> 30-122
+        iterations). Results are in the stated units; generated code and ``solve_batch``
+        take ``"none"`` only.
     adaptive_rho_tolerance : float
         Switch only when the ideal rho differs from the current one by this factor.
     adaptive_rho_interval : int
@@ -115,6 +124,7 @@ class Settings:
         adaptive_rho=True,
         rho_ladder=(0.001, 0.01, 0.1, 1.0, 10.0, 100.0, 1000.0),
         rho_scaling="none",
+        scaling="none",
         adaptive_rho_tolerance=5.0,
         adaptive_rho_interval=10,
         warm_start=True,
@@ -191,6 +201,10 @@ class Settings:
                 raise SettingsError(given, "must contain 1.0 (the multiplier of rho itself)")
         elif key == "rho_scaling":
             value = _rho_scaling(given, value)
+        elif key == "scaling":
+            if value not in SCALING_MODES:
+                raise SettingsError(given, f"must be one of {', '.join(map(repr, SCALING_MODES))}"
+                                           f", got {value!r}")
         elif key == "engine":
             if value not in ("auto", "c", "numpy"):
                 raise SettingsError(given, f"must be 'auto', 'c' or 'numpy', got {value!r}")

@@ -17,11 +17,13 @@ from .engine import numpy_engine
 from .errors import DataError, SettingsError
 from .polish import Polisher
 from .problem import MPCProblem
+from .scaling import Scaling, ScaledDuals
 from .settings import Settings
 from .solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, Solution
 from .workspace import Workspace
 
 _CACHE_SETTINGS = ("rho", "rho_ladder", "rho_scaling")
+_SETUP_SETTINGS = ("scaling",)   # a change sets the solver up anew
 
 
 _WARNED_NO_CORE = []
@@ -93,11 +95,19 @@ class TinyMPC(compat.OfficialAPI):
         self._engine = _load_engine(self.settings.engine)
         self.setup_time = 0.0
         self.update_time = 0.0   # the last model update (update(A=...)): its cache rebuild
-        self.workspace = Workspace(self.problem)
-        self.polisher = Polisher(self.problem)
+        self._set_scaling()
+        self.workspace = Workspace(self._p)
+        self.polisher = Polisher(self._p)
         self._build_caches()
         self._refresh_linear_terms()
         self.reset()
+
+    def _set_scaling(self):
+        """The problem the caches, engine and polish work on: :attr:`problem` itself, or its
+        scaled copy (``Settings.scaling``, :mod:`tinympc.scaling`)."""
+        self._scaling = Scaling.of(self.problem, self.settings.scaling)
+        self._p = (self.problem if self._scaling is None
+                   else self._scaling.problem(self.problem).copy(frozen=True))
 
     def _build_caches(self):
         start = time.perf_counter()
@@ -108,17 +118,17 @@ class TinyMPC(compat.OfficialAPI):
 
     def _caches(self):
         """The Riccati caches of the ladder, with the penalties of ``rho_scaling``."""
-        sx, su = penalty_scales(self.problem, self.settings.rho_scaling)
-        return build_caches(self.problem, [r * sx for r in self.settings.rho_values],
+        sx, su = penalty_scales(self._p, self.settings.rho_scaling)
+        return build_caches(self._p, [r * sx for r in self.settings.rho_values],
                             input_rho_ratio=su / sx)
 
     def _bind(self):
         """The engine bound to the current problem, caches and workspace (owned here)."""
-        self._bound = self._engine.bind(self.problem, self.caches, self.workspace,
+        self._bound = self._engine.bind(self._p, self.caches, self.workspace,
                                         previous=getattr(self, "_bound", None))
 
     def _refresh_linear_terms(self):
-        q, r, const = self.problem.linear_terms()
+        q, r, const = self._p.linear_terms()
         self.workspace.q[...] = q
         self.workspace.r[...] = r
         self._cost_constant = const
@@ -157,15 +167,22 @@ class TinyMPC(compat.OfficialAPI):
         constraints = (x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces, x_cones, u_cones)
         sets = any(v is not None for v in constraints)
         refs = any(v is not None for v in (x_ref, u_ref, q, r))
-        copies = self.problem.penalty_copies
+        p, sc = self._p, self._scaling
+        copies = p.penalty_copies
         if model:
             weights = Q is not None or R is not None or self.problem.Qf_is_lqr
             self.problem.set_model(A=A, B=B, f=f, Q=Q, R=R)
+            if sc is not None:   # the stated model (validated, Qf re-derived) in scaled units
+                u = self.problem
+                p.set_model(**sc.model(A=u.A, B=u.B, f=u.f, Q=u.Q, R=u.R))
             self.polisher.model_changed(weights)
         if sets:
             self.problem.set_constraints(*constraints)
-            self.workspace.resize_halfspaces(self.problem)
-        if model or self.problem.penalty_copies != copies:
+            if sc is not None:   # the stated sets (validated) in scaled units
+                sc.check_cones(self.problem)
+                p.set_constraints(**sc.stated_sets(self.problem, constraints))
+            self.workspace.resize_halfspaces(p)
+        if model or p.penalty_copies != copies:
             start = time.perf_counter()
             self.caches = self._caches()
             self.update_time = time.perf_counter() - start
@@ -173,6 +190,12 @@ class TinyMPC(compat.OfficialAPI):
             self._bind()   # the new model and caches, the new sets (and multiplier arrays)
         if refs:
             self.problem.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r)
+            if sc is not None:
+                u = self.problem
+                p.set_references(**sc.references(
+                    x_ref=None if x_ref is None else u.x_ref,
+                    u_ref=None if u_ref is None else u.u_ref,
+                    q=None if q is None else u.q, r=None if r is None else u.r))
         if refs or (model and (Q is not None or self.problem.Qf_is_lqr)):
             self._refresh_linear_terms()   # q_eff = q - Q x_ref also follows Q (and Qf)
 
@@ -180,9 +203,12 @@ class TinyMPC(compat.OfficialAPI):
         """Change settings; a change of ``rho`` or ``rho_ladder`` rebuilds the caches."""
         self._require_setup()
         kwargs = self._official_settings(kwargs)   # official names (compat): flags, rho clip
-        old = {k: getattr(self.settings, k) for k in _CACHE_SETTINGS}
+        old = {k: getattr(self.settings, k) for k in _CACHE_SETTINGS + _SETUP_SETTINGS}
         trial = self.settings.copy().update(**kwargs)
         engine = _load_engine(trial.engine)
+        if any(getattr(trial, k) != old[k] for k in _SETUP_SETTINGS):
+            self._setup(self.problem, trial)     # the problem in other units: anew
+            return
         self.settings = trial
         self._engine = engine
         if any(getattr(trial, k) != v for k, v in old.items()):
@@ -203,6 +229,8 @@ class TinyMPC(compat.OfficialAPI):
             u = np.asarray(u, dtype=np.float64)
             if u.shape != (prob.N - 1, prob.m) or not np.all(np.isfinite(u)):
                 raise DataError("u", f"must be a finite array of shape ({prob.N - 1}, {prob.m})")
+        if self._scaling is not None:
+            x, u = self._scaling.to_scaled(x, u)
         if x is not None:
             for slack, dual in ((ws.z, ws.y), (ws.zc, ws.yc)):
                 if len(slack):
@@ -264,7 +292,7 @@ class TinyMPC(compat.OfficialAPI):
         elif ws.has_solution and st.shift_warm_start and not self._skip_shift:
             self._bound.shift()
         self._skip_shift = False
-        ws.x0[...] = x0
+        ws.x0[...] = x0 if self._scaling is None else x0 * self._scaling.s_x
         x0_feasible = x0_inside(prob, st, x0)
         info = self._bound.solve(st, x0_feasible=x0_feasible, polisher=self.polisher)
         ws.has_solution = True
@@ -277,12 +305,26 @@ class TinyMPC(compat.OfficialAPI):
                       cost=prob.objective_function(),
                       reason=self._reason(status, polished is not None, x0_feasible, x0))
         if polished is not None:
-            return self._present(Solution(**common, duals=polished.duals, polished=True))
-        # Not polished: the engine's output, the input slack w (inside the input sets)
-        # and the states it produces (on the dynamics; in the state sets up to the residual).
-        cache = self.caches[ws.rho_index]
-        return self._present(Solution(**common, dual_source=DualSource(prob, ws, cache.rho,
-                                                                       cache.rho_u)))
+            sol = Solution(**common, duals=polished.duals, polished=True)
+        else:
+            # Not polished: the engine's output, the input slack w (inside the input sets)
+            # and the states it produces (on the dynamics; in the state sets up to the
+            # residual).
+            cache = self.caches[ws.rho_index]
+            sol = Solution(**common, dual_source=DualSource(self._p, ws, cache.rho, cache.rho_u))
+        return self._present(sol if self._scaling is None else self._unscaled(sol))
+
+    def _unscaled(self, sol):
+        """A solution of the scaled problem in the stated problem's units (the input clipped
+        to the stated box, which the scaled one meets exactly: only round-off moves)."""
+        sc, us = self._scaling, self.problem.u_sets
+        sol.x = sol.x / sc.s_x
+        sol.u = np.clip(sol.u / sc.s_u, us.lower, us.upper)
+        if sol._duals is not None:
+            sol._duals = sc.duals(sol._duals)
+        else:
+            sol._dual_source = ScaledDuals(sol._dual_source, sc)
+        return sol
 
     def _reason(self, status, polished, x0_feasible, x0):
         """Why the solve ended, in the user's terms (:attr:`Solution.reason`)."""

@@ -121,6 +121,11 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
              force=False, verbose=False, polish=None):
     """Write the C project of ``solver`` into ``folder``; see :meth:`tinympc.TinyMPC.codegen`."""
     solver._require_setup()
+    if solver.settings.scaling != "none":
+        from ..errors import SettingsError
+        raise SettingsError("scaling", f"generated code runs the problem as stated: set "
+                                       f"scaling='none' for codegen, got "
+                                       f"{solver.settings.scaling!r}")
     if polish is not None and not isinstance(polish, (bool, np.bool_)):
         raise DataError("polish", f"must be True, False or None, got {polish!r}")
     if polish is None:

@@ -192,12 +192,15 @@ OBSTACLE = dict(pivot=(-0.12, 0.0, 2.0), length=1.0, amplitude_deg=30.0, period=
                 phase=-np.pi / 2)
 
 
-#: TinyMPC settings of the obstacle experiment: a budget of 100 iterations per step.
-#: ADMM converges slowly on these position halfspaces (docs/experiments.md, section 3,
-#: compares budgets 100 and 1000); steps that end at the budget unpolished are counted in
+#: TinyMPC settings of the obstacle experiment: a budget of 100 iterations per step, and
+#: the states and inputs scaled by the square roots of the weights (``scaling="cost"``,
+#: :mod:`tinympc.scaling`): with one rho on positions weighted 400 and angular rates
+#: weighted 0.25, ADMM crawls on these position halfspaces (the same 220 problems: 27 of the
+#: feasible ones end at the budget unscaled, 9 scaled; docs/experiments.md, section 3,
+#: compares budgets 100 and 1000). Steps that end at the budget unpolished are counted in
 #: ``not_solved`` and their first input (the input slack, inside the box) is applied, as
 #: on the drone.
-OBSTACLE_SETTINGS = dict(TINYMPC_SETTINGS, max_iter=100)
+OBSTACLE_SETTINGS = dict(TINYMPC_SETTINGS, max_iter=100, scaling="cost")
 
 
 def obstacle_avoidance(duration=2.2, engine="auto", out=None, dt=0.01, N=20, settings=None,
