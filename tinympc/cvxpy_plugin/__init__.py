@@ -25,7 +25,7 @@ from .._import_hook import when_imported
 SOLVER_NAME = "TINYMPC"
 
 __all__ = ["TINYMPC", "TINYMPCConic", "SOLVER_NAME", "register", "autoregister",
-           "is_registered", "compare"]
+           "is_registered", "compare", "generate_code"]
 
 
 def register():
@@ -79,6 +79,13 @@ def compare(prob, solvers=None, **kwargs):
     """Solve one CVXPY problem with several solvers; see :func:`tinympc.cvxpy_plugin.compare.compare`."""
     from .compare import compare as _compare
     return _compare(prob, solvers=solvers, **kwargs)
+
+
+def generate_code(prob, code_dir="tinympc_code", **kwargs):
+    """C code and a registered solve for a DPP MPC problem, cvxpygen-style; see
+    :func:`tinympc.cvxpy_plugin.codegen.generate_code`."""
+    from .codegen import generate_code as _generate
+    return _generate(prob, code_dir, **kwargs)
 
 
 def __getattr__(name):

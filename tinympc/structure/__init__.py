@@ -225,6 +225,24 @@ class MPCStructure:
             self._set_data()
         return self
 
+    def set_vectors(self, q=None, h=None, b=None, lb=None, ub=None):
+        """Take new vectors for mapping a solution computed elsewhere back to the QP
+        (:meth:`result`, :meth:`duals`), computing no MPC data (the generated module's
+        solve: :mod:`tinympc.cvxpy_plugin.codegen`)."""
+        self._orig.set_vectors(q, h, b, lb, ub)
+        if self._red is not None:
+            self._red.update(self._orig)
+        return self
+
+    def stage_vectors(self, q=None, h=None, b=None, lb=None, ub=None):
+        """The MPC data of the vectors given, as :meth:`update` computes it, without touching
+        the problem or the solver: ``(data, x0)`` (``data`` also for inconsistent bounds).
+
+        The map these vectors -> MPC data is affine while every bound keeps its source;
+        :func:`tinympc.structure.datamap.linearize` reads it off as a sparse matrix."""
+        self.set_vectors(q, h, b, lb, ub)
+        return self._s.mpc_data(self._qp, always=True)
+
     def _new_x0_only(self, q, h, b, lb, ub):
         """Take the new vectors when they only move x0 (True), else change nothing (False)."""
         s, qp = self._s, self._qp
@@ -338,6 +356,11 @@ class MPCStructure:
         if self._red is not None:
             v, y, z, z_box = self._red.lift(self._orig, v, y, z, z_box)
         return v, y, z, z_box
+
+    def qp_point(self, solution):
+        """``(v, y, z, z_box)``: the QP's primal vector and duals of a
+        :class:`~tinympc.Solution` (qpsolvers' conventions)."""
+        return self._lifted(solution)
 
     def primal(self, solution):
         """The QP's primal vector of a :class:`~tinympc.Solution`."""

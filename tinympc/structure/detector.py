@@ -715,12 +715,12 @@ class Structure:
         hu[st[~sel], sl[~sel]] = hv[rows[~sel]]
         return q_x, qv[self.u_index], hx, hu
 
-    def mpc_data(self, qp):
+    def mpc_data(self, qp, always=False):
         """MPC data (dict of MPCProblem arguments, with ``f`` per stage: (N-1, n)) and x0 for
         the QP's current vectors.
 
         Returns ``(data, x0)``; ``data`` is ``None`` when the bounds are inconsistent (the QP
-        is then primal infeasible).
+        is then primal infeasible), unless ``always``.
         """
         lo, hi = self.bounds(qp)
         x0, f = self._x0(qp, lo, hi, *self.affine(qp))
@@ -731,7 +731,7 @@ class Structure:
         q_x, r_u, hx, hu = self._stage_terms(qp, x0)
         data = dict(f=f, x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max,
                     x_halfspaces=(self.Gx, hx), u_halfspaces=(self.Gu, hu), q=q_x, r=r_u)
-        return (None if infeasible else data), x0
+        return (None if infeasible and not always else data), x0
 
     # ------------------------------------------------------- back to the QP
     def primal(self, x, u):

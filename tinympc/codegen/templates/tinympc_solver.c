@@ -318,5 +318,8 @@ const tiny_float *tinympc_x(void) { return tinympc_ws.x; }
 const tiny_float *tinympc_u(void) { return tinympc_ws.u; }
 int tinympc_status(void) { return info.status; }
 int tinympc_iterations(void) { return info.iterations; }
+int tinympc_polished(void) { return info.polished; }
+tiny_float tinympc_primal_residual(void) { return info.primal_residual; }
+tiny_float tinympc_dual_residual(void) { return info.dual_residual; }
 tiny_float tinympc_rho(void) { return tinympc_data.caches[tinympc_ws.rho_index].rho; }
 tiny_settings *tinympc_settings(void) { return &tinympc_settings_data; }

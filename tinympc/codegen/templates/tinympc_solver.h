@@ -61,6 +61,11 @@ const tiny_float *tinympc_x(void);    /* (TINYMPC_N, TINYMPC_NX) state trajector
 const tiny_float *tinympc_u(void);    /* (TINYMPC_N - 1, TINYMPC_NU) inputs */
 int tinympc_status(void);
 int tinympc_iterations(void);
+/* 1 when x, u of the last solve are a verified polish (its multipliers in
+ * tinympc_ws.polish), 0 for ADMM's iterate; the residuals of the last solve. */
+int tinympc_polished(void);
+tiny_float tinympc_primal_residual(void);
+tiny_float tinympc_dual_residual(void);
 tiny_float tinympc_rho(void);         /* rho in use (from the cached ladder) */
 /* The settings (tolerances, max_iter, ...), as generated; may be changed in place. */
 tiny_settings *tinympc_settings(void);

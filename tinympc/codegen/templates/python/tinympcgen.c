@@ -11,6 +11,9 @@
 #include <Python.h>
 
 #include "tinympc_solver.h"
+#if TINYMPC_HAS_PARAMS
+#include "tinympc_params.h"
+#endif
 
 #define NK (TINYMPC_N - 1)
 
@@ -142,6 +145,62 @@ static PyObject *py_solve(PyObject *self, PyObject *noargs)
     return Py_BuildValue("(iii)", ret, tinympc_status(), tinympc_iterations());
 }
 
+#if TINYMPC_HAS_PARAMS
+static PyObject *py_set_params(PyObject *self, PyObject *args)
+{
+    PyObject *obj;
+    Py_buffer b;
+    int ret;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O", &obj)
+        || get_floats(obj, &b, TINYMPC_NUM_PARAMS, "params") != 0) {
+        return NULL;
+    }
+    ret = tinympc_set_params((const tiny_float *)b.buf);
+    PyBuffer_Release(&b);
+    return call_result(ret);
+}
+#endif
+
+static PyObject *floats(const tiny_float *v, Py_ssize_t count)
+{
+    return PyBytes_FromStringAndSize((const char *)v, count * (Py_ssize_t)sizeof(tiny_float));
+}
+
+/* The duals of the last solve: a verified polish's multipliers, or ADMM's scaled duals
+ * and the linear cost (tinympc.solution.DualSource computes the estimates from them). */
+static PyObject *py_duals(PyObject *self, PyObject *noargs)
+{
+    const tiny_workspace *ws = &tinympc_ws;
+    double rho = (double)tinympc_rho();
+    (void)self;
+    (void)noargs;
+    if (tinympc_polished() && ws->polish != NULL) {
+        const tiny_polish_workspace *pw = ws->polish;
+        return Py_BuildValue("{s:i,s:N,s:N,s:N,s:N,s:N}", "polished", 1,
+                             "x_box", floats(pw->lam_x, TINYMPC_N * TINYMPC_NX),
+                             "u_box", floats(pw->lam_u, NK * TINYMPC_NU),
+                             "x_rows", floats(pw->eta_x, TINYMPC_N * TINYMPC_PX),
+                             "u_rows", floats(pw->eta_u, NK * TINYMPC_PU),
+                             "dynamics", floats(pw->mu, TINYMPC_N * TINYMPC_NX));
+    }
+    return Py_BuildValue("{s:i,s:d,s:d,s:N,s:N,s:N,s:N,s:N}", "polished", 0, "rho", rho,
+                         "rho_u", rho * (double)tinympc_data.input_rho_ratio,
+                         "y", floats(ws->y, TINYMPC_N * TINYMPC_NX),
+                         "g", floats(ws->g, NK * TINYMPC_NU),
+                         "nu_x", floats(ws->nu_x, TINYMPC_N * TINYMPC_PX),
+                         "nu_u", floats(ws->nu_u, NK * TINYMPC_PU),
+                         "q", floats(ws->q, TINYMPC_N * TINYMPC_NX));
+}
+
+static PyObject *py_residuals(PyObject *self, PyObject *noargs)
+{
+    (void)self;
+    (void)noargs;
+    return Py_BuildValue("(dd)", (double)tinympc_primal_residual(),
+                         (double)tinympc_dual_residual());
+}
+
 static PyObject *py_trajectories(PyObject *self, PyObject *noargs)
 {
     (void)self;
@@ -193,6 +252,11 @@ static PyMethodDef methods[] = {
 #endif
     {"_c_solve", py_solve, METH_NOARGS, "tinympc_solve(): (return code, status, iterations)"},
     {"_c_trajectories", py_trajectories, METH_NOARGS, "(x bytes, u bytes)"},
+    {"_c_duals", py_duals, METH_NOARGS, "the duals of the last solve (dict of bytes)"},
+    {"_c_residuals", py_residuals, METH_NOARGS, "(primal, dual) residuals of the last solve"},
+#if TINYMPC_HAS_PARAMS
+    {"_c_set_params", py_set_params, METH_VARARGS, "tinympc_set_params(buffer)"},
+#endif
     {"_c_reset", py_reset, METH_NOARGS, "tinympc_reset()"},
     {"_c_rho", py_rho, METH_NOARGS, "tinympc_rho()"},
     {NULL, NULL, 0, NULL}

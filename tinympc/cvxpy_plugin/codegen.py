@@ -1,0 +1,554 @@
+"""CVXPY to C, cvxpygen-style: :func:`generate_code` and the generated ``tinympc_solve``.
+
+::
+
+    from tinympc.cvxpy_plugin import generate_code
+    generate_code(prob, code_dir="mpc_gen")            # a DPP MPC problem with Parameters
+    from mpc_gen.tinympc_solver import tinympc_solve   # builds/loads the generated extension
+    prob.register_solve("TINYMPC_GEN", tinympc_solve)
+    x0.value = ...; prob.solve(method="TINYMPC_GEN")   # fills variable values and duals
+
+An adapter over detection and codegen, done once in :func:`generate_code`:
+
+1. CVXPY's own parameter-to-data map (the tensors of ``data[s.PARAM_PROB]``,
+   :class:`QPVectors`) gives the QP vectors ``q, b, g, lb, ub`` as affine functions of the
+   parameter vector ``p``; a Parameter in ``P`` or in a constraint matrix is refused.
+2. The structure is detected once on the QP at the Parameters' current values.
+3. The composition p -> QP vectors -> MPC data (x0, linear costs, bounds, halfspace
+   right-hand sides) is read off as one sparse affine map
+   (:func:`tinympc.structure.datamap.linearize`), and the C project of today's codegen is
+   written with it (``tinympc_set_params`` in ``c/tinympc_params.c``).
+4. The maps from the QP's solution and duals to the CVXPY Variables and constraints are
+   read off CVXPY's own inversion (index and sign arrays).
+
+A solve (:class:`GeneratedSolve`) is then: the parameter vector, ``tinympc_set_params`` and
+``tinympc_solve`` in C, and the values (and duals, through the detector's back-map, as the
+standard ``solver="TINYMPC"`` path computes them) written into the problem.
+"""
+
+import importlib.util
+import os
+import pickle
+import subprocess
+import sys
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import DataError, NotMPCStructuredError
+
+SOLVER_FILE = "tinympc_solver.py"
+DATA_FILE = "tinympc_problem.pickle"
+C_DIR = "c"
+#: options of a generated solve (the ADMM settings are fixed at generation)
+SOLVE_OPTIONS = frozenset({"warm_start", "verbose"})
+
+_STATUS = {1: "solved", 2: "max_iter_reached", 3: "time_limit_reached",
+           4: "primal_infeasible"}
+
+
+# ------------------------------------------------------------ parameter vector
+class ParameterVector:
+    """The order of CVXPY's parameter vector: ``(name, column, size, shape)`` per Parameter
+    (``data[s.PARAM_PROB].param_id_to_col``), by the Parameters' names."""
+
+    def __init__(self, param_prob):
+        import cvxpy.lin_ops.lin_op as lo
+        cols = param_prob.param_id_to_col
+        self.entries = []
+        names = {}
+        for param in param_prob.parameters:
+            name = param.name()
+            if name in names:
+                raise DataError(name, "two Parameters have this name: give each Parameter of "
+                                      "a generated problem its own name "
+                                      "(cp.Parameter(..., name=...))")
+            names[name] = param
+            self.entries.append((name, int(cols[param.id]), int(param.size), param.shape))
+        self.entries.sort(key=lambda e: e[1])
+        self.size = int(param_prob.total_param_size)
+        self.constant_col = int(cols.get(lo.CONSTANT_ID, self.size))
+
+    def name_of(self, j):
+        """CVXPY's name of entry ``j`` (``ref[3, 0]``)."""
+        for name, col, size, shape in self.entries:
+            if col <= j < col + size:
+                if not shape:
+                    return name
+                idx = np.unravel_index(j - col, shape, order="F")
+                return f"{name}[{', '.join(str(int(i)) for i in idx)}]"
+        return f"parameter entry {j}"
+
+    def names(self, columns):
+        """The Parameters' names of parameter entries ``columns``, sorted, once each."""
+        out = set()
+        for j in np.asarray(columns).tolist():
+            out.add(self.name_of(int(j)).split("[")[0])
+        return sorted(out)
+
+    def values(self, params):
+        """The parameter vector of ``params`` (``[(Parameter, col, size)]``), checked."""
+        p = np.empty(self.size)
+        for param, col, size in params:
+            value = param.value
+            if value is None:
+                raise DataError(param.name(), "the Parameter has no value")
+            p[col:col + size] = np.ravel(np.asarray(value, dtype=np.float64), order="F")
+        if not np.isfinite(p).all():
+            j = int(np.flatnonzero(~np.isfinite(p))[0])
+            raise DataError(self.name_of(j).split("[")[0],
+                            f"the Parameter's entry {self.name_of(j)} is not finite")
+        return p
+
+
+# ------------------------------------------------------------ CVXPY's data map
+class QPVectors:
+    """CVXPY's parameter-to-data map of one DPP problem, for TinyMPC's QP
+    ``min 1/2 v'Pv + q'v  s.t.  A v = b, F v <= g, lb <= v <= ub``: each vector is
+    ``T @ [p; 1]`` with ``T`` sparse (read from the tensors of ``data[s.PARAM_PROB]``, as
+    CVXPY's :class:`QpSolver` applies them: ``b = -bg[:n_eq]``, ``g = bg[n_eq:]``)."""
+
+    def __init__(self, param_prob, n_eq, pvec):
+        nv = param_prob.x.size
+        self.nv, self.n_eq = nv, n_eq
+        last = pvec.constant_col
+        order = np.r_[np.delete(np.arange(pvec.size + 1), last), last]   # [p; 1]
+        Tq = sp.csr_array(param_prob.q)[:, order]
+        self._refuse(sp.csr_array(param_prob.P)[:, order] if param_prob.P is not None
+                     else None, pvec, "the objective's quadratic term (P: the weights Q, R)")
+        rows = param_prob.constr_size
+        TA = sp.csr_array(param_prob.A)[:, order]
+        self._refuse(TA[:nv * rows], pvec, "a constraint matrix (A, B of the dynamics or a "
+                                           "halfspace's G)")
+        Tbg = TA[nv * rows:(nv + 1) * rows]
+        self.Tq, self.Td = Tq[:nv], Tq[nv:nv + 1]
+        self.Tb, self.Tg = -Tbg[:n_eq], Tbg[n_eq:]
+        self.Tlb = self._bounds(param_prob.lb_tensor, param_prob.lower_bounds, order, -np.inf)
+        self.Tub = self._bounds(param_prob.ub_tensor, param_prob.upper_bounds, order, np.inf)
+
+    @staticmethod
+    def _refuse(T, pvec, where):
+        if T is None:
+            return
+        params = sp.csc_array(T[:, :-1])
+        params.eliminate_zeros()
+        cols = np.flatnonzero(np.diff(params.indptr))
+        if len(cols):
+            names = pvec.names(cols)
+            raise NotMPCStructuredError(
+                "parameter-in-matrix", f"the Parameter {names[0]} enters {where}: TinyMPC's "
+                "generated code takes Parameters in x0, references, linear costs, bounds and "
+                "halfspace right-hand sides only (solve with solver='TINYMPC' instead)")
+
+    def _bounds(self, tensor, constant, order, fill):
+        if tensor is not None:
+            return sp.csr_array(tensor)[:, order]
+        value = np.full(self.nv, fill) if constant is None else np.asarray(constant, float)
+        return value                       # constant: a vector
+
+    def __call__(self, p):
+        """``dict(q, h, b, lb, ub)`` at parameter vector ``p`` (the detector's names)."""
+        p1 = np.r_[p, 1.0]
+        lb = self.Tlb if isinstance(self.Tlb, np.ndarray) else self.Tlb @ p1
+        ub = self.Tub if isinstance(self.Tub, np.ndarray) else self.Tub @ p1
+        return dict(q=self.Tq @ p1, h=self.Tg @ p1, b=self.Tb @ p1, lb=lb, ub=ub)
+
+    def linear_cost(self, p):
+        """``(q, d)``: the objective's linear term and constant at ``p``."""
+        p1 = np.r_[p, 1.0]
+        return self.Tq @ p1, float((self.Td @ p1)[0])
+
+
+# --------------------------------------------------------- CVXPY's inversion
+def _selection(values, limit, what):
+    """``(index, sign)`` of a probed value array (entries ``sign * (index + 1)``)."""
+    values = np.asarray(values, dtype=np.float64)
+    k = np.rint(np.abs(values))
+    if (np.any(np.abs(np.abs(values) - k) > 1e-9) or np.any(k < 1) or np.any(k > limit)):
+        raise NotMPCStructuredError("inversion", f"CVXPY maps the solution to {what} by more "
+                                                 "than a selection: not supported by "
+                                                 "generate_code")
+    return (k - 1).astype(np.int64), np.sign(values)
+
+
+def inversion_maps(prob, chain, inverse_data, nv, ny):
+    """How CVXPY's inversion (``prob.unpack_results``) writes the QP's solution ``v`` and
+    duals ``[y; z]`` into the Variables and constraints: ``({name: index}, [(index, sign)
+    or None per constraint])``, read by inverting the solution ``1..nv``, ``1..ny``."""
+    import cvxpy.settings as s
+    raw = {"status": s.OPTIMAL, "x": np.arange(1.0, nv + 1), "y": np.arange(1.0, ny + 1),
+           "objective": 0.0, "solve_time": 0.0, "setup_time": 0.0, "num_iters": 0,
+           "extra": {}}
+    prob.unpack_results(raw, chain, inverse_data)
+    try:
+        primal = {}
+        for var in prob.variables():
+            primal[var.name()] = _selection(var.value, nv, f"the Variable {var.name()}")[0]
+        duals = []
+        for con in prob.constraints:
+            value = con.dual_value
+            duals.append(None if value is None else
+                         _selection(value, ny, f"the duals of constraint {con}"))
+    finally:
+        prob._clear_solution()
+    return primal, duals
+
+
+# ------------------------------------------------------------ generate_code
+def _names_unique(items, kind):
+    seen = set()
+    for item in items:
+        if item.name() in seen:
+            raise DataError(item.name(), f"two {kind}s have this name: give each {kind} of a "
+                                         f"generated problem its own name")
+        seen.add(item.name())
+
+
+def generate_code(prob, code_dir="tinympc_code", solver_opts=None, use_float=False,
+                  polish=None, force=False, verbose=False):
+    """Generate C code and a Python module for a DPP MPC problem written in CVXPY.
+
+    Parameters
+    ----------
+    prob : cvxpy.Problem
+        A DPP problem with MPC structure (docs/detection.md) whose Parameters enter only
+        x0, references, linear costs, bounds and halfspace right-hand sides; every
+        Parameter has a value (the structure is detected there) and its own name.
+    code_dir : str or os.PathLike
+        The folder written: a Python package (``tinympc_solver``: ``tinympc_solve``) with
+        the C project of :func:`tinympc.codegen.codegen` in ``c/`` plus
+        ``tinympc_set_params``.
+    solver_opts : dict, optional
+        TinyMPC options as for ``prob.solve(solver="TINYMPC", **solver_opts)`` (OSQP's
+        names or :class:`tinympc.Settings`'); fixed in the generated code.
+    use_float : bool
+        Single precision (for a microcontroller); default double, as the Python solver.
+    polish : bool, optional
+        As :func:`tinympc.codegen.codegen`.
+    force, verbose : bool
+        As :func:`tinympc.codegen.codegen`.
+
+    Returns
+    -------
+    str
+        ``code_dir``.
+
+    Raises
+    ------
+    cvxpy.error.DPPError
+        The problem is not DPP.
+    tinympc.NotMPCStructuredError
+        A Parameter in P or a constraint matrix (``parameter-in-matrix``), in the dynamics'
+        offset (``parameter-in-dynamics``), a map that is not affine (``not-affine``), a
+        problem without MPC structure (the detection rule), or cones (``cones``).
+    tinympc.DataError
+        A Parameter without a value, two Parameters or Variables of one name, bad options.
+    """
+    import cvxpy as cp
+    import cvxpy.settings as s
+    from cvxpy.error import DPPError, SolverError
+
+    from . import register
+    from .solver import (TINYMPC, _in_cvxpy_terms, settings_from_options)
+    from .. import structure as _structure
+    from ..codegen import generator
+    from ..structure.datamap import flatten, layout, linearize
+
+    if not isinstance(prob, cp.Problem):
+        raise DataError("prob", f"must be a cvxpy.Problem, got {type(prob).__name__}")
+    if not prob.is_dpp():
+        raise DPPError("generate_code: the problem is not DPP (CVXPY's disciplined "
+                       "parametrized programming): its Parameters must enter affinely, "
+                       "never multiplied with each other (see cvxpy's DPP rules)")
+    for param in prob.parameters():
+        if param.value is None:
+            raise DataError(param.name(), "the Parameter has no value: generate_code detects "
+                                          "the structure at the Parameters' values")
+    _names_unique(prob.parameters(), "Parameter")
+    _names_unique(prob.variables(), "Variable")
+    try:
+        opts = settings_from_options(solver_opts)
+    except SolverError as exc:
+        raise DataError("solver_opts", str(exc)) from None
+    register()
+    start = time.perf_counter()
+    data, chain, inverse_data = prob.get_problem_data(solver="TINYMPC")
+    if not isinstance(chain.solver, TINYMPC):
+        raise NotMPCStructuredError("cones", "generate_code takes problems without cones "
+                                             "(second-order cone constraints)")
+    param_prob = data[s.PARAM_PROB]
+    kept = {p.id for p in param_prob.parameters}
+    lost = [p.name() for p in prob.parameters() if p.id not in kept]
+    if lost:      # CVXPY compiled the problem as not DPP (values substituted)
+        raise DPPError(f"generate_code: the problem is not DPP for CVXPY's QP path (the "
+                       f"Parameter {lost[0]} was replaced by its value when compiling): write "
+                       "it as DPP, e.g. cp.sum_squares(M @ (x - ref)) rather than "
+                       "cp.quad_form(x - ref, M)")
+    pvec = ParameterVector(param_prob)
+    n_eq = int(data["n_eq"])
+    qpv = QPVectors(param_prob, n_eq, pvec)
+    p0 = pvec.values([(param, col, size) for (name, col, size, _), param in
+                      zip(pvec.entries, _params_in_order(param_prob.parameters, pvec))])
+    P = sp.csc_array(data[s.P])
+    v0 = qpv(p0)
+    F, A = sp.csc_array(data[s.F]), sp.csc_array(data[s.A])
+    try:
+        structure = _structure.detect(P, v0["q"], F, v0["h"], A, v0["b"], v0["lb"], v0["ub"])
+    except NotMPCStructuredError as exc:
+        raise _in_cvxpy_terms(exc, param_prob) from None
+    blocks = layout(structure.N, structure.n, structure.m, structure._s.p_x,
+                    structure._s.p_u)
+    amap = linearize(lambda p: flatten(*structure.stage_vectors(**qpv(p))), p0,
+                     pvec.name_of, blocks)
+    if amap.live("f"):
+        raise NotMPCStructuredError(
+            "parameter-in-dynamics", f"the Parameter {pvec.names(amap.columns_of('f'))[0]} "
+            "enters the dynamics' offset (x_k+1 = A x_k + B u_k + f): the generated model is "
+            "constant")
+    if structure.problem is None:
+        raise NotMPCStructuredError("infeasible", "the problem is infeasible at the "
+                                                  "Parameters' values (crossed bounds): "
+                                                  "give values at which it is feasible")
+    structure.update(**qpv(p0))
+    solver = structure.solver(**opts)
+    primal, duals = inversion_maps(prob, chain, inverse_data, qpv.nv,
+                                   n_eq + int(data["n_ineq"]))
+    detect_time = time.perf_counter() - start
+
+    folder = generator._prepare_folder(code_dir, force)
+    c_dir = os.path.join(folder, C_DIR)
+    generator.generate(solver, c_dir, use_float=use_float, polish=polish, force=force,
+                       param_map=amap)
+    structure._solver = None             # rebuilt from the generated code's settings only
+    record = dict(version=1, params=pvec, qp=qpv, P=P, structure=structure, primal=primal,
+                  duals=duals, n_eq=n_eq, maximize=isinstance(prob.objective, cp.Maximize),
+                  settings=solver.settings, num_constraints=len(prob.constraints))
+    with open(os.path.join(folder, DATA_FILE), "wb") as fh:
+        pickle.dump(record, fh)
+    with open(os.path.join(folder, SOLVER_FILE), "w", encoding="utf-8") as fh:
+        fh.write(_SOLVER_MODULE)
+    init = os.path.join(folder, "__init__.py")
+    if not os.path.exists(init):
+        with open(init, "w", encoding="utf-8") as fh:
+            fh.write('"""Generated by tinympc.cvxpy_plugin.generate_code."""\n')
+    with open(os.path.join(folder, generator.MARKER), "w", encoding="utf-8") as fh:
+        fh.write("written by tinympc.cvxpy_plugin.generate_code; safe to overwrite\n")
+    if verbose:
+        print(f"tinympc generate_code: wrote {folder} (N={structure.N}, n={structure.n}, "
+              f"m={structure.m}, {pvec.size} parameter entries, {amap.M.nnz} map entries; "
+              f"detection and map {detect_time:.2f} s)")
+    return folder
+
+
+def _params_in_order(parameters, pvec):
+    by_name = {param.name(): param for param in parameters}
+    return [by_name[name] for name, _, _, _ in pvec.entries]
+
+
+_SOLVER_MODULE = '''"""Generated by tinympc.cvxpy_plugin.generate_code: the registered solve of one problem.
+
+    from <this package>.tinympc_solver import tinympc_solve
+    prob.register_solve("TINYMPC_GEN", tinympc_solve)
+    prob.solve(method="TINYMPC_GEN")
+
+Importing this module builds the C extension in c/ (once; python setup.py build_ext
+--inplace) and loads it.
+"""
+import os
+
+from tinympc.cvxpy_plugin.codegen import GeneratedSolve
+
+solver = GeneratedSolve(os.path.dirname(os.path.abspath(__file__)))
+
+
+def tinympc_solve(problem, **options):
+    """Solve ``problem`` (the generated one) with the generated C code; see
+    tinympc.cvxpy_plugin.codegen.GeneratedSolve."""
+    return solver(problem, **options)
+'''
+
+
+# ------------------------------------------------------------ the generated solve
+def build_extension(c_dir, verbose=False):
+    """Build the generated project's Python extension ``tinympcgen`` in ``c_dir`` unless a
+    build newer than every source is there; returns its path."""
+    from importlib.machinery import EXTENSION_SUFFIXES
+    found = [os.path.join(c_dir, f"tinympcgen{sfx}") for sfx in EXTENSION_SUFFIXES]
+    found = [p for p in found if os.path.exists(p)]
+    sources = [os.path.join(root, name) for root, _, names in os.walk(c_dir)
+               for name in names if name.endswith((".c", ".h", ".mk"))]
+    newest = max(os.path.getmtime(p) for p in sources)
+    if found and os.path.getmtime(found[0]) >= newest:
+        return found[0]
+    proc = subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--inplace"],
+                          cwd=c_dir, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"building the generated extension in {c_dir} failed:\n"
+                           f"{proc.stdout}\n{proc.stderr}")
+    if verbose:
+        print(f"tinympc: built the generated extension in {c_dir}")
+    return build_extension(c_dir)
+
+
+def load_extension(path):
+    """Import the extension at ``path`` (module ``tinympcgen`` with its ``tinympcgen_api``)
+    without taking the names ``tinympcgen``/``tinympcgen_api`` in ``sys.modules``, so that
+    several generated projects load in one process."""
+    names = ("tinympcgen", "tinympcgen_api")
+    saved = {k: sys.modules.pop(k) for k in names if k in sys.modules}
+    folder = os.path.dirname(os.path.abspath(path))
+    sys.path.insert(0, folder)
+    try:
+        spec = importlib.util.spec_from_file_location("tinympcgen", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(folder)
+        for k in names:
+            sys.modules.pop(k, None)
+        sys.modules.update(saved)
+    return module
+
+
+class GeneratedSolve:
+    """``tinympc_solve(problem, warm_start=True, verbose=False)`` of a generated folder.
+
+    Per call: the parameter vector from the Parameters' values, ``tinympc_set_params`` and
+    ``tinympc_solve`` in C, then the Variables' values and the constraints' duals (the
+    detector's back-map of the TinyMPC solution, as for ``solver="TINYMPC"``), and the
+    problem's status, value and solver stats, as CVXPY's own solve leaves them. Statuses:
+    ``optimal``, ``optimal_inaccurate`` / ``user_limit`` (max_iter, OSQP's 10x rule as the
+    standard path), ``infeasible`` (an x0 outside the stage-1 set, crossed bounds, a
+    certificate).
+    """
+
+    def __init__(self, folder):
+        with open(os.path.join(folder, DATA_FILE), "rb") as fh:
+            rec = pickle.load(fh)
+        self.__dict__.update(rec)
+        self.folder = folder
+        self.ext = load_extension(build_extension(os.path.join(folder, C_DIR)))
+        d = self.ext._c_dims()
+        self.N, self.n, self.m = d["N"], d["nx"], d["nu"]
+        self.px, self.pu = d["px"], d["pu"]
+        self.dtype = np.float32 if d["use_float"] else np.float64
+        self._problem = None
+        from ..problem import MPCProblem  # noqa: F401  (the structure's problem class)
+
+    def _bind(self, problem):
+        """The problem's Parameters, Variables and constraints in the generated order."""
+        if problem is self._problem:
+            return
+        params = {p.name(): p for p in problem.parameters()}
+        entries = []
+        for name, col, size, shape in self.params.entries:
+            param = params.get(name)
+            if param is None or param.shape != shape:
+                raise DataError(name, "this problem has no Parameter of this name and shape: "
+                                      "tinympc_solve solves the problem generate_code was "
+                                      "given")
+            entries.append((param, col, size))
+        variables = {v.name(): v for v in problem.variables()}
+        if set(variables) != set(self.primal) or len(problem.constraints) != \
+                self.num_constraints:
+            raise DataError("problem", "is not the problem generate_code was given (other "
+                                       "Variables or constraints)")
+        self._entries = entries
+        self._vars = [(variables[name], idx) for name, idx in self.primal.items()]
+        self._cons = [(con, d) for con, d in zip(problem.constraints, self.duals)
+                      if d is not None]
+        self._problem = problem
+
+    def __call__(self, problem, **options):
+        import cvxpy.settings as s
+        from cvxpy.problems.problem import SolverStats
+
+        unknown = set(options) - SOLVE_OPTIONS
+        if unknown:
+            raise DataError(sorted(unknown)[0], "is not an option of a generated solve (the "
+                                                "solver's settings are fixed at generation: "
+                                                "generate_code(..., solver_opts=...)); options: "
+                                                "warm_start, verbose")
+        self._bind(problem)
+        start = time.perf_counter()
+        p = self.params.values(self._entries)
+        ext = self.ext
+        if not options.get("warm_start", True):
+            ext._c_reset()
+        set_ok = ext._c_set_params(p.astype(self.dtype)) == 0
+        if set_ok:
+            ret, code, iterations = ext._c_solve()
+            status = _STATUS.get(code, "unknown") if ret == 0 else "primal_infeasible"
+        else:               # crossed bounds, a halfspace that misses its box
+            status, iterations = "primal_infeasible", 0
+        solve_time = time.perf_counter() - start
+        cvx_status = {"solved": s.OPTIMAL, "primal_infeasible": s.INFEASIBLE}.get(
+            status, s.USER_LIMIT)
+        value = None
+        if cvx_status != s.INFEASIBLE:
+            qp = self._write_solution(problem, p)
+            if cvx_status == s.USER_LIMIT and self._nearly_solved(qp):
+                cvx_status = s.OPTIMAL_INACCURATE
+            value = qp.objective
+            if cvx_status == s.USER_LIMIT:
+                problem._clear_solution()
+                value = None
+        else:
+            problem._clear_solution()
+            value = np.inf
+        if value is not None and self.maximize:
+            value = -value
+        problem._status = cvx_status
+        problem._value = value
+        problem._solver_stats = SolverStats(
+            "TINYMPC_GEN", solve_time=solve_time, setup_time=0.0, num_iters=iterations,
+            extra_stats={"status": status})
+        if options.get("verbose"):
+            print(f"tinympc generated solve: {status} in {iterations} iterations, "
+                  f"{solve_time * 1e6:.0f} us")
+        return value
+
+    def _solution(self, x, u):
+        """A :class:`tinympc.Solution` of the last C solve, with its duals."""
+        from ..solution import DualSource, Solution
+        d = self.ext._c_duals()
+        pri, dua = self.ext._c_residuals()
+        f = lambda key, shape: np.frombuffer(d[key], dtype=self.dtype).astype(
+            np.float64).reshape(shape)
+        N, n, m, px, pu = self.N, self.n, self.m, self.px, self.pu
+        common = dict(status="solved", x=x, u=u, iterations=0, primal_residual=pri,
+                      dual_residual=dua, rho=0.0, solve_time=0.0)
+        if d["polished"]:
+            duals = dict(x_box=f("x_box", (N, n)), u_box=f("u_box", (N - 1, m)),
+                         x_rows=f("x_rows", (N, px)), u_rows=f("u_rows", (N - 1, pu)),
+                         dynamics=f("dynamics", (N, n)))
+            return Solution(**common, duals=duals, polished=True)
+        ws = SimpleNamespace(q=f("q", (N, n)), y=f("y", (N, n)), g=f("g", (N - 1, m)),
+                             nu_x=f("nu_x", (N, px)), nu_u=f("nu_u", (N - 1, pu)),
+                             yc=np.zeros(0), gc=np.zeros(0))
+        return Solution(**common, dual_source=DualSource(self.structure.problem, ws, d["rho"],
+                                                         d["rho_u"]))
+
+    def _write_solution(self, problem, p):
+        """Values and duals into the problem; returns the QP point (with its objective)."""
+        xb, ub = self.ext._c_trajectories()
+        x = np.frombuffer(xb, dtype=self.dtype).reshape(self.N, self.n).astype(np.float64)
+        u = np.frombuffer(ub, dtype=self.dtype).reshape(self.N - 1, self.m).astype(np.float64)
+        vectors = self.qp(p)
+        structure = self.structure.set_vectors(**vectors)
+        sol = self._solution(x, u)
+        v, y, z, z_box = structure.qp_point(sol)
+        for var, idx in self._vars:
+            var.save_value(v[idx])
+        yz = np.concatenate([y, z])
+        for con, (idx, sign) in self._cons:
+            con.save_dual_value(sign * yz[idx])
+        q, const = self.qp.linear_cost(p)
+        obj = float(0.5 * v @ (self.P @ v) + q @ v + const)
+        return SimpleNamespace(x=v, y=y, z=z, z_box=z_box, objective=obj, solution=sol)
+
+    def _nearly_solved(self, qp):
+        from .solver import _nearly_solved
+        return _nearly_solved(qp.solution, self.settings, qp)
