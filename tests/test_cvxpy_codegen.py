@@ -152,7 +152,7 @@ def test_warm_start_off_gives_the_same_solution(generated):
     assert _scaled_close(cold["u"], warm["u"], g["scale"], 1e-8)
 
 
-def _check_infeasible(g, certificate=False, standard_sees_it=False):
+def _check_infeasible(g, certificate=False):
     """Infeasible for Clarabel; for TinyMPC as for the standard path (``certificate``: an
     ADMM certificate, which the badly scaled problem does not reach within max_iter)."""
     prob = g["prob"]
@@ -162,7 +162,7 @@ def _check_infeasible(g, certificate=False, standard_sees_it=False):
     std = _result(g)
     prob.solve(solver="CLARABEL")
     assert prob.status == "infeasible"
-    assert gen["status"] == std["status"] or (standard_sees_it and std["status"] == "infeasible")
+    assert gen["status"] == std["status"]
     if certificate and g["scale"] > 1:
         assert gen["status"] == "user_limit" and gen["value"] is None
     else:
@@ -172,10 +172,9 @@ def _check_infeasible(g, certificate=False, standard_sees_it=False):
 
 
 def test_infeasible_x0(generated):
-    # x0 outside the state box x[1:] <= BOX (rows of the QP on x_1 = x0: found by ADMM's
-    # certificate; the standard path's detector sees the crossed bounds at once)
+    # x0 outside the state box x[1:] <= BOX (rows of the QP on x_1 = x0, the stage-1 set)
     _values(generated, (0.0, 3.0, 0.0, 0.0), 0.1, 0.5, 1.0, seed=5)
-    _check_infeasible(generated, certificate=True, standard_sees_it=True)
+    _check_infeasible(generated)
 
 
 def test_crossed_bounds_are_infeasible(generated):
@@ -298,3 +297,40 @@ def test_parameter_without_value(tmp_path):
                       [x[:, 0] == p, x[:, 1:] == A @ x[:, :-1] + B @ u])
     with pytest.raises(DataError, match="x_start.*has no value"):
         generate_code(prob, str(tmp_path / "g"))
+
+
+def test_generated_project_builds_with_the_makefile(generated):
+    import shutil
+    import subprocess
+    if shutil.which("make") is None or shutil.which("cc") is None:
+        pytest.skip("no host make/cc")
+    c_dir = os.path.join(generated["folder"], "c")
+    proc = subprocess.run(["make", "-C", c_dir, "host", "BUILD=build_test"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr        # -Wall -Wextra -Werror -pedantic
+
+
+def test_second_problem_and_float32_in_one_process(generated, tmp_path):
+    """Another generated problem (single precision, as for a microcontroller) loads beside
+    the fixture's; each solves its own problem."""
+    if generated["scale"] != 1.0:
+        pytest.skip("once")
+    prob2, params2, x2, u2, cons2 = mpc_problem()
+    folder = str(tmp_path / "mpc_gen_float")
+    generate_code(prob2, folder, use_float=True)
+    from tinympc.cvxpy_plugin.codegen import load
+    solve2 = load(folder)
+    g2 = dict(prob=prob2, params=params2, x=x2, u=u2, cons=cons2, scale=1.0)
+    for step in (0, 2, 3):
+        _values(g2, *SEQUENCE[step], seed=step)
+        _values(generated, *SEQUENCE[step], seed=step)
+        v2 = solve2(prob2)
+        u_float = u2.value.copy()
+        generated["prob"].solve(method="TINYMPC_GEN")
+        u_double = generated["u"].value.copy()
+        prob2.solve(solver="TINYMPC")
+        assert prob2.status == "optimal" and np.isfinite(v2)
+        # float32, unpolished: ADMM's tolerance (1e-5) and float rounding
+        assert np.max(np.abs(u_float - u2.value)) <= 1e-3
+        assert np.max(np.abs(u_double - u2.value)) <= 1e-3  # the same problem and values
+        assert np.all(np.abs(u_float) <= params2["umax"].value * (1 + 1e-6))

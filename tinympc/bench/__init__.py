@@ -280,12 +280,13 @@ def write_outputs(rows, options, elapsed=None):
 
 
 #: The benchmarks of their own, by flag: each module's ``main(argv)`` takes the command line.
-SUB_BENCHMARKS = {"--mcu": "mcu", "--batch": "batch", "--ltv": "ltv", "--cones": "cones"}
+SUB_BENCHMARKS = {"--mcu": "mcu", "--batch": "batch", "--ltv": "ltv", "--cones": "cones",
+                  "--cvxpygen": "cvxpygen"}
 
 
 def main(argv=None):
     """Command-line entry point of ``python -m tinympc bench`` (``--mcu``, ``--batch``,
-    ``--ltv``, ``--cones``: the modules of :data:`SUB_BENCHMARKS`)."""
+    ``--ltv``, ``--cones``, ``--cvxpygen``: the modules of :data:`SUB_BENCHMARKS`)."""
     import importlib
 
     args = sys.argv[1:] if argv is None else argv

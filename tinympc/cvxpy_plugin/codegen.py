@@ -123,10 +123,18 @@ class QPVectors:
         self._refuse(TA[:nv * rows], pvec, "a constraint matrix (A, B of the dynamics or a "
                                            "halfspace's G)")
         Tbg = TA[nv * rows:(nv + 1) * rows]
-        self.Tq, self.Td = Tq[:nv], Tq[nv:nv + 1]
-        self.Tb, self.Tg = -Tbg[:n_eq], Tbg[n_eq:]
-        self.Tlb = self._bounds(param_prob.lb_tensor, param_prob.lower_bounds, order, -np.inf)
-        self.Tub = self._bounds(param_prob.ub_tensor, param_prob.upper_bounds, order, np.inf)
+        parts = dict(q=Tq[:nv], d=Tq[nv:nv + 1], h=Tbg[n_eq:], b=-Tbg[:n_eq],
+                     lb=self._bounds(param_prob.lb_tensor, param_prob.lower_bounds, order,
+                                     -np.inf),
+                     ub=self._bounds(param_prob.ub_tensor, param_prob.upper_bounds, order,
+                                     np.inf))
+        # one sparse product per call: the parametrized vectors stacked
+        self._const = {k: v for k, v in parts.items() if isinstance(v, np.ndarray)}
+        mats = [(k, v) for k, v in parts.items() if not isinstance(v, np.ndarray)]
+        self._T = sp.vstack([v for _, v in mats], format="csr")
+        bounds = np.cumsum([0] + [v.shape[0] for _, v in mats])
+        self._slices = {k: slice(int(bounds[i]), int(bounds[i + 1]))
+                        for i, (k, _) in enumerate(mats)}
 
     @staticmethod
     def _refuse(T, pvec, where):
@@ -148,17 +156,19 @@ class QPVectors:
         value = np.full(self.nv, fill) if constant is None else np.asarray(constant, float)
         return value                       # constant: a vector
 
+    def all(self, p):
+        """``dict(q, d, h, b, lb, ub)`` at parameter vector ``p`` (``d``: the objective's
+        constant, an array of one)."""
+        flat = self._T @ np.append(p, 1.0)
+        out = {k: flat[sl] for k, sl in self._slices.items()}
+        out.update(self._const)
+        return out
+
     def __call__(self, p):
         """``dict(q, h, b, lb, ub)`` at parameter vector ``p`` (the detector's names)."""
-        p1 = np.r_[p, 1.0]
-        lb = self.Tlb if isinstance(self.Tlb, np.ndarray) else self.Tlb @ p1
-        ub = self.Tub if isinstance(self.Tub, np.ndarray) else self.Tub @ p1
-        return dict(q=self.Tq @ p1, h=self.Tg @ p1, b=self.Tb @ p1, lb=lb, ub=ub)
-
-    def linear_cost(self, p):
-        """``(q, d)``: the objective's linear term and constant at ``p``."""
-        p1 = np.r_[p, 1.0]
-        return self.Tq @ p1, float((self.Td @ p1)[0])
+        out = self.all(p)
+        del out["d"]
+        return out
 
 
 # --------------------------------------------------------- CVXPY's inversion
@@ -371,6 +381,20 @@ def tinympc_solve(problem, **options):
 
 
 # ------------------------------------------------------------ the generated solve
+def load(code_dir):
+    """``tinympc_solve`` of a generated folder, imported from its path (under a module name
+    of its own, whatever the folder is called): the same as ``from <code_dir>.tinympc_solver
+    import tinympc_solve`` without putting the folder's parent on ``sys.path``."""
+    path = os.path.join(os.path.abspath(code_dir), SOLVER_FILE)
+    if not os.path.exists(path):
+        raise DataError("code_dir", f"{code_dir!r} holds no generated solver ({SOLVER_FILE})")
+    name = f"_tinympc_generated_{abs(hash(path)):x}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.tinympc_solve
+
+
 def build_extension(c_dir, verbose=False):
     """Build the generated project's Python extension ``tinympcgen`` in ``c_dir`` unless a
     build newer than every source is there; returns its path."""
@@ -536,7 +560,8 @@ class GeneratedSolve:
         xb, ub = self.ext._c_trajectories()
         x = np.frombuffer(xb, dtype=self.dtype).reshape(self.N, self.n).astype(np.float64)
         u = np.frombuffer(ub, dtype=self.dtype).reshape(self.N - 1, self.m).astype(np.float64)
-        vectors = self.qp(p)
+        vectors = self.qp.all(p)
+        const = float(vectors.pop("d")[0])
         structure = self.structure.set_vectors(**vectors)
         sol = self._solution(x, u)
         v, y, z, z_box = structure.qp_point(sol)
@@ -545,8 +570,7 @@ class GeneratedSolve:
         yz = np.concatenate([y, z])
         for con, (idx, sign) in self._cons:
             con.save_dual_value(sign * yz[idx])
-        q, const = self.qp.linear_cost(p)
-        obj = float(0.5 * v @ (self.P @ v) + q @ v + const)
+        obj = float(0.5 * v @ (self.P @ v) + vectors["q"] @ v + const)
         return SimpleNamespace(x=v, y=y, z=z, z_box=z_box, objective=obj, solution=sol)
 
     def _nearly_solved(self, qp):

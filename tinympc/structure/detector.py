@@ -494,6 +494,7 @@ class Structure:
                 self.x1_eqrow[i] = rows[0]
                 self.x1_eqcoef[i] = an.E.data[an.E.indptr[rows[0]]]
         self.x1_box = self.x1[(self.x1_eqrow < 0) & an.box_fixed[self.x1]]
+        self.x1_rows = tuple(self._x1_row_sources(src) for src in (self.up, self.lo))
         eq = self.x1_eqrow >= 0
         # the rest is fixed by lb = ub (its dual goes to z_box) or by rows of G
         by_box = an.box_fixed[self.x1] & ~eq
@@ -502,6 +503,15 @@ class Structure:
         # x_1's rows of [P A' G']: its stationarity gives its dual
         cols = [M[:, self.x1] for M in (Pc, an.Ec, qp.G.tocsc())]   # P is symmetric
         self.KKT_x1 = sp.vstack(cols, format="csc").T.tocsr()
+
+    def _x1_row_sources(self, src):
+        """``(source index, x_1 component)`` of the single-variable rows of G bounding x_1
+        (its stage-1 set besides lb/ub: checked against x0, as the other bounds)."""
+        var, kind = src[0], src[1]
+        comp = np.full(self.nv, -1)
+        comp[self.x1] = np.arange(self.n)
+        k = np.flatnonzero((kind == _GROW) & (comp[var] >= 0))
+        return k, comp[var[k]]
 
     # ------------------------------------------------------- the MPC model
     def stages(self, f):
@@ -694,6 +704,12 @@ class Structure:
             # (a component fixed by lb = ub alone carries no other bound: x0 is that value)
             x_min[0] = np.where(self.x1_eqrow >= 0, qp.lb[self.x1], -np.inf)
             x_max[0] = np.where(self.x1_eqrow >= 0, qp.ub[self.x1], np.inf)
+            # and its single-variable rows of G (a state box written as constraints)
+            for (k, comp), src, pick, side in ((self.x1_rows[0], self.up, np.minimum, x_max),
+                                               (self.x1_rows[1], self.lo, np.maximum, x_min)):
+                if len(k):
+                    vals = self._source_values(qp, src, qp.ub if side is x_max else qp.lb)[k]
+                    pick.at(side[0], comp, vals)
             x_min[0] = np.minimum(x_min[0], x_max[0])
         return (x_min, x_max, lo[self.u_index], hi[self.u_index]), bool(np.any(lo > hi))
 
