@@ -459,7 +459,6 @@ class GeneratedSolve:
         self.px, self.pu = d["px"], d["pu"]
         self.dtype = np.float32 if d["use_float"] else np.float64
         self._problem = None
-        from ..problem import MPCProblem  # noqa: F401  (the structure's problem class)
 
     def _bind(self, problem):
         """The problem's Parameters, Variables and constraints in the generated order."""
