@@ -156,19 +156,34 @@ class QPVectors:
         value = np.full(self.nv, fill) if constant is None else np.asarray(constant, float)
         return value                       # constant: a vector
 
+    def append(self, name, amap):
+        """Add ``name`` = ``amap(p)`` (an :class:`~tinympc.structure.datamap.AffineMap`) to
+        the vectors of one product."""
+        offset = amap.offset
+        finite = np.isfinite(offset)
+        if not finite.all():           # constant infinite entries: kept apart
+            self._const_rows = getattr(self, "_const_rows", {})
+            self._const_rows[name] = np.where(finite, 0.0, offset)
+        col = sp.csr_array(np.where(finite, offset, 0.0)[:, None])
+        T = sp.hstack([amap.M, col], format="csr")
+        start = self._T.shape[0]
+        self._T = sp.vstack([self._T, T], format="csr")
+        self._slices[name] = slice(start, start + T.shape[0])
+
     def all(self, p):
         """``dict(q, d, h, b, lb, ub)`` at parameter vector ``p`` (``d``: the objective's
         constant, an array of one)."""
         flat = self._T @ np.append(p, 1.0)
         out = {k: flat[sl] for k, sl in self._slices.items()}
         out.update(self._const)
+        for k, inf in getattr(self, "_const_rows", {}).items():
+            out[k] = out[k] + inf
         return out
 
     def __call__(self, p):
         """``dict(q, h, b, lb, ub)`` at parameter vector ``p`` (the detector's names)."""
         out = self.all(p)
-        del out["d"]
-        return out
+        return {k: out[k] for k in ("q", "h", "b", "lb", "ub")}
 
 
 # --------------------------------------------------------- CVXPY's inversion
@@ -321,6 +336,12 @@ def generate_code(prob, code_dir="tinympc_code", solver_opts=None, use_float=Fal
         raise NotMPCStructuredError("infeasible", "the problem is infeasible at the "
                                                   "Parameters' values (crossed bounds): "
                                                   "give values at which it is feasible")
+    if structure._red is not None:
+        # the QPs without the auxiliary variables: their vectors are affine in p too
+        def reduced(p):
+            structure.set_vectors(**qpv(p))
+            return structure.reduced_vectors()
+        qpv.append("reduced", linearize(reduced, p0, pvec.name_of, {}))
     structure.update(**qpv(p0))
     solver = structure.solver(**opts)
     primal, duals = inversion_maps(prob, chain, inverse_data, qpv.nv,
@@ -561,7 +582,7 @@ class GeneratedSolve:
         u = np.frombuffer(ub, dtype=self.dtype).reshape(self.N - 1, self.m).astype(np.float64)
         vectors = self.qp.all(p)
         const = float(vectors.pop("d")[0])
-        structure = self.structure.set_vectors(**vectors)
+        structure = self.structure.set_vectors(**vectors)   # "reduced": without re-reducing
         sol = self._solution(x, u)
         v, y, z, z_box = structure.qp_point(sol)
         for var, idx in self._vars:

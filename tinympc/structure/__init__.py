@@ -225,14 +225,25 @@ class MPCStructure:
             self._set_data()
         return self
 
-    def set_vectors(self, q=None, h=None, b=None, lb=None, ub=None):
+    def set_vectors(self, q, h, b, lb, ub, reduced=None):
         """Take new vectors for mapping a solution computed elsewhere back to the QP
-        (:meth:`result`, :meth:`duals`), computing no MPC data (the generated module's
-        solve: :mod:`tinympc.cvxpy_plugin.codegen`)."""
-        self._orig.set_vectors(q, h, b, lb, ub)
+        (:meth:`qp_point`), computing no MPC data (the generated module's solve:
+        :mod:`tinympc.cvxpy_plugin.codegen`). The vectors are float64 arrays of the QP's
+        sizes, stored unchecked (:meth:`QPData.store_vectors`); ``reduced``, when given,
+        are the vectors of the QPs without the auxiliary variables (:meth:`reduced_vectors`'
+        layout), else they are computed."""
+        self._orig.store_vectors(q, h, b, lb, ub)
         if self._red is not None:
-            self._red.update(self._orig)
+            if reduced is None:
+                self._red.update(self._orig)
+            else:
+                self._red.store_chain(self._orig, reduced)
         return self
+
+    def reduced_vectors(self):
+        """The vectors of the QPs without the auxiliary variables (empty without them), of
+        the last :meth:`set_vectors`: an affine function of the QP's vectors."""
+        return np.zeros(0) if self._red is None else self._red.chain_vectors()
 
     def stage_vectors(self, q=None, h=None, b=None, lb=None, ub=None):
         """The MPC data of the vectors given, as :meth:`update` computes it, without touching

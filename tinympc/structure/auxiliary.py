@@ -122,6 +122,7 @@ class Substitution:
                     cols.append(pos[c])
                     vals.append(-d / a)
         self.T = sp.csr_matrix((vals, (rows, cols)), shape=(nv, len(keep)))
+        self.T_t = sp.csr_matrix(self.T.T)          # kept: a transpose per call costs more
         self.S = sp.csr_matrix((1.0 / self.coef, (self.elim, self.def_row)), shape=(nv, me))
         self.keep_eq = np.setdiff1d(np.arange(me), self.def_row)
         self.ub_rows = self.elim[np.isfinite(qp.ub[self.elim])]
@@ -135,10 +136,11 @@ class Substitution:
         if len(self.lb_rows):
             Gb.append(-self.T[self.lb_rows])
         self.G_r = sp.csr_matrix(sp.vstack(Gb)) if Gb else sp.csr_matrix((0, len(keep)))
+        self.G_t = sp.csr_matrix(qp.G.T)            # the matrices of qp stay (its vectors move)
 
     def vectors(self, qp):
         s = self.S @ qp.b
-        q_r = self.T.T @ (qp.q + qp.P @ s)
+        q_r = self.T_t @ (qp.q + qp.P @ s)
         h_r = np.concatenate([qp.h - qp.G @ s, qp.ub[self.ub_rows] - s[self.ub_rows],
                               -qp.lb[self.lb_rows] + s[self.lb_rows]])
         return q_r, h_r, qp.b[self.keep_eq], qp.lb[self.keep], qp.ub[self.keep]
@@ -159,7 +161,7 @@ class Substitution:
         y = np.zeros(qp.A.shape[0])
         y[self.keep_eq] = y_r
         # stationarity in t: (P v + q)_t + a_t y_r + (G'z)_t + z_box_t = 0
-        g = (qp.P @ v + qp.q + qp.G.T @ z + z_box)[self.elim]
+        g = (qp.P @ v + qp.q + self.G_t @ z + z_box)[self.elim]
         y[self.def_row] = -g / self.coef
         return v, y, z, z_box
 
@@ -417,6 +419,25 @@ class Reduction:
             cur = nxt
         self._chain = chain
         return self.reduced
+
+    def chain_vectors(self):
+        """The vectors of every reduced QP of the chain, one after the other (q, h, b, lb, ub
+        of each): what :meth:`update` computed last (:meth:`store_chain` takes them back)."""
+        return np.concatenate([np.concatenate([r.q, r.h, r.b, r.lb, r.ub]) for r in self._qps])
+
+    def store_chain(self, qp, flat):
+        """Take the reduced QPs' vectors ``flat`` (:meth:`chain_vectors`' layout) as they are,
+        for the original ``qp``'s vectors (a map of them computed once: the generated
+        module's solve)."""
+        pos = 0
+        for r in self._qps:
+            sizes = (r.nv, r.G.shape[0], r.A.shape[0], r.nv, r.nv)
+            parts = []
+            for size in sizes:
+                parts.append(flat[pos:pos + size])
+                pos += size
+            r.store_vectors(*parts)
+        self._chain = [qp] + self._qps
 
     def lift(self, qp, v, y, z, z_box):
         if self._chain is None:

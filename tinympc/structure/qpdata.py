@@ -91,6 +91,11 @@ class QPData:
             j = bad[0]
             raise DataError("lb", f"exceeds ub at variable {j} ({self.lb[j]:g} > {self.ub[j]:g})")
 
+    def store_vectors(self, q, h, b, lb, ub):
+        """Store float64 vectors of the right sizes as they are (no checks): for vectors an
+        adapter computed itself from validated data (a generated parameter map)."""
+        self.q, self.h, self.b, self.lb, self.ub = q, h, b, lb, ub
+
     def set_b(self, b):
         """Replace only ``b`` (validated)."""
         self.b = _vector("b", b, self.A.shape[0], 0.0)
