@@ -88,6 +88,20 @@ class ParameterVector:
             out.add(self.name_of(int(j)).split("[")[0])
         return sorted(out)
 
+    def bind(self, parameters):
+        """``[(Parameter, column, size)]`` of ``parameters`` (a problem's) in this order, by
+        name and shape."""
+        by_name = {p.name(): p for p in parameters}
+        out = []
+        for name, col, size, shape in self.entries:
+            param = by_name.get(name)
+            if param is None or param.shape != shape:
+                raise DataError(name, "this problem has no Parameter of this name and shape: "
+                                      "tinympc_solve solves the problem generate_code was "
+                                      "given")
+            out.append((param, col, size))
+        return out
+
     def values(self, params):
         """The parameter vector of ``params`` (``[(Parameter, col, size)]``), checked."""
         p = np.empty(self.size)
@@ -272,17 +286,44 @@ def generate_code(prob, code_dir="tinympc_code", solver_opts=None, use_float=Fal
         A Parameter without a value, two Parameters or Variables of one name, bad options.
     """
     import cvxpy as cp
-    import cvxpy.settings as s
-    from cvxpy.error import DPPError, SolverError
 
-    from . import register
-    from .solver import (TINYMPC, _in_cvxpy_terms, settings_from_options)
-    from .. import structure as _structure
     from ..codegen import generator
-    from ..structure.datamap import flatten, layout, linearize
 
     if not isinstance(prob, cp.Problem):
         raise DataError("prob", f"must be a cvxpy.Problem, got {type(prob).__name__}")
+    opts = _check_problem(prob, solver_opts)
+    start = time.perf_counter()
+    data, chain, inverse_data = _compile(prob)
+    pvec = ParameterVector(data["param_prob"])
+    qpv = QPVectors(data["param_prob"], data["n_eq"], pvec)
+    p0 = pvec.values(pvec.bind(prob.parameters()))
+    structure = _detect(data, qpv(p0))
+    amap = _parameter_maps(structure, qpv, pvec, p0)
+    solver = structure.solver(**opts)
+    primal, duals = inversion_maps(prob, chain, inverse_data, qpv.nv,
+                                   data["n_eq"] + data["n_ineq"])
+    prepared = time.perf_counter() - start
+
+    folder = generator._prepare_folder(code_dir, force)
+    generator.generate(solver, os.path.join(folder, C_DIR), use_float=use_float, polish=polish,
+                       force=force, param_map=amap)
+    record = dict(version=1, params=pvec, qp=qpv, P=data["P"], structure=structure,
+                  primal=primal, duals=duals, maximize=isinstance(prob.objective, cp.Maximize),
+                  settings=solver.settings, num_constraints=len(prob.constraints))
+    _write_package(folder, record)
+    if verbose:
+        print(f"tinympc generate_code: wrote {folder} (N={structure.N}, n={structure.n}, "
+              f"m={structure.m}, {pvec.size} parameter entries, {amap.M.nnz} map entries; "
+              f"detection and maps {prepared:.2f} s)")
+    return folder
+
+
+def _check_problem(prob, solver_opts):
+    """What can be told before compiling: DPP, values, names, options (the settings)."""
+    from cvxpy.error import DPPError, SolverError
+
+    from .solver import settings_from_options
+
     if not prob.is_dpp():
         raise DPPError("generate_code: the problem is not DPP (CVXPY's disciplined "
                        "parametrized programming): its Parameters must enter affinely, "
@@ -294,16 +335,26 @@ def generate_code(prob, code_dir="tinympc_code", solver_opts=None, use_float=Fal
     _names_unique(prob.parameters(), "Parameter")
     _names_unique(prob.variables(), "Variable")
     try:
-        opts = settings_from_options(solver_opts)
+        return settings_from_options(solver_opts)
     except SolverError as exc:
         raise DataError("solver_opts", str(exc)) from None
+
+
+def _compile(prob):
+    """CVXPY's compilation for TINYMPC: ``(data, chain, inverse_data)``; ``data`` holds the
+    QP's matrices (``P``, ``A``, ``F``), ``n_eq``, ``n_ineq`` and ``param_prob``."""
+    import cvxpy.settings as s
+    from cvxpy.error import DPPError
+
+    from . import register
+    from .solver import TINYMPC
+
     register()
-    start = time.perf_counter()
-    data, chain, inverse_data = prob.get_problem_data(solver="TINYMPC")
+    raw, chain, inverse_data = prob.get_problem_data(solver="TINYMPC")
     if not isinstance(chain.solver, TINYMPC):
         raise NotMPCStructuredError("cones", "generate_code takes problems without cones "
                                              "(second-order cone constraints)")
-    param_prob = data[s.PARAM_PROB]
+    param_prob = raw[s.PARAM_PROB]
     kept = {p.id for p in param_prob.parameters}
     lost = [p.name() for p in prob.parameters() if p.id not in kept]
     if lost:      # CVXPY compiled the problem as not DPP (values substituted)
@@ -311,20 +362,30 @@ def generate_code(prob, code_dir="tinympc_code", solver_opts=None, use_float=Fal
                        f"Parameter {lost[0]} was replaced by its value when compiling): write "
                        "it as DPP, e.g. cp.sum_squares(M @ (x - ref)) rather than "
                        "cp.quad_form(x - ref, M)")
-    pvec = ParameterVector(param_prob)
-    n_eq = int(data["n_eq"])
-    qpv = QPVectors(param_prob, n_eq, pvec)
-    p0 = pvec.values([(param, col, size) for (name, col, size, _), param in
-                      zip(pvec.entries, _params_in_order(param_prob.parameters, pvec))])
-    P = sp.csc_array(data[s.P])
-    v0 = qpv(p0)
-    F, A = sp.csc_array(data[s.F]), sp.csc_array(data[s.A])
+    data = dict(P=sp.csc_array(raw[s.P]), A=sp.csc_array(raw[s.A]), F=sp.csc_array(raw[s.F]),
+                n_eq=int(raw["n_eq"]), n_ineq=int(raw["n_ineq"]), param_prob=param_prob)
+    return data, chain, inverse_data
+
+
+def _detect(data, v0):
+    """The structure of the QP at the Parameters' values ``v0``, errors in CVXPY's names."""
+    from .. import structure as _structure
+    from .solver import _in_cvxpy_terms
+
     try:
-        structure = _structure.detect(P, v0["q"], F, v0["h"], A, v0["b"], v0["lb"], v0["ub"])
+        return _structure.detect(data["P"], v0["q"], data["F"], v0["h"], data["A"], v0["b"],
+                                 v0["lb"], v0["ub"])
     except NotMPCStructuredError as exc:
-        raise _in_cvxpy_terms(exc, param_prob) from None
-    blocks = layout(structure.N, structure.n, structure.m, structure._s.p_x,
-                    structure._s.p_u)
+        raise _in_cvxpy_terms(exc, data["param_prob"]) from None
+
+
+def _parameter_maps(structure, qpv, pvec, p0):
+    """The map p -> MPC data (for the C code) and, with auxiliary variables, p -> the
+    vectors of the QPs without them (appended to ``qpv``, for the back-map); leaves the
+    structure at ``p0``."""
+    from ..structure.datamap import flatten, layout, linearize
+
+    blocks = layout(structure.N, structure.n, structure.m, structure.p_x, structure.p_u)
     amap = linearize(lambda p: flatten(*structure.stage_vectors(**qpv(p))), p0,
                      pvec.name_of, blocks)
     if amap.live("f"):
@@ -332,50 +393,33 @@ def generate_code(prob, code_dir="tinympc_code", solver_opts=None, use_float=Fal
             "parameter-in-dynamics", f"the Parameter {pvec.names(amap.columns_of('f'))[0]} "
             "enters the dynamics' offset (x_k+1 = A x_k + B u_k + f): the generated model is "
             "constant")
-    if structure.problem is None:
-        raise NotMPCStructuredError("infeasible", "the problem is infeasible at the "
-                                                  "Parameters' values (crossed bounds): "
-                                                  "give values at which it is feasible")
-    if structure._red is not None:
-        # the QPs without the auxiliary variables: their vectors are affine in p too
+    if len(structure.auxiliary):
         def reduced(p):
             structure.set_vectors(**qpv(p))
             return structure.reduced_vectors()
         qpv.append("reduced", linearize(reduced, p0, pvec.name_of, {}))
     structure.update(**qpv(p0))
-    solver = structure.solver(**opts)
-    primal, duals = inversion_maps(prob, chain, inverse_data, qpv.nv,
-                                   n_eq + int(data["n_ineq"]))
-    detect_time = time.perf_counter() - start
+    if structure.problem is None:
+        raise NotMPCStructuredError("infeasible", "the problem is infeasible at the "
+                                                  "Parameters' values (crossed bounds): "
+                                                  "give values at which it is feasible")
+    return amap
 
-    folder = generator._prepare_folder(code_dir, force)
-    c_dir = os.path.join(folder, C_DIR)
-    generator.generate(solver, c_dir, use_float=use_float, polish=polish, force=force,
-                       param_map=amap)
-    structure._solver = None             # rebuilt from the generated code's settings only
-    record = dict(version=1, params=pvec, qp=qpv, P=P, structure=structure, primal=primal,
-                  duals=duals, n_eq=n_eq, maximize=isinstance(prob.objective, cp.Maximize),
-                  settings=solver.settings, num_constraints=len(prob.constraints))
+
+def _write_package(folder, record):
+    """The Python side of the generated folder: the maps, ``tinympc_solver.py``, the
+    package's ``__init__.py`` and codegen's marker."""
+    from ..codegen import generator
+
     with open(os.path.join(folder, DATA_FILE), "wb") as fh:
         pickle.dump(record, fh)
-    with open(os.path.join(folder, SOLVER_FILE), "w", encoding="utf-8") as fh:
-        fh.write(_SOLVER_MODULE)
-    init = os.path.join(folder, "__init__.py")
-    if not os.path.exists(init):
-        with open(init, "w", encoding="utf-8") as fh:
-            fh.write('"""Generated by tinympc.cvxpy_plugin.generate_code."""\n')
-    with open(os.path.join(folder, generator.MARKER), "w", encoding="utf-8") as fh:
-        fh.write("written by tinympc.cvxpy_plugin.generate_code; safe to overwrite\n")
-    if verbose:
-        print(f"tinympc generate_code: wrote {folder} (N={structure.N}, n={structure.n}, "
-              f"m={structure.m}, {pvec.size} parameter entries, {amap.M.nnz} map entries; "
-              f"detection and map {detect_time:.2f} s)")
-    return folder
-
-
-def _params_in_order(parameters, pvec):
-    by_name = {param.name(): param for param in parameters}
-    return [by_name[name] for name, _, _, _ in pvec.entries]
+    files = {SOLVER_FILE: _SOLVER_MODULE,
+             "__init__.py": '"""Generated by tinympc.cvxpy_plugin.generate_code."""\n',
+             generator.MARKER: "written by tinympc.cvxpy_plugin.generate_code; safe to "
+                               "overwrite\n"}
+    for name, text in files.items():
+        with open(os.path.join(folder, name), "w", encoding="utf-8") as fh:
+            fh.write(text)
 
 
 _SOLVER_MODULE = '''"""Generated by tinympc.cvxpy_plugin.generate_code: the registered solve of one problem.
@@ -485,15 +529,7 @@ class GeneratedSolve:
         """The problem's Parameters, Variables and constraints in the generated order."""
         if problem is self._problem:
             return
-        params = {p.name(): p for p in problem.parameters()}
-        entries = []
-        for name, col, size, shape in self.params.entries:
-            param = params.get(name)
-            if param is None or param.shape != shape:
-                raise DataError(name, "this problem has no Parameter of this name and shape: "
-                                      "tinympc_solve solves the problem generate_code was "
-                                      "given")
-            entries.append((param, col, size))
+        entries = self.params.bind(problem.parameters())
         variables = {v.name(): v for v in problem.variables()}
         if set(variables) != set(self.primal) or len(problem.constraints) != \
                 self.num_constraints:

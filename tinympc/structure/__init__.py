@@ -187,6 +187,15 @@ class MPCStructure:
     N = property(lambda self: self._s.N)
     n = property(lambda self: self._s.n)
     m = property(lambda self: self._s.m)
+    p_x = property(lambda self: self._s.p_x, doc="Halfspace rows per state stage.")
+    p_u = property(lambda self: self._s.p_u, doc="Halfspace rows per input stage.")
+
+    def __getstate__(self):
+        """Pickled without its solver (a new one is set up on demand)."""
+        state = dict(self.__dict__)
+        state["_solver"], state["_settings_given"] = None, None
+        return state
+
     @property
     def x_index(self):
         xi = self._s.x_index
