@@ -305,9 +305,12 @@ def test_generated_project_builds_with_the_makefile(generated):
     if shutil.which("make") is None or shutil.which("cc") is None:
         pytest.skip("no host make/cc")
     c_dir = os.path.join(generated["folder"], "c")
-    proc = subprocess.run(["make", "-C", c_dir, "host", "BUILD=build_test"],
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr        # -Wall -Wextra -Werror -pedantic
+    targets = ["host"] + (["cm4"] if shutil.which("arm-none-eabi-gcc") else [])
+    for target in targets:       # the Cortex-M4F build: tinympc_set_params on the MCU
+        proc = subprocess.run(["make", "-C", c_dir, target, "BUILD=build_test"],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr    # -Wall -Wextra -Werror -pedantic
+    assert os.path.exists(os.path.join(c_dir, "build_test", "host", "main"))
 
 
 def test_second_problem_and_float32_in_one_process(generated, tmp_path):

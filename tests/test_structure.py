@@ -165,6 +165,30 @@ def test_single_variable_inequality_rows_become_bounds():
     np.testing.assert_allclose(res.y, ref.y, atol=1e-4)
 
 
+def test_single_variable_rows_on_x1_are_its_stage1_set():
+    """A state box written as rows of G on x_1 too: x0 is checked against it (the stage-1
+    set), as lb/ub on x_1 are; the fixing row x_1 = x0 is not a bound."""
+    rng = np.random.default_rng(4)
+    prob, x0 = active_case(rng, n=2, m=2, N=6, halfspaces=False)
+    base = tinympc.to_qp(prob, x0)
+    nv = base.P.shape[0]
+    x1 = base.x_index[0]
+    hi, lo = float(np.max(x0)) + 0.1, float(np.min(x0)) - 0.1
+    assert np.all(base.ub[x1] > hi) and np.all(base.lb[x1] < lo)   # the rows are tighter
+    rows = sp.csr_matrix((np.r_[np.ones(2), -2.0 * np.ones(2)], (np.arange(4), np.r_[x1, x1])),
+                         shape=(4, nv))           # x_1 <= hi, -2 x_1 <= -2 lo
+    qp = dict(P=base.P, q=base.q, G=sp.csc_matrix(rows), h=np.r_[hi, hi, -2 * lo, -2 * lo],
+              A=base.A, b=base.b, lb=base.lb, ub=base.ub)
+    st = detect(**qp)
+    np.testing.assert_allclose(st.problem.x_sets.upper[0], hi)
+    np.testing.assert_allclose(st.problem.x_sets.lower[0], lo)
+    np.testing.assert_allclose(st.problem.x_sets.upper[1], base.ub[base.x_index[1]])
+    assert st.solve(**TIGHT).status == "solved"
+    outside = tinympc.to_qp(prob, np.array([hi + 0.5, x0[1]]))      # x0 above the row
+    res = detect(**dict(qp, b=outside.b)).solve(**TIGHT)
+    assert res.status == "primal_infeasible"
+
+
 def test_dense_inputs_work_like_sparse():
     rng = np.random.default_rng(21)
     prob, x0 = active_case(rng)
