@@ -199,8 +199,19 @@ def test_generated_folder(generated):
                  "c/tinympc_params.h", "c/tinympc_data.c", "c/Makefile"):
         assert os.path.exists(os.path.join(folder, name)), name
     with open(os.path.join(folder, "c", "tinympc_params.h")) as fh:
-        # x0 (4) + xref (40) + umax + h
-        assert "#define TINYMPC_NUM_PARAMS 46" in fh.read()
+        header = fh.read()
+    # x0 (4) + xref (40) + umax + h, each where CVXPY's parameter vector has it
+    assert "#define TINYMPC_NUM_PARAMS 46" in header
+    starts = {}
+    for name in ("x0", "xref", "umax", "h"):
+        line = next(ln for ln in header.splitlines() if f"TINYMPC_PARAM_{name} " in ln)
+        starts[name] = int(line.split()[2])
+    sizes = dict(x0=4, xref=40, umax=1, h=1)
+    order = sorted(starts, key=starts.get)
+    assert starts[order[0]] == 0
+    for a, b in zip(order, order[1:]):
+        assert starts[b] == starts[a] + sizes[a]         # contiguous, in CVXPY's order
+    assert "xref: 40 entries, column-major, shape (4, 10)" in header
 
 
 def test_solve_errors(generated):

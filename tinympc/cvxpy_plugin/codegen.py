@@ -388,6 +388,7 @@ def _parameter_maps(structure, qpv, pvec, p0):
     blocks = layout(structure.N, structure.n, structure.m, structure.p_x, structure.p_u)
     amap = linearize(lambda p: flatten(*structure.stage_vectors(**qpv(p))), p0,
                      pvec.name_of, blocks)
+    amap.parameters = tuple(pvec.entries)
     if amap.live("f"):
         raise NotMPCStructuredError(
             "parameter-in-dynamics", f"the Parameter {pvec.names(amap.columns_of('f'))[0]} "

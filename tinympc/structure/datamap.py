@@ -53,12 +53,14 @@ class AffineMap:
 
     ``M`` is CSR (rows: data entries, columns: parameter entries); ``offset`` holds the
     constant part, ``+-inf`` for an entry that is always unbounded (its row of ``M`` is
-    empty)."""
+    empty). ``parameters``: ``(name, first column, size, shape)`` of each parameter, for
+    the generated header (set by the caller that knows them)."""
 
-    def __init__(self, M, offset, blocks):
+    def __init__(self, M, offset, blocks, parameters=()):
         self.M = sp.csr_array(M)
         self.offset = np.asarray(offset, dtype=np.float64)
         self.blocks = blocks
+        self.parameters = tuple(parameters)
 
     def __call__(self, p):
         return self.offset + self.M @ np.asarray(p, dtype=np.float64)
