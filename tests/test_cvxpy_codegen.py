@@ -348,3 +348,77 @@ def test_second_problem_and_float32_in_one_process(generated, tmp_path):
         assert np.max(np.abs(u_float - u2.value)) <= 1e-3
         assert np.max(np.abs(u_double - u2.value)) <= 1e-3  # the same problem and values
         assert np.all(np.abs(u_float) <= params2["umax"].value * (1 + 1e-6))
+
+
+_MCU_MAIN = """/* test program: one MPC step from a parameter vector, as an MCU program would do it */
+#include <string.h>
+
+#include "platform.h"
+#include "tinympc_params.h"
+
+static const tiny_float params[TINYMPC_NUM_PARAMS] = { @PARAMS@ };
+
+int main(void)
+{
+    int i;
+    platform_init();
+    if (tinympc_set_params(params) != TINY_OK || tinympc_solve() != TINY_OK) {
+        platform_puts("ERROR\\n");
+        return 1;
+    }
+    platform_puts("STATUS ");
+    platform_put_i32(tinympc_status());
+    platform_puts("\\nU");
+    for (i = 0; i < TINYMPC_NU * (TINYMPC_N - 1); ++i) {
+        uint32_t bits;
+        memcpy(&bits, &tinympc_u()[i], sizeof bits);
+        platform_puts(" ");
+        platform_put_hex32(bits);
+    }
+    platform_puts("\\nDONE\\n");
+    return 0;
+}
+"""
+
+
+def test_parameter_map_on_the_emulated_cortex_m4(tmp_path):
+    """The float32 project of a problem with Parameters on QEMU's Cortex-M4F: the parameter
+    vector filled from tinympc_params.h's TINYMPC_PARAM_<name>, one tinympc_set_params and
+    tinympc_solve, the inputs against the generated Python module (same C, host) and the
+    standard path."""
+    from tinympc.codegen import mcu
+    from tinympc.cvxpy_plugin.codegen import load
+
+    if mcu.missing_tools("cm4", "qemu"):
+        pytest.skip(mcu.missing_tools_message("cm4", "qemu"))
+    prob, params, x, u, cons = mpc_problem()
+    g = dict(prob=prob, params=params, x=x, u=u, cons=cons, scale=1.0)
+    _values(g, *SEQUENCE[3], seed=3)
+    folder = str(tmp_path / "mcu_gen")
+    generate_code(prob, folder, use_float=True)
+    c_dir = os.path.join(folder, "c")
+    with open(os.path.join(c_dir, "tinympc_params.h")) as fh:
+        header = fh.read()
+    total = int(next(ln.split()[2] for ln in header.splitlines()
+                     if ln.startswith("#define TINYMPC_NUM_PARAMS")))
+    p = np.full(total, np.nan)
+    for name, param in params.items():
+        start = int(next(ln.split()[2] for ln in header.splitlines()
+                         if ln.startswith(f"#define TINYMPC_PARAM_{name} ")))
+        flat = np.ravel(np.asarray(param.value, dtype=float), order="F")
+        p[start:start + flat.size] = flat
+    assert np.isfinite(p).all()                     # the header places every entry
+    main = _MCU_MAIN.replace("@PARAMS@", ", ".join(f"{float(np.float32(v))!r}f" for v in p))
+    with open(os.path.join(c_dir, "main_params.c"), "w") as fh:
+        fh.write(main)
+    lines = mcu.run(mcu.build(c_dir, "cm4", main="main_params.c", build_dir="build_mcu"),
+                    "cm4")
+    assert mcu.parse_records(lines, "STATUS") == [["1"]]          # TINY_SOLVED
+    u_mcu = np.array([mcu.hex_to_float(w) for w in mcu.parse_records(lines, "U")[0]])
+    u_mcu = u_mcu.reshape(N - 1, m).T                              # (m, N-1) as u.value
+    load(folder)(prob)
+    assert prob.status == "optimal"
+    assert np.max(np.abs(u_mcu - u.value)) <= 1e-4                 # float32 on both sides
+    prob.solve(solver="TINYMPC")
+    assert np.max(np.abs(u_mcu - u.value)) <= 1e-3                 # and the double solve
+    assert np.all(np.abs(u_mcu) <= params["umax"].value * (1 + 1e-6))
