@@ -118,14 +118,21 @@ def _prepare_folder(folder, force):
 
 
 def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=False,
-             force=False, verbose=False, polish=None):
-    """Write the C project of ``solver`` into ``folder``; see :meth:`tinympc.TinyMPC.codegen`."""
+             force=False, verbose=False, polish=None, param_map=None):
+    """Write the C project of ``solver`` into ``folder``; see :meth:`tinympc.TinyMPC.codegen`.
+
+    ``param_map`` (a :class:`tinympc.structure.datamap.AffineMap`) adds
+    ``tinympc_set_params`` (tinympc_params.h): the solver's data as an affine function of a
+    parameter vector (:func:`tinympc.cvxpy_plugin.generate_code`)."""
     solver._require_setup()
     if solver.settings.scaling != "none":
         from ..errors import SettingsError
         raise SettingsError("scaling", f"generated code runs the problem as stated: set "
                                        f"scaling='none' for codegen, got "
                                        f"{solver.settings.scaling!r}")
+    if param_map is not None and constant_sets:
+        raise DataError("constant_sets", "a parameter map writes the sets: generate it with "
+                                         "constant_sets=False")
     if polish is not None and not isinstance(polish, (bool, np.bool_)):
         raise DataError("polish", f"must be True, False or None, got {polish!r}")
     if polish is None:
@@ -162,9 +169,10 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
         main = fh.read()
     main = main.replace("@STEPS@", str(steps)).replace("@X0@", ", ".join(w.lit(v) for v in x0))
     files = {"main.c": main,
-             "tinympc_data.h": _data_header(solver, w, constant_sets),
+             "tinympc_data.h": _data_header(solver, w, constant_sets, param_map is not None),
              "tinympc_data.c": _data_source(solver, w, constant_sets, bool(polish)),
              "config.mk": _config_mk(solver.problem, use_float),
+             **_params_files(solver, w, param_map),
              MARKER: "written by tinympc.codegen; safe to overwrite\n"}
     for name, text in files.items():
         with open(os.path.join(folder, name), "w", encoding="utf-8") as fh:
@@ -190,7 +198,7 @@ def _flags(solver):
                 time_limit=st.time_limit > 0)
 
 
-def _data_header(solver, w, constant_sets):
+def _data_header(solver, w, constant_sets, has_params=False):
     prob, st = solver.problem, solver.settings
     fl = _flags(solver)
     c = "const " if constant_sets else ""
@@ -212,6 +220,7 @@ def _data_header(solver, w, constant_sets):
         f"#define TINYMPC_WARM_START {int(st.warm_start)}",
         f"#define TINYMPC_SHIFT_WARM_START {int(st.shift_warm_start)}",
         f"#define TINYMPC_TIME_VARYING {int(prob.time_varying)}  /* A_k, B_k, f_k, caches per stage */",
+        f"#define TINYMPC_HAS_PARAMS {int(has_params)}    /* tinympc_set_params (tinympc_params.h) */",
         "/* Slack of the 'halfspace meets the box' check of the setters. */",
         f"#define TINYMPC_SET_TOL ((tiny_float){'1e-6' if w.use_float else '1e-12'})",
         "",
@@ -407,3 +416,90 @@ def _polish_workspace(prob, px, pu, keep_p):
     out.append(f"static tiny_polish_workspace ws_polish = {{\n    {rows},\n"
                f"    .active_len = 0, .factor_valid = 0\n}};")
     return "\n".join(out)
+
+
+#: The setters ``tinympc_set_params`` calls, per group of blocks of the MPC data
+#: (:data:`tinympc.structure.datamap.BLOCKS`), in this order (bounds before the halfspaces
+#: they are checked against).
+_PARAM_WRITES = (
+    (("x0",), "ret = tinympc_set_x0(OUT(x0));"),
+    (("q",), "copy_into(tinympc_ws.q, OUT(q), TINYMPC_N * TINYMPC_NX);"),
+    (("r",), "copy_into(tinympc_ws.r, OUT(r), (TINYMPC_N - 1) * TINYMPC_NU);"),
+    (("x_min", "x_max"), "ret = tinympc_set_x_bounds(OUT(x_min), OUT(x_max), 1);"),
+    (("u_min", "u_max"), "ret = tinympc_set_u_bounds(OUT(u_min), OUT(u_max), 1);"),
+    (("x_h",), "ret = tinympc_set_x_halfspaces(tinympc_x_G, OUT(x_h), 1);"),
+    (("u_h",), "ret = tinympc_set_u_halfspaces(tinympc_u_G, OUT(u_h), 1);"),
+)
+
+
+def _c_name(name):
+    """A C identifier of a parameter's name."""
+    out = "".join(c if c.isalnum() or c == "_" else "_" for c in str(name))
+    return out if out and not out[0].isdigit() else "_" + out
+
+
+def _params_files(solver, w, amap):
+    """tinympc_params.h and .c: ``tinympc_set_params(p)`` computes the live blocks of the
+    MPC data as ``offset + M p`` (M in CSR) and hands them to the setters."""
+    if amap is None:
+        return {}
+    if amap.live("f"):
+        raise DataError("param_map", "the dynamics' offset f cannot depend on the parameters")
+    groups = [(names, code) for names, code in _PARAM_WRITES
+              if any(amap.live(k) for k in names)]
+    rows = np.concatenate([np.arange(amap.blocks[k].start, amap.blocks[k].stop)
+                           for names, _ in groups for k in names] or [np.zeros(0, int)])
+    sub = amap.M[rows] if len(rows) else amap.M[:0]
+    starts, pos = {}, 0
+    for names, _ in groups:
+        for k in names:
+            starts[k] = pos
+            pos += amap.blocks[k].stop - amap.blocks[k].start
+    num = amap.M.shape[1]
+    layout = [f"#define TINYMPC_PARAM_{_c_name(name)} {col}  /* {name}: {size} entries, "
+              f"column-major, shape {tuple(shape)} */"
+              for name, col, size, shape in getattr(amap, "parameters", ())]
+    header = "\n".join([
+        "/* Generated by tinympc codegen: the solver's data as an affine function of a",
+        " * parameter vector (tinympc.cvxpy_plugin.generate_code; docs/codegen.md). */",
+        "#ifndef TINYMPC_PARAMS_H", "#define TINYMPC_PARAMS_H", "",
+        '#include "tinympc_solver.h"', "",
+        f"#define TINYMPC_NUM_PARAMS {num}",
+        "/* Where each parameter starts in the vector (the generator's names). */",
+        *layout, "",
+        "/* x0, linear costs, bounds and halfspace right-hand sides of the parameters p",
+        " * (TINYMPC_NUM_PARAMS numbers, in the order of the generator's parameter vector):",
+        " * offset + M p, checked by the setters of tinympc_solver.h. Returns TINY_OK, or",
+        " * TINYMPC_ERROR_DATA (a NaN or infinite parameter, crossed bounds: the solver's",
+        " * data may then be partly updated, the next solve is infeasible or refused). */",
+        "int tinympc_set_params(const tiny_float *params);", "", "#endif", ""])
+    ptr = np.asarray(sub.indptr, dtype=np.int64)
+    src = ["/* Generated by tinympc codegen: tinympc_set_params (see tinympc_params.h). */",
+           "#include <math.h>", "", '#include "tinympc_params.h"', "",
+           f"#define NUM_OUT {max(1, len(rows))}",
+           _int_array("map_ptr", ptr),
+           _int_array("map_col", sub.indices if sub.nnz else [0]),
+           "static " + w.array("map_val", sub.data if sub.nnz else [0.0]),
+           "static " + w.array("map_offset", amap.offset[rows] if len(rows) else [0.0]),
+           "static tiny_float out[NUM_OUT];", "",
+           "#define OUT(block) (out + OUT_##block)"]
+    src += [f"#define OUT_{k} {v}" for k, v in starts.items()]
+    src += ["", "static void copy_into(tiny_float *dst, const tiny_float *src, int count)",
+            "{", "    int i;", "    for (i = 0; i < count; ++i) {", "        dst[i] = src[i];",
+            "    }", "}", "",
+            "int tinympc_set_params(const tiny_float *params)", "{",
+            "    int i, k, ret = TINY_OK;",
+            "    for (i = 0; i < TINYMPC_NUM_PARAMS; ++i) {",
+            "        if (!isfinite(params[i])) {", "            return TINYMPC_ERROR_DATA;",
+            "        }", "    }",
+            f"    for (i = 0; i < {len(rows)}; ++i) {{",
+            "        tiny_float s = map_offset[i];",
+            "        for (k = map_ptr[i]; k < map_ptr[i + 1]; ++k) {",
+            "            s += map_val[k] * params[map_col[k]];", "        }",
+            "        out[i] = s;", "    }"]
+    for names, code in groups:
+        src.append(f"    {code}")
+        if code.startswith("ret"):
+            src += ["    if (ret != TINY_OK) {", "        return ret;", "    }"]
+    src += ["    (void)copy_into;", "    return ret;", "}", ""]
+    return {"tinympc_params.h": header, "tinympc_params.c": "\n".join(src)}

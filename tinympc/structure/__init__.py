@@ -207,6 +207,15 @@ class MPCStructure:
     N = property(lambda self: self._s.N)
     n = property(lambda self: self._s.n)
     m = property(lambda self: self._s.m)
+    p_x = property(lambda self: self._s.p_x, doc="Halfspace rows per state stage.")
+    p_u = property(lambda self: self._s.p_u, doc="Halfspace rows per input stage.")
+
+    def __getstate__(self):
+        """Pickled without its solver (a new one is set up on demand)."""
+        state = dict(self.__dict__)
+        state["_solver"], state["_settings_given"] = None, None
+        return state
+
     @property
     def x_index(self):
         xi = self._s.x_index
@@ -246,6 +255,35 @@ class MPCStructure:
             self._qp.set_vectors(q, h, b, lb, ub)
             self._set_data()
         return self
+
+    def set_vectors(self, q, h, b, lb, ub, reduced=None):
+        """Take new vectors for mapping a solution computed elsewhere back to the QP
+        (:meth:`qp_point`), computing no MPC data (the generated module's solve:
+        :mod:`tinympc.cvxpy_plugin.codegen`). The vectors are float64 arrays of the QP's
+        sizes, stored unchecked (:meth:`QPData.store_vectors`); ``reduced``, when given,
+        are the vectors of the QPs without the auxiliary variables (:meth:`reduced_vectors`'
+        layout), else they are computed."""
+        self._orig.store_vectors(q, h, b, lb, ub)
+        if self._red is not None:
+            if reduced is None:
+                self._red.update(self._orig)
+            else:
+                self._red.store_chain(self._orig, reduced)
+        return self
+
+    def reduced_vectors(self):
+        """The vectors of the QPs without the auxiliary variables (empty without them), of
+        the last :meth:`set_vectors`: an affine function of the QP's vectors."""
+        return np.zeros(0) if self._red is None else self._red.chain_vectors()
+
+    def stage_vectors(self, q=None, h=None, b=None, lb=None, ub=None):
+        """The MPC data of the vectors given, as :meth:`update` computes it, without touching
+        the problem or the solver: ``(data, x0)`` (``data`` also for inconsistent bounds).
+
+        The map these vectors -> MPC data is affine while every bound keeps its source;
+        :func:`tinympc.structure.datamap.linearize` reads it off as a sparse matrix."""
+        self.set_vectors(q, h, b, lb, ub)
+        return self._s.mpc_data(self._qp, always=True)
 
     def _new_x0_only(self, q, h, b, lb, ub):
         """Take the new vectors when they only move x0 (True), else change nothing (False)."""
@@ -360,6 +398,11 @@ class MPCStructure:
         if self._red is not None:
             v, y, z, z_box = self._red.lift(self._orig, v, y, z, z_box)
         return v, y, z, z_box
+
+    def qp_point(self, solution):
+        """``(v, y, z, z_box)``: the QP's primal vector and duals of a
+        :class:`~tinympc.Solution` (qpsolvers' conventions)."""
+        return self._lifted(solution)
 
     def primal(self, solution):
         """The QP's primal vector of a :class:`~tinympc.Solution`."""

@@ -434,6 +434,25 @@ class Reduction:
         self._chain = chain
         return self.reduced
 
+    def chain_vectors(self):
+        """The vectors of every reduced QP of the chain, one after the other (q, h, b, lb, ub
+        of each): what :meth:`update` computed last (:meth:`store_chain` takes them back)."""
+        return np.concatenate([np.concatenate([r.q, r.h, r.b, r.lb, r.ub]) for r in self._qps])
+
+    def store_chain(self, qp, flat):
+        """Take the reduced QPs' vectors ``flat`` (:meth:`chain_vectors`' layout) as they are,
+        for the original ``qp``'s vectors (a map of them computed once: the generated
+        module's solve)."""
+        pos = 0
+        for r in self._qps:
+            sizes = (r.nv, r.G.shape[0], r.A.shape[0], r.nv, r.nv)
+            parts = []
+            for size in sizes:
+                parts.append(flat[pos:pos + size])
+                pos += size
+            r.store_vectors(*parts)
+        self._chain = [qp] + self._qps
+
     def lift(self, qp, v, y, z, z_box):
         if self._chain is None:
             self.update(qp)
