@@ -300,3 +300,22 @@ def test_time_varying_cost_is_read_per_stage():
     assert p.Q.shape == (5, 3, 3) and p.A.ndim == 2
     changed = np.flatnonzero(np.max(np.abs(p.Q - p.Q[1]), axis=(1, 2)) > 1e-6)
     assert changed.tolist() == [2]          # the state weight of x_3
+
+
+@pytest.mark.parametrize("m, seed", [(3, 1), (3, 5), (2, 5)])
+@pytest.mark.parametrize("x0_mode", ["eq", "box", "eliminated"])
+def test_time_varying_single_state_reads_the_terminal_state_the_cost_separates(m, seed, x0_mode):
+    """n = 1 with time-varying dynamics: x_N and every input of the last block appear in its
+    row alone, and the dynamics no longer tell them apart; the reading whose stages the
+    (dense) input weight does not couple is taken (these cases were refused as
+    cost-coupling, found by the property test)."""
+    rng = np.random.default_rng(seed)
+    prob = random_problem(rng, n=1, m=m, N=5, halfspaces=False)
+    x0 = rng.uniform(-1, 1, 1)
+    qp, xi, ui = build(prob, x0, rng, order="states_first", x0_mode=x0_mode,
+                       mutate=time_varying)
+    stc = detect(**qp)
+    assert stc.problem.time_varying
+    assert set(stc.x_index[-1].tolist()) == set(xi[-1].tolist())
+    assert set(stc.u_index[-1].tolist()) == set(ui[-1].tolist())
+    _assert_is_the_qp(stc, qp, rng)

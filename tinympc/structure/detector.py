@@ -248,7 +248,7 @@ def _find_chain(an):
     if not np.any(an.multi):
         _fail(1, "no-dynamics", "the QP has no equality rows linking two or more variables, "
                                 + NO_DYNAMICS)
-    best, varying = None, None
+    best, varying, separable = None, None, None
     for direction, seed in _attempts(an):
         if varying is not None and _same_reading(varying, _free_leaves(an), direction, seed):
             continue
@@ -261,13 +261,59 @@ def _find_chain(an):
         if chain.variation is None:
             return chain
         varying = varying or chain
+        if separable is None and _cost_is_stagewise(an.qp.P, chain):
+            separable = chain
     if varying is not None:
-        return varying
+        # time-varying dynamics do not tell a terminal state from an input of the last block
+        # that appears in that row alone (n = 1: x_N and u_{N-1} are all single-row
+        # variables there): the reading whose stages the cost does not couple is the MPC one
+        return separable or _stagewise_end(an, varying) or varying
     if best is None:
         best = DetectionFailure(1, "chain", "no end of the horizon found: no fixed initial state "
                                             "and no terminal state (a variable in exactly one "
                                             "dynamics row)")
     raise best
+
+
+_MAX_END_READINGS = 20
+
+
+def _stagewise_end(an, chain):
+    """A reading of the same rows whose terminal states are other single-row variables of the
+    last block, chosen so that the cost couples no two stages (``None`` if none does)."""
+    last = np.concatenate([chain.states[-1], chain.inputs[-1]]).astype(np.int64)
+    last = last[an.multi_count[last] == 1]
+    n = chain.n
+    for count, combo in enumerate(itertools.combinations(sorted(last.tolist()), n)):
+        if count >= _MAX_END_READINGS:
+            break
+        seed = np.array(combo, dtype=np.int64)
+        if np.array_equal(seed, np.sort(chain.states[-1])):
+            continue
+        try:
+            other = _read_seed(an, "backward", seed)
+        except DetectionFailure:
+            continue
+        if _cost_is_stagewise(an.qp.P, other):
+            return other
+    return None
+
+
+def _cost_is_stagewise(P, chain):
+    """Whether P couples only variables of one stage's states or of one stage's inputs under
+    the reading ``chain`` (variables outside it are not judged here)."""
+    x_index, u_index = _index_maps(chain)
+    block = np.full(P.shape[0], -1, dtype=np.int64)
+    K = x_index.shape[0]
+    for k in range(K):
+        valid = x_index[k] >= 0
+        block[x_index[k][valid]] = k
+    for k in range(u_index.shape[0]):
+        block[u_index[k]] = K + k
+    C = P.tocoo()
+    bi, bj = block[C.row], block[C.col]
+    judged = (bi >= 0) & (bj >= 0) & (C.data != 0)
+    return bool(np.all(bi[judged] == bj[judged]))
 
 
 def _stage_name(kind, k):
