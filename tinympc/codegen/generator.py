@@ -359,19 +359,17 @@ def _data_source(solver, w, constant_sets, polish):
                " * q, r starts with the references given to the Python solver. */")
     out.append(w.array("ws_q", ws.q, const=False))
     out.append(w.array("ws_r", ws.r, const=False))
-    sizes = dict(x0=n, x=N * n, u=(N - 1) * m, z=N * n, w=(N - 1) * m, y=N * n, g=(N - 1) * m,
-                 nu_x=max(1, N * px), nu_u=max(1, (N - 1) * pu), nu_x_prev=max(1, N * px),
-                 nu_u_prev=max(1, (N - 1) * pu), qt=N * n, rt=(N - 1) * m, p=N * n,
-                 d=(N - 1) * m, z_prev=N * n, w_prev=(N - 1) * m,
-                 # the cones' consensus copy (none without cones)
-                 **{k: (N * n if prob.x_cones else 0) for k in ("zc", "yc", "zc_prev")},
-                 **{k: ((N - 1) * m if prob.u_cones else 0) for k in ("wc", "gc", "wc_prev")})
+    from .. import _core
+
+    # the arrays and their sizes from the core's own list (TINY_WORKSPACE_ARRAYS): q and r
+    # hold data, the others are statically allocated; an empty one (the cones' copy of a
+    # problem without cones, the multipliers of no halfspaces) is NULL
+    sizes = dict(_core.workspace_layout(n, m, N, px, pu, bool(prob.x_cones), bool(prob.u_cones)))
     for name, size in sizes.items():
-        if size:
+        if size and name not in ("q", "r"):
             out.append(f"static tiny_float ws_{name}[{size}];")
     out.append(f"static tiny_float ws_scratch[TINY_SCRATCH_SIZE({n}, {m}, {px}, {pu})];")
-    names = ["x0", "q", "r", *list(sizes)[1:]]
-    inits = [f".{k} = ws_{k}" if sizes.get(k, 1) else f".{k} = NULL" for k in names]
+    inits = [f".{k} = ws_{k}" if size else f".{k} = NULL" for k, size in sizes.items()]
     fields = ",\n    ".join(", ".join(inits[i:i + 5]) for i in range(0, len(inits), 5))
     pw = "NULL"
     if polish:
