@@ -312,3 +312,30 @@ def test_polish_verifies_complementarity_on_the_native_ltv_problem(engine):
     sol = tinympc.TinyMPC(p, engine=engine, **TIGHT).solve(d["x0"])
     assert status == "solved" and sol.status == "solved"
     assert abs(sol.objective - obj) <= 1e-6 * max(1.0, abs(obj))
+
+
+def test_time_varying_dynamics_with_per_stage_cones_through_cvxpy():
+    """A random B_k per stage and the cone ||u[:2, k]|| <= 0.5 u[2, k] at every stage: the
+    time-varying reading keeps CVXPY's order of the inputs at every stage (aligned by the
+    variable order where B_k differ), so each stage's cone is one cone on components
+    (0, 1; axis 2) of u_k, and the answer is Clarabel's."""
+    rng = np.random.default_rng(0)
+    nx, nu, K = 4, 3, 8
+    As = [np.eye(nx) + 0.1 * rng.standard_normal((nx, nx)) for _ in range(K - 1)]
+    Bs = [0.1 * rng.standard_normal((nx, nu)) for _ in range(K - 1)]
+    x, u = cp.Variable((nx, K)), cp.Variable((nu, K - 1))
+    cons = [x[:, 0] == np.array([1.0, -0.5, 0.3, 0.2])]
+    cons += [x[:, k + 1] == As[k] @ x[:, k] + Bs[k] @ u[:, k] for k in range(K - 1)]
+    cons += [cp.norm(u[:2, k]) <= 0.5 * u[2, k] for k in range(K - 1)] + [u[2, :] <= 1.0]
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(x) + 0.1 * cp.sum_squares(u)), cons)
+    prob.solve(solver="TINYMPC", eps_abs=1e-9, eps_rel=1e-9, max_iter=50000)
+    got, stats = u.value.copy(), prob.solver_stats.extra_stats
+    mpc = stats["problem"]
+    assert prob.status == "optimal" and mpc.time_varying
+    assert mpc.u_cones.num_cones == 1
+    assert mpc.u_cones.indices[0].tolist() == [0, 1, 2]
+    assert np.all(np.diff(stats["structure"].u_index, axis=1) > 0)   # CVXPY's order, per stage
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert np.max(np.abs(got - u.value)) < 1e-5
+    assert np.max(np.linalg.norm(got[:2], axis=0) - 0.5 * got[2]) < 1e-6   # active cones
+    assert np.max(np.abs(np.linalg.norm(u.value[:2], axis=0) - 0.5 * u.value[2])) < 1e-6

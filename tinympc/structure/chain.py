@@ -345,11 +345,25 @@ def _unequal(a, b, tol):
     return np.any(np.abs(a[:, None, :] - b[None, :, :]) > tol, axis=2).astype(float)
 
 
+def _rank_perm(order, variables):
+    """The order of ``variables`` that ranks them as ``order`` (a neighbour stage's) ranks
+    its own: ``variables[perm][i]`` has the rank in ``variables`` that ``order[i]`` has in
+    ``order`` (by QP variable number)."""
+    ranks = np.argsort(np.argsort(order))
+    return np.argsort(variables)[ranks]
+
+
 class _Reader:
     """Reads ``A_k``, ``B_k`` block by block, aligning each stage's numbering with its
-    neighbour's (the reference block ``k0`` is in the middle of the horizon)."""
+    neighbour's (the reference block ``k0`` is in the middle of the horizon).
 
-    def __init__(self, E, blocks, lay):
+    Blocks that agree with their neighbour up to a permutation are aligned by their values.
+    Where they do not (time-varying data), ``by_rank`` aligns the numberings by the QP's
+    variable order instead (a modeling tool's ``u[:, k]`` keeps one order at every stage, so
+    per-stage cones and bounds on a component stay on it)."""
+
+    def __init__(self, E, blocks, lay, by_rank=False):
+        self.by_rank = by_rank
         self.lay, self.K, self.n, self.m = lay, lay.K, lay.n, lay.m
         self.rows = _LocalRows(E, blocks, lay.V)
         self.S = list(lay.S)
@@ -391,7 +405,8 @@ class _Reader:
                                tol))
         mismatch = mismatch * np.ones((n, n))
         amax = max(float(np.max(np.abs(A0))), 1e-300)
-        perm = _assign(1e3 * mismatch - np.abs(A0) / amax)
+        perm = (np.arange(n) if self.by_rank and np.any(mismatch)
+                else _assign(1e3 * mismatch - np.abs(A0) / amax))
         self.order_S[k0] = S[k0]
         self.order_S[k0 + 1] = S[k0 + 1][perm]
         self.order_U[k0] = U[k0]
@@ -404,13 +419,23 @@ class _Reader:
     def _same(self, X, Y):
         return X.shape == Y.shape and bool(np.all(np.abs(X - Y) <= self.tol))
 
-    def align_inputs(self, k, Bk, inputs, ref):
-        """Order of ``inputs`` (columns of Bk) matching the columns of ``ref``."""
+    def align_inputs(self, k, Bk, inputs, ref, neighbour=None):
+        """Order of ``inputs`` (columns of Bk) matching the columns of ``ref`` (the inputs
+        ``neighbour``'s)."""
         if not Bk.size or self._same(Bk, ref):
             self.order_U[k], self.B[k] = inputs, Bk
             return
-        perm = _assign(np.max(np.abs(Bk[:, :, None] - ref[:, None, :]), axis=0))
+        cost = np.max(np.abs(Bk[:, :, None] - ref[:, None, :]), axis=0)
+        if self.by_rank and neighbour is not None and not self._matched(cost):
+            perm = _rank_perm(neighbour, inputs)
+        else:
+            perm = _assign(cost)
         self.order_U[k], self.B[k] = inputs[perm], Bk[:, perm]
+
+    def _matched(self, cost):
+        """Whether the assignment of ``cost`` pairs every column with an equal one."""
+        perm = _assign(cost)
+        return bool(np.all(cost[perm, np.arange(cost.shape[1])] <= self.tol))
 
     def forward(self, k):
         """Block k > k0: its rows (the states of stage k+1) matched to block k-1's."""
@@ -426,10 +451,13 @@ class _Reader:
             if Bref.size:
                 cost = cost + np.max(np.abs(np.sort(Braw, 1)[:, None, :]
                                             - np.sort(Bref, 1)[None, :, :]), axis=2)
-            perm = _assign(cost)
+            if self.by_rank and not self._matched(cost):
+                perm = _rank_perm(self.order_S[k], self.S[k + 1])
+            else:
+                perm = _assign(cost)
         self.order_S[k + 1] = self.S[k + 1][perm]
         self.A[k] = Araw[perm]
-        self.align_inputs(k, Braw[perm], self.U[k], Bref)
+        self.align_inputs(k, Braw[perm], self.U[k], Bref, self.order_U[k - 1])
 
     def split_last(self, k):
         """The last block without a terminal seed: its new variables split into x_N and
@@ -460,11 +488,16 @@ class _Reader:
             self.split_first(M, Aref, Bref)
         else:
             Ak = self.part(k, M, self.S[k])
-            self.order_S[k] = self.S[k] if self._same(Ak, Aref) else self.S[k][_assign(
-                np.max(np.abs(Ak[:, :, None] - Aref[:, None, :]), axis=0))]
+            if self._same(Ak, Aref):
+                self.order_S[k] = self.S[k]
+            else:
+                cost = np.max(np.abs(Ak[:, :, None] - Aref[:, None, :]), axis=0)
+                self.order_S[k] = (self.S[k][_rank_perm(self.order_S[k + 1], self.S[k])]
+                                   if self.by_rank and not self._matched(cost)
+                                   else self.S[k][_assign(cost)])
         if self.order_S[k] is not None:
             self.A[k] = self.part(k, M, self.order_S[k])
-        self.align_inputs(k, self.part(k, M, self.U[k]), self.U[k], Bref)
+        self.align_inputs(k, self.part(k, M, self.U[k]), self.U[k], Bref, self.order_U[k + 1])
 
     def split_first(self, M, A, B):
         """Block 0 without a fixed x_1: inputs only (x_1 eliminated), or x_1 and u_1 split by
@@ -522,10 +555,27 @@ def _reference_block(lay):
 
 
 def read_chain(E, blocks, start=None, end=None, fixed=None, leaf=None):
-    """Read the chain ``blocks`` (time order) stage by stage; returns a :class:`Chain`."""
+    """Read the chain ``blocks`` (time order) stage by stage; returns a :class:`Chain`.
+
+    Time-varying blocks are read twice: aligned by their values and by the QP's variable
+    order (:class:`_Reader`); the second reading is kept unless it makes more transitions'
+    A or more transitions' B differ from the reference block (a problem time-varying in one
+    transition keeps the others' numbering)."""
+    chain = _read(E, blocks, start, end, fixed, leaf, by_rank=False)
+    if chain.variation is None:
+        return chain
+    try:
+        ranked = _read(E, blocks, start, end, fixed, leaf, by_rank=True)
+    except DetectionFailure:
+        return chain
+    (a, b), (a0, b0) = _varying_transitions(ranked), _varying_transitions(chain)
+    return ranked if a <= a0 and b <= b0 else chain
+
+
+def _read(E, blocks, start, end, fixed, leaf, by_rank):
     lay = stage_layers(E, blocks, start, end, fixed, leaf)
     k0 = _reference_block(lay)
-    rd = _Reader(E, blocks, lay)
+    rd = _Reader(E, blocks, lay, by_rank)
     _normalize(rd.rows, [k for k in range(lay.K) if lay.S[k + 1] is not None], lay.S)
     rd.reference(k0)
     for k in range(k0 + 1, lay.K):
@@ -535,13 +585,25 @@ def read_chain(E, blocks, start=None, end=None, fixed=None, leaf=None):
     return Chain(rd, blocks, k0)
 
 
-def time_variation(chain):
-    """Where the stages' dynamics differ from the reference block's: ``None`` when every
-    block agrees, else ``(k, what, difference)`` for the first transition that does not."""
+def _transition_errors(chain):
+    """Per transition, the largest difference of A_k and of B_k from the reference block's."""
     dA = np.abs(chain.A - chain.A[chain.k0])
     errA = np.max(np.where(np.isnan(dA), 0.0, dA), axis=(1, 2))
     errB = (np.max(np.abs(chain.B - chain.B[chain.k0]), axis=(1, 2)) if chain.B.size
             else np.zeros(chain.K))
+    return errA, errB
+
+
+def _varying_transitions(chain):
+    """How many transitions' A and how many transitions' B differ from the reference's."""
+    errA, errB = _transition_errors(chain)
+    return int(np.count_nonzero(errA > chain.tol)), int(np.count_nonzero(errB > chain.tol))
+
+
+def time_variation(chain):
+    """Where the stages' dynamics differ from the reference block's: ``None`` when every
+    block agrees, else ``(k, what, difference)`` for the first transition that does not."""
+    errA, errB = _transition_errors(chain)
     bad = np.flatnonzero((errA > chain.tol) | (errB > chain.tol))
     if not len(bad):
         return None
