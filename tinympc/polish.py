@@ -18,11 +18,15 @@ al. 2020, "solution polishing") turns that guess into the exact solution:
    ``D_k``: the active rows of stage k). One factorisation per active set; it is kept
    and reused while the active set stays the same (from one MPC step to the next; the
    C core's ``tiny_polish`` also refactors only the stages up to the last change).
+   Active second-order cones are held on their surface by Newton (SQP) steps, each one
+   such solve with the cones linearised at the last point (:class:`ConeTerms`), or at
+   their apex as ``v = 0`` on their components.
 3. **Verify** the stated problem's KKT conditions at the result, to ``polish_tol``
-   relative to their scales: every constraint (box, halfspace) primal feasible, the
+   relative to their scales: every constraint (box, halfspace, cone) primal feasible, the
    dynamics exact (by construction: the forward pass), stationarity in the inputs
-   with the dynamics duals from the stationarity recursion in the states, and the
-   multiplier signs of the active rows. Only a verified polish is returned.
+   with the dynamics duals from the stationarity recursion in the states (the cones' terms
+   ``eta grad f`` included), the active constraints held with equality, and the
+   multiplier signs of the active rows and cones. Only a verified polish is returned.
 4. **Repair** a guess that fails (up to :data:`POLISH_REPAIRS` times): rows whose
    multiplier has the wrong sign leave the set, violated constraints join it.
 
@@ -59,26 +63,229 @@ POLISH_DELTA = 1e-9
 POLISH_REPAIRS = 6
 
 
+# ----------------------------------------------------------------------------- cones
+# An active cone ||v_I|| <= c v_a (cone j of a block at stage k) is held in one of two ways:
+# on its surface (CONE_SURFACE), where f(v) = ||v_I|| - c v_a is smooth: its linearisation at
+# a point v_bar, the row grad f(v_bar)' v = 0 (f is 1-homogeneous, so the row has no constant
+# term), is held like an active halfspace row, and the Lagrangian's curvature
+# mu (I - n n') / ||v_bar_I|| on the I-block (n = v_bar_I / ||v_bar_I||, mu the multiplier)
+# joins the stage weights; re-linearised at each new point (Newton / SQP steps, one Riccati
+# factorisation each) until the cone holds with equality to round-off. At the apex (both
+# ||v_I|| and v_a ~ 0, CONE_APEX), f is not differentiable: the cone's components are held
+# at 0 (equality rows with a free multiplier vector s, verified to lie in the normal cone
+# there, c ||s_I|| <= -s_a).
+CONE_INACTIVE, CONE_SURFACE, CONE_APEX = 0, 1, 2
+# Apex guess: the cone copy within this distance (relative to the slacks' scale) of 0.
+CONE_APEX_TOL = 1e-7
+# Newton (SQP) steps on the active cones' surface: each is one factorisation and one
+# refinement; quadratic convergence reaches round-off in 3-5 from ADMM's point.
+POLISH_NEWTON = 12
+
+
+def _cone_parts(cones, j):
+    idx = cones.indices[j]
+    return idx[:-1], int(idx[-1])
+
+
+def _guess_cones(cones, slack, dual, rho, first, scale):
+    """Cone states (stages, cones) from the cones' copy (``slack`` on the cone, ``rho dual``
+    its multiplier): active where the multiplier exceeds the slack's distance to the surface
+    (OSQP's rule, as for the rows), at the apex where the slack is ~0."""
+    state = np.zeros((cones.stages, cones.num_cones), dtype=np.int8)
+    for j in range(cones.num_cones):
+        I, a = _cone_parts(cones, j)
+        c = cones.coef[:, j]
+        s = np.linalg.norm(slack[:, I], axis=1)
+        gap = (c * slack[:, a] - s) / np.sqrt(1.0 + c * c)
+        lam = rho * np.linalg.norm(dual[:, cones.indices[j]], axis=1)
+        with np.errstate(invalid="ignore"):
+            active = np.isfinite(c) & (gap < lam) & (lam > 0.0)
+        apex = active & (np.linalg.norm(slack[:, cones.indices[j]], axis=1)
+                         <= CONE_APEX_TOL * scale)
+        state[active, j] = CONE_SURFACE
+        state[apex, j] = CONE_APEX
+    state[:first] = CONE_INACTIVE
+    return state
+
+
+class ConeTerms:
+    """The active cones of one block (states or inputs) in a polish: their linearisation,
+    multipliers and KKT terms (see the comment above :data:`CONE_SURFACE`).
+
+    ``eta`` (stages, cones): the multipliers of the surface cones (>= 0 at the optimum);
+    ``lam`` (stages, dim): the apex cones' multiplier vectors; ``rows`` (stages, cones, dim):
+    the linearised rows grad f(v_bar); ``curv`` (stages, dim, dim): the curvature weights.
+    """
+
+    def __init__(self, cones, state, dim, sigma):
+        self.cones, self.state, self.sigma = cones, state, sigma
+        stages = state.shape[0]
+        self.surface = state == CONE_SURFACE
+        self.apex = np.zeros((stages, dim), dtype=bool)
+        for j in range(cones.num_cones):
+            self.apex[np.ix_(state[:, j] == CONE_APEX, cones.indices[j])] = True
+        self.any = bool(state.any())
+        self.eta = np.zeros(state.shape)
+        self.lam = np.zeros((stages, dim))
+        self.rows = np.zeros((stages, cones.num_cones, dim))
+        self.curv = np.zeros((stages, dim, dim))
+        self.srow = np.zeros(state.shape)
+
+    def start(self, slack, dual, rho, fallback):
+        """Linearise at the cones' copy ``slack`` (``fallback`` where its I-part is 0), with
+        ADMM's multipliers (``rho dual``) projected on the rows."""
+        point = np.where(self.apex, 0.0, slack)
+        for j in range(self.cones.num_cones):
+            I, _ = _cone_parts(self.cones, j)
+            flat = np.linalg.norm(point[:, I], axis=1) == 0.0
+            point[np.ix_(flat, I)] = fallback[np.ix_(flat, I)]
+        self.linearize(point, np.zeros(self.eta.shape))
+        lam = rho * dual
+        self.eta = np.where(self.surface, np.einsum("kjd,kd->kj", self.rows, lam)
+                            / np.maximum(np.einsum("kjd,kjd->kj", self.rows, self.rows), 1e-300),
+                            0.0)
+        self.lam = np.where(self.apex, lam, 0.0)
+        self.linearize(point, self.eta)
+
+    def gradients(self, V):
+        """grad f at ``V`` on the surface cones (rows, zero elsewhere) and ``||V_I||``."""
+        rows = np.zeros_like(self.rows)
+        norms = np.ones(self.eta.shape)
+        for j in range(self.cones.num_cones):
+            I, a = _cone_parts(self.cones, j)
+            on = self.surface[:, j]
+            if not on.any():
+                continue
+            s = np.linalg.norm(V[on][:, I], axis=1)
+            s_safe = np.where(s > 0.0, s, 1.0)
+            n = V[on][:, I] / s_safe[:, None]
+            n[s == 0.0, 0] = 1.0
+            rows[np.ix_(on, [j], I)] = n[:, None, :]
+            rows[on, j, a] = -self.cones.coef[on, j]
+            norms[on, j] = s_safe
+        return rows, norms
+
+    def linearize(self, V, eta):
+        """Rows and curvature at the point ``V`` with multipliers ``eta`` (clipped at 0: the
+        curvature of a wrongly active cone is left out, its sign is checked after)."""
+        self.rows, norms = self.gradients(V)
+        self.srow = np.where(self.surface, self.sigma / np.maximum(
+            np.einsum("kjd,kjd->kj", self.rows, self.rows), 1e-300), 0.0)
+        self.curv[...] = 0.0
+        w = np.maximum(eta, 0.0) / norms
+        for j in range(self.cones.num_cones):
+            I, _ = _cone_parts(self.cones, j)
+            on = self.surface[:, j] & (w[:, j] > 0.0)
+            if not on.any():
+                continue
+            n = self.rows[on, j][:, I]
+            block = w[on, j][:, None, None] * (np.eye(len(I)) - n[:, :, None] * n[:, None, :])
+            self.curv[np.ix_(on, I, I)] += block
+
+    def weight(self, k):
+        """The stage-k addition to the weights: curvature, the rows' penalty, the apex's."""
+        M = self.curv[k] + (self.rows[k].T * self.srow[k]) @ self.rows[k]
+        M[np.diag_indices_from(M)] += self.sigma * self.apex[k]
+        return M
+
+    def linear(self):
+        """The linear term of the regularised step (the rows' right-hand sides are 0)."""
+        return np.einsum("kjd,kj->kd", self.rows, self.eta) + self.lam
+
+    def step(self, V):
+        """Multiplier step at ``V``; returns the largest residual of the held rows."""
+        r = np.where(self.surface, np.einsum("kjd,kd->kj", self.rows, V), 0.0)
+        self.eta += self.srow * r
+        ra = np.where(self.apex, V, 0.0)
+        self.lam += self.sigma * ra
+        return max(_amax(r), _amax(ra))
+
+    def residual(self, V):
+        """Complementarity: the largest |f(V)| of the surface cones and |V| on the apex ones."""
+        res = _amax(np.where(self.apex, V, 0.0))
+        for j in range(self.cones.num_cones):
+            I, a = _cone_parts(self.cones, j)
+            on = self.surface[:, j]
+            if on.any():
+                f = np.linalg.norm(V[on][:, I], axis=1) - self.cones.coef[on, j] * V[on, a]
+                res = max(res, _amax(f))
+        return res
+
+    def term(self, V):
+        """The cones' stationarity term at ``V``: eta grad f(V) + the apex vectors (the
+        convention of :attr:`Solution.x_cone_dual`)."""
+        rows, _ = self.gradients(V)
+        return np.einsum("kjd,kj->kd", rows, self.eta) + self.lam
+
+    def sign_violation(self):
+        """Largest violation of the multipliers' conditions: eta >= 0 on the surface,
+        c ||s_I|| <= -s_a at the apex."""
+        sign = float(np.max(-self.eta[self.surface], initial=0.0))
+        for j in range(self.cones.num_cones):
+            on = self.state[:, j] == CONE_APEX
+            if on.any():
+                I, a = _cone_parts(self.cones, j)
+                s = self.lam[on]
+                sign = max(sign, float(np.max(self.cones.coef[on, j]
+                                              * np.linalg.norm(s[:, I], axis=1) + s[:, a],
+                                              initial=0.0)))
+        return sign
+
+    def repaired(self, V, ptol, gtol, first):
+        """The cone states after one active-set step: a surface cone with eta < 0 or an apex
+        one outside its normal cone leaves, an inactive cone ``V`` violates joins."""
+        state = self.state.copy()
+        state[self.surface & (self.eta < -gtol)] = CONE_INACTIVE
+        for j in range(self.cones.num_cones):
+            I, a = _cone_parts(self.cones, j)
+            c = self.cones.coef[:, j]
+            on = state[:, j] == CONE_APEX
+            if on.any():
+                s = self.lam[on]
+                bad = c[on] * np.linalg.norm(s[:, I], axis=1) + s[:, a] > gtol
+                state[np.flatnonzero(on)[bad], j] = CONE_INACTIVE
+            with np.errstate(invalid="ignore"):
+                viol = np.isfinite(c) & (np.linalg.norm(V[:, I], axis=1) - c * V[:, a] > ptol)
+            state[viol & (self.state[:, j] == CONE_INACTIVE), j] = CONE_SURFACE
+        state[:first] = CONE_INACTIVE
+        return state
+
+
 class ActiveSet:
     """Active rows of every stage, with the rows' data (a guess of the optimal active set).
 
     ``x_upper, x_lower`` (N, n) and ``u_upper, u_lower`` (N-1, m): box components held
     at a bound (both true where ``lower == upper``); ``x_rows`` (N, px) and
-    ``u_rows`` (N-1, pu): halfspace rows held with equality. Stage 0 of the states
-    (x_1 = x0) is never active.
+    ``u_rows`` (N-1, pu): halfspace rows held with equality; ``x_cones`` (N, cones of x)
+    and ``u_cones`` (N-1, cones of u): each cone's state, :data:`CONE_INACTIVE`,
+    :data:`CONE_SURFACE` or :data:`CONE_APEX` (default: all inactive). Stage 0 of the
+    states (x_1 = x0) is never active.
     """
 
-    __slots__ = ("x_upper", "x_lower", "x_rows", "u_upper", "u_lower", "u_rows", "key")
+    __slots__ = ("x_upper", "x_lower", "x_rows", "u_upper", "u_lower", "u_rows", "x_cones",
+                 "u_cones", "key")
 
-    def __init__(self, x_upper, x_lower, x_rows, u_upper, u_lower, u_rows):
+    def __init__(self, x_upper, x_lower, x_rows, u_upper, u_lower, u_rows, x_cones=None,
+                 u_cones=None):
         self.x_upper, self.x_lower, self.x_rows = x_upper, x_lower, x_rows
         self.u_upper, self.u_lower, self.u_rows = u_upper, u_lower, u_rows
-        self.key = b"".join(np.packbits(a).tobytes() for a in
-                            (x_upper, x_lower, x_rows, u_upper, u_lower, u_rows))
+        self.x_cones = (np.zeros((len(x_upper), 0), dtype=np.int8) if x_cones is None
+                        else np.asarray(x_cones, dtype=np.int8))
+        self.u_cones = (np.zeros((len(u_upper), 0), dtype=np.int8) if u_cones is None
+                        else np.asarray(u_cones, dtype=np.int8))
+        self.key = b"".join([np.packbits(a).tobytes() for a in
+                             (x_upper, x_lower, x_rows, u_upper, u_lower, u_rows)]
+                            + [self.x_cones.tobytes(), self.u_cones.tobytes()])
+
+    @property
+    def cones_active(self):
+        """Whether a cone is held (then the polish takes Newton steps on its surface)."""
+        return bool(self.x_cones.any() or self.u_cones.any())
 
     def count(self):
         return int(sum(np.count_nonzero(a) for a in (self.x_upper | self.x_lower, self.x_rows,
-                                                      self.u_upper | self.u_lower, self.u_rows)))
+                                                      self.u_upper | self.u_lower, self.u_rows,
+                                                      self.x_cones, self.u_cones)))
 
 
 def _guess_block(sets, slack, dual, nu, rho, first):
@@ -107,10 +314,13 @@ def _guess_block(sets, slack, dual, nu, rho, first):
 def guess_active_set(prob, ws, rho, rho_u=None):
     """The active set suggested by the ADMM slacks and duals in ``ws`` at penalty ``rho``
     (``rho_u`` on the inputs, default ``rho``)."""
+    rho_u = rho if rho_u is None else rho_u
     xu, xl, xr = _guess_block(prob.x_sets, ws.z, ws.y, ws.nu_x, rho, 1)
-    uu, ul, ur = _guess_block(prob.u_sets, ws.w, ws.g, ws.nu_u, rho if rho_u is None else rho_u,
-                              0)
-    return ActiveSet(xu, xl, xr, uu, ul, ur)
+    uu, ul, ur = _guess_block(prob.u_sets, ws.w, ws.g, ws.nu_u, rho_u, 0)
+    scale = max(1.0, _amax(ws.z), _amax(ws.w))
+    xc = (_guess_cones(prob.x_cones, ws.zc, ws.yc, rho, 1, scale) if prob.x_cones else None)
+    uc = (_guess_cones(prob.u_cones, ws.wc, ws.gc, rho_u, 0, scale) if prob.u_cones else None)
+    return ActiveSet(xu, xl, xr, uu, ul, ur, xc, uc)
 
 
 def row_penalties(sets, sigma):
@@ -175,25 +385,33 @@ class Polisher:
         self._cache = None
 
     # --------------------------------------------------------------- factorisation
-    def _factor(self, act):
+    def _factor(self, act, cx=None, cu=None):
+        """The Riccati factorisation on the active set ``act``; with active cones also their
+        terms ``cx, cu`` (:class:`ConeTerms`, linearised at the current point: never kept)."""
         prob = self.prob
         # The sets themselves (held, so compared by identity: update() replaces them).
         key = (act.key, prob.x_sets, prob.u_sets)
-        if self._key is not None and key[0] == self._key[0] and key[1] is self._key[1] \
-                and key[2] is self._key[2]:
+        curved = cx is not None and (cx.any or cu.any)
+        if not curved and self._key is not None and key[0] == self._key[0] \
+                and key[1] is self._key[1] and key[2] is self._key[2]:
             return self._cache
         xs, us, s, dl = prob.x_sets, prob.u_sets, self.sigma, self.delta
         sx, su = row_penalties(xs, s), row_penalties(us, s)
         N = prob.N
-        P_N = _stage_weights(prob.Qf, xs, N - 1, act.x_upper, act.x_lower, act.x_rows, s, dl, sx)
+
+        def weights(W, sets, k, upper, lower, rows, srow, cones):
+            M = _stage_weights(W, sets, k, upper, lower, rows, s, dl, srow)
+            return M + cones.weight(k) if curved and cones.any else M
+
+        P_N = weights(prob.Qf, xs, N - 1, act.x_upper, act.x_lower, act.x_rows, sx, cx)
         cache = riccati_recursion(
             prob.A, prob.B, prob.f, N, P_N,
-            lambda k: _stage_weights(stage_matrix(prob.Q, k), xs, k, act.x_upper, act.x_lower, act.x_rows, s, dl,
-                                     sx),
-            lambda k: _stage_weights(stage_matrix(prob.R, k), us, k, act.u_upper, act.u_lower, act.u_rows, s, dl,
-                                     su),
+            lambda k: weights(stage_matrix(prob.Q, k), xs, k, act.x_upper, act.x_lower,
+                              act.x_rows, sx, cx),
+            lambda k: weights(stage_matrix(prob.R, k), us, k, act.u_upper, act.u_lower,
+                              act.u_rows, su, cu),
             rho=0.0, converge_tol=None)
-        self._key, self._cache = key, cache
+        self._key, self._cache = (None, cache) if curved else (key, cache)
         self.factorizations += 1
         return cache
 
@@ -222,71 +440,131 @@ class Polisher:
         """The equality-constrained problem on the active set ``act``, then its verification.
 
         Starts from the ADMM slacks and the ADMM multipliers of the active rows in ``ws``.
+        With active cones, Newton steps: each re-linearises the cones at the last point
+        (:class:`ConeTerms`) and solves the resulting equality-constrained LQR, until the
+        cones hold with equality to round-off (at most :data:`POLISH_NEWTON` steps).
         """
-        from .engine import numpy_engine as ne
-
         prob = self.prob
-        cache = self._factor(act)
         xs, us = prob.x_sets, prob.u_sets
-        N, n, m = prob.N, prob.n, prob.m
-        s, dl = self.sigma, self.delta
-        ex, eu = _bound_values(xs, act.x_upper, act.x_lower), _bound_values(us, act.u_upper,
-                                                                            act.u_lower)
-        bx, bu = act.x_upper | act.x_lower, act.u_upper | act.u_lower
-        px = ws.z.copy()
-        pu = ws.w.copy()
-        lam_x = np.where(bx, rho * (ws.y - (np.einsum("kpn,kp->kn", xs.G, ws.nu_x)
-                                            if xs.num_halfspaces else 0.0)), 0.0)
         rho_u = rho if rho_u is None else rho_u
-        lam_u = np.where(bu, rho_u * (ws.g - (np.einsum("kpm,kp->km", us.G, ws.nu_u)
-                                            if us.num_halfspaces else 0.0)), 0.0)
-        eta_x = np.where(act.x_rows, rho * ws.nu_x, 0.0)
-        eta_u = np.where(act.u_rows, rho_u * ws.nu_u, 0.0)
-        hx = np.where(act.x_rows, xs.h, 0.0)
-        hu = np.where(act.u_rows, us.h, 0.0)
-        sx, su = row_penalties(xs, s), row_penalties(us, s)
-        work = _Passes(N, n, m, ws.x0)
-        for _ in range(refine_iter):
-            # Linear cost of the regularised step: q + C'(lam - sigma e) - delta v_prev.
-            lin_x = ws.q + lam_x - s * np.where(bx, ex, 0.0) - dl * px
-            lin_u = ws.r + lam_u - s * np.where(bu, eu, 0.0) - dl * pu
-            if xs.num_halfspaces:
-                lin_x = lin_x + np.einsum("kpn,kp->kn", xs.G, eta_x - sx * hx)
-            if us.num_halfspaces:
-                lin_u = lin_u + np.einsum("kpm,kp->km", us.G, eta_u - su * hu)
-            work.qt[...] = lin_x
-            work.rt[...] = lin_u
-            ne.backward_pass(prob, cache, work)
-            ne.forward_pass(prob, cache, work)
-            # Multiplier step lam += sigma (C v - e).
-            rx = np.where(bx, work.x - ex, 0.0)
-            ru = np.where(bu, work.u - eu, 0.0)
-            lam_x += s * rx
-            lam_u += s * ru
-            step = max(_amax(rx), _amax(ru))
-            if xs.num_halfspaces:
-                gx = np.where(act.x_rows, np.einsum("kpn,kn->kp", xs.G, work.x) - hx, 0.0)
-                eta_x += sx * gx
-                step = max(step, _amax(gx))
-            if us.num_halfspaces:
-                gu = np.where(act.u_rows, np.einsum("kpm,km->kp", us.G, work.u) - hu, 0.0)
-                eta_u += su * gu
-                step = max(step, _amax(gu))
-            moved = max(_amax(work.x - px), _amax(work.u - pu))
-            px[...] = work.x
-            pu[...] = work.u
-            if max(moved, step) <= 1e-2 * tol * max(1.0, _amax(px), _amax(pu)):
+        st = _RefineState(prob, act, ws, rho, rho_u, self.sigma)
+        cx = ConeTerms(prob.x_cones, act.x_cones, prob.n, self.sigma)
+        cu = ConeTerms(prob.u_cones, act.u_cones, prob.m, self.sigma)
+        curved = cx.any or cu.any
+        if curved:
+            cx.start(ws.zc if len(ws.zc) else ws.z, ws.yc if len(ws.yc) else ws.y, rho, ws.z)
+            cu.start(ws.wc if len(ws.wc) else ws.w, ws.gc if len(ws.gc) else ws.g, rho_u, ws.w)
+        for _ in range(POLISH_NEWTON if curved else 1):
+            cache = self._factor(act, cx, cu)
+            self._refine(st, cache, act, cx, cu, refine_iter, tol)
+            if not curved:
                 break
-        duals = dict(x_box=lam_x, u_box=lam_u, x_rows=eta_x, u_rows=eta_u)
-        result = verify(prob, ws.q, ws.r, px, pu, act, duals, tol)
+            # A cone held with a multiplier of the wrong sign is not active at the optimum:
+            # the verification fails and the repair drops it (Newton steps on a wrong
+            # active set do not converge: the surface held as an equality is not convex).
+            if max(cx.sign_violation(), cu.sign_violation()) > tol * max(
+                    1.0, _amax(ws.q), _amax(ws.r), _amax(cx.eta), _amax(cu.eta)):
+                break
+            moved = max(_amax(st.px - st.x_lin), _amax(st.pu - st.u_lin))
+            cone_res = max(cx.residual(st.px), cu.residual(st.pu))
+            cx.linearize(st.px, cx.eta)
+            cu.linearize(st.pu, cu.eta)
+            st.x_lin[...] = st.px
+            st.u_lin[...] = st.pu
+            if max(moved, cone_res) <= 1e-2 * tol * max(1.0, _amax(st.px), _amax(st.pu)):
+                break
+        duals = dict(x_box=st.lam_x, u_box=st.lam_u, x_rows=st.eta_x, u_rows=st.eta_u,
+                     x_cone=cx.term(st.px), u_cone=cu.term(st.pu))
+        px, pu = st.px, st.pu
+        result = verify(prob, ws.q, ws.r, px, pu, act, duals, tol, (cx, cu))
         if result.verified:
             # The active box rows hold to the AL's residual (~1e-13): put the inputs
             # exactly inside their box and roll the states out again. (Only now: before
             # the verification a clip would hide a violated bound behind a stationarity
             # residual, which no repair can act on.)
+            # Active cones hold to the Newton steps' residual (~1e-11): project onto them
+            # as well (the output's alternating projections, numpy_engine.output_slack).
             np.clip(pu, us.lower, us.upper, out=pu)
+            if prob.u_cones:
+                from .engine.numpy_engine import _intersect_cones
+                _intersect_cones(us, prob.u_cones, pu)
             result.x = prob.rollout(ws.x0, pu)
+        result.cone_terms = (cx, cu)
         return result
+
+    def _refine(self, st, cache, act, cx, cu, refine_iter, tol):
+        """Iterative refinement (the proximal method of multipliers) on one factorisation."""
+        from .engine import numpy_engine as ne
+
+        prob = self.prob
+        xs, us = prob.x_sets, prob.u_sets
+        s, dl = self.sigma, self.delta
+        px, pu = st.px, st.pu
+        work = st.work
+        for _ in range(refine_iter):
+            # Linear cost of the regularised step: q + C'(lam - sigma e) - delta v_prev.
+            lin_x = st.q + st.lam_x - s * np.where(st.bx, st.ex, 0.0) - dl * px
+            lin_u = st.r + st.lam_u - s * np.where(st.bu, st.eu, 0.0) - dl * pu
+            if xs.num_halfspaces:
+                lin_x = lin_x + np.einsum("kpn,kp->kn", xs.G, st.eta_x - st.sx * st.hx)
+            if us.num_halfspaces:
+                lin_u = lin_u + np.einsum("kpm,kp->km", us.G, st.eta_u - st.su * st.hu)
+            if cx.any:
+                lin_x = lin_x + cx.linear()
+            if cu.any:
+                lin_u = lin_u + cu.linear()
+            work.qt[...] = lin_x
+            work.rt[...] = lin_u
+            ne.backward_pass(prob, cache, work)
+            ne.forward_pass(prob, cache, work)
+            # Multiplier step lam += sigma (C v - e).
+            rx = np.where(st.bx, work.x - st.ex, 0.0)
+            ru = np.where(st.bu, work.u - st.eu, 0.0)
+            st.lam_x += s * rx
+            st.lam_u += s * ru
+            step = max(_amax(rx), _amax(ru))
+            if xs.num_halfspaces:
+                gx = np.where(act.x_rows, np.einsum("kpn,kn->kp", xs.G, work.x) - st.hx, 0.0)
+                st.eta_x += st.sx * gx
+                step = max(step, _amax(gx))
+            if us.num_halfspaces:
+                gu = np.where(act.u_rows, np.einsum("kpm,km->kp", us.G, work.u) - st.hu, 0.0)
+                st.eta_u += st.su * gu
+                step = max(step, _amax(gu))
+            if cx.any:
+                step = max(step, cx.step(work.x))
+            if cu.any:
+                step = max(step, cu.step(work.u))
+            moved = max(_amax(work.x - px), _amax(work.u - pu))
+            px[...] = work.x
+            pu[...] = work.u
+            if max(moved, step) <= 1e-2 * tol * max(1.0, _amax(px), _amax(pu)):
+                break
+
+
+class _RefineState:
+    """The point and multipliers of a polish in progress (from ADMM's in ``ws``) and the
+    active rows' data."""
+
+    def __init__(self, prob, act, ws, rho, rho_u, sigma):
+        xs, us = prob.x_sets, prob.u_sets
+        N, n, m = prob.N, prob.n, prob.m
+        self.q, self.r = ws.q, ws.r
+        self.ex = _bound_values(xs, act.x_upper, act.x_lower)
+        self.eu = _bound_values(us, act.u_upper, act.u_lower)
+        self.bx, self.bu = act.x_upper | act.x_lower, act.u_upper | act.u_lower
+        self.px, self.pu = ws.z.copy(), ws.w.copy()
+        self.x_lin, self.u_lin = ws.z.copy(), ws.w.copy()
+        self.lam_x = np.where(self.bx, rho * (ws.y - (np.einsum("kpn,kp->kn", xs.G, ws.nu_x)
+                                                      if xs.num_halfspaces else 0.0)), 0.0)
+        self.lam_u = np.where(self.bu, rho_u * (ws.g - (np.einsum("kpm,kp->km", us.G, ws.nu_u)
+                                                        if us.num_halfspaces else 0.0)), 0.0)
+        self.eta_x = np.where(act.x_rows, rho * ws.nu_x, 0.0)
+        self.eta_u = np.where(act.u_rows, rho_u * ws.nu_u, 0.0)
+        self.hx = np.where(act.x_rows, xs.h, 0.0)
+        self.hu = np.where(act.u_rows, us.h, 0.0)
+        self.sx, self.su = row_penalties(xs, sigma), row_penalties(us, sigma)
+        self.work = _Passes(N, n, m, ws.x0)
 
 
 def repair_active_set(prob, result, tol):
@@ -294,6 +572,7 @@ def repair_active_set(prob, result, tol):
 
     Rows whose multiplier has the wrong sign (beyond ``tol`` of the gradient scale) leave
     the set; box components and halfspace rows the point violates (beyond ``tol``) join it.
+    Cones likewise (:meth:`ConeTerms.repaired`).
     """
     act, d = result.active, result.duals
     gtol = tol * result.grad_scale
@@ -317,7 +596,9 @@ def repair_active_set(prob, result, tol):
         if sets.num_halfspaces:
             rw[:first] = False
         blocks.append((up, lo, rw))
-    new = ActiveSet(*blocks[0], *blocks[1])
+    cx, cu = result.cone_terms
+    new = ActiveSet(*blocks[0], *blocks[1], cx.repaired(result.x, ptol, gtol, 1),
+                    cu.repaired(result.u, ptol, gtol, 0))
     return None if new.key == act.key else new
 
 
@@ -325,7 +606,7 @@ class PolishResult:
     """Outcome of one polish: the point, its duals, the KKT residuals and the verdict."""
 
     __slots__ = ("verified", "x", "u", "duals", "primal_residual", "dual_residual",
-                 "sign_violation", "active", "grad_scale")
+                 "sign_violation", "active", "grad_scale", "cone_terms")
 
     def __init__(self, verified, x, u, duals, primal_residual, dual_residual, sign_violation,
                  active, grad_scale):
@@ -336,6 +617,7 @@ class PolishResult:
         self.dual_residual = dual_residual
         self.sign_violation = sign_violation
         self.active = active
+        self.cone_terms = None   # the (x, u) ConeTerms of the solve (for the repair)
 
     def __repr__(self):
         active = "" if self.active is None else f", active={self.active.count()}"
@@ -363,9 +645,7 @@ def _violation(sets, V, first):
 
 
 def cone_violation(prob, x, u):
-    """Largest cone violation of ``x`` (stages 2..N) and ``u``: a polish solves on the boxes'
-    and halfspaces' active set with every cone inactive, so it verifies only a point strictly
-    feasible for the cones (see :func:`cones_active`)."""
+    """Largest cone violation of ``x`` (stages 2..N) and ``u``."""
     viol = 0.0
     for cones, V, first in ((prob.x_cones, x, 1), (prob.u_cones, u, 0)):
         if cones:
@@ -373,17 +653,12 @@ def cone_violation(prob, x, u):
     return viol
 
 
-def cones_active(ws):
-    """Whether ADMM's cone copies carry a multiplier (a cone is active): a polish is not
-    attempted then (the polish is linear: an active curved boundary is left to ADMM)."""
-    return bool(np.any(ws.yc[1:]) or np.any(ws.gc))
-
-
 def kkt_residuals(prob, q, r, x, u, duals):
     """KKT residuals of ``(x, u)`` with multipliers ``duals`` for the stated problem.
 
     ``duals``: ``x_box`` (N, n), ``u_box`` (N-1, m) (positive at an upper bound),
-    ``x_rows`` (N, px), ``u_rows`` (N-1, pu) (>= 0). Returns ``(primal, dual, mu,
+    ``x_rows`` (N, px), ``u_rows`` (N-1, pu) (>= 0), optionally ``x_cone`` (N, n),
+    ``u_cone`` (N-1, m) (the cones' stationarity terms, :meth:`ConeTerms.term`). Returns ``(primal, dual, mu,
     grad_scale)``: the largest constraint violation and dynamics residual, the
     largest stationarity residual in the inputs (the states' stationarity defines the
     dynamics duals ``mu``, returned in :attr:`Solution.dynamics_dual`'s convention),
@@ -404,6 +679,9 @@ def kkt_residuals(prob, q, r, x, u, duals):
         cx += np.einsum("kpn,kp->kn", xs.G, duals["x_rows"])
     if us.num_halfspaces:
         cu += np.einsum("kpm,kp->km", us.G, duals["u_rows"])
+    if "x_cone" in duals:
+        cx += duals["x_cone"]
+        cu += duals["u_cone"]
     cx[0] = 0.0
     # Stationarity in x_k: grad_k + c_k + mu_k - A' mu_{k+1} = 0 (mu_N = -(grad_N + c_N)).
     mu = np.empty_like(x)
@@ -436,12 +714,15 @@ def active_residual(prob, x, u, act):
     return res
 
 
-def verify(prob, q, r, x, u, act, duals, tol):
+def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     """Check the KKT conditions of the stated problem at a polished point (see module doc):
     feasibility, the active constraints held with equality (complementarity), stationarity
-    and the multipliers' signs."""
+    and the multipliers' signs; ``cones``: the (x, u) :class:`ConeTerms` of active cones
+    (their equality and multipliers' conditions too)."""
     primal, dual, mu, gscale = kkt_residuals(prob, q, r, x, u, duals)
     primal = max(primal, active_residual(prob, x, u, act))
+    if cones is not None:
+        primal = max(primal, cones[0].residual(x), cones[1].residual(u))
     pscale = max(1.0, _amax(x), _amax(u))
     xs, us = prob.x_sets, prob.u_sets
     # Signs: box duals >= 0 at an upper bound, <= 0 at a lower one (free where lower == upper),
@@ -454,6 +735,8 @@ def verify(prob, q, r, x, u, act, duals, tol):
                    float(np.max(lam[only_lo], initial=0.0)))
     for eta in (duals["x_rows"], duals["u_rows"]):
         sign = max(sign, float(np.max(-eta, initial=0.0)))
+    if cones is not None:
+        sign = max(sign, cones[0].sign_violation(), cones[1].sign_violation())
     verified = bool(primal <= tol * pscale and dual <= tol * gscale and sign <= tol * gscale)
     full = dict(duals)
     full["dynamics"] = mu
@@ -461,4 +744,7 @@ def verify(prob, q, r, x, u, act, duals, tol):
         full["x_rows"] = np.zeros((prob.N, 0))
     if us.num_halfspaces == 0:
         full["u_rows"] = np.zeros((prob.N - 1, 0))
+    full.setdefault("x_cone", np.zeros_like(x))
+    full.setdefault("u_cone", np.zeros_like(u))
+    full["x_cone"][0] = 0.0
     return PolishResult(verified, x, u, full, primal, dual, sign, act, gscale)

@@ -105,8 +105,8 @@ class Solution:
     - ``x_halfspace_dual`` (N, p_x), ``u_halfspace_dual`` (N-1, p_u): >= 0;
     - ``x_cone_dual`` (N, n), ``u_cone_dual`` (N-1, m): the cones' term of the stationarity,
       per component (on cone j's components a vector ``eta (y / ||y||, -c_j)``, ``eta >= 0``,
-      at an active cone; zero elsewhere and when polished, since a polish needs every cone
-      inactive).
+      at an active cone off its apex, a vector ``s`` with ``c_j ||s_I|| <= -s_axis`` at its
+      apex; zero elsewhere).
 
     The stage-1 state duals are zero (x_1 is fixed by x0).
 
@@ -140,8 +140,8 @@ class Solution:
             self._duals = dict(dynamics_dual=duals["dynamics"], x_box_dual=duals["x_box"],
                                u_box_dual=duals["u_box"], x_halfspace_dual=duals["x_rows"],
                                u_halfspace_dual=duals["u_rows"],
-                               x_cone_dual=np.zeros_like(duals["x_box"]),
-                               u_cone_dual=np.zeros_like(duals["u_box"]))
+                               x_cone_dual=duals.get("x_cone", np.zeros_like(duals["x_box"])),
+                               u_cone_dual=duals.get("u_cone", np.zeros_like(duals["u_box"])))
 
     @property
     def objective(self):

@@ -1034,18 +1034,39 @@ typedef struct {
     int tried;         /* the current guess was polished already */
 } polish_state;
 
-/* Whether a cone's copy carries a multiplier (polish.cones_active): the polish is linear, so
- * an active curved boundary is left to ADMM (no polish attempt; ADMM's convergence ends the
- * solve). */
-static int cones_active(const tiny_data *data, const tiny_workspace *ws)
+/* Whether a cone of one side is guessed active (polish._guess_cones' rule): its copy's
+ * multiplier rho |Yc| exceeds the copy's distance to the cone's surface.  (Not "Yc != 0":
+ * the copy of a strictly inactive cone keeps a round-off multiplier, (x + yc) - fl(x + yc).) */
+static int cones_guessed_active_side(const tiny_cones *cones, int first, const tiny_float *Zc,
+                                     const tiny_float *Yc, tiny_float rho)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    long i;
-    for (i = n; TINY_HAS_CONES(data->x_cones) && i < (long)N * n; ++i)
-        if (ws->yc[i] != 0) return 1;
-    for (i = 0; TINY_HAS_CONES(data->u_cones) && i < (long)(N - 1) * m; ++i)
-        if (ws->gc[i] != 0) return 1;
+    const int d = cones->dim;
+    tiny_float c, s, lam;
+    const int *idx;
+    int k, j, i, q;
+    for (k = first; k < cones->stages; ++k) {
+        const long o = (long)k * d;
+        for (j = 0; j < cones->num_cones; ++j) {
+            if (!cone_at(cones, k, j, Zc + o, &c, &idx, &q, &s)) continue;
+            lam = 0;
+            for (i = 0; i <= q; ++i) lam += Yc[o + idx[i]] * Yc[o + idx[i]];
+            lam = rho * TINY_SQRT(lam);
+            if (lam > 0 && (c * Zc[o + idx[q]] - s) / TINY_SQRT(1 + c * c) < lam) return 1;
+        }
+    }
     return 0;
+}
+
+/* Whether a cone is guessed active: this core's polish is linear, so then no polish is
+ * attempted (ADMM's convergence ends the solve); the Python engine's polish also solves on
+ * active cones (tinympc.polish.ConeTerms). */
+static int cones_active(const tiny_data *data, const tiny_workspace *ws, tiny_float rho)
+{
+    return (TINY_HAS_CONES(data->x_cones)
+            && cones_guessed_active_side(&data->x_cones, 1, ws->zc, ws->yc, rho))
+           || (TINY_HAS_CONES(data->u_cones)
+               && cones_guessed_active_side(&data->u_cones, 0, ws->wc, ws->gc,
+                                            rho * data->input_rho_ratio));
 }
 
 static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
@@ -1057,7 +1078,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     tiny_polish_info pinfo;
     long i;
     int same = ps->have_guess;
-    if (cones_active(data, ws)) return 0;
+    if (cones_active(data, ws, rho)) return 0;
     tiny_polish_guess(data, ws, rho, pw);
     ps->have_guess = 1;
     for (i = 0; i < pw->active_len; ++i) {
@@ -1158,7 +1179,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
             if (converged) {
                 /* without polishing, or after a polish failed: a tenth of the tolerances,
                  * six times at most (then the iterate is as good as ADMM gets it) */
-                if (!polishing || tighten < TINY_LIT(2e-6) || cones_active(data, ws)) {
+                if (!polishing || tighten < TINY_LIT(2e-6) || cones_active(data, ws, rho)) {
                     status = TINY_SOLVED;
                     break;
                 }

@@ -11,7 +11,6 @@ import time
 
 import numpy as np
 
-from ..polish import cones_active
 from ..problem import stage_matrix, stage_products, stage_vector
 from ..sets import StageSets
 from ..solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, TIME_LIMIT_REACHED
@@ -294,11 +293,9 @@ class _PolishAtChecks:
         self.attempts = 0
 
     def __call__(self, ws, rho, converged, rho_u=None):
-        from ..polish import cones_active, guess_active_set
+        from ..polish import guess_active_set
 
         st = self.settings
-        if cones_active(ws):
-            return None
         act = guess_active_set(self.prob, ws, rho, rho_u)
         if act.key == self.key:
             self.stable += 1
@@ -376,9 +373,8 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
                     break
             if converged:
                 # Without polishing, or after a polish failed: a tenth of the tolerances,
-                # six times at most (then the iterate is as good as ADMM gets it). With a
-                # cone active no polish is tried: ADMM's convergence ends the solve.
-                if not polishing or tighten < 2e-6 or cones_active(ws):
+                # six times at most (then the iterate is as good as ADMM gets it).
+                if not polishing or tighten < 2e-6:
                     status = SOLVED
                     break
                 tighten *= 0.1
