@@ -23,7 +23,10 @@ def test_cone_bench_writes_its_table(tmp_path, capsys):
 
 def test_rows_report_accuracy_against_the_reference():
     rows = cones.measure(2)
-    tight = next(r for r in rows if r["solver"] == "TinyMPC (eps 1e-8)")
-    loose = next(r for r in rows if r["solver"] == "TinyMPC (eps 1e-3)")
-    assert tight["err_p99"] < loose["err_p99"] and tight["err_p99"] < 1e-4
+    # the rocket's cones are inactive at these optima: every TinyMPC row is polished, so its
+    # error is the reference's (~1e-11), whatever its eps
+    for r in rows:
+        if r["solver"].startswith("TinyMPC"):
+            assert r["err_p99"] < 1e-8, r
+    assert all(r["err_p99"] > 0 for r in rows)      # measured against the reference
     assert all(r["ok"] == r["count"] == 2 for r in rows)
