@@ -1,6 +1,7 @@
-"""Polishing with active second-order cones (tinympc.polish.ConeTerms): Newton steps on the
-active cones' surface, the apex held as v = 0, the KKT verification with the cones' normals,
-and the repair of wrong cone guesses; against Clarabel on the stated SOCP."""
+"""Polishing with active second-order cones (tinympc.polish.ConeTerms, the cone_* steps of
+tiny_polish in the C core): Newton steps on the active cones' surface, the apex held as v = 0,
+the KKT verification with the cones' normals, and the repair of wrong cone guesses; both
+engines, against Clarabel on the stated SOCP and against each other."""
 
 import numpy as np
 import pytest
@@ -13,6 +14,13 @@ cp = pytest.importorskip("cvxpy")
 from test_cones import X0, reference, rocket  # noqa: E402
 
 TIGHT = dict(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000, rho_scaling="auto")
+ENGINES = ["numpy", "c"]
+
+
+def _engine(name):
+    if name == "c":
+        pytest.importorskip("tinympc._core")
+    return name
 
 
 def _check_against(prob, sol, x0, tol=1e-6):
@@ -46,9 +54,10 @@ def _active_cones(prob, sol, tol=1e-9):
     return found
 
 
-def test_rocket_with_active_cones_is_polished_to_clarabels_optimum_with_exact_duals():
+@pytest.mark.parametrize("engine", ENGINES)
+def test_rocket_with_active_cones_is_polished_to_clarabels_optimum_with_exact_duals(engine):
     prob = rocket()
-    sol = tinympc.TinyMPC(prob, engine="numpy", **TIGHT).solve(X0)
+    sol = tinympc.TinyMPC(prob, engine=_engine(engine), **TIGHT).solve(X0)
     assert sol.status == "solved" and sol.polished
     assert sol.primal_residual <= 1e-9 * 15 and sol.dual_residual <= 1e-8
     multipliers = _check_against(prob, sol, X0)
@@ -92,11 +101,12 @@ def _random_problem(seed, badly_scaled=False):
     return prob, X0 / s_x
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("badly_scaled", [False, True])
 @pytest.mark.parametrize("seed", range(4))
-def test_random_problems_with_active_cones_and_boxes(seed, badly_scaled):
+def test_random_problems_with_active_cones_and_boxes(seed, badly_scaled, engine):
     prob, x0 = _random_problem(seed, badly_scaled)
-    sol = tinympc.TinyMPC(prob, engine="numpy", **TIGHT).solve(x0)
+    sol = tinympc.TinyMPC(prob, engine=_engine(engine), **TIGHT).solve(x0)
     assert sol.status == "solved" and sol.polished, sol.reason
     # badly scaled, Clarabel's own point is 3e-6 off ours in u, with an objective 3e-11
     # (relative) above ours: the reference limits the comparison, not the polish
@@ -135,7 +145,8 @@ def test_wrongly_held_cone_fails_verification_and_the_repair_drops_it():
     assert np.abs(repaired.u - sol.u).max() <= 1e-9 * 15
 
 
-def test_cone_at_its_apex_is_held_at_zero_with_a_multiplier_in_the_normal_cone():
+@pytest.mark.parametrize("engine", ENGINES)
+def test_cone_at_its_apex_is_held_at_zero_with_a_multiplier_in_the_normal_cone(engine):
     """The input's reference lies in the polar cone (pointing down), so the optimal input is
     the apex u = 0 at every stage: the polish holds the cone's components at 0 and verifies
     that the multiplier s lies in the normal cone there (c ||s_I|| <= -s_axis)."""
@@ -144,7 +155,7 @@ def test_cone_at_its_apex_is_held_at_zero_with_a_multiplier_in_the_normal_cone()
     prob = tinympc.MPCProblem(A, B, np.eye(2), np.eye(3), N, u_ref=[0.2, 0.1, -3.0],
                               u_cones=[([0, 1, 2], c)])
     x0 = np.array([0.0, 0.0])
-    sol = tinympc.TinyMPC(prob, engine="numpy", **TIGHT).solve(x0)
+    sol = tinympc.TinyMPC(prob, engine=_engine(engine), **TIGHT).solve(x0)
     assert sol.status == "solved" and sol.polished
     assert np.abs(sol.u).max() <= 1e-12
     s = sol.u_cone_dual
@@ -215,3 +226,49 @@ def tinympc_has_core():
     except ImportError:
         return False
     return True
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_engines_polish_active_cones_alike(seed):
+    """The C core's tiny_polish takes the Python engine's steps: same iterations, polished
+    points and duals to rounding."""
+    pytest.importorskip("tinympc._core")
+    prob, x0 = _random_problem(seed)
+    a = tinympc.TinyMPC(prob, engine="numpy", **TIGHT).solve(x0)
+    b = tinympc.TinyMPC(prob, engine="c", **TIGHT).solve(x0)
+    assert a.polished and b.polished and a.iterations == b.iterations
+    assert np.abs(a.u - b.u).max() <= 1e-9 and np.abs(a.x - b.x).max() <= 1e-9
+    for name in ("u_cone_dual", "x_cone_dual", "u_box_dual", "dynamics_dual"):
+        da, db = getattr(a, name), getattr(b, name)
+        assert np.abs(da - db).max() <= 1e-7 * max(1.0, np.abs(da).max()), name
+
+
+def test_c_core_repairs_a_wrongly_held_cone():
+    """tiny_polish on a forced guess holding an inactive thrust cone: not verified without
+    repairs, verified with (the cone released), at the Python polish's point."""
+    pytest.importorskip("tinympc._core")
+    from tinympc.engine import c_engine
+
+    prob = rocket()
+    s = tinympc.TinyMPC(prob, engine="c", **TIGHT)
+    sol = s.solve(X0)
+    assert sol.polished
+    inside = [k for k in range(prob.N - 1)
+              if 0.25 * sol.u[k, 2] - np.linalg.norm(sol.u[k, :2]) > 1e-3]
+    ws = s.workspace
+    rho, rho_u = s.caches[ws.rho_index].rho, s.caches[ws.rho_index].rho_u
+    right = Polisher(s.problem).polish(ws, rho, s.settings.polish_tol,
+                                       s.settings.polish_refine_iter, rho_u=rho_u)
+    assert right.verified
+    act = right.active
+    u_state = act.u_cones.copy()
+    u_state[inside[0], 0] = CONE_SURFACE
+    wrong = ActiveSet(act.x_upper, act.x_lower, act.x_rows, act.u_upper, act.u_lower,
+                      act.u_rows, act.x_cones, u_state)
+    args = (s.problem, s.caches, ws, s.polisher, rho, s.settings)
+    failed = c_engine.polish(*args, repairs=0, act=wrong)
+    assert not failed.verified and failed.sign_violation > 1e-6
+    fixed = c_engine.polish(*args, repairs=3, act=wrong)
+    assert fixed.verified and np.abs(fixed.u - right.u).max() <= 1e-9 * 15
+    assert np.abs(fixed.duals["u_cone"] - right.duals["u_cone"]).max() <= 1e-7 * max(
+        1.0, np.abs(right.duals["u_cone"]).max())

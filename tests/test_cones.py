@@ -138,9 +138,8 @@ def test_active_cones_agree_with_clarabel(engine):
     # both cones are active somewhere at the optimum (else this tests nothing)
     assert prob.u_cones.violation(0, ur[0]) > -1e-6
     sol = tinympc.TinyMPC(prob, engine=_engine(engine), **TIGHT).solve(X0)
-    # the Python engine polishes on the active cones (Newton steps on their surface); the C
-    # core's polish is linear, so it ends at ADMM's convergence there
-    assert sol.status == "solved" and sol.polished == (engine == "numpy")
+    # polished on the active cones (Newton steps on their surface)
+    assert sol.status == "solved" and sol.polished
     assert np.abs(sol.u - ur).max() <= 1e-6
     assert np.abs(sol.x - xr).max() <= 1e-6
     assert abs(sol.objective - obj) <= 1e-6 * max(1.0, abs(obj))
@@ -278,8 +277,7 @@ def test_per_stage_coefficients_and_stages_without_a_cone():
 
 def test_generated_code_solves_cones_like_the_extension_on_host(tmp_path):
     """Generated C (double) with the rocket's cones: the closed loop of the example program
-    gives, step by step, the extension's statuses, iterations and first inputs (the C core:
-    the Python engine also polishes on active cones, the C core not yet)."""
+    gives, step by step, the Python solver's statuses, iterations and first inputs."""
     from test_codegen import _compare_closed_loop, _need, _records
     from tinympc.codegen import mcu
     _need("host")
@@ -293,7 +291,7 @@ def test_generated_code_solves_cones_like_the_extension_on_host(tmp_path):
         assert "TINY_NO_CONES" not in fh.read()      # the cones' code stays in
     records = _records(mcu.run(mcu.build(folder, "host"), "host"))
     assert len(records) == 6
-    _compare_closed_loop(records, tinympc.TinyMPC(rocket(N=12), engine=_engine("c")), atol=1e-9)
+    _compare_closed_loop(records, tinympc.TinyMPC(rocket(N=12), engine="numpy"), atol=1e-9)
     for _, _, _, u0 in records:
         assert prob.u_cones.violation(0, u0) <= 1e-9 and np.all(u0 <= prob.u_sets.upper[0])
 

@@ -109,8 +109,7 @@ def test_bad_rho_scaling_is_refused(value, message):
 
 def test_generated_code_uses_both_penalties(tmp_path):
     """The generated project carries the inputs' penalty ratio: on the host (double) it runs
-    the extension's iterations and first inputs with rho_scaling="auto" (the C core: the
-    Python engine also polishes this step's active cone, the C core not yet)."""
+    the Python solver's iterations and first inputs with rho_scaling="auto"."""
     from test_codegen import _compare_closed_loop, _need, _records
     from tinympc.codegen import mcu
     _need("host")
@@ -121,5 +120,4 @@ def test_generated_code_uses_both_penalties(tmp_path):
     with open(folder + "/tinympc_data.c") as fh:
         assert ".input_rho_ratio = 6.47" in fh.read()
     records = _records(mcu.run(mcu.build(folder, "host"), "host"))
-    pytest.importorskip("tinympc._core")
-    _compare_closed_loop(records, tinympc.TinyMPC(prob, engine="c", **settings), atol=1e-8)
+    _compare_closed_loop(records, tinympc.TinyMPC(prob, engine="numpy", **settings), atol=1e-8)

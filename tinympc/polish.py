@@ -122,8 +122,10 @@ class ConeTerms:
         stages = state.shape[0]
         self.surface = state == CONE_SURFACE
         self.apex = np.zeros((stages, dim), dtype=bool)
+        self.held = np.zeros((stages, dim), dtype=bool)   # the held cones' components
         for j in range(cones.num_cones):
             self.apex[np.ix_(state[:, j] == CONE_APEX, cones.indices[j])] = True
+            self.held[np.ix_(state[:, j] != CONE_INACTIVE, cones.indices[j])] = True
         self.any = bool(state.any())
         self.eta = np.zeros(state.shape)
         self.lam = np.zeros((stages, dim))
@@ -146,6 +148,7 @@ class ConeTerms:
                             0.0)
         self.lam = np.where(self.apex, lam, 0.0)
         self.linearize(point, self.eta)
+        return point
 
     def gradients(self, V):
         """grad f at ``V`` on the surface cones (rows, zero elsewhere) and ``||V_I||``."""
@@ -276,11 +279,6 @@ class ActiveSet:
         self.key = b"".join([np.packbits(a).tobytes() for a in
                              (x_upper, x_lower, x_rows, u_upper, u_lower, u_rows)]
                             + [self.x_cones.tobytes(), self.u_cones.tobytes()])
-
-    @property
-    def cones_active(self):
-        """Whether a cone is held (then the polish takes Newton steps on its surface)."""
-        return bool(self.x_cones.any() or self.u_cones.any())
 
     def count(self):
         return int(sum(np.count_nonzero(a) for a in (self.x_upper | self.x_lower, self.x_rows,
@@ -452,8 +450,13 @@ class Polisher:
         cu = ConeTerms(prob.u_cones, act.u_cones, prob.m, self.sigma)
         curved = cx.any or cu.any
         if curved:
-            cx.start(ws.zc if len(ws.zc) else ws.z, ws.yc if len(ws.yc) else ws.y, rho, ws.z)
-            cu.start(ws.wc if len(ws.wc) else ws.w, ws.gc if len(ws.gc) else ws.g, rho_u, ws.w)
+            # the Newton steps start from ADMM's slacks, on the held cones from their copy
+            point = cx.start(ws.zc if len(ws.zc) else ws.z, ws.yc if len(ws.yc) else ws.y,
+                             rho, ws.z)
+            st.x_lin[cx.held] = point[cx.held]
+            point = cu.start(ws.wc if len(ws.wc) else ws.w, ws.gc if len(ws.gc) else ws.g,
+                             rho_u, ws.w)
+            st.u_lin[cu.held] = point[cu.held]
         for _ in range(POLISH_NEWTON if curved else 1):
             cache = self._factor(act, cx, cu)
             self._refine(st, cache, act, cx, cu, refine_iter, tol)
@@ -486,8 +489,7 @@ class Polisher:
             # as well (the output's alternating projections, numpy_engine.output_slack).
             np.clip(pu, us.lower, us.upper, out=pu)
             if prob.u_cones:
-                from .engine.numpy_engine import _intersect_cones
-                _intersect_cones(us, prob.u_cones, pu)
+                _into_box_and_cones(us, prob.u_cones, pu)
             result.x = prob.rollout(ws.x0, pu)
         result.cone_terms = (cx, cu)
         return result
@@ -565,6 +567,18 @@ class _RefineState:
         self.hu = np.where(act.u_rows, us.h, 0.0)
         self.sx, self.su = row_penalties(xs, sigma), row_penalties(us, sigma)
         self.work = _Passes(N, n, m, ws.x0)
+
+
+def _into_box_and_cones(sets, cones, u):
+    """Alternating projections of the polished inputs onto the cones and the box (the box
+    exactly, the cones to 1e-12 of the input's size; ``into_box_and_cones`` in C)."""
+    from .engine.numpy_engine import OUTPUT_CONE_TOL, OUTPUT_PROJECTIONS
+
+    for k in range(len(u)):
+        for _ in range(OUTPUT_PROJECTIONS):
+            if cones.violation(k, u[k]) <= OUTPUT_CONE_TOL * max(1.0, _amax(u[k])):
+                break
+            u[k] = np.clip(cones.project(k, u[k])[0], sets.lower[k], sets.upper[k])
 
 
 def repair_active_set(prob, result, tol):

@@ -104,8 +104,9 @@ class PolishArrays:
     ``TINY_POLISH_ARRAYS`` of tinympc_core.h, whose comment says what each holds).
 
     ``fields`` is their order across the binding. Python reads the stage-shaped views
-    ``lam_x, lam_u, eta_x, eta_u, x, u, mu`` (the polished point and its duals) and the
-    masks ``x_upper, x_lower, x_rows, u_upper, u_lower, u_rows`` (views into ``active``).
+    ``lam_x, lam_u, eta_x, eta_u, cone_x, cone_u, x, u, mu`` (the polished point and its
+    duals) and the masks ``x_upper, x_lower, x_rows, u_upper, u_lower, u_rows`` and the
+    cones' states ``x_cones, u_cones`` (at each cone's axis component; views into ``active``).
     """
 
     def __init__(self, problem, layout):
@@ -116,13 +117,14 @@ class PolishArrays:
         for name, count in layout:
             setattr(self, name, np.zeros(count))
         shapes = dict(lam_x=(N, n), lam_u=(N - 1, m), eta_x=(N, px), eta_u=(N - 1, pu),
-                      x=(N, n), u=(N - 1, m), mu=(N, n))
+                      x=(N, n), u=(N - 1, m), mu=(N, n), cone_x=(N, n), cone_u=(N - 1, m))
         for name, shape in shapes.items():
             setattr(self, name, getattr(self, name).reshape(shape))
         views, offset = [], 0
-        for shape in [(N, n), (N, n), (N, px), (N - 1, m), (N - 1, m), (N - 1, pu)]:
+        for shape in [(N, n), (N, n), (N, px), (N - 1, m), (N - 1, m), (N - 1, pu), (N, n),
+                      (N - 1, m)]:
             size = shape[0] * shape[1]
             views.append(self.active[offset:offset + size].reshape(shape))
             offset += size
         (self.x_upper, self.x_lower, self.x_rows, self.u_upper, self.u_lower,
-         self.u_rows) = views
+         self.u_rows, self.x_cones, self.u_cones) = views

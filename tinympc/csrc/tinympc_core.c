@@ -1034,41 +1034,6 @@ typedef struct {
     int tried;         /* the current guess was polished already */
 } polish_state;
 
-/* Whether a cone of one side is guessed active (polish._guess_cones' rule): its copy's
- * multiplier rho |Yc| exceeds the copy's distance to the cone's surface.  (Not "Yc != 0":
- * the copy of a strictly inactive cone keeps a round-off multiplier, (x + yc) - fl(x + yc).) */
-static int cones_guessed_active_side(const tiny_cones *cones, int first, const tiny_float *Zc,
-                                     const tiny_float *Yc, tiny_float rho)
-{
-    const int d = cones->dim;
-    tiny_float c, s, lam;
-    const int *idx;
-    int k, j, i, q;
-    for (k = first; k < cones->stages; ++k) {
-        const long o = (long)k * d;
-        for (j = 0; j < cones->num_cones; ++j) {
-            if (!cone_at(cones, k, j, Zc + o, &c, &idx, &q, &s)) continue;
-            lam = 0;
-            for (i = 0; i <= q; ++i) lam += Yc[o + idx[i]] * Yc[o + idx[i]];
-            lam = rho * TINY_SQRT(lam);
-            if (lam > 0 && (c * Zc[o + idx[q]] - s) / TINY_SQRT(1 + c * c) < lam) return 1;
-        }
-    }
-    return 0;
-}
-
-/* Whether a cone is guessed active: this core's polish is linear, so then no polish is
- * attempted (ADMM's convergence ends the solve); the Python engine's polish also solves on
- * active cones (tinympc.polish.ConeTerms). */
-static int cones_active(const tiny_data *data, const tiny_workspace *ws, tiny_float rho)
-{
-    return (TINY_HAS_CONES(data->x_cones)
-            && cones_guessed_active_side(&data->x_cones, 1, ws->zc, ws->yc, rho))
-           || (TINY_HAS_CONES(data->u_cones)
-               && cones_guessed_active_side(&data->u_cones, 0, ws->wc, ws->gc,
-                                            rho * data->input_rho_ratio));
-}
-
 static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                            tiny_float rho, int converged, polish_state *ps, tiny_info *info)
 {
@@ -1078,7 +1043,6 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     tiny_polish_info pinfo;
     long i;
     int same = ps->have_guess;
-    if (cones_active(data, ws, rho)) return 0;
     tiny_polish_guess(data, ws, rho, pw);
     ps->have_guess = 1;
     for (i = 0; i < pw->active_len; ++i) {
@@ -1179,7 +1143,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
             if (converged) {
                 /* without polishing, or after a polish failed: a tenth of the tolerances,
                  * six times at most (then the iterate is as good as ADMM gets it) */
-                if (!polishing || tighten < TINY_LIT(2e-6) || cones_active(data, ws, rho)) {
+                if (!polishing || tighten < TINY_LIT(2e-6)) {
                     status = TINY_SOLVED;
                     break;
                 }
@@ -1246,6 +1210,326 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
 
 static int is_on(tiny_float v) { return v != 0; }
 
+static tiny_float amax(const tiny_float *a, long len)
+{
+    tiny_float v = 0;
+    long i;
+    for (i = 0; i < len; ++i) v = tiny_max(v, TINY_FABS(a[i]));
+    return v;
+}
+
+/* ---- active cones in the polish (polish.ConeTerms) ---------------------------------- */
+
+/* polish.CONE_APEX_TOL, polish.POLISH_NEWTON */
+#define TINY_CONE_APEX_TOL TINY_LIT(1e-7)
+#define TINY_POLISH_NEWTON 12
+
+/* One side's cones in a polish: the cones, the first stage iterated on, and the side's
+ * states (masks), stationarity terms and linearisation point, each (stages, dim). */
+typedef struct {
+    const tiny_cones *cones;
+    int first;
+    tiny_float *state, *term, *lin;
+} cone_side;
+
+static cone_side cone_side_of(const tiny_data *data, const tiny_polish_workspace *pw,
+                              int inputs)
+{
+    cone_side cs;
+    cs.cones = inputs ? &data->u_cones : &data->x_cones;
+    cs.first = inputs ? 0 : 1;
+    cs.state = inputs ? pw->u_cones : pw->x_cones;
+    cs.term = inputs ? pw->cone_u : pw->cone_x;
+    cs.lin = inputs ? pw->lin_u : pw->lin_x;
+    return cs;
+}
+
+/* Component i < q of the unit vector of v_I (norm s; e_0 where v_I = 0). */
+static tiny_float unit_at(const tiny_float *v, const int *idx, int i, tiny_float s)
+{
+    return s > 0 ? v[idx[i]] / s : (i == 0 ? 1 : 0);
+}
+
+/* Component i <= q of grad f = (n, -c) at v. */
+static tiny_float grad_at(const tiny_float *v, const int *idx, int i, int q, tiny_float s,
+                          tiny_float c)
+{
+    return i < q ? unit_at(v, idx, i, s) : -c;
+}
+
+/* Guess (polish._guess_cones): active where the copy's multiplier exceeds its distance to
+ * the surface, at the apex where the copy is ~0 (scale: the slacks'). */
+static void cone_guess_side(const cone_side *cs, const tiny_float *Zc, const tiny_float *Yc,
+                            tiny_float rho, tiny_float scale)
+{
+    const tiny_cones *cones = cs->cones;
+    const int d = cones->dim;
+    const int *idx;
+    tiny_float c, s, lam, t;
+    int k, j, i, q;
+    zero_vec(cs->state, cones->stages * d);
+    for (k = cs->first; k < cones->stages; ++k) {
+        const long o = (long)k * d;
+        for (j = 0; j < cones->num_cones; ++j) {
+            if (!cone_at(cones, k, j, Zc + o, &c, &idx, &q, &s)) continue;
+            lam = 0;
+            for (i = 0; i <= q; ++i) lam += Yc[o + idx[i]] * Yc[o + idx[i]];
+            lam = rho * TINY_SQRT(lam);
+            t = Zc[o + idx[q]];
+            if (!(lam > 0 && (c * t - s) / TINY_SQRT(1 + c * c) < lam)) continue;
+            cs->state[o + idx[q]] = TINY_SQRT(s * s + t * t) <= TINY_CONE_APEX_TOL * scale
+                                        ? TINY_CONE_APEX : TINY_CONE_SURFACE;
+        }
+    }
+}
+
+/* Whether a side holds a cone. */
+static int cone_held(const cone_side *cs)
+{
+    long i;
+    for (i = 0; i < (long)cs->cones->stages * cs->cones->dim; ++i)
+        if (is_on(cs->state[i])) return 1;
+    return 0;
+}
+
+/* term = eta grad f(v) on a surface cone's components (v, term at the stage). */
+static void cone_set_term(tiny_float *term, const tiny_float *v, const int *idx, int q,
+                          tiny_float s, tiny_float c, tiny_float eta)
+{
+    int i;
+    for (i = 0; i <= q; ++i) term[idx[i]] = eta * grad_at(v, idx, i, q, s, c);
+}
+
+/* The start (ConeTerms.start): the linearisation point is the cones' copy Zc on the held
+ * cones' components (0 at the apex; V where Zc_I = 0), V elsewhere; the multipliers are
+ * ADMM's (rho Yc), projected on grad f at a surface cone. */
+static void cone_start_side(const cone_side *cs, const tiny_float *Zc, const tiny_float *Yc,
+                            tiny_float rho, const tiny_float *V)
+{
+    const tiny_cones *cones = cs->cones;
+    const int d = cones->dim;
+    const int *idx;
+    tiny_float c, s, eta;
+    int k, j, i, q;
+    copy_vec(cs->lin, V, cones->stages * d);
+    zero_vec(cs->term, cones->stages * d);
+    for (k = 0; k < cones->stages; ++k) {
+        const long o = (long)k * d;
+        tiny_float *lin = cs->lin + o;
+        for (j = 0; j < cones->num_cones; ++j) {
+            int st;
+            if (!cone_at(cones, k, j, Zc + o, &c, &idx, &q, &s)) continue;
+            st = (int)cs->state[o + idx[q]];
+            if (st == TINY_CONE_APEX) {
+                for (i = 0; i <= q; ++i) {
+                    lin[idx[i]] = 0;
+                    cs->term[o + idx[i]] = rho * Yc[o + idx[i]];
+                }
+            } else if (st == TINY_CONE_SURFACE) {
+                for (i = 0; i <= q; ++i) lin[idx[i]] = s > 0 || i == q ? Zc[o + idx[i]] : V[o + idx[i]];
+                cone_at(cones, k, j, lin, &c, &idx, &q, &s);
+                eta = 0;
+                for (i = 0; i <= q; ++i) eta += grad_at(lin, idx, i, q, s, c) * rho * Yc[o + idx[i]];
+                cone_set_term(cs->term + o, lin, idx, q, s, c, eta / (1 + c * c));
+            }
+        }
+    }
+}
+
+/* Stage k's weights of the held cones (ConeTerms.weight): the row's penalty
+ * sigma / |grad f|^2 grad f grad f' and the curvature max(eta, 0) (I - n n') / ||v_I|| at a
+ * surface cone, sigma I on an apex cone's components; into M (dim x dim). */
+static void cone_stage_weight(const cone_side *cs, int k, tiny_float *M, tiny_float sigma)
+{
+    const tiny_cones *cones = cs->cones;
+    const int d = cones->dim;
+    const long o = (long)k * d;
+    const tiny_float *lin = cs->lin + o;
+    const int *idx;
+    tiny_float c, s, eta, sr, w, ai, al;
+    int j, i, l, q, st;
+    for (j = 0; j < cones->num_cones; ++j) {
+        if (!cone_at(cones, k, j, lin, &c, &idx, &q, &s)) continue;
+        st = (int)cs->state[o + idx[q]];
+        if (st == TINY_CONE_APEX) {
+            for (i = 0; i <= q; ++i) M[(long)idx[i] * d + idx[i]] += sigma;
+        } else if (st == TINY_CONE_SURFACE) {
+            eta = -cs->term[o + idx[q]] / c;
+            sr = sigma / (1 + c * c);      /* |grad f|^2 = |n|^2 + c^2 */
+            w = eta > 0 ? eta / (s > 0 ? s : 1) : 0;
+            for (i = 0; i <= q; ++i) {
+                ai = grad_at(lin, idx, i, q, s, c);
+                for (l = 0; l <= q; ++l) {
+                    al = grad_at(lin, idx, l, q, s, c);
+                    M[(long)idx[i] * d + idx[l]] += sr * ai * al
+                        + (i < q && l < q ? w * ((i == l ? 1 : 0) - ai * al) : 0);
+                }
+            }
+        }
+    }
+}
+
+/* Multiplier step of the held cones at V (ConeTerms.step); returns the largest residual of
+ * the held rows (grad f(lin)' v; v on an apex cone's components). */
+static tiny_float cone_multiplier_step(const cone_side *cs, const tiny_float *V,
+                                       tiny_float sigma)
+{
+    const tiny_cones *cones = cs->cones;
+    const int d = cones->dim;
+    const int *idx;
+    tiny_float c, s, r, step = 0;
+    int k, j, i, q, st;
+    for (k = 0; k < cones->stages; ++k) {
+        const long o = (long)k * d;
+        for (j = 0; j < cones->num_cones; ++j) {
+            if (!cone_at(cones, k, j, cs->lin + o, &c, &idx, &q, &s)) continue;
+            st = (int)cs->state[o + idx[q]];
+            if (st == TINY_CONE_APEX) {
+                for (i = 0; i <= q; ++i) {
+                    r = V[o + idx[i]];
+                    cs->term[o + idx[i]] += sigma * r;
+                    step = tiny_max(step, TINY_FABS(r));
+                }
+            } else if (st == TINY_CONE_SURFACE) {
+                r = 0;
+                for (i = 0; i <= q; ++i) r += grad_at(cs->lin + o, idx, i, q, s, c) * V[o + idx[i]];
+                cone_set_term(cs->term + o, cs->lin + o, idx, q, s, c,
+                              -cs->term[o + idx[q]] / c + sigma / (1 + c * c) * r);
+                step = tiny_max(step, TINY_FABS(r));
+            }
+        }
+    }
+    return step;
+}
+
+/* Re-linearise at V (ConeTerms.linearize): lin = V, the surface cones' terms eta grad f(V). */
+static void cone_relinearize(const cone_side *cs, const tiny_float *V)
+{
+    const tiny_cones *cones = cs->cones;
+    const int d = cones->dim;
+    const int *idx;
+    tiny_float c, s;
+    int k, j, q;
+    copy_vec(cs->lin, V, cones->stages * d);
+    for (k = 0; k < cones->stages; ++k) {
+        const long o = (long)k * d;
+        for (j = 0; j < cones->num_cones; ++j)
+            if (cone_at(cones, k, j, cs->lin + o, &c, &idx, &q, &s)
+                && (int)cs->state[o + idx[q]] == TINY_CONE_SURFACE)
+                cone_set_term(cs->term + o, cs->lin + o, idx, q, s, c, -cs->term[o + idx[q]] / c);
+    }
+}
+
+/* Complementarity of the held cones at V (ConeTerms.residual): |f(V)| on the surface ones,
+ * |V| on the apex ones' components. */
+static tiny_float cone_residual(const cone_side *cs, const tiny_float *V)
+{
+    const tiny_cones *cones = cs->cones;
+    const int d = cones->dim;
+    const int *idx;
+    tiny_float c, s, res = 0;
+    int k, j, i, q, st;
+    for (k = 0; k < cones->stages; ++k) {
+        const long o = (long)k * d;
+        for (j = 0; j < cones->num_cones; ++j) {
+            if (!cone_at(cones, k, j, V + o, &c, &idx, &q, &s)) continue;
+            st = (int)cs->state[o + idx[q]];
+            if (st == TINY_CONE_APEX)
+                for (i = 0; i <= q; ++i) res = tiny_max(res, TINY_FABS(V[o + idx[i]]));
+            else if (st == TINY_CONE_SURFACE)
+                res = tiny_max(res, TINY_FABS(s - c * V[o + idx[q]]));
+        }
+    }
+    return res;
+}
+
+/* Largest violation of the held cones' multiplier conditions (ConeTerms.sign_violation):
+ * eta >= 0 on the surface, c ||s_I|| <= -s_a at the apex. */
+static tiny_float cone_sign_violation(const cone_side *cs)
+{
+    const tiny_cones *cones = cs->cones;
+    const int d = cones->dim;
+    const int *idx;
+    tiny_float c, s, sign = 0;
+    int k, j, q, st;
+    for (k = 0; k < cones->stages; ++k) {
+        const long o = (long)k * d;
+        for (j = 0; j < cones->num_cones; ++j) {
+            if (!cone_at(cones, k, j, cs->term + o, &c, &idx, &q, &s)) continue;
+            st = (int)cs->state[o + idx[q]];
+            if (st == TINY_CONE_SURFACE)
+                sign = tiny_max(sign, cs->term[o + idx[q]] / c);
+            else if (st == TINY_CONE_APEX)
+                sign = tiny_max(sign, c * s + cs->term[o + idx[q]]);
+        }
+    }
+    return sign;
+}
+
+/* The largest |eta| of a side's surface cones. */
+static tiny_float cone_eta_max(const cone_side *cs)
+{
+    const tiny_cones *cones = cs->cones;
+    const int d = cones->dim;
+    const int *idx;
+    tiny_float c, s, e = 0;
+    int k, j, q;
+    for (k = 0; k < cones->stages; ++k)
+        for (j = 0; j < cones->num_cones; ++j)
+            if (cone_at(cones, k, j, cs->term + (long)k * d, &c, &idx, &q, &s)
+                && (int)cs->state[(long)k * d + idx[q]] == TINY_CONE_SURFACE)
+                e = tiny_max(e, TINY_FABS(cs->term[(long)k * d + idx[q]] / c));
+    return e;
+}
+
+/* One repair of a side's cone states (ConeTerms.repaired); returns 1 if any changed. */
+static int cone_repair_side(const cone_side *cs, const tiny_float *V, tiny_float gtol,
+                            tiny_float ptol)
+{
+    const tiny_cones *cones = cs->cones;
+    const int d = cones->dim;
+    const int *idx;
+    tiny_float c, s, sl;
+    int k, j, q, st, now, changed = 0;
+    for (k = cs->first; k < cones->stages; ++k) {
+        const long o = (long)k * d;
+        for (j = 0; j < cones->num_cones; ++j) {
+            if (!cone_at(cones, k, j, V + o, &c, &idx, &q, &s)) continue;
+            st = now = (int)cs->state[o + idx[q]];
+            if (st == TINY_CONE_SURFACE && -cs->term[o + idx[q]] / c < -gtol) now = 0;
+            if (st == TINY_CONE_APEX) {
+                cone_at(cones, k, j, cs->term + o, &c, &idx, &q, &sl);
+                if (c * sl + cs->term[o + idx[q]] > gtol) now = 0;
+            }
+            if (st == 0 && s - c * V[o + idx[q]] > ptol) now = TINY_CONE_SURFACE;
+            changed |= now != st;
+            cs->state[o + idx[q]] = (tiny_float)now;
+        }
+    }
+    return changed;
+}
+
+/* The polished inputs into the box exactly and the cones to rounding: alternating
+ * projections (polish._into_box_and_cones). */
+static void into_box_and_cones(const tiny_data *data, tiny_float *u)
+{
+    const int m = data->model.m, N = data->model.N;
+    const tiny_sets *us = &data->u_sets;
+    int k, i, round;
+    for (k = 0; k < N - 1; ++k) {
+        tiny_float *uk = u + (long)k * m;
+        for (round = 0; round < TINY_OUTPUT_PROJECTIONS; ++round) {
+            tiny_float scale = 1;
+            for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(uk[i]));
+            if (tiny_cone_violation(&data->u_cones, k, uk) <= TINY_OUTPUT_CONE_TOL * scale)
+                break;
+            tiny_project_cones(&data->u_cones, k, uk);
+            for (i = 0; i < m; ++i)
+                uk[i] = clip1(uk[i], us->lower[(long)k * m + i], us->upper[(long)k * m + i]);
+        }
+    }
+}
+
 /* Guess one block's active masks (polish._guess_block). */
 static void polish_guess_block(const tiny_sets *s, const tiny_float *slack, const tiny_float *dual,
                                const tiny_float *nu, tiny_float rho, int first, tiny_float *upper,
@@ -1284,7 +1568,10 @@ void tiny_polish_bind_masks(tiny_polish_workspace *pw, int n, int m, int N, int 
     pw->u_upper = pw->x_rows + (long)N * px;
     pw->u_lower = pw->u_upper + lu;
     pw->u_rows = pw->u_lower + lu;
+    pw->x_cones = pw->u_rows + (long)(N - 1) * pu;
+    pw->u_cones = pw->x_cones + lx;
     pw->factor_valid = 0;
+    pw->factor_curved = 0;
 }
 
 void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
@@ -1294,6 +1581,21 @@ void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_flo
                        pw->x_rows);
     polish_guess_block(&data->u_sets, ws->w, ws->g, ws->nu_u, rho * data->input_rho_ratio, 0,
                        pw->u_upper, pw->u_lower, pw->u_rows);
+    if (TINY_HAS_CONES(data->x_cones) || TINY_HAS_CONES(data->u_cones)) {
+        const int n = data->model.n, m = data->model.m, N = data->model.N;
+        const tiny_float scale = tiny_max(1, tiny_max(amax(ws->z, (long)N * n),
+                                                      amax(ws->w, (long)(N - 1) * m)));
+        cone_side cs = cone_side_of(data, pw, 0);
+        if (TINY_HAS_CONES(data->x_cones)) cone_guess_side(&cs, ws->zc, ws->yc, rho, scale);
+        else zero_vec(pw->x_cones, N * n);
+        cs = cone_side_of(data, pw, 1);
+        if (TINY_HAS_CONES(data->u_cones))
+            cone_guess_side(&cs, ws->wc, ws->gc, rho * data->input_rho_ratio, scale);
+        else zero_vec(pw->u_cones, (N - 1) * m);
+    } else {
+        zero_vec(pw->x_cones, data->model.N * data->model.n);
+        zero_vec(pw->u_cones, (data->model.N - 1) * data->model.m);
+    }
 }
 
 /* M = W + delta I + sigma (diag of the active box components + G_a' G_a) of stage k. */
@@ -1369,7 +1671,7 @@ static int polish_first_changed(const tiny_data *data, const tiny_polish_workspa
     const tiny_float *qxu = q, *qxl = q + lx, *qxr = q + 2 * lx, *quu = qxr + (long)N * px;
     const tiny_float *qul = quu + lu, *qur = qul + lu;
     int k;
-    if (!pw->factor_valid) return N - 1;
+    if (!pw->factor_valid || pw->factor_curved) return N - 1;
     for (k = N - 1; k >= 0; --k) {
         if (stage_differs(pw->x_upper, qxu, k, n) || stage_differs(pw->x_lower, qxl, k, n)
             || stage_differs(pw->x_rows, qxr, k, px))
@@ -1464,8 +1766,9 @@ static int riccati_stage(const tiny_model *md, int k, const tiny_float *P, tiny_
  * as the coefficient matrix (riccati_stage: A'P, A'(PB), A'(PA)), so a sparse A costs its nonzeros.
  * Returns 0 when an H is not positive definite. */
 static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_float sigma,
-                         tiny_float delta, int k_start)
+                         tiny_float delta, int k_start, int curved)
 {
+    const cone_side cx = cone_side_of(data, pw, 0), cu = cone_side_of(data, pw, 1);
     const tiny_model *md = &data->model;
     const int n = md->n, m = md->m, N = md->N;
     const long nn = (long)n * n;
@@ -1480,6 +1783,8 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
         polish_stage_weight(pw->P ? pw->P + (long)(N - 1) * nn : ping, md->Qf,
                             &data->x_sets, N - 1, pw->x_upper, pw->x_lower, pw->x_rows, sigma,
                             delta);
+        if (curved && TINY_HAS_CONES(data->x_cones))
+            cone_stage_weight(&cx, N - 1, pw->P ? pw->P + (long)(N - 1) * nn : ping, sigma);
     }
     for (k = k_start; k >= 0; --k) {
         const tiny_float *P = pw->P ? pw->P + (long)(k + 1) * nn
@@ -1489,9 +1794,12 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
                                 : pw->P ? pw->P + (long)k * nn : ping + ((N - 1 - k) % 2) * nn;
         polish_stage_weight(H, TINY_MODEL_STAGE(md, R, k, m * m), &data->u_sets, k, pw->u_upper,
                             pw->u_lower, pw->u_rows, sigma, delta);
-        if (Pk)
+        if (curved && TINY_HAS_CONES(data->u_cones)) cone_stage_weight(&cu, k, H, sigma);
+        if (Pk) {
             polish_stage_weight(Pk, TINY_MODEL_STAGE(md, Q, k, nn), &data->x_sets, k,
                                 pw->x_upper, pw->x_lower, pw->x_rows, sigma, delta);
+            if (curved && TINY_HAS_CONES(data->x_cones)) cone_stage_weight(&cx, k, Pk, sigma);
+        }
         if (!riccati_stage(md, k, P, H, pw->K + (long)k * m * n, pw->C1 + (long)k * m * m,
                            pw->Pf + (long)k * n, Pk, pw->scratch))
             return 0;
@@ -1614,14 +1922,6 @@ static void polish_start_multipliers(const tiny_sets *s, const tiny_float *dual,
     }
 }
 
-static tiny_float amax(const tiny_float *a, long len)
-{
-    tiny_float v = 0;
-    long i;
-    for (i = 0; i < len; ++i) v = tiny_max(v, TINY_FABS(a[i]));
-    return v;
-}
-
 /* Largest violation of a block's box and used halfspace rows over stages first.. */
 static tiny_float block_violation(const tiny_sets *s, const tiny_float *V, int first)
 {
@@ -1698,6 +1998,16 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     primal = tiny_max(block_violation(xs, pw->x, 1), block_violation(us, pw->u, 0));
     primal = tiny_max(primal, active_residual(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows));
     primal = tiny_max(primal, active_residual(us, pw->u, pw->u_upper, pw->u_lower, pw->u_rows));
+    if (TINY_HAS_CONES(data->x_cones)) {
+        const cone_side cs = cone_side_of(data, pw, 0);
+        primal = tiny_max(primal, cone_residual(&cs, pw->x));
+        sign = cone_sign_violation(&cs);
+    }
+    if (TINY_HAS_CONES(data->u_cones)) {
+        const cone_side cs = cone_side_of(data, pw, 1);
+        primal = tiny_max(primal, cone_residual(&cs, pw->u));
+        sign = tiny_max(sign, cone_sign_violation(&cs));
+    }
     for (k = 1; TINY_HAS_CONES(data->x_cones) && k < N; ++k)
         primal = tiny_max(primal, tiny_cone_violation(&data->x_cones, k, pw->x + (long)k * n));
     for (k = 0; TINY_HAS_CONES(data->u_cones) && k < N - 1; ++k)
@@ -1716,6 +2026,8 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         for (i = 0; i < n; ++i) gx[i] += ws->q[(long)k * n + i];
         if (k > 0) {
             block_constraint_gradient(xs, k, pw->lam_x, pw->eta_x, cx);
+            if (TINY_HAS_CONES(data->x_cones))
+                for (i = 0; i < n; ++i) cx[i] += pw->cone_x[(long)k * n + i];
             gscale = tiny_max(gscale, amax(gx, n));
             gscale = tiny_max(gscale, amax(cx, n));
         } else {
@@ -1733,6 +2045,8 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         mat_vec(gu, TINY_MODEL_STAGE(md, R, k, m * m), pw->u + (long)k * m, m, m);
         for (i = 0; i < m; ++i) gu[i] += ws->r[(long)k * m + i];
         block_constraint_gradient(us, k, pw->lam_u, pw->eta_u, cu);
+        if (TINY_HAS_CONES(data->u_cones))
+            for (i = 0; i < m; ++i) cu[i] += pw->cone_u[(long)k * m + i];
         gscale = tiny_max(gscale, amax(gu, m));
         gscale = tiny_max(gscale, amax(cu, m));
         mat_t_vec(tmp, TINY_MODEL_STAGE(md, B, k, n * m), pw->mu + (long)(k + 1) * n, n, m);
@@ -1760,7 +2074,9 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
 }
 
 /* The equality-constrained problem on the current masks, then its verification
- * (polish.Polisher.solve_on). Factors unless the masks equal the last factored ones. */
+ * (polish.Polisher.solve_on). Factors unless the masks equal the last factored ones. With
+ * held cones, Newton steps: each re-linearises the cones at the last point, refactors and
+ * refines, until the cones hold with equality to rounding (at most TINY_POLISH_NEWTON). */
 static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                             tiny_polish_workspace *pw, const tiny_polish_settings *st,
                             tiny_polish_info *info)
@@ -1768,22 +2084,15 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     const long lx = (long)N * n, lu = (long)(N - 1) * m;
     const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
+    const tiny_float rho_u = rho * data->input_rho_ratio;
+    const int hx = TINY_HAS_CONES(data->x_cones), hu = TINY_HAS_CONES(data->u_cones);
+    const cone_side cx = cone_side_of(data, pw, 0), cu = cone_side_of(data, pw, 1);
+    const int curved = (hx && cone_held(&cx)) || (hu && cone_held(&cu));
     tiny_cache cache;
     tiny_workspace pass;
     long i;
-    int it;
-    const int k_start = polish_first_changed(data, pw);
-    if (k_start >= 0) {
-        for (i = 0; i < pw->active_len; ++i) pw->active_prev[i] = pw->active[i];
-        pw->factor_valid = polish_factor(data, pw, st->sigma, st->delta, k_start);
-        ++info->factorizations;
-    }
+    int it, newton;
     info->verified = 0;
-    if (!pw->factor_valid) {
-        info->primal_residual = info->dual_residual = info->sign_violation = TINY_INF;
-        info->grad_scale = 1;
-        return;
-    }
     cache.rho = 0;
     cache.k_conv = 0;
     cache.length = N - 1;
@@ -1803,35 +2112,87 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     copy_vec(pw->u_prev, ws->w, (int)lu);
     polish_start_multipliers(xs, ws->y, ws->nu_x, rho, pw->x_upper, pw->x_lower, pw->x_rows,
                              pw->lam_x, pw->eta_x);
-    polish_start_multipliers(us, ws->g, ws->nu_u, rho * data->input_rho_ratio, pw->u_upper, pw->u_lower, pw->u_rows,
+    polish_start_multipliers(us, ws->g, ws->nu_u, rho_u, pw->u_upper, pw->u_lower, pw->u_rows,
                              pw->lam_u, pw->eta_u);
-    for (it = 0; it < st->refine_iter; ++it) {
-        tiny_float step, moved;
-        polish_linear_cost(xs, ws->q, pw->lam_x, pw->eta_x, pw->x_prev, pw->x_upper,
-                           pw->x_lower, pw->x_rows, st->sigma, st->delta, pw->qt);
-        polish_linear_cost(us, ws->r, pw->lam_u, pw->eta_u, pw->u_prev, pw->u_upper,
-                           pw->u_lower, pw->u_rows, st->sigma, st->delta, pw->rt);
-        tiny_backward_pass(data, &cache, &pass);
-        tiny_forward_pass(data, &cache, &pass);
-        step = tiny_max(polish_multiplier_step(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows,
-                                               st->sigma, pw->lam_x, pw->eta_x),
-                        polish_multiplier_step(us, pw->u, pw->u_upper, pw->u_lower, pw->u_rows,
-                                               st->sigma, pw->lam_u, pw->eta_u));
+    zero_vec(pw->cone_x, (int)lx);
+    zero_vec(pw->cone_u, (int)lu);
+    if (curved) {
+        copy_vec(pw->lin_x, ws->z, (int)lx);
+        copy_vec(pw->lin_u, ws->w, (int)lu);
+        if (hx) cone_start_side(&cx, ws->zc, ws->yc, rho, ws->z);
+        if (hu) cone_start_side(&cu, ws->wc, ws->gc, rho_u, ws->w);
+    }
+    for (newton = 0; newton < (curved ? TINY_POLISH_NEWTON : 1); ++newton) {
+        tiny_float moved, cone_res, scale;
+        const int k_start = curved ? N - 1 : polish_first_changed(data, pw);
+        if (k_start >= 0) {
+            for (i = 0; i < pw->active_len; ++i) pw->active_prev[i] = pw->active[i];
+            pw->factor_valid = polish_factor(data, pw, st->sigma, st->delta, k_start, curved);
+            pw->factor_curved = curved;
+            ++info->factorizations;
+        }
+        if (!pw->factor_valid) {
+            info->primal_residual = info->dual_residual = info->sign_violation = TINY_INF;
+            info->grad_scale = 1;
+            return;
+        }
+        for (it = 0; it < st->refine_iter; ++it) {
+            tiny_float step;
+            polish_linear_cost(xs, ws->q, pw->lam_x, pw->eta_x, pw->x_prev, pw->x_upper,
+                               pw->x_lower, pw->x_rows, st->sigma, st->delta, pw->qt);
+            polish_linear_cost(us, ws->r, pw->lam_u, pw->eta_u, pw->u_prev, pw->u_upper,
+                               pw->u_lower, pw->u_rows, st->sigma, st->delta, pw->rt);
+            if (curved && hx) for (i = 0; i < lx; ++i) pw->qt[i] += pw->cone_x[i];
+            if (curved && hu) for (i = 0; i < lu; ++i) pw->rt[i] += pw->cone_u[i];
+            tiny_backward_pass(data, &cache, &pass);
+            tiny_forward_pass(data, &cache, &pass);
+            step = tiny_max(polish_multiplier_step(xs, pw->x, pw->x_upper, pw->x_lower,
+                                                   pw->x_rows, st->sigma, pw->lam_x, pw->eta_x),
+                            polish_multiplier_step(us, pw->u, pw->u_upper, pw->u_lower,
+                                                   pw->u_rows, st->sigma, pw->lam_u, pw->eta_u));
+            if (curved && hx) step = tiny_max(step, cone_multiplier_step(&cx, pw->x, st->sigma));
+            if (curved && hu) step = tiny_max(step, cone_multiplier_step(&cu, pw->u, st->sigma));
+            moved = 0;
+            for (i = 0; i < lx; ++i) moved = tiny_max(moved, TINY_FABS(pw->x[i] - pw->x_prev[i]));
+            for (i = 0; i < lu; ++i) moved = tiny_max(moved, TINY_FABS(pw->u[i] - pw->u_prev[i]));
+            copy_vec(pw->x_prev, pw->x, (int)lx);
+            copy_vec(pw->u_prev, pw->u, (int)lu);
+            if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol
+                    * tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu))))
+                break;
+        }
+        if (!curved) break;
+        /* a cone held with a multiplier of the wrong sign is not active at the optimum: the
+         * verification fails and the repair drops it (Newton does not converge there) */
+        scale = tiny_max(1, tiny_max(amax(ws->q, lx), amax(ws->r, lu)));
+        if (hx) scale = tiny_max(scale, cone_eta_max(&cx));
+        if (hu) scale = tiny_max(scale, cone_eta_max(&cu));
+        if (tiny_max(hx ? cone_sign_violation(&cx) : 0, hu ? cone_sign_violation(&cu) : 0)
+                > st->tol * scale)
+            break;
         moved = 0;
-        for (i = 0; i < lx; ++i) moved = tiny_max(moved, TINY_FABS(pw->x[i] - pw->x_prev[i]));
-        for (i = 0; i < lu; ++i) moved = tiny_max(moved, TINY_FABS(pw->u[i] - pw->u_prev[i]));
-        copy_vec(pw->x_prev, pw->x, (int)lx);
-        copy_vec(pw->u_prev, pw->u, (int)lu);
-        if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol
+        for (i = 0; i < lx; ++i) moved = tiny_max(moved, TINY_FABS(pw->x[i] - pw->lin_x[i]));
+        for (i = 0; i < lu; ++i) moved = tiny_max(moved, TINY_FABS(pw->u[i] - pw->lin_u[i]));
+        cone_res = tiny_max(hx ? cone_residual(&cx, pw->x) : 0, hu ? cone_residual(&cu, pw->u) : 0);
+        if (hx) cone_relinearize(&cx, pw->x);
+        else copy_vec(pw->lin_x, pw->x, (int)lx);
+        if (hu) cone_relinearize(&cu, pw->u);
+        else copy_vec(pw->lin_u, pw->u, (int)lu);
+        if (tiny_max(moved, cone_res) <= TINY_LIT(1e-2) * st->tol
                 * tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu))))
             break;
     }
+    /* the stationarity terms at the point itself: eta grad f(x) */
+    if (curved && hx) cone_relinearize(&cx, pw->x);
+    if (curved && hu) cone_relinearize(&cu, pw->u);
     polish_verify(data, ws, pw, st->tol, info);
     if (info->verified) {
-        /* inputs exactly inside their box (they were to the AL's residual), states rolled
-         * out again; only now, as a clip before the verification would hide a violated
-         * bound behind a stationarity residual that no repair acts on */
+        /* inputs exactly inside their box (they were to the AL's residual) and the cones
+         * (to the Newton steps' residual), states rolled out again; only now, as a clip
+         * before the verification would hide a violated bound behind a stationarity
+         * residual that no repair acts on */
         for (i = 0; i < lu; ++i) pw->u[i] = clip1(pw->u[i], us->lower[i], us->upper[i]);
+        if (hu) into_box_and_cones(data, pw->u);
         copy_vec(pw->x, ws->x0, n);
         for (it = 0; it < N - 1; ++it)
             step_dynamics(data, it, pw->x + (long)it * n, pw->u + (long)it * m,
@@ -1885,6 +2246,14 @@ int tiny_polish(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                                           ptol, pw->x_upper, pw->x_lower, pw->x_rows);
         changed |= polish_repair_block(&data->u_sets, pw->u, pw->lam_u, pw->eta_u, 0, gtol, ptol,
                                        pw->u_upper, pw->u_lower, pw->u_rows);
+        if (TINY_HAS_CONES(data->x_cones)) {
+            const cone_side cs = cone_side_of(data, pw, 0);
+            changed |= cone_repair_side(&cs, pw->x, gtol, ptol);
+        }
+        if (TINY_HAS_CONES(data->u_cones)) {
+            const cone_side cs = cone_side_of(data, pw, 1);
+            changed |= cone_repair_side(&cs, pw->u, gtol, ptol);
+        }
         if (!changed) break;
         polish_solve_on(data, ws, rho, pw, st, info);
     }

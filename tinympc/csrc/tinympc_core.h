@@ -375,7 +375,7 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
     (4 * (n) * (n) + 4 * (m) * (n) + (m) * (m) + 5 * (n) + 3 * (m))
 /* Number of tiny_float of the active masks (tiny_polish_workspace.active). */
 #define TINY_POLISH_ACTIVE(n, m, N, px, pu) \
-    ((N) * (2 * (n) + (px)) + ((N) - 1) * (2 * (m) + (pu)))
+    ((N) * (3 * (n) + (px)) + ((N) - 1) * (3 * (m) + (pu)))
 
 /* The polishing arrays, X(name, count) each in order, count in the dimensions n, m, N,
  * px, pu (identifiers where the list is expanded). This list is the one description of
@@ -383,7 +383,9 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  * from which tinympc.workspace.PolishArrays allocates), generated code's static arrays
  * and the C test driver are all expanded from it.
  *   active, active_prev, guess  the active masks (0/1): x_upper, x_lower (N, n),
- *       x_rows (N, px), u_upper, u_lower (N-1, m), u_rows (N-1, pu), one after the other;
+ *       x_rows (N, px), u_upper, u_lower (N-1, m), u_rows (N-1, pu), then the cones' states
+ *       x_cones (N, n), u_cones (N-1, m) (at each cone's axis component: 0 inactive,
+ *       TINY_CONE_SURFACE, TINY_CONE_APEX; 0 elsewhere), one after the other;
  *       the masks of the last factorisation; the previous termination check's guess
  *   K, C1, Pf      the factorisation of every stage (N-1, m, n), (N-1, m, m), (N-1, n)
  *   P              (N, n, n) the cost-to-go P_k, k = 1..N-1 (row 0 unused): a change of the
@@ -395,6 +397,11 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  *   qt, rt, p, d   the Riccati passes' arrays
  *   x_prev, u_prev (N, n), (N-1, m) the proximal point
  *   mu             (N, n) dynamics duals
+ *   cone_x, cone_u (N, n), (N-1, m) the active cones' stationarity terms (Solution.x_cone_dual):
+ *                  eta (n, -c) on a surface cone's components (eta >= 0 its multiplier,
+ *                  n the unit vector of the linearisation point's v_I), the multiplier
+ *                  vector on an apex cone's
+ *   lin_x, lin_u   (N, n), (N-1, m) the Newton steps' linearisation point
  *   scratch        TINY_POLISH_SCRATCH(n, m) */
 #define TINY_POLISH_ARRAYS(X) \
     X(active, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
@@ -417,6 +424,10 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
     X(x_prev, (N) * (n)) \
     X(u_prev, ((N) - 1) * (m)) \
     X(mu, (N) * (n)) \
+    X(cone_x, (N) * (n)) \
+    X(cone_u, ((N) - 1) * (m)) \
+    X(lin_x, (N) * (n)) \
+    X(lin_u, ((N) - 1) * (m)) \
     X(scratch, TINY_POLISH_SCRATCH(n, m))
 
 #define TINY_POLISH_FIELD(name, count) tiny_float *name;
@@ -427,9 +438,14 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 typedef struct tiny_polish_workspace_s {
     TINY_POLISH_ARRAYS(TINY_POLISH_FIELD)
     long active_len;
-    tiny_float *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows;
+    tiny_float *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows, *x_cones, *u_cones;
     int factor_valid;
+    int factor_curved;   /* the factorisation holds cones' curvature (never reused) */
 } tiny_polish_workspace;
+
+/* A cone's state in the masks x_cones, u_cones (polish.CONE_SURFACE, polish.CONE_APEX). */
+#define TINY_CONE_SURFACE 1
+#define TINY_CONE_APEX 2
 
 /* Point the mask views into pw->active, set active_len and invalidate the factorisation. */
 void tiny_polish_bind_masks(tiny_polish_workspace *pw, int n, int m, int N, int px, int pu);

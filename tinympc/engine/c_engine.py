@@ -217,8 +217,11 @@ def _polish_result(ws, verified, primal, dual, sign, gscale, point=True):
     from ..polish import PolishResult
 
     pa = ws.polish
+    x_cone = pa.cone_x.copy()
+    x_cone[0] = 0.0
     duals = dict(x_box=pa.lam_x.copy(), u_box=pa.lam_u.copy(), x_rows=pa.eta_x.copy(),
-                 u_rows=pa.eta_u.copy(), dynamics=pa.mu.copy())
+                 u_rows=pa.eta_u.copy(), dynamics=pa.mu.copy(), x_cone=x_cone,
+                 u_cone=pa.cone_u.copy())
     x, u = (pa.x.copy(), pa.u.copy()) if point else (None, None)
     return PolishResult(bool(verified), x, u, duals, primal, dual, sign, None, gscale)
 
@@ -235,6 +238,11 @@ def polish(prob, caches, ws, polisher, rho, settings, repairs=None, act=None):
     if act is not None:
         for name in ("x_upper", "x_lower", "x_rows", "u_upper", "u_lower", "u_rows"):
             getattr(pa, name)[...] = getattr(act, name)
+        for cones, states, masks in ((prob.x_cones, act.x_cones, pa.x_cones),
+                                     (prob.u_cones, act.u_cones, pa.u_cones)):
+            masks[...] = 0.0      # a cone's state sits at its axis component
+            for j, idx in enumerate(cones.indices):
+                masks[:, idx[-1]] = states[:, j]
     verified, factored, primal, dual, sign, gscale = core.polish(
         rho, (polisher.sigma, polisher.delta, settings.polish_tol, settings.polish_refine_iter,
               polisher.repairs if repairs is None else repairs), act is None)
