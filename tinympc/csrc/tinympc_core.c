@@ -1034,6 +1034,9 @@ typedef struct {
     int tried;         /* the current guess was polished already */
 } polish_state;
 
+/* Whether the guess holds a cone (defined with the cones' polish steps below). */
+static int polish_holds_cones(const tiny_data *data, const tiny_polish_workspace *pw);
+
 static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                            tiny_float rho, int converged, polish_state *ps, tiny_info *info)
 {
@@ -1055,7 +1058,8 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
         ps->stable = 0;
         ps->tried = 0;
     }
-    if (ps->tried || !(converged || (st->polish_stable > 0 && ps->stable >= st->polish_stable)))
+    if (ps->tried || !(converged || (st->polish_stable > 0 && ps->stable >= st->polish_stable
+                                     && !polish_holds_cones(data, pw))))
         return 0;
     ps->tried = 1;
     pst.sigma = st->polish_sigma;
@@ -1290,6 +1294,16 @@ static int cone_held(const cone_side *cs)
     for (i = 0; i < (long)cs->cones->stages * cs->cones->dim; ++i)
         if (is_on(cs->state[i])) return 1;
     return 0;
+}
+
+/* Whether the guess holds a cone: then a polish is tried only once ADMM has converged (an
+ * early stable guess of a curved boundary is rarely right, and each wrong one costs Newton
+ * steps and repairs: measured on the rocket, 5 attempts and 14.7 ms instead of 250 us). */
+static int polish_holds_cones(const tiny_data *data, const tiny_polish_workspace *pw)
+{
+    const cone_side cx = cone_side_of(data, pw, 0), cu = cone_side_of(data, pw, 1);
+    return (TINY_HAS_CONES(data->x_cones) && cone_held(&cx))
+           || (TINY_HAS_CONES(data->u_cones) && cone_held(&cu));
 }
 
 /* term = eta grad f(v) on a surface cone's components (v, term at the stage). */

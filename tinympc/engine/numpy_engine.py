@@ -301,7 +301,10 @@ class _PolishAtChecks:
             self.stable += 1
         else:
             self.key, self.stable, self.tried = act.key, 0, False
-        if self.tried or not (converged or (st.polish_stable > 0
+        # A guess holding a cone is tried only once ADMM has converged (polish_holds_cones
+        # in the C core: an early stable guess of a curved boundary is rarely right).
+        holds_cones = bool(act.x_cones.any() or act.u_cones.any())
+        if self.tried or not (converged or (st.polish_stable > 0 and not holds_cones
                                             and self.stable >= st.polish_stable)):
             return None
         self.tried = True
