@@ -2,18 +2,20 @@
 
 ``python -m tinympc bench --cones [--quick] [--states K] [--doc docs/cones.md]``
 
-The family is the official rocket-landing model (:mod:`tinympc.experiments.rocket`,
+Two families: the official rocket-landing model (:mod:`tinympc.experiments.rocket`,
 "feasible" configuration: thrust cone, glide-slope cone, box, gravity in the affine term,
-N = 20) from ``K`` feasible initial states drawn around the example's start (draws outside
-the stage-1 set or that the reference finds infeasible are skipped). Each solver solves the
-same SOCP from each state, cold:
+N = 20), whose cones are inactive at these optima, and the same with a thrust cone of
+coefficient :data:`ACTIVE_THRUST_CONE` (0.05), active on the first stages; each from ``K``
+feasible initial states drawn around the example's start (draws outside the stage-1 set or
+that the reference finds infeasible are skipped, at most 10 K draws). Each solver solves the same SOCP from
+each state, cold:
 
 - TinyMPC natively (C core, ``rho_scaling="auto"``) at its default tolerances (1e-3), at
   1e-6 and at 1e-8;
 - Clarabel (default tolerances) and SCS (eps 1e-6) through CVXPY with Parameters, timed by
   their own ``solve_time`` (CVXPY's canonicalization excluded, so the peers get their
   best case);
-- the reference: Clarabel at 1e-12.
+- the reference: Clarabel at 1e-14 with a small static regularisation (1e-12).
 
 It reports per solver the median and p99 solve time, the first input's error against the
 reference (median, p99), the statuses, and the time ratio to TinyMPC at matched accuracy
@@ -27,6 +29,9 @@ import warnings
 import numpy as np
 
 from . import report
+
+#: The thrust cone's coefficient of the family with an active cone (the example's: 0.25).
+ACTIVE_THRUST_CONE = 0.05
 
 #: Marker lines of the table in a document (``--doc``).
 DOC_BEGIN = "<!-- bench cones results begin -->"
@@ -67,20 +72,24 @@ class _CvxpyPeer:
         return (u[0] if u is not None else None), self.ref.problem.status, stats.solve_time
 
 
-def measure(K, seed=0):
-    """Rows of the table (one per solver) for ``K`` initial states."""
+def measure(K, seed=0, thrust_cone=None):
+    """Rows of the table (one per solver) for ``K`` initial states (``thrust_cone``: the
+    thrust cone's coefficient, default the example's)."""
     from .. import TinyMPC
     from ..experiments import rocket
 
     cfg = rocket.CONFIGS["feasible"]
-    prob = rocket.problem(**cfg)
+    prob = rocket.problem(**cfg, thrust_cone=thrust_cone or rocket.THRUST_CONE)
     x_ref = rocket.reference_trajectory(0, cfg["horizon"])
     prob.set_references(x_ref=x_ref)
-    reference = _CvxpyPeer(prob, "CLARABEL", tol_gap_abs=1e-12, tol_gap_rel=1e-12,
-                           tol_feas=1e-12, max_iter=500)
+    # Clarabel as tightly as it goes (at 1e-12 and its default regularisation its inputs
+    # are 1e-10..3e-10 off the tighter point's on the active-cone family)
+    reference = _CvxpyPeer(prob, "CLARABEL", tol_gap_abs=1e-14, tol_gap_rel=1e-14,
+                           tol_feas=1e-14, tol_ktratio=1e-10,
+                           static_regularization_constant=1e-12, max_iter=1000)
     # feasible initial states only (the reference optimal): K of them
     X0, refs = [], []
-    for x0 in initial_states(4 * K, seed):
+    for x0 in initial_states(10 * K, seed):
         if prob.state_violation(0, x0)[0] > 0:   # x_1 = x0 must meet the stage-1 set
             continue
         ref = reference(x0, x_ref)
@@ -168,8 +177,14 @@ def main(argv=None):
     K = options.states or (10 if options.quick else 100)
     if K < 1:
         p.error("--states: must be at least 1")
-    rows = measure(K, options.seed)
-    lines = [format_table(rows), "", *targets(rows)]
+    lines = []
+    for title, cone in (("The official rocket (thrust cone 0.25: the cones inactive at the "
+                         "optima)", None),
+                        (f"Thrust cone {ACTIVE_THRUST_CONE} (active on the first stages)",
+                         ACTIVE_THRUST_CONE)):
+        rows = measure(K, options.seed, cone)
+        lines += [f"**{title}**", "", format_table(rows), "", *targets(rows), ""]
+    lines = lines[:-1]
     print("\n".join(lines))
     if options.doc:
         head = (f"Written by `python -m tinympc bench --cones --doc` ({K} initial states of "

@@ -52,8 +52,10 @@ def dynamics():
     return A, B, f
 
 
-def problem(u_ref_z=HOVER_THRUST, horizon=N, u_min=(-10.0, -10.0, -10.0)):
-    """The example's MPC problem with thrust and glide-slope cones (:class:`MPCProblem`)."""
+def problem(u_ref_z=HOVER_THRUST, horizon=N, u_min=(-10.0, -10.0, -10.0),
+            thrust_cone=THRUST_CONE):
+    """The example's MPC problem with thrust and glide-slope cones (:class:`MPCProblem`);
+    ``thrust_cone``: the thrust cone's coefficient (the example's 0.25 by default)."""
     from ..problem import MPCProblem
 
     A, B, f = dynamics()
@@ -63,7 +65,7 @@ def problem(u_ref_z=HOVER_THRUST, horizon=N, u_min=(-10.0, -10.0, -10.0)):
     return MPCProblem(A, B, Q, 2.0 * np.eye(3), horizon, Qf=Q, f=f,
                       x_min=[-5, -5, -0.5, -10, -10, -20], x_max=[5, 5, 100, 10, 10, 20],
                       u_min=list(u_min), u_max=[105, 105, 105], u_ref=u_ref,
-                      u_cones=[([0, 1, 2], THRUST_CONE)], x_cones=[([0, 1, 2], GLIDE_CONE)])
+                      u_cones=[([0, 1, 2], thrust_cone)], x_cones=[([0, 1, 2], GLIDE_CONE)])
 
 
 def reference_trajectory(step, horizon=N):
@@ -90,12 +92,12 @@ class ClarabelReference:
                      + 0.5 * cp.quad_form(u[k] - ur[k], prob.R))
             cons += [x[k + 1] == prob.A @ x[k] + prob.B @ u[k] + prob.f,
                      u[k] >= prob.u_sets.lower[k], u[k] <= prob.u_sets.upper[k],
-                     cp.norm(u[k, :2]) <= THRUST_CONE * u[k, 2]]
+                     cp.norm(u[k, :2]) <= prob.u_cones.coef[k, 0] * u[k, 2]]
             if k > 0:
                 cons += [x[k] >= prob.x_sets.lower[k], x[k] <= prob.x_sets.upper[k],
-                         cp.norm(x[k, :2]) <= GLIDE_CONE * x[k, 2]]
+                         cp.norm(x[k, :2]) <= prob.x_cones.coef[k, 0] * x[k, 2]]
         cons += [x[K - 1] >= prob.x_sets.lower[K - 1], x[K - 1] <= prob.x_sets.upper[K - 1],
-                 cp.norm(x[K - 1, :2]) <= GLIDE_CONE * x[K - 1, 2]]
+                 cp.norm(x[K - 1, :2]) <= prob.x_cones.coef[K - 1, 0] * x[K - 1, 2]]
         self.u = u
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
