@@ -1034,8 +1034,9 @@ typedef struct {
     int tried;         /* the current guess was polished already */
 } polish_state;
 
-/* Whether the guess holds a cone (defined with the cones' polish steps below). */
-static int polish_holds_cones(const tiny_data *data, const tiny_polish_workspace *pw);
+/* The cones' part of the guess; whether it holds a cone (with the polish's steps below). */
+static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                              tiny_polish_workspace *pw, int write);
 
 static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                            tiny_float rho, int converged, polish_state *ps, tiny_info *info)
@@ -1046,6 +1047,14 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     tiny_polish_info pinfo;
     long i;
     int same = ps->have_guess;
+    /* a guess holding a cone is tried only once ADMM has converged (an early stable guess
+     * of a curved boundary is rarely right, and each wrong one costs Newton steps and
+     * repairs: measured on the rocket, 5 attempts and 14.7 ms instead of 250 us); before,
+     * the rest of the guess is not needed (and the next one starts a new count) */
+    if (!converged && polish_guess_cones(data, ws, rho, pw, 0)) {
+        ps->have_guess = 0;
+        return 0;
+    }
     tiny_polish_guess(data, ws, rho, pw);
     ps->have_guess = 1;
     for (i = 0; i < pw->active_len; ++i) {
@@ -1058,8 +1067,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
         ps->stable = 0;
         ps->tried = 0;
     }
-    if (ps->tried || !(converged || (st->polish_stable > 0 && ps->stable >= st->polish_stable
-                                     && !polish_holds_cones(data, pw))))
+    if (ps->tried || !(converged || (st->polish_stable > 0 && ps->stable >= st->polish_stable)))
         return 0;
     ps->tried = 1;
     pst.sigma = st->polish_sigma;
@@ -1262,16 +1270,19 @@ static tiny_float grad_at(const tiny_float *v, const int *idx, int i, int q, tin
 }
 
 /* Guess (polish._guess_cones): active where the copy's multiplier exceeds its distance to
- * the surface, at the apex where the copy is ~0 (scale: the slacks'). */
-static void cone_guess_side(const cone_side *cs, const tiny_float *Zc, const tiny_float *Yc,
-                            tiny_float rho, tiny_float scale)
+ * the surface, at the apex where the copy is ~0 (scale: the slacks'). Into the side's
+ * states with ``write``; else only whether a cone is active (the first one ends the scan).
+ * Returns whether a cone is active. */
+static int cone_guess_side(const cone_side *cs, const tiny_float *Zc, const tiny_float *Yc,
+                           tiny_float rho, const tiny_workspace *ws, int n, int m, int N,
+                           tiny_float *scale, int write)
 {
     const tiny_cones *cones = cs->cones;
     const int d = cones->dim;
     const int *idx;
     tiny_float c, s, lam, t;
-    int k, j, i, q;
-    zero_vec(cs->state, cones->stages * d);
+    int k, j, i, q, found = 0;
+    if (write) zero_vec(cs->state, cones->stages * d);
     for (k = cs->first; k < cones->stages; ++k) {
         const long o = (long)k * d;
         for (j = 0; j < cones->num_cones; ++j) {
@@ -1281,10 +1292,16 @@ static void cone_guess_side(const cone_side *cs, const tiny_float *Zc, const tin
             lam = rho * TINY_SQRT(lam);
             t = Zc[o + idx[q]];
             if (!(lam > 0 && (c * t - s) / TINY_SQRT(1 + c * c) < lam)) continue;
-            cs->state[o + idx[q]] = TINY_SQRT(s * s + t * t) <= TINY_CONE_APEX_TOL * scale
+            if (!write) return 1;
+            found = 1;
+            if (*scale < 0)    /* the slacks' scale, computed once it is needed */
+                *scale = tiny_max(1, tiny_max(amax(ws->z, (long)N * n),
+                                              amax(ws->w, (long)(N - 1) * m)));
+            cs->state[o + idx[q]] = TINY_SQRT(s * s + t * t) <= TINY_CONE_APEX_TOL * *scale
                                         ? TINY_CONE_APEX : TINY_CONE_SURFACE;
         }
     }
+    return found;
 }
 
 /* Whether a side holds a cone. */
@@ -1296,15 +1313,6 @@ static int cone_held(const cone_side *cs)
     return 0;
 }
 
-/* Whether the guess holds a cone: then a polish is tried only once ADMM has converged (an
- * early stable guess of a curved boundary is rarely right, and each wrong one costs Newton
- * steps and repairs: measured on the rocket, 5 attempts and 14.7 ms instead of 250 us). */
-static int polish_holds_cones(const tiny_data *data, const tiny_polish_workspace *pw)
-{
-    const cone_side cx = cone_side_of(data, pw, 0), cu = cone_side_of(data, pw, 1);
-    return (TINY_HAS_CONES(data->x_cones) && cone_held(&cx))
-           || (TINY_HAS_CONES(data->u_cones) && cone_held(&cu));
-}
 
 /* term = eta grad f(v) on a surface cone's components (v, term at the stage). */
 static void cone_set_term(tiny_float *term, const tiny_float *v, const int *idx, int q,
@@ -1588,6 +1596,30 @@ void tiny_polish_bind_masks(tiny_polish_workspace *pw, int n, int m, int N, int 
     pw->factor_curved = 0;
 }
 
+/* The cones' part of the guess (polish._guess_cones): into the masks x_cones, u_cones with
+ * ``write``, else only whether a cone is guessed active (cheaper: the first ends the scan);
+ * returns whether one is. */
+static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                              tiny_polish_workspace *pw, int write)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    tiny_float scale = -1;
+    int found = 0;
+    cone_side cs = cone_side_of(data, pw, 0);
+    if (TINY_HAS_CONES(data->x_cones))
+        found = cone_guess_side(&cs, ws->zc, ws->yc, rho, ws, n, m, N, &scale, write);
+    else if (write)
+        zero_vec(pw->x_cones, N * n);
+    if (found && !write) return 1;
+    cs = cone_side_of(data, pw, 1);
+    if (TINY_HAS_CONES(data->u_cones))
+        found |= cone_guess_side(&cs, ws->wc, ws->gc, rho * data->input_rho_ratio, ws, n, m, N,
+                                 &scale, write);
+    else if (write)
+        zero_vec(pw->u_cones, (N - 1) * m);
+    return found;
+}
+
 void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                        tiny_polish_workspace *pw)
 {
@@ -1595,21 +1627,7 @@ void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_flo
                        pw->x_rows);
     polish_guess_block(&data->u_sets, ws->w, ws->g, ws->nu_u, rho * data->input_rho_ratio, 0,
                        pw->u_upper, pw->u_lower, pw->u_rows);
-    if (TINY_HAS_CONES(data->x_cones) || TINY_HAS_CONES(data->u_cones)) {
-        const int n = data->model.n, m = data->model.m, N = data->model.N;
-        const tiny_float scale = tiny_max(1, tiny_max(amax(ws->z, (long)N * n),
-                                                      amax(ws->w, (long)(N - 1) * m)));
-        cone_side cs = cone_side_of(data, pw, 0);
-        if (TINY_HAS_CONES(data->x_cones)) cone_guess_side(&cs, ws->zc, ws->yc, rho, scale);
-        else zero_vec(pw->x_cones, N * n);
-        cs = cone_side_of(data, pw, 1);
-        if (TINY_HAS_CONES(data->u_cones))
-            cone_guess_side(&cs, ws->wc, ws->gc, rho * data->input_rho_ratio, scale);
-        else zero_vec(pw->u_cones, (N - 1) * m);
-    } else {
-        zero_vec(pw->x_cones, data->model.N * data->model.n);
-        zero_vec(pw->u_cones, (data->model.N - 1) * data->model.m);
-    }
+    polish_guess_cones(data, ws, rho, pw, 1);
 }
 
 /* M = W + delta I + sigma (diag of the active box components + G_a' G_a) of stage k. */

@@ -297,14 +297,17 @@ class _PolishAtChecks:
 
         st = self.settings
         act = guess_active_set(self.prob, ws, rho, rho_u)
+        if not converged and (act.x_cones.any() or act.u_cones.any()):
+            # A guess holding a cone is tried only once ADMM has converged (an early stable
+            # guess of a curved boundary is rarely right, and each wrong one costs Newton
+            # steps and repairs); the next guess starts a new count (polish_at_check in C).
+            self.key = None
+            return None
         if act.key == self.key:
             self.stable += 1
         else:
             self.key, self.stable, self.tried = act.key, 0, False
-        # A guess holding a cone is tried only once ADMM has converged (polish_holds_cones
-        # in the C core: an early stable guess of a curved boundary is rarely right).
-        holds_cones = bool(act.x_cones.any() or act.u_cones.any())
-        if self.tried or not (converged or (st.polish_stable > 0 and not holds_cones
+        if self.tried or not (converged or (st.polish_stable > 0
                                             and self.stable >= st.polish_stable)):
             return None
         self.tried = True
