@@ -274,8 +274,9 @@ def test_equality_constraints_hold_exactly_at_the_stated_optimum(engine):
     """set_equality_constraints: the cart's velocity pinned to 0.1 at x_2..x_N and u's
     combination with it; the answer is Clarabel's on the stated problem and meets the
     equalities to the polish's tolerance; the inequalities set before are kept."""
-    # (as a pair of opposite rows the equality slows ADMM and the first polishes: measured
-    # polished at iteration 2673, max_iter_reached at the official default of 1000)
+    # (each equality is a pair of opposite rows; the polish holds the pair as one equality
+    # row with a sign-free multiplier: polished at iteration 3; guessed as two rows it
+    # flickered between them and polished at iteration 2673)
     prob = _official(engine=engine, abs_pri_tol=1e-6, abs_dua_tol=1e-6, max_iter=20000)
     prob.set_linear_constraints(np.array([[0.0, 0.0, 1.0, 0.0]]), np.array([0.2]), None, None)
     Aeq = np.array([[0.0, 1.0, 0.0, 0.0]])
@@ -288,6 +289,7 @@ def test_equality_constraints_hold_exactly_at_the_stated_optimum(engine):
         np.array([0.2, 0.1, -0.1])))
     status, _, u_ref, _, _ = clarabel_reference(ref, x0)
     assert status == "solved" and sol.status == "solved" and sol.polished
+    assert sol.native.iterations <= 10
     assert np.max(np.abs(sol["controls_all"] - u_ref)) <= 1e-6
     assert np.max(np.abs(sol["states_all"][1:] @ Aeq.T - 0.1)) <= 1e-9
     assert prob.problem.x_sets.num_halfspaces == 3      # the inequality and the pair

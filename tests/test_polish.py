@@ -415,3 +415,69 @@ def test_polish_stable_must_be_a_non_negative_integer(value):
     assert info.value.argument == "polish_stable"
     assert str(info.value).startswith("polish_stable: must be a non-negative integer")
     assert tinympc.Settings(polish_stable=0).polish_stable == 0
+
+
+# ------------------------------------------------------- equalities as twin rows
+def test_twin_rows_are_found_in_any_order():
+    from tinympc.polish import equality_rows, twin_rows
+    from tinympc.sets import StageSets
+
+    G = np.array([[1.0, 2.0], [0.0, 1.0], [-1.0, -2.0], [0.0, -1.0], [1.0, 0.0]])
+    h = np.array([0.5, 1.0, -0.5, 2.0, np.inf])   # rows 0/2 a pair; 1/3 not (h differs)
+    sets = StageSets("x", 3, 2, halfspaces=(G, h))
+    twin = twin_rows(sets)
+    assert twin.tolist() == [[2, -1, 0, -1, -1]] * 3
+    equal, second = equality_rows(sets)
+    assert equal[0].tolist() == [True, False, False, False, False]
+    assert second[0].tolist() == [False, False, True, False, False]
+
+
+@pytest.mark.parametrize("engine", ["numpy", "c"])
+@pytest.mark.parametrize("p0", [1.0, -1.0])
+def test_equality_pair_is_one_sign_free_row(engine, p0):
+    """x_k[1] = 0.3 as the pair x[1] <= 0.3, -x[1] <= -0.3: the polish holds it as one
+    equality with a multiplier of either sign (from p0 = 1 the optimum presses the velocity
+    down against x[1] >= 0.3, from p0 = -1 up against x[1] <= 0.3) and returns the pair's
+    multipliers in the rows' convention (>= 0, on the row pressed against); the optimum is
+    Clarabel's."""
+    if engine == "c":
+        pytest.importorskip("tinympc._core")
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    G = np.array([[0.0, 1.0], [0.0, -1.0]])
+    prob = tinympc.MPCProblem(A, B, np.eye(2), 0.1 * np.eye(1), 15, u_min=-5.0, u_max=5.0,
+                              x_halfspaces=(G, np.array([0.3, -0.3])))
+    x0 = np.array([p0, 0.3])               # x_1 = x0 meets the stage-1 equality too
+    sol = tinympc.TinyMPC(prob, engine=engine, eps_abs=1e-6, eps_rel=1e-6,
+                          max_iter=20000).solve(x0)
+    assert sol.status == "solved" and sol.polished
+    assert sol.iterations <= 10            # (as two rows the guess flickered between them)
+    assert np.max(np.abs(sol.x[1:, 1] - 0.3)) <= 1e-9
+    status, xr, ur, obj, _ = clarabel_reference(prob, x0)
+    assert status == "solved" and np.max(np.abs(sol.u - ur)) <= 1e-6
+    d = sol.x_halfspace_dual[1:]
+    assert np.all(d >= 0.0) and np.all(np.minimum(d[:, 0], d[:, 1]) == 0.0)
+    pressed = 1 if p0 > 0 else 0
+    assert d[:, pressed].sum() > 1.0 and np.all(d[:, 1 - pressed] == 0.0)
+
+
+def test_guess_holds_the_first_row_of_a_pair_and_never_its_twin():
+    """From p0 = 1 ADMM's multiplier sits on the twin row (-x[1] <= -0.3); the guess holds
+    the pair's first row instead (at every stage but x_1), and the polish starts it from the
+    pair's folded multiplier nu_0 - nu_1 (negative here)."""
+    from tinympc.polish import _pair_multipliers, guess_active_set
+
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    G = np.array([[0.0, 1.0], [0.0, -1.0]])
+    prob = tinympc.MPCProblem(A, B, np.eye(2), 0.1 * np.eye(1), 15, u_min=-5.0, u_max=5.0,
+                              x_halfspaces=(G, np.array([0.3, -0.3])))
+    s = tinympc.TinyMPC(prob, engine="numpy", polishing=False, max_iter=200)
+    s.solve(np.array([1.0, 0.3]))
+    ws = s.workspace
+    assert np.all(ws.nu_x[1:, 1] > 0.0)            # ADMM's multiplier: on the twin row
+    act = guess_active_set(s.problem, ws, s.caches[ws.rho_index].rho)
+    assert act.x_rows[1:, 0].all() and not act.x_rows[:, 1].any() and not act.x_rows[0].any()
+    folded = _pair_multipliers(s.problem.x_sets, ws.nu_x)
+    assert np.allclose(folded[1:, 0], ws.nu_x[1:, 0] - ws.nu_x[1:, 1])
+    assert np.all(folded[1:, 0] < 0.0)

@@ -226,7 +226,9 @@ class OfficialConstraints:
         official's ``set_linear_constraints`` with the pair overwrites them): equalities are
         a family of their own. Each equality row enters the halfspace set as the pair
         ``a'v <= b``, ``-a'v <= -b``, whose intersection with the box is projected exactly,
-        so the answer meets the equality to the polish's tolerance (and ADMM's without it).
+        so the answer meets the equality to the polish's tolerance (and ADMM's without it);
+        the polish holds each pair as one equality row with a sign-free multiplier
+        (:func:`tinympc.polish.twin_rows`).
         """
         x = _rows("Aeq_x", Aeq_x, "beq_x", beq_x, self.n)
         u = _rows("Aeq_u", Aeq_u, "beq_u", beq_u, self.m)

@@ -286,6 +286,40 @@ class ActiveSet:
                                                       self.x_cones, self.u_cones)))
 
 
+def twin_rows(sets):
+    """Each halfspace row's twin, (stages, p) indices (-1: none): the rows ``g'v <= h`` and
+    ``-g'v <= -h`` of an equality ``g'v = h`` stated as a pair (as
+    :meth:`tinympc.compat.TinyMPC.set_equality_constraints` does). The polish holds the first
+    row of a pair always, with a multiplier of either sign, and never its twin (the pair is
+    one equality: guessing it as two rows made the guess flicker between them).
+
+    Cached on the sets (replaced, never mutated, by ``update``)."""
+    twin = sets.__dict__.get("_polish_twins")
+    if twin is not None:
+        return twin
+    p = sets.num_halfspaces
+    twin = np.full((sets.stages, p), -1, dtype=np.intp)
+    for k in range(sets.stages):
+        G, h = sets.G[k], sets.h[k]
+        for i in range(p):
+            if twin[k, i] >= 0 or not np.isfinite(h[i]):
+                continue
+            for j in np.flatnonzero((h == -h[i]) & (twin[k] < 0))[:]:
+                if j > i and np.array_equal(G[j], -G[i]):
+                    twin[k, i], twin[k, j] = j, i
+                    break
+    sets.__dict__["_polish_twins"] = twin
+    return twin
+
+
+def equality_rows(sets):
+    """``(equal, twin_of)`` masks (stages, p): the first rows of twin pairs (held, sign-free)
+    and their twins (never held); see :func:`twin_rows`."""
+    twin = twin_rows(sets)
+    index = np.arange(sets.num_halfspaces)
+    return twin > index, (twin >= 0) & (twin < index)
+
+
 def _guess_block(sets, slack, dual, nu, rho, first):
     """Active masks of one block (states or inputs) by OSQP's rule (see the module doc)."""
     eta = rho * nu
@@ -302,6 +336,8 @@ def _guess_block(sets, slack, dual, nu, rho, first):
         gap = sets.h - np.einsum("kpd,kd->kp", sets.G, slack)
         with np.errstate(invalid="ignore"):
             rows = np.isfinite(sets.h) & (gap < eta)
+        equal, twin = equality_rows(sets)
+        rows = (rows | equal) & ~twin
     else:
         rows = np.zeros((sets.stages, 0), dtype=bool)
     upper[:first] = lower[:first] = False
@@ -544,6 +580,16 @@ class Polisher:
                 break
 
 
+def _pair_multipliers(sets, nu):
+    """ADMM's row multipliers with a twin pair's folded onto its first row (nu_i - nu_twin:
+    the pair's G' nu is g (nu_i - nu_twin))."""
+    if not sets.num_halfspaces:
+        return nu
+    twin = twin_rows(sets)
+    equal, _ = equality_rows(sets)
+    return np.where(equal, nu - np.take_along_axis(nu, np.maximum(twin, 0), axis=1), nu)
+
+
 class _RefineState:
     """The point and multipliers of a polish in progress (from ADMM's in ``ws``) and the
     active rows' data."""
@@ -561,8 +607,8 @@ class _RefineState:
                                                       if xs.num_halfspaces else 0.0)), 0.0)
         self.lam_u = np.where(self.bu, rho_u * (ws.g - (np.einsum("kpm,kp->km", us.G, ws.nu_u)
                                                         if us.num_halfspaces else 0.0)), 0.0)
-        self.eta_x = np.where(act.x_rows, rho * ws.nu_x, 0.0)
-        self.eta_u = np.where(act.u_rows, rho_u * ws.nu_u, 0.0)
+        self.eta_x = np.where(act.x_rows, rho * _pair_multipliers(xs, ws.nu_x), 0.0)
+        self.eta_u = np.where(act.u_rows, rho_u * _pair_multipliers(us, ws.nu_u), 0.0)
         self.hx = np.where(act.x_rows, xs.h, 0.0)
         self.hu = np.where(act.u_rows, us.h, 0.0)
         self.sx, self.su = row_penalties(xs, sigma), row_penalties(us, sigma)
@@ -603,7 +649,9 @@ def repair_active_set(prob, result, tol):
             lo = (lower & (fixed | (lam <= gtol))) | (V < sets.lower - ptol)
             if sets.num_halfspaces:
                 gap = np.einsum("kpd,kd->kp", sets.G, V) - sets.h
-                rw = (rows & (eta >= -gtol)) | (np.isfinite(sets.h) & (gap > ptol))
+                equal, twin = equality_rows(sets)
+                rw = (rows & ((eta >= -gtol) | equal)) | (np.isfinite(sets.h) & (gap > ptol))
+                rw = (rw | equal) & ~twin
             else:
                 rw = rows
         up[:first] = lo[:first] = False
@@ -728,6 +776,17 @@ def active_residual(prob, x, u, act):
     return res
 
 
+def split_pair_multipliers(sets, eta):
+    """A twin pair's sign-free multiplier on its first row as the two rows' multipliers
+    (>= 0): a negative one goes to the twin."""
+    twin = twin_rows(sets)
+    equal, _ = equality_rows(sets)
+    out = np.where(equal, np.maximum(eta, 0.0), eta)
+    k, i = np.nonzero(equal & (eta < 0.0))
+    out[k, twin[k, i]] = -eta[k, i]
+    return out
+
+
 def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     """Check the KKT conditions of the stated problem at a polished point (see module doc):
     feasibility, the active constraints held with equality (complementarity), stationarity
@@ -747,13 +806,19 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
         only_up, only_lo = upper & ~lower, lower & ~upper
         sign = max(sign, float(np.max(-lam[only_up], initial=0.0)),
                    float(np.max(lam[only_lo], initial=0.0)))
-    for eta in (duals["x_rows"], duals["u_rows"]):
-        sign = max(sign, float(np.max(-eta, initial=0.0)))
+    for eta, sets in ((duals["x_rows"], xs), (duals["u_rows"], us)):
+        free = equality_rows(sets)[0] if sets.num_halfspaces else np.zeros(eta.shape, bool)
+        sign = max(sign, float(np.max(-eta[~free], initial=0.0)))
     if cones is not None:
         sign = max(sign, cones[0].sign_violation(), cones[1].sign_violation())
     verified = bool(primal <= tol * pscale and dual <= tol * gscale and sign <= tol * gscale)
     full = dict(duals)
     full["dynamics"] = mu
+    if verified:
+        # a pair's multiplier in the rows' convention (>= 0): on the row that holds it
+        for key, sets in (("x_rows", xs), ("u_rows", us)):
+            if sets.num_halfspaces:
+                full[key] = split_pair_multipliers(sets, full[key])
     if xs.num_halfspaces == 0:
         full["x_rows"] = np.zeros((prob.N, 0))
     if us.num_halfspaces == 0:

@@ -1102,6 +1102,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     info->polished = 0;
     info->polish_attempts = 0;
     info->factorizations = 0;
+    if (polishing) tiny_polish_twins(data, ws->polish);
     for (it = 1; it <= st->max_iter; ++it) {
         const tiny_cache *cache = &data->caches[ws->rho_index];
         const tiny_float rho = cache->rho;
@@ -1553,9 +1554,53 @@ static void into_box_and_cones(const tiny_data *data, tiny_float *u)
 }
 
 /* Guess one block's active masks (polish._guess_block). */
+/* Whether row l of stage k is the first of a twin pair (held always, sign-free) or its
+ * twin (never held); twin (stages, p), polish.equality_rows. */
+static int row_is_equal(const tiny_float *twin, int p, int k, int l)
+{
+    return twin[(long)k * p + l] > l;
+}
+
+static int row_is_twin(const tiny_float *twin, int p, int k, int l)
+{
+    const tiny_float t = twin[(long)k * p + l];
+    return t >= 0 && t < l;
+}
+
+/* The twins of one block's rows (polish.twin_rows). */
+static void twins_block(const tiny_sets *s, tiny_float *twin)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    int k, i, j, c;
+    for (k = 0; k < s->stages; ++k) {
+        const tiny_float *G = s->G + (long)k * p * d, *h = s->h + (long)k * p;
+        tiny_float *tw = twin + (long)k * p;
+        for (i = 0; i < p; ++i) tw[i] = -1;
+        for (i = 0; i < p; ++i) {
+            if (tw[i] >= 0 || !isfinite(h[i])) continue;
+            for (j = i + 1; j < p; ++j) {
+                if (tw[j] >= 0 || h[j] != -h[i]) continue;
+                for (c = 0; c < d && G[(long)j * d + c] == -G[(long)i * d + c]; ++c) {}
+                if (c == d) {
+                    tw[i] = (tiny_float)j;
+                    tw[j] = (tiny_float)i;
+                    break;
+                }
+            }
+        }
+    }
+}
+
+void tiny_polish_twins(const tiny_data *data, tiny_polish_workspace *pw)
+{
+    twins_block(&data->x_sets, pw->twin_x);
+    twins_block(&data->u_sets, pw->twin_u);
+}
+
 static void polish_guess_block(const tiny_sets *s, const tiny_float *slack, const tiny_float *dual,
-                               const tiny_float *nu, tiny_float rho, int first, tiny_float *upper,
-                               tiny_float *lower, tiny_float *rows)
+                               const tiny_float *nu, tiny_float rho, int first,
+                               const tiny_float *twin, tiny_float *upper, tiny_float *lower,
+                               tiny_float *rows)
 {
     const int d = s->dim, p = s->num_halfspaces;
     int k, i, l;
@@ -1575,6 +1620,8 @@ static void polish_guess_block(const tiny_sets *s, const tiny_float *slack, cons
             int on = 0;
             if (k >= first && isfinite(h[l]))
                 on = h[l] - dot(G + (long)l * d, v, d) < rho * nk[l];
+            if (k >= first && row_is_equal(twin, p, k, l)) on = 1;
+            if (row_is_twin(twin, p, k, l)) on = 0;
             rows[(long)k * p + l] = on ? 1 : 0;
         }
     }
@@ -1623,10 +1670,10 @@ static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, t
 void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                        tiny_polish_workspace *pw)
 {
-    polish_guess_block(&data->x_sets, ws->z, ws->y, ws->nu_x, rho, 1, pw->x_upper, pw->x_lower,
-                       pw->x_rows);
+    polish_guess_block(&data->x_sets, ws->z, ws->y, ws->nu_x, rho, 1, pw->twin_x, pw->x_upper,
+                       pw->x_lower, pw->x_rows);
     polish_guess_block(&data->u_sets, ws->w, ws->g, ws->nu_u, rho * data->input_rho_ratio, 0,
-                       pw->u_upper, pw->u_lower, pw->u_rows);
+                       pw->twin_u, pw->u_upper, pw->u_lower, pw->u_rows);
     polish_guess_cones(data, ws, rho, pw, 1);
 }
 
@@ -1932,7 +1979,8 @@ static tiny_float polish_multiplier_step(const tiny_sets *s, const tiny_float *v
 static void polish_start_multipliers(const tiny_sets *s, const tiny_float *dual,
                                      const tiny_float *nu, tiny_float rho,
                                      const tiny_float *upper, const tiny_float *lower,
-                                     const tiny_float *rows, tiny_float *lam, tiny_float *eta)
+                                     const tiny_float *rows, const tiny_float *twin,
+                                     tiny_float *lam, tiny_float *eta)
 {
     const int d = s->dim, p = s->num_halfspaces;
     int k, i, l;
@@ -1949,7 +1997,10 @@ static void polish_start_multipliers(const tiny_sets *s, const tiny_float *dual,
         }
         for (l = 0; l < p; ++l) {
             const long j = (long)k * p + l;
-            eta[j] = is_on(rows[j]) ? rho * nu[j] : 0;
+            /* a twin pair's multipliers folded onto its first row (polish._pair_multipliers) */
+            const tiny_float v = row_is_equal(twin, p, k, l)
+                                     ? nu[j] - nu[(long)k * p + (long)twin[j]] : nu[j];
+            eta[j] = is_on(rows[j]) ? rho * v : 0;
         }
     }
 }
@@ -2096,13 +2147,36 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         if (up && !lo) sign = tiny_max(sign, -pw->lam_u[i]);
         if (lo && !up) sign = tiny_max(sign, pw->lam_u[i]);
     }
-    for (l = 0; l < N * xs->num_halfspaces; ++l) sign = tiny_max(sign, -pw->eta_x[l]);
-    for (l = 0; l < (N - 1) * us->num_halfspaces; ++l) sign = tiny_max(sign, -pw->eta_u[l]);
+    /* (a twin pair's multiplier is sign-free) */
+    for (k = 0; k < N; ++k)
+        for (l = 0; l < xs->num_halfspaces; ++l)
+            if (!row_is_equal(pw->twin_x, xs->num_halfspaces, k, l))
+                sign = tiny_max(sign, -pw->eta_x[(long)k * xs->num_halfspaces + l]);
+    for (k = 0; k < N - 1; ++k)
+        for (l = 0; l < us->num_halfspaces; ++l)
+            if (!row_is_equal(pw->twin_u, us->num_halfspaces, k, l))
+                sign = tiny_max(sign, -pw->eta_u[(long)k * us->num_halfspaces + l]);
     info->primal_residual = primal;
     info->dual_residual = dual;
     info->sign_violation = sign;
     info->grad_scale = gscale;
     info->verified = primal <= tol * pscale && dual <= tol * gscale && sign <= tol * gscale;
+}
+
+/* A twin pair's sign-free multiplier in the rows' convention (>= 0): a negative one goes to
+ * the twin (polish.split_pair_multipliers). */
+static void split_pair_multipliers(const tiny_sets *s, const tiny_float *twin, tiny_float *eta)
+{
+    const int p = s->num_halfspaces;
+    int k, l;
+    for (k = 0; k < s->stages; ++k)
+        for (l = 0; l < p; ++l) {
+            const long j = (long)k * p + l;
+            if (row_is_equal(twin, p, k, l) && eta[j] < 0) {
+                eta[(long)k * p + (long)twin[j]] = -eta[j];
+                eta[j] = 0;
+            }
+        }
 }
 
 /* The equality-constrained problem on the current masks, then its verification
@@ -2143,9 +2217,9 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     copy_vec(pw->x_prev, ws->z, (int)lx);
     copy_vec(pw->u_prev, ws->w, (int)lu);
     polish_start_multipliers(xs, ws->y, ws->nu_x, rho, pw->x_upper, pw->x_lower, pw->x_rows,
-                             pw->lam_x, pw->eta_x);
+                             pw->twin_x, pw->lam_x, pw->eta_x);
     polish_start_multipliers(us, ws->g, ws->nu_u, rho_u, pw->u_upper, pw->u_lower, pw->u_rows,
-                             pw->lam_u, pw->eta_u);
+                             pw->twin_u, pw->lam_u, pw->eta_u);
     zero_vec(pw->cone_x, (int)lx);
     zero_vec(pw->cone_u, (int)lu);
     if (curved) {
@@ -2219,6 +2293,8 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     if (curved && hu) cone_relinearize(&cu, pw->u);
     polish_verify(data, ws, pw, st->tol, info);
     if (info->verified) {
+        split_pair_multipliers(xs, pw->twin_x, pw->eta_x);
+        split_pair_multipliers(us, pw->twin_u, pw->eta_u);
         /* inputs exactly inside their box (they were to the AL's residual) and the cones
          * (to the Newton steps' residual), states rolled out again; only now, as a clip
          * before the verification would hide a violated bound behind a stationarity
@@ -2234,9 +2310,9 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
 
 /* One repair of a block's masks (polish.repair_active_set); returns 1 if any changed. */
 static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const tiny_float *lam,
-                               const tiny_float *eta, int first, tiny_float gtol,
-                               tiny_float ptol, tiny_float *upper, tiny_float *lower,
-                               tiny_float *rows)
+                               const tiny_float *eta, const tiny_float *twin, int first,
+                               tiny_float gtol, tiny_float ptol, tiny_float *upper,
+                               tiny_float *lower, tiny_float *rows)
 {
     const int d = s->dim, p = s->num_halfspaces;
     int k, i, l, changed = 0;
@@ -2252,8 +2328,11 @@ static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const ti
         }
         for (l = 0; l < p; ++l) {
             const long j = (long)k * p + l;
-            int on = is_on(rows[j]) && eta[j] >= -gtol;
+            const int equal = row_is_equal(twin, p, k, l);
+            int on = is_on(rows[j]) && (eta[j] >= -gtol || equal);
             if (isfinite(s->h[j]) && dot(s->G + j * d, V + (long)k * d, d) - s->h[j] > ptol) on = 1;
+            if (equal) on = 1;
+            if (row_is_twin(twin, p, k, l)) on = 0;
             changed |= on != is_on(rows[j]);
             rows[j] = on ? 1 : 0;
         }
@@ -2268,16 +2347,18 @@ int tiny_polish(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     int r;
     info->factorizations = 0;
+    tiny_polish_twins(data, pw);
     if (guess) tiny_polish_guess(data, ws, rho, pw);
     polish_solve_on(data, ws, rho, pw, st, info);
     for (r = 0; r < st->repairs && !info->verified && pw->factor_valid; ++r) {
         const tiny_float gtol = st->tol * info->grad_scale;
         const tiny_float ptol = st->tol * tiny_max(1, tiny_max(amax(pw->x, (long)N * n),
                                                               amax(pw->u, (long)(N - 1) * m)));
-        int changed = polish_repair_block(&data->x_sets, pw->x, pw->lam_x, pw->eta_x, 1, gtol,
-                                          ptol, pw->x_upper, pw->x_lower, pw->x_rows);
-        changed |= polish_repair_block(&data->u_sets, pw->u, pw->lam_u, pw->eta_u, 0, gtol, ptol,
-                                       pw->u_upper, pw->u_lower, pw->u_rows);
+        int changed = polish_repair_block(&data->x_sets, pw->x, pw->lam_x, pw->eta_x,
+                                          pw->twin_x, 1, gtol, ptol, pw->x_upper, pw->x_lower,
+                                          pw->x_rows);
+        changed |= polish_repair_block(&data->u_sets, pw->u, pw->lam_u, pw->eta_u, pw->twin_u, 0,
+                                       gtol, ptol, pw->u_upper, pw->u_lower, pw->u_rows);
         if (TINY_HAS_CONES(data->x_cones)) {
             const cone_side cs = cone_side_of(data, pw, 0);
             changed |= cone_repair_side(&cs, pw->x, gtol, ptol);

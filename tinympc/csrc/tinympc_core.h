@@ -402,6 +402,8 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  *                  n the unit vector of the linearisation point's v_I), the multiplier
  *                  vector on an apex cone's
  *   lin_x, lin_u   (N, n), (N-1, m) the Newton steps' linearisation point
+ *   twin_x, twin_u (N, px), (N-1, pu) each halfspace row's twin (polish.twin_rows: the row
+ *                  -g'v <= -h of a pair stating g'v = h; -1 none), set by tiny_polish_twins
  *   scratch        TINY_POLISH_SCRATCH(n, m) */
 #define TINY_POLISH_ARRAYS(X) \
     X(active, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
@@ -428,6 +430,8 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
     X(cone_u, ((N) - 1) * (m)) \
     X(lin_x, (N) * (n)) \
     X(lin_u, ((N) - 1) * (m)) \
+    X(twin_x, (N) * (px)) \
+    X(twin_u, ((N) - 1) * (pu)) \
     X(scratch, TINY_POLISH_SCRATCH(n, m))
 
 #define TINY_POLISH_FIELD(name, count) tiny_float *name;
@@ -463,6 +467,9 @@ typedef struct {
     tiny_float primal_residual, dual_residual, sign_violation, grad_scale;
 } tiny_polish_info;
 
+/* The halfspace rows' twins into pw->twin_x, twin_u (tiny_solve and tiny_polish call it:
+ * after a change of the sets, before tiny_polish_guess). */
+void tiny_polish_twins(const tiny_data *data, tiny_polish_workspace *pw);
 /* Guess the active set from the ADMM slacks and duals (OSQP's rule). */
 void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                        tiny_polish_workspace *pw);
