@@ -138,7 +138,8 @@ def test_active_cones_agree_with_clarabel(engine):
     # both cones are active somewhere at the optimum (else this tests nothing)
     assert prob.u_cones.violation(0, ur[0]) > -1e-6
     sol = tinympc.TinyMPC(prob, engine=_engine(engine), **TIGHT).solve(X0)
-    assert sol.status == "solved" and not sol.polished
+    # polished on the active cones (Newton steps on their surface)
+    assert sol.status == "solved" and sol.polished
     assert np.abs(sol.u - ur).max() <= 1e-6
     assert np.abs(sol.x - xr).max() <= 1e-6
     assert abs(sol.objective - obj) <= 1e-6 * max(1.0, abs(obj))

@@ -387,7 +387,7 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
     (4 * (n) * (n) + 4 * (m) * (n) + (m) * (m) + 5 * (n) + 3 * (m))
 /* Number of tiny_float of the active masks (tiny_polish_workspace.active). */
 #define TINY_POLISH_ACTIVE(n, m, N, px, pu) \
-    ((N) * (2 * (n) + (px)) + ((N) - 1) * (2 * (m) + (pu)))
+    ((N) * (3 * (n) + (px)) + ((N) - 1) * (3 * (m) + (pu)))
 
 /* The polishing arrays, X(name, count) each in order, count in the dimensions n, m, N,
  * px, pu (identifiers where the list is expanded). This list is the one description of
@@ -395,7 +395,9 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  * from which tinympc.workspace.PolishArrays allocates), generated code's static arrays
  * and the C test driver are all expanded from it.
  *   active, active_prev, guess  the active masks (0/1): x_upper, x_lower (N, n),
- *       x_rows (N, px), u_upper, u_lower (N-1, m), u_rows (N-1, pu), one after the other;
+ *       x_rows (N, px), u_upper, u_lower (N-1, m), u_rows (N-1, pu), then the cones' states
+ *       x_cones (N, n), u_cones (N-1, m) (at each cone's axis component: 0 inactive,
+ *       TINY_CONE_SURFACE, TINY_CONE_APEX; 0 elsewhere), one after the other;
  *       the masks of the last factorisation; the previous termination check's guess
  *   K, C1, Pf      the factorisation of every stage (N-1, m, n), (N-1, m, m), (N-1, n)
  *   P              (N, n, n) the cost-to-go P_k, k = 1..N-1 (row 0 unused): a change of the
@@ -407,6 +409,13 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  *   qt, rt, p, d   the Riccati passes' arrays
  *   x_prev, u_prev (N, n), (N-1, m) the proximal point
  *   mu             (N, n) dynamics duals
+ *   cone_x, cone_u (N, n), (N-1, m) the active cones' stationarity terms (Solution.x_cone_dual):
+ *                  eta (n, -c) on a surface cone's components (eta >= 0 its multiplier,
+ *                  n the unit vector of the linearisation point's v_I), the multiplier
+ *                  vector on an apex cone's
+ *   lin_x, lin_u   (N, n), (N-1, m) the Newton steps' linearisation point
+ *   twin_x, twin_u (N, px), (N-1, pu) each halfspace row's twin (polish.twin_rows: the row
+ *                  -g'v <= -h of a pair stating g'v = h; -1 none), set by tiny_polish_twins
  *   scratch        TINY_POLISH_SCRATCH(n, m) */
 #define TINY_POLISH_ARRAYS(X) \
     X(active, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
@@ -429,6 +438,12 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
     X(x_prev, (N) * (n)) \
     X(u_prev, ((N) - 1) * (m)) \
     X(mu, (N) * (n)) \
+    X(cone_x, (N) * (n)) \
+    X(cone_u, ((N) - 1) * (m)) \
+    X(lin_x, (N) * (n)) \
+    X(lin_u, ((N) - 1) * (m)) \
+    X(twin_x, (N) * (px)) \
+    X(twin_u, ((N) - 1) * (pu)) \
     X(scratch, TINY_POLISH_SCRATCH(n, m))
 
 #define TINY_POLISH_FIELD(name, count) tiny_float *name;
@@ -439,9 +454,14 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 typedef struct tiny_polish_workspace_s {
     TINY_POLISH_ARRAYS(TINY_POLISH_FIELD)
     long active_len;
-    tiny_float *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows;
+    tiny_float *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows, *x_cones, *u_cones;
     int factor_valid;
+    int factor_curved;   /* the factorisation holds cones' curvature (never reused) */
 } tiny_polish_workspace;
+
+/* A cone's state in the masks x_cones, u_cones (polish.CONE_SURFACE, polish.CONE_APEX). */
+#define TINY_CONE_SURFACE 1
+#define TINY_CONE_APEX 2
 
 /* Point the mask views into pw->active, set active_len and invalidate the factorisation. */
 void tiny_polish_bind_masks(tiny_polish_workspace *pw, int n, int m, int N, int px, int pu);
@@ -459,6 +479,9 @@ typedef struct {
     tiny_float primal_residual, dual_residual, sign_violation, grad_scale;
 } tiny_polish_info;
 
+/* The halfspace rows' twins into pw->twin_x, twin_u (tiny_solve and tiny_polish call it:
+ * after a change of the sets, before tiny_polish_guess). */
+void tiny_polish_twins(const tiny_data *data, tiny_polish_workspace *pw);
 /* Guess the active set from the ADMM slacks and duals (OSQP's rule). */
 void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                        tiny_polish_workspace *pw);
