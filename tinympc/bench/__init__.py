@@ -33,7 +33,7 @@ Row schema
 One dict per (path, problem, solver), keys :data:`tinympc.bench.common.ROW_KEYS`:
 
 ``path`` (str)
-    The path's name (``"native"``, ``"qpsolvers"``, ``"cvxpy"``).
+    The path's name (``"native"``, ``"qpsolvers"``, ``"cvxpy"``, ``"cvxpygen"``).
 ``problem`` (str), ``family`` (str), ``sweep_value`` (int or None)
     Problem label (``"n=12"``, ``"quadrotor"``), its sweep (``"n"``, ``"m"``, ``"N"``,
     ``"quadrotor"``) and the swept value.
@@ -80,7 +80,7 @@ import time
 
 from . import common, problems, report
 
-PATHS = ("native", "qpsolvers", "cvxpy")
+PATHS = ("native", "qpsolvers", "cvxpy", "cvxpygen")
 
 
 def parse_args(argv=None):
@@ -104,7 +104,8 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true", help="a few small problems, short loops")
     p.add_argument("--out", default="bench_results", help="output folder (table, plots, JSON)")
     p.add_argument("--path", default="native",
-                   help="comma-separated paths: native, qpsolvers, cvxpy (default: native)")
+                   help="comma-separated paths: native, qpsolvers, cvxpy, cvxpygen (the "
+                        "generated module of generate_code; default: native)")
     p.add_argument("--families", default="n,m,N,quadrotor",
                    help="comma-separated problem families: n, m, N, quadrotor")
     p.add_argument("--steps", type=int, default=None,
