@@ -173,8 +173,9 @@ class TinyMPC(compat.OfficialAPI):
             weights = Q is not None or R is not None or self.problem.Qf_is_lqr
             self.problem.set_model(A=A, B=B, f=f, Q=Q, R=R)
             if sc is not None:   # the stated model (validated, Qf re-derived) in scaled units
-                u = self.problem
-                p.set_model(**sc.model(A=u.A, B=u.B, f=u.f, Q=u.Q, R=u.R))
+                stated = self.problem
+                p.set_model(**sc.model(A=stated.A, B=stated.B, f=stated.f, Q=stated.Q,
+                                       R=stated.R))
             self.polisher.model_changed(weights)
         if sets:
             self.problem.set_constraints(*constraints)
@@ -190,12 +191,12 @@ class TinyMPC(compat.OfficialAPI):
             self._bind()   # the new model and caches, the new sets (and multiplier arrays)
         if refs:
             self.problem.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r)
-            if sc is not None:
-                u = self.problem
+            if sc is not None:   # the stated references (validated) in scaled units
+                stated = self.problem
                 p.set_references(**sc.references(
-                    x_ref=None if x_ref is None else u.x_ref,
-                    u_ref=None if u_ref is None else u.u_ref,
-                    q=None if q is None else u.q, r=None if r is None else u.r))
+                    x_ref=None if x_ref is None else stated.x_ref,
+                    u_ref=None if u_ref is None else stated.u_ref,
+                    q=None if q is None else stated.q, r=None if r is None else stated.r))
         if refs or (model and (Q is not None or self.problem.Qf_is_lqr)):
             self._refresh_linear_terms()   # q_eff = q - Q x_ref also follows Q (and Qf)
 
