@@ -479,7 +479,7 @@ class Polisher:
         cones hold with equality to round-off (at most :data:`POLISH_NEWTON` steps).
         """
         prob = self.prob
-        xs, us = prob.x_sets, prob.u_sets
+        us = prob.u_sets
         rho_u = rho if rho_u is None else rho_u
         st = _RefineState(prob, act, ws, rho, rho_u, self.sigma)
         cx = ConeTerms(prob.x_cones, act.x_cones, prob.n, self.sigma)
