@@ -147,7 +147,9 @@ def test_iterates_after_k_iterations(seed, max_iter):
     ref, fast = pair(factory, max_iter=max_iter, eps_abs=1e-9, eps_rel=0.0)
     x0 = start(ref.problem, seed, 2.0)
     s_ref, s_fast = ref.solve(x0), fast.solve(x0)
-    assert s_ref.status == MAX_ITER_REACHED
+    # seed 2's x_2 cannot meet its bounds from this x0 (Clarabel: infeasible), which the
+    # first transition proves; the others stop at max_iter
+    assert s_ref.status == s_fast.status == (PRIMAL_INFEASIBLE if seed == 2 else MAX_ITER_REACHED)
     assert s_ref.iterations == max_iter
     assert_same(ref, fast, s_ref, s_fast)
 

@@ -368,3 +368,34 @@ def test_missing_core_falls_back_with_a_warning(monkeypatch):
     assert engine is solver_module.numpy_engine
     with pytest.raises(tinympc.SettingsError, match="^engine: the compiled C core"):
         solver_module._load_engine("c")
+
+
+@pytest.mark.parametrize("row", ["bound", "halfspace"])
+def test_a_stage2_row_no_input_reaches_is_primal_infeasible_with_its_reason(row):
+    """x_2 = A x0 + B u_1 + f with u_1 in its box cannot meet a stage-2 state row: the
+    problem is infeasible whatever the later stages do, proven per row (Clarabel agrees),
+    reported at once in the status and the reason, the input still inside its box."""
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.0], [0.1]])
+    N = 8
+    x_max = np.full((N, 2), np.inf)
+    G, h = np.zeros((N, 1, 2)), np.full((N, 1), np.inf)
+    if row == "bound":
+        x_max[1, 1] = 0.5           # x_2,2 = x0_2 + 0.1 u_1 >= 0.9 - 0.1
+    else:
+        G[1, 0] = [0.0, 1.0]
+        h[1, 0] = 0.5
+    prob = tinympc.MPCProblem(A, B, np.eye(2), np.eye(1), N, u_min=-1.0, u_max=1.0,
+                              x_max=x_max, x_halfspaces=(G, h))
+    x0 = np.array([0.0, 0.9])
+    status, *_ = clarabel_reference(prob, x0)
+    assert status == "infeasible"
+    sol = tinympc.TinyMPC(prob).solve(x0)
+    assert sol.status == "primal_infeasible" and not sol.polished
+    assert sol.reason.startswith("the first transition cannot reach the stage-2 state set")
+    assert ("x_max[1]" if row == "bound" else "x_halfspaces row 0") in sol.reason
+    assert "0.3" in sol.reason                       # 0.9 - 0.1 - 0.5 beyond the row
+    assert np.all(np.abs(sol.u) <= 1.0)
+    # one row short of reachable: feasible, solved as before
+    ok = x0 - np.array([0.0, 0.35])
+    assert tinympc.TinyMPC(prob).solve(ok).status == "solved"

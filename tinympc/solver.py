@@ -16,7 +16,7 @@ from .cache import build_caches, penalty_scales
 from .engine import numpy_engine
 from .errors import DataError, SettingsError
 from .polish import Polisher
-from .problem import MPCProblem
+from .problem import MPCProblem, stage_matrix, stage_vector
 from .scaling import Scaling, ScaledDuals
 from .settings import Settings
 from .solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, Solution
@@ -48,12 +48,44 @@ def _load_engine(name):
     return numpy_engine
 
 
+def first_transition_violation(prob, x0):
+    """``(amount, description)`` of the stage-2 state row (a bound or a halfspace row) that
+    the inputs of stage 1 miss by the most: ``x_2 = A_1 x0 + B_1 u_1 + f_1`` with ``u_1`` in
+    its box reaches at best ``amount`` beyond the row (exact per row: a linear function over
+    a box; the box contains u_1's set, so a positive amount proves the problem infeasible).
+    ``(-inf, None)`` when no row is finite."""
+    A, B, f = stage_matrix(prob.A, 0), stage_matrix(prob.B, 0), stage_vector(prob.f, 0)
+    lo, hi = prob.u_sets.lower[0], prob.u_sets.upper[0]
+    xs = prob.x_sets
+    n = prob.n
+    # rows g'x_2 <= h: the bounds (+-e_i) and the halfspace rows of stage 2
+    G = np.vstack([np.eye(n), -np.eye(n), xs.G[1]])
+    h = np.concatenate([xs.upper[1], -xs.lower[1], xs.h[1]])
+    rows = np.flatnonzero(np.isfinite(h))
+    if not len(rows):
+        return -np.inf, None
+    G, h = G[rows], h[rows]
+    C = G @ B
+    with np.errstate(invalid="ignore"):
+        best = np.where(C > 0, C * lo, np.where(C < 0, C * hi, 0.0))
+    least = G @ (A @ x0 + f) + np.sum(best, axis=1) - h
+    i = int(np.argmax(least))
+    r = int(rows[i])
+    what = (f"x_max[{r}]" if r < n else f"x_min[{r - n}]" if r < 2 * n
+            else f"x_halfspaces row {r - 2 * n}")
+    return float(least[i]), (f"no input u_1 in its box brings x_2 within {what}: it stays "
+                             f"at least {float(least[i]):.6g} beyond")
+
+
 def x0_inside(prob, settings, x0):
-    """Whether ``x0`` is inside the stage-1 state set: x_1 = x0 is data, so its set is
-    checked here, at the primal tolerance, not iterated on (outside: primal infeasible)."""
+    """Whether ``x0`` leaves the problem feasible as far as the data of stage 1 tell, at the
+    primal tolerance: x_1 = x0 inside the stage-1 set (x_1 is data, not iterated on) and
+    every state row of stage 2 reachable by an input in the stage-1 box
+    (:func:`first_transition_violation`). Otherwise the problem is primal infeasible."""
     tol = settings.abs_pri_tol + settings.rel_pri_tol * float(np.max(np.abs(x0)))
     return ((prob.x_sets.is_unconstrained(0) or prob.x_sets.violation(0, x0) <= tol)
-            and prob.x_cones.violation(0, x0) <= tol)
+            and prob.x_cones.violation(0, x0) <= tol
+            and first_transition_violation(prob, x0)[0] <= tol)
 
 
 class TinyMPC(compat.OfficialAPI):
@@ -331,8 +363,11 @@ class TinyMPC(compat.OfficialAPI):
         """Why the solve ended, in the user's terms (:attr:`Solution.reason`)."""
         st = self.settings
         if not x0_feasible:
-            return ("x0 is outside the stage-1 state set: "
-                    + self.problem.state_violation(0, x0)[1])
+            amount, what = self.problem.state_violation(0, x0)
+            if amount > 0:
+                return "x0 is outside the stage-1 state set: " + what
+            return "the first transition cannot reach the stage-2 state set: " + \
+                first_transition_violation(self.problem, x0)[1]
         if status == SOLVED:
             return ("polished: the stated problem's KKT conditions hold to polish_tol"
                     if polished else "ADMM's residuals meet the tolerances (not polished)")
