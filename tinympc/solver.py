@@ -54,27 +54,39 @@ def first_transition_violation(prob, x0):
     its box reaches at best ``amount`` beyond the row (exact per row: a linear function over
     a box; the box contains u_1's set, so a positive amount proves the problem infeasible).
     ``(-inf, None)`` when no row is finite."""
-    A, B, f = stage_matrix(prob.A, 0), stage_matrix(prob.B, 0), stage_vector(prob.f, 0)
-    lo, hi = prob.u_sets.lower[0], prob.u_sets.upper[0]
-    xs = prob.x_sets
-    n = prob.n
-    # rows g'x_2 <= h: the bounds (+-e_i) and the halfspace rows of stage 2
-    G = np.vstack([np.eye(n), -np.eye(n), xs.G[1]])
-    h = np.concatenate([xs.upper[1], -xs.lower[1], xs.h[1]])
-    rows = np.flatnonzero(np.isfinite(h))
+    rows, GA, c = _first_transition_rows(prob)
     if not len(rows):
         return -np.inf, None
-    G, h = G[rows], h[rows]
-    C = G @ B
-    with np.errstate(invalid="ignore"):
-        best = np.where(C > 0, C * lo, np.where(C < 0, C * hi, 0.0))
-    least = G @ (A @ x0 + f) + np.sum(best, axis=1) - h
+    least = GA @ x0 + c
     i = int(np.argmax(least))
-    r = int(rows[i])
+    r, n = int(rows[i]), prob.n
     what = (f"x_max[{r}]" if r < n else f"x_min[{r - n}]" if r < 2 * n
             else f"x_halfspaces row {r - 2 * n}")
     return float(least[i]), (f"no input u_1 in its box brings x_2 within {what}: it stays "
                              f"at least {float(least[i]):.6g} beyond")
+
+
+def _first_transition_rows(prob):
+    """The finite stage-2 rows ``g'x_2 <= h`` (numbered: the upper bounds, the lower bounds,
+    the halfspace rows) as ``least = GA x0 + c`` over u_1's box; kept on the problem while
+    its model and sets are the same objects (``update`` replaces them, never mutates)."""
+    key = tuple(map(id, (prob.A, prob.B, prob.f, prob.x_sets, prob.u_sets)))
+    kept = getattr(prob, "_first_transition", None)
+    if kept is not None and kept[0] == key:
+        return kept[1]
+    A, B, f = stage_matrix(prob.A, 0), stage_matrix(prob.B, 0), stage_vector(prob.f, 0)
+    lo, hi = prob.u_sets.lower[0], prob.u_sets.upper[0]
+    xs, n = prob.x_sets, prob.n
+    G = np.vstack([np.eye(n), -np.eye(n), xs.G[1]])
+    h = np.concatenate([xs.upper[1], -xs.lower[1], xs.h[1]])
+    rows = np.flatnonzero(np.isfinite(h))
+    G, h = G[rows], h[rows]
+    C = G @ B
+    with np.errstate(invalid="ignore"):
+        best = np.where(C > 0, C * lo, np.where(C < 0, C * hi, 0.0))
+    data = (rows, G @ A, G @ f + np.sum(best, axis=1) - h)
+    object.__setattr__(prob, "_first_transition", (key, data))
+    return data
 
 
 def x0_inside(prob, settings, x0):
