@@ -54,16 +54,24 @@ def first_transition_violation(prob, x0):
     its box reaches at best ``amount`` beyond the row (exact per row: a linear function over
     a box; the box contains u_1's set, so a positive amount proves the problem infeasible).
     ``(-inf, None)`` when no row is finite."""
-    rows, GA, c = _first_transition_rows(prob)
-    if not len(rows):
+    least = first_transition_least(prob, x0)
+    r, n = int(np.argmax(least)), prob.n
+    if not np.isfinite(least[r]):
         return -np.inf, None
-    least = GA @ x0 + c
-    i = int(np.argmax(least))
-    r, n = int(rows[i]), prob.n
     what = (f"x_max[{r}]" if r < n else f"x_min[{r - n}]" if r < 2 * n
             else f"x_halfspaces row {r - 2 * n}")
-    return float(least[i]), (f"no input u_1 in its box brings x_2 within {what}: it stays "
-                             f"at least {float(least[i]):.6g} beyond")
+    return float(least[r]), (f"no input u_1 in its box brings x_2 within {what}: it stays "
+                             f"at least {float(least[r]):.6g} beyond")
+
+
+def first_transition_least(prob, x0):
+    """Per stage-2 state row, the least ``g'x_2 - h`` any input in the stage-1 box reaches:
+    ``2 n + p`` entries (the upper bounds, the lower bounds, the halfspace rows), ``-inf``
+    for an infinite row. A positive entry proves the problem infeasible by at least that."""
+    rows, GA, c = _first_transition_rows(prob)
+    least = np.full(2 * prob.n + prob.x_sets.num_halfspaces, -np.inf)
+    least[rows] = GA @ x0 + c
+    return least
 
 
 def _first_transition_rows(prob):

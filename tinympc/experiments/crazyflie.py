@@ -307,20 +307,13 @@ def clearance_metrics(res, ball, safe, plane_x, hover):
 
 
 def stage2_least_violation(problem, x0):
-    """Per halfspace row of stage 2, the least violation any input in the box can reach.
-
-    ``x_2 = A x0 + B u_1 + f`` with ``u_1`` in its box: for row ``g' x <= h`` the least
-    value of ``g' x_2 - h`` is exact (a linear function over a box). A positive entry means
-    the step's MPC problem is infeasible, by at least that much; ``-inf`` for unused rows.
+    """Per halfspace row of stage 2, the least violation any input in the box can reach
+    (the halfspace rows of :func:`tinympc.solver.first_transition_least`: exact, a linear
+    function over a box). A positive entry means the step's MPC problem is infeasible, by at
+    least that much (the solver then says ``primal_infeasible``); ``-inf`` for unused rows.
     """
-    G, h = problem.x_sets.G[1], problem.x_sets.h[1]
-    lo, hi = problem.u_sets.lower[0], problem.u_sets.upper[0]
-    free = problem.A @ x0 + problem.f
-    out = np.full(len(h), -np.inf)
-    for i in np.flatnonzero(np.isfinite(h)):
-        c = G[i] @ problem.B
-        out[i] = G[i] @ free + np.sum(np.minimum(c * lo, c * hi)) - h[i]
-    return out
+    from ..solver import first_transition_least
+    return first_transition_least(problem, x0)[2 * problem.n:]
 
 
 def qx_plots():
