@@ -23,7 +23,6 @@ re-solve reused the setup) and ``first_call_time`` (the first ``prob.solve``: CV
 compilation plus detection and setup).
 """
 
-import math
 import time
 
 import numpy as np
@@ -86,26 +85,12 @@ def run_solver(bp, traj, solver, options=None):
     wx0.value = traj.x0[0]
     warm.solve(solver=solver, **kwargs)
     prob, x0, u = cvxpy_problem(problem)
-    steps = len(traj.x0)
-    times, own, iters = np.zeros(steps), np.zeros(steps), np.zeros(steps)
-    statuses, u0s = [], np.zeros((steps, bp.m))
-    perf = time.perf_counter
-    first_call = math.nan
-    for t in range(steps):
-        x0.value = traj.x0[t]
-        start = perf()
-        prob.solve(solver=solver, **kwargs)
-        times[t] = perf() - start
-        if t == 0:
-            first_call = times[t]
-        st = prob.solver_stats
-        own[t] = st.solve_time
-        iters[t] = st.num_iters if st.num_iters is not None else 0
-        statuses.append(prob.status)
-        u0s[t] = np.asarray(u.value)[:, 0] if u.value is not None else np.nan
+    times, own, iters, statuses, u0s = closed_loop(
+        prob, x0, u, traj, lambda: prob.solve(solver=solver, **kwargs))
     # The first call compiles the problem (CVXPY) and, for TINYMPC, detects and sets up:
     # it is reported separately and left out of the per-step statistics.
-    sl = slice(1, None) if steps > 1 else slice(None)
+    first_call = times[0]
+    sl = slice(1, None) if len(times) > 1 else slice(None)
     engine, setups = "", None
     if solver == "TINYMPC":
         extra_stats = prob.solver_stats.extra_stats
@@ -114,11 +99,31 @@ def run_solver(bp, traj, solver, options=None):
     else:
         import osqp
         engine = f"osqp {osqp.__version__}"
-    statuses = ["solved" if s == "optimal" else s for s in statuses]
     row = common.summarize(PATH, bp, traj.restrict(sl), solver.lower(), engine, times[sl],
                            own[sl], iters[sl], statuses[sl], u0s[sl], "user_limit")
     row["setups"] = setups
     return common.front_end_times(row, first_call, times[sl], own[sl])
+
+
+def closed_loop(prob, x0, u, traj, solve):
+    """``solve()`` once per step of ``traj`` with ``x0.value`` its state: per step the wall
+    time of ``solve()``, CVXPY's ``solver_stats`` solve time and iterations, the status
+    (``"optimal"`` read as ``"solved"``) and the first input ``u[:, 0]``."""
+    steps = len(traj.x0)
+    times, own, iters = np.zeros(steps), np.zeros(steps), np.zeros(steps)
+    statuses, u0s = [], np.full((steps, u.shape[0]), np.nan)
+    for t in range(steps):
+        x0.value = traj.x0[t]
+        start = time.perf_counter()
+        solve()
+        times[t] = time.perf_counter() - start
+        st = prob.solver_stats
+        own[t] = st.solve_time
+        iters[t] = st.num_iters or 0
+        statuses.append("solved" if prob.status == "optimal" else prob.status)
+        if u.value is not None:
+            u0s[t] = np.asarray(u.value)[:, 0]
+    return times, own, iters, statuses, u0s
 
 
 def run(options, progress):

@@ -20,12 +20,9 @@ tolerances (``eps_abs = eps_rel = options.eps``; ``max_iter`` as the benchmark's
 it (docs/cvxpy.md).
 """
 
-import math
 import os
 import tempfile
 import time
-
-import numpy as np
 
 from . import common
 from . import cvxpy_path
@@ -50,23 +47,10 @@ def run_generated(bp, traj, options, workdir):
     solve = load(generate_code(prob, folder, solver_opts=opts))
     generate_time = time.perf_counter() - start
     prob.register_solve("TINYMPC_GEN", solve)
-    steps = len(traj.x0)
-    times, own, iters = np.zeros(steps), np.zeros(steps), np.zeros(steps)
-    statuses, u0s = [], np.zeros((steps, bp.m))
-    first_call = math.nan
-    for t in range(steps):
-        x0.value = traj.x0[t]
-        start = time.perf_counter()
-        prob.solve(method="TINYMPC_GEN")
-        times[t] = time.perf_counter() - start
-        if t == 0:
-            first_call = times[t]
-        st = prob.solver_stats
-        own[t] = st.solve_time
-        iters[t] = st.num_iters or 0
-        statuses.append("solved" if prob.status == "optimal" else prob.status)
-        u0s[t] = np.asarray(u.value)[:, 0] if u.value is not None else np.nan
-    sl = slice(1, None) if steps > 1 else slice(None)
+    times, own, iters, statuses, u0s = cvxpy_path.closed_loop(
+        prob, x0, u, traj, lambda: prob.solve(method="TINYMPC_GEN"))
+    first_call = times[0]
+    sl = slice(1, None) if len(times) > 1 else slice(None)
     row = common.summarize(PATH, bp, traj.restrict(sl), "tinympc", "generated C",
                            times[sl], own[sl], iters[sl], statuses[sl], u0s[sl], "user_limit")
     row["generate_time"] = generate_time
