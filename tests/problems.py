@@ -72,3 +72,15 @@ def clarabel_reference(problem, x0, tol=1e-10):
 
 def rel_err(a, b):
     return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
+
+
+def assert_caches_equal(got, ref, tol):
+    """Two ladders of Riccati caches (:class:`tinympc.cache.RhoCache`) equal: the same rho,
+    input rho and convergence stage, and K, C1, Pf, P_inf to ``tol`` relative to their size."""
+    assert len(got) == len(ref)
+    for a, b in zip(got, ref):
+        assert (a.rho, a.rho_u, a.k_conv) == (b.rho, b.rho_u, b.k_conv)
+        for name in ("K", "C1", "Pf", "P_inf"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert x.shape == y.shape, name
+            assert np.max(np.abs(x - y)) <= tol * max(1.0, np.max(np.abs(y))), name

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import tinympc
-from problems import clarabel_reference, feasible_x0, random_psd, random_system, rel_err
+from problems import (assert_caches_equal, clarabel_reference, feasible_x0, random_psd,
+                      random_system, rel_err)
 from tinympc.cache import build_caches
 from tinympc.problem import lqr_cost_to_go
 
@@ -229,12 +230,8 @@ def test_compiled_ltv_caches_equal_the_numpy_recursion():
     prob = ltv_problem(rng, 7, 3, 16)
     ladder = tinympc.Settings().rho_values
     fast, ref = build_caches(prob, ladder), build_caches(prob, ladder, compiled=False)
-    for a, b in zip(fast, ref):
-        assert a.rho == b.rho and a.k_conv == b.k_conv == 0
-        for name in ("K", "C1", "Pf", "P_inf"):
-            x, y = getattr(a, name), getattr(b, name)
-            assert x.shape == y.shape
-            assert np.max(np.abs(x - y)) <= 1e-11 * max(1.0, np.max(np.abs(y)))
+    assert all(c.k_conv == 0 for c in ref)
+    assert_caches_equal(fast, ref, 1e-11)
 
 
 def test_update_of_the_model_rebuilds_caches_and_keeps_the_rest(engine):

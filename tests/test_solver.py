@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 import tinympc
-from problems import clarabel_reference, feasible_x0, random_problem, random_system, rel_err
+from problems import (assert_caches_equal, clarabel_reference, feasible_x0, random_problem,
+                      random_system, rel_err)
 
 TIGHT = dict(eps_abs=1e-9, eps_rel=1e-9, max_iter=20000)
 
@@ -143,12 +144,7 @@ def test_compiled_caches_equal_the_numpy_recursion_convergence_stage_included(co
     fast = build_caches(prob, ladder, input_rho_ratio=ratio)
     ref = build_caches(prob, ladder, compiled=False, input_rho_ratio=ratio)
     assert all(0 < c.k_conv < prob.N - 2 for c in ref)
-    for a, b in zip(fast, ref):
-        assert (a.rho, a.rho_u, a.k_conv) == (b.rho, b.rho_u, b.k_conv)
-        for name in ("K", "C1", "Pf", "P_inf"):
-            x, y = getattr(a, name), getattr(b, name)
-            assert x.shape == y.shape
-            assert np.max(np.abs(x - y)) <= 1e-10 * max(1.0, np.max(np.abs(y)))
+    assert_caches_equal(fast, ref, 1e-10)
 
 
 # ----------------------------------------------------------------- statuses
