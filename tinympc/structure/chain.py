@@ -426,15 +426,13 @@ class _Reader:
             self.order_U[k], self.B[k] = inputs, Bk
             return
         cost = np.max(np.abs(Bk[:, :, None] - ref[:, None, :]), axis=0)
-        if self.by_rank and neighbour is not None and not self._matched(cost):
+        perm = _assign(cost)
+        if self.by_rank and neighbour is not None and not self._matched(cost, perm):
             perm = _rank_perm(neighbour, inputs)
-        else:
-            perm = _assign(cost)
         self.order_U[k], self.B[k] = inputs[perm], Bk[:, perm]
 
-    def _matched(self, cost):
-        """Whether the assignment of ``cost`` pairs every column with an equal one."""
-        perm = _assign(cost)
+    def _matched(self, cost, perm):
+        """Whether the assignment ``perm`` of ``cost`` pairs every column with an equal one."""
         return bool(np.all(cost[perm, np.arange(cost.shape[1])] <= self.tol))
 
     def forward(self, k):
@@ -451,10 +449,9 @@ class _Reader:
             if Bref.size:
                 cost = cost + np.max(np.abs(np.sort(Braw, 1)[:, None, :]
                                             - np.sort(Bref, 1)[None, :, :]), axis=2)
-            if self.by_rank and not self._matched(cost):
+            perm = _assign(cost)
+            if self.by_rank and not self._matched(cost, perm):
                 perm = _rank_perm(self.order_S[k], self.S[k + 1])
-            else:
-                perm = _assign(cost)
         self.order_S[k + 1] = self.S[k + 1][perm]
         self.A[k] = Araw[perm]
         self.align_inputs(k, Braw[perm], self.U[k], Bref, self.order_U[k - 1])
@@ -492,9 +489,10 @@ class _Reader:
                 self.order_S[k] = self.S[k]
             else:
                 cost = np.max(np.abs(Ak[:, :, None] - Aref[:, None, :]), axis=0)
-                self.order_S[k] = (self.S[k][_rank_perm(self.order_S[k + 1], self.S[k])]
-                                   if self.by_rank and not self._matched(cost)
-                                   else self.S[k][_assign(cost)])
+                perm = _assign(cost)
+                if self.by_rank and not self._matched(cost, perm):
+                    perm = _rank_perm(self.order_S[k + 1], self.S[k])
+                self.order_S[k] = self.S[k][perm]
         if self.order_S[k] is not None:
             self.A[k] = self.part(k, M, self.order_S[k])
         self.align_inputs(k, self.part(k, M, self.U[k]), self.U[k], Bref, self.order_U[k + 1])
