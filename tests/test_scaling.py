@@ -142,9 +142,10 @@ def test_refused_where_the_stated_problem_is_needed(tmp_path):
     with pytest.raises(SettingsError, match=r"^scaling: must be one of 'none', 'cost', got 'ruiz'"):
         tinympc.TinyMPC(prob, scaling="ruiz")
     solver = tinympc.TinyMPC(prob, scaling="cost")
-    with pytest.raises(SettingsError, match="generated code runs the problem as stated"):
+    with pytest.raises(SettingsError, match="^scaling: generated code runs the problem as stated"):
         solver.codegen(str(tmp_path / "gen"))
-    with pytest.raises(SettingsError, match="solve_batch and simulate_batch run the problem"):
+    with pytest.raises(SettingsError,
+                       match="^scaling: solve_batch and simulate_batch run the problem"):
         tinympc.solve_batch(prob, np.zeros((2, 3)), settings=tinympc.Settings(scaling="cost"))
 
 
@@ -170,3 +171,22 @@ def test_cvxpy_takes_the_scaling_option():
     ref = tinympc.TinyMPC(prob, **TIGHT).solve(x0)
     assert problem.status == "optimal"
     assert rel(v.value[qp.u_index], ref.u) < 1e-6
+
+
+def test_cones_given_later_on_scaled_components_are_refused_by_name():
+    """A cone needs one scale on its components: cones added by update() on components the
+    scaling chose are a SettingsError naming scaling and the side, and the solver keeps its
+    problem."""
+    prob = badly_weighted(10)
+    solver = tinympc.TinyMPC(prob, scaling="cost")
+    with pytest.raises(SettingsError, match=r"^scaling: x_cones on components the scaling "
+                                            r"chose .*set scaling='none'"):
+        solver.update(x_cones=[([0, 1, 2], 2.0)])
+    with pytest.raises(SettingsError, match=r"^scaling: u_cones on components"):
+        solver.update(u_cones=[([0, 1], 1.0)], A=2 * prob.A)
+    assert solver.problem.x_cones.num_cones == solver.problem.u_cones.num_cones == 0
+    np.testing.assert_array_equal(solver.problem.A, prob.A)
+    x0 = x0_of(prob, 10)
+    ref = tinympc.TinyMPC(prob, **TIGHT).solve(x0)
+    solver.update_settings(**TIGHT)
+    assert rel(solver.solve(x0).u, ref.u) < 1e-7

@@ -142,10 +142,16 @@ class Scaling:
                                                       ("u_cones", p.u_cones)) if c.num_cones}
         return MPCProblem(N=p.N, **args, **cones)
 
-    def check_cones(self, problem):
-        """Cones given later must be on unscaled components (their scale is 1)."""
+    def check_cones(self, problem, x_cones=None, u_cones=None):
+        """Cones given to ``update`` (``None``: unchanged) must be on unscaled components
+        (their scale is 1); checked before anything changes."""
         from .errors import SettingsError
-        for side, cones, s in (("x", problem.x_cones, self.s_x), ("u", problem.u_cones, self.s_u)):
+        from .sets import ConeSets
+        for side, given, s, stages, dim in (("x", x_cones, self.s_x, problem.N, problem.n),
+                                            ("u", u_cones, self.s_u, problem.N - 1, problem.m)):
+            if given is None:
+                continue
+            cones = ConeSets(side, stages, dim, given)
             if np.any(s[_cone_components(cones)] != 1.0):
                 raise SettingsError("scaling", f"{side}_cones on components the scaling chose "
                                                "(a cone needs one scale on its components); set "

@@ -220,6 +220,8 @@ class TinyMPC(compat.OfficialAPI):
         sets = any(v is not None for v in constraints)
         refs = any(v is not None for v in (x_ref, u_ref, q, r))
         p, sc = self._p, self._scaling
+        if sc is not None:   # before anything changes
+            sc.check_cones(self.problem, x_cones, u_cones)
         copies = p.penalty_copies
         if model:
             weights = Q is not None or R is not None or self.problem.Qf_is_lqr
@@ -232,7 +234,6 @@ class TinyMPC(compat.OfficialAPI):
         if sets:
             self.problem.set_constraints(*constraints)
             if sc is not None:   # the stated sets (validated) in scaled units
-                sc.check_cones(self.problem)
                 p.set_constraints(**sc.stated_sets(self.problem, constraints))
             self.workspace.resize_halfspaces(p)
         if model or p.penalty_copies != copies:
