@@ -339,6 +339,15 @@ def test_core_solve_batch_checks_its_buffers(case):
         call(q=np.zeros((K, N, n)))
 
 
+def test_warm_fields_are_the_cores_list():
+    """The warm arrays batch.py keeps per state are the core's BATCH_WARM_ARRAYS, in order,
+    and each is a workspace array of a consensus copy or of its multipliers."""
+    core = pytest.importorskip("tinympc._core")
+    assert batch_module.WARM_FIELDS == core.warm_fields()
+    names = {name for name, _ in core.workspace_layout(3, 2, 4, 1, 1, True, True)}
+    assert set(batch_module.WARM_FIELDS) <= names
+
+
 def test_progress_falls_back_to_rich(case, monkeypatch):
     import types
     prob, X0 = case

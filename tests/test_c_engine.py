@@ -424,6 +424,73 @@ def test_projection_matches_sets(p):
     assert moved > 10
 
 
+def _kinds_problem(x_cones, u_cones, seed=0):
+    rng = np.random.default_rng(seed)
+    n, m, N = 5, 4, 6
+    A, B = random_system(rng, n, m)
+    xh = (rng.standard_normal((2, n)), rng.uniform(0.5, 1.0, 2))
+    uh = (rng.standard_normal((1, m)), np.array([0.8]))
+    return MPCProblem(A, B, np.eye(n), np.eye(m), N, x_min=-2.0, x_max=2.0, u_min=-1.0,
+                      u_max=1.0, x_halfspaces=xh, u_halfspaces=uh,
+                      x_cones=[([0, 1, 2], 0.7)] if x_cones else None,
+                      u_cones=[([0, 1, 3], np.linspace(0.3, 1.5, N - 1))] if u_cones else None)
+
+
+@pytest.mark.parametrize("x_cones,u_cones", [(False, False), (True, False), (False, True),
+                                             (True, True)])
+def test_the_cores_copies_are_the_engines(x_cones, u_cones):
+    """tiny_sides lists the consensus copies numpy_engine.copies iterates on, kind by kind."""
+    from tinympc.engine import numpy_engine
+
+    solver = TinyMPC(_kinds_problem(x_cones, u_cones), engine="c")
+    want = tuple(tuple(type(c[0]).__name__ for c in side)
+                 for side in numpy_engine.copies(solver.problem, solver.workspace))
+    assert want == (("StageSets",) + ("ConeSets",) * x_cones,
+                    ("StageSets",) + ("ConeSets",) * u_cones)
+    assert c_engine.copies(solver.problem, solver.caches, solver.workspace) == want
+
+
+def test_every_kind_matches_its_python_class():
+    """Each C kind's projection, violation and support bound equal its tinympc.sets class's,
+    on both sides, at points inside, near and far outside the sets (cones and halfspaces
+    active)."""
+    rng = np.random.default_rng(7)
+    prob = _kinds_problem(True, True)
+    solver = TinyMPC(prob, engine="c")
+    ws = solver.workspace
+    checked = {"moved": 0, "violated": 0, "finite": 0, "infinite": 0}
+    for which, sets in (("x", [prob.x_sets, prob.x_cones]), ("u", [prob.u_sets, prob.u_cones])):
+        for copy, s in enumerate(sets):
+            mult = getattr(s, "num_halfspaces", 0)
+            for k in range(1 if which == "x" else 0, s.stages):
+                for scale in (0.05, 1.0, 10.0):
+                    v = scale * rng.standard_normal(s.dim)
+                    z_ref, nu_ref = s.project(k, v)
+                    z, nu = c_engine.project(prob, solver.caches, ws, which, k, v, copy=copy)
+                    np.testing.assert_allclose(z, z_ref, rtol=0, atol=TOL * max(1.0, scale))
+                    np.testing.assert_allclose(nu, nu_ref, rtol=0,
+                                               atol=TOL * max(1.0, np.max(nu_ref, initial=0)))
+                    checked["moved"] += bool(np.max(np.abs(z - v)) > 1e-6)
+                    viol = c_engine.violation(prob, solver.caches, ws, which, k, v, copy=copy)
+                    assert viol == pytest.approx(s.violation(k, v), rel=1e-12, abs=1e-14)
+                    checked["violated"] += viol > 0
+                    # support bound at a direction and at the outward normal of a projection
+                    nu_step = rng.uniform(0.0, 1.0, mult)
+                    for d in (rng.standard_normal(s.dim), v - z_ref):
+                        got = c_engine.support_bound(prob, solver.caches, ws, which, k, d,
+                                                     nu_step, 1e-9, copy=copy)
+                        ref = s.support_bound(k, d, nu_step, 1e-9)
+                        if np.isinf(ref):
+                            assert got == ref
+                            checked["infinite"] += 1
+                        else:
+                            assert got == pytest.approx(ref, rel=1e-12, abs=1e-12)
+                            checked["finite"] += 1
+    assert min(checked.values()) > 5, checked
+    with pytest.raises(DataError, match="^copy: must be in 0..1, got 2"):
+        c_engine.violation(prob, solver.caches, ws, "x", 1, np.zeros(5), copy=2)
+
+
 def test_bad_calls_are_python_errors():
     solver = TinyMPC(random_problem(15), engine="c")
     with pytest.raises(DataError, match="which"):

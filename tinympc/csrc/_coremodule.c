@@ -556,53 +556,128 @@ static PyObject *Core_reset(CoreObject *self, PyObject *noargs)
     Py_RETURN_NONE;
 }
 
-/* project(which, k, v, z, nu) -> rc: tiny_project on stage k of the state (which = 0)
- * or input (which = 1) sets; z and nu are written. */
-static PyObject *Core_project(CoreObject *self, PyObject *args)
+static int batch_view(PyObject *obj, Py_buffer *view, Py_ssize_t count, char kind, int writable,
+                      const char *what);
+
+/* The copy `copy` of side `side` (tiny_sides) and its stage k, or NULL with an error set. */
+static const tiny_copy *copy_at(CoreObject *self, tiny_side sides[2], int side, int copy, int k)
 {
-    int which, k, rc;
-    PyObject *vo, *zo, *nuo;
-    Py_buffer bv, bz, bnu;
-    const tiny_sets *sets;
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT;
     if (self->caches == NULL) {
         PyErr_SetString(PyExc_RuntimeError, "Core is not initialised");
         return NULL;
     }
-    if (!PyArg_ParseTuple(args, "iiOOO", &which, &k, &vo, &zo, &nuo)) return NULL;
-    if (which != 0 && which != 1) {
-        PyErr_SetString(PyExc_ValueError, "which must be 0 (states) or 1 (inputs)");
+    if (side != 0 && side != 1) {
+        PyErr_SetString(PyExc_ValueError, "side must be 0 (states) or 1 (inputs)");
         return NULL;
     }
-    sets = which == 0 ? &self->data.x_sets : &self->data.u_sets;
-    if (k < 0 || k >= sets->stages) {
+    tiny_sides(&self->data, &self->ws, sides);
+    if (copy < 0 || copy >= sides[side].count) {
+        PyErr_Format(PyExc_ValueError, "copy must be in 0..%d", sides[side].count - 1);
+        return NULL;
+    }
+    if (k < 0 || k >= sides[side].copy[copy].stages) {
         PyErr_SetString(PyExc_ValueError, "stage out of range");
         return NULL;
     }
-    if (PyObject_GetBuffer(vo, &bv, flags) != 0) return NULL;
-    if (PyObject_GetBuffer(zo, &bz, flags | PyBUF_WRITABLE) != 0) {
-        PyBuffer_Release(&bv);
+    return &sides[side].copy[copy];
+}
+
+/* copies() -> ((kind names of the states' copies), (of the inputs')): tiny_sides. */
+static PyObject *Core_copies(CoreObject *self, PyObject *noargs)
+{
+    tiny_side sides[2];
+    PyObject *out;
+    int s, c;
+    (void)noargs;
+    if (self->caches == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "Core is not initialised");
         return NULL;
     }
-    if (PyObject_GetBuffer(nuo, &bnu, flags | PyBUF_WRITABLE) != 0) {
-        PyBuffer_Release(&bv);
+    tiny_sides(&self->data, &self->ws, sides);
+    if (!(out = PyTuple_New(2))) return NULL;
+    for (s = 0; s < 2; ++s) {
+        PyObject *names = PyTuple_New(sides[s].count);
+        if (!names) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        for (c = 0; c < sides[s].count; ++c) {
+            PyObject *name = PyUnicode_FromString(sides[s].copy[c].kind->name);
+            if (!name) {
+                Py_DECREF(names);
+                Py_DECREF(out);
+                return NULL;
+            }
+            PyTuple_SET_ITEM(names, c, name);
+        }
+        PyTuple_SET_ITEM(out, s, names);
+    }
+    return out;
+}
+
+/* project(side, copy, k, v, z, nu) -> rc: the kind's projection of v onto stage k of that
+ * copy's set; z (dim) and nu (its multipliers) are written. */
+static PyObject *Core_project(CoreObject *self, PyObject *args)
+{
+    int side, copy, k, rc = 1;
+    PyObject *vo, *zo, *nuo;
+    Py_buffer bv, bz, bnu;
+    tiny_side sides[2];
+    const tiny_copy *cc;
+    if (!PyArg_ParseTuple(args, "iiiOOO", &side, &copy, &k, &vo, &zo, &nuo)) return NULL;
+    if (!(cc = copy_at(self, sides, side, copy, k))) return NULL;
+    if (batch_view(vo, &bv, cc->dim, 'd', 0, "v") != 0) return NULL;
+    if (batch_view(zo, &bz, cc->dim, 'd', 1, "z") == 0) {
+        if (batch_view(nuo, &bnu, cc->mult, 'd', 1, "nu") == 0) {
+            rc = cc->kind->project(cc->set, k, (const double *)bv.buf, (double *)bz.buf,
+                                   (double *)bnu.buf, self->ws.scratch);
+            PyBuffer_Release(&bnu);
+        }
         PyBuffer_Release(&bz);
-        return NULL;
-    }
-    if (bv.itemsize != 8 || bz.itemsize != 8 || bnu.itemsize != 8
-        || bv.len != 8 * sets->dim || bz.len != 8 * sets->dim
-        || bnu.len != 8 * sets->num_halfspaces) {
-        PyErr_SetString(PyExc_ValueError, "v, z: float64 (dim,), nu: float64 (p,)");
-        rc = 1;
-    } else {
-        rc = tiny_project(sets, k, (const double *)bv.buf, (double *)bz.buf, (double *)bnu.buf,
-                          self->ws.scratch);
     }
     PyBuffer_Release(&bv);
-    PyBuffer_Release(&bz);
-    PyBuffer_Release(&bnu);
     if (rc == 1) return NULL;
     return PyLong_FromLong(rc);
+}
+
+/* violation(side, copy, k, v) -> float: the kind's violation of stage k at v. */
+static PyObject *Core_violation(CoreObject *self, PyObject *args)
+{
+    int side, copy, k;
+    PyObject *vo;
+    Py_buffer bv;
+    tiny_side sides[2];
+    const tiny_copy *cc;
+    double out;
+    if (!PyArg_ParseTuple(args, "iiiO", &side, &copy, &k, &vo)) return NULL;
+    if (!(cc = copy_at(self, sides, side, copy, k))) return NULL;
+    if (batch_view(vo, &bv, cc->dim, 'd', 0, "v") != 0) return NULL;
+    out = cc->kind->violation(cc->set, k, (const double *)bv.buf);
+    PyBuffer_Release(&bv);
+    return PyFloat_FromDouble(out);
+}
+
+/* support_bound(side, copy, k, d, nu_step, tol) -> float: the kind's support bound. */
+static PyObject *Core_support_bound(CoreObject *self, PyObject *args)
+{
+    int side, copy, k;
+    PyObject *dobj, *nuo;
+    Py_buffer bd, bnu;
+    double tol, out;
+    tiny_side sides[2];
+    const tiny_copy *cc;
+    if (!PyArg_ParseTuple(args, "iiiOOd", &side, &copy, &k, &dobj, &nuo, &tol)) return NULL;
+    if (!(cc = copy_at(self, sides, side, copy, k))) return NULL;
+    if (batch_view(dobj, &bd, cc->dim, 'd', 0, "d") != 0) return NULL;
+    if (batch_view(nuo, &bnu, cc->mult, 'd', 0, "nu_step") != 0) {
+        PyBuffer_Release(&bd);
+        return NULL;
+    }
+    out = cc->kind->support_bound(cc->set, k, (const double *)bd.buf, (const double *)bnu.buf,
+                                  tol, self->ws.scratch);
+    PyBuffer_Release(&bd);
+    PyBuffer_Release(&bnu);
+    return PyFloat_FromDouble(out);
 }
 
 #define POLISH_NAME(name, count) #name,
@@ -802,8 +877,7 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
  * (primal, dual residual). The verbose log is off. */
 static PyObject *Core_solve_batch(CoreObject *self, PyObject *args)
 {
-    static const char *warm_names[NUM_WARM + 1] = {"z", "w", "y", "g", "nu_x", "nu_u", "zc",
-                                                   "yc", "wc", "gc", "warm state"};
+    static const char *warm_names[NUM_WARM + 1] = {BATCH_WARM_ARRAYS(FIELD_NAME) "warm state"};
     tiny_settings st;
     batch_job job;
     int rho_index, polish, shift, nviews = 0, ok = 0, j;
@@ -895,8 +969,16 @@ static PyMethodDef Core_methods[] = {
      "reals): one tiny_solve per initial state, the GIL released (tinympc/batch.py)."},
     {"shift", (PyCFunction)Core_shift, METH_NOARGS, "tiny_shift on the bound workspace."},
     {"reset", (PyCFunction)Core_reset, METH_NOARGS, "tiny_reset on the bound workspace."},
+    {"copies", (PyCFunction)Core_copies, METH_NOARGS,
+     "copies() -> ((kinds of the states' copies), (of the inputs')): tiny_sides."},
     {"project", (PyCFunction)Core_project, METH_VARARGS,
-     "project(which, k, v, z, nu) -> rc: tiny_project on stage k (which: 0 states, 1 inputs)."},
+     "project(side, copy, k, v, z, nu) -> rc: the copy's kind's projection at stage k "
+     "(side: 0 states, 1 inputs)."},
+    {"violation", (PyCFunction)Core_violation, METH_VARARGS,
+     "violation(side, copy, k, v) -> float: the copy's kind's violation at stage k."},
+    {"support_bound", (PyCFunction)Core_support_bound, METH_VARARGS,
+     "support_bound(side, copy, k, d, nu_step, tol) -> float: the copy's kind's support "
+     "bound at stage k."},
     {NULL, NULL, 0, NULL}};
 
 static PyTypeObject CoreType = {
@@ -980,7 +1062,19 @@ fail:
     return result;
 }
 
+/* warm_fields() -> the names of BATCH_WARM_ARRAYS (tinympc.batch.WARM_FIELDS). */
+static PyObject *warm_fields(PyObject *mod, PyObject *noargs)
+{
+    static const char *names[] = {BATCH_WARM_ARRAYS(FIELD_NAME)};
+    (void)mod;
+    (void)noargs;
+    return layout_tuple(names, NULL, (Py_ssize_t)(sizeof(names) / sizeof(names[0])));
+}
+
 static PyMethodDef module_methods[] = {
+    {"warm_fields", warm_fields, METH_NOARGS,
+     "warm_fields() -> the per-state arrays solve_batch keeps for a warm start, in its order "
+     "(BATCH_WARM_ARRAYS)."},
     {"model_fields", model_fields, METH_NOARGS,
      "model_fields() -> the model arrays Core() takes by name (TINY_MODEL_ARRAYS)."},
     {"cache_layout", cache_layout, METH_VARARGS,

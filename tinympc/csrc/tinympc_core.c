@@ -28,6 +28,15 @@
 
 #define TINY_TINY TINY_LIT(1e-30)
 
+/* Copies a side can have in this build (TINY_NO_CONES: the boxes' alone), and the number
+ * of copies of a side (a constant 1 in such a build, so its loops over copies fold away). */
+#ifdef TINY_NO_CONES
+#define BUILT_COPIES 1
+#else
+#define BUILT_COPIES TINY_SIDE_COPIES
+#endif
+#define COPIES(side) (BUILT_COPIES == 1 ? 1 : (side).count)
+
 /* ------------------------------------------------------------ small helpers */
 
 static tiny_float tiny_max(tiny_float a, tiny_float b) { return a > b ? a : b; }
@@ -128,18 +137,38 @@ static void mat_t_vec(tiny_float *restrict out, const tiny_float *restrict M,
 
 /* -------------------------------------------------------------- the steps */
 
+/* o = (y - z) r + base, or o += (y - z) r with base NULL */
+static void add_scaled_gap(tiny_float *restrict o, const tiny_float *restrict y,
+                           const tiny_float *restrict z, tiny_float r,
+                           const tiny_float *restrict base, int len)
+{
+    int i;
+    if (base)
+        for (i = 0; i < len; ++i) o[i] = (y[i] - z[i]) * r + base[i];
+    else
+        for (i = 0; i < len; ++i) o[i] += (y[i] - z[i]) * r;
+}
+
+static void linear_cost(const tiny_data *data, const tiny_side *sides, tiny_workspace *ws,
+                        tiny_float rho)
+{
+    const tiny_float rhos[2] = {rho, rho * data->input_rho_ratio};
+    tiny_float *const out[2] = {ws->qt, ws->rt};
+    const tiny_float *const lin[2] = {ws->q, ws->r};
+    int s, c;
+    for (s = 0; s < 2; ++s)
+        for (c = 0; c < COPIES(sides[s]); ++c) {
+            const tiny_copy *cc = &sides[s].copy[c];
+            add_scaled_gap(out[s], cc->dual, cc->slack, rhos[s], c == 0 ? lin[s] : NULL,
+                           cc->stages * cc->dim);
+        }
+}
+
 void tiny_update_linear_cost(const tiny_data *data, tiny_workspace *ws, tiny_float rho)
 {
-    const int nx = data->model.N * data->model.n;
-    const int nu = (data->model.N - 1) * data->model.m;
-    int i;
-    for (i = 0; i < nx; ++i) ws->qt[i] = (ws->y[i] - ws->z[i]) * rho + ws->q[i];
-    const tiny_float rho_u = rho * data->input_rho_ratio;
-    for (i = 0; i < nu; ++i) ws->rt[i] = (ws->g[i] - ws->w[i]) * rho_u + ws->r[i];
-    if (TINY_HAS_CONES(data->x_cones))
-        for (i = 0; i < nx; ++i) ws->qt[i] += (ws->yc[i] - ws->zc[i]) * rho;
-    if (TINY_HAS_CONES(data->u_cones))
-        for (i = 0; i < nu; ++i) ws->rt[i] += (ws->gc[i] - ws->wc[i]) * rho_u;
+    tiny_side sides[2];
+    tiny_sides(data, ws, sides);
+    linear_cost(data, sides, ws, rho);
 }
 
 static int cache_index(const tiny_cache *cache, int k)
@@ -228,26 +257,41 @@ void tiny_forward_pass(const tiny_data *data, const tiny_cache *cache, tiny_work
 #define TINY_OUTPUT_PROJECTIONS 50
 #define TINY_OUTPUT_CONE_TOL TINY_LIT(1e-12)
 
-void tiny_output_slack(const tiny_data *data, tiny_workspace *ws)
+/* Whether u (stage k) is, to TINY_OUTPUT_CONE_TOL relative, in the sets of the copies
+ * 1..count-1 of the inputs' side. */
+static int in_other_copies(const tiny_side *side, int k, const tiny_float *u, int m)
+{
+    tiny_float scale = 1;
+    int c, i;
+    for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(u[i]));
+    for (c = 1; c < COPIES(*side); ++c) {
+        const tiny_copy *cc = &side->copy[c];
+        if (cc->kind->violation(cc->set, k, u) > TINY_OUTPUT_CONE_TOL * scale) return 0;
+    }
+    return 1;
+}
+
+static void output_slack(const tiny_data *data, const tiny_side *sides, tiny_workspace *ws)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     int k;
-    copy_vec(ws->u, ws->w, (N - 1) * m);
-    if (TINY_HAS_CONES(data->u_cones)) {
-        /* w is in the boxes and halfspaces, wc in the cones: alternate from w */
-        const tiny_sets *us = &data->u_sets;
-        tiny_float *v = ws->scratch, *nu = v + m, *scr = nu + us->num_halfspaces;
+    copy_vec(ws->u, sides[1].copy[0].slack, (N - 1) * m);
+    if (COPIES(sides[1]) > 1) {
+        /* w is in copy 0's set (boxes and halfspaces), only the other copies' slacks in
+         * theirs: alternate from w, through each other copy's projection and back into
+         * copy 0's set */
+        const tiny_copy *c0 = &sides[1].copy[0];
+        tiny_float *v = ws->scratch, *nu = v + m, *scr = nu + c0->mult;
         for (k = 0; k < N - 1; ++k) {
             tiny_float *uk = ws->u + (long)k * m;
-            int round, i;
-            for (round = 0; round < TINY_OUTPUT_PROJECTIONS; ++round) {
-                tiny_float scale = 1;
-                for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(uk[i]));
-                if (tiny_cone_violation(&data->u_cones, k, uk) <= TINY_OUTPUT_CONE_TOL * scale)
-                    break;
-                copy_vec(v, uk, m);
-                tiny_project_cones(&data->u_cones, k, v);
-                if (tiny_project(us, k, v, uk, nu, scr) != TINY_OK) break;
+            int round, c, ok = 1;
+            for (round = 0; ok && round < TINY_OUTPUT_PROJECTIONS; ++round) {
+                if (in_other_copies(&sides[1], k, uk, m)) break;
+                for (c = 1; ok && c < COPIES(sides[1]); ++c) {
+                    const tiny_copy *cc = &sides[1].copy[c];
+                    ok = cc->kind->project(cc->set, k, uk, v, nu, scr) == TINY_OK
+                         && c0->kind->project(c0->set, k, v, uk, nu, scr) == TINY_OK;
+                }
             }
         }
     }
@@ -255,6 +299,13 @@ void tiny_output_slack(const tiny_data *data, tiny_workspace *ws)
     for (k = 0; k < N - 1; ++k)
         step_dynamics(data, k, ws->x + (long)k * n, ws->u + (long)k * m,
                       ws->x + (long)(k + 1) * n, ws->scratch);
+}
+
+void tiny_output_slack(const tiny_data *data, tiny_workspace *ws)
+{
+    tiny_side sides[2];
+    tiny_sides(data, ws, sides);
+    output_slack(data, sides, ws);
 }
 
 /* ------------------------------------------------------------ projections */
@@ -529,28 +580,6 @@ int tiny_project(const tiny_sets *sets, int k, const tiny_float *v, tiny_float *
     return TINY_OK;
 }
 
-/* Z[k], NU[k] = proj_k(X[k] + Y[k]) for k = first..stages-1 */
-static int project_all(const tiny_sets *sets, int first, const tiny_float *X, const tiny_float *Y,
-                       tiny_float *Z, tiny_float *NU, tiny_float *scratch)
-{
-    const int d = sets->dim, p = sets->num_halfspaces;
-    int k, j;
-    if (p == 0) {
-        const int len = sets->stages * d;
-        for (j = first * d; j < len; ++j)
-            Z[j] = clip1(X[j] + Y[j], sets->lower[j], sets->upper[j]);
-        return TINY_OK;
-    }
-    for (k = first; k < sets->stages; ++k) {
-        tiny_float *v = scratch;
-        const long o = (long)k * d;
-        for (j = 0; j < d; ++j) v[j] = X[o + j] + Y[o + j];
-        if (tiny_project(sets, k, v, Z + o, NU + (long)k * p, scratch + d) != TINY_OK)
-            return TINY_ERROR_EMPTY_SET;
-    }
-    return TINY_OK;
-}
-
 /* Cone j of stage k: 0 when absent there (coefficient +inf); else its coefficient c, its
  * components idx[0..q] (idx[q] the axis) and the norm of v over idx[0..q-1]. */
 static int cone_at(const tiny_cones *cones, int k, int j, const tiny_float *v, tiny_float *c,
@@ -596,52 +625,209 @@ tiny_float tiny_cone_violation(const tiny_cones *cones, int k, const tiny_float 
     return viol;
 }
 
-/* The cones' copy of one side: Zc[k] = proj_cones_k(X[k] + Yc[k]), k = first..stages-1. */
-static void project_cones_all(const tiny_cones *cones, int first, const tiny_float *X,
-                              const tiny_float *Yc, tiny_float *Zc, tiny_float *Zc_prev)
+/* Largest violation of stage k's box and halfspaces at v (StageSets.violation). */
+static tiny_float sets_violation(const tiny_sets *sets, int k, const tiny_float *v)
 {
-    const int d = cones->dim;
-    int k, j;
-    copy_vec(Zc_prev, Zc, cones->stages * d);
-    for (k = first; k < cones->stages; ++k) {
-        const long o = (long)k * d;
-        for (j = 0; j < d; ++j) Zc[o + j] = X[o + j] + Yc[o + j];
-        tiny_project_cones(cones, k, Zc + o);
+    const int d = sets->dim, p = sets->num_halfspaces;
+    const tiny_float *lo = sets->lower + (long)k * d, *hi = sets->upper + (long)k * d;
+    tiny_float viol = 0;
+    int i;
+    for (i = 0; i < d; ++i) viol = tiny_max(viol, tiny_max(lo[i] - v[i], v[i] - hi[i]));
+    for (i = 0; i < p; ++i) {
+        const tiny_float hk = sets->h[(long)k * p + i];
+        if (isfinite(hk))
+            viol = tiny_max(viol, dot(sets->G + ((long)k * p + i) * d, v, d) - hk);
     }
+    return viol;
+}
+
+/* ------------------------------------------------------- constraint kinds */
+
+/* Z[k] = proj_k(X[k] + Y[k]) through a kind's one-stage projection, k = first..stages-1
+ * (a kind without a faster way for all stages). */
+static int project_stages(const tiny_kind *kind, const void *set, int first, int stages,
+                          int dim, int mult, const tiny_float *X, const tiny_float *Y,
+                          tiny_float *Z, tiny_float *NU, tiny_float *scratch)
+{
+    tiny_float *v = scratch;
+    int k, j;
+    for (k = first; k < stages; ++k) {
+        const long o = (long)k * dim;
+        for (j = 0; j < dim; ++j) v[j] = X[o + j] + Y[o + j];
+        if (kind->project(set, k, v, Z + o, NU ? NU + (long)k * mult : NULL, scratch + dim)
+            != TINY_OK)
+            return TINY_ERROR_EMPTY_SET;
+    }
+    return TINY_OK;
+}
+
+static int sets_present(const void *set) { (void)set; return 1; }
+static int sets_multipliers(const void *set) { return ((const tiny_sets *)set)->num_halfspaces; }
+/* Boxes alone: one clip over all stages at once. */
+static int sets_project_all(const void *set, int first, const tiny_float *X,
+                            const tiny_float *Y, tiny_float *Z, tiny_float *NU,
+                            tiny_float *scratch)
+{
+    const tiny_sets *sets = (const tiny_sets *)set;
+    const int d = sets->dim, p = sets->num_halfspaces;
+    int j;
+    if (p > 0)
+        return project_stages(&tiny_box_halfspaces, set, first, sets->stages, d, p, X, Y, Z,
+                              NU, scratch);
+    for (j = first * d; j < sets->stages * d; ++j)
+        Z[j] = clip1(X[j] + Y[j], sets->lower[j], sets->upper[j]);
+    return TINY_OK;
+}
+static int sets_project(const void *set, int k, const tiny_float *v, tiny_float *z,
+                        tiny_float *nu, tiny_float *scratch)
+{
+    return tiny_project((const tiny_sets *)set, k, v, z, nu, scratch);
+}
+static tiny_float sets_violation_of(const void *set, int k, const tiny_float *v)
+{
+    return sets_violation((const tiny_sets *)set, k, v);
+}
+static tiny_float support_bound(const tiny_sets *sets, int k, const tiny_float *c,
+                                const tiny_float *nu, tiny_float tol, tiny_float *cbuf);
+static tiny_float sets_support(const void *set, int k, const tiny_float *d,
+                               const tiny_float *nu_step, tiny_float tol, tiny_float *scratch)
+{
+    return support_bound((const tiny_sets *)set, k, d, nu_step, tol, scratch);
+}
+
+const tiny_kind tiny_box_halfspaces = {
+    "StageSets", sets_present, sets_multipliers, sets_project_all, sets_project,
+    sets_violation_of, sets_support,
+};
+
+#ifndef TINY_NO_CONES
+static int cones_present(const void *set) { return ((const tiny_cones *)set)->num_cones > 0; }
+static int cones_multipliers(const void *set) { (void)set; return 0; }
+static int cones_project(const void *set, int k, const tiny_float *v, tiny_float *z,
+                         tiny_float *nu, tiny_float *scratch)
+{
+    const tiny_cones *cones = (const tiny_cones *)set;
+    (void)nu;
+    (void)scratch;
+    copy_vec(z, v, cones->dim);
+    tiny_project_cones(cones, k, z);
+    return TINY_OK;
+}
+static int cones_project_all(const void *set, int first, const tiny_float *X,
+                             const tiny_float *Y, tiny_float *Z, tiny_float *NU,
+                             tiny_float *scratch)
+{
+    const tiny_cones *cones = (const tiny_cones *)set;
+    return project_stages(&tiny_second_order_cones, set, first, cones->stages, cones->dim, 0,
+                          X, Y, Z, NU, scratch);
+}
+static tiny_float cones_violation(const void *set, int k, const tiny_float *v)
+{
+    return tiny_cone_violation((const tiny_cones *)set, k, v);
+}
+static tiny_float cone_support_bound(const tiny_cones *cones, int k, const tiny_float *d,
+                                     tiny_float tol, tiny_float *free);
+static tiny_float cones_support(const void *set, int k, const tiny_float *d,
+                                const tiny_float *nu_step, tiny_float tol, tiny_float *scratch)
+{
+    (void)nu_step;
+    return cone_support_bound((const tiny_cones *)set, k, d, tol, scratch);
+}
+
+const tiny_kind tiny_second_order_cones = {
+    "ConeSets", cones_present, cones_multipliers, cones_project_all, cones_project,
+    cones_violation, cones_support,
+};
+#endif
+
+/* Appends the copy of `set` (of `kind`) to side s when the set constrains anything. */
+static void add_copy(tiny_side *side, const tiny_kind *kind, const void *set, int first,
+                     int stages, int dim, tiny_float *slack, tiny_float *dual, tiny_float *prev,
+                     tiny_float *nu, tiny_float *nu_prev)
+{
+    tiny_copy *c;
+    if (!kind->present(set)) return;
+    c = &side->copy[side->count++];
+    c->kind = kind;
+    c->set = set;
+    c->first = first;
+    c->stages = stages;
+    c->dim = dim;
+    c->mult = kind->multipliers(set);
+    c->slack = slack;
+    c->dual = dual;
+    c->prev = prev;
+    c->nu = c->mult > 0 ? nu : NULL;
+    c->nu_prev = c->mult > 0 ? nu_prev : NULL;
+}
+
+void tiny_sides(const tiny_data *data, const tiny_workspace *ws, tiny_side side[2])
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    side[0].count = side[1].count = 0;
+    /* copy 0 of each side: the boxes and halfspaces */
+    add_copy(&side[0], &tiny_box_halfspaces, &data->x_sets, 1, N, n, ws->z, ws->y,
+             ws->z_prev, ws->nu_x, ws->nu_x_prev);
+    add_copy(&side[1], &tiny_box_halfspaces, &data->u_sets, 0, N - 1, m, ws->w, ws->g,
+             ws->w_prev, ws->nu_u, ws->nu_u_prev);
+#ifndef TINY_NO_CONES
+    add_copy(&side[0], &tiny_second_order_cones, &data->x_cones, 1, N, n, ws->zc, ws->yc,
+             ws->zc_prev, NULL, NULL);
+    add_copy(&side[1], &tiny_second_order_cones, &data->u_cones, 0, N - 1, m, ws->wc, ws->gc,
+             ws->wc_prev, NULL, NULL);
+#endif
+}
+
+static int update_slacks(const tiny_data *data, const tiny_side *sides, tiny_workspace *ws)
+{
+    const int n = data->model.n;
+    const tiny_float *const v[2] = {ws->x, ws->u};
+    int s, c;
+    for (s = 0; s < 2; ++s)
+        for (c = 0; c < COPIES(sides[s]); ++c) {
+            const tiny_copy *cc = &sides[s].copy[c];
+            copy_vec(cc->prev, cc->slack, cc->stages * cc->dim);
+            if (cc->mult > 0) copy_vec(cc->nu_prev, cc->nu, cc->stages * cc->mult);
+            if (cc->kind->project_all(cc->set, cc->first, v[s], cc->dual, cc->slack, cc->nu,
+                                      ws->scratch) != TINY_OK)
+                return TINY_ERROR_EMPTY_SET;
+            if (s == 0) copy_vec(cc->slack, ws->x, n);   /* z_1 = x_1 = x0 */
+        }
+    return TINY_OK;
 }
 
 int tiny_update_slacks(const tiny_data *data, tiny_workspace *ws)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
-    copy_vec(ws->z_prev, ws->z, N * n);
-    copy_vec(ws->w_prev, ws->w, (N - 1) * m);
-    copy_vec(ws->nu_x_prev, ws->nu_x, N * px);
-    copy_vec(ws->nu_u_prev, ws->nu_u, (N - 1) * pu);
-    if (project_all(&data->x_sets, 1, ws->x, ws->y, ws->z, ws->nu_x, ws->scratch) != TINY_OK)
-        return TINY_ERROR_EMPTY_SET;
-    if (project_all(&data->u_sets, 0, ws->u, ws->g, ws->w, ws->nu_u, ws->scratch) != TINY_OK)
-        return TINY_ERROR_EMPTY_SET;
-    copy_vec(ws->z, ws->x, n);
-    if (TINY_HAS_CONES(data->x_cones)) {
-        project_cones_all(&data->x_cones, 1, ws->x, ws->yc, ws->zc, ws->zc_prev);
-        copy_vec(ws->zc, ws->x, n);
-    }
-    if (TINY_HAS_CONES(data->u_cones))
-        project_cones_all(&data->u_cones, 0, ws->u, ws->gc, ws->wc, ws->wc_prev);
-    return TINY_OK;
+    tiny_side sides[2];
+    tiny_sides(data, ws, sides);
+    return update_slacks(data, sides, ws);
+}
+
+/* y[i] += v[i] - z[i], i = from..len-1 */
+static void add_gap(tiny_float *restrict y, const tiny_float *restrict v,
+                    const tiny_float *restrict z, int from, int len)
+{
+    int i;
+    for (i = from; i < len; ++i) y[i] += v[i] - z[i];
+}
+
+static void update_duals(const tiny_side *sides, tiny_workspace *ws)
+{
+    const tiny_float *const v[2] = {ws->x, ws->u};
+    int s, c;
+    for (s = 0; s < 2; ++s)
+        for (c = 0; c < COPIES(sides[s]); ++c) {
+            const tiny_copy *cc = &sides[s].copy[c];
+            const int len = cc->stages * cc->dim;
+            add_gap(cc->dual, v[s], cc->slack, cc->first * cc->dim, len);
+        }
 }
 
 void tiny_update_duals(const tiny_data *data, tiny_workspace *ws)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    int i;
-    for (i = n; i < N * n; ++i) ws->y[i] += ws->x[i] - ws->z[i];
-    for (i = 0; i < (N - 1) * m; ++i) ws->g[i] += ws->u[i] - ws->w[i];
-    if (TINY_HAS_CONES(data->x_cones))
-        for (i = n; i < N * n; ++i) ws->yc[i] += ws->x[i] - ws->zc[i];
-    if (TINY_HAS_CONES(data->u_cones))
-        for (i = 0; i < (N - 1) * m; ++i) ws->gc[i] += ws->u[i] - ws->wc[i];
+    tiny_side sides[2];
+    tiny_sides(data, ws, sides);
+    update_duals(sides, ws);
 }
 
 /* -------------------------------------------------------------- residuals */
@@ -682,46 +868,46 @@ static void residual_pass(const tiny_float *restrict a, const tiny_float *restri
     out[4] = tiny_max(d0, d1);
 }
 
-/* The cones' copy in a block's residuals (numpy_engine.residuals): r[0] max= |a - zc|,
- * r[1] = max |(b - c) + (zc - zc_prev)| (the step of both copies together), r[3] max= |zc|,
- * r[4] max= |yc|. */
-static void cone_residual_pass(const tiny_float *a, const tiny_float *b, const tiny_float *c,
-                               const tiny_float *zc, const tiny_float *zcp, const tiny_float *yc,
-                               int len, tiny_float r[5])
+/* A block's residuals (numpy_engine.residuals) over the entries o..o+len-1 of the side's
+ * iterate v and copies: r[0] = max_c |v - z_c|, r[1] = max |sum_c (z_c - z_c_prev)| (the
+ * step of the copies together), r[2] = |v|, r[3] = max_c |z_c|, r[4] = max_c |y_c|. */
+static void block_residuals(const tiny_float *v, const tiny_side *side, long o, int len,
+                            tiny_float r[5])
 {
+    const tiny_copy *c0 = &side->copy[0];
     tiny_float step = 0;
-    int i;
+    int c, i;
+    residual_pass(v + o, c0->slack + o, c0->prev + o, c0->dual + o, len, r);
+    if (COPIES(*side) == 1) return;
+    for (c = 1; c < COPIES(*side); ++c) {
+        const tiny_float *z = side->copy[c].slack + o, *y = side->copy[c].dual + o;
+        for (i = 0; i < len; ++i) {
+            TINY_MAXTO(r[0], TINY_FABS(v[o + i] - z[i]));
+            TINY_MAXTO(r[3], TINY_FABS(z[i]));
+            TINY_MAXTO(r[4], TINY_FABS(y[i]));
+        }
+    }
     for (i = 0; i < len; ++i) {
-        TINY_MAXTO(r[0], TINY_FABS(a[i] - zc[i]));
-        TINY_MAXTO(step, TINY_FABS((b[i] - c[i]) + (zc[i] - zcp[i])));
-        TINY_MAXTO(r[3], TINY_FABS(zc[i]));
-        TINY_MAXTO(r[4], TINY_FABS(yc[i]));
+        tiny_float sum = c0->slack[o + i] - c0->prev[o + i];
+        for (c = 1; c < COPIES(*side); ++c)
+            sum += side->copy[c].slack[o + i] - side->copy[c].prev[o + i];
+        TINY_MAXTO(step, TINY_FABS(sum));
     }
     r[1] = step;
 }
 
-tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, tiny_float rho)
+static tiny_residual residuals(const tiny_data *data, const tiny_side *sides,
+                               const tiny_workspace *ws, tiny_float rho)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     tiny_float r[TINY_BLOCKS][5];
     tiny_residual res;
     int b;
-    /* x - z, z - z_prev, x, z, y over the states x_2..x_{N-1}, then x_N; u - w, w - w_prev,
-     * u, w, g over the inputs */
-    residual_pass(ws->x + n, ws->z + n, ws->z_prev + n, ws->y + n, (N - 2) * n, r[0]);
-    residual_pass(ws->x + (long)(N - 1) * n, ws->z + (long)(N - 1) * n,
-                  ws->z_prev + (long)(N - 1) * n, ws->y + (long)(N - 1) * n, n, r[1]);
-    residual_pass(ws->u, ws->w, ws->w_prev, ws->g, (N - 1) * m, r[2]);
-    if (TINY_HAS_CONES(data->x_cones)) {
-        const long l = (long)(N - 1) * n;
-        cone_residual_pass(ws->x + n, ws->z + n, ws->z_prev + n, ws->zc + n, ws->zc_prev + n,
-                           ws->yc + n, (N - 2) * n, r[0]);
-        cone_residual_pass(ws->x + l, ws->z + l, ws->z_prev + l, ws->zc + l, ws->zc_prev + l,
-                           ws->yc + l, n, r[1]);
-    }
-    if (TINY_HAS_CONES(data->u_cones))
-        cone_residual_pass(ws->u, ws->w, ws->w_prev, ws->wc, ws->wc_prev, ws->gc, (N - 1) * m,
-                           r[2]);
+    /* x - z_c, the copies' step, x, z_c, y_c over the states x_2..x_{N-1}, then x_N; the
+     * same over the inputs */
+    block_residuals(ws->x, &sides[0], n, (N - 2) * n, r[0]);
+    block_residuals(ws->x, &sides[0], (long)(N - 1) * n, n, r[1]);
+    block_residuals(ws->u, &sides[1], 0, (N - 1) * m, r[2]);
     res.pri = res.dua = res.pri_scale = res.dua_scale = 0;
     for (b = 0; b < TINY_BLOCKS; ++b) {
         /* the inputs' block (2) with the inputs' penalty */
@@ -736,6 +922,13 @@ tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, ti
         res.dua_scale = tiny_max(res.dua_scale, res.dua_scale_block[b]);
     }
     return res;
+}
+
+tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, tiny_float rho)
+{
+    tiny_side sides[2];
+    tiny_sides(data, ws, sides);
+    return residuals(data, sides, ws, rho);
 }
 
 void tiny_gradient_scales(const tiny_data *data, const tiny_workspace *ws,
@@ -812,6 +1005,7 @@ static tiny_float support_bound(const tiny_sets *sets, int k, const tiny_float *
     return pos + neg + hnu;
 }
 
+#ifndef TINY_NO_CONES
 /* Support function of stage k's cones' set at d (ConeSets.support_bound): 0 when d is,
  * within tol, in the polar set (zero off the cones, c ||d_I|| <= -d_a on each), else +inf.
  * free: dim scratch. */
@@ -831,96 +1025,107 @@ static tiny_float cone_support_bound(const tiny_cones *cones, int k, const tiny_
         if (free[i] != 0 && TINY_FABS(d[i]) > tol) return TINY_INF;
     return 0;
 }
+#endif
 
-/* The dual step of stage k of one side, rho (v - slack), summed over its copies into sum
- * (and the cones' copy alone into dc when there is one). */
-static void dual_step(const tiny_float *v, const tiny_float *slack, const tiny_float *slack_c,
-                      int has_cones, int d, tiny_float rho, tiny_float *sum, tiny_float *dc)
+/* The dual steps of stage k of one side: step + c * dim = rho (v - z_c) for each copy c;
+ * returns their sum (step itself with one copy, else sum, written). */
+static const tiny_float *dual_steps(const tiny_side *side, int k, const tiny_float *v,
+                                    tiny_float rho, tiny_float *step, tiny_float *sum)
 {
-    int i;
-    for (i = 0; i < d; ++i) sum[i] = rho * (v[i] - slack[i]);
-    if (!has_cones) return;
-    for (i = 0; i < d; ++i) {
-        dc[i] = rho * (v[i] - slack_c[i]);
-        sum[i] += dc[i];
+    const int d = side->copy[0].dim;
+    const long o = (long)k * d;
+    int c, i;
+    for (c = 0; c < COPIES(*side); ++c) {
+        const tiny_float *z = side->copy[c].slack + o;
+        tiny_float *st = step + (long)c * d;
+        for (i = 0; i < d; ++i) st[i] = rho * (v[o + i] - z[i]);
+        if (c == 1) for (i = 0; i < d; ++i) sum[i] = step[i] + st[i];
+        else if (c > 1) for (i = 0; i < d; ++i) sum[i] += st[i];
     }
+    return COPIES(*side) == 1 ? step : sum;
 }
 
-int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace *ws,
-                                          tiny_float rho, tiny_float eps)
+/* The sum of the support bounds of stage k's copies at their dual steps (dual_steps),
+ * with each copy's multipliers' step rho max(nu - nu_prev, 0) (into nud). */
+static tiny_float side_support(const tiny_side *side, int k, const tiny_float *step,
+                               tiny_float rho, tiny_float tol, tiny_float *nud,
+                               tiny_float *cbuf)
+{
+    tiny_float support = 0;
+    int c, i;
+    for (c = 0; c < COPIES(*side) && isfinite(support); ++c) {
+        const tiny_copy *cc = &side->copy[c];
+        for (i = 0; i < cc->mult; ++i) {
+            const long j = (long)k * cc->mult + i;
+            const tiny_float dn = cc->nu[j] - cc->nu_prev[j];
+            nud[i] = (dn > 0 ? dn : 0) * rho;
+        }
+        support += cc->kind->support_bound(cc->set, k, step + (long)c * cc->dim, nud, tol,
+                                           cbuf);
+    }
+    return support;
+}
+
+static int certificate(const tiny_data *data, const tiny_side *sides, tiny_workspace *ws,
+                       tiny_float rho, tiny_float eps)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
-    const int cx = TINY_HAS_CONES(data->x_cones), cu = TINY_HAS_CONES(data->u_cones);
     const tiny_model *md = &data->model;
     const tiny_float rho_u = rho * data->input_rho_ratio;
     tiny_float *mu = ws->scratch;              /* n */
     tiny_float *mu1 = mu + n;                  /* n */
     tiny_float *dx = mu1 + n;                  /* n: the sum of the copies' steps */
-    tiny_float *du = dx + n;                   /* m */
-    tiny_float *cbuf = du + m;                 /* max(n, m) */
-    tiny_float *nud = cbuf + n + m;            /* max(px, pu) */
-    tiny_float *dxc = nud + (px > pu ? px : pu) + 1;   /* n: the cones' copy's step */
-    tiny_float *duc = dxc + n;                 /* m */
+    tiny_float *dusum = dx + n;                /* m */
+    tiny_float *cbuf = dusum + m;              /* max(n, m) */
+    tiny_float *sx = cbuf + n + m;             /* TINY_SIDE_COPIES * n: each copy's step */
+    tiny_float *su = sx + TINY_SIDE_COPIES * n;        /* TINY_SIDE_COPIES * m */
+    tiny_float *nud = su + TINY_SIDE_COPIES * m;       /* max(px, pu) */
     tiny_float norm = 0, orth = 0, support = 0, b_mu = 0;
-    int k, i;
-    for (i = n; i < N * n; ++i) {
-        norm = tiny_max(norm, TINY_FABS(rho * (ws->x[i] - ws->z[i])));
-        if (cx) norm = tiny_max(norm, TINY_FABS(rho * (ws->x[i] - ws->zc[i])));
-    }
-    for (i = 0; i < (N - 1) * m; ++i) {
-        norm = tiny_max(norm, TINY_FABS(rho_u * (ws->u[i] - ws->w[i])));
-        if (cu) norm = tiny_max(norm, TINY_FABS(rho_u * (ws->u[i] - ws->wc[i])));
-    }
+    int k, i, c;
+    for (c = 0; c < COPIES(sides[0]); ++c)
+        for (i = n; i < N * n; ++i)
+            norm = tiny_max(norm, TINY_FABS(rho * (ws->x[i] - sides[0].copy[c].slack[i])));
+    for (c = 0; c < COPIES(sides[1]); ++c)
+        for (i = 0; i < (N - 1) * m; ++i)
+            norm = tiny_max(norm, TINY_FABS(rho_u * (ws->u[i] - sides[1].copy[c].slack[i])));
     if (norm <= TINY_TINY) return 0;
-    {
-        const long o = (long)(N - 1) * n;
-        dual_step(ws->x + o, ws->z + o, cx ? ws->zc + o : NULL, cx, n, rho, mu, dxc);
-    }
+    /* sx holds the copies' steps of stage k: computed once per stage, for mu at stage
+     * k + 1 and then for stage k's support */
+    copy_vec(mu, dual_steps(&sides[0], N - 1, ws->x, rho, sx, dx), n);
     for (k = N - 1; k >= 1; --k) {
         /* mu = mu_{k+1} (1-based numbering of the certificate, row k of E) */
-        const long ox = (long)k * n, ou = (long)(k - 1) * m;
         /* the transition x_{k-1} -> x_k (0-based) */
         const tiny_float *A = TINY_MODEL_STAGE(md, A, k - 1, n * n);
         const tiny_float *B = TINY_MODEL_STAGE(md, B, k - 1, n * m);
         const tiny_float *f = TINY_MODEL_STAGE(md, f, k - 1, n);
-        dual_step(ws->x + ox, ws->z + ox, cx ? ws->zc + ox : NULL, cx, n, rho, dx, dxc);
-        /* the boxes' and halfspaces' copy: its own step (the sum minus the cones' part) */
-        if (cx)
-            for (i = 0; i < n; ++i) dx[i] -= dxc[i];
-        for (i = 0; i < px; ++i) {
-            const tiny_float dn = ws->nu_x[(long)k * px + i] - ws->nu_x_prev[(long)k * px + i];
-            nud[i] = (dn > 0 ? dn : 0) * rho;
-        }
-        support += support_bound(&data->x_sets, k, dx, nud, eps * norm, cbuf);
-        if (cx) support += cone_support_bound(&data->x_cones, k, dxc, eps * norm, cbuf);
+        const tiny_float *du;
+        support += side_support(&sides[0], k, sx, rho, eps * norm, nud, cbuf);
         if (!isfinite(support)) return 0;
         b_mu += dot(mu, f, n);
-        dual_step(ws->u + ou, ws->w + ou, cu ? ws->wc + ou : NULL, cu, m, rho_u, du, duc);
+        du = dual_steps(&sides[1], k - 1, ws->u, rho_u, su, dusum);
         mat_t_vec(cbuf, B, mu, n, m);
         for (i = 0; i < m; ++i) orth = tiny_max(orth, TINY_FABS(du[i] + cbuf[i]));
         /* orth only grows and must end <= eps norm: stop as soon as it cannot */
         if (!(orth <= eps * norm)) return 0;
-        for (i = 0; i < pu; ++i) {
-            const tiny_float dn = ws->nu_u[(long)(k - 1) * pu + i]
-                                  - ws->nu_u_prev[(long)(k - 1) * pu + i];
-            nud[i] = (dn > 0 ? dn : 0) * rho_u;
-        }
-        if (cu)
-            for (i = 0; i < m; ++i) du[i] -= duc[i];
-        support += support_bound(&data->u_sets, k - 1, du, nud, eps * norm, cbuf);
-        if (cu) support += cone_support_bound(&data->u_cones, k - 1, duc, eps * norm, cbuf);
+        support += side_support(&sides[1], k - 1, su, rho_u, eps * norm, nud, cbuf);
         if (!isfinite(support)) return 0;
         mat_t_vec(mu1, A, mu, n, n);
         if (k > 1) {
-            const long op = (long)(k - 1) * n;
-            dual_step(ws->x + op, ws->z + op, cx ? ws->zc + op : NULL, cx, n, rho, dx, dxc);
-            for (i = 0; i < n; ++i) mu1[i] += dx[i];
+            const tiny_float *dxk = dual_steps(&sides[0], k - 1, ws->x, rho, sx, dx);
+            for (i = 0; i < n; ++i) mu1[i] += dxk[i];
         }
         copy_vec(mu, mu1, n);
     }
     b_mu += dot(mu, ws->x0, n);
     return orth <= eps * norm && support - b_mu < -eps * norm;
+}
+
+int tiny_primal_infeasibility_certificate(const tiny_data *data, tiny_workspace *ws,
+                                          tiny_float rho, tiny_float eps)
+{
+    tiny_side sides[2];
+    tiny_sides(data, ws, sides);
+    return certificate(data, sides, ws, rho, eps);
 }
 
 /* ------------------------------------------------------------ rho ladder */
@@ -946,20 +1151,26 @@ int tiny_choose_rho(const tiny_data *data, int index, const tiny_residual *res,
     return index;
 }
 
+static void switch_rho(const tiny_side *sides, tiny_float old_rho, tiny_float new_rho)
+{
+    const tiny_float s = old_rho / new_rho;
+    int side, c;
+    for (side = 0; side < 2; ++side)
+        for (c = 0; c < COPIES(sides[side]); ++c) {
+            const tiny_copy *cc = &sides[side].copy[c];
+            scale_vec(cc->dual, s, cc->stages * cc->dim);
+            if (cc->mult == 0) continue;
+            scale_vec(cc->nu, s, cc->stages * cc->mult);
+            scale_vec(cc->nu_prev, s, cc->stages * cc->mult);
+        }
+}
+
 void tiny_switch_rho(const tiny_data *data, tiny_workspace *ws, tiny_float old_rho,
                      tiny_float new_rho)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
-    const tiny_float s = old_rho / new_rho;
-    scale_vec(ws->y, s, N * n);
-    scale_vec(ws->g, s, (N - 1) * m);
-    scale_vec(ws->nu_x, s, N * px);
-    scale_vec(ws->nu_u, s, (N - 1) * pu);
-    scale_vec(ws->nu_x_prev, s, N * px);
-    scale_vec(ws->nu_u_prev, s, (N - 1) * pu);
-    if (TINY_HAS_CONES(data->x_cones)) scale_vec(ws->yc, s, N * n);
-    if (TINY_HAS_CONES(data->u_cones)) scale_vec(ws->gc, s, (N - 1) * m);
+    tiny_side sides[2];
+    tiny_sides(data, ws, sides);
+    switch_rho(sides, old_rho, new_rho);
 }
 
 /* ------------------------------------------------------------ warm start */
@@ -971,55 +1182,41 @@ static void shift_rows(tiny_float *arr, int rows, int width)
 
 void tiny_shift(const tiny_data *data, tiny_workspace *ws)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
-    shift_rows(ws->z, N, n);
-    shift_rows(ws->w, N - 1, m);
-    shift_rows(ws->y, N, n);
-    shift_rows(ws->g, N - 1, m);
-    shift_rows(ws->nu_x, N, px);
-    shift_rows(ws->nu_u, N - 1, pu);
-    if (TINY_HAS_CONES(data->x_cones)) {
-        shift_rows(ws->zc, N, n);
-        shift_rows(ws->yc, N, n);
-    }
-    if (TINY_HAS_CONES(data->u_cones)) {
-        shift_rows(ws->wc, N - 1, m);
-        shift_rows(ws->gc, N - 1, m);
-    }
+    tiny_side sides[2];
+    int side, c;
+    tiny_sides(data, ws, sides);
+    for (side = 0; side < 2; ++side)
+        for (c = 0; c < COPIES(sides[side]); ++c) {
+            const tiny_copy *cc = &sides[side].copy[c];
+            shift_rows(cc->slack, cc->stages, cc->dim);
+            shift_rows(cc->dual, cc->stages, cc->dim);
+            if (cc->mult > 0) shift_rows(cc->nu, cc->stages, cc->mult);
+        }
 }
 
 void tiny_reset(const tiny_data *data, tiny_workspace *ws)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
     const int lx = N * n, lu = (N - 1) * m;
+    tiny_side sides[2];
+    int side, c;
     zero_vec(ws->x, lx);
     zero_vec(ws->u, lu);
-    zero_vec(ws->z, lx);
-    zero_vec(ws->w, lu);
-    zero_vec(ws->y, lx);
-    zero_vec(ws->g, lu);
-    zero_vec(ws->nu_x, N * px);
-    zero_vec(ws->nu_u, (N - 1) * pu);
-    zero_vec(ws->nu_x_prev, N * px);
-    zero_vec(ws->nu_u_prev, (N - 1) * pu);
     zero_vec(ws->qt, lx);
     zero_vec(ws->rt, lu);
     zero_vec(ws->p, lx);
     zero_vec(ws->d, lu);
-    zero_vec(ws->z_prev, lx);
-    zero_vec(ws->w_prev, lu);
-    if (TINY_HAS_CONES(data->x_cones)) {
-        zero_vec(ws->zc, lx);
-        zero_vec(ws->yc, lx);
-        zero_vec(ws->zc_prev, lx);
-    }
-    if (TINY_HAS_CONES(data->u_cones)) {
-        zero_vec(ws->wc, lu);
-        zero_vec(ws->gc, lu);
-        zero_vec(ws->wc_prev, lu);
-    }
+    tiny_sides(data, ws, sides);
+    for (side = 0; side < 2; ++side)
+        for (c = 0; c < COPIES(sides[side]); ++c) {
+            const tiny_copy *cc = &sides[side].copy[c];
+            zero_vec(cc->slack, cc->stages * cc->dim);
+            zero_vec(cc->dual, cc->stages * cc->dim);
+            zero_vec(cc->prev, cc->stages * cc->dim);
+            if (cc->mult == 0) continue;
+            zero_vec(cc->nu, cc->stages * cc->mult);
+            zero_vec(cc->nu_prev, cc->stages * cc->mult);
+        }
 }
 
 /* ------------------------------------------------------------- the solve */
@@ -1096,21 +1293,23 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     long next_adapt = st->adaptive_rho_interval, retry_until = -1;
     tiny_float pri = TINY_INF, dua = TINY_INF, tighten = 1;
     polish_state ps;
+    tiny_side sides[2];
     ps.have_guess = 0;
     ps.stable = 0;
     ps.tried = 0;
     info->polished = 0;
     info->polish_attempts = 0;
     info->factorizations = 0;
+    tiny_sides(data, ws, sides);
     if (polishing) tiny_polish_twins(data, ws->polish);
     for (it = 1; it <= st->max_iter; ++it) {
         const tiny_cache *cache = &data->caches[ws->rho_index];
         const tiny_float rho = cache->rho;
-        tiny_update_linear_cost(data, ws, rho);
+        linear_cost(data, sides, ws, rho);
         tiny_backward_pass(data, cache, ws);
         tiny_forward_pass(data, cache, ws);
-        if (tiny_update_slacks(data, ws) != TINY_OK) {
-            tiny_output_slack(data, ws);
+        if (update_slacks(data, sides, ws) != TINY_OK) {
+            output_slack(data, sides, ws);
             info->status = status;
             info->iterations = it;
             info->rho_switches = switches;
@@ -1118,9 +1317,9 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
             info->dual_residual = dua;
             return TINY_ERROR_EMPTY_SET;
         }
-        tiny_update_duals(data, ws);
+        update_duals(sides, ws);
         if (it % st->check_termination == 0 || it == st->max_iter) {
-            tiny_residual res = tiny_residuals(data, ws, rho);
+            tiny_residual res = residuals(data, sides, ws, rho);
             const tiny_float eps_pri = st->abs_pri_tol + st->rel_pri_tol * res.pri_scale;
             tiny_float eps_dua = st->abs_dua_tol + st->rel_dua_tol * res.dua_scale;
             const int adapt = st->adaptive_rho && data->num_caches > 1
@@ -1172,7 +1371,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
                 break;
             }
             if (st->check_infeasibility > 0 && it % st->check_infeasibility == 0
-                && tiny_primal_infeasibility_certificate(data, ws, rho, st->eps_primal_infeasible)) {
+                && certificate(data, sides, ws, rho, st->eps_primal_infeasible)) {
                 status = TINY_PRIMAL_INFEASIBLE;
                 break;
             }
@@ -1180,7 +1379,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
                 const int new_index = tiny_choose_rho(data, ws->rho_index, &res,
                                                       st->adaptive_rho_tolerance);
                 if (new_index != ws->rho_index) {
-                    tiny_switch_rho(data, ws, rho, data->caches[new_index].rho);
+                    switch_rho(sides, rho, data->caches[new_index].rho);
                     ws->rho_index = new_index;
                     ++switches;
                 }
@@ -1194,7 +1393,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
         }
         if (timed && st->clock(st->clock_ctx) - start >= st->time_limit) {
             if (it % st->check_termination != 0) {
-                const tiny_residual res = tiny_residuals(data, ws, rho);
+                const tiny_residual res = residuals(data, sides, ws, rho);
                 pri = res.pri;
                 dua = res.dua;
             }
@@ -1203,7 +1402,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
         }
     }
     if (it > st->max_iter) it = st->max_iter;
-    if (!polished) tiny_output_slack(data, ws);
+    if (!polished) output_slack(data, sides, ws);
     info->status = status;
     info->iterations = it;
     info->rho_switches = switches;

@@ -73,9 +73,11 @@ typedef double tiny_float;
 #define TINY_PROJECT_SCRATCH(d, p) (5 * (d) + (p) * (p) + 2 * (p))
 
 /* Number of tiny_float of tiny_workspace.scratch, for n states, m inputs and
- * px, pu halfspace rows per state / input stage. */
+ * px, pu halfspace rows per state / input stage (the largest of a projection's and the
+ * certificate's: 4 n + 2 m, the copies' steps and the multipliers' step). */
 #define TINY_SCRATCH_SIZE(n, m, px, pu) \
-    (6 * ((n) + (m)) + (px) * (px) + (pu) * (pu) + 4 * ((px) + (pu)) + 8)
+    ((4 + TINY_SIDE_COPIES) * ((n) + (m)) + (px) * (px) + (pu) * (pu) \
+     + 4 * ((px) + (pu)) + 8)
 
 /* The dynamics and cost: x_{k+1} = A_k x_k + B_k u_k + f_k, stage cost
  * 1/2 x'Q_k x + q_k'x + 1/2 u'R_k u + r_k'u, terminal 1/2 x'Qf x + q_N'x.
@@ -222,6 +224,68 @@ typedef struct {
     struct tiny_polish_workspace_s *polish;
 } tiny_workspace;
 
+/* ---- constraint kinds ----------------------------------------------------
+ * ADMM keeps one consensus copy per kind of set on each side (numpy_engine.copies): its
+ * slack, scaled dual and previous slack, and the multipliers its projection keeps.  A kind
+ * (the C twin of a class of tinympc/sets.py) is its data struct and these operations;
+ * every ADMM step (linear cost, slacks, duals, residuals, certificate, rho switch, shift,
+ * reset, output) loops over the copies that tiny_sides lists, so a new kind is its struct
+ * and operations, a field of tiny_data, its arrays in TINY_WORKSPACE_ARRAYS and one line in
+ * tiny_sides.  The kinds combine by consensus: the primal step's weight is rho per copy
+ * (docs/algorithm.md); within a kind the projection is exact (the boxes with their
+ * halfspaces together).  The polish has its own per-kind steps (the active-set rows of a
+ * box or halfspace, a cone's surface). */
+typedef struct {
+    const char *name;                                   /* the class of tinympc/sets.py */
+    /* whether the set constrains anything (else the copy is left out) */
+    int (*present)(const void *set);
+    /* multipliers per stage the projection keeps (0: none) */
+    int (*multipliers)(const void *set);
+    /* Z[k], NU[k] = proj_k(X[k] + Y[k]) for k = first..stages-1 (NU may be NULL without
+     * multipliers); TINY_OK or TINY_ERROR_EMPTY_SET */
+    int (*project_all)(const void *set, int first, const tiny_float *X, const tiny_float *Y,
+                       tiny_float *Z, tiny_float *NU, tiny_float *scratch);
+    /* z, nu = proj_k(v) (z must not alias v); scratch TINY_PROJECT_SCRATCH(dim, mult) */
+    int (*project)(const void *set, int k, const tiny_float *v, tiny_float *z, tiny_float *nu,
+                   tiny_float *scratch);
+    /* largest violation of stage k's constraints at v (0 inside) */
+    tiny_float (*violation)(const void *set, int k, const tiny_float *v);
+    /* upper bound on the support function of stage k's set at d, given the multipliers'
+     * step nu_step >= 0 (mult numbers); +inf when d is not (within tol) in its domain;
+     * scratch: dim */
+    tiny_float (*support_bound)(const void *set, int k, const tiny_float *d,
+                                const tiny_float *nu_step, tiny_float tol,
+                                tiny_float *scratch);
+} tiny_kind;
+
+/* The kinds: boxes with halfspaces (tiny_sets, StageSets) and second-order cones
+ * (tiny_cones, ConeSets). */
+extern const tiny_kind tiny_box_halfspaces;
+extern const tiny_kind tiny_second_order_cones;
+
+/* One consensus copy: its kind and set, the stages it iterates (first..stages-1: the states
+ * from x_2, x_1 = x0 is fixed), its dimension and multipliers per stage, and its arrays in
+ * the workspace (nu, nu_prev NULL without multipliers). */
+typedef struct {
+    const tiny_kind *kind;
+    const void *set;
+    int first, stages, dim, mult;
+    tiny_float *slack, *dual, *prev, *nu, *nu_prev;
+} tiny_copy;
+
+/* Copies per side at most (the boxes' and the cones'). */
+#define TINY_SIDE_COPIES 2
+
+/* The copies of one side (0: the states, 1: the inputs); copy 0 is the boxes' and
+ * halfspaces' (always there: its slack is the output, tiny_output_slack). */
+typedef struct {
+    int count;
+    tiny_copy copy[TINY_SIDE_COPIES];
+} tiny_side;
+
+/* The copies of the states and of the inputs of a solver (into side[0], side[1]). */
+void tiny_sides(const tiny_data *data, const tiny_workspace *ws, tiny_side side[2]);
+
 /* Seconds from an arbitrary origin (monotonic). */
 typedef double (*tiny_clock_fn)(void *ctx);
 /* Called at each termination check when set (the verbose line). */
@@ -310,7 +374,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *settings,
 
 /* ---- the algorithm steps (numpy_engine.py) ------------------------------ */
 
-/* q~ = q + rho (y - z), r~ = r + rho (g - w) (+ rho (yc - zc), rho (gc - wc) with cones). */
+/* q~ = q + rho sum_c (y_c - z_c), r~ = r + rho_u sum_c (g_c - w_c) over the copies. */
 void tiny_update_linear_cost(const tiny_data *data, tiny_workspace *ws, tiny_float rho);
 /* Riccati backward pass for the feedforward d_k and the linear cost-to-go p_k. */
 void tiny_backward_pass(const tiny_data *data, const tiny_cache *cache, tiny_workspace *ws);
@@ -320,10 +384,11 @@ void tiny_forward_pass(const tiny_data *data, const tiny_cache *cache, tiny_work
  * the states it produces from x0 (x_{k+1} = A x_k + B w_k + f). tiny_solve ends
  * with it; x and u are not read by the next iteration. */
 void tiny_output_slack(const tiny_data *data, tiny_workspace *ws);
-/* z = proj_X(x + y) (stages 2..N), z_1 = x_1, w = proj_U(u + g); saves the
- * previous slacks and multipliers. Returns TINY_OK or TINY_ERROR_EMPTY_SET. */
+/* z_c = proj_X_c(x + y_c) (stages 2..N), z_c,1 = x_1, w_c = proj_U_c(u + g_c) for every
+ * copy c; saves the previous slacks and multipliers. Returns TINY_OK or
+ * TINY_ERROR_EMPTY_SET. */
 int tiny_update_slacks(const tiny_data *data, tiny_workspace *ws);
-/* y += x - z (stages 2..N), g += u - w. */
+/* y_c += x - z_c (stages 2..N), g_c += u - w_c for every copy c. */
 void tiny_update_duals(const tiny_data *data, tiny_workspace *ws);
 /* Residuals and the cheap part of their scales. */
 tiny_residual tiny_residuals(const tiny_data *data, const tiny_workspace *ws, tiny_float rho);

@@ -209,24 +209,57 @@ def reset(prob, caches, ws):
     _binding(prob, caches, ws).core.reset()
 
 
-def project(prob, caches, ws, which, k, v):
-    """Projection of ``v`` onto stage ``k`` of the state (``"x"``) or input (``"u"``) sets by the core.
+def copies(prob, caches, ws):
+    """The core's consensus copies (``tiny_sides``): the kind names (the classes of
+    :mod:`tinympc.sets`) of the states' and of the inputs' copies, in the order of
+    :func:`tinympc.engine.numpy_engine.copies`."""
+    return _binding(prob, caches, ws).core.copies()
 
-    Returns ``(z, nu)`` like :meth:`tinympc.sets.StageSets.project`; raises
-    ``FloatingPointError`` when a halfspace misses the box.
-    """
-    sets = prob.x_sets if which == "x" else prob.u_sets
+
+def _copy_call(prob, which, k, copy):
     if which not in ("x", "u"):
         raise DataError("which", f"must be 'x' or 'u', got {which!r}")
+    side = 0 if which == "x" else 1
+    sets = [prob.x_sets, prob.u_sets][side]
     if not 0 <= k < sets.stages:
         raise DataError("k", f"must be a stage in 0..{sets.stages - 1}, got {k}")
+    present = [sets] + [c for c in ([prob.x_cones, prob.u_cones][side],) if c]
+    if not 0 <= copy < len(present):
+        raise DataError("copy", f"must be in 0..{len(present) - 1}, got {copy}")
+    return side, present[copy]
+
+
+def project(prob, caches, ws, which, k, v, copy=0):
+    """Projection of ``v`` onto stage ``k`` of the state (``"x"``) or input (``"u"``) sets by the core.
+
+    ``copy`` selects the consensus copy (:func:`copies`; 0: the boxes and halfspaces).
+    Returns ``(z, nu)`` like the set's ``project`` (:meth:`tinympc.sets.StageSets.project`);
+    raises ``FloatingPointError`` when a halfspace misses the box.
+    """
+    side, sets = _copy_call(prob, which, k, copy)
     v = _f64("v", v, (sets.dim,))
     z = np.empty(sets.dim)
-    nu = np.zeros(sets.num_halfspaces)
-    rc = _binding(prob, caches, ws).core.project(0 if which == "x" else 1, int(k), v, z, nu)
+    nu = np.zeros(getattr(sets, "num_halfspaces", 0))
+    rc = _binding(prob, caches, ws).core.project(side, copy, int(k), v, z, nu)
     if rc == _core.ERROR_EMPTY_SET:
         raise FloatingPointError("empty constraint set met during projection")
     return z, nu
+
+
+def violation(prob, caches, ws, which, k, v, copy=0):
+    """The core's violation of stage ``k`` of a copy's set at ``v`` (the set's ``violation``)."""
+    side, sets = _copy_call(prob, which, k, copy)
+    return _binding(prob, caches, ws).core.violation(side, copy, int(k),
+                                                     _f64("v", v, (sets.dim,)))
+
+
+def support_bound(prob, caches, ws, which, k, d, nu_step, tol, copy=0):
+    """The core's support bound of stage ``k`` of a copy's set at ``d`` (the set's
+    ``support_bound``, ``nu_step`` the multipliers' step)."""
+    side, sets = _copy_call(prob, which, k, copy)
+    nu_step = _f64("nu_step", nu_step, (getattr(sets, "num_halfspaces", 0),))
+    return _binding(prob, caches, ws).core.support_bound(
+        side, copy, int(k), _f64("d", d, (sets.dim,)), nu_step, float(tol))
 
 
 def _polish_result(ws, verified, primal, dual, sign, gscale, point=True):
