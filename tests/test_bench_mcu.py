@@ -14,8 +14,12 @@ def test_the_mcu_benchmark_draws_the_host_benchmarks_problems():
 
     host = {bp.name: bp for bp in problems.benchmark_problems(quick=True, steps=12)}
     mcu_set = bench.benchmark_problems(quick=True, steps=12)
-    assert [label for label, _, _ in mcu_set][:2] == ["quadrotor", "quadrotor max_iter=3"]
-    sweeps = [(label, bp) for label, bp, _ in mcu_set[2:]]
+    assert [label for label, _, _ in mcu_set][:3] == ["quadrotor", "quadrotor max_iter=3",
+                                                      "quadrotor scaling=cost"]
+    assert [extra for _, _, extra in mcu_set][:3] == [{}, bench.CAPPED_SETTINGS,
+                                                      {"scaling": "cost"}]
+    assert mcu_set[0][1] is mcu_set[1][1] is mcu_set[2][1]        # the same closed loop
+    sweeps = [(label, bp) for label, bp, _ in mcu_set[3:]]
     assert [label for label, _ in sweeps] == [n for n in host if n != "quadrotor"]
     for label, bp in sweeps:
         for key in ("A", "B", "Q", "R", "u_min", "u_max"):

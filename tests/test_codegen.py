@@ -85,6 +85,24 @@ def test_quadrotor_float32_on_emulator(tmp_path, quadrotor):
     assert sizes["text"] + sizes["rodata"] <= 64 * 1024
 
 
+def test_scaled_quadrotor_float32_on_emulator(tmp_path, quadrotor):
+    """scaling="cost" in float32 on the Cortex-M4: the Python solver's statuses and u_0 (the
+    scaled problem in float64), inputs inside the motor box."""
+    _need("cm4", "qemu")
+    problem, x0 = quadrotor
+    solver = tinympc.TinyMPC(problem, scaling="cost")
+    folder = solver.codegen(str(tmp_path / "quad"), use_float=True, x0=x0, steps=8)
+    records = _records(mcu.run(mcu.build(folder, "cm4"), "cm4"))
+    reference = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy", polishing=False,
+                                scaling="cost")
+    _compare_closed_loop(records, reference, atol=2e-5, same_iterations=False)
+    # inside the box as float32 holds it (the generated data's bounds)
+    lo = problem.u_sets.lower[0].astype(np.float32)
+    hi = problem.u_sets.upper[0].astype(np.float32)
+    for _, _, _, u0 in records:
+        assert np.all(u0 >= lo) and np.all(u0 <= hi)
+
+
 def test_quadrotor_double_on_host(tmp_path, quadrotor):
     _need("host")
     problem, x0 = quadrotor
@@ -103,6 +121,30 @@ def test_quadrotor_double_on_host(tmp_path, quadrotor):
     _compare_closed_loop(records, reference, atol=1e-9)
     for _, _, _, u0 in records:
         assert np.all(u0 >= problem.u_sets.lower[0]) and np.all(u0 <= problem.u_sets.upper[0])
+
+
+def test_scaled_quadrotor_double_on_host(tmp_path, quadrotor):
+    """scaling="cost" in generated code (polished, double): the stated problem's optimum, the
+    same as the unscaled Python solver's, and inputs inside the motor box."""
+    _need("host")
+    problem, x0 = quadrotor
+    solver = tinympc.TinyMPC(problem, scaling="cost")
+    folder = solver.codegen(str(tmp_path / "quad"), use_float=False, x0=x0, steps=8)
+    with open(os.path.join(folder, "tinympc_data.h")) as fh:
+        assert "#define TINYMPC_SCALED 1" in fh.read()
+    records = _records(mcu.run(mcu.build(folder, "host"), "host"))
+    scaled = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy", scaling="cost")
+    _compare_closed_loop(records, scaled, atol=1e-9)
+    stated = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy")
+    lo, hi = problem.u_sets.lower[0], problem.u_sets.upper[0]
+    saturated = 0
+    for status, _, x, u0 in records:
+        sol = stated.solve(x)
+        assert status == sol.status == "solved" and sol.polished
+        np.testing.assert_allclose(u0, sol.u[0], rtol=0, atol=1e-8)
+        assert np.all(u0 >= lo) and np.all(u0 <= hi)
+        saturated += bool(np.any(np.isclose(u0, lo) | np.isclose(u0, hi)))
+    assert saturated > 0
 
 
 def _rich_problem():
@@ -180,11 +222,14 @@ def _parse_setter(lines):
     return out
 
 
-def test_every_constraint_type_and_setter_on_host(tmp_path):
+@pytest.mark.parametrize("scaling", ["none", "cost"])
+def test_every_constraint_type_and_setter_on_host(tmp_path, scaling):
+    """Every setter; with scaling="cost" the generated data are the scaled problem's and the
+    setters and outputs in the stated units, iterating as the Python solver does."""
     _need("host")
     problem = _rich_problem()
     settings = dict(eps_abs=1e-7, eps_rel=1e-7, max_iter=3000, check_termination=1,
-                    adaptive_rho_interval=5, rho=0.5)
+                    adaptive_rho_interval=5, rho=0.5, scaling=scaling)
     solver = tinympc.TinyMPC(problem, **settings)
     folder = solver.codegen(str(tmp_path / "rich"), use_float=False, polish=False)
     with open(os.path.join(folder, "setters.c"), "w") as fh:

@@ -249,6 +249,12 @@ def test_parameter_in_dynamics_matrix_is_named(tmp_path):
     assert e.value.rule == "parameter-in-matrix"
 
 
+def test_scaling_is_refused_with_the_parameter_map(tmp_path):
+    with pytest.raises(tinympc.SettingsError, match="^scaling: generated code for CVXPY's "
+                                                    "parameter map runs the problem as stated"):
+        generate_code(_simple(), str(tmp_path / "g"), solver_opts={"scaling": "cost"})
+
+
 def test_parameter_in_dynamics_offset_is_named(tmp_path):
     fp = cp.Parameter((n, 1), name="drift", value=np.zeros((n, 1)))
     with pytest.raises(NotMPCStructuredError, match="drift enters the dynamics' offset") as e:

@@ -141,9 +141,11 @@ def test_refused_where_the_stated_problem_is_needed(tmp_path):
     prob = random_problem(np.random.default_rng(8), 3, 2, 6)
     with pytest.raises(SettingsError, match=r"^scaling: must be one of 'none', 'cost', got 'ruiz'"):
         tinympc.TinyMPC(prob, scaling="ruiz")
-    solver = tinympc.TinyMPC(prob, scaling="cost")
-    with pytest.raises(SettingsError, match="^scaling: generated code runs the problem as stated"):
-        solver.codegen(str(tmp_path / "gen"))
+    tv = tinympc.MPCProblem(np.stack([np.eye(3)] * 5), np.ones((3, 2)), np.eye(3), np.eye(2), 6,
+                            Qf=np.eye(3))
+    with pytest.raises(SettingsError, match="^scaling: generated code for a time-varying "
+                                            "problem .* runs the problem as stated"):
+        tinympc.TinyMPC(tv, scaling="cost").codegen(str(tmp_path / "gen"))
     with pytest.raises(SettingsError,
                        match="^scaling: solve_batch and simulate_batch run the problem"):
         tinympc.solve_batch(prob, np.zeros((2, 3)), settings=tinympc.Settings(scaling="cost"))

@@ -309,17 +309,21 @@ F405_FLASH, F405_RAM = 1024 * 1024, 128 * 1024
 #: Settings of the second quadrotor row: a cycle budget as on the Crazyflie (at most 3
 #: iterations; an input box alone cannot be infeasible, so no certificate).
 CAPPED_SETTINGS = dict(max_iter=3, check_infeasibility=False)
+#: The quadrotor's third row: ADMM on the variables scaled by the cost (Settings.scaling).
+SCALED_SETTINGS = dict(scaling="cost")
 
 
 def benchmark_problems(quick=False, families=("quadrotor", "n", "m", "N"), seed=0, steps=40):
     """``[(label, BenchProblem, settings)]`` for the selected families: the host benchmark's
     problems (:func:`tinympc.bench.problems.benchmark_problems`, ``steps`` long), the
-    quadrotor at 500 Hz with N = 15, twice (the second with :data:`CAPPED_SETTINGS`)."""
+    quadrotor at 500 Hz with N = 15, three times (as stated, with :data:`CAPPED_SETTINGS` and
+    with :data:`SCALED_SETTINGS`)."""
     out = []
     if "quadrotor" in families:
         bp = problems.quadrotor_problem(steps, seed=seed + 12, N=QUADROTOR_N, dt=QUADROTOR_DT)
         out.append(("quadrotor", bp, {}))
         out.append(("quadrotor max_iter=3", bp, dict(CAPPED_SETTINGS)))
+        out.append(("quadrotor scaling=cost", bp, dict(SCALED_SETTINGS)))
     sweeps = [f for f in ("n", "m", "N") if f in families]
     if sweeps:
         out += [(bp.name, bp, {}) for bp in
@@ -442,6 +446,7 @@ def targets_summary(rows):
     by = {(r["problem"], r["solver"]): r for r in rows if "error" not in r}
     q = by.get(("quadrotor", "tinympc"))
     c = by.get(("quadrotor max_iter=3", "tinympc"))
+    s = by.get(("quadrotor scaling=cost", "tinympc"))
     if q:
         t = TARGETS
         out.append(f"- quadrotor N=15 float32: RAM {q['ram'] / 1024:.1f} kB (target <= 32), "
@@ -453,6 +458,13 @@ def targets_summary(rows):
         out.append(f"- quadrotor with max_iter=3, no infeasibility check: median "
                    f"{c['insns_median'] / 1e3:.0f}k, max {c['insns_max'] / 1e3:.0f}k insns/step "
                    f"({c['unsolved']}/{c['steps']} steps stopped at max_iter)")
+    if s:
+        t = TARGETS
+        out.append(f"- quadrotor with scaling='cost': median {s['insns_median'] / 1e3:.0f}k "
+                   f"(<= {t['insns_median'] // 1000}k), max {s['insns_max'] / 1e3:.0f}k insns/step "
+                   f"(<= {t['insns_max'] // 1000}k; {s['insns_max_warm'] / 1e3:.0f}k after the "
+                   f"cold first step), iterations median {s['iter_median']:g}, max "
+                   f"{s['iter_max']:g}, {s['unsolved']}/{s['steps']} steps not solved")
     a, b = by.get(("n=16", "tinympc")), by.get(("n=16", "osqp"))
     if a and b:
         out.append(f"- n=16, m=4, N=10: RAM {a['ram'] / 1024:.1f} kB vs OSQP "

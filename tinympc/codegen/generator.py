@@ -125,10 +125,12 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
     ``tinympc_set_params`` (tinympc_params.h): the solver's data as an affine function of a
     parameter vector (:func:`tinympc.cvxpy_plugin.generate_code`)."""
     solver._require_setup()
-    if solver.settings.scaling != "none":
+    if solver._scaling is not None and (solver.problem.time_varying or param_map is not None):
         from ..errors import SettingsError
-        raise SettingsError("scaling", f"generated code runs the problem as stated: set "
-                                       f"scaling='none' for codegen, got "
+        what = ("a time-varying problem (tinympc_set_linearization takes the stated model)"
+                if solver.problem.time_varying else "CVXPY's parameter map")
+        raise SettingsError("scaling", f"generated code for {what} runs the problem as "
+                                       f"stated: set scaling='none', got "
                                        f"{solver.settings.scaling!r}")
     if param_map is not None and constant_sets:
         raise DataError("constant_sets", "a parameter map writes the sets: generate it with "
@@ -146,7 +148,7 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
         raise DataError("constant_sets", f"must be True or False, got {constant_sets!r}")
     steps = _int("steps", steps, 1)
     prob, st = solver.problem, solver.settings
-    x0 = np.zeros(prob.n) if x0 is None else prob.check_x0(x0)
+    x0 = np.zeros(prob.n) if x0 is None else prob.check_x0(x0)   # the stated units
     sources = core_sources()
     if not any(p.endswith(".c") for p in sources):
         raise DataError("solver", f"the C core sources are missing from {CSRC_DIR}: this "
@@ -171,7 +173,7 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
     files = {"main.c": main,
              "tinympc_data.h": _data_header(solver, w, constant_sets, param_map is not None),
              "tinympc_data.c": _data_source(solver, w, constant_sets, bool(polish)),
-             "config.mk": _config_mk(solver.problem, use_float),
+             "config.mk": _config_mk(solver._p, use_float),
              **_params_files(solver, w, param_map),
              MARKER: "written by tinympc.codegen; safe to overwrite\n"}
     for name, text in files.items():
@@ -192,14 +194,16 @@ def _has_core():
 
 
 def _flags(solver):
-    prob, st = solver.problem, solver.settings
+    prob, st = solver._p, solver.settings
     return dict(px=prob.x_sets.num_halfspaces, pu=prob.u_sets.num_halfspaces,
                 has_linear=bool(np.any(prob.q != 0.0) or np.any(prob.r != 0.0)),
                 time_limit=st.time_limit > 0)
 
 
 def _data_header(solver, w, constant_sets, has_params=False):
-    prob, st = solver.problem, solver.settings
+    # the data are those of the problem the engine runs (solver._p): the stated one, or with
+    # Settings.scaling the scaled one (tinympc_scale_x, tinympc_scale_u map the units)
+    prob, st = solver._p, solver.settings
     fl = _flags(solver)
     c = "const " if constant_sets else ""
     lines = [
@@ -221,6 +225,8 @@ def _data_header(solver, w, constant_sets, has_params=False):
         f"#define TINYMPC_SHIFT_WARM_START {int(st.shift_warm_start)}",
         f"#define TINYMPC_TIME_VARYING {int(prob.time_varying)}  /* A_k, B_k, f_k, caches per stage */",
         f"#define TINYMPC_HAS_PARAMS {int(has_params)}    /* tinympc_set_params (tinympc_params.h) */",
+        f"#define TINYMPC_SCALED {int(solver._scaling is not None)}        /* x^ = S x, u^ = T u "
+        "(Settings.scaling) */",
         "/* Slack of the 'halfspace meets the box' check of the setters. */",
         f"#define TINYMPC_SET_TOL ((tiny_float){'1e-6' if w.use_float else '1e-12'})",
         "",
@@ -242,6 +248,10 @@ def _data_header(solver, w, constant_sets, has_params=False):
         lines.append(f"extern {c}tiny_float tinympc_u_G[], tinympc_u_h[];")
     if fl["has_linear"]:
         lines.append("extern const tiny_float tinympc_q_lin[], tinympc_r_lin[];")
+    if solver._scaling is not None:
+        lines.append("extern const tiny_float tinympc_scale_x[], tinympc_scale_u[], "
+                     "tinympc_unscale_x[], tinympc_unscale_u[];")
+        lines.append(f"extern {c}tiny_float tinympc_u_stated_lower[], tinympc_u_stated_upper[];")
     if prob.time_varying:
         lines += ["/* The per-stage dynamics and the caches of every rho "
                   "(tinympc_set_linearization). */",
@@ -252,7 +262,7 @@ def _data_header(solver, w, constant_sets, has_params=False):
 
 
 def _data_source(solver, w, constant_sets, polish):
-    prob, st, ws, pol = solver.problem, solver.settings, solver.workspace, solver.polisher
+    prob, st, ws, pol = solver._p, solver.settings, solver.workspace, solver.polisher
     fl = _flags(solver)
     n, m, N = prob.n, prob.m, prob.N
     px, pu = fl["px"], fl["pu"]
@@ -290,6 +300,17 @@ def _data_source(solver, w, constant_sets, polish):
             out.append(f"/* Second-order cones on {side} (tinympc/sets.py ConeSets). */")
         out.extend(arrays)
         cone_inits.append(init)
+    sc = solver._scaling
+    if sc is not None:
+        out.append("/* Settings.scaling (tinympc/scaling.py): the data above and below are the "
+                   "problem in\n * x^ = S x, u^ = T u; S, T and their inverses. */")
+        for name, v in (("scale_x", sc.s_x), ("scale_u", sc.s_u), ("unscale_x", 1.0 / sc.s_x),
+                        ("unscale_u", 1.0 / sc.s_u)):
+            out.append(w.array(f"tinympc_{name}", v))
+        out.append("/* The stated input box, which the output is clipped to. */")
+        for name, v in (("lower", solver.problem.u_sets.lower),
+                        ("upper", solver.problem.u_sets.upper)):
+            out.append(w.array(f"tinympc_u_stated_{name}", v, const=not mutable))
     if fl["has_linear"]:
         out.append("/* The stated linear cost q_k, r_k (references are folded in on top). */")
         out.append(w.array("tinympc_q_lin", prob.q))

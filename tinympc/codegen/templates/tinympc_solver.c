@@ -19,6 +19,26 @@ int tinympc_shift_warm_start = TINYMPC_SHIFT_WARM_START;
 static int has_solution = 0;
 static tiny_info info;   /* static: zero-initialised */
 
+/* Scaled data (Settings.scaling, tinympc/scaling.py): the core runs on x^ = S x, u^ = T u
+ * (tinympc_scale_x = diag S, tinympc_scale_u = diag T); the setters take and the outputs
+ * give the stated problem's units.  Unscaled: factors of 1, which the compiler folds. */
+#if TINYMPC_SCALED
+#define SCALE_X(i) tinympc_scale_x[i]
+#define SCALE_U(i) tinympc_scale_u[i]
+#define SCALES_X tinympc_scale_x
+#define SCALES_U tinympc_scale_u
+#define UNSCALES_X tinympc_unscale_x
+#define UNSCALES_U tinympc_unscale_u
+static tiny_float out_x[NK * NX], out_u[(NK - 1) * NU];
+#else
+#define SCALE_X(i) ((tiny_float)1)
+#define SCALE_U(i) ((tiny_float)1)
+#define SCALES_X NULL
+#define SCALES_U NULL
+#define UNSCALES_X NULL
+#define UNSCALES_U NULL
+#endif
+
 static tiny_float absval(tiny_float v) { return v < 0 ? -v : v; }
 
 static int all_finite(const tiny_float *v, int count)
@@ -39,7 +59,7 @@ int tinympc_set_x0(const tiny_float *x0)
         return TINYMPC_ERROR_DATA;
     }
     for (i = 0; i < NX; ++i) {
-        tinympc_ws.x0[i] = x0[i];
+        tinympc_ws.x0[i] = x0[i] * SCALE_X(i);
     }
     return TINY_OK;
 }
@@ -59,7 +79,7 @@ int tinympc_set_x_ref(const tiny_float *x_ref, int stagewise)
         for (i = 0; i < NX; ++i) {
             tiny_float s = 0;
             for (j = 0; j < NX; ++j) {
-                s += W[i * NX + j] * xr[j];
+                s += W[i * NX + j] * (xr[j] * SCALE_X(j));
             }
 #if TINYMPC_HAS_LINEAR_COST
             tinympc_ws.q[k * NX + i] = tinympc_q_lin[k * NX + i] - s;
@@ -83,7 +103,7 @@ int tinympc_set_u_ref(const tiny_float *u_ref, int stagewise)
         for (i = 0; i < NU; ++i) {
             tiny_float s = 0;
             for (j = 0; j < NU; ++j) {
-                s += R[i * NU + j] * ur[j];
+                s += R[i * NU + j] * (ur[j] * SCALE_U(j));
             }
 #if TINYMPC_HAS_LINEAR_COST
             tinympc_ws.r[k * NU + i] = tinympc_r_lin[k * NU + i] - s;
@@ -127,11 +147,19 @@ int tinympc_set_linearization(const tiny_float *A, const tiny_float *B, const ti
 #endif
 
 #if !TINYMPC_CONSTANT_SETS
+/* v[j] times s[j] (s NULL: 1). */
+static tiny_float times(const tiny_float *v, const tiny_float *s, int j)
+{
+    return s ? v[j] * s[j] : v[j];
+}
+
 /* One stage of a set is valid (tinympc/sets.py StageSets): lower <= upper, no
  * +inf lower / -inf upper, no NaN; used halfspace rows finite, nonzero and
- * meeting the box (min over the box of g'v <= h). */
+ * meeting the box (min over the box of g'v <= h).  The bounds are lo * bs, hi * bs and
+ * the rows G_ij * gs_j (bs, gs NULL: as given): the core's units. */
 static int stage_valid(int dim, int p, const tiny_float *lo, const tiny_float *hi,
-                       const tiny_float *G, const tiny_float *h)
+                       const tiny_float *G, const tiny_float *h, const tiny_float *bs,
+                       const tiny_float *gs)
 {
     int i, j;
     for (j = 0; j < dim; ++j) {
@@ -149,15 +177,15 @@ static int stage_valid(int dim, int p, const tiny_float *lo, const tiny_float *h
             continue;
         }
         for (j = 0; j < dim; ++j) {
-            tiny_float a = G[i * dim + j];
+            tiny_float a = times(G + i * dim, gs, j);
             if (!isfinite(a)) {
                 return 0;
             }
             norm += absval(a);
             if (a > 0) {
-                lowest += a * lo[j];
+                lowest += a * times(lo, bs, j);
             } else if (a < 0) {
-                lowest += a * hi[j];
+                lowest += a * times(hi, bs, j);
             }
         }
         if (norm == 0 || lowest > h[i] + TINYMPC_SET_TOL * (absval(h[i]) > 1 ? absval(h[i]) : 1)) {
@@ -167,21 +195,27 @@ static int stage_valid(int dim, int p, const tiny_float *lo, const tiny_float *h
     return 1;
 }
 
+/* New bounds lo, hi (the stated units) into lower, upper (the core's: times scale, or as
+ * given with scale NULL). */
 static int set_bounds(tiny_float *lower, tiny_float *upper, const tiny_sets *sets,
-                      const tiny_float *lo, const tiny_float *hi, int stagewise)
+                      const tiny_float *lo, const tiny_float *hi, int stagewise,
+                      const tiny_float *scale)
 {
     int k, j, d = sets->dim, p = sets->num_halfspaces;
     for (k = 0; k < sets->stages; ++k) {
         const tiny_float *l = stagewise ? lo + k * d : lo;
         const tiny_float *u = stagewise ? hi + k * d : hi;
-        if (!stage_valid(d, p, l, u, p ? sets->G + k * p * d : NULL, p ? sets->h + k * p : NULL)) {
+        if (!stage_valid(d, p, l, u, p ? sets->G + k * p * d : NULL, p ? sets->h + k * p : NULL,
+                         scale, NULL)) {
             return TINYMPC_ERROR_DATA;
         }
     }
     for (k = 0; k < sets->stages; ++k) {
+        const tiny_float *l = stagewise ? lo + k * d : lo;
+        const tiny_float *u = stagewise ? hi + k * d : hi;
         for (j = 0; j < d; ++j) {
-            lower[k * d + j] = stagewise ? lo[k * d + j] : lo[j];
-            upper[k * d + j] = stagewise ? hi[k * d + j] : hi[j];
+            lower[k * d + j] = times(l, scale, j);
+            upper[k * d + j] = times(u, scale, j);
         }
     }
     return TINY_OK;
@@ -199,30 +233,47 @@ static int sets_changed(int ret)
 int tinympc_set_x_bounds(const tiny_float *lower, const tiny_float *upper, int stagewise)
 {
     return sets_changed(set_bounds(tinympc_x_lower, tinympc_x_upper, &tinympc_data.x_sets,
-                                   lower, upper, stagewise));
+                                   lower, upper, stagewise, SCALES_X));
 }
 
 int tinympc_set_u_bounds(const tiny_float *lower, const tiny_float *upper, int stagewise)
 {
-    return sets_changed(set_bounds(tinympc_u_lower, tinympc_u_upper, &tinympc_data.u_sets,
-                                   lower, upper, stagewise));
+    int ret = set_bounds(tinympc_u_lower, tinympc_u_upper, &tinympc_data.u_sets, lower, upper,
+                         stagewise, SCALES_U);
+#if TINYMPC_SCALED
+    if (ret == TINY_OK) {   /* the stated box, which the output is clipped to */
+        int k, j;
+        for (k = 0; k < NK - 1; ++k) {
+            for (j = 0; j < NU; ++j) {
+                tinympc_u_stated_lower[k * NU + j] = stagewise ? lower[k * NU + j] : lower[j];
+                tinympc_u_stated_upper[k * NU + j] = stagewise ? upper[k * NU + j] : upper[j];
+            }
+        }
+    }
+#endif
+    return sets_changed(ret);
 }
 
 #if TINYMPC_PX > 0 || TINYMPC_PU > 0
+/* New rows G v <= h (the stated units) into Gs, hs (the core's: G's columns times
+ * unscale, the inverse scale, or as given with unscale NULL). */
 static int set_halfspaces(tiny_float *Gs, tiny_float *hs, const tiny_sets *sets,
-                          const tiny_float *G, const tiny_float *h, int stagewise)
+                          const tiny_float *G, const tiny_float *h, int stagewise,
+                          const tiny_float *unscale)
 {
     int k, i, d = sets->dim, p = sets->num_halfspaces;
     for (k = 0; k < sets->stages; ++k) {
         const tiny_float *Gk = stagewise ? G + k * p * d : G;
         const tiny_float *hk = stagewise ? h + k * p : h;
-        if (!stage_valid(d, p, sets->lower + k * d, sets->upper + k * d, Gk, hk)) {
+        if (!stage_valid(d, p, sets->lower + k * d, sets->upper + k * d, Gk, hk, NULL,
+                         unscale)) {
             return TINYMPC_ERROR_DATA;
         }
     }
     for (k = 0; k < sets->stages; ++k) {
+        const tiny_float *Gk = stagewise ? G + k * p * d : G;
         for (i = 0; i < p * d; ++i) {
-            Gs[k * p * d + i] = stagewise ? G[k * p * d + i] : G[i];
+            Gs[k * p * d + i] = times(Gk, unscale, i % d);
         }
         for (i = 0; i < p; ++i) {
             hs[k * p + i] = stagewise ? h[k * p + i] : h[i];
@@ -236,7 +287,7 @@ static int set_halfspaces(tiny_float *Gs, tiny_float *hs, const tiny_sets *sets,
 int tinympc_set_x_halfspaces(const tiny_float *G, const tiny_float *h, int stagewise)
 {
     return sets_changed(set_halfspaces(tinympc_x_G, tinympc_x_h, &tinympc_data.x_sets, G, h,
-                                       stagewise));
+                                       stagewise, UNSCALES_X));
 }
 #endif
 
@@ -244,7 +295,7 @@ int tinympc_set_x_halfspaces(const tiny_float *G, const tiny_float *h, int stage
 int tinympc_set_u_halfspaces(const tiny_float *G, const tiny_float *h, int stagewise)
 {
     return sets_changed(set_halfspaces(tinympc_u_G, tinympc_u_h, &tinympc_data.u_sets, G, h,
-                                       stagewise));
+                                       stagewise, UNSCALES_U));
 }
 #endif
 #endif /* !TINYMPC_CONSTANT_SETS */
@@ -278,6 +329,28 @@ static tiny_float x0_violation(const tiny_float *x0)
     return viol;
 }
 
+#if TINYMPC_SCALED
+/* x = S^-1 x^, u = T^-1 u^ clipped to the stated input box (tinympc_u_stated_lower,
+ * upper: u^ is in the core's box, so only round-off is clipped). */
+static void unscale_outputs(void)
+{
+    int k, i;
+    for (k = 0; k < NK; ++k) {
+        for (i = 0; i < NX; ++i) {
+            out_x[k * NX + i] = tinympc_ws.x[k * NX + i] * tinympc_unscale_x[i];
+        }
+    }
+    for (k = 0; k < NK - 1; ++k) {
+        for (i = 0; i < NU; ++i) {
+            const int j = k * NU + i;
+            const tiny_float lo = tinympc_u_stated_lower[j], hi = tinympc_u_stated_upper[j];
+            const tiny_float v = tinympc_ws.u[j] * tinympc_unscale_u[i];
+            out_u[j] = v < lo ? lo : (v > hi ? hi : v);
+        }
+    }
+}
+#endif
+
 int tinympc_solve(void)
 {
     const tiny_settings *st = &tinympc_settings_data;
@@ -300,6 +373,9 @@ int tinympc_solve(void)
     tol = st->abs_pri_tol + st->rel_pri_tol * x0max;
     ret = tiny_solve(&tinympc_data, st, &tinympc_ws, &info);
     has_solution = 1;
+#if TINYMPC_SCALED
+    unscale_outputs();
+#endif
     if (x0_violation(tinympc_ws.x0) > tol) {
         info.status = TINY_PRIMAL_INFEASIBLE;
     }
@@ -313,9 +389,15 @@ void tinympc_reset(void)
     has_solution = 0;
 }
 
+#if TINYMPC_SCALED
+const tiny_float *tinympc_u0(void) { return out_u; }
+const tiny_float *tinympc_x(void) { return out_x; }
+const tiny_float *tinympc_u(void) { return out_u; }
+#else
 const tiny_float *tinympc_u0(void) { return tinympc_ws.u; }
 const tiny_float *tinympc_x(void) { return tinympc_ws.x; }
 const tiny_float *tinympc_u(void) { return tinympc_ws.u; }
+#endif
 int tinympc_status(void) { return info.status; }
 int tinympc_iterations(void) { return info.iterations; }
 int tinympc_polished(void) { return info.polished; }

@@ -175,6 +175,13 @@ static PyObject *py_duals(PyObject *self, PyObject *noargs)
     double rho = (double)tinympc_rho();
     (void)self;
     (void)noargs;
+#if TINYMPC_SCALED
+    (void)ws;
+    (void)rho;
+    PyErr_SetString(PyExc_NotImplementedError, "the duals of code generated with scaling are "
+                    "in the scaled problem's units: generate with scaling='none' for duals");
+    return NULL;
+#endif
     if (tinympc_polished() && ws->polish != NULL) {
         const tiny_polish_workspace *pw = ws->polish;
         return Py_BuildValue("{s:i,s:N,s:N,s:N,s:N,s:N}", "polished", 1,
