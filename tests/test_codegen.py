@@ -209,6 +209,18 @@ int main(void)
     x0[0] = 3.0;                                  /* violates x_max: primal infeasible */
     tinympc_set_x0(x0);
     report("F");
+    x0[0] = 0.85;                /* inside the stage-1 set, but x_2 cannot meet x_max[0] */
+    x0[1] = -0.5;
+    x0[2] = 1.52;
+    x0[3] = 0.0;
+    tinympc_set_x0(x0);
+    report("G");
+    x0[0] = 0.3;                 /* ... and cannot meet the halfspace x_1 + x_2 <= 0.9 */
+    x0[1] = 0.55;
+    x0[2] = 0.0;
+    x0[3] = 1.0;
+    tinympc_set_x0(x0);
+    report("H");
     return 0;
 }
 """
@@ -228,8 +240,9 @@ def test_every_constraint_type_and_setter_on_host(tmp_path, scaling):
     setters and outputs in the stated units, iterating as the Python solver does."""
     _need("host")
     problem = _rich_problem()
+    # without ADMM's certificate: the infeasible steps are told from the data alone
     settings = dict(eps_abs=1e-7, eps_rel=1e-7, max_iter=3000, check_termination=1,
-                    adaptive_rho_interval=5, rho=0.5, scaling=scaling)
+                    adaptive_rho_interval=5, rho=0.5, scaling=scaling, check_infeasibility=False)
     solver = tinympc.TinyMPC(problem, **settings)
     folder = solver.codegen(str(tmp_path / "rich"), use_float=False, polish=False)
     with open(os.path.join(folder, "setters.c"), "w") as fh:
@@ -268,6 +281,17 @@ def test_every_constraint_type_and_setter_on_host(tmp_path, scaling):
     sol = ref.solve(x0)
     assert sol.status == "primal_infeasible"
     check("F", sol)
+    # the first transition's check (solver.first_transition_violation) in generated code too
+    x0 = np.array([0.85, -0.5, 1.52, 0.0])     # x_2 misses x_max[0] by 5e-4
+    assert ref.problem.x_sets.violation(0, x0) == 0
+    sol = ref.solve(x0)
+    assert sol.status == "primal_infeasible" and "x_max[0]" in sol.reason
+    check("G", sol)
+    x0 = np.array([0.3, 0.55, 0.0, 1.0])
+    assert ref.problem.x_sets.violation(0, x0) == 0
+    sol = ref.solve(x0)
+    assert sol.status == "primal_infeasible" and "x_halfspaces row 0" in sol.reason
+    check("H", sol)
 
 
 def test_constant_sets_and_official_api(tmp_path):

@@ -40,6 +40,7 @@ static tiny_float out_x[NK * NX], out_u[(NK - 1) * NU];
 #endif
 
 static tiny_float absval(tiny_float v) { return v < 0 ? -v : v; }
+static tiny_float tiny_fmax(tiny_float a, tiny_float b) { return a > b ? a : b; }
 
 static int all_finite(const tiny_float *v, int count)
 {
@@ -300,7 +301,8 @@ int tinympc_set_u_halfspaces(const tiny_float *G, const tiny_float *h, int stage
 #endif
 #endif /* !TINYMPC_CONSTANT_SETS */
 
-/* Largest violation of stage 0 of the state sets by x0 (StageSets.violation). */
+/* Largest violation of stage 0 of the state sets and cones by x0 (StageSets.violation,
+ * ConeSets.violation). */
 static tiny_float x0_violation(const tiny_float *x0)
 {
     const tiny_sets *s = &tinympc_data.x_sets;
@@ -326,7 +328,7 @@ static tiny_float x0_violation(const tiny_float *x0)
             viol = a - s->h[i];
         }
     }
-    return viol;
+    return tiny_fmax(viol, tiny_cone_violation(&tinympc_data.x_cones, 0, x0));
 }
 
 #if TINYMPC_SCALED
@@ -350,6 +352,77 @@ static void unscale_outputs(void)
     }
 }
 #endif
+
+/* The least c'u over stage 1's input box (tinympc_data.u_sets stage 0). */
+static tiny_float least_over_input_box(const tiny_float *c)
+{
+    const tiny_sets *us = &tinympc_data.u_sets;
+    tiny_float least = 0;
+    int j;
+    for (j = 0; j < NU; ++j) {
+        if (c[j] > 0) {
+            least += c[j] * us->lower[j];
+        } else if (c[j] < 0) {
+            least += c[j] * us->upper[j];
+        }
+    }
+    return least;
+}
+
+/* Largest amount by which every input in stage 1's box misses a stage-2 state row (a bound
+ * or a halfspace row) from x_2 = A_1 x0 + B_1 u_1 + f_1 (solver.first_transition_violation,
+ * exact per row; > 0 proves the problem infeasible).  -INFINITY without finite rows. */
+static tiny_float first_transition_violation(const tiny_float *x0)
+{
+    const tiny_model *md = &tinympc_data.model;
+    const tiny_sets *xs = &tinympc_data.x_sets;
+    const tiny_float *A = TINY_MODEL_STAGE(md, A, 0, NX * NX);
+    const tiny_float *B = TINY_MODEL_STAGE(md, B, 0, NX * NU);
+    const tiny_float *f = TINY_MODEL_STAGE(md, f, 0, NX);
+    const tiny_float *lo = xs->lower + NX, *hi = xs->upper + NX;
+    tiny_float ax[NX], c[NU], worst = -INFINITY;
+    int i, j, r;
+    for (i = 0; i < NX; ++i) {
+        tiny_float v = f[i];
+        for (j = 0; j < NX; ++j) {
+            v += A[i * NX + j] * x0[j];
+        }
+        ax[i] = v;
+    }
+    for (i = 0; i < NX; ++i) {
+        if (hi[i] != INFINITY) {          /* x_2,i <= hi: least over u of B_i u */
+            for (j = 0; j < NU; ++j) {
+                c[j] = B[i * NU + j];
+            }
+            worst = tiny_fmax(worst, ax[i] + least_over_input_box(c) - hi[i]);
+        }
+        if (lo[i] != -INFINITY) {         /* -x_2,i <= -lo */
+            for (j = 0; j < NU; ++j) {
+                c[j] = -B[i * NU + j];
+            }
+            worst = tiny_fmax(worst, -ax[i] + least_over_input_box(c) + lo[i]);
+        }
+    }
+    for (r = 0; r < xs->num_halfspaces; ++r) {
+        const tiny_float *g = xs->G + ((long)xs->num_halfspaces + r) * NX;
+        const tiny_float h = xs->h[xs->num_halfspaces + r];
+        tiny_float gax = 0;
+        if (h == INFINITY) {
+            continue;
+        }
+        for (j = 0; j < NU; ++j) {
+            c[j] = 0;
+        }
+        for (i = 0; i < NX; ++i) {
+            gax += g[i] * ax[i];
+            for (j = 0; j < NU; ++j) {
+                c[j] += g[i] * B[i * NU + j];
+            }
+        }
+        worst = tiny_fmax(worst, gax + least_over_input_box(c) - h);
+    }
+    return worst;
+}
 
 int tinympc_solve(void)
 {
@@ -376,7 +449,7 @@ int tinympc_solve(void)
 #if TINYMPC_SCALED
     unscale_outputs();
 #endif
-    if (x0_violation(tinympc_ws.x0) > tol) {
+    if (x0_violation(tinympc_ws.x0) > tol || first_transition_violation(tinympc_ws.x0) > tol) {
         info.status = TINY_PRIMAL_INFEASIBLE;
     }
     return ret;
