@@ -346,3 +346,104 @@ def test_verbose_prints_what_detection_found_once(box_case, capsys):
     assert len(lines) == 1                                    # the second call reused it
     assert f"n={prob.n} states, m={prob.m} inputs, N={prob.N} stages" in lines[0]
     assert lines[0].startswith("tinympc: MPC structure detected in ")
+
+
+def _eq_case(x0_mode="eq", order="permuted"):
+    rng = np.random.default_rng(31)
+    prob, x0 = active_case(rng, n=3, m=2, N=6)
+    qp, x_index, u_index = build(prob, x0, rng, order=order, x0_mode=x0_mode)
+    return prob, {k: (v.copy() if v is not None else None) for k, v in qp.items()}, x_index
+
+
+def _fresh(qp):
+    """The answer of a solve that detects anew (no cache): what a cached call must match."""
+    return qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc",
+                                   structure_cache=None, **TIGHT)
+
+
+@pytest.mark.parametrize("changed", ["q", "lb", "ub", "h", "b_not_x0"])
+def test_a_vector_changed_in_place_between_calls_is_honoured(changed):
+    # the cache keeps copies of the last call's vectors: a vector changed in place (the
+    # same array object again) is a new vector, not the previous call's (q used to be missed)
+    prob, qp, x_index = _eq_case()
+    cache = StructureCache()
+    kw = dict(structure_cache=cache, **TIGHT)
+    qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **kw)
+    if changed == "q":
+        qp["q"][x_index[2]] += 0.5
+    elif changed in ("lb", "ub"):
+        finite = np.flatnonzero(np.isfinite(qp[changed]) & (qp["lb"] != qp["ub"]))
+        qp[changed][finite] *= 0.5
+    elif changed == "h":
+        qp["h"] *= 0.5
+    else:
+        A = qp["A"].tocsr()
+        dyn = np.flatnonzero(np.diff(A.indptr) >= 2)
+        qp["b"][dyn[0]] += 0.3                     # an affine term f_k, not x0
+    sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **kw)
+    ref = _fresh(qp)
+    assert (cache.misses, cache.hits) == (1, 1)
+    assert sol.found and ref.found
+    for name in ("x", "y", "z_box"):                 # warm started: equal to the tolerance
+        np.testing.assert_allclose(getattr(sol, name), getattr(ref, name), atol=1e-7)
+    assert sol.obj == pytest.approx(ref.obj, abs=1e-7)
+
+
+@pytest.mark.parametrize("x0_mode", ["eq", "eliminated"])
+def test_new_x0_in_b_takes_the_cheap_step_and_equals_a_fresh_detection(x0_mode):
+    prob, qp, x_index = _eq_case(x0_mode)
+    cache = StructureCache()
+    kw = dict(structure_cache=cache, **TIGHT)
+    first = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **kw)
+    st = first.extras["structure"]
+    rows = np.setdiff1d(np.arange(len(qp["b"])), st._s.fast_x0.b_keep)
+    for step in range(3):
+        b = qp["b"].copy()
+        b[rows] *= 0.8 - 0.2 * step                 # only x0's rows of b
+        qp = dict(qp, b=b)
+        sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **kw)
+        assert sol.extras["structure"] is st
+        ref = _fresh(qp)
+        np.testing.assert_allclose(sol.x, ref.x, atol=1e-7)
+        np.testing.assert_array_equal(st.x0, ref.extras["structure"].x0)
+    assert (cache.misses, cache.hits) == (1, 3)
+    bad = qp["b"].copy()
+    bad[rows[0]] = np.nan                            # the same error as without the cache
+    with pytest.raises(tinympc.DataError, match="b.*NaN"):
+        qpsolvers.solve_problem(qpsolvers.Problem(**dict(qp, b=bad)), solver="tinympc", **kw)
+
+
+def test_duals_and_objective_on_first_access_equal_the_eager_ones_of_that_solve():
+    # y, z, z_box and obj are computed when first read, from the solve's own data: a later
+    # solve with the same structure (new x0) does not change them
+    prob, qp, x_index = _eq_case("eq", order="states_first")
+    cache = StructureCache()
+    kw = dict(structure_cache=cache, **TIGHT)
+    sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **kw)
+    st = sol.extras["structure"]
+    eager = st.qp_point(sol.extras["tinympc_solution"])       # computed now, same data
+    v = eager[0]
+    obj = float(0.5 * v @ (qp["P"] @ v) + qp["q"] @ v)
+    later = dict(qp, b=qp["b"] * 0.5)                          # moves x0 and the f_k
+    other = qpsolvers.solve_problem(qpsolvers.Problem(**later), solver="tinympc", **kw)
+    assert other.extras["structure"] is st
+    for got, want in zip((sol.x, sol.y, sol.z, sol.z_box), eager):
+        np.testing.assert_array_equal(got, want)
+    assert sol.obj == obj
+    assert isinstance(sol, qpsolvers.Solution) and sol.is_optimal(1e-6)
+    assert not np.array_equal(other.y, sol.y)
+    sol.z_box = None                                 # fields stay assignable
+    assert sol.z_box is None
+
+
+def test_solution_with_lazy_duals_pickles_with_its_values():
+    import pickle
+
+    prob, qp, x_index = _eq_case()
+    sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc",
+                                  structure_cache=StructureCache(), **TIGHT)
+    sol.extras = {}                                  # the solver objects are not the point
+    back = pickle.loads(pickle.dumps(sol))
+    for name in ("x", "y", "z", "z_box"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(sol, name))
+    assert back.obj == sol.obj

@@ -80,8 +80,6 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
     Nguyen, Schoedel, Alavilli, Plancher, Manchester, "TinyMPC: Model-Predictive Control on
     Resource-Constrained Microcontrollers", IEEE ICRA 2024.
     """
-    from qpsolvers import Solution
-
     build_start = time.perf_counter()
     P, q, G, h, A, b, lb, ub = problem.unpack()
     settings = _settings(kwargs, verbose)
@@ -98,7 +96,7 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
             result = structure.solve(initvals=initvals, **settings)
             solve_end = time.perf_counter()
 
-    solution = Solution(problem)
+    solution = _solution_class()(problem)
     sol = result.solution
     solution.extras = {
         "status": result.status,
@@ -114,15 +112,65 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
     if not result.found:
         warnings.warn(f"TinyMPC exited with status '{result.status}'")
     solution.x = result.x
-    solution.obj = result.obj
-    solution.y = result.y if A is not None else np.empty((0,))
-    solution.z = result.z if G is not None else np.empty((0,))
-    solution.z_box = result.z_box if (lb is not None or ub is not None) else np.empty((0,))
     if result.x is None:
-        solution.y = solution.z = solution.z_box = None
+        solution.obj = solution.y = solution.z = solution.z_box = None
+    else:
+        fields = solution.__dict__
+        for name in ("obj", "y", "z", "z_box"):      # None from Solution(): computed on access
+            del fields[name]
+        fields["_result"] = (result, A is not None, G is not None,
+                             lb is not None or ub is not None)
     solution.build_time = solve_start - build_start
     solution.solve_time = solve_end - solve_start
     return solution
+
+
+def _lazy_field(name):
+    """A field of qpsolvers' Solution read from the detector's :class:`QPResult` on first
+    access (its duals and objective are computed then); assigning it sets it."""
+    def get(self):
+        values = self.__dict__
+        if name not in values:
+            result, has_A, has_G, has_box = values.pop("_result")
+            for key, value in (("obj", result.obj),
+                               ("y", result.y if has_A else np.empty((0,))),
+                               ("z", result.z if has_G else np.empty((0,))),
+                               ("z_box", result.z_box if has_box else np.empty((0,)))):
+                values.setdefault(key, value)       # a field assigned since stays
+        return values[name]
+
+    def set_(self, value):
+        self.__dict__[name] = value
+    return property(get, set_)
+
+
+_SOLUTION_CLASS = []
+
+
+def _solution_class():
+    """qpsolvers' :class:`~qpsolvers.Solution` with ``obj``, ``y``, ``z``, ``z_box`` computed
+    on first access (an MPC loop reading only ``x`` does not pay for them); made on first use
+    (qpsolvers is imported then), also reachable as ``TinyMPCSolution`` of this module."""
+    if not _SOLUTION_CLASS:
+        from qpsolvers import Solution
+
+        def __getstate__(self):
+            for name in ("obj", "y", "z", "z_box"):
+                getattr(self, name)
+            return dict(self.__dict__)
+
+        cls = type("TinyMPCSolution", (Solution,), {
+            "__doc__": _solution_class.__doc__, "__module__": __name__,
+            "__getstate__": __getstate__, "__init__": Solution.__init__,
+            **{name: _lazy_field(name) for name in ("obj", "y", "z", "z_box")}})
+        _SOLUTION_CLASS.append(cls)
+    return _SOLUTION_CLASS[0]
+
+
+def __getattr__(name):          # TinyMPCSolution, made on first use (for pickle)
+    if name == "TinyMPCSolution":
+        return _solution_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def tinympc_solve_qp(P: Union[np.ndarray, csc_matrix], q: np.ndarray,

@@ -19,7 +19,6 @@ backend in a :class:`~tinympc.qpsolvers_backend.StructureCache`, CVXPY in its pe
 """
 
 import time
-from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
@@ -32,12 +31,11 @@ from .chain import DetectionFailure, fill_in
 from .auxiliary import reductions
 from .cones import Epigraphs, SOCRows, StageCones
 from .detector import NO_DYNAMICS, Structure
-from .qpdata import QPData, _vector, fingerprint
+from .qpdata import _F64, QPData, _vector, fingerprint
 
 __all__ = ["detect", "MPCStructure", "ConeStructure", "QPResult", "fingerprint"]
 
 
-@dataclass
 class QPResult:
     """A TinyMPC solution written back in the QP's variable and row order.
 
@@ -46,20 +44,51 @@ class QPResult:
     ``P x + q + A'y + G'z + z_box = 0``. ``obj`` is the QP's own objective 1/2 x'Px + q'x.
     With cone rows (``detect(..., soc=...)``) ``z_soc`` are their duals, in the cones, with
     ``+ C'z_soc`` in that sum.
+
+    ``y``, ``z``, ``z_box`` and ``obj`` may be computed on first access (``lazy``: a function
+    returning ``(y, z, z_box, obj)`` from a snapshot of the solve's data, so that a later
+    solve with the same structure does not change them): an MPC loop that reads only ``x``
+    does not pay for them.
     """
 
-    found: bool
-    status: str
-    x: Optional[np.ndarray]
-    y: Optional[np.ndarray]
-    z: Optional[np.ndarray]
-    z_box: Optional[np.ndarray]
-    obj: Optional[float]
-    solution: object = field(repr=False, default=None)
-    iterations: int = 0
-    solve_time: float = 0.0
-    structure: object = field(repr=False, default=None)
-    z_soc: Optional[np.ndarray] = None
+    _LAZY = ("y", "z", "z_box", "obj")
+
+    def __init__(self, found, status, x, y=None, z=None, z_box=None, obj=None, solution=None,
+                 iterations=0, solve_time=0.0, structure=None, z_soc=None, lazy=None):
+        self.found, self.status, self.x = found, status, x
+        self._values = None if lazy is not None else (y, z, z_box, obj)
+        self._lazy = lazy
+        self.solution, self.iterations, self.solve_time = solution, iterations, solve_time
+        self.structure, self.z_soc = structure, z_soc
+
+    def _value(self, i):
+        if self._values is None:
+            self._values = tuple(self._lazy())
+            self._lazy = None
+        return self._values[i]
+
+    def _setter(i):
+        def set_value(self, value):
+            values = list(self._values if self._values is not None else self._lazy())
+            values[i] = value
+            self._values, self._lazy = tuple(values), None
+        return set_value
+
+    y = property(lambda self: self._value(0), _setter(0))
+    z = property(lambda self: self._value(1), _setter(1))
+    z_box = property(lambda self: self._value(2), _setter(2))
+    obj = property(lambda self: self._value(3), _setter(3))
+    del _setter
+
+    def __getstate__(self):
+        self._value(0)                 # computed before pickling (the function is not kept)
+        return dict(self.__dict__)
+
+    def __repr__(self):
+        return (f"QPResult(found={self.found!r}, status={self.status!r}, x={self.x!r}, "
+                f"y={self.y!r}, z={self.z!r}, z_box={self.z_box!r}, obj={self.obj!r}, "
+                f"iterations={self.iterations!r}, solve_time={self.solve_time!r}, "
+                f"z_soc={self.z_soc!r})")
 
     @property
     def primal_residual(self):
@@ -76,6 +105,16 @@ class QPResult:
             return np.inf, np.inf
         extra = () if self.z_soc is None else (self.z_soc,)
         return self.structure.residuals(self.x, self.y, self.z, self.z_box, *extra)
+
+
+class _Vectors:
+    """The vectors of a QP at one solve (references: :class:`QPData` replaces its vectors,
+    never changes them in place), for the duals computed on first access."""
+
+    __slots__ = ("q", "h", "b", "lb", "ub")
+
+    def __init__(self, qp):
+        self.q, self.h, self.b, self.lb, self.ub = qp.q, qp.h, qp.b, qp.lb, qp.ub
 
 
 def _same(new, old, default=0.0, keep=None):
@@ -144,6 +183,7 @@ class MPCStructure:
             except DetectionFailure as first:
                 self._s, self._qp, self._red = self._with_reductions(qp, first)
         self._cones = self._stage_cones()
+        self._last = None                # the last vectors given (:meth:`_remember`)
         self._solver = None
         self._settings_given = None
         self.problem = None
@@ -245,6 +285,9 @@ class MPCStructure:
         step), only x0 is recomputed; otherwise the stage data are rebuilt and the solver
         updated in place with what changed.
         """
+        if self._red is None and self._x0_step(q, h, b, lb, ub):
+            return self
+        self._last = None
         if self._red is not None:
             self._orig.set_vectors(q, h, b, lb, ub)
             reduced = self._red.update(self._orig, store=False)
@@ -254,7 +297,55 @@ class MPCStructure:
         elif not self._new_x0_only(q, h, b, lb, ub):
             self._qp.set_vectors(q, h, b, lb, ub)
             self._set_data()
+        self._remember(q, h, b, lb, ub)
         return self
+
+    def _remember(self, q, h, b, lb, ub):
+        """Keep the shapes of the vectors given (``None`` for one not given) and their bytes
+        (the QP holds copies of them), for :meth:`_x0_step` to tell the next call's unchanged
+        ones."""
+        self._last = None
+        if self._red is not None or self._s.b_kept_runs is None:
+            return
+        qp = self._qp
+        given = [(v, a) for v, a in zip((q, h, lb, ub), (qp.q, qp.h, qp.lb, qp.ub))
+                 if v is not None]
+        self._last = (tuple(None if v is None else a.shape for v, a in
+                            zip((q, h, lb, ub), (qp.q, qp.h, qp.lb, qp.ub))),
+                      b"".join(a for _, a in given), qp.b.tobytes())
+
+    def _x0_step(self, q, h, b, lb, ub):
+        """The usual MPC step, told cheaply: ``q``, ``h``, ``lb``, ``ub`` bit for bit the last
+        call's (float64 arrays of the same shapes, or ``None`` again) and ``b`` changed only
+        in the rows of x0; x0 is then computed from ``b`` alone. ``False`` (nothing changed)
+        when that is not evident: the caller takes the general path (same results, checks
+        and errors)."""
+        last = self._last
+        if (last is None or self._data is None or type(b) is not np.ndarray
+                or b.dtype is not _F64 or b.shape != self._qp.b.shape):
+            return False
+        given = [v for v in (q, h, lb, ub) if v is not None]
+        for v in given:
+            if type(v) is not np.ndarray or v.dtype is not _F64:
+                return False
+        if tuple(None if v is None else v.shape for v in (q, h, lb, ub)) != last[0]:
+            return False
+        try:
+            if b"".join(given) != last[1]:
+                return False
+        except (TypeError, ValueError, BufferError):      # not C-contiguous
+            return False
+        raw, old = b.tobytes(), last[2]
+        for i, j in self._s.b_kept_runs:
+            if raw[i:j] != old[i:j]:
+                return False
+        x0 = self._s.x0_of_b(b)
+        if x0 is None:
+            return False
+        self._qp.b = b.copy()            # a new array: a result's snapshot keeps the old one
+        self._last = (last[0], last[1], raw)
+        self.x0 = x0
+        return True
 
     def set_vectors(self, q, h, b, lb, ub, reduced=None):
         """Take new vectors for mapping a solution computed elsewhere back to the QP
@@ -305,7 +396,8 @@ class MPCStructure:
         if x0 is None:
             return False
         qp.b = b
-        if len(box):
+        if len(box):         # new arrays: a result's snapshot (:class:`_Vectors`) keeps the old
+            qp.lb, qp.ub = qp.lb.copy(), qp.ub.copy()
             qp.lb[box], qp.ub[box] = lo, hi
         self.x0 = x0
         return True
@@ -429,11 +521,22 @@ class MPCStructure:
         return pri, dua
 
     def result(self, sol):
+        """The :class:`QPResult` of a :class:`~tinympc.Solution`. Without auxiliary variables
+        or cones the duals and the objective are computed on first access, from the solution
+        and the QP's vectors of this solve."""
+        common = dict(found=sol.status == SOLVED, status=sol.status, solution=sol,
+                      iterations=sol.iterations, solve_time=sol.solve_time, structure=self)
+        if self._red is None and self._cones is None:
+            s, vectors, P = self._s, _Vectors(self._qp), self._qp.P
+            v = s.primal(sol.x, sol.u)
+
+            def lazy():
+                y, z, z_box = s.duals(vectors, sol, v)
+                return y, z, z_box, float(0.5 * v @ (P @ v) + vectors.q @ v)
+            return QPResult(x=v, lazy=lazy, **common)
         v, y, z, z_box = self._lifted(sol)
-        return QPResult(found=sol.status == SOLVED, status=sol.status, x=v, y=y, z=z,
-                        z_box=z_box, obj=self.objective(v), solution=sol,
-                        iterations=sol.iterations, solve_time=sol.solve_time,
-                        structure=self, z_soc=self._soc_duals(sol))
+        return QPResult(x=v, y=y, z=z, z_box=z_box, obj=self.objective(v),
+                        z_soc=self._soc_duals(sol), **common)
 
     def _soc_duals(self, sol):
         return None
@@ -554,6 +657,7 @@ def detect(P, q, G=None, h=None, A=None, b=None, lb=None, ub=None, soc=None, ver
     qp = QPData(P, q, G, h, A, b, lb, ub)
     if soc is None:
         structure = MPCStructure(qp, auxiliaries_first)
+        structure._remember(q, h, b, lb, ub)
     else:
         C, d, dims = soc
         structure = ConeStructure(qp, SOCRows(C, d, dims, qp.nv), auxiliaries_first)

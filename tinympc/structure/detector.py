@@ -523,6 +523,7 @@ class Structure:
         self.x0_only = (len(nonx1_fix) == 0 and self.G_fold is None
                         and (self.P_fold is None or self.P_fold.nnz == 0))
         self.fast_x0 = self._fast_x0_plan()
+        self.b_kept_runs = self._b_kept_runs()
         self._A_pinv = self._f1 = None
 
     def _x1_sources(self, qp, an, Pc):
@@ -624,6 +625,31 @@ class Structure:
             x0_rows = self.x1_eqrow[eq]
         return SimpleNamespace(b_keep=np.setdiff1d(np.arange(self.me), x0_rows),
                                lb_keep=np.setdiff1d(np.arange(self.nv), self.x1_box))
+
+    def _b_kept_runs(self):
+        """The entries of ``b`` a call that only moves x0 leaves alone (:attr:`fast_x0`'s
+        ``b_keep``) as byte ranges ``(start, stop)`` of a float64 ``b``, when x0 comes from
+        ``b`` alone (no ``lb = ub`` on x_1); ``None`` otherwise."""
+        fast = self.fast_x0
+        if fast is None or len(self.x1_box):
+            return None
+        keep = fast.b_keep
+        if not len(keep):
+            return ()
+        cut = np.flatnonzero(np.diff(keep) != 1) + 1
+        starts, stops = keep[np.r_[0, cut]], keep[np.r_[cut - 1, len(keep) - 1]] + 1
+        return tuple((8 * int(a), 8 * int(e)) for a, e in zip(starts, stops))
+
+    def x0_of_b(self, b):
+        """x0 of a new ``b`` (float64, of the QP's size) that only moves x0 (:attr:`b_kept_runs`
+        not ``None``): :meth:`x0_fast` without box values; ``None`` when it is not in the range
+        of the first block's A or the rows of x0 in ``b`` are not finite."""
+        if self.eliminated:
+            if not np.isfinite(b[self.block_rows[0]]).all():
+                return None
+            return self.x0_fast(b, None)
+        x0 = b[self.x1_eqrow] / self.x1_eqcoef          # every component has its row here
+        return x0 if np.isfinite(x0).all() else None
 
     def x0_fast(self, b, box_values):
         """x0 for a new ``b`` (and values of lb = ub on :attr:`x1_box`) that only moves x0

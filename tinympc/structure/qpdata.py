@@ -40,7 +40,7 @@ def _vector(name, v, size, default, allow_pos_inf=False, allow_neg_inf=False):
     if v is None:
         return np.full(size, default, dtype=np.float64)
     try:
-        v = np.asarray(v, dtype=np.float64).reshape(-1)
+        v = np.array(v, dtype=np.float64).reshape(-1)     # a copy: the caller may change v
     except (TypeError, ValueError) as exc:
         raise DataError(name, f"cannot be converted to a float vector ({exc})") from None
     if v.shape != (size,):
@@ -172,6 +172,42 @@ class Fingerprint:
 
     def __repr__(self):
         return f"Fingerprint({self._static!r})"
+
+
+_F64 = np.dtype(np.float64)
+
+
+def given_arrays(P, G, A, h=None, lb=None, ub=None):
+    """``(static, arrays)``: the types, shapes and dtypes of ``P``, ``G``, ``A`` (CSC/CSR or
+    C-contiguous float64 ndarrays) and the shapes of the float64 vectors ``h``, ``lb``,
+    ``ub``, and their arrays (the caller's own); ``None`` for other inputs. Two calls with
+    equal statics and arrays equal bit for bit have equal fingerprints (the vectors' finite
+    patterns are then equal too): the cheap check of a repeated call
+    (:class:`~tinympc.qpsolvers_backend.StructureCache`)."""
+    static, arrays = [], []
+    for M in (P, G, A):
+        if M is None:
+            static.append(None)
+        elif type(M) is np.ndarray:
+            if M.dtype is not _F64 or not M.flags.c_contiguous:
+                return None
+            static.append(M.shape)
+            arrays.append(M)
+        elif getattr(M, "format", None) in ("csc", "csr") and sp.issparse(M):
+            ip, ix, d = M.indptr, M.indices, M.data
+            static.append((type(M), M.shape, ip.dtype, ix.dtype, d.dtype))
+            arrays += (ip, ix, d)
+        else:
+            return None
+    for v in (h, lb, ub):
+        if v is None:
+            static.append(None)
+        elif type(v) is np.ndarray and v.dtype is _F64 and v.ndim == 1:
+            static.append(v.shape)
+            arrays.append(v)
+        else:
+            return None
+    return tuple(static), arrays
 
 
 def fingerprint(P, G, A, h=None, lb=None, ub=None, copy=True):
