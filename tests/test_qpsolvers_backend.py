@@ -447,3 +447,18 @@ def test_solution_with_lazy_duals_pickles_with_its_values():
     for name in ("x", "y", "z", "z_box"):
         np.testing.assert_array_equal(getattr(back, name), getattr(sol, name))
     assert back.obj == sol.obj
+
+
+def test_an_idle_structure_updated_by_its_user_is_not_taken_as_unchanged():
+    # the cache's cheap look-up trusts the structure's vectors only while nobody else gave
+    # it new ones: a caller updating the structure it got in extras between two calls
+    prob, qp, x_index = _eq_case()
+    cache = StructureCache()
+    kw = dict(structure_cache=cache, **TIGHT)
+    first = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **kw)
+    st = first.extras["structure"]
+    st.update(qp["q"] + 1.0, qp["h"], qp["b"], qp["lb"], qp["ub"])    # by hand, while idle
+    again = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **kw)
+    assert again.extras["structure"] is st and cache.hits == 1
+    np.testing.assert_allclose(again.x, first.x, atol=1e-7)
+    np.testing.assert_allclose(again.x, _fresh(qp).x, atol=1e-7)

@@ -137,11 +137,14 @@ class Solution:
         self._dual_source = dual_source
         self._duals = None
         if duals is not None:
+            x_cone, u_cone = duals.get("x_cone"), duals.get("u_cone")
             self._duals = dict(dynamics_dual=duals["dynamics"], x_box_dual=duals["x_box"],
                                u_box_dual=duals["u_box"], x_halfspace_dual=duals["x_rows"],
                                u_halfspace_dual=duals["u_rows"],
-                               x_cone_dual=duals.get("x_cone", np.zeros_like(duals["x_box"])),
-                               u_cone_dual=duals.get("u_cone", np.zeros_like(duals["u_box"])))
+                               x_cone_dual=(np.zeros_like(duals["x_box"]) if x_cone is None
+                                            else x_cone),
+                               u_cone_dual=(np.zeros_like(duals["u_box"]) if u_cone is None
+                                            else u_cone))
 
     @property
     def objective(self):

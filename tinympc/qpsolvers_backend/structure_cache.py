@@ -15,9 +15,10 @@ with its warm-started :class:`~tinympc.TinyMPC`) in a :class:`StructureCache`:
 Entries are keyed by :func:`tinympc.structure.fingerprint` (the one fingerprint of the
 package, also used by the CVXPY plugin): same ``P``, ``G``, ``A`` and the same pattern of
 finite ``h``, ``lb``, ``ub``. The structure put back last also remembers the bytes of the
-matrices' arrays and of ``h``, ``lb``, ``ub`` it was used with: a call that gives the same
-bytes again (the usual MPC step: only ``b`` or ``q`` moved) finds it with one comparison,
-without computing the fingerprint.
+matrices' arrays and of ``q``, ``h``, ``lb``, ``ub`` it was used with: a call that gives the
+same bytes again (the usual MPC step: only ``b`` moved) finds it with one comparison, without
+computing the fingerprint, and moves x0 without comparing the vectors again
+(:meth:`~tinympc.structure.MPCStructure.update_b`).
 """
 
 import collections
@@ -79,7 +80,7 @@ class StructureCache:
         block (or the update) raised: then it is dropped. (The structure is found or
         detected when ``use`` is called.)
         """
-        given = given_arrays(P, G, A, h, lb, ub)
+        given = given_arrays(P, G, A, h, lb, ub, q)
         try:
             raw = None if given is None else b"".join(given[1])
         except (TypeError, ValueError, BufferError):    # an array without a plain buffer
@@ -92,7 +93,9 @@ class StructureCache:
                 key = probe.frozen()     # kept: the caller may change its arrays afterwards
                 st = detect(P, q, G, h, A, b, lb, ub, verbose=verbose)
                 return _InUse(self, key, st, given, raw)
-        st.update(q, h, b, lb, ub)
+            st.update(q, h, b, lb, ub)
+        else:
+            st.update_b(q, h, b, lb, ub)       # q, h, lb, ub: the bytes of its last call
         return _InUse(self, key, st, given, raw)
 
     def _take_recent(self, given, raw):
@@ -103,7 +106,7 @@ class StructureCache:
             if given is None or recent is None or recent[0] != given[0] or recent[1] != raw:
                 return None, None
             entry = self._idle.get(recent[2])     # found by identity: no comparison
-            if not entry:
+            if not entry or entry[1][-1].updates != recent[3]:    # updated by someone else
                 return None, None
             key, idle = entry
             st = idle.pop()
@@ -135,7 +138,7 @@ class StructureCache:
             self._idle.setdefault(key, (key, []))[1].append(st)
             self._idle.move_to_end(key)
             self._count += 1
-            self._recent = None if recent is None else recent + (key,)
+            self._recent = None if recent is None else recent + (key, st.updates)
             while self._count > self.maxsize:
                 oldest, idle = next(iter(self._idle.values()))
                 idle.pop(0)

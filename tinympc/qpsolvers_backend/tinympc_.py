@@ -96,9 +96,8 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
             result = structure.solve(initvals=initvals, **settings)
             solve_end = time.perf_counter()
 
-    solution = _solution_class()(problem)
     sol = result.solution
-    solution.extras = {
+    extras = {
         "status": result.status,
         "iterations": result.iterations,
         "primal_residual": getattr(sol, "primal_residual", np.inf),
@@ -108,18 +107,17 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
         "structure": structure,
         "tinympc_solution": sol,
     }
-    solution.found = result.found
     if not result.found:
         warnings.warn(f"TinyMPC exited with status '{result.status}'")
-    solution.x = result.x
+    cls = _solution_class()
+    solution = cls.__new__(cls)           # Solution(problem)'s fields, set directly
     if result.x is None:
-        solution.obj = solution.y = solution.z = solution.z_box = None
-    else:
-        fields = solution.__dict__
-        for name in ("obj", "y", "z", "z_box"):      # None from Solution(): computed on access
-            del fields[name]
-        fields["_result"] = (result, A is not None, G is not None,
-                             lb is not None or ub is not None)
+        solution.__dict__.update(problem=problem, extras=extras, found=result.found, x=None,
+                                 obj=None, y=None, z=None, z_box=None)
+    else:                                 # obj, y, z, z_box: computed on first access
+        solution.__dict__.update(problem=problem, extras=extras, found=result.found,
+                                 x=result.x, _result=(result, A is not None, G is not None,
+                                                      lb is not None or ub is not None))
     solution.build_time = solve_start - build_start
     solution.solve_time = solve_end - solve_start
     return solution

@@ -184,6 +184,7 @@ class MPCStructure:
                 self._s, self._qp, self._red = self._with_reductions(qp, first)
         self._cones = self._stage_cones()
         self._last = None                # the last vectors given (:meth:`_remember`)
+        self.updates = 0                 # calls that gave new vectors (:meth:`update_b`)
         self._solver = None
         self._settings_given = None
         self.problem = None
@@ -288,6 +289,7 @@ class MPCStructure:
         if self._red is None and self._x0_step(q, h, b, lb, ub):
             return self
         self._last = None
+        self.updates += 1
         if self._red is not None:
             self._orig.set_vectors(q, h, b, lb, ub)
             reduced = self._red.update(self._orig, store=False)
@@ -335,6 +337,14 @@ class MPCStructure:
                 return False
         except (TypeError, ValueError, BufferError):      # not C-contiguous
             return False
+        return self._b_step(b)
+
+    def _b_step(self, b):
+        """:meth:`_x0_step` for ``q``, ``h``, ``lb``, ``ub`` known to be the last call's."""
+        last = self._last
+        if (last is None or self._data is None or type(b) is not np.ndarray
+                or b.dtype is not _F64 or b.shape != self._qp.b.shape):
+            return False
         raw, old = b.tobytes(), last[2]
         for i, j in self._s.b_kept_runs:
             if raw[i:j] != old[i:j]:
@@ -345,7 +355,16 @@ class MPCStructure:
         self._qp.b = b.copy()            # a new array: a result's snapshot keeps the old one
         self._last = (last[0], last[1], raw)
         self.x0 = x0
+        self.updates += 1
         return True
+
+    def update_b(self, q, h, b, lb, ub):
+        """:meth:`update` for a caller that checked that ``q``, ``h``, ``lb``, ``ub`` are, bit
+        for bit, those of the last update (:attr:`updates` unchanged since): a ``b`` that only
+        moves x0 is the cheap step without comparing them again."""
+        if not self._b_step(b):
+            self.update(q, h, b, lb, ub)
+        return self
 
     def set_vectors(self, q, h, b, lb, ub, reduced=None):
         """Take new vectors for mapping a solution computed elsewhere back to the QP
@@ -354,6 +373,8 @@ class MPCStructure:
         sizes, stored unchecked (:meth:`QPData.store_vectors`); ``reduced``, when given,
         are the vectors of the QPs without the auxiliary variables (:meth:`reduced_vectors`'
         layout), else they are computed."""
+        self._last = None
+        self.updates += 1
         self._orig.store_vectors(q, h, b, lb, ub)
         if self._red is not None:
             if reduced is None:

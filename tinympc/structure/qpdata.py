@@ -145,11 +145,12 @@ class Fingerprint:
     it: a cache keeps only frozen fingerprints.
     """
 
-    __slots__ = ("_static", "_data")
+    __slots__ = ("_static", "_data", "_hash")
 
     def __init__(self, P, G, A, h=None, lb=None, ub=None, copy=True):
         parts = [_matrix_parts(P), _matrix_parts(G), _matrix_parts(A)] + _vector_parts(h, lb, ub)
         self._static = tuple(p[0] for p in parts)
+        self._hash = hash(self._static)
         self._data = tuple(a for p in parts for a in p[1])
         if copy:
             self._data = tuple(map(_bytes, self._data))
@@ -157,12 +158,12 @@ class Fingerprint:
     def frozen(self):
         """This fingerprint holding its own copies of the arrays (as bytes)."""
         out = Fingerprint.__new__(Fingerprint)
-        out._static = self._static
+        out._static, out._hash = self._static, self._hash
         out._data = tuple(map(_bytes, self._data))
         return out
 
     def __hash__(self):
-        return hash(self._static)
+        return self._hash
 
     def __eq__(self, other):
         if not isinstance(other, Fingerprint):
@@ -177,13 +178,13 @@ class Fingerprint:
 _F64 = np.dtype(np.float64)
 
 
-def given_arrays(P, G, A, h=None, lb=None, ub=None):
+def given_arrays(P, G, A, h=None, lb=None, ub=None, q=None):
     """``(static, arrays)``: the types, shapes and dtypes of ``P``, ``G``, ``A`` (CSC/CSR or
     C-contiguous float64 ndarrays) and the shapes of the float64 vectors ``h``, ``lb``,
-    ``ub``, and their arrays (the caller's own); ``None`` for other inputs. Two calls with
-    equal statics and arrays equal bit for bit have equal fingerprints (the vectors' finite
-    patterns are then equal too): the cheap check of a repeated call
-    (:class:`~tinympc.qpsolvers_backend.StructureCache`)."""
+    ``ub``, ``q``, and their arrays (the caller's own); ``None`` for other inputs. Two calls
+    with equal statics and arrays equal bit for bit have equal fingerprints (the vectors'
+    finite patterns are then equal too) and the same ``q``, ``h``, ``lb``, ``ub``: the cheap
+    check of a repeated call (:class:`~tinympc.qpsolvers_backend.StructureCache`)."""
     static, arrays = [], []
     for M in (P, G, A):
         if M is None:
@@ -199,7 +200,7 @@ def given_arrays(P, G, A, h=None, lb=None, ub=None):
             arrays += (ip, ix, d)
         else:
             return None
-    for v in (h, lb, ub):
+    for v in (h, lb, ub, q):
         if v is None:
             static.append(None)
         elif type(v) is np.ndarray and v.dtype is _F64 and v.ndim == 1:
