@@ -12,6 +12,7 @@ from tinympc.structure.detector import Structure
 from tinympc.structure.qpdata import QPData
 
 from mpcqp import ORDERS, X0_MODES, build, random_problem
+from tinympc.structure.chain import peel_layers as _PEEL_LAYERS
 
 
 def time_varying(rng, n, m, N, dynamics=True, cost=True):
@@ -122,3 +123,72 @@ def test_per_stage_state_weights_are_read_into_a_per_stage_q(order):
     assert (p.A.shape, p.B.shape, p.f.shape, p.R.shape) == ((n, n), (n, m), (n,), (m, m))
     for k in range(1, N - 1):
         np.testing.assert_allclose(p.Q[k], Q[k][np.ix_(px[1], px[1])], atol=1e-10)
+
+
+def _record_calls(monkeypatch, module, name, log):
+    original = getattr(module, name)
+
+    def recorded(*args, **kwargs):
+        out = original(*args, **kwargs)
+        log.append((args, kwargs, out))
+        return out
+    monkeypatch.setattr(module, name, recorded)
+
+
+@pytest.mark.parametrize("varying", [False, True], ids=["lti", "ltv"])
+@pytest.mark.parametrize("x0_mode", X0_MODES)
+@pytest.mark.parametrize("order", ORDERS)
+def test_compiled_peel_and_reading_at_once_equal_the_layer_by_layer_ones(
+        monkeypatch, order, x0_mode, varying):
+    # the peel from breadth-first distances and the reading of agreeing blocks all at once
+    # give exactly the blocks, numbering and A_k, B_k of the layer-by-layer, block-by-block
+    # reading (chain.peel_layers; read_chain without the agreeing run)
+    from tinympc.structure import chain, detector
+
+    rng = np.random.default_rng(zlib.crc32(f"peel-{order}-{x0_mode}-{varying}".encode()))
+    n, m, N = 3, 2, 7
+    prob = random_problem(rng, n=n, m=m, N=N)
+    mutate = time_varying(rng, n, m, N)[3] if varying else None
+    qp, _, _ = build(prob, rng.uniform(-1, 1, n), rng, order=order, x0_mode=x0_mode,
+                     mutate=mutate)
+    peels, reads = [], []
+    _record_calls(monkeypatch, detector, "peel", peels)
+    _record_calls(monkeypatch, detector, "read_chain", reads)
+    Structure(QPData(**qp))
+    assert peels and reads
+    for args, kwargs, blocks in peels:
+        slow = chain.peel_layers(*args, **kwargs)
+        assert len(slow) == len(blocks)
+        for a, b in zip(slow, blocks):
+            np.testing.assert_array_equal(a, b)
+    monkeypatch.setattr(chain._Reader, "agreeing_run", lambda self, k0: (k0, k0))
+    for args, kwargs, fast in reads:
+        slow = chain.read_chain(*args, **kwargs)
+        for a, b in zip(slow.states + slow.inputs, fast.states + fast.inputs):
+            assert (a is None and b is None) or np.array_equal(a, b)
+        np.testing.assert_array_equal(slow.A, fast.A)
+        np.testing.assert_array_equal(slow.B, fast.B)
+        assert slow.variation == fast.variation
+
+
+def test_a_short_block_is_peeled_layer_by_layer(monkeypatch):
+    # x_2,1 = c_1 is a single-variable row (an eliminated x_1, no input on it): the block of
+    # x_1 -> x_2 has one dynamics row for two states, which the layer-by-layer peel completes
+    # with that row; the peel hands such a chain to it
+    from tinympc.structure import chain
+
+    # variables x_3 (0, 1), x_2 (2, 3), u_2 (4), u_1 (5)
+    E = sp_csr([[1, 0, -0.9, -0.1, -1.0, 0], [0, 1, -0.2, -0.8, -0.5, 0],
+                [0, 0, 1, 0, 0, -1], [0, 0, 0, 1, 0, 0]])
+    multi = np.diff(E.indptr) >= 2
+    single = {3: [3]}
+    calls = []
+    monkeypatch.setattr(chain, "peel_layers", lambda *a: calls.append(a) or _PEEL_LAYERS(*a))
+    got = chain.peel(E, E.tocsc(), multi, single, np.array([0, 1]), 2)
+    assert len(calls) == 1
+    assert [b.tolist() for b in got] == [[0, 1], [2, 3]]
+
+
+def sp_csr(rows):
+    import scipy.sparse as sp
+    return sp.csr_matrix(np.array(rows, dtype=float))

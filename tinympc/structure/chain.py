@@ -6,6 +6,8 @@ stages off it (docs/detection.md, *How*):
 1. *Peel* (:func:`peel`, structure only): breadth-first layers from a seed at one end of
    the horizon. The equality rows touching the current state layer are the next block of
    dynamics rows; its new variables that appear in rows not yet used are the next layer.
+   The layers are the breadth-first distances from the seed, found in one compiled search
+   (``scipy.sparse.csgraph``); the layer-by-layer loop only completes short blocks.
 2. *Stage layers* (:func:`stage_layers`, structure only): a variable in the rows of two
    consecutive blocks is a state shared by them, a variable in one block only is an input
    (or, at the ends, x_1 or x_N); every variable in at most two consecutive blocks.
@@ -13,12 +15,14 @@ stages off it (docs/detection.md, *How*):
    the inverse of their coefficients on the states they define, read
    ``x_{k+1} = A_k x_k + B_k u_k + f_k`` (all blocks at once). The numbering of each
    stage's states and inputs is then aligned with its neighbour's (kept when the blocks
-   already agree, an assignment otherwise), so that equal blocks read as equal. Nothing
+   already agree, an assignment otherwise), so that equal blocks read as equal; the run of
+   blocks around the reference that already agree is read all at once. Nothing
    here requires equal blocks: :class:`Chain` holds every ``A_k``, ``B_k``, and
    :func:`time_variation` says where they differ.
 """
 
 import numpy as np
+import scipy.sparse as sp
 
 TOL = 1e-9
 
@@ -72,8 +76,52 @@ def _rows_of_vars(Ec, cols):
     return np.unique(gather(Ec, cols)[0])
 
 
+def _layer_distances(E, Ec, multi, seed):
+    """Breadth-first distances in the graph of variables and equality rows with two or more
+    variables (a variable next to the rows it appears in), from the variables ``seed``: rows
+    at odd distances, variables at even ones, ``inf`` where not reached; ``(rows, vars)``.
+    One compiled search (``scipy.sparse.csgraph``) instead of a loop over the layers."""
+    from scipy.sparse import csgraph
+
+    me, nv = E.shape
+    keep_c = multi[Ec.indices]                          # a variable's multi rows
+    col_nnz = np.diff(np.r_[0, np.cumsum(keep_c)][Ec.indptr])
+    row_nnz = np.where(multi, np.diff(E.indptr), 0)
+    keep_r = np.repeat(multi, np.diff(E.indptr))
+    indptr = np.r_[0, np.cumsum(np.concatenate([col_nnz, row_nnz]))]
+    indices = np.concatenate([Ec.indices[keep_c] + nv, E.indices[keep_r]])
+    graph = sp.csr_matrix((np.ones(len(indices)), indices, indptr), shape=(nv + me, nv + me))
+    dist = csgraph.dijkstra(graph, indices=np.asarray(seed, dtype=np.int64), unweighted=True,
+                            min_only=True)
+    return dist[nv:], dist[:nv]
+
+
 def peel(E, Ec, multi, single_rows_of_var, seed, n):
-    """Row blocks of the chain, in peel order, starting from the state layer ``seed``.
+    """Row blocks of the chain, in peel order, starting from the state layer ``seed``
+    (:func:`peel_layers`, read off the breadth-first distances from ``seed``: block j are the
+    rows at distance 2j+1, :func:`_layer_distances`).
+
+    When a block has fewer than ``n`` rows (the layer-by-layer peel completes it with
+    single-variable rows) or rows are not reached (it raises), :func:`peel_layers` itself;
+    the result is the same either way."""
+    seed = np.asarray(seed, dtype=np.int64)
+    if len(seed) == 0:
+        return peel_layers(E, Ec, multi, single_rows_of_var, seed, n)
+    dist = _layer_distances(E, Ec, multi, seed)[0]
+    reached = np.flatnonzero(np.isfinite(dist))
+    if len(np.flatnonzero(multi)) != len(reached):
+        return peel_layers(E, Ec, multi, single_rows_of_var, seed, n)     # it raises
+    layer = (dist[reached].astype(np.int64) - 1) // 2
+    order = np.lexsort((reached, layer))
+    counts = np.bincount(layer, minlength=int(layer.max()) + 1 if len(layer) else 0)
+    if len(counts) and counts.min() < n:
+        return peel_layers(E, Ec, multi, single_rows_of_var, seed, n)
+    return np.split(reached[order], np.cumsum(counts)[:-1])
+
+
+def peel_layers(E, Ec, multi, single_rows_of_var, seed, n):
+    """Row blocks of the chain, in peel order, starting from the state layer ``seed``, one
+    layer at a time.
 
     ``multi`` marks equality rows with two or more variables; single-variable rows are used
     only to complete a block that has fewer than ``n`` rows (an eliminated initial state whose
@@ -415,6 +463,53 @@ class _Reader:
                     float(np.max(np.abs(B0))) if B0.size else 1.0)
         self.tol = TOL * scale
 
+    # ---- the blocks that already agree, all at once
+    def agreeing_run(self, k0):
+        """Read, all at once, the blocks around ``k0`` that :meth:`forward` and
+        :meth:`backward` would read with the identity alignment (the reference kept every
+        state of stage k0+1 in place, and every block's A and B, in the sorted numbering of
+        its stages, equal its neighbour's towards k0 within ``tol``, as their ``_same``
+        checks); returns ``(lo, hi)``, the first and last block read (k0 itself when none
+        is). The blocks outside are left to :meth:`forward` / :meth:`backward`: the result
+        is the block-by-block one."""
+        S, U, K = self.S, self.U, self.K
+        if not np.array_equal(self.order_S[k0 + 1], S[k0 + 1]):
+            return k0, k0
+        known = np.array([S[k] is not None and S[k + 1] is not None and U[k] is not None
+                          for k in range(K)])
+        lo = hi = k0
+        ks = np.flatnonzero(known)
+        if len(ks) < 2:
+            return k0, k0
+        n, m, rows = self.n, self.m or 0, self.rows
+        states = np.array([S[k] for k in ks], dtype=np.int64).reshape(len(ks), n)
+        M = rows.M[ks]
+        A = -np.take_along_axis(M, rows.loc(ks[:, None], states)[:, None, :], axis=2)
+        if m:
+            inputs = np.array([U[k] for k in ks], dtype=np.int64).reshape(len(ks), m)
+            B = -np.take_along_axis(M, rows.loc(ks[:, None], inputs)[:, None, :], axis=2)
+        else:
+            B = np.zeros((len(ks), n, 0))
+        at = {int(k): i for i, k in enumerate(ks)}
+        i0 = at[k0]
+        tol = self.tol
+        # A, B of neighbours i, i+1 in ks (consecutive blocks only) agree
+        step = ((np.max(np.abs(A[1:] - A[:-1]), axis=(1, 2)) <= tol)
+                & (np.max(np.abs(B[1:] - B[:-1]), axis=(1, 2), initial=0.0) <= tol)
+                & (np.diff(ks) == 1))
+        while hi + 1 < K and (hi + 1) in at and step[at[hi + 1] - 1]:
+            hi += 1
+        while lo - 1 >= 0 and (lo - 1) in at and step[at[lo - 1]]:
+            lo -= 1
+        for k in range(lo, hi + 1):
+            if k == k0:
+                continue
+            i = at[k]
+            self.order_S[k + 1 if k > k0 else k] = S[k + 1 if k > k0 else k]
+            self.order_U[k] = U[k]
+            self.A[k], self.B[k] = A[i], B[i]
+        return lo, hi
+
     # ---- alignment with the neighbour (identity when the blocks already agree)
     def _same(self, X, Y):
         return X.shape == Y.shape and bool(np.all(np.abs(X - Y) <= self.tol))
@@ -576,9 +671,10 @@ def _read(E, blocks, start, end, fixed, leaf, by_rank):
     rd = _Reader(E, blocks, lay, by_rank)
     _normalize(rd.rows, [k for k in range(lay.K) if lay.S[k + 1] is not None], lay.S)
     rd.reference(k0)
-    for k in range(k0 + 1, lay.K):
+    lo, hi = rd.agreeing_run(k0)
+    for k in range(hi + 1, lay.K):
         rd.forward(k)
-    for k in range(k0 - 1, -1, -1):
+    for k in range(lo - 1, -1, -1):
         rd.backward(k)
     return Chain(rd, blocks, k0)
 
