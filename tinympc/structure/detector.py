@@ -72,14 +72,10 @@ class _Analysis:
         np.maximum.at(lo, self.gsingle_var[~pos], val[~pos])
         self.g_fixed = np.isfinite(lo) & (np.abs(hi - lo) <= TOL * np.maximum(1.0, np.abs(lo)))
         self.fixed = self.eq_fixed | self.box_fixed | self.g_fixed
-        self.in_multi = np.zeros(nv, dtype=bool)
-        if np.any(self.multi):
-            self.in_multi[np.unique(E[np.flatnonzero(self.multi)].indices)] = True
-        counts = np.zeros(nv, dtype=np.int64)
-        mrows = np.flatnonzero(self.multi)
-        if len(mrows):
-            np.add.at(counts, E[mrows].indices, 1)
-        self.multi_count = counts
+        # per variable, its dynamics rows (equality rows with two or more variables)
+        self.multi_count = np.bincount(E.indices[np.repeat(self.multi, nnz)],
+                                       minlength=nv).astype(np.int64)
+        self.in_multi = self.multi_count > 0
 
 
 def _clusters(E, vars_):
@@ -400,17 +396,34 @@ def _compact(stack, ref, tol):
     return stack
 
 
-def _fold_matrix(Pc, x1):
-    """``P[:, x_1]`` (``Pc``: P as CSC) without x_1's own rows: q_eff = q + P_fold x0
+def _column_entries(M, cols):
+    """The entries of the CSR matrix ``M`` in its columns ``cols`` (distinct): ``(row, j,
+    value)`` for an entry of column ``cols[j]`` (one pass over the nonzeros)."""
+    pos = np.full(M.shape[1], -1, dtype=np.int64)
+    pos[cols] = np.arange(len(cols))
+    j = pos[M.indices]
+    keep = j >= 0
+    rows = np.repeat(np.arange(M.shape[0]), np.diff(M.indptr))[keep]
+    return rows, j[keep], M.data[keep]
+
+
+def _csr(values, rows, cols, shape):
+    """A CSR matrix of the entries (no duplicates), in canonical form (sorted indices)."""
+    M = sp.csr_matrix((values, (rows, cols)), shape=shape)
+    M.sum_duplicates()
+    return M
+
+
+def _fold_matrix(P, x1):
+    """``P[:, x_1]`` (``P`` symmetric, CSR) without x_1's own rows: q_eff = q + P_fold x0
     (``None`` without x_1)."""
     if x1 is None:
         return None
-    others = np.ones(Pc.shape[0])
-    others[x1] = 0.0
-    Pf = Pc[:, x1]
-    Pf.data = Pf.data * others[Pf.indices]
-    Pf.eliminate_zeros()
-    return Pf.tocsr()
+    rows, j, v = _column_entries(P, x1)
+    others = np.ones(P.shape[0], dtype=bool)
+    others[x1] = False
+    keep = others[rows]
+    return _csr(v[keep], rows[keep], j[keep], (P.shape[0], len(x1)))
 
 
 def _bound_sources(an, dyn_rows):
@@ -500,8 +513,7 @@ class Structure:
         self.Q, self.R = _cost_blocks(qp.P, st, self.N, self.n, self.m)
         _check_convex(self.Q, self.R)
         self.tolP = TOL * max(1.0, float(np.max(np.abs(qp.P.data))) if qp.P.nnz else 1.0)
-        Pc = qp.P.tocsc()
-        self.P_fold = _fold_matrix(Pc, self.x1)
+        self.P_fold = _fold_matrix(qp.P, self.x1)
         self.up, self.lo, fix_var = _bound_sources(an, self.block_rows.ravel())
         self.zero_g, self.zero_eq = an.zero_g, an.zero_eq
         hs = _Halfspaces(qp.G, an.gmulti, st, self.N, self.n, self.m)
@@ -517,7 +529,7 @@ class Structure:
         if self.x1 is not None:
             extra[self.x1] = False         # x_1's dual comes from the QP's stationarity
         self.extra_vars = np.flatnonzero(extra)
-        self._x1_sources(qp, an, Pc)
+        self._x1_sources(qp, an)
         # x0 alone carries a new b when nothing else depends on it
         nonx1_fix = np.setdiff1d(fix_var, self.x1) if self.x1 is not None else fix_var
         self.x0_only = (len(nonx1_fix) == 0 and self.G_fold is None
@@ -526,7 +538,7 @@ class Structure:
         self.b_kept_runs = self._b_kept_runs()
         self._A_pinv = self._f1 = None
 
-    def _x1_sources(self, qp, an, Pc):
+    def _x1_sources(self, qp, an):
         """What fixes x_1 (for x0 and for its dual): its equality row (``x1_eqrow``, -1 for
         none) or ``lb = ub`` alone (``x1_box``); its rows of P, A', G'."""
         self.x1_box = np.zeros(0, dtype=np.int64)
@@ -547,9 +559,13 @@ class Structure:
         by_box = an.box_fixed[self.x1] & ~eq
         self.x1_dual_map = (eq, self.x1_eqrow[eq], self.x1_eqcoef[eq], by_box,
                             self.x1[by_box], ~eq & ~by_box, self.x1[~eq & ~by_box])
-        # x_1's rows of [P A' G']: its stationarity gives its dual
-        cols = [M[:, self.x1] for M in (Pc, an.Ec, qp.G.tocsc())]   # P is symmetric
-        self.KKT_x1 = sp.vstack(cols, format="csc").T.tocsr()
+        # x_1's rows of [P A' G']: its stationarity gives its dual (P is symmetric)
+        parts = [_column_entries(M, self.x1) for M in (qp.P, an.E, qp.G)]
+        offsets = np.cumsum([0, self.nv, self.me])
+        self.KKT_x1 = _csr(np.concatenate([v for _, _, v in parts]),
+                           np.concatenate([j for _, j, _ in parts]),
+                           np.concatenate([r + o for (r, _, _), o in zip(parts, offsets)]),
+                           (self.n, self.nv + self.me + self.mi))
 
     def _x1_row_sources(self, src):
         """``(source index, x_1 component)`` of the single-variable rows of G bounding x_1
