@@ -68,6 +68,15 @@ def gather(M, lines):
     return M.indices[idx], M.data[idx], owner
 
 
+def members(values, of, size):
+    """Mask over ``values`` (indices below ``size``): which are in ``of`` (one scatter, as
+    ``np.isin`` without its sort; ``a[~members(a, b, size)]`` is ``np.setdiff1d(a, b)`` for
+    a sorted ``a`` without repeats)."""
+    mask = np.zeros(size, dtype=bool)
+    mask[of] = True
+    return mask[values]
+
+
 def _vars_of_rows(E, rows):
     return np.unique(gather(E, rows)[0])
 
@@ -257,7 +266,7 @@ class Layers:
         blk, var = _memberships(E, blocks)
         _check_consecutive(blk, var)
         count = np.bincount(var, minlength=E.shape[1])[var]
-        self.K = K
+        self.K, self.nv = K, E.shape[1]
         self.V = _split(var, blk, K)
         # a shared variable's lower block: its first appearance in (block, variable) order
         low = np.zeros(len(var), dtype=bool)
@@ -303,17 +312,17 @@ class Layers:
                                        f"dynamics rows, expected {self.n} (one per state)")
 
     def _inputs(self):
-        K, S, X = self.K, self.S, self.X
+        K, S, X, nv = self.K, self.S, self.X, self.nv
         U = [X[k] if 0 < k < K - 1 else None for k in range(K)]
         for k, s, rule, what in ((0, S[0], "initial-state", "initial"),
                                  (K - 1, S[K], "chain", "terminal")):
             if s is None:
                 continue
-            if not np.all(np.isin(s, X[k])):
+            if not np.all(members(s, X[k], nv)):
                 where = "first" if k == 0 else "last"
                 raise DetectionFailure(2, rule, f"the {what} state does not appear in the "
                                                 f"{where} block of dynamics rows")
-            U[k] = np.setdiff1d(X[k], s)
+            U[k] = X[k][~members(X[k], s, nv)]          # X[k] is sorted
         ms = {len(u) for u in U if u is not None}
         if len(ms) > 1:
             raise DetectionFailure(2, "irregular-stages", "the number of inputs differs "

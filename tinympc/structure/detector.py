@@ -19,7 +19,7 @@ import scipy.sparse as sp
 
 from ..errors import DataError, NotMPCStructuredError
 from ..problem import MPCProblem
-from .chain import TOL, DetectionFailure, failure_naming, gather, peel, read_chain
+from .chain import TOL, DetectionFailure, failure_naming, gather, members, peel, read_chain
 
 # bound sources
 _BOX, _GROW, _EROW = 0, 1, 2
@@ -431,7 +431,7 @@ def _bound_sources(an, dyn_rows):
     nv ``lb``/``ub`` entries first, then single-variable rows of G, then single-variable
     equality rows that are not dynamics rows (they fix a variable)."""
     nv = an.qp.nv
-    fix = ~np.isin(an.single_rows, dyn_rows)
+    fix = ~members(an.single_rows, dyn_rows, len(an.multi))
     fix_rows, fix_var, fix_coef = an.single_rows[fix], an.single_var[fix], an.single_coef[fix]
     pos = an.gsingle_coef > 0
     sources = []
@@ -636,11 +636,12 @@ class Structure:
             x0_rows = self.block_rows[0]
         else:
             eq = self.x1_eqrow >= 0
-            if np.any(~eq & ~np.isin(self.x1, self.x1_box)):
+            if np.any(~eq & ~members(self.x1, self.x1_box, self.nv)):
                 return None
             x0_rows = self.x1_eqrow[eq]
-        return SimpleNamespace(b_keep=np.setdiff1d(np.arange(self.me), x0_rows),
-                               lb_keep=np.setdiff1d(np.arange(self.nv), self.x1_box))
+        b_keep, lb_keep = np.ones(self.me, dtype=bool), np.ones(self.nv, dtype=bool)
+        b_keep[x0_rows] = lb_keep[self.x1_box] = False
+        return SimpleNamespace(b_keep=np.flatnonzero(b_keep), lb_keep=np.flatnonzero(lb_keep))
 
     def _b_kept_runs(self):
         """The entries of ``b`` a call that only moves x0 leaves alone (:attr:`fast_x0`'s

@@ -36,6 +36,20 @@ def _matrix(name, M, ncols):
     return M
 
 
+def _symmetric_part(P):
+    """``(P + P')/2`` of a canonical CSR matrix (a new matrix). A ``P`` that is symmetric bit
+    for bit (the usual QP) is its own symmetric part exactly (``(p + p)/2 = p`` short of
+    overflow): a copy, without the sparse sum."""
+    Pt = P.T.tocsr()
+    if (np.array_equal(Pt.indptr, P.indptr) and np.array_equal(Pt.indices, P.indices)
+            and np.array_equal(Pt.data, P.data)
+            and (not P.nnz or float(np.max(np.abs(P.data))) <= 1e300)):
+        return P.copy()
+    S = sp.csr_matrix(0.5 * (P + Pt))
+    S.eliminate_zeros()
+    return S
+
+
 def _vector(name, v, size, default, allow_pos_inf=False, allow_neg_inf=False):
     if v is None:
         return np.full(size, default, dtype=np.float64)
@@ -69,8 +83,7 @@ class QPData:
         P = _matrix("P", P, nv)
         if P.shape[0] != nv:
             raise DataError("P", f"must be square, got shape {P.shape}")
-        self.P = sp.csr_matrix(0.5 * (P + P.T))
-        self.P.eliminate_zeros()
+        self.P = _symmetric_part(P)
         self.G = _matrix("G", G, nv)
         self.A = _matrix("A", A, nv)
         if (G is None) != (h is None):
