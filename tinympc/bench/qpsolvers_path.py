@@ -8,9 +8,10 @@ state sequence (:func:`tinympc.bench.common.trajectory`) and the same tolerances
 
 - ``solver="tinympc"`` (``max_iter=options.max_iter``, ``engine=options.engine`` if
   given): the first call detects the MPC structure (:func:`tinympc.structure.detect`) and
-  sets up a :class:`~tinympc.TinyMPC`; later calls find the structure in the cache by the
-  matrices' fingerprint, put the new vectors in and re-solve, warm started from the
-  previous solution shifted by one stage.
+  sets up a :class:`~tinympc.TinyMPC`; later calls find the structure in the cache (by the
+  bytes of the matrices and of q, h, lb, ub of its last call, else by the fingerprint),
+  put the new vectors in (here only x0 moves) and re-solve, warm started from the previous
+  solution shifted by one stage; the duals and the objective are computed when read.
 - ``solver="osqp"`` (``polishing=False``, ``raise_error=False`` on OSQP 1.x; OSQP's own
   ``max_iter`` and ``check_termination`` as in the native path): qpsolvers sets OSQP up and
   solves from scratch on every call (no ``initvals`` are passed to either solver).

@@ -169,6 +169,8 @@ class MPCStructure:
         Seconds spent detecting the structure (the first call).
     """
 
+    _last, updates = None, 0            # also for a structure pickled before they existed
+
     def __init__(self, qp, auxiliaries_first=False):
         start = time.perf_counter()
         self._orig = qp
