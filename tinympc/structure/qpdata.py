@@ -36,11 +36,25 @@ def _matrix(name, M, ncols):
     return M
 
 
+def _symmetric_part(P):
+    """``(P + P')/2`` of a canonical CSR matrix (a new matrix). A ``P`` that is symmetric bit
+    for bit (the usual QP) is its own symmetric part exactly (``(p + p)/2 = p`` short of
+    overflow): a copy, without the sparse sum."""
+    Pt = P.T.tocsr()
+    if (np.array_equal(Pt.indptr, P.indptr) and np.array_equal(Pt.indices, P.indices)
+            and np.array_equal(Pt.data, P.data)
+            and (not P.nnz or float(np.max(np.abs(P.data))) <= 1e300)):
+        return P.copy()
+    S = sp.csr_matrix(0.5 * (P + Pt))
+    S.eliminate_zeros()
+    return S
+
+
 def _vector(name, v, size, default, allow_pos_inf=False, allow_neg_inf=False):
     if v is None:
         return np.full(size, default, dtype=np.float64)
     try:
-        v = np.asarray(v, dtype=np.float64).reshape(-1)
+        v = np.array(v, dtype=np.float64).reshape(-1)     # a copy: the caller may change v
     except (TypeError, ValueError) as exc:
         raise DataError(name, f"cannot be converted to a float vector ({exc})") from None
     if v.shape != (size,):
@@ -69,8 +83,7 @@ class QPData:
         P = _matrix("P", P, nv)
         if P.shape[0] != nv:
             raise DataError("P", f"must be square, got shape {P.shape}")
-        self.P = sp.csr_matrix(0.5 * (P + P.T))
-        self.P.eliminate_zeros()
+        self.P = _symmetric_part(P)
         self.G = _matrix("G", G, nv)
         self.A = _matrix("A", A, nv)
         if (G is None) != (h is None):
@@ -145,11 +158,12 @@ class Fingerprint:
     it: a cache keeps only frozen fingerprints.
     """
 
-    __slots__ = ("_static", "_data")
+    __slots__ = ("_static", "_data", "_hash")
 
     def __init__(self, P, G, A, h=None, lb=None, ub=None, copy=True):
         parts = [_matrix_parts(P), _matrix_parts(G), _matrix_parts(A)] + _vector_parts(h, lb, ub)
         self._static = tuple(p[0] for p in parts)
+        self._hash = hash(self._static)
         self._data = tuple(a for p in parts for a in p[1])
         if copy:
             self._data = tuple(map(_bytes, self._data))
@@ -157,12 +171,12 @@ class Fingerprint:
     def frozen(self):
         """This fingerprint holding its own copies of the arrays (as bytes)."""
         out = Fingerprint.__new__(Fingerprint)
-        out._static = self._static
+        out._static, out._hash = self._static, self._hash
         out._data = tuple(map(_bytes, self._data))
         return out
 
     def __hash__(self):
-        return hash(self._static)
+        return self._hash
 
     def __eq__(self, other):
         if not isinstance(other, Fingerprint):
@@ -172,6 +186,42 @@ class Fingerprint:
 
     def __repr__(self):
         return f"Fingerprint({self._static!r})"
+
+
+_F64 = np.dtype(np.float64)
+
+
+def given_arrays(P, G, A, h=None, lb=None, ub=None, q=None):
+    """``(static, arrays)``: the types, shapes and dtypes of ``P``, ``G``, ``A`` (CSC/CSR or
+    C-contiguous float64 ndarrays) and the shapes of the float64 vectors ``h``, ``lb``,
+    ``ub``, ``q``, and their arrays (the caller's own); ``None`` for other inputs. Two calls
+    with equal statics and arrays equal bit for bit have equal fingerprints (the vectors'
+    finite patterns are then equal too) and the same ``q``, ``h``, ``lb``, ``ub``: the cheap
+    check of a repeated call (:class:`~tinympc.qpsolvers_backend.StructureCache`)."""
+    static, arrays = [], []
+    for M in (P, G, A):
+        if M is None:
+            static.append(None)
+        elif type(M) is np.ndarray:
+            if M.dtype is not _F64 or not M.flags.c_contiguous:
+                return None
+            static.append(M.shape)
+            arrays.append(M)
+        elif getattr(M, "format", None) in ("csc", "csr") and sp.issparse(M):
+            ip, ix, d = M.indptr, M.indices, M.data
+            static.append((type(M), M.shape, ip.dtype, ix.dtype, d.dtype))
+            arrays += (ip, ix, d)
+        else:
+            return None
+    for v in (h, lb, ub, q):
+        if v is None:
+            static.append(None)
+        elif type(v) is np.ndarray and v.dtype is _F64 and v.ndim == 1:
+            static.append(v.shape)
+            arrays.append(v)
+        else:
+            return None
+    return tuple(static), arrays
 
 
 def fingerprint(P, G, A, h=None, lb=None, ub=None, copy=True):
