@@ -462,3 +462,27 @@ def test_an_idle_structure_updated_by_its_user_is_not_taken_as_unchanged():
     assert again.extras["structure"] is st and cache.hits == 1
     np.testing.assert_allclose(again.x, first.x, atol=1e-7)
     np.testing.assert_allclose(again.x, _fresh(qp).x, atol=1e-7)
+
+
+def test_the_callers_non_canonical_matrices_are_left_as_passed(box_case):
+    """Duplicate entries, explicit zeros and unsorted indices in the caller's CSR matrix are
+    read as the matrix they sum to, and the caller's arrays are not canonicalized in place."""
+    import scipy.sparse as sp
+    prob, x0, qp, x_index = box_case
+    A = qp["A"].tocoo()
+    rng = np.random.default_rng(5)
+    # every entry split into two halves, plus an explicit zero; rows in order, columns not
+    rows = np.concatenate([A.row, A.row, [0]])
+    cols = np.concatenate([A.col, A.col, [A.col[A.row == 0][0]]])
+    vals = np.concatenate([A.data / 2, A.data / 2, [0.0]])
+    order = np.lexsort((rng.random(rows.size), rows))
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=A.shape[0]))])
+    M = sp.csr_matrix((vals[order], cols[order], indptr), shape=A.shape)
+    assert not M.has_canonical_format
+    kept = (M.data.copy(), M.indices.copy(), M.indptr.copy())
+    sol = qpsolvers.solve_problem(qpsolvers.Problem(**dict(qp, A=M)), solver="tinympc",
+                                  structure_cache=None, **TIGHT)
+    ref = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="clarabel")
+    np.testing.assert_allclose(sol.x, ref.x, atol=1e-5)
+    for a, b in zip(kept, (M.data, M.indices, M.indptr)):
+        np.testing.assert_array_equal(a, b)

@@ -15,7 +15,7 @@ def _matrix(name, M, ncols):
     if M is None:
         return sp.csr_matrix((0, ncols))
     if sp.issparse(M):
-        M = sp.csr_matrix(M, dtype=np.float64)
+        M = sp.csr_matrix(M, dtype=np.float64, copy=True)   # canonicalized below: not the caller's
     else:
         try:
             M = np.asarray(M, dtype=np.float64)
