@@ -61,6 +61,13 @@ POLISH_DELTA = 1e-9
 # Repairs of a guess that fails the verification (primal-dual active-set steps): with 3,
 # 298 of the 300 quadrotor steps of the benchmark verify, with 6 all of them.
 POLISH_REPAIRS = 6
+# Before ADMM's convergence a guess holding a cone is tried in its cones-inactive form
+# (numpy_engine._PolishAtChecks, polish_at_check in C): with at most POLISH_EARLY_REFINE
+# refinement steps and no repairs (a right guess refines in two to four steps, a wrong one
+# would take all of refine_iter before failing), guessed at every POLISH_CONE_FREE_EVERY-th
+# such check only (at every check the guess made the rocket's solves 15% slower).
+POLISH_EARLY_REFINE = 10
+POLISH_CONE_FREE_EVERY = 4
 
 
 # ----------------------------------------------------------------------------- cones

@@ -1028,15 +1028,23 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws)
  * with the previous check's (pw->guess); try tiny_polish when ADMM has converged or the
  * guess has been stable for polish_stable checks, once per guess. Returns 1 when a
  * polish verified (its point is then copied to ws->x, ws->u). */
+/* polish.POLISH_EARLY_REFINE, polish.POLISH_CONE_FREE_EVERY (see polish_at_check) */
+#define TINY_POLISH_EARLY_REFINE 10
+#define TINY_POLISH_CONE_FREE_EVERY 4
+
 typedef struct {
     int have_guess;    /* pw->guess holds this solve's previous guess */
     int stable;        /* checks the current guess has been unchanged */
-    int tried;         /* the current guess was polished already */
+    int tried;         /* the current guess was polished already: 1 with repairs, 2 without
+                        * (its cones-inactive form, see polish_at_check) */
+    int held;          /* checks so far whose guess held a cone before ADMM's convergence */
 } polish_state;
 
 /* The cones' part of the guess; whether it holds a cone (with the polish's steps below). */
 static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                               tiny_polish_workspace *pw, int write);
+static void polish_guess_sets(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                              tiny_polish_workspace *pw);
 
 static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                            tiny_float rho, int converged, polish_state *ps, tiny_info *info)
@@ -1047,15 +1055,23 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     tiny_polish_info pinfo;
     long i;
     int same = ps->have_guess;
-    /* a guess holding a cone is tried only once ADMM has converged (an early stable guess
-     * of a curved boundary is rarely right, and each wrong one costs Newton steps and
-     * repairs: measured on the rocket, 5 attempts and 14.7 ms instead of 250 us); before,
-     * the rest of the guess is not needed (and the next one starts a new count) */
-    if (!converged && polish_guess_cones(data, ws, rho, pw, 0)) {
-        ps->have_guess = 0;
-        return 0;
+    /* Before ADMM's convergence a guess holding a cone is tried in its cones-inactive form
+     * (the boxes' and halfspaces' part, no cone held), without repairs and with at most
+     * TINY_POLISH_EARLY_REFINE refinement steps: the cones' copies carry multipliers long
+     * after the cones have left the optimal active set, while an early held cone is rarely
+     * right (each wrong one costs Newton steps and repairs: on the rocket 5 attempts and
+     * 14.7 ms instead of 250 us). That form is guessed at every
+     * TINY_POLISH_CONE_FREE_EVERY-th such check only (its stability counted over those):
+     * guessed at every check it made the rocket's solves 15% slower. */
+    const int cone_free = !converged && polish_guess_cones(data, ws, rho, pw, 0);
+    if (cone_free) {
+        if (st->polish_stable <= 0 || ++ps->held % TINY_POLISH_CONE_FREE_EVERY != 0) return 0;
+        polish_guess_sets(data, ws, rho, pw);
+        zero_vec(pw->x_cones, (long)N * n);
+        zero_vec(pw->u_cones, (long)(N - 1) * m);
+    } else {
+        tiny_polish_guess(data, ws, rho, pw);
     }
-    tiny_polish_guess(data, ws, rho, pw);
     ps->have_guess = 1;
     for (i = 0; i < pw->active_len; ++i) {
         if (pw->active[i] != pw->guess[i]) same = 0;
@@ -1067,14 +1083,19 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
         ps->stable = 0;
         ps->tried = 0;
     }
-    if (ps->tried || !(converged || (st->polish_stable > 0 && ps->stable >= st->polish_stable)))
+    if (ps->tried == 1 || (ps->tried && cone_free)
+        || !(converged || (st->polish_stable > 0 && ps->stable >= st->polish_stable)))
         return 0;
-    ps->tried = 1;
+    ps->tried = cone_free ? 2 : 1;
     pst.sigma = st->polish_sigma;
     pst.delta = st->polish_delta;
     pst.tol = st->polish_tol;
     pst.refine_iter = st->polish_refine_iter;
     pst.repairs = st->polish_repairs;
+    if (cone_free) {
+        if (pst.refine_iter > TINY_POLISH_EARLY_REFINE) pst.refine_iter = TINY_POLISH_EARLY_REFINE;
+        pst.repairs = 0;
+    }
     ++info->polish_attempts;
     tiny_polish(data, ws, rho, pw, &pst, 0, &pinfo);
     info->factorizations += pinfo.factorizations;
@@ -1099,6 +1120,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     ps.have_guess = 0;
     ps.stable = 0;
     ps.tried = 0;
+    ps.held = 0;
     info->polished = 0;
     info->polish_attempts = 0;
     info->factorizations = 0;
@@ -1667,13 +1689,20 @@ static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, t
     return found;
 }
 
-void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
-                       tiny_polish_workspace *pw)
+/* The boxes' and halfspaces' part of the guess (the cones' masks untouched). */
+static void polish_guess_sets(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                              tiny_polish_workspace *pw)
 {
     polish_guess_block(&data->x_sets, ws->z, ws->y, ws->nu_x, rho, 1, pw->twin_x, pw->x_upper,
                        pw->x_lower, pw->x_rows);
     polish_guess_block(&data->u_sets, ws->w, ws->g, ws->nu_u, rho * data->input_rho_ratio, 0,
                        pw->twin_u, pw->u_upper, pw->u_lower, pw->u_rows);
+}
+
+void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                       tiny_polish_workspace *pw)
+{
+    polish_guess_sets(data, ws, rho, pw);
     polish_guess_cones(data, ws, rho, pw, 1);
 }
 

@@ -282,38 +282,51 @@ class _PolishAtChecks:
 
     At each termination check the active set is guessed; a polish is tried when ADMM
     has converged or the guess has been unchanged for ``polish_stable`` checks, once
-    per guess.
+    per guess. Before ADMM's convergence a guess holding a cone is tried in its
+    cones-inactive form (its boxes and halfspaces, no cone held), without repairs and with
+    at most :data:`~tinympc.polish.POLISH_EARLY_REFINE` refinement steps; that form is
+    guessed at every :data:`~tinympc.polish.POLISH_CONE_FREE_EVERY`-th such check only (its
+    stability counted over those).
     """
 
     def __init__(self, prob, polisher, settings):
         self.prob, self.polisher, self.settings = prob, polisher, settings
         self.key = None
         self.stable = 0
-        self.tried = False
+        self.tried = 0    # 1: polished with repairs, 2: without (the cones-inactive form)
+        self.held = 0     # checks whose guess held a cone before ADMM's convergence
         self.attempts = 0
 
     def __call__(self, ws, rho, converged, rho_u=None):
-        from ..polish import guess_active_set
+        from ..polish import (POLISH_CONE_FREE_EVERY, POLISH_EARLY_REFINE, ActiveSet,
+                              guess_active_set)
 
         st = self.settings
         act = guess_active_set(self.prob, ws, rho, rho_u)
-        if not converged and (act.x_cones.any() or act.u_cones.any()):
-            # A guess holding a cone is tried only once ADMM has converged (an early stable
-            # guess of a curved boundary is rarely right, and each wrong one costs Newton
-            # steps and repairs); the next guess starts a new count (polish_at_check in C).
-            self.key = None
-            return None
+        # The cones' copies carry multipliers long after the cones have left the optimal
+        # active set, while an early held cone is rarely right (each wrong one costs Newton
+        # steps and repairs): before convergence, the cones-inactive form of the guess.
+        cone_free = not converged and bool(act.x_cones.any() or act.u_cones.any())
+        if cone_free:
+            self.held += 1
+            if st.polish_stable <= 0 or self.held % POLISH_CONE_FREE_EVERY:
+                return None
+            act = ActiveSet(act.x_upper, act.x_lower, act.x_rows, act.u_upper, act.u_lower,
+                            act.u_rows, np.zeros_like(act.x_cones), np.zeros_like(act.u_cones))
         if act.key == self.key:
             self.stable += 1
         else:
-            self.key, self.stable, self.tried = act.key, 0, False
-        if self.tried or not (converged or (st.polish_stable > 0
-                                            and self.stable >= st.polish_stable)):
+            self.key, self.stable, self.tried = act.key, 0, 0
+        if self.tried == 1 or (self.tried and cone_free) or not (
+                converged or (st.polish_stable > 0 and self.stable >= st.polish_stable)):
             return None
-        self.tried = True
+        self.tried = 2 if cone_free else 1
         self.attempts += 1
-        result = self.polisher.polish(ws, rho, st.polish_tol, st.polish_refine_iter,
-                                      self.polisher.repairs, act=act, rho_u=rho_u)
+        refine, repairs = st.polish_refine_iter, self.polisher.repairs
+        if cone_free:
+            refine, repairs = min(refine, POLISH_EARLY_REFINE), 0
+        result = self.polisher.polish(ws, rho, st.polish_tol, refine, repairs, act=act,
+                                      rho_u=rho_u)
         return result if result.verified else None
 
 
