@@ -28,6 +28,8 @@ identified. It stops as soon as the optimality conditions hold to
 sweeps. The C core implements the same steps in the same order.
 """
 
+import math
+
 import numpy as np
 
 from ._validate import as_stagewise
@@ -435,7 +437,12 @@ class ConeSets:
 
     def violation(self, k, v):
         """Largest ``||v[I_j]|| - c_j v[a_j]`` at stage ``k`` (0 when inside)."""
-        return max([0.0] + [gap for *_, gap in self._gaps(k, v)])
+        viol = 0.0
+        for idx, c in zip(self.indices, self.coef[k].tolist()):
+            if math.isfinite(c):
+                w = v[idx]
+                viol = max(viol, math.sqrt(float(w[:-1] @ w[:-1])) - c * float(w[-1]))
+        return viol
 
     def worst_violation(self, k, v):
         """``(amount, description)`` of the most violated cone, like :class:`StageSets`'."""

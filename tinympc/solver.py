@@ -105,7 +105,7 @@ def x0_inside(prob, settings, x0):
     tol = settings.abs_pri_tol + settings.rel_pri_tol * float(np.max(np.abs(x0)))
     return ((prob.x_sets.is_unconstrained(0) or prob.x_sets.violation(0, x0) <= tol)
             and prob.x_cones.violation(0, x0) <= tol
-            and first_transition_violation(prob, x0)[0] <= tol)
+            and float(np.max(first_transition_least(prob, x0))) <= tol)
 
 
 class TinyMPC(compat.OfficialAPI):
