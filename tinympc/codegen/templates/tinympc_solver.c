@@ -301,34 +301,12 @@ int tinympc_set_u_halfspaces(const tiny_float *G, const tiny_float *h, int stage
 #endif
 #endif /* !TINYMPC_CONSTANT_SETS */
 
-/* Largest violation of stage 0 of the state sets and cones by x0 (StageSets.violation,
- * ConeSets.violation). */
+/* Largest violation of stage 0 of the state sets and cones by x0 (the core's kinds:
+ * StageSets.violation, ConeSets.violation). */
 static tiny_float x0_violation(const tiny_float *x0)
 {
-    const tiny_sets *s = &tinympc_data.x_sets;
-    tiny_float viol = 0;
-    int i, j;
-    for (j = 0; j < NX; ++j) {
-        if (s->lower[j] - x0[j] > viol) {
-            viol = s->lower[j] - x0[j];
-        }
-        if (x0[j] - s->upper[j] > viol) {
-            viol = x0[j] - s->upper[j];
-        }
-    }
-    for (i = 0; i < s->num_halfspaces; ++i) {
-        tiny_float a = 0;
-        if (s->h[i] == INFINITY) {
-            continue;
-        }
-        for (j = 0; j < NX; ++j) {
-            a += s->G[i * NX + j] * x0[j];
-        }
-        if (a - s->h[i] > viol) {
-            viol = a - s->h[i];
-        }
-    }
-    return tiny_fmax(viol, tiny_cone_violation(&tinympc_data.x_cones, 0, x0));
+    return tiny_fmax(tiny_box_halfspaces.violation(&tinympc_data.x_sets, 0, x0),
+                     tiny_cone_violation(&tinympc_data.x_cones, 0, x0));
 }
 
 #if TINYMPC_SCALED
