@@ -310,14 +310,13 @@ def test_core_solve_batch_checks_its_buffers(case):
     setup = batch_module._setup(prob, None)
     core = setup._lane()
     K, N, n, m = 3, prob.N, prob.n, prob.m
-    good = dict(X0=np.ascontiguousarray(X0[:K]), feasible=np.ones(K, np.int32), q=None, r=None,
-                warm=None, x=np.empty((K, N, n)), u=np.empty((K, N - 1, m)),
+    good = dict(X0=np.ascontiguousarray(X0[:K]), q=None, r=None, warm=None, x=np.empty((K, N, n)), u=np.empty((K, N - 1, m)),
                 ints=np.zeros((K, 7), np.int32), reals=np.empty((K, 2)))
 
     def call(**kw):
         a = {**good, **kw}
         core.solve_batch(setup.solver._rho_home, setup._core_settings, True, True, a["X0"],
-                         a["feasible"], a["q"], a["r"], a["warm"], a["x"], a["u"], a["ints"],
+                         a["q"], a["r"], a["warm"], a["x"], a["u"], a["ints"],
                          a["reals"])
         return a
 
@@ -327,7 +326,7 @@ def test_core_solve_batch_checks_its_buffers(case):
     readonly = np.zeros((K, 7), np.int32)
     readonly.setflags(write=False)
     for kw, match in ((dict(x=np.empty((K, N, n + 1))), r"^x: need 96 float64 numbers"),
-                      (dict(feasible=np.ones(K)), r"^feasible: need 3 int32 numbers"),
+                      (dict(u=np.empty((K, N - 1, m), np.float32)), r"^u: need 42 float64 numbers"),
                       (dict(ints=readonly), r"^ints: need a C-contiguous writable array"),
                       (dict(X0=np.zeros((K, 2 * n))[:, ::2]), r"^X0: need a C-contiguous array"),
                       (dict(X0=np.zeros((K, n + 1))), r"^X0: need 12 float64 numbers"),

@@ -491,6 +491,42 @@ def test_every_kind_matches_its_python_class():
         c_engine.violation(prob, solver.caches, ws, "x", 1, np.zeros(5), copy=2)
 
 
+def test_x0_check_is_the_engines():
+    """tiny_x0_violation equals numpy_engine.x0_violation (stage-1 sets of every kind and the
+    first transition's rows, bounds and halfspaces) at x0 inside, near and far outside, also
+    for time-varying dynamics and inputs unbounded on one side; an infeasible x0 makes the C
+    and the NumPy solve primal infeasible and unpolished."""
+    from tinympc.engine import numpy_engine
+
+    rng = np.random.default_rng(3)
+    base = _kinds_problem(True, False)
+    n, m, N = base.n, base.m, base.N
+    ltv = MPCProblem(np.array([base.A * (1 + 0.1 * k) for k in range(N - 1)]), base.B,
+                     np.eye(n), np.eye(m), N, x_min=-2.0, x_max=2.0, u_min=-1.0,
+                     u_max=np.array([1.0, np.inf, 1.0, 2.0]),
+                     x_halfspaces=(rng.standard_normal((2, n)), rng.uniform(0.5, 1.0, 2)),
+                     x_cones=[([0, 1, 2], 0.7)])
+    signs = {"inside": 0, "outside": 0}
+    for prob in (_kinds_problem(True, True), ltv):
+        solver = TinyMPC(prob, engine="c")
+        ws = solver.workspace
+        for scale in (0.05, 0.3, 1.0, 3.0):
+            for i in range(6):
+                ws.x0[...] = scale * rng.standard_normal(prob.n)
+                if i % 2:   # inside the state cone on x_1 half of the time
+                    ws.x0[2] = 2 * np.linalg.norm(ws.x0[:2])
+                want = numpy_engine.x0_violation(prob, ws.x0)
+                got = c_engine.x0_violation(prob, solver.caches, ws)
+                assert got == pytest.approx(want, rel=1e-12, abs=1e-13)
+                signs["inside" if want <= 0 else "outside"] += 1
+        x0 = np.full(prob.n, 1.9)
+        for engine in ("c", "numpy"):
+            sol = TinyMPC(prob, engine=engine).solve(x0)
+            assert sol.status == PRIMAL_INFEASIBLE and not sol.polished, engine
+            assert sol.reason.startswith(("x0 is outside", "the first transition")), sol.reason
+    assert min(signs.values()) >= 5, signs
+
+
 def test_bad_calls_are_python_errors():
     solver = TinyMPC(random_problem(15), engine="c")
     with pytest.raises(DataError, match="which"):

@@ -281,7 +281,7 @@ def test_every_constraint_type_and_setter_on_host(tmp_path, scaling):
     sol = ref.solve(x0)
     assert sol.status == "primal_infeasible"
     check("F", sol)
-    # the first transition's check (solver.first_transition_violation) in generated code too
+    # the first transition's check (the core's tiny_x0_violation) in generated code too
     x0 = np.array([0.85, -0.5, 1.52, 0.0])     # x_2 misses x_max[0] by 5e-4
     assert ref.problem.x_sets.violation(0, x0) == 0
     sol = ref.solve(x0)

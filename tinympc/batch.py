@@ -29,8 +29,8 @@ from .errors import DataError, SettingsError
 from .polish import Polisher
 from .problem import MPCProblem
 from .settings import Settings
-from .solution import PRIMAL_INFEASIBLE, STATUSES
-from .solver import TinyMPC, x0_inside
+from .solution import STATUSES
+from .solver import TinyMPC
 from .workspace import Workspace
 
 #: The per-state arrays a warm-started closed loop keeps between solves, in the order of
@@ -76,7 +76,6 @@ class BatchResult:
 
     def __init__(self, problem, out, rho_values, x_ref, u_ref, wall_time, chunk_times, workers):
         self.status_code = out.ints[:, 1].copy()
-        self.status_code[out.feasible == 0] = _status_code(PRIMAL_INFEASIBLE)
         self.status = np.array(STATUSES)[self.status_code - 1]
         self.x, self.u = out.x, out.u
         self.iterations = out.ints[:, 2].astype(np.int64)
@@ -245,8 +244,7 @@ class _Out:
     def __init__(self, K, N, n, m, arrays=None):
         if arrays is None:
             arrays = dict(x=np.empty((K, N, n)), u=np.empty((K, N - 1, m)),
-                          ints=np.zeros((K, len(_INTS)), np.int32), reals=np.empty((K, 2)),
-                          feasible=np.ones(K, np.int32))
+                          ints=np.zeros((K, len(_INTS)), np.int32), reals=np.empty((K, 2)))
         self.__dict__.update(arrays)
 
     def rows(self, a, b):
@@ -327,8 +325,6 @@ class _Setup:
         start = time.perf_counter()
         solver = self.solver
         prob, st = solver.problem, solver.settings
-        if not prob.x_sets.is_unconstrained(0):
-            out.feasible[...] = [x0_inside(prob, st, x0) for x0 in X0]
         if not self.compiled:
             with self._lock:
                 self._run_python(X0, x_ref, u_ref, out, warm)
@@ -342,7 +338,7 @@ class _Setup:
         core = self._lane()
         try:
             core.solve_batch(solver._rho_home, self._core_settings, bool(st.polishing),
-                             bool(st.shift_warm_start), X0, out.feasible, q, r,
+                             bool(st.shift_warm_start), X0, q, r,
                              None if warm is None else warm.as_tuple(),
                              out.x, out.u, out.ints, out.reals)
         finally:

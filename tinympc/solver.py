@@ -14,9 +14,10 @@ import numpy as np
 from . import compat
 from .cache import build_caches, penalty_scales
 from .engine import numpy_engine
+from .engine.numpy_engine import first_transition_least
 from .errors import DataError, SettingsError
 from .polish import Polisher
-from .problem import MPCProblem, stage_matrix, stage_vector
+from .problem import MPCProblem
 from .scaling import Scaling, ScaledDuals
 from .settings import Settings
 from .solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, Solution
@@ -62,50 +63,6 @@ def first_transition_violation(prob, x0):
             else f"x_halfspaces row {r - 2 * n}")
     return float(least[r]), (f"no input u_1 in its box brings x_2 within {what}: it stays "
                              f"at least {float(least[r]):.6g} beyond")
-
-
-def first_transition_least(prob, x0):
-    """Per stage-2 state row, the least ``g'x_2 - h`` any input in the stage-1 box reaches:
-    ``2 n + p`` entries (the upper bounds, the lower bounds, the halfspace rows), ``-inf``
-    for an infinite row. A positive entry proves the problem infeasible by at least that."""
-    rows, GA, c = _first_transition_rows(prob)
-    least = np.full(2 * prob.n + prob.x_sets.num_halfspaces, -np.inf)
-    least[rows] = GA @ x0 + c
-    return least
-
-
-def _first_transition_rows(prob):
-    """The finite stage-2 rows ``g'x_2 <= h`` (numbered: the upper bounds, the lower bounds,
-    the halfspace rows) as ``least = GA x0 + c`` over u_1's box; kept on the problem while
-    its model and sets are the same objects (``update`` replaces them, never mutates)."""
-    key = tuple(map(id, (prob.A, prob.B, prob.f, prob.x_sets, prob.u_sets)))
-    kept = getattr(prob, "_first_transition", None)
-    if kept is not None and kept[0] == key:
-        return kept[1]
-    A, B, f = stage_matrix(prob.A, 0), stage_matrix(prob.B, 0), stage_vector(prob.f, 0)
-    lo, hi = prob.u_sets.lower[0], prob.u_sets.upper[0]
-    xs, n = prob.x_sets, prob.n
-    G = np.vstack([np.eye(n), -np.eye(n), xs.G[1]])
-    h = np.concatenate([xs.upper[1], -xs.lower[1], xs.h[1]])
-    rows = np.flatnonzero(np.isfinite(h))
-    G, h = G[rows], h[rows]
-    C = G @ B
-    with np.errstate(invalid="ignore"):
-        best = np.where(C > 0, C * lo, np.where(C < 0, C * hi, 0.0))
-    data = (rows, G @ A, G @ f + np.sum(best, axis=1) - h)
-    object.__setattr__(prob, "_first_transition", (key, data))
-    return data
-
-
-def x0_inside(prob, settings, x0):
-    """Whether ``x0`` leaves the problem feasible as far as the data of stage 1 tell, at the
-    primal tolerance: x_1 = x0 inside the stage-1 set (x_1 is data, not iterated on) and
-    every state row of stage 2 reachable by an input in the stage-1 box
-    (:func:`first_transition_violation`). Otherwise the problem is primal infeasible."""
-    tol = settings.abs_pri_tol + settings.rel_pri_tol * float(np.max(np.abs(x0)))
-    return ((prob.x_sets.is_unconstrained(0) or prob.x_sets.violation(0, x0) <= tol)
-            and prob.x_cones.violation(0, x0) <= tol
-            and float(np.max(first_transition_least(prob, x0))) <= tol)
 
 
 class TinyMPC(compat.OfficialAPI):
@@ -347,11 +304,9 @@ class TinyMPC(compat.OfficialAPI):
             self._bound.shift()
         self._skip_shift = False
         ws.x0[...] = x0 if self._scaling is None else x0 * self._scaling.s_x
-        x0_feasible = x0_inside(prob, st, x0)
-        info = self._bound.solve(st, x0_feasible=x0_feasible, polisher=self.polisher)
+        info = self._bound.solve(st, polisher=self.polisher)
         ws.has_solution = True
-        status = PRIMAL_INFEASIBLE if not x0_feasible else info["status"]
-        polished = info["polished"]
+        status, polished, x0_feasible = info["status"], info["polished"], info["x0_feasible"]
         common = dict(status=status, x=ws.x.copy(), u=ws.u.copy(), iterations=info["iterations"],
                       primal_residual=info["primal_residual"],
                       dual_residual=info["dual_residual"], rho=info["rho"],

@@ -529,9 +529,20 @@ static PyObject *Core_solve(CoreObject *self, PyObject *args)
         rc = tiny_solve(&self->data, &st, &self->ws, &info);
         Py_END_ALLOW_THREADS
     }
-    return Py_BuildValue("iiiddiiiii", rc, info.status, info.iterations, info.primal_residual,
+    return Py_BuildValue("iiiddiiiiii", rc, info.status, info.iterations, info.primal_residual,
                          info.dual_residual, self->ws.rho_index, info.rho_switches,
-                         info.polished, info.polish_attempts, info.factorizations);
+                         info.polished, info.polish_attempts, info.factorizations,
+                         info.x0_feasible);
+}
+
+static PyObject *Core_x0_violation(CoreObject *self, PyObject *noargs)
+{
+    (void)noargs;
+    if (self->caches == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "Core is not initialised");
+        return NULL;
+    }
+    return PyFloat_FromDouble((double)tiny_x0_violation(&self->data, &self->ws));
 }
 
 static PyObject *Core_shift(CoreObject *self, PyObject *noargs)
@@ -805,7 +816,6 @@ static void copy_row(tiny_float *dst, const tiny_float *src, Py_ssize_t count)
 typedef struct {
     Py_ssize_t count;                  /* states */
     const double *x0, *q, *r;
-    const int *feasible;
     double *x, *u, *reals;
     int *ints;
     double *warm[NUM_WARM];            /* per-state warm arrays (NULL: cold starts) */
@@ -845,7 +855,7 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
             copy_row(self->ws.q, job->q + i * lx, lx);
             copy_row(self->ws.r, job->r + i * lu, lu);
         }
-        self->ws.polish = job->polish && job->feasible[i] ? &self->pw : NULL;
+        self->ws.polish = job->polish ? &self->pw : NULL;
         rc = tiny_solve(&self->data, st, &self->ws, &info);
         copy_row(job->x + i * lx, self->ws.x, lx);
         copy_row(job->u + i * lu, self->ws.u, lu);
@@ -866,9 +876,9 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
     }
 }
 
-/* solve_batch(rho_index, settings, polish, shift, X0, feasible, q, r, warm, x, u, ints,
- * reals): one tiny_solve per row of X0 (k, n), the GIL released for the whole loop.
- * feasible (k,) int32: polish state i only when set (x0 inside the stage-1 set); q, r
+/* solve_batch(rho_index, settings, polish, shift, X0, q, r, warm, x, u, ints,
+ * reals): one tiny_solve per row of X0 (k, n), the GIL released for the whole loop
+ * (tiny_solve checks each x0: an infeasible one's status is primal infeasible); q, r
  * (k, N, n), (k, N-1, m) per-state linear costs or None (the bound ones); warm None
  * (cold starts at rho_index) or a tuple of the per-state arrays of BATCH_WARM_ARRAYS and
  * an int32 (k, 2) of rho_index, has_solution (read and written; shift: tiny_shift a state
@@ -881,15 +891,15 @@ static PyObject *Core_solve_batch(CoreObject *self, PyObject *args)
     tiny_settings st;
     batch_job job;
     int rho_index, polish, shift, nviews = 0, ok = 0, j;
-    PyObject *dict, *x0o, *feaso, *qo, *ro, *warmo, *xo, *uo, *into, *realo;
-    Py_buffer views[6 + NUM_WARM + 1];
+    PyObject *dict, *x0o, *qo, *ro, *warmo, *xo, *uo, *into, *realo;
+    Py_buffer views[5 + NUM_WARM + 1];
     Py_ssize_t k, lx, lu;
     if (self->caches == NULL) {
         PyErr_SetString(PyExc_RuntimeError, "Core is not initialised");
         return NULL;
     }
-    if (!PyArg_ParseTuple(args, "iO!ppOOOOOOOOO", &rho_index, &PyDict_Type, &dict, &polish,
-                          &shift, &x0o, &feaso, &qo, &ro, &warmo, &xo, &uo, &into, &realo))
+    if (!PyArg_ParseTuple(args, "iO!ppOOOOOOOO", &rho_index, &PyDict_Type, &dict, &polish,
+                          &shift, &x0o, &qo, &ro, &warmo, &xo, &uo, &into, &realo))
         return NULL;
     if (read_settings(self, dict, rho_index, 0, &st) != 0) return NULL;
     if (polish && !self->polish_bound) {
@@ -915,7 +925,6 @@ static PyObject *Core_solve_batch(CoreObject *self, PyObject *args)
         if (batch_view(obj, &views[nviews], cnt, kind, wr, what) != 0) goto done; \
         dst = views[nviews++].buf;
         VIEW(x0o, k * n, 'd', 0, "X0", job.x0)
-        VIEW(feaso, k, 'i', 0, "feasible", job.feasible)
         if ((qo == Py_None) != (ro == Py_None)) {
             PyErr_SetString(PyExc_TypeError, "q and r: both arrays or both None");
             goto done;
@@ -962,12 +971,15 @@ static PyMethodDef Core_methods[] = {
      "factorizations, primal, dual, sign_violation, grad_scale): tiny_polish."},
     {"solve", (PyCFunction)Core_solve, METH_VARARGS,
      "solve(rho_index, settings, verbose, polish) -> (rc, status, iterations, r_pri, r_dua, "
-     "rho_index, switches, polished, polish_attempts, factorizations)\n\nRun tiny_solve on "
+     "rho_index, switches, polished, polish_attempts, factorizations, x0_feasible)\n\nRun "
+     "tiny_solve on "
      "the bound arrays; settings: a dict with the names of settings_fields()."},
     {"solve_batch", (PyCFunction)Core_solve_batch, METH_VARARGS,
-     "solve_batch(rho_index, settings, polish, shift, X0, feasible, q, r, warm, x, u, ints, "
+     "solve_batch(rho_index, settings, polish, shift, X0, q, r, warm, x, u, ints, "
      "reals): one tiny_solve per initial state, the GIL released (tinympc/batch.py)."},
     {"shift", (PyCFunction)Core_shift, METH_NOARGS, "tiny_shift on the bound workspace."},
+    {"x0_violation", (PyCFunction)Core_x0_violation, METH_NOARGS,
+     "x0_violation() -> float: tiny_x0_violation of the bound x0 (<= 0: inside)."},
     {"reset", (PyCFunction)Core_reset, METH_NOARGS, "tiny_reset on the bound workspace."},
     {"copies", (PyCFunction)Core_copies, METH_NOARGS,
      "copies() -> ((kinds of the states' copies), (of the inputs')): tiny_sides."},

@@ -1304,13 +1304,87 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     return 1;
 }
 
+/* ------------------------------------------------ x0 and the first transition */
+
+/* The least c'u over the box of stage 0 of `us` (-inf when unbounded below). */
+static tiny_float least_over_box(const tiny_sets *us, const tiny_float *c)
+{
+    tiny_float least = 0;
+    int j;
+    for (j = 0; j < us->dim; ++j) {
+        if (c[j] > 0) {
+            least += c[j] * us->lower[j];
+        } else if (c[j] < 0) {
+            least += c[j] * us->upper[j];
+        }
+    }
+    return least;
+}
+
+/* The largest over the finite stage-2 state rows g'x_2 <= h (the upper bounds, the lower
+ * bounds, the halfspace rows) of the least g'x_2 - h over u_1's box, x_2 = A_1 x0 + B_1 u_1
+ * + f_1 (numpy_engine.first_transition_least); -inf without finite rows.  scratch: n + m. */
+static tiny_float first_transition_violation(const tiny_data *data, const tiny_float *x0,
+                                             tiny_float *scratch)
+{
+    const tiny_model *md = &data->model;
+    const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
+    const int n = md->n, m = md->m, p = xs->num_halfspaces;
+    const tiny_float *A = TINY_MODEL_STAGE(md, A, 0, n * n);
+    const tiny_float *B = TINY_MODEL_STAGE(md, B, 0, n * m);
+    const tiny_float *f = TINY_MODEL_STAGE(md, f, 0, n);
+    const tiny_float *lo = xs->lower + n, *hi = xs->upper + n;
+    tiny_float *ax = scratch, *c = scratch + n, worst = -TINY_INF;
+    int i, j, r;
+    mat_vec(ax, A, x0, n, n);
+    for (i = 0; i < n; ++i) ax[i] += f[i];
+    for (i = 0; i < n; ++i) {
+        if (hi[i] != TINY_INF) {          /* x_2,i <= hi */
+            copy_vec(c, B + (long)i * m, m);
+            worst = tiny_max(worst, ax[i] + least_over_box(us, c) - hi[i]);
+        }
+        if (lo[i] != -TINY_INF) {         /* -x_2,i <= -lo */
+            for (j = 0; j < m; ++j) c[j] = -B[(long)i * m + j];
+            worst = tiny_max(worst, -ax[i] + least_over_box(us, c) + lo[i]);
+        }
+    }
+    for (r = 0; r < p; ++r) {
+        const tiny_float *g = xs->G + ((long)p + r) * n;
+        const tiny_float h = xs->h[p + r];
+        if (h == TINY_INF) continue;
+        mat_t_vec(c, B, g, n, m);          /* c = B' g */
+        worst = tiny_max(worst, dot(g, ax, n) + least_over_box(us, c) - h);
+    }
+    return worst;
+}
+
+static tiny_float x0_violation(const tiny_data *data, const tiny_side *states,
+                               tiny_workspace *ws)
+{
+    tiny_float worst = first_transition_violation(data, ws->x0, ws->scratch);
+    int c;
+    for (c = 0; c < states->count; ++c) {
+        const tiny_copy *cp = &states->copy[c];
+        worst = tiny_max(worst, cp->kind->violation(cp->set, 0, ws->x0));
+    }
+    return worst;
+}
+
+tiny_float tiny_x0_violation(const tiny_data *data, tiny_workspace *ws)
+{
+    tiny_side sides[2];
+    tiny_sides(data, ws, sides);
+    return x0_violation(data, &sides[0], ws);
+}
+
 int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                tiny_info *info)
 {
     const int timed = st->time_limit > 0;
     const double start = timed ? st->clock(st->clock_ctx) : 0.0;
-    const int polishing = ws->polish != NULL && st->polish_refine_iter > 0;
-    int status = TINY_MAX_ITER_REACHED, switches = 0, it, polished = 0;
+    int polishing = ws->polish != NULL && st->polish_refine_iter > 0;
+    int status = TINY_MAX_ITER_REACHED, switches = 0, it, polished = 0, x0_feasible, i;
+    tiny_float x0max = 0;
     long next_adapt = st->adaptive_rho_interval, retry_until = -1;
     tiny_float pri = TINY_INF, dua = TINY_INF, tighten = 1;
     polish_state ps;
@@ -1323,6 +1397,12 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     info->polish_attempts = 0;
     info->factorizations = 0;
     tiny_sides(data, ws, sides);
+    /* x_1 = x0 is data: its set and the first transition are checked at the primal
+     * tolerance, not iterated on; an infeasible x0 is not polished */
+    for (i = 0; i < data->model.n; ++i) x0max = tiny_max(x0max, TINY_FABS(ws->x0[i]));
+    x0_feasible = x0_violation(data, &sides[0], ws) <= st->abs_pri_tol + st->rel_pri_tol * x0max;
+    info->x0_feasible = x0_feasible;
+    if (!x0_feasible) polishing = 0;
     if (polishing) tiny_polish_twins(data, ws->polish);
     for (it = 1; it <= st->max_iter; ++it) {
         const tiny_cache *cache = &data->caches[ws->rho_index];
@@ -1425,7 +1505,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     }
     if (it > st->max_iter) it = st->max_iter;
     if (!polished) output_slack(data, sides, ws);
-    info->status = status;
+    info->status = x0_feasible ? status : TINY_PRIMAL_INFEASIBLE;
     info->iterations = it;
     info->rho_switches = switches;
     info->polished = polished;

@@ -337,6 +337,8 @@ typedef struct {
     int polished;                        /* x, u are a verified polish (duals in ws->polish) */
     int polish_attempts;                 /* tiny_polish calls */
     int factorizations;                  /* polish factorisations computed */
+    int x0_feasible;                     /* 0: x0 leaves the problem infeasible by more than
+                                          * the primal tolerance (tiny_x0_violation) */
 } tiny_info;
 
 /* Residuals of a termination check (infinity norms), per block and overall. The blocks
@@ -366,11 +368,19 @@ typedef struct {
  * stated tolerances); at max_iter the status is that of the last iterate against
  * the stated tolerances.  Updates ws in place (z, w, y, g, nu_*, rho_index, ...), leaves
  * the output of tiny_output_slack in x and u (inputs inside their sets on every
- * status) and fills *info.  Returns TINY_OK or TINY_ERROR_EMPTY_SET.  The caller
- * applies the x0-feasibility check (an infeasible x0 makes the status
- * primal infeasible). */
+ * status) and fills *info.  Returns TINY_OK or TINY_ERROR_EMPTY_SET.  x0 is data:
+ * when tiny_x0_violation exceeds the primal tolerance (abs_pri_tol + rel_pri_tol
+ * max|x0|) the solve does not polish, its status is primal infeasible and
+ * info->x0_feasible is 0 (ADMM still runs: x and u are its output). */
 int tiny_solve(const tiny_data *data, const tiny_settings *settings,
                tiny_workspace *ws, tiny_info *info);
+
+/* How far x0 (ws->x0) leaves the problem infeasible as far as stage 1's data tell
+ * (numpy_engine.x0_violation): the largest of x_1 = x0's violation of the stage-1 state sets
+ * (every kind) and, per finite stage-2 state row (a bound or a halfspace row), the least
+ * amount by which x_2 = A_1 x0 + B_1 u_1 + f_1 misses it over u_1's box
+ * (numpy_engine.first_transition_least); <= 0 inside.  Uses ws->scratch. */
+tiny_float tiny_x0_violation(const tiny_data *data, tiny_workspace *ws);
 
 /* ---- the algorithm steps (numpy_engine.py) ------------------------------ */
 

@@ -180,8 +180,8 @@ class Bound:
         self.prob, self.caches, self.ws, self.packed = prob, caches, ws, packed
         self.binding = _Binding(prob, packed, ws)
 
-    def solve(self, settings, x0_feasible=True, polisher=None):
-        return _solve(self.binding, self.caches, settings, self.ws, x0_feasible, polisher)
+    def solve(self, settings, polisher=None):
+        return _solve(self.binding, self.caches, settings, self.ws, polisher)
 
     def shift(self):
         """Receding-horizon shift of the warm start, done by the core (``tiny_shift``)."""
@@ -251,6 +251,11 @@ def violation(prob, caches, ws, which, k, v, copy=0):
     side, sets = _copy_call(prob, which, k, copy)
     return _binding(prob, caches, ws).core.violation(side, copy, int(k),
                                                      _f64("v", v, (sets.dim,)))
+
+
+def x0_violation(prob, caches, ws):
+    """The core's ``tiny_x0_violation`` of ``ws.x0`` (:func:`numpy_engine.x0_violation`)."""
+    return _binding(prob, caches, ws).core.x0_violation()
 
 
 def support_bound(prob, caches, ws, which, k, d, nu_step, tol, copy=0):
@@ -330,25 +335,23 @@ def core_settings(settings, polisher=None):
     return out
 
 
-def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
+def solve(prob, caches, settings, ws, polisher=None):
     """Run ADMM (and polishing, with a ``polisher``) in the C core until termination, on a
     one-off binding (a solver uses its :class:`Bound`). Returns the dict of
     :func:`numpy_engine.solve`."""
-    return _solve(_binding(prob, caches, ws), caches, settings, ws, x0_feasible, polisher)
+    return _solve(_binding(prob, caches, ws), caches, settings, ws, polisher)
 
 
-def _solve(b, caches, settings, ws, x0_feasible, polisher):
+def _solve(b, caches, settings, ws, polisher):
     if not 0 <= ws.rho_index < len(caches):
         raise DataError("rho_index", f"must be in 0..{len(caches) - 1}, got {ws.rho_index}")
     st = settings
-    on = polisher is not None and st.polishing and x0_feasible
-    rc, status, it, pri, dua, ws.rho_index, switches, polished, attempts, factored = \
+    on = polisher is not None and st.polishing
+    rc, status, it, pri, dua, ws.rho_index, switches, polished, attempts, factored, feasible = \
         b.core.solve(ws.rho_index, core_settings(st, polisher), st.verbose, on)
     if rc == _core.ERROR_EMPTY_SET:
         raise FloatingPointError("empty constraint set met during projection")
     status = _STATUS[status]
-    if status == SOLVED and not x0_feasible:
-        status = PRIMAL_INFEASIBLE
     result = None
     if polished:
         polisher.factorizations += factored
@@ -357,4 +360,4 @@ def _solve(b, caches, settings, ws, x0_feasible, polisher):
         polisher.factorizations += factored
     return dict(status=status, iterations=it, primal_residual=pri, dual_residual=dua,
                 rho=caches[ws.rho_index].rho, rho_switches=switches, polished=result,
-                polish_attempts=attempts)
+                polish_attempts=attempts, x0_feasible=bool(feasible))

@@ -330,7 +330,50 @@ class _PolishAtChecks:
         return result if result.verified else None
 
 
-def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
+def first_transition_least(prob, x0):
+    """Per stage-2 state row, the least ``g'x_2 - h`` any input in the stage-1 box reaches:
+    ``2 n + p`` entries (the upper bounds, the lower bounds, the halfspace rows), ``-inf``
+    for an infinite row. A positive entry proves the problem infeasible by at least that."""
+    rows, GA, c = _first_transition_rows(prob)
+    least = np.full(2 * prob.n + prob.x_sets.num_halfspaces, -np.inf)
+    least[rows] = GA @ x0 + c
+    return least
+
+
+def _first_transition_rows(prob):
+    """The finite stage-2 rows ``g'x_2 <= h`` (numbered: the upper bounds, the lower bounds,
+    the halfspace rows) as ``least = GA x0 + c`` over u_1's box; kept on the problem while
+    its model and sets are the same objects (``update`` replaces them, never mutates)."""
+    key = tuple(map(id, (prob.A, prob.B, prob.f, prob.x_sets, prob.u_sets)))
+    kept = getattr(prob, "_first_transition", None)
+    if kept is not None and kept[0] == key:
+        return kept[1]
+    A, B, f = stage_matrix(prob.A, 0), stage_matrix(prob.B, 0), stage_vector(prob.f, 0)
+    lo, hi = prob.u_sets.lower[0], prob.u_sets.upper[0]
+    xs, n = prob.x_sets, prob.n
+    G = np.vstack([np.eye(n), -np.eye(n), xs.G[1]])
+    h = np.concatenate([xs.upper[1], -xs.lower[1], xs.h[1]])
+    rows = np.flatnonzero(np.isfinite(h))
+    G, h = G[rows], h[rows]
+    C = G @ B
+    with np.errstate(invalid="ignore"):
+        best = np.where(C > 0, C * lo, np.where(C < 0, C * hi, 0.0))
+    data = (rows, G @ A, G @ f + np.sum(best, axis=1) - h)
+    object.__setattr__(prob, "_first_transition", (key, data))
+    return data
+
+
+def x0_violation(prob, x0):
+    """How far ``x0`` leaves the problem infeasible as far as stage 1's data tell
+    (``tiny_x0_violation``): the largest of x_1 = x0's violation of the stage-1 state sets
+    (x_1 is data, not iterated on) and of :func:`first_transition_least` (no input in the
+    stage-1 box brings x_2 into a stage-2 state row); <= 0 inside. A solve whose x0 is
+    beyond the primal tolerance is primal infeasible and not polished."""
+    return max(prob.x_sets.violation(0, x0), prob.x_cones.violation(0, x0),
+               float(np.max(first_transition_least(prob, x0))))
+
+
+def solve(prob, caches, settings, ws, polisher=None):
     """Run ADMM (and polishing, with a ``polisher``) until termination.
 
     Returns a dict of run statistics; ``polished`` is the verified
@@ -349,6 +392,8 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
     it = 0
     tighten = 1.0
     retry_until = None
+    x0_feasible = x0_violation(prob, ws.x0) <= (settings.abs_pri_tol + settings.rel_pri_tol
+                                                * float(np.max(np.abs(ws.x0))))
     polishing = polisher is not None and settings.polishing and x0_feasible
     at_check = _PolishAtChecks(prob, polisher, settings) if polishing else None
     polished = None
@@ -432,11 +477,10 @@ def solve(prob, caches, settings, ws, x0_feasible=True, polisher=None):
         pri, dua = polished.primal_residual, polished.dual_residual
     else:
         output_slack(prob, ws)
-    if status == SOLVED and not x0_feasible:
-        status = PRIMAL_INFEASIBLE
-    return dict(status=status, iterations=it, primal_residual=pri, dual_residual=dua,
-                rho=caches[ws.rho_index].rho, rho_switches=switches, polished=polished,
-                polish_attempts=at_check.attempts if at_check else 0)
+    return dict(status=status if x0_feasible else PRIMAL_INFEASIBLE, iterations=it,
+                primal_residual=pri, dual_residual=dua, rho=caches[ws.rho_index].rho,
+                rho_switches=switches, polished=polished,
+                polish_attempts=at_check.attempts if at_check else 0, x0_feasible=x0_feasible)
 
 
 class Bound:
@@ -448,8 +492,8 @@ class Bound:
     def __init__(self, prob, caches, ws):
         self.prob, self.caches, self.ws = prob, caches, ws
 
-    def solve(self, settings, x0_feasible=True, polisher=None):
-        return solve(self.prob, self.caches, settings, self.ws, x0_feasible, polisher)
+    def solve(self, settings, polisher=None):
+        return solve(self.prob, self.caches, settings, self.ws, polisher)
 
     def shift(self):
         """Receding-horizon shift of the warm start (:meth:`Workspace.shift`)."""

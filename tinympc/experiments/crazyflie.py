@@ -308,11 +308,11 @@ def clearance_metrics(res, ball, safe, plane_x, hover):
 
 def stage2_least_violation(problem, x0):
     """Per halfspace row of stage 2, the least violation any input in the box can reach
-    (the halfspace rows of :func:`tinympc.solver.first_transition_least`: exact, a linear
-    function over a box). A positive entry means the step's MPC problem is infeasible, by at
+    (the halfspace rows of :func:`tinympc.engine.numpy_engine.first_transition_least`:
+    exact, a linear function over a box). A positive entry means the step's MPC problem is infeasible, by at
     least that much (the solver then says ``primal_infeasible``); ``-inf`` for unused rows.
     """
-    from ..solver import first_transition_least
+    from ..engine.numpy_engine import first_transition_least
     return first_transition_least(problem, x0)[2 * problem.n:]
 
 

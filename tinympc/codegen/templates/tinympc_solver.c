@@ -39,9 +39,6 @@ static tiny_float out_x[NK * NX], out_u[(NK - 1) * NU];
 #define UNSCALES_U NULL
 #endif
 
-static tiny_float absval(tiny_float v) { return v < 0 ? -v : v; }
-static tiny_float tiny_fmax(tiny_float a, tiny_float b) { return a > b ? a : b; }
-
 static int all_finite(const tiny_float *v, int count)
 {
     int i;
@@ -148,6 +145,8 @@ int tinympc_set_linearization(const tiny_float *A, const tiny_float *B, const ti
 #endif
 
 #if !TINYMPC_CONSTANT_SETS
+static tiny_float absval(tiny_float v) { return v < 0 ? -v : v; }
+
 /* v[j] times s[j] (s NULL: 1). */
 static tiny_float times(const tiny_float *v, const tiny_float *s, int j)
 {
@@ -301,14 +300,6 @@ int tinympc_set_u_halfspaces(const tiny_float *G, const tiny_float *h, int stage
 #endif
 #endif /* !TINYMPC_CONSTANT_SETS */
 
-/* Largest violation of stage 0 of the state sets and cones by x0 (the core's kinds:
- * StageSets.violation, ConeSets.violation). */
-static tiny_float x0_violation(const tiny_float *x0)
-{
-    return tiny_fmax(tiny_box_halfspaces.violation(&tinympc_data.x_sets, 0, x0),
-                     tiny_cone_violation(&tinympc_data.x_cones, 0, x0));
-}
-
 #if TINYMPC_SCALED
 /* x = S^-1 x^, u = T^-1 u^ clipped to the stated input box (tinympc_u_stated_lower,
  * upper: u^ is in the core's box, so only round-off is clipped). */
@@ -331,82 +322,9 @@ static void unscale_outputs(void)
 }
 #endif
 
-/* The least c'u over stage 1's input box (tinympc_data.u_sets stage 0). */
-static tiny_float least_over_input_box(const tiny_float *c)
-{
-    const tiny_sets *us = &tinympc_data.u_sets;
-    tiny_float least = 0;
-    int j;
-    for (j = 0; j < NU; ++j) {
-        if (c[j] > 0) {
-            least += c[j] * us->lower[j];
-        } else if (c[j] < 0) {
-            least += c[j] * us->upper[j];
-        }
-    }
-    return least;
-}
-
-/* Largest amount by which every input in stage 1's box misses a stage-2 state row (a bound
- * or a halfspace row) from x_2 = A_1 x0 + B_1 u_1 + f_1 (solver.first_transition_violation,
- * exact per row; > 0 proves the problem infeasible).  -INFINITY without finite rows. */
-static tiny_float first_transition_violation(const tiny_float *x0)
-{
-    const tiny_model *md = &tinympc_data.model;
-    const tiny_sets *xs = &tinympc_data.x_sets;
-    const tiny_float *A = TINY_MODEL_STAGE(md, A, 0, NX * NX);
-    const tiny_float *B = TINY_MODEL_STAGE(md, B, 0, NX * NU);
-    const tiny_float *f = TINY_MODEL_STAGE(md, f, 0, NX);
-    const tiny_float *lo = xs->lower + NX, *hi = xs->upper + NX;
-    tiny_float ax[NX], c[NU], worst = -INFINITY;
-    int i, j, r;
-    for (i = 0; i < NX; ++i) {
-        tiny_float v = f[i];
-        for (j = 0; j < NX; ++j) {
-            v += A[i * NX + j] * x0[j];
-        }
-        ax[i] = v;
-    }
-    for (i = 0; i < NX; ++i) {
-        if (hi[i] != INFINITY) {          /* x_2,i <= hi: least over u of B_i u */
-            for (j = 0; j < NU; ++j) {
-                c[j] = B[i * NU + j];
-            }
-            worst = tiny_fmax(worst, ax[i] + least_over_input_box(c) - hi[i]);
-        }
-        if (lo[i] != -INFINITY) {         /* -x_2,i <= -lo */
-            for (j = 0; j < NU; ++j) {
-                c[j] = -B[i * NU + j];
-            }
-            worst = tiny_fmax(worst, -ax[i] + least_over_input_box(c) + lo[i]);
-        }
-    }
-    for (r = 0; r < xs->num_halfspaces; ++r) {
-        const tiny_float *g = xs->G + ((long)xs->num_halfspaces + r) * NX;
-        const tiny_float h = xs->h[xs->num_halfspaces + r];
-        tiny_float gax = 0;
-        if (h == INFINITY) {
-            continue;
-        }
-        for (j = 0; j < NU; ++j) {
-            c[j] = 0;
-        }
-        for (i = 0; i < NX; ++i) {
-            gax += g[i] * ax[i];
-            for (j = 0; j < NU; ++j) {
-                c[j] += g[i] * B[i * NU + j];
-            }
-        }
-        worst = tiny_fmax(worst, gax + least_over_input_box(c) - h);
-    }
-    return worst;
-}
-
 int tinympc_solve(void)
 {
-    const tiny_settings *st = &tinympc_settings_data;
-    tiny_float x0max = 0, tol;
-    int i, ret;
+    int ret;
     if (tinympc_ws.polish != NULL && tinympc_ws.polish->active_len == 0) {
         tiny_polish_bind_masks(tinympc_ws.polish, NX, NU, NK, TINYMPC_PX, TINYMPC_PU);
     }
@@ -415,21 +333,13 @@ int tinympc_solve(void)
     } else if (has_solution && tinympc_shift_warm_start) {
         tiny_shift(&tinympc_data, &tinympc_ws);
     }
-    for (i = 0; i < NX; ++i) {
-        if (absval(tinympc_ws.x0[i]) > x0max) {
-            x0max = absval(tinympc_ws.x0[i]);
-        }
-    }
-    /* x_1 = x0 is data: its set is checked at the primal tolerance, not iterated on. */
-    tol = st->abs_pri_tol + st->rel_pri_tol * x0max;
-    ret = tiny_solve(&tinympc_data, st, &tinympc_ws, &info);
+    /* x_1 = x0 is data: tiny_solve checks it and the first transition (tiny_x0_violation)
+     * at the primal tolerance; an infeasible x0 is primal infeasible. */
+    ret = tiny_solve(&tinympc_data, &tinympc_settings_data, &tinympc_ws, &info);
     has_solution = 1;
 #if TINYMPC_SCALED
     unscale_outputs();
 #endif
-    if (x0_violation(tinympc_ws.x0) > tol || first_transition_violation(tinympc_ws.x0) > tol) {
-        info.status = TINY_PRIMAL_INFEASIBLE;
-    }
     return ret;
 }
 
