@@ -19,6 +19,8 @@ set is not iterated on by the solver: x0 is checked against it and a violation
 makes the problem primal infeasible.
 """
 
+import math
+
 import numpy as np
 import scipy.linalg
 
@@ -370,8 +372,9 @@ class MPCProblem:
     def check_x0(self, x0):
         """Validate an initial state and return it as a float array of shape (n,)."""
         if (type(x0) is np.ndarray and x0.dtype == np.float64 and x0.shape == (self.n,)
-                and np.isfinite(x0).all()):
-            return x0   # the common case in an MPC loop, without a copy
+                and math.isfinite(x0.dot(x0))):
+            return x0   # the common case in an MPC loop, without a copy (|x0|^2 overflows
+                        # only beyond 1e154: such an x0 takes the checked path below)
         return as_matrix("x0", np.ravel(x0) if np.ndim(x0) == 2 and 1 in np.shape(x0) else x0,
                          (self.n,))
 

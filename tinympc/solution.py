@@ -9,6 +9,25 @@ PRIMAL_INFEASIBLE = "primal_infeasible"
 STATUSES = (SOLVED, MAX_ITER_REACHED, TIME_LIMIT_REACHED, PRIMAL_INFEASIBLE)
 
 
+class _PolishDuals:
+    """The duals of a verified polish (the engine's dict: ``dynamics``, ``x_box``, ``u_box``,
+    ``x_rows``, ``u_rows``, optional ``x_cone``, ``u_cone``), in the Solution's names on
+    first access."""
+
+    __slots__ = ("given",)
+
+    def __init__(self, given):
+        self.given = given
+
+    def duals(self, x):
+        d = self.given
+        x_cone, u_cone = d.get("x_cone"), d.get("u_cone")
+        return dict(dynamics_dual=d["dynamics"], x_box_dual=d["x_box"], u_box_dual=d["u_box"],
+                    x_halfspace_dual=d["x_rows"], u_halfspace_dual=d["u_rows"],
+                    x_cone_dual=np.zeros_like(d["x_box"]) if x_cone is None else x_cone,
+                    u_cone_dual=np.zeros_like(d["u_box"]) if u_cone is None else u_cone)
+
+
 class DualSource:
     """What a Solution needs to compute its dual estimates on first access.
 
@@ -134,17 +153,8 @@ class Solution:
         self._objective = objective
         self.polished = polished
         self.reason = reason
-        self._dual_source = dual_source
+        self._dual_source = dual_source if duals is None else _PolishDuals(duals)
         self._duals = None
-        if duals is not None:
-            x_cone, u_cone = duals.get("x_cone"), duals.get("u_cone")
-            self._duals = dict(dynamics_dual=duals["dynamics"], x_box_dual=duals["x_box"],
-                               u_box_dual=duals["u_box"], x_halfspace_dual=duals["x_rows"],
-                               u_halfspace_dual=duals["u_rows"],
-                               x_cone_dual=(np.zeros_like(duals["x_box"]) if x_cone is None
-                                            else x_cone),
-                               u_cone_dual=(np.zeros_like(duals["u_box"]) if u_cone is None
-                                            else u_cone))
 
     @property
     def objective(self):

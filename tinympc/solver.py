@@ -329,10 +329,7 @@ class TinyMPC(compat.OfficialAPI):
         sc, us = self._scaling, self.problem.u_sets
         sol.x = sol.x / sc.s_x
         sol.u = np.clip(sol.u / sc.s_u, us.lower, us.upper)
-        if sol._duals is not None:
-            sol._duals = sc.duals(sol._duals)
-        else:
-            sol._dual_source = ScaledDuals(sol._dual_source, sc)
+        sol._dual_source = ScaledDuals(sol._dual_source, sc)
         return sol
 
     def _reason(self, status, polished, x0_feasible, x0):
