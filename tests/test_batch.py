@@ -375,3 +375,27 @@ def test_progress_falls_back_to_rich(case, monkeypatch):
     tinympc.solve_batch(prob, X0, progress=True, workers=1, chunk_size=16)
     assert calls == ["start", ("task", "solve", 40), ("advance", 7, 16), ("advance", 7, 16),
                      ("advance", 7, 8), "stop"]
+
+
+@pytest.mark.parametrize("engine", ["c", "numpy"])
+def test_batch_checks_the_first_transition_without_a_stage1_set(engine):
+    """x_1 unconstrained, a stage-2 bound that no input in the stage-1 box reaches from some
+    x0: those rows are primal infeasible from the data (the core's x0 check, as in
+    TinyMPC.solve), also where ADMM's certificate has no time to prove it (max_iter=5), every
+    row equal to a fresh solve."""
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.0], [0.1]])
+    N = 8
+    x_max = np.full((N, 2), np.inf)
+    x_max[1, 1] = 0.5                      # x_2,2 = x0_2 + 0.1 u_1 >= x0_2 - 0.1
+    prob = tinympc.MPCProblem(A, B, np.eye(2), np.eye(1), N, u_min=-1.0, u_max=1.0,
+                              x_max=x_max)
+    assert prob.x_sets.is_unconstrained(0)
+    X0 = np.array([[0.0, 0.9], [0.0, 0.2], [0.3, 0.65], [0.1, 0.55]])
+    settings = tinympc.Settings(engine=engine, max_iter=5)
+    res = tinympc.solve_batch(prob, X0, settings, workers=2)
+    assert res.status[0] == res.status[2] == "primal_infeasible"
+    assert res.status[1] != "primal_infeasible" and res.status[3] != "primal_infeasible"
+    assert not res.polished[0] and not res.polished[2]
+    assert np.all(np.abs(res.u) <= 1.0)
+    assert_rows_are_fresh_solves(res, prob, X0, settings)
