@@ -15,25 +15,40 @@ def test_cone_bench_writes_its_table(tmp_path, capsys):
     assert bench.main(["--cones", "--states", "3", "--doc", str(doc)]) == 0
     text = doc.read_text()
     assert "STALE TABLE" not in text
-    for name in ("TinyMPC (eps 1e-3)", "TinyMPC (eps 1e-8)", "Clarabel (default)",
+    for name in ("TinyMPC (eps 1e-3)", "TinyMPC (eps 1e-8)",
+                 "TinyMPC (eps 1e-3, rho_scaling auto)", "Clarabel (default)",
                  "SCS (eps 1e-6)"):
         assert f"| {name} | 3/3 |" in text       # the official family finds its 3 states
-    # the active family's table follows (its feasible draws are fewer)
+    # the active family's and the landing's tables follow
     assert "**Thrust cone 0.05 (active on the first stages)**" in text
-    assert text.count("| TinyMPC (eps 1e-3) |") == 2
-    assert "- vs Clarabel (default)" in capsys.readouterr().out
+    assert "**The landing (states of the demo's closed loop" in text
+    assert text.count("| TinyMPC (eps 1e-3) |") == 3
+    out = capsys.readouterr().out
+    # the target per setting of TinyMPC, against each peer, per family
+    assert out.count("- vs Clarabel (default)") == 6
+    assert "TinyMPC (eps 1e-3) is" in out or "TinyMPC (eps 1e-6) is" in out
 
 
-@pytest.mark.parametrize("thrust_cone", [None, cones.ACTIVE_THRUST_CONE])
-def test_rows_report_accuracy_against_the_reference(thrust_cone):
-    rows = cones.measure(2, thrust_cone=thrust_cone)
-    # every TinyMPC row is polished (on the active thrust cone too), so its error is the
-    # reference's (~1e-11), whatever its eps
-    for r in rows:
-        if r["solver"].startswith("TinyMPC"):
-            assert r["err_p99"] < 1e-8, r
+@pytest.mark.parametrize("family", cones.FAMILIES)
+def test_rows_report_accuracy_against_the_reference(family):
+    rows = cones.measure(2, family=family)
+    assert len(rows) == 2 * len(cones.TOLERANCES) + 2
+    tiny = [r for r in rows if r["solver"].startswith("TinyMPC")]
+    if family != "landing":
+        # every TinyMPC row is polished (on the active thrust cone too), so its error is
+        # the reference's (~1e-11), whatever its eps and setting
+        for r in tiny:
+            assert r["err_p99"] < 1e-8 and r["ok"] == r["count"] == 2, r
+    else:
+        # with a penalty per side every state is polished; at the defaults some stop at
+        # max_iter at the looser tolerances: counted as such, never as solved
+        for r in tiny:
+            if "rho_scaling auto" in r["solver"]:
+                assert r["ok"] == r["count"] == 2, r
+            if r["ok"] == r["count"]:
+                assert r["err_p99"] < 1e-6, r     # the reference's floor here: ~2e-7
     assert all(r["err_p99"] > 0 for r in rows)      # measured against the reference
-    assert all(r["ok"] == r["count"] == 2 for r in rows)
+    assert all(r["ok"] == r["count"] == 2 for r in rows if not r["solver"].startswith("Tiny"))
 
 
 def test_active_family_has_its_thrust_cone_active():
@@ -51,3 +66,19 @@ def test_active_family_has_its_thrust_cone_active():
     u = sol.u[0]
     assert abs(np.linalg.norm(u[:2]) - cones.ACTIVE_THRUST_CONE * u[2]) <= 1e-9 * 100
     assert -sol.u_cone_dual[0, 2] / cones.ACTIVE_THRUST_CONE > 1e-3    # its multiplier
+
+
+def test_landing_states_are_the_demo_loop_spread_over_the_descent():
+    """The landing family's states are states of the demo's closed loop, the first and the
+    last of them included, each with its step's reference."""
+    import numpy as np
+
+    from tinympc.experiments import rocket
+
+    prob, states = cones.cases("landing", 4)
+    loop = rocket.landing("feasible", reference=False)
+    steps = [int(np.flatnonzero(np.all(loop["x"][:-1] == x0, axis=1))[0])
+             for x0, _, _ in states]
+    assert steps == [0, 30, 59, 89]
+    for (x0, x_ref, _), k in zip(states, steps):
+        assert np.array_equal(x_ref, rocket.reference_trajectory(k, 20))

@@ -2,25 +2,37 @@
 
 ``python -m tinympc bench --cones [--quick] [--states K] [--doc docs/cones.md]``
 
-Two families: the official rocket-landing model (:mod:`tinympc.experiments.rocket`,
+Three families of the official rocket-landing model (:mod:`tinympc.experiments.rocket`,
 "feasible" configuration: thrust cone, glide-slope cone, box, gravity in the affine term,
-N = 20), whose cones are inactive at these optima, and the same with a thrust cone of
-coefficient :data:`ACTIVE_THRUST_CONE` (0.05), active on the first stages; each from ``K``
-feasible initial states drawn around the example's start (draws outside the stage-1 set or
-that the reference finds infeasible are skipped, at most 10 K draws). Each solver solves the same SOCP from
-each state, cold:
+N = 20):
 
-- TinyMPC natively (C core, ``rho_scaling="auto"``) at its default tolerances (1e-3), at
-  1e-6 and at 1e-8;
+- the official rocket: ``K`` feasible initial states drawn around the example's start, its
+  cones inactive at these optima;
+- the same with a thrust cone of coefficient :data:`ACTIVE_THRUST_CONE` (0.05), active on
+  the first stages;
+- the landing: the states of the feasible closed loop of ``demo rocket``
+  (:func:`tinympc.experiments.rocket.landing`, its ``rho_scaling="auto"`` loop), each with
+  its step's reference, ``K`` of them evenly spread over the descent (the box and the cones
+  near the ground come in here).
+
+Draws outside the stage-1 set or that the reference finds infeasible are skipped (at most
+10 K draws). On the landing's later states the reference reports "optimal_inaccurate" (its
+1e-14 is out of reach there; it agrees with TinyMPC's verified polish to about 2e-7, closer
+than at 1e-12, where it says "optimal"): in that family those states are kept, and its
+error columns are floored by the reference. Each solver solves the same SOCP from each state, cold:
+
+- TinyMPC natively (C core) at its default settings with the tolerances 1e-3 (its default),
+  1e-6 and 1e-8, and the same with ``rho_scaling="auto"`` (a penalty per side,
+  docs/algorithm.md), which the rocket demo uses;
 - Clarabel (default tolerances) and SCS (eps 1e-6) through CVXPY with Parameters, timed by
   their own ``solve_time`` (CVXPY's canonicalization excluded, so the peers get their
   best case);
 - the reference: Clarabel at 1e-14 with a small static regularisation (1e-12).
 
 It reports per solver the median and p99 solve time, the first input's error against the
-reference (median, p99), the statuses, and the time ratio to TinyMPC at matched accuracy
-(the TinyMPC row whose p99 error is at most the peer's). Times come from a shared machine:
-compare the ratios within one run.
+reference (median, p99), the statuses, and, for each of TinyMPC's two settings, the time
+ratio to each peer at matched accuracy (the row of that setting whose p99 error is at most
+the peer's). Times come from a shared machine: compare the ratios within one run.
 """
 
 import time
@@ -72,60 +84,97 @@ class _CvxpyPeer:
         return (u[0] if u is not None else None), self.ref.problem.status, stats.solve_time
 
 
-def measure(K, seed=0, thrust_cone=None):
-    """Rows of the table (one per solver) for ``K`` initial states (``thrust_cone``: the
-    thrust cone's coefficient, default the example's)."""
-    from .. import TinyMPC
+#: TinyMPC's rows: a name per tolerance, and the settings they add to the solver's defaults.
+TOLERANCES = {
+    "eps 1e-3": dict(eps_abs=1e-3, eps_rel=1e-3),
+    "eps 1e-6": dict(eps_abs=1e-6, eps_rel=1e-6, max_iter=5000),
+    "eps 1e-8": dict(eps_abs=1e-8, eps_rel=1e-8, max_iter=20000),
+}
+#: TinyMPC's two settings: its defaults, and a penalty per side (the rocket demo's).
+SETTINGS = {"": {}, ", rho_scaling auto": dict(rho_scaling="auto")}
+
+#: Families of :func:`measure`.
+FAMILIES = ("official", "active", "landing")
+
+
+def _tiny_name(tol, setting):
+    return f"TinyMPC ({tol}{setting})"
+
+
+def _reference_solver(prob):
+    # Clarabel as tightly as it goes (at 1e-12 and its default regularisation its inputs
+    # are 1e-10..3e-10 off the tighter point's on the active-cone family)
+    return _CvxpyPeer(prob, "CLARABEL", tol_gap_abs=1e-14, tol_gap_rel=1e-14,
+                      tol_feas=1e-14, tol_ktratio=1e-10,
+                      static_regularization_constant=1e-12, max_iter=1000)
+
+
+def cases(family, K, seed=0):
+    """``(problem, [(x0, x_ref, reference u_1), ...])`` of a family (see the module doc): at
+    most ``K`` states whose reference is optimal (the landing's: or optimal_inaccurate at its
+    1e-14)."""
     from ..experiments import rocket
 
     cfg = rocket.CONFIGS["feasible"]
-    prob = rocket.problem(**cfg, thrust_cone=thrust_cone or rocket.THRUST_CONE)
-    x_ref = rocket.reference_trajectory(0, cfg["horizon"])
-    prob.set_references(x_ref=x_ref)
-    # Clarabel as tightly as it goes (at 1e-12 and its default regularisation its inputs
-    # are 1e-10..3e-10 off the tighter point's on the active-cone family)
-    reference = _CvxpyPeer(prob, "CLARABEL", tol_gap_abs=1e-14, tol_gap_rel=1e-14,
-                           tol_feas=1e-14, tol_ktratio=1e-10,
-                           static_regularization_constant=1e-12, max_iter=1000)
-    # feasible initial states only (the reference optimal): K of them
-    X0, refs = [], []
-    for x0 in initial_states(10 * K, seed):
+    cone = ACTIVE_THRUST_CONE if family == "active" else rocket.THRUST_CONE
+    prob = rocket.problem(**cfg, thrust_cone=cone)
+    if family == "landing":
+        loop = rocket.landing("feasible", reference=False)
+        steps = len(loop["x"]) - 1
+        picks = np.unique(np.linspace(0, steps - 1, min(K, steps)).round().astype(int))
+        draws = [(loop["x"][k], rocket.reference_trajectory(k, cfg["horizon"]))
+                 for k in picks]
+    else:
+        x_ref = rocket.reference_trajectory(0, cfg["horizon"])
+        draws = ((x0, x_ref) for x0 in initial_states(10 * K, seed))
+    reference = _reference_solver(prob)
+    out = []
+    for x0, x_ref in draws:
         if prob.state_violation(0, x0)[0] > 0:   # x_1 = x0 must meet the stage-1 set
             continue
-        ref = reference(x0, x_ref)
-        if ref[0] is not None and ref[1] == "optimal":
-            X0.append(x0)
-            refs.append(ref)
-        if len(X0) == K:
+        u_ref, status, _ = reference(x0, x_ref)
+        if u_ref is not None and (status == "optimal" or (
+                family == "landing" and status == "optimal_inaccurate")):
+            out.append((x0, x_ref, u_ref))
+        if len(out) == K:
             break
-    solvers = {
-        "TinyMPC (eps 1e-3)": dict(eps_abs=1e-3, eps_rel=1e-3),
-        "TinyMPC (eps 1e-6)": dict(eps_abs=1e-6, eps_rel=1e-6, max_iter=5000),
-        "TinyMPC (eps 1e-8)": dict(eps_abs=1e-8, eps_rel=1e-8, max_iter=20000),
-    }
+    return prob, out
+
+
+def measure(K, seed=0, thrust_cone=None, family=None):
+    """Rows of the table (one per solver) for ``K`` states of ``family`` (one of
+    :data:`FAMILIES`; by default "official", or "active" when ``thrust_cone`` is
+    :data:`ACTIVE_THRUST_CONE`)."""
+    from .. import TinyMPC
+
+    if family is None:
+        family = "active" if thrust_cone == ACTIVE_THRUST_CONE else "official"
+    prob, states = cases(family, K, seed)
     rows = []
-    for name, opts in solvers.items():
-        solver = TinyMPC(prob, rho_scaling="auto", warm_start=False, **opts)
-        solver.solve(X0[0])                      # warm the caches and code paths
-        times, errs, statuses = [], [], []
-        for x0, (u_ref, st, _) in zip(X0, refs):
-            t = time.perf_counter()
-            sol = solver.solve(x0)
-            times.append(time.perf_counter() - t)
-            statuses.append(sol.status)
-            if u_ref is not None:
+    for setting, extra in SETTINGS.items():
+        for tol, opts in TOLERANCES.items():
+            solver = TinyMPC(prob, warm_start=False, **extra, **opts)
+            solver.update(x_ref=states[0][1])
+            solver.solve(states[0][0])                # warm the caches and code paths
+            times, errs, statuses = [], [], []
+            for x0, x_ref, u_ref in states:
+                solver.update(x_ref=x_ref)
+                t = time.perf_counter()
+                sol = solver.solve(x0)
+                times.append(time.perf_counter() - t)
+                statuses.append(sol.status)
                 errs.append(float(np.max(np.abs(sol.u[0] - u_ref))))
-        rows.append(_row(name, times, errs, statuses, "solved"))
+            rows.append(_row(_tiny_name(tol, setting), times, errs, statuses, "solved"))
     for name, solver, options in (("Clarabel (default)", "CLARABEL", {}),
                                   ("SCS (eps 1e-6)", "SCS", dict(eps_abs=1e-6, eps_rel=1e-6))):
         peer = _CvxpyPeer(prob, solver, **options)
-        peer(X0[0], x_ref)
+        peer(states[0][0], states[0][1])
         times, errs, statuses = [], [], []
-        for x0, (u_ref, _, _) in zip(X0, refs):
+        for x0, x_ref, u_ref in states:
             u, st, t = peer(x0, x_ref)
             times.append(t)
             statuses.append(st)
-            if u is not None and u_ref is not None:
+            if u is not None:
                 errs.append(float(np.max(np.abs(u - u_ref))))
         rows.append(_row(name, times, errs, statuses, "optimal"))
     return rows
@@ -150,20 +199,25 @@ def format_table(rows):
 
 
 def targets(rows):
-    """The issue's target: median >= 10x faster than Clarabel at matched accuracy."""
-    tiny = [r for r in rows if r["solver"].startswith("TinyMPC")]
+    """The issue's target, for each of TinyMPC's settings: median >= 10x faster than each
+    peer at matched accuracy."""
     out = []
-    for peer in (r for r in rows if not r["solver"].startswith("TinyMPC")):
-        matched = [r for r in tiny if r["err_p99"] <= max(peer["err_p99"], 1e-9)]
-        if not matched:
-            out.append(f"- vs {peer['solver']}: no TinyMPC row as accurate (its p99 error "
-                       f"{peer['err_p99']:.1e})")
-            continue
-        best = min(matched, key=lambda r: r["median_us"])
-        ratio = peer["median_us"] / best["median_us"]
-        out.append(f"- vs {peer['solver']} (p99 error {peer['err_p99']:.1e}): {best['solver']} "
-                   f"is {ratio:.2f}x faster at the median (target >= 10x: "
-                   f"{'met' if ratio >= 10 else 'missed'})")
+    for setting in SETTINGS:
+        tiny = [r for r in rows if r["solver"] in {_tiny_name(t, setting) for t in TOLERANCES}]
+        label = "at its defaults" if not setting else f"with{setting.lstrip(',')}"
+        for peer in (r for r in rows if not r["solver"].startswith("TinyMPC")):
+            matched = [r for r in tiny if r["ok"] == r["count"]
+                       and r["err_p99"] <= max(peer["err_p99"], 1e-9)]
+            if not matched:
+                out.append(f"- vs {peer['solver']}, TinyMPC {label}: no row as accurate with "
+                           f"every state solved (the peer's p99 error {peer['err_p99']:.1e})")
+                continue
+            best = min(matched, key=lambda r: r["median_us"])
+            ratio = peer["median_us"] / best["median_us"]
+            speed = (f"{ratio:.2f}x faster" if ratio >= 1 else f"{1 / ratio:.1f}x slower")
+            out.append(f"- vs {peer['solver']} (p99 error {peer['err_p99']:.1e}): "
+                       f"{best['solver']} is {speed} at the median (target >= "
+                       f"10x faster: {'met' if ratio >= 10 else 'missed'})")
     return out
 
 
@@ -178,17 +232,20 @@ def main(argv=None):
     if K < 1:
         p.error("--states: must be at least 1")
     lines = []
-    for title, cone in (("The official rocket (thrust cone 0.25: the cones inactive at the "
-                         "optima)", None),
-                        (f"Thrust cone {ACTIVE_THRUST_CONE} (active on the first stages)",
-                         ACTIVE_THRUST_CONE)):
-        rows = measure(K, options.seed, cone)
-        lines += [f"**{title}**", "", format_table(rows), "", *targets(rows), ""]
+    titles = {"official": "The official rocket (thrust cone 0.25: the cones inactive at the "
+                          "optima)",
+              "active": f"Thrust cone {ACTIVE_THRUST_CONE} (active on the first stages)",
+              "landing": "The landing (states of the demo's closed loop, each with its "
+                         "step's reference)"}
+    for family in FAMILIES:
+        rows = measure(K, options.seed, family=family)
+        lines += [f"**{titles[family]}**", "", format_table(rows), "", *targets(rows), ""]
     lines = lines[:-1]
     print("\n".join(lines))
     if options.doc:
-        head = (f"Written by `python -m tinympc bench --cones --doc` ({K} initial states of "
-                f"the rocket, N = 20, cold solves; peers timed by their own solve_time).\n\n")
+        head = (f"Written by `python -m tinympc bench --cones --doc` (up to {K} states "
+                f"per family of the rocket, N = 20, cold solves; peers timed by their own "
+                f"solve_time).\n\n")
         report.update_doc(options.doc, head + "\n".join(lines), {}, begin=DOC_BEGIN,
                           end=DOC_END)
     return 0
