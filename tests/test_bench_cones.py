@@ -1,6 +1,8 @@
 """`python -m tinympc bench --cones`: the cone family against the conic peers writes its
 table (rows for every solver, errors against the reference) into a document."""
 
+import re
+
 import pytest
 
 pytest.importorskip("cvxpy")
@@ -26,7 +28,9 @@ def test_cone_bench_writes_its_table(tmp_path, capsys):
     out = capsys.readouterr().out
     # the target per setting of TinyMPC, against each peer, per family
     assert out.count("- vs Clarabel (default)") == 6
-    assert "TinyMPC (eps 1e-3) is" in out or "TinyMPC (eps 1e-6) is" in out
+    # at the defaults and with rho_scaling auto, whichever tolerance's row is the fastest
+    assert len(re.findall(r"\): TinyMPC \(eps 1e-\d\) is ", out)) == 6
+    assert len(re.findall(r"\): TinyMPC \(eps 1e-\d, rho_scaling auto\) is ", out)) == 6
 
 
 @pytest.mark.parametrize("family", cones.FAMILIES)
