@@ -331,11 +331,22 @@ def test_core_solve_batch_checks_its_buffers(case):
                       (dict(X0=np.zeros((K, 2 * n))[:, ::2]), r"^X0: need a C-contiguous array"),
                       (dict(X0=np.zeros((K, n + 1))), r"^X0: need 12 float64 numbers"),
                       (dict(warm=(1, 2)), rf"^warm: need a tuple of "
-                                          rf"{len(batch_module.WARM_FIELDS) + 1} items")):
+                                          rf"{len(batch_module.WARM_FIELDS) + 2} items")):
         with pytest.raises((ValueError, TypeError), match=match):
             call(**kw)
     with pytest.raises(TypeError, match="q and r: both arrays or both None"):
         call(q=np.zeros((K, N, n)))
+    # every buffer at once (per-state linear costs and warm starts: 7 + 12 views), and the
+    # warm verified sets' size checked
+    warm = batch_module._Warm(setup.solver, K)
+    q = np.ascontiguousarray(np.broadcast_to(setup.solver.workspace.q, (K, N, n)))
+    r = np.ascontiguousarray(np.broadcast_to(setup.solver.workspace.r, (K, N - 1, m)))
+    a = call(q=q, r=r, warm=warm.as_tuple())
+    assert np.array_equal(a["u"][0], tinympc.TinyMPC(prob).solve(X0[0]).u)
+    assert np.all(warm.state[:, 1] == 1) and np.all(warm.verified[a["ints"][:, 5] == 1, -1] == 1)
+    short = warm.as_tuple()[:-1] + (np.zeros((K, 3)),)
+    with pytest.raises(ValueError, match="^warm verified set: need"):
+        call(warm=short)
 
 
 def test_warm_fields_are_the_cores_list():

@@ -11,7 +11,8 @@ import pytest
 
 import tinympc
 from tinympc.polish import ActiveSet
-from problems import clarabel_reference, feasible_x0, random_psd, random_system, rel_err
+from problems import (clarabel_reference, feasible_x0, random_problem, random_psd, random_system,
+                      rel_err)
 
 EXACT = 1e-8          # polished vs Clarabel at 1e-12 (x, u and duals)
 INSIDE = 1e-9         # returned inputs vs their constraints
@@ -481,3 +482,26 @@ def test_guess_holds_the_first_row_of_a_pair_and_never_its_twin():
     folded = _pair_multipliers(s.problem.x_sets, ws.nu_x)
     assert np.allclose(folded[1:, 0], ws.nu_x[1:, 0] - ws.nu_x[1:, 1])
     assert np.all(folded[1:, 0] < 0.0)
+
+
+@pytest.mark.parametrize("engine", ["c", "numpy"])
+def test_the_last_verified_set_is_polished_at_once_and_reset_forgets_it(engine):
+    """A guess equal to the last verified polish's active set is tried at the first check
+    (warm-start state); reset() forgets it, so a reset solver solves as a fresh one does."""
+    if engine == "c":
+        pytest.importorskip("tinympc._core")
+    rng = np.random.default_rng(15)
+    prob = random_problem(rng, 4, 2, 8, halfspaces=2, refs=True, u_bound=0.3)
+    x0 = (0.5 * rng.standard_normal((40, 4)))[5]
+    solver = tinympc.TinyMPC(prob, engine=engine, shift_warm_start=False)
+    first = solver.solve(x0)
+    assert first.polished and first.iterations > 1
+    assert np.sum(np.isclose(np.abs(first.u), 0.3)) >= 5          # the input box is active
+    again = solver.solve(x0)
+    assert again.polished and again.iterations == 1
+    assert np.max(np.abs(again.u - first.u)) <= 1e-12
+    solver.reset()
+    after = solver.solve(x0)
+    fresh = tinympc.TinyMPC(prob, engine=engine, shift_warm_start=False).solve(x0)
+    assert after.iterations == fresh.iterations == first.iterations
+    assert np.array_equal(after.u, fresh.u)

@@ -265,13 +265,18 @@ class _Warm:
             arrays = {name: np.zeros((K,) + getattr(ws, name).shape) for name in WARM_FIELDS}
             arrays["state"] = np.zeros((K, 2), np.int32)
             arrays["state"][:, 0] = solver._rho_home
+            # the polish's last verified set: the core's masks (none yet), the NumPy
+            # engine's keys
+            arrays["verified"] = (None if ws.polish is None
+                                  else np.zeros((K, ws.polish.verified.size)))
+            arrays["verified_key"] = np.full(K, None, dtype=object)
         self.__dict__.update(arrays)
 
     def rows(self, a, b):
-        return _Warm(None, 0, {k: v[a:b] for k, v in vars(self).items()})
+        return _Warm(None, 0, {k: None if v is None else v[a:b] for k, v in vars(self).items()})
 
     def as_tuple(self):
-        return tuple(getattr(self, name) for name in WARM_FIELDS) + (self.state,)
+        return tuple(getattr(self, name) for name in WARM_FIELDS) + (self.state, self.verified)
 
 
 class _Setup:
@@ -358,6 +363,7 @@ class _Setup:
                 for name in WARM_FIELDS:
                     getattr(ws, name)[...] = getattr(warm, name)[i]
                 ws.rho_index, ws.has_solution = int(warm.state[i, 0]), bool(warm.state[i, 1])
+                ws.verified_key = warm.verified_key[i]
                 solver._skip_shift = False
             solver.polisher = Polisher(solver.problem)   # no kept factorisation
             if x_ref is not None or u_ref is not None:
@@ -372,6 +378,7 @@ class _Setup:
                 for name in WARM_FIELDS:
                     getattr(warm, name)[i] = getattr(ws, name)
                 warm.state[i] = ws.rho_index, 1
+                warm.verified_key[i] = ws.verified_key
 
 
 def _setup(problem, settings):

@@ -28,6 +28,9 @@ class Workspace:
         slack) of the states and of the inputs: shape (N, n), (N-1, m) with cones on that
         side, (0, n), (0, m) without
     rho_index : int   position of the current rho in the cached ladder
+    verified_key : bytes or None   the NumPy engine's last verified polish's active set
+        (:attr:`tinympc.polish.ActiveSet.key`; the C core keeps its own in
+        ``polish.verified``): warm-start state, forgotten by :meth:`reset`
     """
 
     def __init__(self, problem):
@@ -47,6 +50,7 @@ class Workspace:
         self._cone_copies(problem)
         self.rho_index = 0
         self.has_solution = False
+        self.verified_key = None   # the NumPy engine's last verified active set (its key)
         layout = _polish_layout(problem)
         self.polish = PolishArrays(problem, layout) if layout is not None else None
 
@@ -64,6 +68,10 @@ class Workspace:
                     self.w_prev, self.zc, self.yc, self.zc_prev, self.wc, self.gc, self.wc_prev):
             arr[...] = 0.0
         self.has_solution = False
+        # forget the polish's last verified active set (both engines' records)
+        self.verified_key = None
+        if self.polish is not None:
+            self.polish.verified[-1] = 0.0
 
     def shift(self):
         """Receding-horizon warm start: move every stage one step earlier, repeat the last."""

@@ -820,6 +820,8 @@ typedef struct {
     int *ints;
     double *warm[NUM_WARM];            /* per-state warm arrays (NULL: cold starts) */
     int *warm_ints;                    /* per state: rho_index, has_solution */
+    double *verified;                  /* per state: the polish's last verified set (NULL:
+                                          without polishing) */
     int home, polish, shift;
 } batch_job;
 
@@ -828,7 +830,9 @@ typedef struct {
  * keeps its factorisation from state to state, as a solver does from solve to solve: a
  * factorisation is a function of the active masks and the data only (a partial refactor
  * recomputes the stages whose masks changed, from the kept stages computed on the same
- * masks), so reusing it changes no bit of any result. */
+ * masks), so reusing it changes no bit of any result. The last verified set (which does
+ * change results: a guess equal to it is polished at once) is per state: forgotten by a
+ * cold start, kept with a closed loop's warm arrays. */
 static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job *job)
 {
     const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
@@ -837,17 +841,20 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
     const Py_ssize_t lx = (Py_ssize_t)N * n, lu = (Py_ssize_t)(N - 1) * m;
     const Py_ssize_t wlen[NUM_WARM] = {BATCH_WARM_ARRAYS(WARM_COUNT)};
     tiny_float **wptr[NUM_WARM] = {BATCH_WARM_ARRAYS(WARM_PTR)};
+    const Py_ssize_t vlen = self->polish_bound ? self->pw.active_len + 1 : 0;
     Py_ssize_t i;
     int j;
     for (i = 0; i < job->count; ++i) {
         tiny_info info;
         int rc, *out = job->ints + i * BATCH_INTS;
+        self->ws.polish = job->polish ? &self->pw : NULL;
         if (job->warm_ints) {
             for (j = 0; j < NUM_WARM; ++j) copy_row(*wptr[j], job->warm[j] + i * wlen[j], wlen[j]);
+            if (job->verified) copy_row(self->pw.verified, job->verified + i * vlen, vlen);
             self->ws.rho_index = job->warm_ints[2 * i];
             if (job->shift && job->warm_ints[2 * i + 1]) tiny_shift(&self->data, &self->ws);
         } else {
-            tiny_reset(&self->data, &self->ws);
+            tiny_reset(&self->data, &self->ws);   /* also forgets the last verified set */
             self->ws.rho_index = job->home;
         }
         copy_row(self->ws.x0, job->x0 + i * n, n);
@@ -855,7 +862,6 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
             copy_row(self->ws.q, job->q + i * lx, lx);
             copy_row(self->ws.r, job->r + i * lu, lu);
         }
-        self->ws.polish = job->polish ? &self->pw : NULL;
         rc = tiny_solve(&self->data, st, &self->ws, &info);
         copy_row(job->x + i * lx, self->ws.x, lx);
         copy_row(job->u + i * lu, self->ws.u, lu);
@@ -870,6 +876,7 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
         job->reals[2 * i + 1] = info.dual_residual;
         if (job->warm_ints) {
             for (j = 0; j < NUM_WARM; ++j) copy_row(job->warm[j] + i * wlen[j], *wptr[j], wlen[j]);
+            if (job->verified) copy_row(job->verified + i * vlen, self->pw.verified, vlen);
             job->warm_ints[2 * i] = self->ws.rho_index;
             job->warm_ints[2 * i + 1] = 1;
         }
@@ -880,9 +887,10 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
  * reals): one tiny_solve per row of X0 (k, n), the GIL released for the whole loop
  * (tiny_solve checks each x0: an infeasible one's status is primal infeasible); q, r
  * (k, N, n), (k, N-1, m) per-state linear costs or None (the bound ones); warm None
- * (cold starts at rho_index) or a tuple of the per-state arrays of BATCH_WARM_ARRAYS and
- * an int32 (k, 2) of rho_index, has_solution (read and written; shift: tiny_shift a state
- * that has a solution). Outputs: x (k, N, n), u (k, N-1, m), ints (k, 7) int32 (rc,
+ * (cold starts at rho_index) or a tuple of the per-state arrays of BATCH_WARM_ARRAYS, an
+ * int32 (k, 2) of rho_index, has_solution and, with polish, a (k, active_len + 1) of the
+ * polish's last verified sets (tiny_polish_workspace.verified; None without polish) (read
+ * and written; shift: tiny_shift a state that has a solution). Outputs: x (k, N, n), u (k, N-1, m), ints (k, 7) int32 (rc,
  * status, iterations, rho_index, rho_switches, polished, polish_attempts), reals (k, 2)
  * (primal, dual residual). The verbose log is off. */
 static PyObject *Core_solve_batch(CoreObject *self, PyObject *args)
@@ -892,7 +900,8 @@ static PyObject *Core_solve_batch(CoreObject *self, PyObject *args)
     batch_job job;
     int rho_index, polish, shift, nviews = 0, ok = 0, j;
     PyObject *dict, *x0o, *qo, *ro, *warmo, *xo, *uo, *into, *realo;
-    Py_buffer views[5 + NUM_WARM + 1];
+    Py_buffer views[7 + NUM_WARM + 2];   /* X0, q, r, x, u, ints, reals, the warm arrays, warm
+                                          * state, warm verified sets */
     Py_ssize_t k, lx, lu;
     if (self->caches == NULL) {
         PyErr_SetString(PyExc_RuntimeError, "Core is not initialised");
@@ -938,12 +947,16 @@ static PyObject *Core_solve_batch(CoreObject *self, PyObject *args)
         VIEW(into, k * BATCH_INTS, 'i', 1, "ints", job.ints)
         VIEW(realo, k * BATCH_REALS, 'd', 1, "reals", job.reals)
         if (warmo != Py_None) {
-            PyObject *items[NUM_WARM + 1];
-            if (fetch_seq(warmo, NUM_WARM + 1, items, "warm") != 0) goto done;
+            PyObject *items[NUM_WARM + 2];
+            if (fetch_seq(warmo, NUM_WARM + 2, items, "warm") != 0) goto done;
             for (j = 0; j < NUM_WARM; ++j) {
                 VIEW(items[j], k * wlen[j], 'd', 1, warm_names[j], job.warm[j])
             }
             VIEW(items[NUM_WARM], 2 * k, 'i', 1, warm_names[NUM_WARM], job.warm_ints)
+            if (polish) {
+                VIEW(items[NUM_WARM + 1], k * (self->pw.active_len + 1), 'd', 1,
+                     "warm verified set", job.verified)
+            }
             for (j = 0; j < k; ++j) {
                 if (job.warm_ints[2 * j] < 0 || job.warm_ints[2 * j] >= self->data.num_caches) {
                     PyErr_SetString(PyExc_ValueError, "warm state: rho_index out of range");

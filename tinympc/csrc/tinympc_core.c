@@ -1217,6 +1217,7 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws)
             zero_vec(cc->nu, cc->stages * cc->mult);
             zero_vec(cc->nu_prev, cc->stages * cc->mult);
         }
+    if (ws->polish != NULL) ws->polish->verified[ws->polish->active_len] = 0;
 }
 
 /* ------------------------------------------------------------- the solve */
@@ -1251,7 +1252,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     tiny_polish_settings pst;
     tiny_polish_info pinfo;
     long i;
-    int same = ps->have_guess;
+    int same = ps->have_guess, kept;
     /* Before ADMM's convergence a guess holding a cone is tried in its cones-inactive form
      * (the boxes' and halfspaces' part, no cone held), without repairs and with at most
      * TINY_POLISH_EARLY_REFINE refinement steps: the cones' copies carry multipliers long
@@ -1270,8 +1271,13 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
         tiny_polish_guess(data, ws, rho, pw);
     }
     ps->have_guess = 1;
+    /* A guess equal to the last verified set (warm-start state; in a closed loop the
+     * active set rarely changes from one step to the next, and its factorisation is
+     * usually the one kept) is tried at once, without waiting for it to be stable. */
+    kept = st->polish_stable > 0 && !cone_free && pw->verified[pw->active_len] != 0;
     for (i = 0; i < pw->active_len; ++i) {
         if (pw->active[i] != pw->guess[i]) same = 0;
+        if (pw->active[i] != pw->verified[i]) kept = 0;
         pw->guess[i] = pw->active[i];
     }
     if (same) {
@@ -1281,7 +1287,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
         ps->tried = 0;
     }
     if (ps->tried == 1 || (ps->tried && cone_free)
-        || !(converged || (st->polish_stable > 0 && ps->stable >= st->polish_stable)))
+        || !(converged || kept || (st->polish_stable > 0 && ps->stable >= st->polish_stable)))
         return 0;
     ps->tried = cone_free ? 2 : 1;
     pst.sigma = st->polish_sigma;
@@ -1297,6 +1303,8 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     tiny_polish(data, ws, rho, pw, &pst, 0, &pinfo);
     info->factorizations += pinfo.factorizations;
     if (!pinfo.verified) return 0;
+    for (i = 0; i < pw->active_len; ++i) pw->verified[i] = pw->active[i];
+    pw->verified[pw->active_len] = 1;
     copy_vec(ws->x, pw->x, N * n);
     copy_vec(ws->u, pw->u, (N - 1) * m);
     info->primal_residual = pinfo.primal_residual;

@@ -452,7 +452,8 @@ tiny_float tiny_cone_violation(const tiny_cones *cones, int k, const tiny_float 
 /* Receding-horizon warm start (Workspace.shift): move z, w, y, g, nu_x, nu_u (and the
  * cones' copies) one stage earlier, repeating the last stage. */
 void tiny_shift(const tiny_data *data, tiny_workspace *ws);
-/* Cold start (Workspace.reset): zero every iterate; rho_index is untouched. */
+/* Cold start (Workspace.reset): zero every iterate and, with ws->polish, forget the last
+ * verified active set; rho_index is untouched. */
 void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 
 /* ---- polishing (tinympc/polish.py) ------------------------------------- */
@@ -474,6 +475,8 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  *       x_cones (N, n), u_cones (N-1, m) (at each cone's axis component: 0 inactive,
  *       TINY_CONE_SURFACE, TINY_CONE_APEX; 0 elsewhere), one after the other;
  *       the masks of the last factorisation; the previous termination check's guess
+ *   verified       the masks of the last verified polish, then 1 (0: none, as after
+ *                  tiny_reset): warm-start state; a guess equal to them is polished at once
  *   K, C1, Pf      the factorisation of every stage (N-1, m, n), (N-1, m, m), (N-1, n)
  *   P              (N, n, n) the cost-to-go P_k, k = 1..N-1 (row 0 unused): a change of the
  *                  active set at stage j refactors only the stages up to j; NULL (N n^2
@@ -496,6 +499,7 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
     X(active, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
     X(active_prev, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
     X(guess, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
+    X(verified, TINY_POLISH_ACTIVE(n, m, N, px, pu) + 1) \
     X(K, ((N) - 1) * (m) * (n)) \
     X(C1, ((N) - 1) * (m) * (m)) \
     X(Pf, ((N) - 1) * (n)) \

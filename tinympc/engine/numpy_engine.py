@@ -282,7 +282,8 @@ class _PolishAtChecks:
 
     At each termination check the active set is guessed; a polish is tried when ADMM
     has converged or the guess has been unchanged for ``polish_stable`` checks, once
-    per guess. Before ADMM's convergence a guess holding a cone is tried in its
+    per guess, or at once when the guess is the last verified set (``ws.verified_key``,
+    with ``polish_stable`` > 0). Before ADMM's convergence a guess holding a cone is tried in its
     cones-inactive form (its boxes and halfspaces, no cone held), without repairs and with
     at most :data:`~tinympc.polish.POLISH_EARLY_REFINE` refinement steps; that form is
     guessed at every :data:`~tinympc.polish.POLISH_CONE_FREE_EVERY`-th such check only (its
@@ -317,8 +318,11 @@ class _PolishAtChecks:
             self.stable += 1
         else:
             self.key, self.stable, self.tried = act.key, 0, 0
+        # A guess equal to the last verified set (warm-start state; in a closed loop the
+        # active set rarely changes from one step to the next) is tried at once.
+        kept = st.polish_stable > 0 and not cone_free and act.key == ws.verified_key
         if self.tried == 1 or (self.tried and cone_free) or not (
-                converged or (st.polish_stable > 0 and self.stable >= st.polish_stable)):
+                converged or kept or (st.polish_stable > 0 and self.stable >= st.polish_stable)):
             return None
         self.tried = 2 if cone_free else 1
         self.attempts += 1
@@ -327,7 +331,10 @@ class _PolishAtChecks:
             refine, repairs = min(refine, POLISH_EARLY_REFINE), 0
         result = self.polisher.polish(ws, rho, st.polish_tol, refine, repairs, act=act,
                                       rho_u=rho_u)
-        return result if result.verified else None
+        if not result.verified:
+            return None
+        ws.verified_key = result.active.key
+        return result
 
 
 def first_transition_least(prob, x0):
