@@ -192,3 +192,29 @@ def test_cones_given_later_on_scaled_components_are_refused_by_name():
     ref = tinympc.TinyMPC(prob, **TIGHT).solve(x0)
     solver.update_settings(**TIGHT)
     assert rel(solver.solve(x0).u, ref.u) < 1e-7
+
+
+@pytest.mark.parametrize("engine", ["c", "numpy"])
+def test_x0_is_checked_in_the_stated_units(engine):
+    """With scaling="cost" the core sees x0 in its scaled units, where the relative primal
+    tolerance grows with the scaled |x0|; the stated problem's check (stated units) still
+    decides: a first transition that misses a stage-2 row by 5e-3 (stated tolerance 2e-3,
+    scaled one 2.1e-2) is primal infeasible, with its reason, as without scaling."""
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.0], [0.1]])
+    N = 8
+    G, h = np.zeros((N, 1, 2)), np.full((N, 1), np.inf)
+    G[1, 0] = [0.0, 1.0]
+    h[1, 0] = 0.5
+    prob = tinympc.MPCProblem(A, B, np.diag([400.0, 1.0]), np.eye(1), N, u_min=-1.0,
+                              u_max=1.0, x_halfspaces=(G, h))
+    x0 = np.array([1.0, 0.605])            # x_2,2 >= 0.605 - 0.1 = 0.505 > 0.5
+    for scaling in ("none", "cost"):
+        solver = tinympc.TinyMPC(prob, engine=engine, scaling=scaling)
+        st = solver.settings
+        assert st.abs_pri_tol + st.rel_pri_tol * 1.0 < 5e-3 < \
+            st.abs_pri_tol + st.rel_pri_tol * 20.0          # the scaled x0's largest entry
+        sol = solver.solve(x0)
+        assert sol.status == "primal_infeasible" and not sol.polished, scaling
+        assert sol.reason.startswith("the first transition cannot reach"), sol.reason
+        assert np.all(np.abs(sol.u) <= 1.0)

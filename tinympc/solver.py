@@ -307,6 +307,14 @@ class TinyMPC(compat.OfficialAPI):
         info = self._bound.solve(st, polisher=self.polisher)
         ws.has_solution = True
         status, polished, x0_feasible = info["status"], info["polished"], info["x0_feasible"]
+        if self._scaling is not None and x0_feasible and polished is None:
+            # The core checks x0 in its own (scaled) units, whose relative tolerance grows
+            # with the scaled |x0|: the stated problem is checked in the stated units, by the
+            # same function the NumPy engine runs (a verified polish is feasible to
+            # polish_tol, so it never fails this check).
+            tol = st.abs_pri_tol + st.rel_pri_tol * float(np.max(np.abs(x0)))
+            if numpy_engine.x0_violation(prob, x0) > tol:
+                status, x0_feasible = PRIMAL_INFEASIBLE, False
         common = dict(status=status, x=ws.x.copy(), u=ws.u.copy(), iterations=info["iterations"],
                       primal_residual=info["primal_residual"],
                       dual_residual=info["dual_residual"], rho=info["rho"],
