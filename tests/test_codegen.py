@@ -21,14 +21,17 @@ def _need(*targets):
         pytest.skip(msg)
 
 
-def _records(lines):
-    """Per step: (status, iterations, x0, u0) decoded from the example program's output."""
+def _records(lines, polished=None):
+    """Per step: (status, iterations, x0, u0) decoded from the example program's output;
+    with a list ``polished``, each step's tinympc_polished() is appended to it."""
     steps = mcu.parse_records(lines, "STEP")
     xs = mcu.parse_records(lines, "X")
     us = mcu.parse_records(lines, "U")
     assert len(steps) == len(xs) == len(us) > 0
     out = []
     for s, xh, uh in zip(steps, xs, us):
+        if polished is not None:
+            polished.append(int(s[4]))
         out.append((STATUS[int(s[1])], int(s[2]), np.array([mcu.hex_to_float(h) for h in xh]),
                     np.array([mcu.hex_to_float(h) for h in uh])))
     return out
@@ -431,6 +434,42 @@ def test_float32_polish_without_kept_factorisation_on_host(tmp_path):
         assert np.all(u0 >= problem.u_sets.lower[0] - 1e-6)
         assert np.all(u0 <= problem.u_sets.upper[0] + 1e-6)
     assert polished >= 4
+
+
+@pytest.mark.parametrize("sigma", ["float", "double"])
+def test_quadrotor_float32_polish_verifies_on_host(tmp_path, quadrotor, sigma, monkeypatch):
+    """Single-precision polishing of the 500 Hz quadrotor (motor limits active in the first
+    steps), as stated and with scaling="cost": every step verifies and u_0 is the float64
+    optimum of the stated problem to float32 accuracy, far closer than float32 ADMM's answer.
+    (Before the verification recovered the active inputs' multipliers from stationarity, no
+    step with a motor limit active verified: the refined ones carried float32's rounding
+    times the penalty.) Also with the double precision penalty (polish.POLISH_SIGMA), ten
+    times generated code's."""
+    _need("host")
+    if sigma == "double":
+        from tinympc.codegen import generator
+        from tinympc.polish import POLISH_SIGMA
+        monkeypatch.setattr(generator, "POLISH_SIGMA_FLOAT", POLISH_SIGMA)
+    problem, x0 = quadrotor
+    exact = tinympc.TinyMPC(quadrotor_problem(N=15), eps_abs=1e-10, eps_rel=1e-10,
+                            max_iter=100000)
+    lo, hi = problem.u_sets.lower[0], problem.u_sets.upper[0]
+    for scaling in ("none", "cost"):
+        solver = tinympc.TinyMPC(problem, scaling=scaling)
+        folder = solver.codegen(str(tmp_path / f"quad_{scaling}"), use_float=True, x0=x0,
+                                steps=8, polish=True)
+        polished = []
+        records = _records(mcu.run(mcu.build(folder, "host"), "host"), polished)
+        assert polished == [1] * 8, scaling
+        saturated = 0
+        for status, _, x, u0 in records:
+            sol = exact.solve(x)
+            assert status == "solved" and sol.status == "solved"
+            np.testing.assert_allclose(u0, sol.u[0], rtol=0, atol=1e-5)
+            assert np.all(u0 >= lo.astype(np.float32)) and np.all(u0 <= hi.astype(np.float32))
+            saturated += bool(np.any(np.isclose(sol.u[0], lo, atol=1e-9)
+                                     | np.isclose(sol.u[0], hi, atol=1e-9)))
+        assert saturated >= 3, scaling
 
 
 def test_generated_workspace_matches_the_cores_layout(tmp_path):

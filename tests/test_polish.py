@@ -106,6 +106,29 @@ def test_polished_equals_clarabel(engine, family, seed):
     assert max(err.values()) < EXACT, err
 
 
+def test_polished_with_unused_halfspace_rows(engine):
+    """Stages without a halfspace row hold a zero row (G = 0, h = inf): the polish's penalty
+    of such a row is 0, not sigma / 0 (whose NaN made every NumPy polish of this layout
+    fail, and, with the inputs' recovered multipliers, once passed as verified)."""
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.0], [0.1]])
+    N = 8
+    G, h = np.zeros((N, 1, 2)), np.full((N, 1), np.inf)
+    G[1, 0] = [0.0, 1.0]
+    h[1, 0] = 0.5
+    prob = tinympc.MPCProblem(A, B, np.diag([400.0, 1.0]), np.eye(1), N, u_min=-1.0,
+                              u_max=1.0, x_halfspaces=(G, h))
+    x0 = np.array([-1.0, 0.45])           # x_2,2 = 0.45 + 0.1 u_1 <= 0.5 holds u_1 at 0.5
+    status, x_ref, u_ref, _, ref = clarabel_reference(prob, x0, tol=1e-12)
+    row_dual = float(np.asarray(ref.z)[0])          # to_qp keeps the one finite row
+    assert status == "solved" and row_dual > 1e-6
+    sol = tinympc.TinyMPC(prob, engine=engine).solve(x0)
+    assert sol.status == "solved" and sol.polished
+    assert np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u))
+    assert rel_err(sol.u, u_ref) < EXACT and rel_err(sol.x, x_ref) < EXACT
+    assert abs(sol.x_halfspace_dual[1, 0] - row_dual) < EXACT * max(1.0, row_dual)
+
+
 def test_polished_with_a_state_bound_active_on_consecutive_stages(engine):
     """x_4..x_6 of one component held at |x| = 0.8 (a state_box family member, seed 38)."""
     prob, x0 = family_problem("state_box", 38)

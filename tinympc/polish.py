@@ -58,6 +58,18 @@ from .problem import stage_matrix, stage_products
 # and Qf ~ 1e4 never verified).
 POLISH_SIGMA = 1e3
 POLISH_DELTA = 1e-9
+# The penalty in single precision (generated code with use_float). float32's rounding of the
+# point, ~6e-8 relative, reaches the refined multipliers times sigma. The active input box
+# components' multipliers are recovered from stationarity by the verification
+# (kkt_residuals' `recover`), which removes that for them; the state bounds' and halfspace
+# rows' are not. Measured on the tests' problem with state bounds and halfspaces (host
+# build, 8 closed-loop steps, every one verified at each value): 24, 21, 22 ADMM iterations
+# before the verified polish at the steps with active state rows at POLISH_SIGMA, 5, 4, 5 at
+# 100. The 500 Hz quadrotor (motor limits only) verified all 40 steps of bench --mcu's loop
+# at 1e3 and 100 on the emulated Cortex-M4, at 1e3, 100 and 30 on the host (u_0 within
+# 8e-7 of the float64 optimum); without the recovery no step with an active motor limit
+# verified at 1e3 or 100.
+POLISH_SIGMA_FLOAT = 100.0
 # Repairs of a guess that fails the verification (primal-dual active-set steps): with 3,
 # 298 of the 300 quadrotor steps of the benchmark verify, with 6 all of them.
 POLISH_REPAIRS = 6
@@ -366,10 +378,13 @@ def guess_active_set(prob, ws, rho, rho_u=None):
 
 def row_penalties(sets, sigma):
     """The penalty of each halfspace row, ``sigma / |g|^2``: the penalty of the normalised row,
-    so that scaling a row (the same set) changes nothing."""
+    so that scaling a row (the same set) changes nothing. A zero row (a stage's unused row:
+    G = 0, h = inf) gets 0, not inf (whose products with the masks' zeros were NaN: no polish
+    of such a problem verified in the NumPy engine)."""
     if not sets.num_halfspaces:
         return np.zeros((sets.stages, 0))
-    return sigma / np.einsum("kpd,kpd->kp", sets.G, sets.G)
+    gg = np.einsum("kpd,kpd->kp", sets.G, sets.G)
+    return np.divide(sigma, gg, out=np.zeros_like(gg), where=gg > 0)
 
 
 def _stage_weights(W, sets, k, upper, lower, rows, sigma, delta, srow):
@@ -420,6 +435,7 @@ class Polisher:
         if weights:
             scale = max(1.0, *(float(np.max(np.abs(np.diagonal(W, axis1=-2, axis2=-1))))
                                 for W in (prob.Q, prob.R, prob.Qf)))
+            self.scale = scale
             self.delta = POLISH_DELTA * scale
             self.sigma = POLISH_SIGMA * scale
         self._key = None
@@ -722,8 +738,15 @@ def cone_violation(prob, x, u):
     return viol
 
 
-def kkt_residuals(prob, q, r, x, u, duals):
+def kkt_residuals(prob, q, r, x, u, duals, recover=None):
     """KKT residuals of ``(x, u)`` with multipliers ``duals`` for the stated problem.
+
+    ``recover``: an (N-1, m) boolean mask of input box components held at a bound whose
+    multipliers are taken as the ones that zero their stationarity residual (written into
+    ``duals["u_box"]``): one multiplier per component, so they exist exactly; a refined
+    multiplier carries the point's rounding times the penalty (float32 generated code:
+    6e-8 times POLISH_SIGMA relative, far above its tolerance), the recovered one does not.
+    Their signs are then checked as any others (:func:`verify`).
 
     ``duals``: ``x_box`` (N, n), ``u_box`` (N-1, m) (positive at an upper bound),
     ``x_rows`` (N, px), ``u_rows`` (N-1, pu) (>= 0), optionally ``x_cone`` (N, n),
@@ -759,6 +782,10 @@ def kkt_residuals(prob, q, r, x, u, duals):
         mu[k] = stage_matrix(A, k).T @ mu[k + 1] - grad_x[k] - cx[k]
     # Stationarity in u_k: grad_u_k + c_u_k - B_k' mu_{k+1} = 0.
     res_u = grad_u + cu - stage_products(B, mu[1:], transpose=True)
+    if recover is not None and recover.any():
+        duals["u_box"][recover] -= res_u[recover]
+        cu[recover] -= res_u[recover]
+        res_u[recover] = 0.0
     scale = max(1.0, _amax(grad_x[1:]), _amax(grad_u), _amax(cx), _amax(cu))
     return primal, _amax(res_u), mu, scale
 
@@ -799,7 +826,9 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     feasibility, the active constraints held with equality (complementarity), stationarity
     and the multipliers' signs; ``cones``: the (x, u) :class:`ConeTerms` of active cones
     (their equality and multipliers' conditions too)."""
-    primal, dual, mu, gscale = kkt_residuals(prob, q, r, x, u, duals)
+    duals = dict(duals, u_box=duals["u_box"].copy())
+    primal, dual, mu, gscale = kkt_residuals(prob, q, r, x, u, duals,
+                                             recover=act.u_upper | act.u_lower)
     primal = max(primal, active_residual(prob, x, u, act))
     if cones is not None:
         primal = max(primal, cones[0].residual(x), cones[1].residual(u))
@@ -818,7 +847,9 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
         sign = max(sign, float(np.max(-eta[~free], initial=0.0)))
     if cones is not None:
         sign = max(sign, cones[0].sign_violation(), cones[1].sign_violation())
-    verified = bool(primal <= tol * pscale and dual <= tol * gscale and sign <= tol * gscale)
+    finite = bool(np.isfinite(x).all() and np.isfinite(u).all())
+    verified = bool(finite and primal <= tol * pscale and dual <= tol * gscale
+                    and sign <= tol * gscale)
     full = dict(duals)
     full["dynamics"] = mu
     if verified:

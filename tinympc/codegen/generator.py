@@ -16,6 +16,7 @@ import shutil
 import numpy as np
 
 from ..errors import DataError
+from ..polish import POLISH_SIGMA_FLOAT
 from . import mcu
 
 MARKER = ".tinympc_codegen"
@@ -370,7 +371,7 @@ def _data_source(solver, w, constant_sets, polish):
     .eps_primal_infeasible = {w.lit(st.eps_primal_infeasible)},
     .time_limit = {repr(float(st.time_limit))}, .clock = {clock}, .clock_ctx = NULL,
     .log = NULL, .log_ctx = NULL,
-    .polish_sigma = {w.lit(pol.sigma)}, .polish_delta = {w.lit(pol.delta)},
+    .polish_sigma = {w.lit(polish_sigma(pol, w.use_float))}, .polish_delta = {w.lit(pol.delta)},
     .polish_tol = {w.lit(polish_tol(st, w.use_float))},
     .polish_refine_iter = {st.polish_refine_iter}, .polish_repairs = {pol.repairs},
     .polish_stable = {st.polish_stable}
@@ -402,8 +403,15 @@ def _data_source(solver, w, constant_sets, polish):
 
 
 #: float32 cannot verify a KKT point to the double default of polish_tol (1e-9): its
-#: rounding alone is ~1e-7 relative, times the penalty's 1e3 in the multipliers.
+#: rounding alone is ~1e-7 relative, times the penalty in the multipliers.
 POLISH_TOL_FLOAT = 1e-4
+
+
+def polish_sigma(polisher, use_float):
+    """The polish's penalty generated code uses: the solver's in double, relative to the
+    same cost scale :data:`tinympc.polish.POLISH_SIGMA_FLOAT` in single precision (whose
+    rounding the penalty multiplies into the multipliers)."""
+    return polisher.scale * POLISH_SIGMA_FLOAT if use_float else polisher.sigma
 
 
 def polish_tol(settings, use_float):

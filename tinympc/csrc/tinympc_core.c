@@ -2456,17 +2456,27 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
             for (i = 0; i < n; ++i) mu[i] -= gx[i] + cx[i];
         }
     }
-    /* stationarity in u_k: R u + r + c_u - B' mu_{k+1} */
+    /* stationarity in u_k: R u + r + c_u - B' mu_{k+1}; an active box component's
+     * multiplier is the one that zeroes it (polish.kkt_residuals' `recover`) */
     for (k = 0; k < N - 1; ++k) {
         mat_vec(gu, TINY_MODEL_STAGE(md, R, k, m * m), pw->u + (long)k * m, m, m);
         for (i = 0; i < m; ++i) gu[i] += ws->r[(long)k * m + i];
         block_constraint_gradient(us, k, pw->lam_u, pw->eta_u, cu);
         if (TINY_HAS_CONES(data->u_cones))
             for (i = 0; i < m; ++i) cu[i] += pw->cone_u[(long)k * m + i];
+        mat_t_vec(tmp, TINY_MODEL_STAGE(md, B, k, n * m), pw->mu + (long)(k + 1) * n, n, m);
+        for (i = 0; i < m; ++i) {
+            const long j = (long)k * m + i;
+            tiny_float res = gu[i] + cu[i] - tmp[i];
+            if (is_on(pw->u_upper[j]) || is_on(pw->u_lower[j])) {
+                pw->lam_u[j] -= res;
+                cu[i] -= res;
+                res = 0;
+            }
+            dual = tiny_max(dual, TINY_FABS(res));
+        }
         gscale = tiny_max(gscale, amax(gu, m));
         gscale = tiny_max(gscale, amax(cu, m));
-        mat_t_vec(tmp, TINY_MODEL_STAGE(md, B, k, n * m), pw->mu + (long)(k + 1) * n, n, m);
-        for (i = 0; i < m; ++i) dual = tiny_max(dual, TINY_FABS(gu[i] + cu[i] - tmp[i]));
     }
     pscale = tiny_max(1, tiny_max(amax(pw->x, (long)N * n), amax(pw->u, (long)(N - 1) * m)));
     /* signs: >= 0 at an upper bound, <= 0 at a lower one (free when both), eta >= 0 */
@@ -2493,6 +2503,9 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     info->dual_residual = dual;
     info->sign_violation = sign;
     info->grad_scale = gscale;
+    /* a non-finite point is never verified (a NaN compares false in every max above) */
+    for (i = 0; i < N * n; ++i) if (!isfinite(pw->x[i])) primal = TINY_INF;
+    for (i = 0; i < (N - 1) * m; ++i) if (!isfinite(pw->u[i])) primal = TINY_INF;
     info->verified = primal <= tol * pscale && dual <= tol * gscale && sign <= tol * gscale;
 }
 

@@ -81,6 +81,8 @@ int main(void)
         platform_put_i32(tinympc_iterations());
         platform_puts(" ");
         platform_put_u32((uint32_t)(t1 - t0));
+        platform_puts(" ");
+        platform_put_i32(tinympc_polished());
         platform_puts("\n");
         put_values("X", x, TINYMPC_NX);
         put_values("U", u0, TINYMPC_NU);
