@@ -82,7 +82,7 @@ BENCH_MAIN = r"""/* MCU benchmark program: closed loop x <- A x + B u_0 + f + ki
 #define NU @NU@
 #define STEPS @STEPS@
 
-int bench_solve(const float *x, float *u, int *iterations, int *status);
+int bench_solve(const float *x, float *u, int *iterations, int *status, int *polished);
 
 static const float A[NX * NX] = {@A@};
 static const float B[NX * NU] = {@B@};
@@ -93,13 +93,21 @@ static const float KICK[STEPS * NX] = {@KICKS@};
 int main(void)
 {
     float x[NX], xn[NX], u[NU];
-    int t, i, j, iters, status;
+    int t, i, j, iters, status, polished;
     platform_init();
     memcpy(x, X0, sizeof x);
     for (t = 0; t < STEPS; ++t) {
         uint64_t t0, t1;
+        platform_puts("X");
+        for (i = 0; i < NX; ++i) {
+            uint32_t bits;
+            memcpy(&bits, &x[i], sizeof bits);
+            platform_puts(" ");
+            platform_put_hex32(bits);
+        }
+        platform_puts("\n");
         t0 = platform_ticks();
-        if (bench_solve(x, u, &iters, &status) != 0) {
+        if (bench_solve(x, u, &iters, &status, &polished) != 0) {
             platform_puts("ERROR solve\n");
             return 1;
         }
@@ -112,6 +120,8 @@ int main(void)
         platform_put_i32(iters);
         platform_puts(" ");
         platform_put_u32((uint32_t)(t1 - t0));
+        platform_puts(" ");
+        platform_put_i32(polished);
         platform_puts("\nU");
         for (i = 0; i < NU; ++i) {
             uint32_t bits;
@@ -138,13 +148,14 @@ int main(void)
 TINYMPC_GLUE = r"""/* bench_solve over the generated tinympc solver. */
 #include "tinympc_solver.h"
 
-int bench_solve(const float *x, float *u, int *iterations, int *status)
+int bench_solve(const float *x, float *u, int *iterations, int *status, int *polished)
 {
     int i;
     if (tinympc_set_x0(x) != TINY_OK || tinympc_solve() != TINY_OK) return 1;
     for (i = 0; i < TINYMPC_NU; ++i) u[i] = tinympc_u0()[i];
     *iterations = tinympc_iterations();
     *status = tinympc_status();
+    *polished = tinympc_polished();
     return 0;
 }
 """
@@ -161,9 +172,10 @@ OSQP_GLUE = r"""/* bench_solve over OSQP's generated solver (embedded mode 1, ve
 static OSQPFloat lower[NCON] = {@L@};
 static OSQPFloat upper[NCON] = {@U@};
 
-int bench_solve(const float *x, float *u, int *iterations, int *status)
+int bench_solve(const float *x, float *u, int *iterations, int *status, int *polished)
 {
     int i;
+    *polished = 0;
     /* the first NX constraint rows are x_1 = x0 */
     for (i = 0; i < NX; ++i) lower[i] = upper[i] = x[i];
     if (osqp_update_data_vec(&solver, OSQP_NULL, lower, upper) != 0) return 1;
@@ -176,10 +188,11 @@ int bench_solve(const float *x, float *u, int *iterations, int *status)
 """
 
 BASELINE_GLUE = r"""/* bench_solve doing nothing: the harness alone (subtracted from the sizes). */
-int bench_solve(const float *x, float *u, int *iterations, int *status)
+int bench_solve(const float *x, float *u, int *iterations, int *status, int *polished)
 {
     int i;
     for (i = 0; i < @NU@; ++i) u[i] = 0.0f * x[0];
+    *polished = 0;
     *iterations = 0;
     *status = 1;
     return 0;
@@ -209,8 +222,18 @@ def _measure(folder, sources, warn=None, extra_cflags="", timeout=600.0):
     insns = [int(s[3]) * mcu.INSNS_PER_TICK for s in steps]
     return dict(sizes=mcu.size(elf), stack=int(mcu.parse_records(lines, "STACK")[0][0]),
                 insns=insns, iterations=[int(s[2]) for s in steps],
+                polished=[int(s[4]) for s in steps],
                 statuses=[int(s[1]) for s in steps],
+                x=np.array([[mcu.hex_to_float(h) for h in x] for x in mcu.parse_records(lines, "X")]),
                 u=np.array([[mcu.hex_to_float(h) for h in u] for u in us]))
+
+
+def u0_error(problem, res):
+    """The largest |u_0 - u_0*| over the loop's steps: each step's first input against the
+    stated problem's optimum (float64, eps 1e-9) from the state the program passed."""
+    from .. import TinyMPC
+    ref = TinyMPC(problem, eps_abs=1e-9, eps_rel=1e-9, max_iter=20000)
+    return max(float(np.max(np.abs(ref.solve(x).u[0] - u))) for x, u in zip(res["x"], res["u"]))
 
 
 def _summary(res, base):
@@ -225,7 +248,7 @@ def _summary(res, base):
                 insns_max=int(max(res["insns"])),
                 insns_max_warm=int(max(res["insns"][1:] or res["insns"])),
                 iter_median=float(statistics.median(res["iterations"])),
-                iter_max=int(max(res["iterations"])))
+                iter_max=int(max(res["iterations"])), polished=int(sum(res["polished"])))
 
 
 def _baseline(workdir, problem, x0, kick):
@@ -238,10 +261,13 @@ def _baseline(workdir, problem, x0, kick):
 
 
 def measure_tinympc(problem, x0, kick, workdir, settings):
-    """Generate, build and run the tinympc solver in the benchmark loop (float32)."""
+    """Generate, build and run the tinympc solver in the benchmark loop (float32); a
+    ``polish`` entry of ``settings`` is codegen's ``polish`` (default None: off in float)."""
     from .. import TinyMPC
     folder = os.path.join(workdir, "tinympc")
-    TinyMPC(problem, **settings).codegen(folder, use_float=True, force=True)
+    settings = dict(settings)
+    polish = settings.pop("polish", None)
+    TinyMPC(problem, **settings).codegen(folder, use_float=True, force=True, polish=polish)
     _write(os.path.join(folder, "bench_main.c"), _bench_main(problem, x0, kick))
     _write(os.path.join(folder, "bench_glue.c"), TINYMPC_GLUE)
     srcs = sorted(f for f in os.listdir(folder) if f.startswith("tinympc_") and f.endswith(".c"))
@@ -311,19 +337,25 @@ F405_FLASH, F405_RAM = 1024 * 1024, 128 * 1024
 CAPPED_SETTINGS = dict(max_iter=3, check_infeasibility=False)
 #: The quadrotor's third row: ADMM on the variables scaled by the cost (Settings.scaling).
 SCALED_SETTINGS = dict(scaling="cost")
+#: The quadrotor's last two rows: as stated and scaled, with polishing generated
+#: (codegen's polish=True; off by default in single precision).
+POLISHED_SETTINGS = dict(polish=True)
 
 
 def benchmark_problems(quick=False, families=("quadrotor", "n", "m", "N"), seed=0, steps=40):
     """``[(label, BenchProblem, settings)]`` for the selected families: the host benchmark's
     problems (:func:`tinympc.bench.problems.benchmark_problems`, ``steps`` long), the
-    quadrotor at 500 Hz with N = 15, three times (as stated, with :data:`CAPPED_SETTINGS` and
-    with :data:`SCALED_SETTINGS`)."""
+    quadrotor at 500 Hz with N = 15, five times (as stated, with :data:`CAPPED_SETTINGS`, with
+    :data:`SCALED_SETTINGS`, and the first and the last with :data:`POLISHED_SETTINGS`)."""
     out = []
     if "quadrotor" in families:
         bp = problems.quadrotor_problem(steps, seed=seed + 12, N=QUADROTOR_N, dt=QUADROTOR_DT)
         out.append(("quadrotor", bp, {}))
         out.append(("quadrotor max_iter=3", bp, dict(CAPPED_SETTINGS)))
         out.append(("quadrotor scaling=cost", bp, dict(SCALED_SETTINGS)))
+        out.append(("quadrotor polish=True", bp, dict(POLISHED_SETTINGS)))
+        out.append(("quadrotor scaling=cost polish=True", bp,
+                    dict(SCALED_SETTINGS, **POLISHED_SETTINGS)))
     sweeps = [f for f in ("n", "m", "N") if f in families]
     if sweeps:
         out += [(bp.name, bp, {}) for bp in
@@ -377,7 +409,7 @@ def run(options=None, progress=None):
             os.makedirs(pdir)
             base = _baseline(pdir, problem, x0, kick)
             solvers = [("tinympc", measure_tinympc)]
-            if with_osqp:
+            if with_osqp and "polish" not in extra:   # OSQP's row: the quadrotor's
                 solvers.append(("osqp", measure_osqp))
             summary = []
             for label, fn in solvers:
@@ -397,6 +429,7 @@ def run(options=None, progress=None):
                 row.update(_summary(res, base))
                 row["relaxed_warnings"] = bool(res.get("relaxed_warnings", False))
                 row["unsolved"] = int(sum(1 for s in res["statuses"] if s != 1))
+                row["u0_err"] = u0_error(problem, res)
                 row["fits"] = row["flash"] <= MCU_MEMORY and row["ram"] <= MCU_MEMORY
                 rows.append(row)
                 summary.append(f"{label}: RAM {row['ram'] / 1024:.1f} kB, flash "
@@ -411,14 +444,16 @@ def format_table(rows):
     """Markdown table of the rows, then the issue's targets against the measurements."""
     head = ("| problem | solver | RAM (kB) | data+bss | stack | flash (kB) | flash+data | solver RAM | "
             "solver flash | median insns/step | max insns/step | max after step 1 | "
-            "median iters | max iters | unsolved | fits STM32F405 |")
-    lines = [head, "|" + "---|" * 16]
+            "median iters | max iters | unsolved | polished | u0 err | fits STM32F405 |")
+    lines = [head, "|" + "---|" * 18]
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['problem']} | {r['solver']} | failed: {r['error']} |"
-                         + " |" * 13)
+                         + " |" * 15)
             continue
         flag = " (*)" if r.get("relaxed_warnings") else ""
+        polished = "-" if r["solver"] == "osqp" else f"{r.get('polished', 0)}/{r['steps']}"
+        err = f"{r['u0_err']:.1e}" if "u0_err" in r else "-"
         lines.append(
             f"| {r['problem']} | {r['solver']}{flag} | {r['ram'] / 1024:.1f} | "
             f"{(r['data'] + r['bss']) / 1024:.1f} | {r['stack']} | {r['flash'] / 1024:.1f} | "
@@ -427,6 +462,7 @@ def format_table(rows):
             f"{r['insns_median'] / 1e3:.1f}k | {r['insns_max'] / 1e3:.1f}k | "
             f"{r['insns_max_warm'] / 1e3:.1f}k | {r['iter_median']:g} | {r['iter_max']} | "
             f"{r['unsolved']}/{r['steps']} | "
+            f"{polished} | {err} | "
             f"{'yes' if r['flash'] + r['data'] <= F405_FLASH and r['ram'] <= F405_RAM else 'no'} |")
     lines.append("")
     lines.append("RAM = .data + .bss + stack high-water; flash = .text + .rodata; flash+data "
@@ -447,6 +483,8 @@ def targets_summary(rows):
     q = by.get(("quadrotor", "tinympc"))
     c = by.get(("quadrotor max_iter=3", "tinympc"))
     s = by.get(("quadrotor scaling=cost", "tinympc"))
+    polished = [(label, by.get((label, "tinympc"))) for label in
+                ("quadrotor polish=True", "quadrotor scaling=cost polish=True")]
     if q:
         t = TARGETS
         out.append(f"- quadrotor N=15 float32: RAM {q['ram'] / 1024:.1f} kB (target <= 32), "
@@ -465,6 +503,17 @@ def targets_summary(rows):
                    f"(<= {t['insns_max'] // 1000}k; {s['insns_max_warm'] / 1e3:.0f}k after the "
                    f"cold first step), iterations median {s['iter_median']:g}, max "
                    f"{s['iter_max']:g}, {s['unsolved']}/{s['steps']} steps not solved")
+    for label, p in polished:
+        if p:
+            t = TARGETS
+            out.append(f"- {label}: median {p['insns_median'] / 1e3:.0f}k "
+                       f"(<= {t['insns_median'] // 1000}k), max {p['insns_max'] / 1e3:.0f}k "
+                       f"insns/step (<= {t['insns_max'] // 1000}k; "
+                       f"{p['insns_max_warm'] / 1e3:.0f}k after the cold first step), RAM "
+                       f"{p['ram'] / 1024:.1f} kB (<= 32), iterations median "
+                       f"{p['iter_median']:g}, max {p['iter_max']:g}, "
+                       f"{p.get('polished', 0)}/{p['steps']} steps polished, "
+                       f"{p['unsolved']}/{p['steps']} not solved")
     a, b = by.get(("n=16", "tinympc")), by.get(("n=16", "osqp"))
     if a and b:
         out.append(f"- n=16, m=4, N=10: RAM {a['ram'] / 1024:.1f} kB vs OSQP "
