@@ -236,6 +236,48 @@ def test_wrong_guess_adding_an_inactive_bound_is_rejected_and_repaired(engine):
     assert rel_err(fixed.x, x_ref) < EXACT
 
 
+@pytest.mark.parametrize("family", ["input_box", "state_halfspaces", "input_halfspaces"])
+def test_warm_steps_are_polished_before_any_iteration(family):
+    """In a kicked closed loop most warm steps are answered by the polish of the shifted
+    warm start's guess (0 ADMM iterations): the same point as a cold solver's polish (to
+    1e-9) and the stated optimum (Clarabel at 1e-12: no lower objective, u within 1e-6;
+    Clarabel's own error reaches 3.5e-8 here); after one the ADMM iterate is that solution
+    in ADMM's variables; the C core and the NumPy engine take the same path at every step."""
+    pytest.importorskip("tinympc._core")
+    prob, x_start = family_problem(family, 3)
+    solvers = {e: tinympc.TinyMPC(prob, engine=e) for e in ("c", "numpy")}
+    rng = np.random.default_rng(4)
+    x, warm = x_start.copy(), 0
+    for step in range(16):
+        if step == 8:
+            x = x + 0.5 * rng.standard_normal(prob.n)     # kick
+        sols = {e: s.solve(x) for e, s in solvers.items()}
+        sol = sols["c"]
+        assert sol.status == "solved" and sol.polished, step
+        assert sols["numpy"].polished and sols["numpy"].iterations == sol.iterations, step
+        np.testing.assert_allclose(sols["numpy"].u, sol.u, rtol=0, atol=1e-9)
+        cold = tinympc.TinyMPC(prob, engine="c").solve(x)
+        np.testing.assert_allclose(sol.u, cold.u, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(sol.x, cold.x, rtol=0, atol=1e-9)
+        status, x_ref, u_ref, objective, _ = clarabel_reference(prob, x, tol=1e-12)
+        assert status == "solved"
+        assert prob.objective(sol.x, sol.u) <= objective + 1e-10 * max(1.0, abs(objective))
+        assert np.max(np.abs(sol.u - u_ref)) < 1e-6, step
+        if sol.iterations == 0:
+            warm += 1
+            for s in solvers.values():
+                ws = s.workspace
+                np.testing.assert_allclose(ws.z[1:], sol.x[1:], rtol=0, atol=1e-12)
+                np.testing.assert_allclose(ws.w, sol.u, rtol=0, atol=1e-12)
+                rho_u = s.caches[ws.rho_index].rho_u
+                plane = (np.einsum("kpm,kp->km", prob.u_sets.G, sol.u_halfspace_dual)
+                         if prob.u_sets.num_halfspaces else 0.0)
+                np.testing.assert_allclose(ws.g * rho_u, sol.u_box_dual + plane, rtol=0,
+                                           atol=1e-9)
+        x = prob.A @ x + prob.B @ sol.u[0]
+    assert warm >= 10
+
+
 # ---------------------------- 3. returned inputs are inside their constraints
 
 LOOP_SYSTEMS = [(1, 6, 3), (2, 12, 4)]   # seed, n, m
@@ -509,8 +551,9 @@ def test_guess_holds_the_first_row_of_a_pair_and_never_its_twin():
 
 @pytest.mark.parametrize("engine", ["c", "numpy"])
 def test_the_last_verified_set_is_polished_at_once_and_reset_forgets_it(engine):
-    """A guess equal to the last verified polish's active set is tried at the first check
-    (warm-start state); reset() forgets it, so a reset solver solves as a fresh one does."""
+    """With a last verified polish (warm-start state) a solve is polished before any ADMM
+    iteration, from the warm start's guess; reset() forgets it, so a reset solver solves
+    as a fresh one does."""
     if engine == "c":
         pytest.importorskip("tinympc._core")
     rng = np.random.default_rng(15)
@@ -521,7 +564,7 @@ def test_the_last_verified_set_is_polished_at_once_and_reset_forgets_it(engine):
     assert first.polished and first.iterations > 1
     assert np.sum(np.isclose(np.abs(first.u), 0.3)) >= 5          # the input box is active
     again = solver.solve(x0)
-    assert again.polished and again.iterations == 1
+    assert again.polished and again.iterations == 0
     assert np.max(np.abs(again.u - first.u)) <= 1e-12
     solver.reset()
     after = solver.solve(x0)

@@ -52,7 +52,9 @@ def test_solve_qp_and_solve_problem_match_clarabel(case):
     assert sol.obj == pytest.approx(ref.obj, abs=1e-4)
     assert sol.is_optimal(1e-6)
     assert sol.extras["status"] == "solved"
-    assert sol.extras["iterations"] > 0
+    # the second call on the same data reuses the first one's solver: a warm step, answered
+    # by the polish of the warm start's guess before any ADMM iteration
+    assert sol.extras["iterations"] == 0
     assert sol.extras["primal_residual"] <= 1e-8 and sol.extras["dual_residual"] <= 1e-8
     assert sol.build_time >= 0 and sol.solve_time > 0
 

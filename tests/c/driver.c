@@ -147,6 +147,9 @@ int main(int argc, char **argv)
 #define DRIVER_POLISH_ALLOC(name, count) pw.name = unwritten(count);
         TINY_POLISH_ARRAYS(DRIVER_POLISH_ALLOC)
         tiny_polish_bind_masks(&pw, n, m, N, px, pu);
+        /* no last verified set (the documented initial state, as after tiny_reset): the
+         * dumped solver is a fresh one */
+        for (i = 0; i <= pw.active_len; ++i) pw.verified[i] = 0;
         ws.polish = &pw;
     }
     fclose(in);

@@ -1244,6 +1244,57 @@ static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, t
 static void polish_guess_sets(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                               tiny_polish_workspace *pw);
 
+/* A verified polish is the solve's answer: its masks become the last verified set, its
+ * point ws->x, ws->u, its residuals the info's. Returns pinfo->verified. */
+static int polish_accept(const tiny_data *data, tiny_workspace *ws,
+                         const tiny_polish_info *pinfo, tiny_info *info)
+{
+    tiny_polish_workspace *pw = ws->polish;
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    long i;
+    info->factorizations += pinfo->factorizations;
+    if (!pinfo->verified) return 0;
+    for (i = 0; i < pw->active_len; ++i) pw->verified[i] = pw->active[i];
+    pw->verified[pw->active_len] = 1;
+    copy_vec(ws->x, pw->x, N * n);
+    copy_vec(ws->u, pw->u, (N - 1) * m);
+    info->primal_residual = pinfo->primal_residual;
+    info->dual_residual = pinfo->dual_residual;
+    return 1;
+}
+
+/* One block's verified polish in ADMM's variables (the fixed point of the box-and-halfspace
+ * copy): slack = the point, scaled dual = (lam + G'eta) / rho, scaled halfspace multipliers
+ * eta / rho; stages first.. (x_1 = x0 is not iterated on). */
+static void block_into_iterate(const tiny_sets *s, const tiny_float *V, const tiny_float *lam,
+                               const tiny_float *eta, tiny_float rho, int first,
+                               tiny_float *slack, tiny_float *dual, tiny_float *nu)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    int k, i, l;
+    for (k = first; k < s->stages; ++k) {
+        for (i = 0; i < d; ++i) {
+            const long j = (long)k * d + i;
+            tiny_float v = lam[j];
+            for (l = 0; l < p; ++l) v += s->G[((long)k * p + l) * d + i] * eta[(long)k * p + l];
+            slack[j] = V[j];
+            dual[j] = v / rho;
+        }
+        for (l = 0; l < p; ++l) nu[(long)k * p + l] = eta[(long)k * p + l] / rho;
+    }
+}
+
+/* After a warm step's verified polish (no cones): the ADMM iterate is the polished
+ * solution, the warm start of the next step (numpy_engine.polish_into_iterate). */
+static void polish_into_iterate(const tiny_data *data, tiny_workspace *ws, tiny_float rho)
+{
+    const tiny_polish_workspace *pw = ws->polish;
+    block_into_iterate(&data->x_sets, pw->x, pw->lam_x, pw->eta_x, rho, 1, ws->z, ws->y,
+                       ws->nu_x);
+    block_into_iterate(&data->u_sets, pw->u, pw->lam_u, pw->eta_u, rho * data->input_rho_ratio,
+                       0, ws->w, ws->g, ws->nu_u);
+}
+
 static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                            tiny_float rho, int converged, polish_state *ps, tiny_info *info)
 {
@@ -1301,14 +1352,29 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     }
     ++info->polish_attempts;
     tiny_polish(data, ws, rho, pw, &pst, 0, &pinfo);
-    info->factorizations += pinfo.factorizations;
-    if (!pinfo.verified) return 0;
-    for (i = 0; i < pw->active_len; ++i) pw->verified[i] = pw->active[i];
-    pw->verified[pw->active_len] = 1;
-    copy_vec(ws->x, pw->x, N * n);
-    copy_vec(ws->u, pw->u, (N - 1) * m);
-    info->primal_residual = pinfo.primal_residual;
-    info->dual_residual = pinfo.dual_residual;
+    return polish_accept(data, ws, &pinfo, info);
+}
+
+/* A warm step (the last verified set exists, so ws holds the previous solve's iterate,
+ * shifted) is polished before any ADMM iteration, on the guess from that warm start with
+ * the repairs (numpy_engine._polish_warm_step). Returns 1 when the polish verified; the
+ * ADMM iterate is then that solution in ADMM's variables (polish_into_iterate). */
+static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
+                            tiny_info *info)
+{
+    tiny_polish_workspace *pw = ws->polish;
+    const tiny_float rho = data->caches[ws->rho_index].rho;
+    tiny_polish_settings pst;
+    tiny_polish_info pinfo;
+    pst.sigma = st->polish_sigma;
+    pst.delta = st->polish_delta;
+    pst.tol = st->polish_tol;
+    pst.refine_iter = st->polish_refine_iter;
+    pst.repairs = st->polish_repairs;
+    ++info->polish_attempts;
+    tiny_polish(data, ws, rho, pw, &pst, 1, &pinfo);
+    if (!polish_accept(data, ws, &pinfo, info)) return 0;
+    polish_into_iterate(data, ws, rho);
     return 1;
 }
 
@@ -1391,7 +1457,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     const int timed = st->time_limit > 0;
     const double start = timed ? st->clock(st->clock_ctx) : 0.0;
     int polishing = ws->polish != NULL && st->polish_refine_iter > 0;
-    int status = TINY_MAX_ITER_REACHED, switches = 0, it, polished = 0, x0_feasible, i;
+    int status = TINY_MAX_ITER_REACHED, switches = 0, it, polished = 0, warm = 0, x0_feasible, i;
     tiny_float x0max = 0;
     long next_adapt = st->adaptive_rho_interval, retry_until = -1;
     tiny_float pri = TINY_INF, dua = TINY_INF, tighten = 1;
@@ -1412,7 +1478,15 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     info->x0_feasible = x0_feasible;
     if (!x0_feasible) polishing = 0;
     if (polishing) tiny_polish_twins(data, ws->polish);
-    for (it = 1; it <= st->max_iter; ++it) {
+    /* a warm step is polished before any iteration (polish_warm_step); not with cones,
+     * whose early guesses are rarely right (polish_at_check) */
+    if (polishing && st->polish_stable > 0 && ws->polish->verified[ws->polish->active_len] != 0
+        && !TINY_HAS_CONES(data->x_cones) && !TINY_HAS_CONES(data->u_cones)
+        && polish_warm_step(data, st, ws, info)) {
+        status = TINY_SOLVED;
+        polished = warm = 1;
+    }
+    for (it = 1; !polished && it <= st->max_iter; ++it) {
         const tiny_cache *cache = &data->caches[ws->rho_index];
         const tiny_float rho = cache->rho;
         linear_cost(data, sides, ws, rho);
@@ -1512,6 +1586,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
         }
     }
     if (it > st->max_iter) it = st->max_iter;
+    if (warm) it = 0;    /* answered by the warm step's polish: no ADMM iteration */
     if (!polished) output_slack(data, sides, ws);
     info->status = x0_feasible ? status : TINY_PRIMAL_INFEASIBLE;
     info->iterations = it;

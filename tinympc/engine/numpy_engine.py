@@ -277,6 +277,37 @@ def choose_rho(rho_values, index, pri, dua, pri_scale, dua_scale, tolerance):
     return index
 
 
+def _polish_warm_step(prob, cache, settings, ws, polisher):
+    """The polish of a warm step (``polish_warm_step`` in the C core): a last verified set
+    exists, so ``ws`` holds the previous solve's iterate, shifted; the guess from it is
+    polished with the repairs before any ADMM iteration. Verified, it is the answer and
+    the ADMM iterate becomes that solution (:func:`polish_into_iterate`); else ``None``."""
+    from ..polish import guess_active_set
+    act = guess_active_set(prob, ws, cache.rho, cache.rho_u)
+    result = polisher.polish(ws, cache.rho, settings.polish_tol, settings.polish_refine_iter,
+                             polisher.repairs, act=act, rho_u=cache.rho_u)
+    if not result.verified:
+        return None
+    ws.verified_key = result.active.key
+    polish_into_iterate(prob, ws, result, cache.rho, cache.rho_u)
+    return result
+
+
+def polish_into_iterate(prob, ws, result, rho, rho_u):
+    """A verified polish in ADMM's variables, the fixed point of the box-and-halfspace copy
+    (``polish_into_iterate`` in C): slacks = the point, scaled duals = (lam + G'eta) / rho,
+    scaled halfspace multipliers eta / rho; states from stage 2 (x_1 = x0 is data)."""
+    d = result.duals
+    for sets, V, lam, eta, r, slack, dual, nu, first in (
+            (prob.x_sets, result.x, d["x_box"], d["x_rows"], rho, ws.z, ws.y, ws.nu_x, 1),
+            (prob.u_sets, result.u, d["u_box"], d["u_rows"], rho_u, ws.w, ws.g, ws.nu_u, 0)):
+        total = lam + np.einsum("kpd,kp->kd", sets.G, eta) if sets.num_halfspaces else lam
+        slack[first:] = V[first:]
+        dual[first:] = total[first:] / r
+        if sets.num_halfspaces:
+            nu[first:] = eta[first:] / r
+
+
 class _PolishAtChecks:
     """The polish attempts of a solve (``polish_at_check`` in the C core).
 
@@ -404,8 +435,17 @@ def solve(prob, caches, settings, ws, polisher=None):
     polishing = polisher is not None and settings.polishing and x0_feasible
     at_check = _PolishAtChecks(prob, polisher, settings) if polishing else None
     polished = None
+    attempts = 0
+    if (polishing and settings.polish_stable > 0 and ws.verified_key is not None
+            and not prob.x_cones and not prob.u_cones):
+        # A warm step is polished before any iteration; not with cones, whose early
+        # guesses are rarely right (_PolishAtChecks).
+        attempts = 1
+        polished = _polish_warm_step(prob, caches[ws.rho_index], settings, ws, polisher)
+        if polished is not None:
+            status = SOLVED
     next_adapt = settings.adaptive_rho_interval
-    for it in range(1, settings.max_iter + 1):
+    for it in range(1, settings.max_iter + 1) if polished is None else ():
         cache = caches[ws.rho_index]
         rho, rho_u = cache.rho, cache.rho_u
         update_linear_cost(prob, ws, rho, rho_u)
@@ -487,7 +527,8 @@ def solve(prob, caches, settings, ws, polisher=None):
     return dict(status=status if x0_feasible else PRIMAL_INFEASIBLE, iterations=it,
                 primal_residual=pri, dual_residual=dua, rho=caches[ws.rho_index].rho,
                 rho_switches=switches, polished=polished,
-                polish_attempts=at_check.attempts if at_check else 0, x0_feasible=x0_feasible)
+                polish_attempts=attempts + (at_check.attempts if at_check else 0),
+                x0_feasible=x0_feasible)
 
 
 class Bound:
