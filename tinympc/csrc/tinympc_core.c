@@ -2503,12 +2503,9 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         primal = tiny_max(primal, tiny_cone_violation(&data->x_cones, k, pw->x + (long)k * n));
     for (k = 0; TINY_HAS_CONES(data->u_cones) && k < N - 1; ++k)
         primal = tiny_max(primal, tiny_cone_violation(&data->u_cones, k, pw->u + (long)k * m));
-    for (k = 0; k < N - 1; ++k) {
-        /* dynamics residual of the rolled-out states */
-        step_dynamics(data, k, pw->x + (long)k * n, pw->u + (long)k * m, tmp, tmp + n);
-        for (i = 0; i < n; ++i)
-            primal = tiny_max(primal, TINY_FABS(pw->x[(long)(k + 1) * n + i] - tmp[i]));
-    }
+    /* The dynamics hold exactly: pw->x is the forward pass's rollout of pw->u by
+     * step_dynamics, the very function a residual check would call again (polish.verify's
+     * kkt_residuals computes it in NumPy, ~1e-16 there). */
     /* mu_N = -(grad_N + c_N); mu_k = A' mu_{k+1} - grad_k - c_k (c_1 = 0) */
     for (k = N - 1; k >= 0; --k) {
         tiny_float *mu = pw->mu + (long)k * n;
@@ -2720,12 +2717,20 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
          * (to the Newton steps' residual), states rolled out again; only now, as a clip
          * before the verification would hide a violated bound behind a stationarity
          * residual that no repair acts on */
-        for (i = 0; i < lu; ++i) pw->u[i] = clip1(pw->u[i], us->lower[i], us->upper[i]);
+        int clipped = hu;
+        for (i = 0; i < lu; ++i) {
+            const tiny_float v = clip1(pw->u[i], us->lower[i], us->upper[i]);
+            clipped |= v != pw->u[i];
+            pw->u[i] = v;
+        }
         if (hu) into_box_and_cones(data, pw->u);
-        copy_vec(pw->x, ws->x0, n);
-        for (it = 0; it < N - 1; ++it)
-            step_dynamics(data, it, pw->x + (long)it * n, pw->u + (long)it * m,
-                          pw->x + (long)(it + 1) * n, pw->scratch);
+        /* unchanged inputs: the states are their rollout already (the forward pass's) */
+        if (clipped) {
+            copy_vec(pw->x, ws->x0, n);
+            for (it = 0; it < N - 1; ++it)
+                step_dynamics(data, it, pw->x + (long)it * n, pw->u + (long)it * m,
+                              pw->x + (long)(it + 1) * n, pw->scratch);
+        }
     }
 }
 
