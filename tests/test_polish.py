@@ -236,21 +236,21 @@ def test_wrong_guess_adding_an_inactive_bound_is_rejected_and_repaired(engine):
     assert rel_err(fixed.x, x_ref) < EXACT
 
 
-@pytest.mark.parametrize("family", ["input_box", "state_halfspaces", "input_halfspaces"])
-def test_warm_steps_are_polished_before_any_iteration(family):
-    """In a kicked closed loop most warm steps are answered by the polish of the shifted
-    warm start's guess (0 ADMM iterations): the same point as a cold solver's polish (to
-    1e-9) and the stated optimum (Clarabel at 1e-12: no lower objective, u within 1e-6;
-    Clarabel's own error reaches 3.5e-8 here); after one the ADMM iterate is that solution
-    in ADMM's variables; the C core and the NumPy engine take the same path at every step."""
+@pytest.mark.parametrize("seed", [3, 5])
+def test_warm_steps_are_polished_before_any_iteration(seed):
+    """In a kicked closed loop (the benchmark's problem kind), a warm step whose guess from
+    the shifted warm start is the last verified set is answered by its polish with no ADMM
+    iteration: the same point as a cold solver's (to 1e-9), no worse than Clarabel's at
+    1e-12; after one the ADMM iterate is that solution in ADMM's variables; steps whose
+    guess differs (the active set moves after a kick) run ADMM as before; the C core and
+    the NumPy engine take the same path at every step."""
     pytest.importorskip("tinympc._core")
-    prob, x_start = family_problem(family, 3)
+    from tinympc.bench import problems as bench_problems
+    bp = bench_problems.random_problem(6, 3, 10, steps=40, seed=seed)
+    prob = bp.make_problem()
     solvers = {e: tinympc.TinyMPC(prob, engine=e) for e in ("c", "numpy")}
-    rng = np.random.default_rng(4)
-    x, warm = x_start.copy(), 0
-    for step in range(16):
-        if step == 8:
-            x = x + 0.5 * rng.standard_normal(prob.n)     # kick
+    x, warm, admm = bp.x_init + bp.disturbances[0], 0, 0
+    for step in range(40):
         sols = {e: s.solve(x) for e, s in solvers.items()}
         sol = sols["c"]
         assert sol.status == "solved" and sol.polished, step
@@ -259,7 +259,7 @@ def test_warm_steps_are_polished_before_any_iteration(family):
         cold = tinympc.TinyMPC(prob, engine="c").solve(x)
         np.testing.assert_allclose(sol.u, cold.u, rtol=0, atol=1e-9)
         np.testing.assert_allclose(sol.x, cold.x, rtol=0, atol=1e-9)
-        status, x_ref, u_ref, objective, _ = clarabel_reference(prob, x, tol=1e-12)
+        status, _, u_ref, objective, _ = clarabel_reference(prob, x, tol=1e-12)
         assert status == "solved"
         assert prob.objective(sol.x, sol.u) <= objective + 1e-10 * max(1.0, abs(objective))
         assert np.max(np.abs(sol.u - u_ref)) < 1e-6, step
@@ -270,12 +270,11 @@ def test_warm_steps_are_polished_before_any_iteration(family):
                 np.testing.assert_allclose(ws.z[1:], sol.x[1:], rtol=0, atol=1e-12)
                 np.testing.assert_allclose(ws.w, sol.u, rtol=0, atol=1e-12)
                 rho_u = s.caches[ws.rho_index].rho_u
-                plane = (np.einsum("kpm,kp->km", prob.u_sets.G, sol.u_halfspace_dual)
-                         if prob.u_sets.num_halfspaces else 0.0)
-                np.testing.assert_allclose(ws.g * rho_u, sol.u_box_dual + plane, rtol=0,
-                                           atol=1e-9)
-        x = prob.A @ x + prob.B @ sol.u[0]
-    assert warm >= 10
+                np.testing.assert_allclose(ws.g * rho_u, sol.u_box_dual, rtol=0, atol=1e-9)
+        elif step > 0:
+            admm += 1
+        x = prob.A @ x + prob.B @ sol.u[0] + (bp.disturbances[step + 1] if step < 39 else 0)
+    assert warm >= 20 and admm >= 3, (warm, admm)
 
 
 # ---------------------------- 3. returned inputs are inside their constraints

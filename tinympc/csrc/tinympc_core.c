@@ -1356,9 +1356,22 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
 }
 
 /* A warm step (the last verified set exists, so ws holds the previous solve's iterate,
- * shifted) is polished before any ADMM iteration, on the guess from that warm start with
- * the repairs (numpy_engine._polish_warm_step). Returns 1 when the polish verified; the
- * ADMM iterate is then that solution in ADMM's variables (polish_into_iterate). */
+ * shifted) is polished before any ADMM iteration when the guess from that warm start is
+ * the last verified set (its factorisation is the kept one), without repairs: a guess that
+ * differs, or fails, is left to ADMM and the polish at its checks, as before (with the
+ * shifted set too and the repairs the medians were lower but the 99th percentiles up to
+ * 1.5x higher: the repairs' factorisations; numpy_engine._polish_warm_step). Returns 1
+ * when the polish verified; the ADMM iterate is then that solution in ADMM's variables
+ * (polish_into_iterate). */
+/* Whether the masks (pw->active, a fresh guess) are the last verified set. */
+static int polish_guess_is_verified(const tiny_polish_workspace *pw)
+{
+    long j;
+    for (j = 0; j < pw->active_len; ++j)
+        if (pw->active[j] != pw->verified[j]) return 0;
+    return 1;
+}
+
 static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                             tiny_info *info)
 {
@@ -1370,9 +1383,11 @@ static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny
     pst.delta = st->polish_delta;
     pst.tol = st->polish_tol;
     pst.refine_iter = st->polish_refine_iter;
-    pst.repairs = st->polish_repairs;
+    pst.repairs = 0;
+    tiny_polish_guess(data, ws, rho, pw);
+    if (!polish_guess_is_verified(pw)) return 0;
     ++info->polish_attempts;
-    tiny_polish(data, ws, rho, pw, &pst, 1, &pinfo);
+    tiny_polish(data, ws, rho, pw, &pst, 0, &pinfo);
     if (!polish_accept(data, ws, &pinfo, info)) return 0;
     polish_into_iterate(data, ws, rho);
     return 1;

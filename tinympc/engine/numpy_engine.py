@@ -279,18 +279,21 @@ def choose_rho(rho_values, index, pri, dua, pri_scale, dua_scale, tolerance):
 
 def _polish_warm_step(prob, cache, settings, ws, polisher):
     """The polish of a warm step (``polish_warm_step`` in the C core): a last verified set
-    exists, so ``ws`` holds the previous solve's iterate, shifted; the guess from it is
-    polished with the repairs before any ADMM iteration. Verified, it is the answer and
-    the ADMM iterate becomes that solution (:func:`polish_into_iterate`); else ``None``."""
+    exists, so ``ws`` holds the previous solve's iterate, shifted; when the guess from it
+    is that set, it is polished (without repairs) before any ADMM iteration. Verified, it
+    is the answer and the ADMM iterate becomes that solution (:func:`polish_into_iterate`).
+    Returns ``(attempts, result)``: ``result`` is ``None`` unless verified (ADMM then runs
+    as without it)."""
     from ..polish import guess_active_set
     act = guess_active_set(prob, ws, cache.rho, cache.rho_u)
+    if act.key != ws.verified_key:
+        return 0, None
     result = polisher.polish(ws, cache.rho, settings.polish_tol, settings.polish_refine_iter,
-                             polisher.repairs, act=act, rho_u=cache.rho_u)
+                             0, act=act, rho_u=cache.rho_u)
     if not result.verified:
-        return None
-    ws.verified_key = result.active.key
+        return 1, None
     polish_into_iterate(prob, ws, result, cache.rho, cache.rho_u)
-    return result
+    return 1, result
 
 
 def polish_into_iterate(prob, ws, result, rho, rho_u):
@@ -440,8 +443,8 @@ def solve(prob, caches, settings, ws, polisher=None):
             and not prob.x_cones and not prob.u_cones):
         # A warm step is polished before any iteration; not with cones, whose early
         # guesses are rarely right (_PolishAtChecks).
-        attempts = 1
-        polished = _polish_warm_step(prob, caches[ws.rho_index], settings, ws, polisher)
+        attempts, polished = _polish_warm_step(prob, caches[ws.rho_index], settings, ws,
+                                               polisher)
         if polished is not None:
             status = SOLVED
     next_adapt = settings.adaptive_rho_interval
