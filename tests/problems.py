@@ -84,3 +84,16 @@ def assert_caches_equal(got, ref, tol):
             x, y = getattr(a, name), getattr(b, name)
             assert x.shape == y.shape, name
             assert np.max(np.abs(x - y)) <= tol * max(1.0, np.max(np.abs(y))), name
+
+
+def stage2_row_problem():
+    """A double integrator (N = 8, |u| <= 1, Q = diag(400, 1)) whose only halfspace row is
+    x_2,2 <= 0.5 at stage 2: every other stage holds an unused zero row (G = 0, h = inf)."""
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.0], [0.1]])
+    N = 8
+    G, h = np.zeros((N, 1, 2)), np.full((N, 1), np.inf)
+    G[1, 0] = [0.0, 1.0]
+    h[1, 0] = 0.5
+    return tinympc.MPCProblem(A, B, np.diag([400.0, 1.0]), np.eye(1), N, u_min=-1.0,
+                              u_max=1.0, x_halfspaces=(G, h))

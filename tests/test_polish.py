@@ -12,7 +12,7 @@ import pytest
 import tinympc
 from tinympc.polish import ActiveSet
 from problems import (clarabel_reference, feasible_x0, random_problem, random_psd, random_system,
-                      rel_err)
+                      rel_err, stage2_row_problem)
 
 EXACT = 1e-8          # polished vs Clarabel at 1e-12 (x, u and duals)
 INSIDE = 1e-9         # returned inputs vs their constraints
@@ -110,14 +110,7 @@ def test_polished_with_unused_halfspace_rows(engine):
     """Stages without a halfspace row hold a zero row (G = 0, h = inf): the polish's penalty
     of such a row is 0, not sigma / 0 (whose NaN made every NumPy polish of this layout
     fail, and, with the inputs' recovered multipliers, once passed as verified)."""
-    A = np.array([[1.0, 0.1], [0.0, 1.0]])
-    B = np.array([[0.0], [0.1]])
-    N = 8
-    G, h = np.zeros((N, 1, 2)), np.full((N, 1), np.inf)
-    G[1, 0] = [0.0, 1.0]
-    h[1, 0] = 0.5
-    prob = tinympc.MPCProblem(A, B, np.diag([400.0, 1.0]), np.eye(1), N, u_min=-1.0,
-                              u_max=1.0, x_halfspaces=(G, h))
+    prob = stage2_row_problem()
     x0 = np.array([-1.0, 0.45])           # x_2,2 = 0.45 + 0.1 u_1 <= 0.5 holds u_1 at 0.5
     status, x_ref, u_ref, _, ref = clarabel_reference(prob, x0, tol=1e-12)
     row_dual = float(np.asarray(ref.z)[0])          # to_qp keeps the one finite row

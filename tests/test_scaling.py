@@ -9,7 +9,8 @@ import tinympc
 from tinympc.errors import SettingsError
 from tinympc.scaling import Scaling
 
-from problems import clarabel_reference, feasible_x0, random_problem, random_system
+from problems import (clarabel_reference, feasible_x0, random_problem, random_system,
+                      stage2_row_problem)
 
 TIGHT = dict(eps_abs=1e-7, eps_rel=1e-7, max_iter=20000)
 DUALS = ("dynamics_dual", "x_box_dual", "u_box_dual", "x_halfspace_dual", "u_halfspace_dual")
@@ -200,14 +201,7 @@ def test_x0_is_checked_in_the_stated_units(engine):
     tolerance grows with the scaled |x0|; the stated problem's check (stated units) still
     decides: a first transition that misses a stage-2 row by 5e-3 (stated tolerance 2e-3,
     scaled one 2.1e-2) is primal infeasible, with its reason, as without scaling."""
-    A = np.array([[1.0, 0.1], [0.0, 1.0]])
-    B = np.array([[0.0], [0.1]])
-    N = 8
-    G, h = np.zeros((N, 1, 2)), np.full((N, 1), np.inf)
-    G[1, 0] = [0.0, 1.0]
-    h[1, 0] = 0.5
-    prob = tinympc.MPCProblem(A, B, np.diag([400.0, 1.0]), np.eye(1), N, u_min=-1.0,
-                              u_max=1.0, x_halfspaces=(G, h))
+    prob = stage2_row_problem()
     x0 = np.array([1.0, 0.605])            # x_2,2 >= 0.605 - 0.1 = 0.505 > 0.5
     for scaling in ("none", "cost"):
         solver = tinympc.TinyMPC(prob, engine=engine, scaling=scaling)

@@ -90,6 +90,20 @@ static const float F[NX] = {@F@};
 static const float X0[NX] = {@X0@};
 static const float KICK[STEPS * NX] = {@KICKS@};
 
+/* "<tag> <hex of each float>" (bit patterns: exact, no printf with float support) */
+static void put_hex(const char *tag, const float *v, int len)
+{
+    int i;
+    platform_puts(tag);
+    for (i = 0; i < len; ++i) {
+        uint32_t bits;
+        memcpy(&bits, &v[i], sizeof bits);
+        platform_puts(" ");
+        platform_put_hex32(bits);
+    }
+    platform_puts("\n");
+}
+
 int main(void)
 {
     float x[NX], xn[NX], u[NU];
@@ -98,14 +112,7 @@ int main(void)
     memcpy(x, X0, sizeof x);
     for (t = 0; t < STEPS; ++t) {
         uint64_t t0, t1;
-        platform_puts("X");
-        for (i = 0; i < NX; ++i) {
-            uint32_t bits;
-            memcpy(&bits, &x[i], sizeof bits);
-            platform_puts(" ");
-            platform_put_hex32(bits);
-        }
-        platform_puts("\n");
+        put_hex("X", x, NX);
         t0 = platform_ticks();
         if (bench_solve(x, u, &iters, &status, &polished) != 0) {
             platform_puts("ERROR solve\n");
@@ -122,14 +129,8 @@ int main(void)
         platform_put_u32((uint32_t)(t1 - t0));
         platform_puts(" ");
         platform_put_i32(polished);
-        platform_puts("\nU");
-        for (i = 0; i < NU; ++i) {
-            uint32_t bits;
-            memcpy(&bits, &u[i], sizeof bits);
-            platform_puts(" ");
-            platform_put_hex32(bits);
-        }
         platform_puts("\n");
+        put_hex("U", u, NU);
         for (i = 0; i < NX; ++i) {
             float s = F[i] + KICK[t * NX + i];
             for (j = 0; j < NX; ++j) s += A[i * NX + j] * x[j];
