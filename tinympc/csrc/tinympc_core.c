@@ -1355,14 +1355,6 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     return polish_accept(data, ws, &pinfo, info);
 }
 
-/* A warm step (the last verified set exists, so ws holds the previous solve's iterate,
- * shifted) is polished before any ADMM iteration when the guess from that warm start is
- * the last verified set (its factorisation is the kept one), without repairs: a guess that
- * differs, or fails, is left to ADMM and the polish at its checks, as before (with the
- * shifted set too and the repairs the medians were lower but the 99th percentiles up to
- * 1.5x higher: the repairs' factorisations; numpy_engine._polish_warm_step). Returns 1
- * when the polish verified; the ADMM iterate is then that solution in ADMM's variables
- * (polish_into_iterate). */
 /* Whether the masks (pw->active, a fresh guess) are the last verified set. */
 static int polish_guess_is_verified(const tiny_polish_workspace *pw)
 {
@@ -1372,6 +1364,14 @@ static int polish_guess_is_verified(const tiny_polish_workspace *pw)
     return 1;
 }
 
+/* A warm step (the last verified set exists, so ws holds the previous solve's iterate,
+ * shifted) is polished before any ADMM iteration when the guess from that warm start is
+ * the last verified set (its factorisation is the kept one), without repairs: a guess that
+ * differs, or fails, is left to ADMM and the polish at its checks, as before (with the
+ * shifted set too and the repairs the medians were lower but the 99th percentiles up to
+ * 1.5x higher: the repairs' factorisations; numpy_engine._polish_warm_step). Returns 1
+ * when the polish verified; the ADMM iterate is then that solution in ADMM's variables
+ * (polish_into_iterate). */
 static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                             tiny_info *info)
 {
