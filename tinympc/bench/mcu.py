@@ -231,10 +231,19 @@ def _measure(folder, sources, warn=None, extra_cflags="", timeout=600.0):
 
 def u0_error(problem, res):
     """The largest |u_0 - u_0*| over the loop's steps: each step's first input against the
-    stated problem's optimum (float64, eps 1e-9) from the state the program passed."""
+    stated problem's optimum from the state the program passed (the Python solver in
+    float64 at eps 1e-9, a verified polish: the KKT conditions hold to 1e-9; the host
+    benchmark checks that solver against Clarabel at 1e-12). ``nan`` if a reference solve
+    did not verify."""
     from .. import TinyMPC
     ref = TinyMPC(problem, eps_abs=1e-9, eps_rel=1e-9, max_iter=20000)
-    return max(float(np.max(np.abs(ref.solve(x).u[0] - u))) for x, u in zip(res["x"], res["u"]))
+    worst = 0.0
+    for x, u in zip(res["x"], res["u"]):
+        sol = ref.solve(x)
+        if not sol.polished:
+            return float("nan")
+        worst = max(worst, float(np.max(np.abs(sol.u[0] - u))))
+    return worst
 
 
 def _summary(res, base):
@@ -470,7 +479,10 @@ def format_table(rows):
                  "adds the .data image (initial values, stored in flash too); 'solver' columns subtract the same harness without a "
                  "solver. Instructions per MPC step on QEMU mps2-an386 (-icount shift=0), "
                  "step 1 is a cold start; 'unsolved': steps not solved to tolerance (OSQP: "
-                 "max_iter or inaccurate); 'fits STM32F405': flash + .data <= 1 MB and RAM <= "
+                 "max_iter or inaccurate); 'polished': steps answered by a verified polish; "
+                 "'u0 err': the largest |u_0 - u_0*| over the steps, u_0* the stated "
+                 "problem's optimum from the state the program passed (float64, a verified "
+                 "polish at eps 1e-9); 'fits STM32F405': flash + .data <= 1 MB and RAM <= "
                  "128 kB (the Crazyflie's MCU). (*) built without -Werror -pedantic (OSQP's "
                  "sources warn).")
     lines += [""] + targets_summary(rows)
