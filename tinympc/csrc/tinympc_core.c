@@ -1244,6 +1244,18 @@ static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, t
 static void polish_guess_sets(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                               tiny_polish_workspace *pw);
 
+/* The polish's settings of a solve (tiny_settings' polish_* fields). */
+static tiny_polish_settings polish_settings(const tiny_settings *st)
+{
+    tiny_polish_settings pst;
+    pst.sigma = st->polish_sigma;
+    pst.delta = st->polish_delta;
+    pst.tol = st->polish_tol;
+    pst.refine_iter = st->polish_refine_iter;
+    pst.repairs = st->polish_repairs;
+    return pst;
+}
+
 /* A verified polish is the solve's answer: its masks become the last verified set, its
  * point ws->x, ws->u, its residuals the info's. Returns pinfo->verified. */
 static int polish_accept(const tiny_data *data, tiny_workspace *ws,
@@ -1341,11 +1353,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
         || !(converged || kept || (st->polish_stable > 0 && ps->stable >= st->polish_stable)))
         return 0;
     ps->tried = cone_free ? 2 : 1;
-    pst.sigma = st->polish_sigma;
-    pst.delta = st->polish_delta;
-    pst.tol = st->polish_tol;
-    pst.refine_iter = st->polish_refine_iter;
-    pst.repairs = st->polish_repairs;
+    pst = polish_settings(st);
     if (cone_free) {
         if (pst.refine_iter > TINY_POLISH_EARLY_REFINE) pst.refine_iter = TINY_POLISH_EARLY_REFINE;
         pst.repairs = 0;
@@ -1379,10 +1387,7 @@ static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny
     const tiny_float rho = data->caches[ws->rho_index].rho;
     tiny_polish_settings pst;
     tiny_polish_info pinfo;
-    pst.sigma = st->polish_sigma;
-    pst.delta = st->polish_delta;
-    pst.tol = st->polish_tol;
-    pst.refine_iter = st->polish_refine_iter;
+    pst = polish_settings(st);
     pst.repairs = 0;
     tiny_polish_guess(data, ws, rho, pw);
     if (!polish_guess_is_verified(pw)) return 0;
