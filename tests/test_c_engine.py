@@ -588,15 +588,29 @@ def test_polish_arrays_come_from_the_cores_one_description():
     prob = random_problem(2, n=4, m=3, N=6, halfspaces=(2, 1))
     layout = _core.polish_layout(4, 3, 6, 2, 1)
     ws = Workspace(prob)
-    assert ws.polish.fields == tuple(name for name, _ in layout)
-    for name, count in layout:
+    assert ws.polish.fields == tuple(name for name, _, _ in layout)
+    for name, count, ctype in layout:
         assert getattr(ws.polish, name).size == count, name
+        assert getattr(ws.polish, name).dtype == (np.uint8 if ctype == "tiny_mask"
+                                                  else np.float64), name
     assert ws.polish.lam_x.shape == (6, 4) and ws.polish.eta_u.shape == (5, 1)
-    bad = PolishArrays(prob, [(k, c + 1 if k == "scratch" else c) for k, c in layout])
+    # the masks are one byte each (tiny_mask), the rest tiny_float
+    types = {name: ctype for name, _, ctype in layout}
+    assert {k for k, t in types.items() if t == "tiny_mask"} == {"active", "active_prev",
+                                                                "guess", "verified"}
+    assert ws.polish.x_upper.dtype == np.uint8 and ws.polish.u_cones.base is ws.polish.active
+    bad = PolishArrays(prob, [(k, c + 1 if k == "scratch" else c, t) for k, c, t in layout])
     solver = TinyMPC(prob, engine="c")
     solver.workspace.polish = bad
-    count = dict(layout)["scratch"]
+    count = {k: c for k, c, _ in layout}["scratch"]
     with pytest.raises(ValueError, match=f"^scratch: has {count + 1} numbers, expected {count}"):
+        c_engine.bind(solver.problem, solver.caches, solver.workspace)
+    # a mask of the wrong type is refused with its name
+    wrong = PolishArrays(prob, layout)
+    wrong.guess = wrong.guess.astype(np.float64)
+    solver = TinyMPC(prob, engine="c")
+    solver.workspace.polish = wrong
+    with pytest.raises(ValueError, match="^guess: need uint8 data"):
         c_engine.bind(solver.problem, solver.caches, solver.workspace)
 
 

@@ -498,8 +498,10 @@ def test_generated_workspace_matches_the_cores_layout(tmp_path):
             values = re.search(rf"tiny_float ws_{name}\[\] = \{{([^}}]*)\}}", text)
             assert values and len(values.group(1).split(",")) == count, name
         assert getattr(solver.workspace, name).size == count, name
-    for name, count in _core.polish_layout(problem.n, problem.m, problem.N, px, pu):
-        assert re.search(rf"tiny_float pw_{name}\[{max(1, count)}\]", text), name
+    for name, count, ctype in _core.polish_layout(problem.n, problem.m, problem.N, px, pu):
+        assert ctype == ("tiny_mask" if name in ("active", "active_prev", "guess", "verified")
+                         else "tiny_float"), name
+        assert re.search(rf"static {ctype} pw_{name}\[{max(1, count)}\]", text), name
 
 
 def test_generated_settings_set_every_field_the_core_has(tmp_path):

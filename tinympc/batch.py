@@ -267,8 +267,9 @@ class _Warm:
             arrays["state"][:, 0] = solver._rho_home
             # the polish's last verified set: the core's masks (none yet), the NumPy
             # engine's keys
-            arrays["verified"] = (None if ws.polish is None
-                                  else np.zeros((K, ws.polish.verified.size)))
+            verified = None if ws.polish is None else ws.polish.verified
+            arrays["verified"] = (None if verified is None
+                                  else np.zeros((K, verified.size), verified.dtype))
             arrays["verified_key"] = np.full(K, None, dtype=object)
         self.__dict__.update(arrays)
 

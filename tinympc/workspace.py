@@ -71,7 +71,7 @@ class Workspace:
         # forget the polish's last verified active set (both engines' records)
         self.verified_key = None
         if self.polish is not None:
-            self.polish.verified[-1] = 0.0
+            self.polish.verified[-1] = 0
 
     def shift(self):
         """Receding-horizon warm start: move every stage one step earlier, repeat the last."""
@@ -106,12 +106,18 @@ def _polish_layout(problem):
                                problem.u_sets.num_halfspaces)
 
 
+#: The NumPy dtype of each C type of the polishing arrays (``tinympc._core.polish_layout``).
+POLISH_DTYPES = {"tiny_float": np.float64, "tiny_mask": np.uint8}
+
+
 class PolishArrays:
     """The arrays of the compiled polish (``tiny_polish_workspace``), allocated from the
     core's own description of them (``tinympc._core.polish_layout``, the list
     ``TINY_POLISH_ARRAYS`` of tinympc_core.h, whose comment says what each holds).
 
-    ``fields`` is their order across the binding. Python reads the stage-shaped views
+    ``fields`` is their order across the binding; each is a float64 array (``tiny_float``)
+    or, for the masks ``active, active_prev, guess, verified``, a uint8 one (``tiny_mask``,
+    :data:`POLISH_DTYPES`). Python reads the stage-shaped views
     ``lam_x, lam_u, eta_x, eta_u, cone_x, cone_u, x, u, mu`` (the polished point and its
     duals) and the masks ``x_upper, x_lower, x_rows, u_upper, u_lower, u_rows`` and the
     cones' states ``x_cones, u_cones`` (at each cone's axis component; views into ``active``).
@@ -121,9 +127,9 @@ class PolishArrays:
         N, n, m = problem.N, problem.n, problem.m
         px, pu = problem.x_sets.num_halfspaces, problem.u_sets.num_halfspaces
         self.px, self.pu = px, pu
-        self.fields = tuple(name for name, _ in layout)
-        for name, count in layout:
-            setattr(self, name, np.zeros(count))
+        self.fields = tuple(entry[0] for entry in layout)
+        for name, count, ctype in layout:
+            setattr(self, name, np.zeros(count, POLISH_DTYPES[ctype]))
         shapes = dict(lam_x=(N, n), lam_u=(N - 1, m), eta_x=(N, px), eta_u=(N - 1, pu),
                       x=(N, n), u=(N - 1, m), mu=(N, n), cone_x=(N, n), cone_u=(N - 1, m))
         for name, shape in shapes.items():

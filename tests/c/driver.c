@@ -52,6 +52,19 @@ static double *unwritten(long len)
     return a;
 }
 
+/* The same for a mask (tiny_mask): filled with 0xA5, neither 0/1 nor a cone's state. */
+static tiny_mask *unwritten_mask(long len)
+{
+    tiny_mask *a = malloc((size_t)(len > 0 ? len : 1));
+    if (!a) exit(3);
+    memset(a, 0xA5, (size_t)(len > 0 ? len : 1));
+    return a;
+}
+
+/* A polishing array of its type, unwritten. */
+#define unwritten_tiny_float unwritten
+#define unwritten_tiny_mask unwritten_mask
+
 static double now(void *ctx)
 {
     struct timespec ts;
@@ -144,7 +157,7 @@ int main(int argc, char **argv)
     ws.polish = NULL;
     if ((int)next()) {
         static tiny_polish_workspace pw;
-#define DRIVER_POLISH_ALLOC(name, count) pw.name = unwritten(count);
+#define DRIVER_POLISH_ALLOC(name, type, count) pw.name = unwritten_##type(count);
         TINY_POLISH_ARRAYS(DRIVER_POLISH_ALLOC)
         tiny_polish_bind_masks(&pw, n, m, N, px, pu);
         /* no last verified set (the documented initial state, as after tiny_reset): the

@@ -433,11 +433,11 @@ def _polish_workspace(prob, px, pu, keep_p):
     layout = _core.polish_layout(prob.n, prob.m, prob.N, px, pu)
     out = ["/* Polishing arrays (TINY_POLISH_ARRAYS of tinympc_core.h). */"]
     fields = []
-    for name, count in layout:
+    for name, count, ctype in layout:
         if name == "P" and not keep_p:
             fields.append(".P = NULL")
             continue
-        out.append(f"static tiny_float pw_{name}[{max(1, count)}];")
+        out.append(f"static {ctype} pw_{name}[{max(1, count)}];")
         fields.append(f".{name} = pw_{name}")
     rows = ",\n    ".join(", ".join(fields[i:i + 6]) for i in range(0, len(fields), 6))
     out.append(f"static tiny_polish_workspace ws_polish = {{\n    {rows},\n"

@@ -33,7 +33,7 @@
 #define NUM_CACHE (0 TINY_CACHE_ARRAYS(ONE_FIELD))
 #define WS_ONE(name, count) +1
 #define NUM_WS (0 TINY_WORKSPACE_ARRAYS(WS_ONE))
-#define POLISH_ONE(name, count) +1
+#define POLISH_ONE(name, type, count) +1
 #define NUM_POLISH (0 TINY_POLISH_ARRAYS(POLISH_ONE))
 #define NUM_CONES 3   /* index, offset, coef (tiny_cones) */
 #define NUM_BUFFERS (NUM_MODEL + 2 * NUM_SETS + 2 * NUM_CONES + NUM_CACHE + NUM_WS + NUM_POLISH)
@@ -79,14 +79,27 @@ static void log_line(void *ctx, int it, double pri, double eps_pri, double dua, 
                       eps_pri, dua, eps_dua, rho);
 }
 
-/* Take a C-contiguous view of obj with exactly `count` items of type code `code` ('d':
- * float64, 'i': C int) and item size `size`. */
+/* The buffer kinds the binding takes: 'd' float64 (tiny_float), 'i' int32 (C int), 'B'
+ * uint8 (tiny_mask); their item sizes and NumPy names. */
+static Py_ssize_t kind_size(char kind)
+{
+    return kind == 'd' ? (Py_ssize_t)sizeof(double)
+                       : kind == 'i' ? (Py_ssize_t)sizeof(int) : (Py_ssize_t)sizeof(tiny_mask);
+}
+
+static const char *kind_name(char kind)
+{
+    return kind == 'd' ? "float64" : kind == 'i' ? "int32" : "uint8";
+}
+
+/* Take a C-contiguous view of obj with exactly `count` items of kind `code` (kind_size). */
 static void *take_typed(CoreObject *self, PyObject *obj, Py_ssize_t count, int writable,
-                        const char *what, char code, Py_ssize_t size)
+                        const char *what, char code)
 {
     Py_buffer *view = &self->views[self->num_views];
     int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    const char *type = code == 'd' ? "float64" : "int32";
+    const char *type = kind_name(code);
+    const Py_ssize_t size = kind_size(code);
     const char *fmt;
     if (PyObject_GetBuffer(obj, view, flags) != 0) {
         PyErr_Format(PyExc_ValueError, "%s: need a C-contiguous%s %s array", what,
@@ -112,8 +125,7 @@ static void *take_typed(CoreObject *self, PyObject *obj, Py_ssize_t count, int w
 static double *take(CoreObject *self, PyObject *obj, Py_ssize_t count, int writable,
                     const char *what)
 {
-    return (double *)take_typed(self, obj, count, writable, what, 'd',
-                                (Py_ssize_t)sizeof(double));
+    return (double *)take_typed(self, obj, count, writable, what, 'd');
 }
 
 /* The cones of one side from None or (index, offset, coef) (tinympc.sets.ConeSets):
@@ -139,10 +151,10 @@ static int take_cones(CoreObject *self, PyObject *obj, tiny_cones *cones, int st
         PyErr_Format(PyExc_ValueError, "%s: offset needs at least 2 entries", what);
         return -1;
     }
-    if (!(cones->offset = take_typed(self, it[1], nc + 1, 0, "offset", 'i', sizeof(int))))
+    if (!(cones->offset = take_typed(self, it[1], nc + 1, 0, "offset", 'i')))
         return -1;
     total = cones->offset[nc];
-    if (!(cones->index = take_typed(self, it[0], total, 0, "index", 'i', sizeof(int))))
+    if (!(cones->index = take_typed(self, it[0], total, 0, "index", 'i')))
         return -1;
     if (!(cones->coef = take(self, it[2], (Py_ssize_t)stages * nc, 0, "coef"))) return -1;
     for (j = 0; j < nc; ++j) {
@@ -691,10 +703,11 @@ static PyObject *Core_support_bound(CoreObject *self, PyObject *args)
     return PyFloat_FromDouble(out);
 }
 
-#define POLISH_NAME(name, count) #name,
-#define POLISH_COUNT(name, count) (Py_ssize_t)(count),
-#define POLISH_PTR(name, count) &pw->name,
+#define POLISH_NAME(name, type, count) #name,
+#define POLISH_TYPE(name, type, count) #type,
+#define POLISH_COUNT(name, type, count) (Py_ssize_t)(count),
 static const char *polish_names[NUM_POLISH] = {TINY_POLISH_ARRAYS(POLISH_NAME)};
+static const char *polish_types[NUM_POLISH] = {TINY_POLISH_ARRAYS(POLISH_TYPE)};
 
 /* The counts of TINY_POLISH_ARRAYS for the dimensions (n, m, N, px, pu). */
 static void polish_counts(int n, int m, int N, int px, int pu, Py_ssize_t out[NUM_POLISH])
@@ -704,16 +717,40 @@ static void polish_counts(int n, int m, int N, int px, int pu, Py_ssize_t out[NU
     for (i = 0; i < NUM_POLISH; ++i) out[i] = counts[i];
 }
 
-/* polish_layout(n, m, N, px, pu) -> ((name, count), ...): TINY_POLISH_ARRAYS, the one
- * description of the polishing arrays (tinympc.workspace.PolishArrays allocates from it). */
+/* polish_layout(n, m, N, px, pu) -> ((name, count, C type), ...): TINY_POLISH_ARRAYS, the
+ * one description of the polishing arrays (tinympc.workspace.PolishArrays allocates from
+ * it; the type is "tiny_float" or "tiny_mask"). */
 static PyObject *polish_layout(PyObject *mod, PyObject *args)
 {
-    int n, m, N, px, pu;
+    int n, m, N, px, pu, i;
     Py_ssize_t counts[NUM_POLISH];
+    PyObject *out;
     (void)mod;
     if (!PyArg_ParseTuple(args, "iiiii", &n, &m, &N, &px, &pu)) return NULL;
     polish_counts(n, m, N, px, pu, counts);
-    return layout_tuple(polish_names, counts, NUM_POLISH);
+    if (!(out = PyTuple_New(NUM_POLISH))) return NULL;
+    for (i = 0; i < NUM_POLISH; ++i) {
+        PyObject *item = Py_BuildValue("(sns)", polish_names[i], counts[i], polish_types[i]);
+        if (item == NULL) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(out, i, item);
+    }
+    return out;
+}
+
+/* Bind polishing array `name` of `count` items of `size` bytes (tiny_float or tiny_mask)
+ * from obj into *out; P may be None (NULL). */
+static int take_polish(CoreObject *self, PyObject *obj, Py_ssize_t count, const char *name,
+                       size_t size, void **out)
+{
+    if (obj == Py_None && strcmp(name, "P") == 0) {
+        *out = NULL;
+        return 0;
+    }
+    *out = take_typed(self, obj, count, 1, name, size == sizeof(tiny_mask) ? 'B' : 'd');
+    return *out != NULL ? 0 : -1;
 }
 
 /* bind_polish(arrays): the polishing arrays in the order of TINY_POLISH_ARRAYS, bound for
@@ -724,9 +761,9 @@ static PyObject *Core_bind_polish(CoreObject *self, PyObject *args)
     PyObject *arrays, *it[NUM_POLISH];
     tiny_polish_workspace *pw = &self->pw;
     const int n = self->data.model.n, m = self->data.model.m, N = self->data.model.N;
-    tiny_float **ptrs[NUM_POLISH] = {TINY_POLISH_ARRAYS(POLISH_PTR)};
     Py_ssize_t lens[NUM_POLISH];
-    int i;
+    void *slot;
+    int i = 0;
     if (self->caches == NULL || self->polish_bound) {
         PyErr_SetString(PyExc_RuntimeError, "Core is not initialised, or polish already bound");
         return NULL;
@@ -734,13 +771,12 @@ static PyObject *Core_bind_polish(CoreObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "O", &arrays)) return NULL;
     if (fetch_seq(arrays, NUM_POLISH, it, "polish arrays") != 0) return NULL;
     polish_counts(n, m, N, self->px, self->pu, lens);
-    for (i = 0; i < NUM_POLISH; ++i) {
-        if (it[i] == Py_None && strcmp(polish_names[i], "P") == 0) {
-            *ptrs[i] = NULL;
-            continue;
-        }
-        if (!(*ptrs[i] = take(self, it[i], lens[i], 1, polish_names[i]))) return NULL;
-    }
+#define POLISH_TAKE(name, type, count) \
+    if (take_polish(self, it[i], lens[i], #name, sizeof(type), &slot) != 0) return NULL; \
+    pw->name = (type *)slot; \
+    ++i;
+    TINY_POLISH_ARRAYS(POLISH_TAKE)
+#undef POLISH_TAKE
     tiny_polish_bind_masks(pw, n, m, N, self->px, self->pu);
     self->polish_bound = 1;
     Py_RETURN_NONE;
@@ -770,11 +806,11 @@ static PyObject *Core_polish(CoreObject *self, PyObject *args)
 
 /* ---- batches: many solves in one call, the GIL released (tinympc/batch.py) ---------- */
 
-/* A float64 ('d') or int32 ('i') C-contiguous buffer of exactly `count` items. */
+/* A C-contiguous buffer of exactly `count` items of kind `kind` (kind_size). */
 static int batch_view(PyObject *obj, Py_buffer *view, Py_ssize_t count, char kind, int writable,
                       const char *what)
 {
-    const Py_ssize_t size = kind == 'd' ? (Py_ssize_t)sizeof(double) : (Py_ssize_t)sizeof(int);
+    const Py_ssize_t size = kind_size(kind);
     int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
     const char *f;
     if (PyObject_GetBuffer(obj, view, flags) != 0) {
@@ -786,7 +822,7 @@ static int batch_view(PyObject *obj, Py_buffer *view, Py_ssize_t count, char kin
     if (*f == '<' || *f == '=' || *f == '@') ++f;
     if (view->itemsize != size || f[0] != kind || f[1] != '\0' || view->len != count * size) {
         PyErr_Format(PyExc_ValueError, "%s: need %zd %s numbers", what, count,
-                     kind == 'd' ? "float64" : "int32");
+                     kind_name(kind));
         PyBuffer_Release(view);
         return -1;
     }
@@ -820,7 +856,7 @@ typedef struct {
     int *ints;
     double *warm[NUM_WARM];            /* per-state warm arrays (NULL: cold starts) */
     int *warm_ints;                    /* per state: rho_index, has_solution */
-    double *verified;                  /* per state: the polish's last verified set (NULL:
+    tiny_mask *verified;               /* per state: the polish's last verified set (NULL:
                                           without polishing) */
     int home, polish, shift;
 } batch_job;
@@ -850,7 +886,7 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
         self->ws.polish = job->polish ? &self->pw : NULL;
         if (job->warm_ints) {
             for (j = 0; j < NUM_WARM; ++j) copy_row(*wptr[j], job->warm[j] + i * wlen[j], wlen[j]);
-            if (job->verified) copy_row(self->pw.verified, job->verified + i * vlen, vlen);
+            if (job->verified) memcpy(self->pw.verified, job->verified + i * vlen, (size_t)vlen);
             self->ws.rho_index = job->warm_ints[2 * i];
             if (job->shift && job->warm_ints[2 * i + 1]) tiny_shift(&self->data, &self->ws);
         } else {
@@ -876,7 +912,7 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
         job->reals[2 * i + 1] = info.dual_residual;
         if (job->warm_ints) {
             for (j = 0; j < NUM_WARM; ++j) copy_row(job->warm[j] + i * wlen[j], *wptr[j], wlen[j]);
-            if (job->verified) copy_row(job->verified + i * vlen, self->pw.verified, vlen);
+            if (job->verified) memcpy(job->verified + i * vlen, self->pw.verified, (size_t)vlen);
             job->warm_ints[2 * i] = self->ws.rho_index;
             job->warm_ints[2 * i + 1] = 1;
         }
@@ -954,7 +990,7 @@ static PyObject *Core_solve_batch(CoreObject *self, PyObject *args)
             }
             VIEW(items[NUM_WARM], 2 * k, 'i', 1, warm_names[NUM_WARM], job.warm_ints)
             if (polish) {
-                VIEW(items[NUM_WARM + 1], k * (self->pw.active_len + 1), 'd', 1,
+                VIEW(items[NUM_WARM + 1], k * (self->pw.active_len + 1), 'B', 1,
                      "warm verified set", job.verified)
             }
             for (j = 0; j < k; ++j) {
@@ -1118,8 +1154,8 @@ static PyMethodDef module_methods[] = {
      "riccati_caches((n, m, N), model, rhos_x, rhos_u, tol, K, C1, Pf, P) -> (k_conv, ...): the "
      "Riccati caches of every rho pair (tiny_riccati_cache of tinympc_core.h) into K, C1, Pf."},
     {"polish_layout", polish_layout, METH_VARARGS,
-     "polish_layout(n, m, N, px, pu) -> ((name, count), ...): the polishing arrays "
-     "(TINY_POLISH_ARRAYS of tinympc_core.h)."},
+     "polish_layout(n, m, N, px, pu) -> ((name, count, C type), ...): the "
+     "polishing arrays (TINY_POLISH_ARRAYS of tinympc_core.h; tiny_float or tiny_mask)."},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef coremodule = {

@@ -60,6 +60,12 @@ static void zero_vec(tiny_float *dst, int len)
     for (i = 0; i < len; ++i) dst[i] = 0;
 }
 
+static void zero_mask(tiny_mask *dst, long len)
+{
+    long i;
+    for (i = 0; i < len; ++i) dst[i] = 0;
+}
+
 static void scale_vec(tiny_float *dst, tiny_float s, int len)
 {
     int i;
@@ -1328,8 +1334,8 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     if (cone_free) {
         if (st->polish_stable <= 0 || ++ps->held % TINY_POLISH_CONE_FREE_EVERY != 0) return 0;
         polish_guess_sets(data, ws, rho, pw);
-        zero_vec(pw->x_cones, (long)N * n);
-        zero_vec(pw->u_cones, (long)(N - 1) * m);
+        zero_mask(pw->x_cones, (long)N * n);
+        zero_mask(pw->u_cones, (long)(N - 1) * m);
     } else {
         tiny_polish_guess(data, ws, rho, pw);
     }
@@ -1625,7 +1631,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
  * the proximal method of multipliers, verify the stated problem's KKT
  * conditions, repair the guess. */
 
-static int is_on(tiny_float v) { return v != 0; }
+static int is_on(tiny_mask v) { return v != 0; }
 
 static tiny_float amax(const tiny_float *a, long len)
 {
@@ -1646,7 +1652,8 @@ static tiny_float amax(const tiny_float *a, long len)
 typedef struct {
     const tiny_cones *cones;
     int first;
-    tiny_float *state, *term, *lin;
+    tiny_mask *state;
+    tiny_float *term, *lin;
 } cone_side;
 
 static cone_side cone_side_of(const tiny_data *data, const tiny_polish_workspace *pw,
@@ -1687,7 +1694,7 @@ static int cone_guess_side(const cone_side *cs, const tiny_float *Zc, const tiny
     const int *idx;
     tiny_float c, s, lam, t;
     int k, j, i, q, found = 0;
-    if (write) zero_vec(cs->state, cones->stages * d);
+    if (write) zero_mask(cs->state, cones->stages * d);
     for (k = cs->first; k < cones->stages; ++k) {
         const long o = (long)k * d;
         for (j = 0; j < cones->num_cones; ++j) {
@@ -1930,7 +1937,7 @@ static int cone_repair_side(const cone_side *cs, const tiny_float *V, tiny_float
             }
             if (st == 0 && s - c * V[o + idx[q]] > ptol) now = TINY_CONE_SURFACE;
             changed |= now != st;
-            cs->state[o + idx[q]] = (tiny_float)now;
+            cs->state[o + idx[q]] = (tiny_mask)now;
         }
     }
     return changed;
@@ -2003,8 +2010,8 @@ void tiny_polish_twins(const tiny_data *data, tiny_polish_workspace *pw)
 
 static void polish_guess_block(const tiny_sets *s, const tiny_float *slack, const tiny_float *dual,
                                const tiny_float *nu, tiny_float rho, int first,
-                               const tiny_float *twin, tiny_float *upper, tiny_float *lower,
-                               tiny_float *rows)
+                               const tiny_float *twin, tiny_mask *upper, tiny_mask *lower,
+                               tiny_mask *rows)
 {
     const int d = s->dim, p = s->num_halfspaces;
     int k, i, l;
@@ -2060,14 +2067,14 @@ static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, t
     if (TINY_HAS_CONES(data->x_cones))
         found = cone_guess_side(&cs, ws->zc, ws->yc, rho, ws, n, m, N, &scale, write);
     else if (write)
-        zero_vec(pw->x_cones, N * n);
+        zero_mask(pw->x_cones, N * n);
     if (found && !write) return 1;
     cs = cone_side_of(data, pw, 1);
     if (TINY_HAS_CONES(data->u_cones))
         found |= cone_guess_side(&cs, ws->wc, ws->gc, rho * data->input_rho_ratio, ws, n, m, N,
                                  &scale, write);
     else if (write)
-        zero_vec(pw->u_cones, (N - 1) * m);
+        zero_mask(pw->u_cones, (N - 1) * m);
     return found;
 }
 
@@ -2090,8 +2097,8 @@ void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_flo
 
 /* M = W + delta I + sigma (diag of the active box components + G_a' G_a) of stage k. */
 static void polish_stage_weight(tiny_float *M, const tiny_float *W, const tiny_sets *s, int k,
-                                const tiny_float *upper, const tiny_float *lower,
-                                const tiny_float *rows, tiny_float sigma, tiny_float delta)
+                                const tiny_mask *upper, const tiny_mask *lower,
+                                const tiny_mask *rows, tiny_float sigma, tiny_float delta)
 {
     const int d = s->dim, p = s->num_halfspaces;
     int i, j, l;
@@ -2140,7 +2147,7 @@ static void symmetrize(tiny_float *M, int d)
 }
 
 /* Whether stage k of a (stages, width) mask differs between a and b. */
-static int stage_differs(const tiny_float *a, const tiny_float *b, int k, int width)
+static int stage_differs(const tiny_mask *a, const tiny_mask *b, int k, int width)
 {
     int i;
     for (i = 0; i < width; ++i)
@@ -2157,9 +2164,9 @@ static int polish_first_changed(const tiny_data *data, const tiny_polish_workspa
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
     const long lx = (long)N * n, lu = (long)(N - 1) * m;
-    const tiny_float *q = pw->active_prev;
-    const tiny_float *qxu = q, *qxl = q + lx, *qxr = q + 2 * lx, *quu = qxr + (long)N * px;
-    const tiny_float *qul = quu + lu, *qur = qul + lu;
+    const tiny_mask *q = pw->active_prev;
+    const tiny_mask *qxu = q, *qxl = q + lx, *qxr = q + 2 * lx, *quu = qxr + (long)N * px;
+    const tiny_mask *qul = quu + lu, *qur = qul + lu;
     int k;
     if (!pw->factor_valid || pw->factor_curved) return N - 1;
     for (k = N - 1; k >= 0; --k) {
@@ -2343,7 +2350,7 @@ int tiny_riccati_cache(const tiny_model *md, tiny_float rho_x, tiny_float rho_u,
 }
 
 /* Value of the active bound of component j (upper where held at the upper bound). */
-static tiny_float bound_value(const tiny_sets *s, long j, const tiny_float *upper)
+static tiny_float bound_value(const tiny_sets *s, long j, const tiny_mask *upper)
 {
     return is_on(upper[j]) ? s->upper[j] : s->lower[j];
 }
@@ -2352,8 +2359,8 @@ static tiny_float bound_value(const tiny_sets *s, long j, const tiny_float *uppe
  * out = q + lam - sigma e - delta v_prev + G'(eta - sigma h) on the active rows. */
 static void polish_linear_cost(const tiny_sets *s, const tiny_float *q, const tiny_float *lam,
                                const tiny_float *eta, const tiny_float *vprev,
-                               const tiny_float *upper, const tiny_float *lower,
-                               const tiny_float *rows, tiny_float sigma, tiny_float delta,
+                               const tiny_mask *upper, const tiny_mask *lower,
+                               const tiny_mask *rows, tiny_float sigma, tiny_float delta,
                                tiny_float *out)
 {
     const int d = s->dim, p = s->num_halfspaces;
@@ -2374,8 +2381,8 @@ static void polish_linear_cost(const tiny_sets *s, const tiny_float *q, const ti
 
 /* Multiplier step of a block, lam += sigma (C v - e); returns max |C v - e|. */
 static tiny_float polish_multiplier_step(const tiny_sets *s, const tiny_float *v,
-                                         const tiny_float *upper, const tiny_float *lower,
-                                         const tiny_float *rows, tiny_float sigma,
+                                         const tiny_mask *upper, const tiny_mask *lower,
+                                         const tiny_mask *rows, tiny_float sigma,
                                          tiny_float *lam, tiny_float *eta)
 {
     const int d = s->dim, p = s->num_halfspaces;
@@ -2406,8 +2413,8 @@ static tiny_float polish_multiplier_step(const tiny_sets *s, const tiny_float *v
 /* Starting multipliers of a block from the ADMM duals (zero off the active set). */
 static void polish_start_multipliers(const tiny_sets *s, const tiny_float *dual,
                                      const tiny_float *nu, tiny_float rho,
-                                     const tiny_float *upper, const tiny_float *lower,
-                                     const tiny_float *rows, const tiny_float *twin,
+                                     const tiny_mask *upper, const tiny_mask *lower,
+                                     const tiny_mask *rows, const tiny_float *twin,
                                      tiny_float *lam, tiny_float *eta)
 {
     const int d = s->dim, p = s->num_halfspaces;
@@ -2458,8 +2465,8 @@ static tiny_float block_violation(const tiny_sets *s, const tiny_float *V, int f
  * |v - upper| (|v - lower|) on the components held at a bound, |g'v - h| on the active rows:
  * a point inside a constraint that carries a multiplier breaks complementarity. */
 static tiny_float active_residual(const tiny_sets *s, const tiny_float *V,
-                                  const tiny_float *upper, const tiny_float *lower,
-                                  const tiny_float *rows)
+                                  const tiny_mask *upper, const tiny_mask *lower,
+                                  const tiny_mask *rows)
 {
     const int d = s->dim, p = s->num_halfspaces;
     tiny_float res = 0;
@@ -2757,8 +2764,8 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
 /* One repair of a block's masks (polish.repair_active_set); returns 1 if any changed. */
 static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const tiny_float *lam,
                                const tiny_float *eta, const tiny_float *twin, int first,
-                               tiny_float gtol, tiny_float ptol, tiny_float *upper,
-                               tiny_float *lower, tiny_float *rows)
+                               tiny_float gtol, tiny_float ptol, tiny_mask *upper,
+                               tiny_mask *lower, tiny_mask *rows)
 {
     const int d = s->dim, p = s->num_halfspaces;
     int k, i, l, changed = 0;

@@ -41,6 +41,10 @@ typedef float tiny_float;
 typedef double tiny_float;
 #endif
 
+/* One entry of the polish's active masks (0/1; a cone's state 0, TINY_CONE_SURFACE,
+ * TINY_CONE_APEX): one byte, whatever tiny_float is. */
+typedef unsigned char tiny_mask;
+
 /* Projection onto box intersected with halfspaces (tinympc/sets.py): sweeps of
  * exact coordinate ascent on the dual, each followed (several rows) by an exactly
  * line-searched active-set Newton step with a ridge of TINY_NEWTON_RIDGE times the
@@ -461,12 +465,13 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 /* Number of tiny_float of tiny_polish_workspace.scratch. */
 #define TINY_POLISH_SCRATCH(n, m) \
     (4 * (n) * (n) + 4 * (m) * (n) + (m) * (m) + 5 * (n) + 3 * (m))
-/* Number of tiny_float of the active masks (tiny_polish_workspace.active). */
+/* Number of entries (tiny_mask) of the active masks (tiny_polish_workspace.active). */
 #define TINY_POLISH_ACTIVE(n, m, N, px, pu) \
     ((N) * (3 * (n) + (px)) + ((N) - 1) * (3 * (m) + (pu)))
 
-/* The polishing arrays, X(name, count) each in order, count in the dimensions n, m, N,
- * px, pu (identifiers where the list is expanded). This list is the one description of
+/* The polishing arrays, X(name, type, count) each in order: type tiny_mask (the masks)
+ * or tiny_float, count in the dimensions n, m, N, px, pu (identifiers where the list is
+ * expanded). This list is the one description of
  * them: the struct below, the Python binding's buffer table (tinympc._core.polish_layout,
  * from which tinympc.workspace.PolishArrays allocates), generated code's static arrays
  * and the C test driver are all expanded from it.
@@ -496,36 +501,36 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  *                  -g'v <= -h of a pair stating g'v = h; -1 none), set by tiny_polish_twins
  *   scratch        TINY_POLISH_SCRATCH(n, m) */
 #define TINY_POLISH_ARRAYS(X) \
-    X(active, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
-    X(active_prev, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
-    X(guess, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
-    X(verified, TINY_POLISH_ACTIVE(n, m, N, px, pu) + 1) \
-    X(K, ((N) - 1) * (m) * (n)) \
-    X(C1, ((N) - 1) * (m) * (m)) \
-    X(Pf, ((N) - 1) * (n)) \
-    X(P, (N) * (n) * (n)) \
-    X(lam_x, (N) * (n)) \
-    X(lam_u, ((N) - 1) * (m)) \
-    X(eta_x, (N) * (px)) \
-    X(eta_u, ((N) - 1) * (pu)) \
-    X(x, (N) * (n)) \
-    X(u, ((N) - 1) * (m)) \
-    X(qt, (N) * (n)) \
-    X(rt, ((N) - 1) * (m)) \
-    X(p, (N) * (n)) \
-    X(d, ((N) - 1) * (m)) \
-    X(x_prev, (N) * (n)) \
-    X(u_prev, ((N) - 1) * (m)) \
-    X(mu, (N) * (n)) \
-    X(cone_x, (N) * (n)) \
-    X(cone_u, ((N) - 1) * (m)) \
-    X(lin_x, (N) * (n)) \
-    X(lin_u, ((N) - 1) * (m)) \
-    X(twin_x, (N) * (px)) \
-    X(twin_u, ((N) - 1) * (pu)) \
-    X(scratch, TINY_POLISH_SCRATCH(n, m))
+    X(active, tiny_mask, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
+    X(active_prev, tiny_mask, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
+    X(guess, tiny_mask, TINY_POLISH_ACTIVE(n, m, N, px, pu)) \
+    X(verified, tiny_mask, TINY_POLISH_ACTIVE(n, m, N, px, pu) + 1) \
+    X(K, tiny_float, ((N) - 1) * (m) * (n)) \
+    X(C1, tiny_float, ((N) - 1) * (m) * (m)) \
+    X(Pf, tiny_float, ((N) - 1) * (n)) \
+    X(P, tiny_float, (N) * (n) * (n)) \
+    X(lam_x, tiny_float, (N) * (n)) \
+    X(lam_u, tiny_float, ((N) - 1) * (m)) \
+    X(eta_x, tiny_float, (N) * (px)) \
+    X(eta_u, tiny_float, ((N) - 1) * (pu)) \
+    X(x, tiny_float, (N) * (n)) \
+    X(u, tiny_float, ((N) - 1) * (m)) \
+    X(qt, tiny_float, (N) * (n)) \
+    X(rt, tiny_float, ((N) - 1) * (m)) \
+    X(p, tiny_float, (N) * (n)) \
+    X(d, tiny_float, ((N) - 1) * (m)) \
+    X(x_prev, tiny_float, (N) * (n)) \
+    X(u_prev, tiny_float, ((N) - 1) * (m)) \
+    X(mu, tiny_float, (N) * (n)) \
+    X(cone_x, tiny_float, (N) * (n)) \
+    X(cone_u, tiny_float, ((N) - 1) * (m)) \
+    X(lin_x, tiny_float, (N) * (n)) \
+    X(lin_u, tiny_float, ((N) - 1) * (m)) \
+    X(twin_x, tiny_float, (N) * (px)) \
+    X(twin_u, tiny_float, ((N) - 1) * (pu)) \
+    X(scratch, tiny_float, TINY_POLISH_SCRATCH(n, m))
 
-#define TINY_POLISH_FIELD(name, count) tiny_float *name;
+#define TINY_POLISH_FIELD(name, type, count) type *name;
 
 /* Polishing arrays, owned by the caller (TINY_POLISH_ARRAYS), the views of the masks into
  * active (set them with tiny_polish_bind_masks) and whether the kept factorisation is
@@ -533,7 +538,7 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 typedef struct tiny_polish_workspace_s {
     TINY_POLISH_ARRAYS(TINY_POLISH_FIELD)
     long active_len;
-    tiny_float *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows, *x_cones, *u_cones;
+    tiny_mask *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows, *x_cones, *u_cones;
     int factor_valid;
     int factor_curved;   /* the factorisation holds cones' curvature (never reused) */
 } tiny_polish_workspace;
