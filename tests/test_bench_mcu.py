@@ -15,11 +15,11 @@ def test_the_mcu_benchmark_draws_the_host_benchmarks_problems():
     host = {bp.name: bp for bp in problems.benchmark_problems(quick=True, steps=12)}
     mcu_set = bench.benchmark_problems(quick=True, steps=12)
     assert [label for label, _, _ in mcu_set][:5] == [
-        "quadrotor", "quadrotor max_iter=3", "quadrotor scaling=cost", "quadrotor polish=True",
-        "quadrotor scaling=cost polish=True"]
+        "quadrotor", "quadrotor max_iter=3", "quadrotor scaling=cost", "quadrotor polish=False",
+        "quadrotor scaling=cost polish=False"]
     assert [extra for _, _, extra in mcu_set][:5] == [
-        {}, bench.CAPPED_SETTINGS, {"scaling": "cost"}, {"polish": True},
-        {"scaling": "cost", "polish": True}]
+        {}, bench.CAPPED_SETTINGS, {"scaling": "cost"}, {"polish": False},
+        {"scaling": "cost", "polish": False}]
     assert all(mcu_set[i][1] is mcu_set[0][1] for i in range(5))   # the same closed loop
     sweeps = [(label, bp) for label, bp, _ in mcu_set[5:]]
     assert [label for label, _ in sweeps] == [n for n in host if n != "quadrotor"]
@@ -62,9 +62,13 @@ def test_run_small_problem_with_osqp(tmp_path, monkeypatch):
         assert r["insns_max"] >= r["insns_median"] > 0
         assert r["insns_max"] % mcu.INSNS_PER_TICK == 0
         assert r["iter_max"] >= 1 and r["unsolved"] == 0 or r["solver"] == "osqp"
-        # float32 on the MCU against the float64 optimum of each step's QP (ADMM at eps 1e-3)
-        assert 0 < r["u0_err"] < 5e-2
-        assert r["polished"] == 0          # float32 generated code does not polish by default
+        if r["solver"] == "tinympc":
+            # float32 generated code polishes by default: every step a verified polish, its
+            # first input the float64 optimum of the step's QP to float32's rounding
+            assert r["polished"] == r["steps"]
+            assert 0 < r["u0_err"] < 1e-5
+        else:
+            assert 0 < r["u0_err"] < 5e-2    # OSQP at eps 1e-3
     table = bench.format_table(rows)
     assert "| n=4 | tinympc |" in table and "| n=4 | osqp" in table
     tiny, osqp_row = rows

@@ -61,7 +61,9 @@ def test_quadrotor_float32_on_emulator(tmp_path, quadrotor):
     _need("cm4", "qemu")
     problem, x0 = quadrotor
     solver = tinympc.TinyMPC(problem)
-    folder = solver.codegen(str(tmp_path / "quad"), use_float=True, x0=x0, steps=8)
+    # ADMM alone (polish=False; generated code polishes by default, tested below)
+    folder = solver.codegen(str(tmp_path / "quad"), use_float=True, x0=x0, steps=8,
+                            polish=False)
     elf = mcu.build(folder, "cm4")
     lines = mcu.run(elf, "cm4")
     records = _records(lines)
@@ -94,7 +96,8 @@ def test_scaled_quadrotor_float32_on_emulator(tmp_path, quadrotor):
     _need("cm4", "qemu")
     problem, x0 = quadrotor
     solver = tinympc.TinyMPC(problem, scaling="cost")
-    folder = solver.codegen(str(tmp_path / "quad"), use_float=True, x0=x0, steps=8)
+    folder = solver.codegen(str(tmp_path / "quad"), use_float=True, x0=x0, steps=8,
+                            polish=False)
     records = _records(mcu.run(mcu.build(folder, "cm4"), "cm4"))
     reference = tinympc.TinyMPC(quadrotor_problem(N=15), engine="numpy", polishing=False,
                                 scaling="cost")
@@ -352,7 +355,8 @@ def test_halfspaces_float32_on_emulator(tmp_path):
     settings = dict(eps_abs=1e-3, eps_rel=1e-3, max_iter=1000, adaptive_rho_interval=5, rho=0.5)
     solver = tinympc.TinyMPC(_rich_problem(), **settings)
     x0 = np.array([0.5, -1.0, 0.5, 0.3])
-    folder = solver.codegen(str(tmp_path / "rich"), use_float=True, x0=x0, steps=5)
+    folder = solver.codegen(str(tmp_path / "rich"), use_float=True, x0=x0, steps=5,
+                            polish=False)
     records = _records(mcu.run(mcu.build(folder, "cm4"), "cm4"))
     reference = tinympc.TinyMPC(_rich_problem(), engine="numpy", polishing=False, **settings)
     first = reference.solve(records[0][2])
@@ -384,7 +388,7 @@ def test_load_generated_solver_from_python(tmp_path):
     from tinympc.codegen import load
     settings = dict(eps_abs=1e-3, eps_rel=1e-3, max_iter=1000, adaptive_rho_interval=5, rho=0.5)
     solver = tinympc.TinyMPC(_rich_problem(), **settings)
-    gen = load(solver.codegen(str(tmp_path / "rich"), use_float=True))
+    gen = load(solver.codegen(str(tmp_path / "rich"), use_float=True, polish=False))
     assert gen.use_float and (gen.n, gen.m, gen.N, gen.px, gen.pu) == (4, 2, 12, 2, 1)
     ref = tinympc.TinyMPC(_rich_problem(), engine="numpy", polishing=False, **settings)
     x0 = np.array([0.5, -1.0, 0.5, 0.3])
@@ -438,8 +442,8 @@ def test_float32_polish_without_kept_factorisation_on_host(tmp_path):
 
 @pytest.mark.parametrize("sigma", ["float", "double"])
 def test_quadrotor_float32_polish_verifies_on_host(tmp_path, quadrotor, sigma, monkeypatch):
-    """Single-precision polishing of the 500 Hz quadrotor (motor limits active in the first
-    steps), as stated and with scaling="cost": every step verifies and u_0 is the float64
+    """Single-precision polishing (generated code's default) of the 500 Hz quadrotor (motor
+    limits active in the first steps), as stated and with scaling="cost": every step verifies and u_0 is the float64
     optimum of the stated problem to float32 accuracy, far closer than float32 ADMM's answer.
     (Before the verification recovered the active inputs' multipliers from stationarity, no
     step with a motor limit active verified: the refined ones carried float32's rounding
@@ -456,8 +460,9 @@ def test_quadrotor_float32_polish_verifies_on_host(tmp_path, quadrotor, sigma, m
     lo, hi = problem.u_sets.lower[0], problem.u_sets.upper[0]
     for scaling in ("none", "cost"):
         solver = tinympc.TinyMPC(problem, scaling=scaling)
+        # generated code's default: polishing, in single precision too
         folder = solver.codegen(str(tmp_path / f"quad_{scaling}"), use_float=True, x0=x0,
-                                steps=8, polish=True)
+                                steps=8)
         polished = []
         records = _records(mcu.run(mcu.build(folder, "host"), "host"), polished)
         assert polished == [1] * 8, scaling

@@ -301,7 +301,7 @@ def test_generated_code_solves_cones_in_float32_on_the_emulator(tmp_path):
     from tinympc.codegen import mcu
     _need("cm4", "qemu")
     folder = tinympc.TinyMPC(rocket(N=12)).codegen(str(tmp_path / "rocket32"), use_float=True,
-                                                   x0=X0, steps=4)
+                                                   x0=X0, steps=4, polish=False)
     records = _records(mcu.run(mcu.build(folder, "cm4"), "cm4"))
     reference = tinympc.TinyMPC(rocket(N=12), engine="numpy", polishing=False)
     # float32 against float64 over ~130 iterations: measured 8e-6 (inputs of size ~6)

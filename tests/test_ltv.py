@@ -319,7 +319,7 @@ def test_ltv_codegen_float32_on_emulator(tmp_path):
     x0 = feasible_x0(rng, prob, 0.3)
     settings = dict(eps_abs=1e-3, eps_rel=1e-3, max_iter=1000)
     folder = tinympc.TinyMPC(prob, **settings).codegen(str(tmp_path / "ltv32"), use_float=True,
-                                                        x0=x0, steps=5)
+                                                        x0=x0, steps=5, polish=False)
     records = _codegen_records(folder, "cm4")
     assert len(records) == 5
     reference = tinympc.TinyMPC(prob, engine="numpy", polishing=False, **settings)

@@ -272,7 +272,7 @@ class TinyMPC(compat.OfficialAPI):
         the same C core the extension runs, the data as C arrays (caches of every rho on
         the ladder), ``tinympc_solver.h``, an example ``main.c`` and a Makefile with host
         and Cortex-M4F targets; ``use_float`` selects single precision, ``polish``
-        polishing (default: the ``polishing`` setting in double, off in float).
+        polishing (default: the ``polishing`` setting, in double and in float).
         """
         from .codegen import codegen
         self._require_setup()

@@ -41,10 +41,11 @@ def codegen(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fal
     polish : bool, optional
         Generate polishing (the solver's ``polishing`` settings, ``tiny_polish`` of the
         core, static polish arrays). ``None`` (default): as the solver's ``polishing``
-        setting in double precision, off in single precision: measured on the emulated
-        Cortex-M4 (docs/codegen.md), float32 polishing of the quadrotor needs 35.6 kB of
-        RAM (over the 32 kB budget) and often fails its verification (float32 rounding
-        times the penalty), so the MCU default returns ADMM's projected input.
+        setting (on by default), in double and in single precision; single precision
+        verifies with ``polish_tol`` at least ``POLISH_TOL_FLOAT`` and the penalty
+        ``tinympc.polish.POLISH_SIGMA_FLOAT``, and leaves out the kept cost-to-go (RAM).
+        ``False``: ADMM alone (``tinympc_u0()`` is then ADMM's projected input); the RAM
+        and instructions of both on the emulated Cortex-M4 are in docs/codegen.md.
 
     Returns
     -------

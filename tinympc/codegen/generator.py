@@ -139,7 +139,7 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
     if polish is not None and not isinstance(polish, (bool, np.bool_)):
         raise DataError("polish", f"must be True, False or None, got {polish!r}")
     if polish is None:
-        polish = bool(solver.settings.polishing) and not use_float and _has_core()
+        polish = bool(solver.settings.polishing) and _has_core()
     if polish and not _has_core():
         raise DataError("polish", "generating the polish needs the compiled C core "
                                   "(tinympc._core): it describes the polishing arrays")
@@ -148,7 +148,7 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
     if not isinstance(constant_sets, (bool, np.bool_)):
         raise DataError("constant_sets", f"must be True or False, got {constant_sets!r}")
     steps = _int("steps", steps, 1)
-    prob, st = solver.problem, solver.settings
+    prob = solver.problem
     x0 = np.zeros(prob.n) if x0 is None else prob.check_x0(x0)   # the stated units
     sources = core_sources()
     if not any(p.endswith(".c") for p in sources):
