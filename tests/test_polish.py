@@ -152,6 +152,82 @@ def test_polish_does_not_depend_on_halfspace_row_scaling(engine, row_scale):
     assert max(err.values()) < EXACT, err
 
 
+def held_position_problem(N=15, dt=0.1):
+    """A double integrator (position, velocity; |u| <= 1) whose position reference 1 lies
+    beyond the halfspace x <= 0.5 of every stage: the optimum holds the position at 0.5 over
+    consecutive stages, where the rows' map from the inputs is weak (0.5 dt^2 = 0.005)."""
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    B = np.array([[0.5 * dt * dt], [dt]])
+    G = np.tile(np.array([[[1.0, 0.0]]]), (N, 1, 1))
+    return tinympc.MPCProblem(A, B, np.diag([10.0, 1.0]), np.array([[0.1]]), N, u_min=-1.0,
+                              u_max=1.0, x_halfspaces=(G, np.full((N, 1), 0.5)),
+                              x_ref=np.tile([1.0, 0.0], (N, 1)))
+
+
+def _held_position_active_set(prob, x0):
+    """Clarabel's optimum from x0 and its active set (the held rows, the inputs at 1)."""
+    x_ref, u_ref, _ = reference(prob, x0)
+    rows = x_ref[:, :1] >= 0.5 - 1e-8
+    rows[0] = False
+    none = np.zeros((prob.N, 2), bool)
+    act = ActiveSet(none, none, rows, u_ref >= 1 - 1e-8, u_ref <= -1 + 1e-8,
+                    np.zeros((prob.N - 1, 0), bool))
+    return act, x_ref, u_ref
+
+
+def test_stalled_refinement_is_continued_at_a_larger_penalty(engine, monkeypatch):
+    """On the optimal active set of the held position (rows held at stages 2-7, 9, 10, 15)
+    the refinement at POLISH_SIGMA stalls above the tolerance (it contracts by about
+    1 / (1 + sigma 0.005^2) per step); continued once at POLISH_ESCALATE times the penalty it
+    verifies, at Clarabel's optimum. Without the escalation it fails, only by the rows'
+    residual (signs and stationarity hold)."""
+    from tinympc import polish
+    from tinympc.engine import c_engine
+
+    prob = held_position_problem()
+    x0 = np.array([0.49999, 0.0003])
+    act, x_ref, u_ref = _held_position_active_set(prob, x0)
+    assert act.x_rows[:, 0].tolist() == [0, 1, 1, 1, 1, 1, 1, 0, 1, 1, 0, 0, 0, 0, 1]
+    # the workspace holds ADMM's iterate after 10 iterations (its multipliers start the
+    # refinement)
+    solver = tinympc.TinyMPC(prob, engine=engine, polishing=False, max_iter=10)
+    sol = solver.solve(x0)
+    st, ws, pol = solver.settings, solver.workspace, solver.polisher
+    if engine == "c":
+        res = c_engine.polish(solver.problem, solver.caches, ws, pol, sol.rho, st, repairs=0,
+                              act=act)
+    else:
+        res = pol.solve_on(act, ws, sol.rho, st.polish_tol, st.polish_refine_iter)
+    assert res.verified
+    assert rel_err(res.u, u_ref) < EXACT and rel_err(res.x, x_ref) < EXACT
+    if engine == "numpy":
+        monkeypatch.setattr(polish, "_near", lambda result, tol: False)
+        pol.model_changed()
+        stalled = pol.solve_on(act, ws, sol.rho, st.polish_tol, st.polish_refine_iter)
+        assert not stalled.verified
+        assert stalled.primal_residual > st.polish_tol
+        assert stalled.sign_violation == 0.0
+        assert stalled.dual_residual <= st.polish_tol * stalled.grad_scale
+
+
+def test_held_position_closed_loop_never_stops_at_max_iter():
+    """The held position's warm-started closed loop (40 steps from rest, C core; the NumPy
+    engine takes the same steps, test above, at 30 s for this loop): every step is a
+    verified polish (before the refinement was continued at a larger penalty, 5 of them
+    stopped at max_iter = 500 unpolished)."""
+    pytest.importorskip("tinympc._core")
+    prob = held_position_problem()
+    solver = tinympc.TinyMPC(prob, engine="c")
+    x = np.zeros(2)
+    statuses = []
+    for _ in range(40):
+        sol = solver.solve(x)
+        statuses.append((sol.status, sol.polished))
+        assert np.all(np.abs(sol.u) <= 1.0 + INSIDE)
+        x = prob.A @ x + prob.B @ sol.u[0]
+    assert statuses == [("solved", True)] * 40
+
+
 # ------------------------------------- 2. a wrong active-set guess is rejected
 
 def _correct_active_set(engine):

@@ -73,6 +73,20 @@ POLISH_SIGMA_FLOAT = 100.0
 # Repairs of a guess that fails the verification (primal-dual active-set steps): with 3,
 # 298 of the 300 quadrotor steps of the benchmark verify, with 6 all of them.
 POLISH_REPAIRS = 6
+# A refinement that stalls (refine_iter steps without meeting its stop test) on a guess that
+# fails the verification only by its active rows' residual (signs and stationarity hold, the
+# primal residual within POLISH_NEAR times the tolerance) is continued once on a
+# factorisation with POLISH_ESCALATE times the penalty: the method of multipliers contracts
+# by about 1 / (1 + sigma s^2) per step, s the smallest singular value of the active rows'
+# map from the inputs, tiny when consecutive stages hold a state row of a weakly actuated
+# state. Measured on a double integrator (dt 0.1, N = 15) whose position is held at a
+# halfspace x <= 0.5 with its reference beyond it: on the optimal active set, 100 refinement
+# steps left a residual of 4.8e-9 at POLISH_SIGMA (not verified at 1e-9), 1.2e-10 in 20
+# steps at 10 times, 6e-16 at 100 times; the closed loop stopped 5 of 40 steps at max_iter
+# (500) without it, none with it. Not in single precision (C: TINY_POLISH_ESCALATE), whose
+# rounding the larger penalty would carry into the multipliers.
+POLISH_ESCALATE = 100.0
+POLISH_NEAR = 1e4
 # Before ADMM's convergence a guess holding a cone is tried in its cones-inactive form
 # (numpy_engine._PolishAtChecks, polish_at_check in C): with at most POLISH_EARLY_REFINE
 # refinement steps and no repairs (a right guess refines in two to four steps, a wrong one
@@ -442,17 +456,20 @@ class Polisher:
         self._cache = None
 
     # --------------------------------------------------------------- factorisation
-    def _factor(self, act, cx=None, cu=None):
+    def _factor(self, act, cx=None, cu=None, sigma=None):
         """The Riccati factorisation on the active set ``act``; with active cones also their
-        terms ``cx, cu`` (:class:`ConeTerms`, linearised at the current point: never kept)."""
+        terms ``cx, cu`` (:class:`ConeTerms`, linearised at the current point: never kept);
+        ``sigma``: another penalty than the polisher's (never kept either, and the kept one
+        is forgotten, as the C core's)."""
         prob = self.prob
         # The sets themselves (held, so compared by identity: update() replaces them).
         key = (act.key, prob.x_sets, prob.u_sets)
         curved = cx is not None and (cx.any or cu.any)
-        if not curved and self._key is not None and key[0] == self._key[0] \
+        if not curved and sigma is None and self._key is not None and key[0] == self._key[0] \
                 and key[1] is self._key[1] and key[2] is self._key[2]:
             return self._cache
-        xs, us, s, dl = prob.x_sets, prob.u_sets, self.sigma, self.delta
+        xs, us, dl = prob.x_sets, prob.u_sets, self.delta
+        s = self.sigma if sigma is None else sigma
         sx, su = row_penalties(xs, s), row_penalties(us, s)
         N = prob.N
 
@@ -468,7 +485,7 @@ class Polisher:
             lambda k: weights(stage_matrix(prob.R, k), us, k, act.u_upper, act.u_lower,
                               act.u_rows, su, cu),
             rho=0.0, converge_tol=None)
-        self._key, self._cache = (None, cache) if curved else (key, cache)
+        self._key, self._cache = (None, cache) if curved or sigma is not None else (key, cache)
         self.factorizations += 1
         return cache
 
@@ -518,7 +535,7 @@ class Polisher:
             st.u_lin[cu.held] = point[cu.held]
         for _ in range(POLISH_NEWTON if curved else 1):
             cache = self._factor(act, cx, cu)
-            self._refine(st, cache, act, cx, cu, refine_iter, tol)
+            converged = self._refine(st, cache, act, cx, cu, refine_iter, tol)
             if not curved:
                 break
             # A cone held with a multiplier of the wrong sign is not active at the optimum:
@@ -539,6 +556,13 @@ class Polisher:
                      x_cone=cx.term(st.px), u_cone=cu.term(st.pu))
         px, pu = st.px, st.pu
         result = verify(prob, ws.q, ws.r, px, pu, act, duals, tol, (cx, cu))
+        if not result.verified and not curved and not converged and _near(result, tol):
+            # a stalled refinement: once more with POLISH_ESCALATE times the penalty
+            sigma = self.sigma * POLISH_ESCALATE
+            st.sigma = sigma
+            st.sx, st.su = row_penalties(prob.x_sets, sigma), row_penalties(us, sigma)
+            self._refine(st, self._factor(act, sigma=sigma), act, cx, cu, refine_iter, tol)
+            result = verify(prob, ws.q, ws.r, px, pu, act, duals, tol, (cx, cu))
         if result.verified:
             # The active box rows hold to the AL's residual (~1e-13): put the inputs
             # exactly inside their box and roll the states out again. (Only now: before
@@ -554,12 +578,13 @@ class Polisher:
         return result
 
     def _refine(self, st, cache, act, cx, cu, refine_iter, tol):
-        """Iterative refinement (the proximal method of multipliers) on one factorisation."""
+        """Iterative refinement (the proximal method of multipliers, penalty ``st.sigma``) on
+        one factorisation; returns whether it met its stop test within ``refine_iter`` steps."""
         from .engine import numpy_engine as ne
 
         prob = self.prob
         xs, us = prob.x_sets, prob.u_sets
-        s, dl = self.sigma, self.delta
+        s, dl = st.sigma, self.delta
         px, pu = st.px, st.pu
         work = st.work
         for _ in range(refine_iter):
@@ -600,7 +625,8 @@ class Polisher:
             px[...] = work.x
             pu[...] = work.u
             if max(moved, step) <= 1e-2 * tol * max(1.0, _amax(px), _amax(pu)):
-                break
+                return True
+        return False
 
 
 def _pair_multipliers(sets, nu):
@@ -634,8 +660,19 @@ class _RefineState:
         self.eta_u = np.where(act.u_rows, rho_u * _pair_multipliers(us, ws.nu_u), 0.0)
         self.hx = np.where(act.x_rows, xs.h, 0.0)
         self.hu = np.where(act.u_rows, us.h, 0.0)
+        self.sigma = sigma
         self.sx, self.su = row_penalties(xs, sigma), row_penalties(us, sigma)
         self.work = _Passes(N, n, m, ws.x0)
+
+
+def _near(result, tol):
+    """Whether a polish failed its verification only by its active rows' residual: signs
+    and stationarity hold, the primal residual within :data:`POLISH_NEAR` times the
+    tolerance (:data:`POLISH_ESCALATE`)."""
+    g = tol * result.grad_scale
+    pscale = max(1.0, _amax(result.x), _amax(result.u))
+    return bool(result.sign_violation <= g and result.dual_residual <= g
+                and result.primal_residual <= POLISH_NEAR * tol * pscale)
 
 
 def _into_box_and_cones(sets, cones, u):

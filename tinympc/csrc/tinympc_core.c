@@ -1646,6 +1646,18 @@ static tiny_float amax(const tiny_float *a, long len)
 /* polish.CONE_APEX_TOL, polish.POLISH_NEWTON */
 #define TINY_CONE_APEX_TOL TINY_LIT(1e-7)
 #define TINY_POLISH_NEWTON 12
+/* polish.POLISH_ESCALATE, polish.POLISH_NEAR: a stalled refinement that fails only by its
+ * active rows' residual is continued once at TINY_POLISH_ESCALATE times the penalty; not in
+ * single precision (1: never), whose rounding the larger penalty carries into the
+ * multipliers */
+#ifndef TINY_POLISH_ESCALATE
+#ifdef TINY_USE_FLOAT
+#define TINY_POLISH_ESCALATE 1
+#else
+#define TINY_POLISH_ESCALATE 100
+#endif
+#endif
+#define TINY_POLISH_NEAR TINY_LIT(1e4)
 
 /* One side's cones in a polish: the cones, the first stage iterated on, and the side's
  * states (masks), stationarity terms and linearisation point, each (stages, dim). */
@@ -2624,6 +2636,59 @@ static void split_pair_multipliers(const tiny_sets *s, const tiny_float *twin, t
         }
 }
 
+/* Iterative refinement (the proximal method of multipliers, penalty sigma) on the kept
+ * factorisation (polish.Polisher._refine): at most st->refine_iter steps from the point
+ * pw->x_prev, pw->u_prev and the multipliers; returns whether it met its stop test. */
+static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
+                         tiny_polish_workspace *pw, const tiny_polish_settings *st,
+                         tiny_float sigma, const tiny_cache *cache, tiny_workspace *pass,
+                         int curved)
+{
+    const long lx = (long)data->model.N * data->model.n, lu = (long)(data->model.N - 1) * data->model.m;
+    const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
+    const int hx = TINY_HAS_CONES(data->x_cones), hu = TINY_HAS_CONES(data->u_cones);
+    const cone_side cx = cone_side_of(data, pw, 0), cu = cone_side_of(data, pw, 1);
+    long i;
+    int it;
+    for (it = 0; it < st->refine_iter; ++it) {
+        tiny_float step, moved = 0;
+        polish_linear_cost(xs, ws->q, pw->lam_x, pw->eta_x, pw->x_prev, pw->x_upper,
+                           pw->x_lower, pw->x_rows, sigma, st->delta, pw->qt);
+        polish_linear_cost(us, ws->r, pw->lam_u, pw->eta_u, pw->u_prev, pw->u_upper,
+                           pw->u_lower, pw->u_rows, sigma, st->delta, pw->rt);
+        if (curved && hx) for (i = 0; i < lx; ++i) pw->qt[i] += pw->cone_x[i];
+        if (curved && hu) for (i = 0; i < lu; ++i) pw->rt[i] += pw->cone_u[i];
+        tiny_backward_pass(data, cache, pass);
+        tiny_forward_pass(data, cache, pass);
+        step = tiny_max(polish_multiplier_step(xs, pw->x, pw->x_upper, pw->x_lower,
+                                               pw->x_rows, sigma, pw->lam_x, pw->eta_x),
+                        polish_multiplier_step(us, pw->u, pw->u_upper, pw->u_lower,
+                                               pw->u_rows, sigma, pw->lam_u, pw->eta_u));
+        if (curved && hx) step = tiny_max(step, cone_multiplier_step(&cx, pw->x, sigma));
+        if (curved && hu) step = tiny_max(step, cone_multiplier_step(&cu, pw->u, sigma));
+        for (i = 0; i < lx; ++i) moved = tiny_max(moved, TINY_FABS(pw->x[i] - pw->x_prev[i]));
+        for (i = 0; i < lu; ++i) moved = tiny_max(moved, TINY_FABS(pw->u[i] - pw->u_prev[i]));
+        copy_vec(pw->x_prev, pw->x, (int)lx);
+        copy_vec(pw->u_prev, pw->u, (int)lu);
+        if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol
+                * tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu))))
+            return 1;
+    }
+    return 0;
+}
+
+/* Whether a polish failed its verification only by its active rows' residual: signs and
+ * stationarity hold, the primal residual within TINY_POLISH_NEAR times the tolerance
+ * (polish._near). */
+static int polish_near(const tiny_polish_workspace *pw, const tiny_polish_info *info,
+                       tiny_float tol, long lx, long lu)
+{
+    const tiny_float g = tol * info->grad_scale;
+    const tiny_float pscale = tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu)));
+    return info->sign_violation <= g && info->dual_residual <= g
+           && info->primal_residual <= TINY_POLISH_NEAR * tol * pscale;
+}
+
 /* The equality-constrained problem on the current masks, then its verification
  * (polish.Polisher.solve_on). Factors unless the masks equal the last factored ones. With
  * held cones, Newton steps: each re-linearises the cones at the last point, refactors and
@@ -2642,7 +2707,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     tiny_cache cache;
     tiny_workspace pass;
     long i;
-    int it, newton;
+    int it, newton, converged = 0;
     info->verified = 0;
     cache.rho = 0;
     cache.k_conv = 0;
@@ -2687,31 +2752,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
             info->grad_scale = 1;
             return;
         }
-        for (it = 0; it < st->refine_iter; ++it) {
-            tiny_float step;
-            polish_linear_cost(xs, ws->q, pw->lam_x, pw->eta_x, pw->x_prev, pw->x_upper,
-                               pw->x_lower, pw->x_rows, st->sigma, st->delta, pw->qt);
-            polish_linear_cost(us, ws->r, pw->lam_u, pw->eta_u, pw->u_prev, pw->u_upper,
-                               pw->u_lower, pw->u_rows, st->sigma, st->delta, pw->rt);
-            if (curved && hx) for (i = 0; i < lx; ++i) pw->qt[i] += pw->cone_x[i];
-            if (curved && hu) for (i = 0; i < lu; ++i) pw->rt[i] += pw->cone_u[i];
-            tiny_backward_pass(data, &cache, &pass);
-            tiny_forward_pass(data, &cache, &pass);
-            step = tiny_max(polish_multiplier_step(xs, pw->x, pw->x_upper, pw->x_lower,
-                                                   pw->x_rows, st->sigma, pw->lam_x, pw->eta_x),
-                            polish_multiplier_step(us, pw->u, pw->u_upper, pw->u_lower,
-                                                   pw->u_rows, st->sigma, pw->lam_u, pw->eta_u));
-            if (curved && hx) step = tiny_max(step, cone_multiplier_step(&cx, pw->x, st->sigma));
-            if (curved && hu) step = tiny_max(step, cone_multiplier_step(&cu, pw->u, st->sigma));
-            moved = 0;
-            for (i = 0; i < lx; ++i) moved = tiny_max(moved, TINY_FABS(pw->x[i] - pw->x_prev[i]));
-            for (i = 0; i < lu; ++i) moved = tiny_max(moved, TINY_FABS(pw->u[i] - pw->u_prev[i]));
-            copy_vec(pw->x_prev, pw->x, (int)lx);
-            copy_vec(pw->u_prev, pw->u, (int)lu);
-            if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol
-                    * tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu))))
-                break;
-        }
+        converged = polish_refine(data, ws, pw, st, st->sigma, &cache, &pass, curved);
         if (!curved) break;
         /* a cone held with a multiplier of the wrong sign is not active at the optimum: the
          * verification fails and the repair drops it (Newton does not converge there) */
@@ -2737,6 +2778,19 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     if (curved && hx) cone_relinearize(&cx, pw->x);
     if (curved && hu) cone_relinearize(&cu, pw->u);
     polish_verify(data, ws, pw, st->tol, info);
+    if (TINY_POLISH_ESCALATE > 1 && !info->verified && !curved && !converged
+        && polish_near(pw, info, st->tol, lx, lu)) {
+        /* a stalled refinement: once more with TINY_POLISH_ESCALATE times the penalty, on
+         * its own factorisation (not kept: the next polish refactors at st->sigma) */
+        const tiny_float sigma = st->sigma * TINY_POLISH_ESCALATE;
+        pw->factor_valid = polish_factor(data, pw, sigma, st->delta, N - 1, 0);
+        ++info->factorizations;
+        if (pw->factor_valid) {
+            polish_refine(data, ws, pw, st, sigma, &cache, &pass, 0);
+            polish_verify(data, ws, pw, st->tol, info);
+        }
+        pw->factor_valid = 0;
+    }
     if (info->verified) {
         split_pair_multipliers(xs, pw->twin_x, pw->eta_x);
         split_pair_multipliers(us, pw->twin_u, pw->eta_u);
