@@ -29,6 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import NotMPCStructuredError
+from .chain import gather
 from .qpdata import QPData
 
 
@@ -470,25 +471,30 @@ def _candidate_classes(qp):
     a single dynamics row of time-invariant dynamics form one class, the copies ``x_k - r``
     another, the outputs ``y_k = C x_k`` a third.
     """
-    probe = Substitution(qp)
-    if not probe.found:
+    # the candidates Substitution(qp) would substitute
+    substituted = set(_defined(qp, _allowed(qp.nv, None))[0])
+    if not substituted:
         return {}
     E, Ec = qp.A, qp.A.tocsc()
     rnnz = np.diff(E.indptr)
-    classes, used = {}, set()
-    substituted = set(probe.elim.tolist())
-    # every candidate (also those the probe's rules left: an input at the last stage), keyed
+    # every candidate (also those Substitution's rules leave: an input at the last stage),
+    # keyed by its row's |entries| / |its coefficient|, sorted and rounded (all rows at once)
     single = np.flatnonzero(np.diff(Ec.indptr) == 1)
     rows, vals = _single_rows(Ec, single)
-    for j, r, a in zip(single.tolist(), rows.tolist(), vals.tolist()):
-        if rnnz[r] < 2:
-            continue
-        d = np.sort(np.abs(E.data[E.indptr[r]:E.indptr[r + 1]] / a))
-        key = (len(d), tuple(np.round(d, 9).tolist()))
+    linking = rnnz[rows] >= 2
+    single, rows, vals = single[linking], rows[linking], vals[linking]
+    _, values, owner = gather(E, rows)
+    lens = rnnz[rows]
+    d = np.abs(values / vals[owner])
+    d = np.round(d[np.lexsort((d, owner))], 9).tolist()
+    ends = np.cumsum(lens).tolist()
+    classes, used = {}, set()
+    for j, size, end in zip(single.tolist(), lens.tolist(), ends):
+        key = (size, tuple(d[end - size:end]))
         classes.setdefault(key, []).append(j)
         if j in substituted:
             used.add(key)
-    # the classes the probe substitutes something of
+    # the classes Substitution(qp) substitutes something of
     return {k: v for k, v in classes.items() if k in used}
 
 
