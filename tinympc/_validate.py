@@ -50,11 +50,20 @@ def as_stagewise(name, value, stages, dim, default, allow_inf, error=DataError):
 def check_symmetric_psd(name, M, strict=False):
     """Raise unless ``M`` is symmetric positive semidefinite (definite if ``strict``)."""
     scale = max(1.0, float(np.max(np.abs(M))) if M.size else 1.0)
-    if not np.allclose(M, M.T, rtol=0.0, atol=1e-9 * scale):
+    if not np.max(np.abs(M - M.T), initial=0.0) <= 1e-9 * scale:
         raise DataError(name, "must be symmetric")
-    lam = np.linalg.eigvalsh(0.5 * (M + M.T))
-    lam_min = float(lam[0]) if lam.size else 0.0
+    lam_min = float(smallest_eigenvalues(0.5 * (M + M.T))) if M.size else 0.0
     if strict and lam_min <= 1e-12 * scale:
         raise DataError(name, f"must be positive definite (smallest eigenvalue {lam_min:.3g})")
     if lam_min < -1e-9 * scale:
         raise DataError(name, f"must be positive semidefinite (smallest eigenvalue {lam_min:.3g})")
+
+
+def smallest_eigenvalues(W):
+    """The smallest eigenvalue of the symmetric matrix ``W`` (n, n), or of each of a stack
+    (S, n, n): ``np.linalg.eigvalsh(W)[..., 0]``. A diagonal ``W`` (a usual weight) is read
+    off its diagonal, which is exactly what the eigen-decomposition returns for it."""
+    d = np.diagonal(W, axis1=-2, axis2=-1)
+    if np.count_nonzero(W) == np.count_nonzero(d) and np.isfinite(d).all():
+        return d.min(axis=-1)
+    return np.linalg.eigvalsh(W)[..., 0]

@@ -379,11 +379,47 @@ def _normalize(rows, ks, S):
     ks = np.asarray(ks, dtype=np.int64)
     nxt = np.array([S[k + 1] for k in ks])
     cols = rows.loc(ks[:, None], nxt)
-    D = np.take_along_axis(rows.L[ks], cols[:, None, :], axis=2)
+    L = rows.L[ks]
+    D = np.take_along_axis(L, cols[:, None, :], axis=2)
+    mono = _monomial(D)
+    if mono is not None and np.all(np.abs(np.frexp(mono[1])[0]) == 0.5):
+        # one nonzero +-2^j per row and column (the usual x_{k+1} - A x_k - B u_k): its
+        # condition number and the solve, exactly as LAPACK computes them
+        r, d = mono
+        a = np.abs(d)
+        bad = np.flatnonzero(np.max(a, axis=1) / np.min(a, axis=1) > 1e12)
+        if len(bad):
+            raise _singular(int(ks[bad[0]]))
+        rows.M[ks] = np.take_along_axis(L, r[:, :, None], axis=1) / d[:, :, None]
+        return
     bad = np.flatnonzero(np.linalg.cond(D) > 1e12)
     if len(bad):
         raise _singular(int(ks[bad[0]]))
-    rows.M[ks] = np.linalg.solve(D, rows.L[ks])
+    rows.M[ks] = np.linalg.solve(D, L)
+
+
+def _monomial(D):
+    """``(rows, values)`` when every matrix of the stack ``D`` (K, n, n) has exactly one
+    nonzero in each row and each column (a scaled permutation): ``rows[k, j]`` the row of
+    column j's nonzero, ``values[k, j]`` its value; else ``None``."""
+    nz = D != 0
+    if not ((np.count_nonzero(nz, axis=1) == 1).all() and (np.count_nonzero(nz, axis=2) == 1).all()):
+        return None
+    r = np.argmax(nz, axis=1)
+    return r, np.take_along_axis(D, r[:, None, :], axis=1)[:, 0, :]
+
+
+def _inverse(D):
+    """``np.linalg.inv`` of the stack ``D`` (K, n, n); a scaled permutation is inverted
+    directly (LAPACK's result for it, bit for bit: the reciprocals, transposed)."""
+    mono = _monomial(D)
+    if mono is None:
+        return np.linalg.inv(D)
+    r, d = mono
+    K, n = r.shape
+    inv = np.zeros_like(D)
+    inv[np.arange(K)[:, None], np.arange(n)[None, :], r] = 1.0 / d
+    return inv
 
 
 def _sorted_rows(X, columns=False):
@@ -500,7 +536,6 @@ class _Reader:
         else:
             B = np.zeros((len(ks), n, 0))
         at = {int(k): i for i, k in enumerate(ks)}
-        i0 = at[k0]
         tol = self.tol
         # A, B of neighbours i, i+1 in ks (consecutive blocks only) agree
         step = ((np.max(np.abs(A[1:] - A[:-1]), axis=(1, 2)) <= tol)
@@ -642,7 +677,7 @@ class Chain:
         ks = np.arange(self.K)
         nxt = np.array(self.states[1:])
         D = np.take_along_axis(rows.L, rows.loc(ks[:, None], nxt)[:, None, :], axis=2)
-        self.Dinv = np.linalg.inv(D)
+        self.Dinv = _inverse(D)
         self.variation = time_variation(self)
 
 

@@ -17,6 +17,7 @@ from types import SimpleNamespace
 import numpy as np
 import scipy.sparse as sp
 
+from .._validate import smallest_eigenvalues
 from ..errors import DataError, NotMPCStructuredError
 from ..problem import MPCProblem
 from .chain import TOL, DetectionFailure, failure_naming, gather, members, peel, read_chain
@@ -379,7 +380,7 @@ def _check_convex(Q, R):
     for name, W in (("Q", Q[1:-1]), ("Qf", Q[-1:]), ("R", R)):
         if not W.size:
             continue
-        lam = np.linalg.eigvalsh(W)[:, 0]
+        lam = smallest_eigenvalues(W)
         scale = np.maximum(1.0, np.max(np.abs(W), axis=(1, 2)))
         bad = np.flatnonzero(lam < -1e-9 * scale)
         if len(bad):
