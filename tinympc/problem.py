@@ -338,9 +338,7 @@ class MPCProblem:
     def copy(self, frozen=False):
         """An independent copy; ``frozen``: its arrays read-only (a solver's own copy, changed
         only through ``TinyMPC.update``, which replaces arrays rather than writing into them)."""
-        import copy
-
-        new = copy.deepcopy(self)
+        new = _deep_copy(self, {})
         if frozen:
             for owner in (new, new.x_sets, new.u_sets, new.x_cones, new.u_cones):
                 for value in vars(owner).values():
@@ -384,3 +382,40 @@ class MPCProblem:
                 f"x halfspaces={self.x_sets.num_halfspaces}, "
                 f"u halfspaces={self.u_sets.num_halfspaces}, x cones={self.x_cones.num_cones}, "
                 f"u cones={self.u_cones.num_cones})")
+
+
+_ATOMIC = (type(None), bool, int, float, complex, str, bytes)
+
+
+def _deep_copy(value, memo):
+    """``copy.deepcopy(value, memo)`` for a problem's data, without deepcopy's generic
+    protocol where the types are known: float and int arrays (``copy(order="K")``, as
+    ``ndarray.__deepcopy__``), lists, tuples, dicts, and :class:`MPCProblem`,
+    :class:`~tinympc.sets.StageSets`, :class:`~tinympc.sets.ConeSets` (their ``__dict__``
+    copied). Shared objects stay shared (``memo``, deepcopy's own); anything else goes to
+    ``copy.deepcopy`` with the same ``memo``."""
+    kind = type(value)
+    if kind in _ATOMIC:
+        return value
+    found = memo.get(id(value), memo)
+    if found is not memo:
+        return found
+    if kind is np.ndarray and value.dtype.kind in "biuf":
+        new = value.copy(order="K")
+    elif kind is tuple:
+        new = tuple(_deep_copy(v, memo) for v in value)
+    elif kind is list:
+        new = memo[id(value)] = []
+        new.extend(_deep_copy(v, memo) for v in value)
+    elif kind is dict:
+        new = memo[id(value)] = {}
+        new.update((_deep_copy(k, memo), _deep_copy(v, memo)) for k, v in value.items())
+    elif kind in (MPCProblem, StageSets, ConeSets):
+        new = memo[id(value)] = object.__new__(kind)
+        new.__dict__.update((k, _deep_copy(v, memo)) for k, v in value.__dict__.items())
+    else:
+        import copy
+
+        return copy.deepcopy(value, memo)
+    memo[id(value)] = new
+    return new

@@ -133,8 +133,8 @@ def _same(new, old, default=0.0, keep=None):
 def _only_defines_auxiliaries(qp):
     """Every equality row linking two or more variables defines an auxiliary: it has a
     variable that appears in no other equality row, no inequality row and no bound."""
-    E, Ec = qp.A, qp.A.tocsc()
-    alone = ((np.diff(Ec.indptr) == 1) & (np.diff(qp.G.tocsc().indptr) == 0)
+    E, Ec = qp.A, qp.csc("A")
+    alone = ((np.diff(Ec.indptr) == 1) & (np.diff(qp.csc("G").indptr) == 0)
              & ~np.isfinite(qp.lb) & ~np.isfinite(qp.ub))
     linking = np.flatnonzero(np.diff(E.indptr) >= 2)
     return all(np.any(alone[E.indices[E.indptr[r]:E.indptr[r + 1]]]) for r in linking)

@@ -63,7 +63,7 @@ def _defined(qp, allowed):
     that all appear in equality rows free of candidates (this keeps the terminal states
     x_N, defined by the last dynamics rows, out of it).
     """
-    E, Ec = qp.A, qp.A.tocsc()
+    E, Ec = qp.A, qp.csc("A")
     nv, me = qp.nv, E.shape[0]
     rnnz = np.diff(E.indptr)
     single = np.flatnonzero((np.diff(Ec.indptr) == 1) & allowed)
@@ -211,9 +211,9 @@ class FourierMotzkin:
     """
 
     def __init__(self, qp, only=None):
-        G, Gc = qp.G, qp.G.tocsc()
+        G, Gc = qp.G, qp.csc("G")
         nv, mi = qp.nv, G.shape[0]
-        Pc = qp.P.tocsc()
+        Pc = qp.csc("P")
         in_eq = np.zeros(nv, dtype=bool)
         if qp.A.nnz:
             in_eq[np.unique(qp.A.indices)] = True
@@ -475,7 +475,7 @@ def _candidate_classes(qp):
     substituted = set(_defined(qp, _allowed(qp.nv, None))[0])
     if not substituted:
         return {}
-    E, Ec = qp.A, qp.A.tocsc()
+    E, Ec = qp.A, qp.csc("A")
     rnnz = np.diff(E.indptr)
     # every candidate (also those Substitution's rules leave: an input at the last stage),
     # keyed by its row's |entries| / |its coefficient|, sorted and rounded (all rows at once)

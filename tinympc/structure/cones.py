@@ -87,7 +87,7 @@ class Epigraphs:
 
     def __init__(self, qp, soc):
         nv = qp.nv
-        Cc, Gc, Ec, Pc = (M.tocsc() for M in (soc.C, qp.G, qp.A, qp.P))
+        Cc, Gc, Ec, Pc = soc.C.tocsc(), qp.csc("G"), qp.csc("A"), qp.csc("P")
         n_soc, n_g, n_p, n_e = (np.diff(M.indptr) for M in (Cc, Gc, Pc, Ec))
         row_nnz = np.diff(soc.C.indptr)
         axis = np.zeros(soc.C.shape[0], dtype=bool)

@@ -41,7 +41,7 @@ class _Analysis:
         self.qp = qp
         E = qp.A
         self.E = E
-        self.Ec = E.tocsc()
+        self.Ec = qp.csc("A")
         nnz = np.diff(E.indptr)
         self.multi = nnz >= 2
         self.zero_eq = np.flatnonzero(nnz == 0)
@@ -79,8 +79,8 @@ class _Analysis:
         self.in_multi = self.multi_count > 0
 
 
-def _clusters(E, vars_):
-    """Groups of ``vars_`` that share a multi-variable equality row."""
+def _clusters(E, Ec, vars_):
+    """Groups of ``vars_`` that share a multi-variable equality row (``Ec``: ``E`` in CSC)."""
     vars_ = list(map(int, vars_))
     if not vars_:
         return []
@@ -93,7 +93,6 @@ def _clusters(E, vars_):
             i = parent[i]
         return i
 
-    Ec = E.tocsc()
     rows_seen = {}
     for v in vars_:
         for r in Ec.indices[Ec.indptr[v]:Ec.indptr[v + 1]]:
@@ -164,7 +163,7 @@ def _seed_groups(an):
     yield [("forward", eq_fixed)] if len(eq_fixed) else []
     if len(fixed_multi):
         yield [("forward", fixed_multi)]
-        cl = sorted(_clusters(an.E, fixed_multi), key=lambda g: (-len(g), g[0]))
+        cl = sorted(_clusters(an.E, an.Ec, fixed_multi), key=lambda g: (-len(g), g[0]))
         yield [("forward", g) for g in cl[:6]]
     yield [("backward", leaves)] if len(leaves) and len(leaves) != len(free_leaves) else []
     yield _leaf_class_seeds(an, free_leaves) if len(free_leaves) > 1 else []
@@ -541,7 +540,8 @@ class Structure:
 
     def _x1_sources(self, qp, an):
         """What fixes x_1 (for x0 and for its dual): its equality row (``x1_eqrow``, -1 for
-        none) or ``lb = ub`` alone (``x1_box``); its rows of P, A', G'."""
+        none) or ``lb = ub`` alone (``x1_box``); the map of its dual (``x1_dual_map``, with
+        its rows of P, A', G' from :meth:`_x1_kkt`)."""
         self.x1_box = np.zeros(0, dtype=np.int64)
         if self.x1 is None:
             return
@@ -560,13 +560,21 @@ class Structure:
         by_box = an.box_fixed[self.x1] & ~eq
         self.x1_dual_map = (eq, self.x1_eqrow[eq], self.x1_eqcoef[eq], by_box,
                             self.x1[by_box], ~eq & ~by_box, self.x1[~eq & ~by_box])
-        # x_1's rows of [P A' G']: its stationarity gives its dual (P is symmetric)
-        parts = [_column_entries(M, self.x1) for M in (qp.P, an.E, qp.G)]
-        offsets = np.cumsum([0, self.nv, self.me])
-        self.KKT_x1 = _csr(np.concatenate([v for _, _, v in parts]),
-                           np.concatenate([j for _, j, _ in parts]),
-                           np.concatenate([r + o for (r, _, _), o in zip(parts, offsets)]),
-                           (self.n, self.nv + self.me + self.mi))
+        self._kkt_matrices = (qp.P, an.E, qp.G)     # for :meth:`_x1_kkt`
+
+    KKT_x1 = None     # x_1's rows of [P A' G'] (:meth:`_x1_kkt`)
+
+    def _x1_kkt(self):
+        """x_1's rows of ``[P A' G']`` (``n`` by ``nv + me + mi``): its stationarity gives its
+        dual (P is symmetric). Made on the first duals asked for, then kept."""
+        if self.KKT_x1 is None:
+            parts = [_column_entries(M, self.x1) for M in self._kkt_matrices]
+            offsets = np.cumsum([0, self.nv, self.me])
+            self.KKT_x1 = _csr(np.concatenate([v for _, _, v in parts]),
+                               np.concatenate([j for _, j, _ in parts]),
+                               np.concatenate([r + o for (r, _, _), o in zip(parts, offsets)]),
+                               (self.n, self.nv + self.me + self.mi))
+        return self.KKT_x1
 
     def _x1_row_sources(self, src):
         """``(source index, x_1 component)`` of the single-variable rows of G bounding x_1
@@ -894,7 +902,7 @@ class Structure:
         y[self.block_rows] = np.matmul(self.DinvT, sol.dynamics_dual[1:, :, None])[:, :, 0]
         if self.x1 is not None:
             # x_1's dual from stationarity of the QP itself (its weight may differ from Q)
-            rx = self.KKT_x1 @ np.concatenate([v, y, z]) + qp.q[self.x1] + z_box[self.x1]
+            rx = self._x1_kkt() @ np.concatenate([v, y, z]) + qp.q[self.x1] + z_box[self.x1]
             eq, rows, coef, by_box, box_vars, by_g, g_vars = self.x1_dual_map
             y[rows] -= rx[eq] / coef
             z_box[box_vars] -= rx[by_box]

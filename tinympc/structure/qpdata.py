@@ -104,6 +104,14 @@ class QPData:
             j = bad[0]
             raise DataError("lb", f"exceeds ub at variable {j} ({self.lb[j]:g} > {self.ub[j]:g})")
 
+    def csc(self, name):
+        """The matrix ``name`` (``"P"``, ``"G"`` or ``"A"``) in CSC, converted once (the
+        matrices of a QPData never change; only its vectors do)."""
+        kept = self.__dict__.setdefault("_csc", {})
+        if name not in kept:
+            kept[name] = getattr(self, name).tocsc()
+        return kept[name]
+
     def store_vectors(self, q, h, b, lb, ub):
         """Store float64 vectors of the right sizes as they are (no checks): for vectors an
         adapter computed itself from validated data (a generated parameter map)."""
