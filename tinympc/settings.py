@@ -220,7 +220,12 @@ class Settings:
         return {key: getattr(self, key) for key in self._defaults}
 
     def copy(self):
-        return Settings(**self.as_dict())
+        """An independent copy: ``Settings(**self.as_dict())`` (its ``version`` too), without
+        checking the values again (every value was normalized by :meth:`_set`)."""
+        new = object.__new__(Settings)
+        new.__dict__.update(self.as_dict())
+        object.__setattr__(new, "version", len(self._defaults))
+        return new
 
     def __repr__(self):
         return "Settings(" + ", ".join(f"{k}={v!r}" for k, v in self.as_dict().items()) + ")"

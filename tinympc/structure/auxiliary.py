@@ -46,6 +46,19 @@ def _allowed(nv, only):
     return mask
 
 
+def _submatrix(M, rows, pos):
+    """``M[rows][:, cols]`` of a canonical CSR ``M`` for the sorted columns ``cols`` that
+    ``pos`` numbers (``pos[cols] = 0, 1, ...``, -1 elsewhere): a canonical CSR, read off
+    ``M``'s arrays."""
+    cols, vals, owner = gather(M, rows)
+    new = pos[cols]
+    kept = new >= 0
+    indptr = np.zeros(len(rows) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(owner[kept], minlength=len(rows)), out=indptr[1:])
+    return sp.csr_matrix((vals[kept], new[kept], indptr),
+                         shape=(len(rows), int(np.count_nonzero(pos >= 0))))
+
+
 def _single_rows(Ec, cols):
     """The one row of each column of ``cols`` (columns with exactly one entry) and the
     entry's value."""
@@ -74,7 +87,7 @@ def _defined(qp, allowed):
     clean_rows = cands_in_row == 0
     in_clean = np.zeros(nv, dtype=bool)
     if np.any(clean_rows):
-        in_clean[np.unique(E[np.flatnonzero(clean_rows)].indices)] = True
+        in_clean[gather(E, np.flatnonzero(clean_rows))[0]] = True
     entry_row = np.repeat(np.arange(me), rnnz)
     # entries of each row outside the clean rows' variables (the candidate itself is one)
     unclean_in_row = np.bincount(entry_row, weights=~in_clean[E.indices], minlength=me)
@@ -109,10 +122,10 @@ class Substitution:
         pos = np.full(nv, -1)
         pos[keep] = np.arange(len(keep))
         # v = T v_r + S b, S b = b[def_row] / coef at the eliminated variables (_offsets)
-        D = E[self.def_row].tocoo()            # row i: the definition of elim[i]
-        other = D.col != self.elim[D.row]
-        t, c = self.elim[D.row[other]], D.col[other]
-        vals = -D.data[other] / self.coef[D.row[other]]
+        col, val, row = gather(E, self.def_row)     # row i: the definition of elim[i]
+        other = col != self.elim[row]
+        t, c = self.elim[row[other]], col[other]
+        vals = -val[other] / self.coef[row[other]]
         self.T = sp.csr_matrix((np.concatenate([np.ones(len(keep)), vals]),
                                 (np.concatenate([keep, t]),
                                  np.concatenate([np.arange(len(keep)), pos[c]]))),
@@ -121,8 +134,14 @@ class Substitution:
         self.ub_rows = self.elim[np.isfinite(qp.ub[self.elim])]
         self.lb_rows = self.elim[np.isfinite(qp.lb[self.elim])]
         self.mi = qp.G.shape[0]
-        self.P_r = sp.csr_matrix(self.T.T @ qp.P @ self.T)
-        self.A_r = sp.csr_matrix(E[self.keep_eq][:, keep])
+        self._TT = sp.csr_matrix(self.T.T)
+        # T'PT as two CSR products (T'P with its indices sorted, then by T): every entry is
+        # the same sum in the same order as in the product of the CSC T.T (terms by
+        # ascending index), without converting P, T and the result
+        TtP = self._TT @ qp.P
+        TtP.sort_indices()
+        self.P_r = sp.csr_matrix(TtP @ self.T)
+        self.A_r = _submatrix(E, self.keep_eq, pos)
         Gb = [qp.G @ self.T]
         if len(self.ub_rows):
             Gb.append(self.T[self.ub_rows])
@@ -131,7 +150,6 @@ class Substitution:
         self.G_r = sp.csr_matrix(sp.vstack(Gb)) if Gb else sp.csr_matrix((0, len(keep)))
         # for the re-solves (the matrices stay): S b is nonzero only at the eliminated
         # variables, so only the columns (and rows) of P and G at them are needed
-        self._TT = sp.csr_matrix(self.T.T)
         self._P_cols, self._G_cols = (sp.csr_matrix(M[:, self.elim]) for M in (qp.P, qp.G))
         self._P_rows = sp.csr_matrix(qp.P[self.elim])
         self._GT_cols = sp.csr_matrix(self._G_cols.T)

@@ -459,6 +459,13 @@ class _Halfspaces:
     ``Gu`` (N-1, p_u, m), ``fold_rows`` and ``G_fold`` (h -= G_fold x0 on them)."""
 
     def __init__(self, G, rows, st, N, n, m):
+        rows = np.asarray(rows, dtype=np.int64)
+        if not len(rows):                  # no halfspace rows (boxes only): what follows gives
+            self.p_x = self.p_u = 0
+            self.Gx, self.Gu = np.zeros((N, 0, n)), np.zeros((N - 1, 0, m))
+            self.hs = (rows, *(np.zeros(0, dtype=np.int64) for _ in range(3)))
+            self.fold_rows = rows[:0]
+            return
         cols, vals, owner = gather(G, rows)
         own = ~st.is_x1[cols]
         g = np.where(own, st.group[cols], -1)
@@ -483,10 +490,10 @@ class _Halfspaces:
         for W, k in ((self.Gx, 0), (self.Gu, 1)):
             e = keep & (kind[owner] == k)
             W[stage[owner[e]], slot[owner[e]], st.pos[cols[e]]] = vals[e]
-        self.hs = (np.asarray(rows, dtype=np.int64), kind, stage, slot)
+        self.hs = (rows, kind, stage, slot)
         folded = np.zeros(len(rows), dtype=bool)
         folded[owner[~own]] = True
-        self.fold_rows = np.asarray(rows, dtype=np.int64)[folded & ~x1_only]
+        self.fold_rows = rows[folded & ~x1_only]
 
 
 class Structure:
