@@ -37,14 +37,15 @@ def _matrix(name, M, ncols):
 
 
 def _symmetric_part(P):
-    """``(P + P')/2`` of a canonical CSR matrix (a new matrix). A ``P`` that is symmetric bit
-    for bit (the usual QP) is its own symmetric part exactly (``(p + p)/2 = p`` short of
-    overflow): a copy, without the sparse sum."""
+    """``(P + P')/2`` of a canonical CSR matrix that the caller owns (:func:`_matrix`'s copy).
+    A ``P`` that is symmetric bit for bit (the usual QP) is its own symmetric part exactly
+    (``(p + p)/2 = p`` short of overflow): ``P`` itself, without the sparse sum; else a new
+    matrix."""
     Pt = P.T.tocsr()
     if (np.array_equal(Pt.indptr, P.indptr) and np.array_equal(Pt.indices, P.indices)
             and np.array_equal(Pt.data, P.data)
             and (not P.nnz or float(np.max(np.abs(P.data))) <= 1e300)):
-        return P.copy()
+        return P
     S = sp.csr_matrix(0.5 * (P + Pt))
     S.eliminate_zeros()
     return S
