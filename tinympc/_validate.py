@@ -62,8 +62,12 @@ def check_symmetric_psd(name, M, strict=False):
 def smallest_eigenvalues(W):
     """The smallest eigenvalue of the symmetric matrix ``W`` (n, n), or of each of a stack
     (S, n, n): ``np.linalg.eigvalsh(W)[..., 0]``. A diagonal ``W`` (a usual weight) is read
-    off its diagonal, which is exactly what the eigen-decomposition returns for it."""
+    off its diagonal, which is exactly what the eigen-decomposition returns for it (within
+    the range of magnitudes that LAPACK does not rescale, 1e-145 to 1e145)."""
     d = np.diagonal(W, axis1=-2, axis2=-1)
     if np.count_nonzero(W) == np.count_nonzero(d) and np.isfinite(d).all():
-        return d.min(axis=-1)
+        a = np.abs(d)
+        if not d.size or (np.max(a) <= 1e145 and np.all((np.max(a, axis=-1) >= 1e-145)
+                                                       | (np.max(a, axis=-1) == 0.0))):
+            return d.min(axis=-1)
     return np.linalg.eigvalsh(W)[..., 0]

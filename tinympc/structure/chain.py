@@ -400,13 +400,17 @@ def _normalize(rows, ks, S):
 
 def _monomial(D):
     """``(rows, values)`` when every matrix of the stack ``D`` (K, n, n) has exactly one
-    nonzero in each row and each column (a scaled permutation): ``rows[k, j]`` the row of
-    column j's nonzero, ``values[k, j]`` its value; else ``None``."""
+    nonzero in each row and each column (a scaled permutation), all of them normal numbers
+    (no subnormal, whose reciprocal overflows): ``rows[k, j]`` the row of column j's nonzero,
+    ``values[k, j]`` its value; else ``None``."""
     nz = D != 0
     if not ((np.count_nonzero(nz, axis=1) == 1).all() and (np.count_nonzero(nz, axis=2) == 1).all()):
         return None
     r = np.argmax(nz, axis=1)
-    return r, np.take_along_axis(D, r[:, None, :], axis=1)[:, 0, :]
+    values = np.take_along_axis(D, r[:, None, :], axis=1)[:, 0, :]
+    if not np.all(np.abs(values) >= np.finfo(np.float64).tiny):
+        return None
+    return r, values
 
 
 def _inverse(D):
