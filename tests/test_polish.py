@@ -263,42 +263,6 @@ def _dropped(good):
     return (k, i), _with_u_upper(act, k, i, False)
 
 
-def test_a_repair_reaching_a_set_that_failed_in_this_solve_ends_the_repairs():
-    """Polisher.polish with the solve's failed sets (polish.FailedSets, the NumPy twin of
-    tiny_polish_workspace.failed): the wrong guess's repair is the correct set; when that
-    set is among the failed ones, the repairs end there (the primal-dual steps would go
-    round a cycle) and the wrong guess joins the failed sets; otherwise it verifies."""
-    from tinympc.polish import POLISH_FAILED, FailedSets
-
-    prob, solver, rho, good, x_ref, u_ref = _correct_active_set("numpy")
-    (k, i), wrong = _dropped(good)
-    tol, refine = solver.settings.polish_tol, solver.settings.polish_refine_iter
-    failed = FailedSets()
-    fixed = solver.polisher.polish(solver.workspace, rho, tol, refine, act=wrong, failed=failed)
-    assert fixed.verified and rel_err(fixed.u, u_ref) < EXACT
-    assert wrong.key in failed and good.active.key not in failed
-    failed = FailedSets()
-    failed.add(good.active.key)
-    solved = []
-    solve_on = solver.polisher.solve_on
-
-    def recording(act, *args, **kwargs):
-        solved.append(act.key)
-        return solve_on(act, *args, **kwargs)
-
-    solver.polisher.solve_on = recording
-    stopped = solver.polisher.polish(solver.workspace, rho, tol, refine, act=wrong,
-                                     failed=failed)
-    # the repairs end where they would reach the failed set: it is not solved again
-    assert not stopped.verified
-    assert solved[0] == wrong.key and good.active.key not in solved
-    assert all(key in failed for key in solved)
-    # the memory keeps the last POLISH_FAILED sets
-    for j in range(POLISH_FAILED):
-        failed.add(bytes([j]))
-    assert wrong.key not in failed and bytes([0]) in failed
-
-
 def test_wrong_guess_dropping_an_active_bound_violates_it(engine):
     prob, solver, rho, good, _, _ = _correct_active_set(engine)
     (k, i), act = _dropped(good)

@@ -39,8 +39,6 @@ not, the point is optimal for the stated problem anyway), a constraint wrongly h
 active gets a multiplier of the wrong sign.
 """
 
-import collections
-
 import numpy as np
 
 from .cache import riccati_recursion
@@ -89,10 +87,6 @@ POLISH_REPAIRS = 6
 # rounding the larger penalty would carry into the multipliers.
 POLISH_ESCALATE = 100.0
 POLISH_NEAR = 1e4
-# The failed sets a solve remembers (FailedSets; TINY_POLISH_FAILED in C). On the held
-# double integrator above, 28% of the polish's solves were of a set that had failed earlier
-# in the same solve (the repairs cycle there); none on the benchmark's closed loops.
-POLISH_FAILED = 16
 # Before ADMM's convergence a guess holding a cone is tried in its cones-inactive form
 # (numpy_engine._PolishAtChecks, polish_at_check in C): with at most POLISH_EARLY_REFINE
 # refinement steps and no repairs (a right guess refines in two to four steps, a wrong one
@@ -496,32 +490,24 @@ class Polisher:
         return cache
 
     # ------------------------------------------------------------------ the polish
-    def polish(self, ws, rho, tol, refine_iter, repairs=POLISH_REPAIRS, act=None, rho_u=None,
-               failed=None):
+    def polish(self, ws, rho, tol, refine_iter, repairs=POLISH_REPAIRS, act=None, rho_u=None):
         """Polish the ADMM iterate in ``ws``; returns a :class:`PolishResult`.
 
         A guess that fails the verification is repaired up to ``repairs`` times (the
         primal-dual active-set step: rows whose multiplier has the wrong sign leave the
         set, constraints the point violates join it) and solved again. ``act``
-        overrides the guessed active set (tests force wrong guesses with it). ``failed``
-        (:class:`FailedSets`): the sets whose polish failed earlier in this solve; each set
-        that fails here joins it, and a repair reaching one of them ends the repairs (the
-        primal-dual steps cycle on degenerate active sets).
+        overrides the guessed active set (tests force wrong guesses with it).
         """
         if act is None:
             act = guess_active_set(self.prob, ws, rho, rho_u)
         result = self.solve_on(act, ws, rho, tol, refine_iter, rho_u)
-        if failed is not None and not result.verified and result.settled:
-            failed.add(act.key)
         for _ in range(repairs):
             if result.verified:
                 break
             act = repair_active_set(self.prob, result, tol)
-            if act is None or (failed is not None and act.key in failed):
+            if act is None:
                 break
             result = self.solve_on(act, ws, rho, tol, refine_iter, rho_u)
-            if failed is not None and not result.verified and result.settled:
-                failed.add(act.key)
         return result
 
     def solve_on(self, act, ws, rho, tol, refine_iter, rho_u=None):
@@ -575,12 +561,8 @@ class Polisher:
             sigma = self.sigma * POLISH_ESCALATE
             st.sigma = sigma
             st.sx, st.su = row_penalties(prob.x_sets, sigma), row_penalties(us, sigma)
-            converged = self._refine(st, self._factor(act, sigma=sigma), act, cx, cu,
-                                     refine_iter, tol)
+            self._refine(st, self._factor(act, sigma=sigma), act, cx, cu, refine_iter, tol)
             result = verify(prob, ws.q, ws.r, px, pu, act, duals, tol, (cx, cu))
-        # the refinement met its stop test: the point is the set's own solution, so a failed
-        # verification is the set's (not the start's or the step budget's)
-        result.settled = bool(converged and not curved)
         if result.verified:
             # The active box rows hold to the AL's residual (~1e-13): put the inputs
             # exactly inside their box and roll the states out again. (Only now: before
@@ -645,21 +627,6 @@ class Polisher:
             if max(moved, step) <= 1e-2 * tol * max(1.0, _amax(px), _amax(pu)):
                 return True
         return False
-
-
-class FailedSets:
-    """The last :data:`POLISH_FAILED` active sets (their keys) whose polish failed in one
-    solve (``tiny_polish_workspace.failed`` in C, which keeps their hashes): a guess equal to
-    one is not polished again, a repair reaching one ends the repairs."""
-
-    def __init__(self):
-        self._keys = collections.deque(maxlen=POLISH_FAILED)
-
-    def add(self, key):
-        self._keys.append(key)
-
-    def __contains__(self, key):
-        return key in self._keys
 
 
 def _pair_multipliers(sets, nu):
@@ -761,7 +728,7 @@ class PolishResult:
     """Outcome of one polish: the point, its duals, the KKT residuals and the verdict."""
 
     __slots__ = ("verified", "x", "u", "duals", "primal_residual", "dual_residual",
-                 "sign_violation", "active", "grad_scale", "cone_terms", "settled")
+                 "sign_violation", "active", "grad_scale", "cone_terms")
 
     def __init__(self, verified, x, u, duals, primal_residual, dual_residual, sign_violation,
                  active, grad_scale):
@@ -773,7 +740,6 @@ class PolishResult:
         self.sign_violation = sign_violation
         self.active = active
         self.cone_terms = None   # the (x, u) ConeTerms of the solve (for the repair)
-        self.settled = False     # the point is the set's own solution (Polisher.solve_on)
 
     def __repr__(self):
         active = "" if self.active is None else f", active={self.active.count()}"

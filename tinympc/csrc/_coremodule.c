@@ -797,7 +797,6 @@ static PyObject *Core_polish(CoreObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "d(dddii)p", &rho, &st.sigma, &st.delta, &st.tol,
                           &st.refine_iter, &st.repairs, &guess))
         return NULL;
-    st.avoid_failed = 0;
     Py_BEGIN_ALLOW_THREADS
     tiny_polish(&self->data, &self->ws, rho, &self->pw, &st, guess, &info);
     Py_END_ALLOW_THREADS

@@ -1244,10 +1244,6 @@ typedef struct {
     int held;          /* checks so far whose guess held a cone before ADMM's convergence */
 } polish_state;
 
-/* Whether the masks are a set whose polish failed in this solve; remember them as one. */
-static int polish_failed_before(const tiny_polish_workspace *pw);
-static void polish_remember_failed(tiny_polish_workspace *pw);
-
 /* The cones' part of the guess; whether it holds a cone (with the polish's steps below). */
 static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                               tiny_polish_workspace *pw, int write);
@@ -1263,7 +1259,6 @@ static tiny_polish_settings polish_settings(const tiny_settings *st)
     pst.tol = st->polish_tol;
     pst.refine_iter = st->polish_refine_iter;
     pst.repairs = st->polish_repairs;
-    pst.avoid_failed = 0;
     return pst;
 }
 
@@ -1364,11 +1359,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
         || !(converged || kept || (st->polish_stable > 0 && ps->stable >= st->polish_stable)))
         return 0;
     ps->tried = cone_free ? 2 : 1;
-    /* a guess whose polish failed at an earlier check of this solve fails again (the
-     * equality-constrained problem on a set has one solution): not tried again */
-    if (polish_failed_before(pw)) return 0;
     pst = polish_settings(st);
-    pst.avoid_failed = 1;
     if (cone_free) {
         if (pst.refine_iter > TINY_POLISH_EARLY_REFINE) pst.refine_iter = TINY_POLISH_EARLY_REFINE;
         pst.repairs = 0;
@@ -1502,7 +1493,6 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     ps.stable = 0;
     ps.tried = 0;
     ps.held = 0;
-    if (polishing) ws->polish->failed_count = 0;   /* this solve's failed sets (none yet) */
     info->polished = 0;
     info->polish_attempts = 0;
     info->factorizations = 0;
@@ -2719,7 +2709,6 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     long i;
     int it, newton, converged = 0;
     info->verified = 0;
-    info->settled = 0;
     cache.rho = 0;
     cache.k_conv = 0;
     cache.length = N - 1;
@@ -2796,14 +2785,12 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
         const tiny_float sigma = st->sigma * TINY_POLISH_ESCALATE;
         pw->factor_valid = polish_factor(data, pw, sigma, st->delta, N - 1, 0);
         ++info->factorizations;
-        converged = 0;
         if (pw->factor_valid) {
-            converged = polish_refine(data, ws, pw, st, sigma, &cache, &pass, 0);
+            polish_refine(data, ws, pw, st, sigma, &cache, &pass, 0);
             polish_verify(data, ws, pw, st->tol, info);
         }
         pw->factor_valid = 0;
     }
-    info->settled = converged && !curved;
     if (info->verified) {
         split_pair_multipliers(xs, pw->twin_x, pw->eta_x);
         split_pair_multipliers(us, pw->twin_u, pw->eta_u);
@@ -2870,7 +2857,6 @@ int tiny_polish(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
     tiny_polish_twins(data, pw);
     if (guess) tiny_polish_guess(data, ws, rho, pw);
     polish_solve_on(data, ws, rho, pw, st, info);
-    if (st->avoid_failed && !info->verified && info->settled) polish_remember_failed(pw);
     for (r = 0; r < st->repairs && !info->verified && pw->factor_valid; ++r) {
         const tiny_float gtol = st->tol * info->grad_scale;
         const tiny_float ptol = st->tol * tiny_max(1, tiny_max(amax(pw->x, (long)N * n),
@@ -2889,39 +2875,7 @@ int tiny_polish(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
             changed |= cone_repair_side(&cs, pw->u, gtol, ptol);
         }
         if (!changed) break;
-        /* a repair reaching a set that failed already would go round the same cycle
-         * (the primal-dual steps cycle on degenerate active sets) */
-        if (st->avoid_failed && polish_failed_before(pw)) break;
         polish_solve_on(data, ws, rho, pw, st, info);
-        if (st->avoid_failed && !info->verified && info->settled) polish_remember_failed(pw);
     }
     return info->verified;
-}
-
-/* FNV-1a of the masks (the set a polish solves). */
-static unsigned long long polish_masks_hash(const tiny_polish_workspace *pw)
-{
-    unsigned long long h = 14695981039346656037ULL;
-    long i;
-    for (i = 0; i < pw->active_len; ++i) {
-        h ^= pw->active[i];
-        h *= 1099511628211ULL;
-    }
-    return h;
-}
-
-static int polish_failed_before(const tiny_polish_workspace *pw)
-{
-    const unsigned long long h = polish_masks_hash(pw);
-    const int count = pw->failed_count < TINY_POLISH_FAILED ? pw->failed_count : TINY_POLISH_FAILED;
-    int i;
-    for (i = 0; i < count; ++i)
-        if (pw->failed[i] == h) return 1;
-    return 0;
-}
-
-static void polish_remember_failed(tiny_polish_workspace *pw)
-{
-    pw->failed[pw->failed_count % TINY_POLISH_FAILED] = polish_masks_hash(pw);
-    ++pw->failed_count;
 }

@@ -535,20 +535,12 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 /* Polishing arrays, owned by the caller (TINY_POLISH_ARRAYS), the views of the masks into
  * active (set them with tiny_polish_bind_masks) and whether the kept factorisation is
  * valid (set it to 0 when the data change). */
-#ifndef TINY_POLISH_FAILED
-#define TINY_POLISH_FAILED 16
-#endif
-
 typedef struct tiny_polish_workspace_s {
     TINY_POLISH_ARRAYS(TINY_POLISH_FIELD)
     long active_len;
     tiny_mask *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows, *x_cones, *u_cones;
     int factor_valid;
     int factor_curved;   /* the factorisation holds cones' curvature (never reused) */
-    /* the hashes of the last TINY_POLISH_FAILED sets whose polish failed in this solve
-     * (tiny_polish_settings.avoid_failed; tiny_solve forgets them at its start) */
-    unsigned long long failed[TINY_POLISH_FAILED];
-    int failed_count;
 } tiny_polish_workspace;
 
 /* A cone's state in the masks x_cones, u_cones (polish.CONE_SURFACE, polish.CONE_APEX). */
@@ -559,20 +551,14 @@ typedef struct tiny_polish_workspace_s {
 void tiny_polish_bind_masks(tiny_polish_workspace *pw, int n, int m, int N, int px, int pu);
 
 /* Penalty sigma and proximal weight delta of the regularised KKT system, the
- * verification tolerance, refinement steps and repairs of the guess; avoid_failed: a set
- * whose polish already failed in this solve (tiny_polish_workspace.failed) is not solved
- * again (a repair reaching one ends the repairs), and each set that fails settled
- * (tiny_polish_info.settled) is remembered (the solve's polish at its termination checks;
- * 0 for a polish on its own). */
+ * verification tolerance, refinement steps and repairs of the guess. */
 typedef struct {
     tiny_float sigma, delta, tol;
-    int refine_iter, repairs, avoid_failed;
+    int refine_iter, repairs;
 } tiny_polish_settings;
 
 typedef struct {
     int verified;
-    int settled;   /* the refinement met its stop test, no cone held: the point is the set's
-                    * own solution, so a failed verification is the set's */
     int factorizations;                 /* computed in this call */
     tiny_float primal_residual, dual_residual, sign_violation, grad_scale;
 } tiny_polish_info;

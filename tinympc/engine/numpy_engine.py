@@ -321,8 +321,7 @@ class _PolishAtChecks:
     cones-inactive form (its boxes and halfspaces, no cone held), without repairs and with
     at most :data:`~tinympc.polish.POLISH_EARLY_REFINE` refinement steps; that form is
     guessed at every :data:`~tinympc.polish.POLISH_CONE_FREE_EVERY`-th such check only (its
-    stability counted over those). A guess whose polish failed earlier in the solve is not
-    tried again (:class:`~tinympc.polish.FailedSets`, which also ends repairs reaching one).
+    stability counted over those).
     """
 
     def __init__(self, prob, polisher, settings):
@@ -332,11 +331,10 @@ class _PolishAtChecks:
         self.tried = 0    # 1: polished with repairs, 2: without (the cones-inactive form)
         self.held = 0     # checks whose guess held a cone before ADMM's convergence
         self.attempts = 0
-        self.failed = None   # the sets whose polish failed in this solve (FailedSets)
 
     def __call__(self, ws, rho, converged, rho_u=None):
         from ..polish import (POLISH_CONE_FREE_EVERY, POLISH_EARLY_REFINE, ActiveSet,
-                              FailedSets, guess_active_set)
+                              guess_active_set)
 
         st = self.settings
         act = guess_active_set(self.prob, ws, rho, rho_u)
@@ -361,18 +359,12 @@ class _PolishAtChecks:
                 converged or kept or (st.polish_stable > 0 and self.stable >= st.polish_stable)):
             return None
         self.tried = 2 if cone_free else 1
-        # a guess whose polish failed at an earlier check of this solve fails again (the
-        # equality-constrained problem on a set has one solution): not tried again
-        if self.failed is None:
-            self.failed = FailedSets()
-        if act.key in self.failed:
-            return None
         self.attempts += 1
         refine, repairs = st.polish_refine_iter, self.polisher.repairs
         if cone_free:
             refine, repairs = min(refine, POLISH_EARLY_REFINE), 0
         result = self.polisher.polish(ws, rho, st.polish_tol, refine, repairs, act=act,
-                                      rho_u=rho_u, failed=self.failed)
+                                      rho_u=rho_u)
         if not result.verified:
             return None
         ws.verified_key = result.active.key
