@@ -559,8 +559,7 @@ class Polisher:
         if not result.verified and not curved and not converged and _near(result, tol):
             # a stalled refinement: once more with POLISH_ESCALATE times the penalty
             sigma = self.sigma * POLISH_ESCALATE
-            st.sigma = sigma
-            st.sx, st.su = row_penalties(prob.x_sets, sigma), row_penalties(us, sigma)
+            st.use_penalty(prob, sigma)
             self._refine(st, self._factor(act, sigma=sigma), act, cx, cu, refine_iter, tol)
             result = verify(prob, ws.q, ws.r, px, pu, act, duals, tol, (cx, cu))
         if result.verified:
@@ -660,9 +659,13 @@ class _RefineState:
         self.eta_u = np.where(act.u_rows, rho_u * _pair_multipliers(us, ws.nu_u), 0.0)
         self.hx = np.where(act.x_rows, xs.h, 0.0)
         self.hu = np.where(act.u_rows, us.h, 0.0)
-        self.sigma = sigma
-        self.sx, self.su = row_penalties(xs, sigma), row_penalties(us, sigma)
+        self.use_penalty(prob, sigma)
         self.work = _Passes(N, n, m, ws.x0)
+
+    def use_penalty(self, prob, sigma):
+        """Refine with the penalty ``sigma`` (and its rows' penalties, :func:`row_penalties`)."""
+        self.sigma = sigma
+        self.sx, self.su = row_penalties(prob.x_sets, sigma), row_penalties(prob.u_sets, sigma)
 
 
 def _near(result, tol):
