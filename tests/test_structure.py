@@ -634,3 +634,56 @@ def _with_new_values(qp):
     fixed = np.isfinite(lb) & (lb == ub)
     lb[fixed] = ub[fixed] = lb[fixed] + 0.5
     return dict(qp, lb=lb, ub=ub)
+
+
+@pytest.mark.parametrize("with_output", [False, True])
+def test_new_x0_through_auxiliaries_is_the_cheap_step_and_the_same_answer(with_output,
+                                                                          monkeypatch):
+    """A QP with auxiliary variables (CVXPY's ``t = x - r``, epigraphs, outputs): a new x0 in
+    its rows of ``b`` skips the reductions, and gives bit for bit what the general update
+    gives; a ``b`` that also moves a defining row takes the general update."""
+    from tinympc.structure import auxiliary
+
+    rng = np.random.default_rng(31)
+    prob, x0 = active_case(rng, n=3, m=2, N=6, halfspaces=False)
+    qp, nv, _ = _with_auxiliaries(prob, x0, output_bounds=(-0.3, 0.3) if with_output else None)
+    base = tinympc.to_qp(prob, x0)
+    np.testing.assert_array_equal(base.b[:prob.n], x0)     # x_1 = x0: the first rows of b
+    cheap, general = detect(**qp), detect(**qp)
+    cheap.solve(**TIGHT), general.solve(**TIGHT)
+    reductions = []
+    original = auxiliary.Reduction.update
+
+    def counting(self, *args, **kwargs):
+        reductions.append(1)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(auxiliary.Reduction, "update", counting)
+    x = x0.copy()
+    for _ in range(3):
+        x = 0.8 * x + 0.05
+        b = qp["b"].copy()
+        b[:prob.n] = x
+        vectors = dict(q=qp["q"], h=qp["h"], b=b, lb=qp["lb"], ub=qp["ub"])
+        assert cheap.update(**vectors) is cheap
+        assert reductions == []                     # the cheap step: no reduction redone
+        general.update(**dict(vectors, b=b.tolist()))   # a list: the general update
+        assert len(reductions) == 1
+        np.testing.assert_array_equal(cheap.x0, general.x0)
+        a, g = cheap.solve(**TIGHT), general.solve(**TIGHT)
+        for name in ("x", "y", "z", "z_box"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(g, name))
+        assert a.obj == g.obj
+        ref = reference(dict(qp, b=b))
+        rest = np.arange(nv)
+        np.testing.assert_allclose(a.x[rest], ref.x[rest], atol=1e-5)
+        np.testing.assert_allclose(a.y, ref.y, atol=1e-5)
+        reductions.clear()
+    # a new reference: a defining row of b moves too
+    b = b.copy()
+    b[len(base.b)] += 0.3
+    cheap.update(q=qp["q"], h=qp["h"], b=b, lb=qp["lb"], ub=qp["ub"])
+    assert reductions == [1]
+    res, ref = cheap.solve(**TIGHT), reference(dict(qp, b=b))
+    np.testing.assert_allclose(res.x[:nv], ref.x[:nv], atol=1e-5)
+    np.testing.assert_allclose(res.y, ref.y, atol=1e-5)

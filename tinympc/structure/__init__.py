@@ -30,7 +30,7 @@ from ..solver import TinyMPC
 from .chain import DetectionFailure, fill_in
 from .auxiliary import reductions
 from .cones import Epigraphs, SOCRows, StageCones
-from .detector import NO_DYNAMICS, Structure
+from .detector import NO_DYNAMICS, Structure, byte_runs
 from .qpdata import _F64, QPData, _vector, fingerprint
 
 __all__ = ["detect", "MPCStructure", "ConeStructure", "QPResult", "fingerprint"]
@@ -288,7 +288,7 @@ class MPCStructure:
         step), only x0 is recomputed; otherwise the stage data are rebuilt and the solver
         updated in place with what changed.
         """
-        if self._red is None and self._x0_step(q, h, b, lb, ub):
+        if self._x0_step(q, h, b, lb, ub):
             return self
         self._last = None
         self.updates += 1
@@ -309,14 +309,28 @@ class MPCStructure:
         (the QP holds copies of them), for :meth:`_x0_step` to tell the next call's unchanged
         ones."""
         self._last = None
-        if self._red is not None or self._s.b_kept_runs is None:
+        if self._b_runs() is None:
             return
-        qp = self._qp
+        qp = self._orig
         given = [(v, a) for v, a in zip((q, h, lb, ub), (qp.q, qp.h, qp.lb, qp.ub))
                  if v is not None]
         self._last = (tuple(None if v is None else a.shape for v, a in
                             zip((q, h, lb, ub), (qp.q, qp.h, qp.lb, qp.ub))),
                       b"".join(a for _, a in given), qp.b.tobytes())
+
+    def _b_runs(self):
+        """The byte ranges of the QP's ``b`` (as given, :meth:`update`'s numbering) that a call
+        moving only x0 leaves alone, or ``None`` when x0 does not come from ``b`` alone.
+        Through auxiliary reductions x0's rows of ``b`` pass as they are
+        (:meth:`~tinympc.structure.auxiliary.Reduction.source_rows`)."""
+        runs = self._s.b_kept_runs
+        if self._red is None or runs is None:
+            return runs
+        kept = self.__dict__.get("_red_runs")
+        if kept is None:
+            rows = self._red.source_rows(self._s.x0_b_rows)
+            kept = self._red_runs = byte_runs(np.setdiff1d(np.arange(len(self._orig.b)), rows))
+        return kept
 
     def _x0_step(self, q, h, b, lb, ub):
         """The usual MPC step, told cheaply: ``q``, ``h``, ``lb``, ``ub`` bit for bit the last
@@ -326,7 +340,7 @@ class MPCStructure:
         and errors)."""
         last = self._last
         if (last is None or self._data is None or type(b) is not np.ndarray
-                or b.dtype is not _F64 or b.shape != self._qp.b.shape):
+                or b.dtype is not _F64 or b.shape != self._orig.b.shape):
             return False
         given = [v for v in (q, h, lb, ub) if v is not None]
         for v in given:
@@ -345,16 +359,24 @@ class MPCStructure:
         """:meth:`_x0_step` for ``q``, ``h``, ``lb``, ``ub`` known to be the last call's."""
         last = self._last
         if (last is None or self._data is None or type(b) is not np.ndarray
-                or b.dtype is not _F64 or b.shape != self._qp.b.shape):
+                or b.dtype is not _F64 or b.shape != self._orig.b.shape):
             return False
         raw, old = b.tobytes(), last[2]
-        for i, j in self._s.b_kept_runs:
+        for i, j in self._b_runs():
             if raw[i:j] != old[i:j]:
                 return False
-        x0 = self._s.x0_of_b(b)
-        if x0 is None:
-            return False
-        self._qp.b = b.copy()            # a new array: a result's snapshot keeps the old one
+        if self._red is None:
+            x0 = self._s.x0_of_b(b)
+            if x0 is None:
+                return False
+            self._qp.b = b.copy()        # a new array: a result's snapshot keeps the old one
+        else:
+            b = b.copy()
+            carried = self._red.carried_b(b)
+            x0 = self._s.x0_of_b(carried[-1])
+            if x0 is None:
+                return False
+            self._red.store_b(self._orig, b, carried)
         self._last = (last[0], last[1], raw)
         self.x0 = x0
         self.updates += 1

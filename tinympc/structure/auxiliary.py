@@ -131,6 +131,7 @@ class Substitution:
                                  np.concatenate([np.arange(len(keep)), pos[c]]))),
                                shape=(nv, len(keep)))
         self.keep_eq = np.setdiff1d(np.arange(me), self.def_row)
+        self.b_source = self.keep_eq      # the reduced QP's b is b[b_source]
         self.ub_rows = self.elim[np.isfinite(qp.ub[self.elim])]
         self.lb_rows = self.elim[np.isfinite(qp.lb[self.elim])]
         self.mi = qp.G.shape[0]
@@ -239,6 +240,7 @@ class FourierMotzkin:
         cand = ((~in_eq) & (pnnz == 0) & (qp.q == 0.0) & (np.diff(Gc.indptr) > 0)
                 & _allowed(nv, only))
         self.mi, self.nv = mi, nv
+        self.b_source = None              # the reduced QP's b is b itself
         elim, plans = _epigraph_plans(qp, Gc, cand)
         self.found = len(elim) > 0
         if not self.found:
@@ -452,6 +454,35 @@ class Reduction:
             cur = nxt
         self._chain = chain
         return self.reduced
+
+    def source_rows(self, rows):
+        """The rows of the original QP's ``b`` that the reduced QP's rows ``rows`` of ``b``
+        are: every step takes ``b`` as it is or a subset of its rows (``b_source``), and no
+        other reduced vector depends on those rows."""
+        rows = np.asarray(rows, dtype=np.int64)
+        for step in self.steps[::-1]:
+            if step.b_source is not None:
+                rows = step.b_source[rows]
+        return rows
+
+    def carried_b(self, b):
+        """The ``b`` of each reduced QP (new arrays, the last one the reduced QP's) for a new
+        ``b`` of the original QP that differs from the last one only in rows that pass to the
+        reduced QPs as they are (:meth:`source_rows`), so that their other vectors stay."""
+        out = []
+        for step in self.steps:
+            if step.b_source is not None:
+                b = b[step.b_source]
+            out.append(b)
+        return out
+
+    def store_b(self, qp, b, carried):
+        """Store the new ``b`` of the original ``qp`` and the reduced QPs' ``carried`` ones
+        (:meth:`carried_b`)."""
+        qp.b = b
+        for nxt, b_r in zip(self._qps, carried):
+            nxt.b = b_r
+        self._chain = [qp] + self._qps
 
     def chain_vectors(self):
         """The vectors of every reduced QP of the chain, one after the other (q, h, b, lb, ub

@@ -496,6 +496,17 @@ class _Halfspaces:
         self.fold_rows = rows[folded & ~x1_only]
 
 
+def byte_runs(keep):
+    """The sorted entries ``keep`` of a float64 vector as byte ranges ``(start, stop)`` of its
+    buffer (consecutive entries in one range)."""
+    keep = np.asarray(keep, dtype=np.int64)
+    if not len(keep):
+        return ()
+    cut = np.flatnonzero(np.diff(keep) != 1) + 1
+    starts, stops = keep[np.r_[0, cut]], keep[np.r_[cut - 1, len(keep) - 1]] + 1
+    return tuple((8 * int(a), 8 * int(e)) for a, e in zip(starts, stops))
+
+
 class Structure:
     """The MPC structure of one QP family (fixed P, A, G; changing q, h, b, lb, ub).
 
@@ -666,12 +677,12 @@ class Structure:
         fast = self.fast_x0
         if fast is None or len(self.x1_box):
             return None
-        keep = fast.b_keep
-        if not len(keep):
-            return ()
-        cut = np.flatnonzero(np.diff(keep) != 1) + 1
-        starts, stops = keep[np.r_[0, cut]], keep[np.r_[cut - 1, len(keep) - 1]] + 1
-        return tuple((8 * int(a), 8 * int(e)) for a, e in zip(starts, stops))
+        return byte_runs(fast.b_keep)
+
+    @property
+    def x0_b_rows(self):
+        """The rows of ``b`` that carry x0 (those :attr:`b_kept_runs` leaves out)."""
+        return np.setdiff1d(np.arange(self.me), self.fast_x0.b_keep)
 
     def x0_of_b(self, b):
         """x0 of a new ``b`` (float64, of the QP's size) that only moves x0 (:attr:`b_kept_runs`
