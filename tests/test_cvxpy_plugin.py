@@ -275,6 +275,64 @@ def test_resolve_warm_start_saves_iterations():
     assert prob.solver_stats.num_iters < cold
 
 
+
+def test_resolve_recomputes_only_the_vectors_as_cvxpy_would():
+    """A DPP re-solve whose matrices no Parameter enters: the data of TINYMPC's ``apply`` has
+    the first call's matrices and CVXPY's vectors (to rounding) at the new values."""
+    from cvxpy.reductions.solvers.qp_solvers.qp_solver import QpSolver
+    import cvxpy.settings as s
+
+    d = styles.system()
+    prob, params = styles.tracking_parameter(d)
+    prob.solve(solver="TINYMPC", **TIGHT)
+    first, chain, _ = prob.get_problem_data("TINYMPC")
+    param_prob = first[s.PARAM_PROB]
+    rng = np.random.default_rng(7)
+    for _ in range(2):
+        params["x0"].value = d["x0"] + 0.3 * rng.standard_normal(3)
+        params["x_ref"].value = rng.standard_normal(params["x_ref"].shape)
+        data, inv = chain.solver.apply(param_prob)
+        ref, ref_inv = QpSolver.apply(chain.solver, param_prob)       # CVXPY's own
+        for key in (s.P, s.A, s.F):
+            assert data[key] is first[key]
+            assert (data[key] != ref[key]).nnz == 0
+        for key in (s.Q, s.B, s.G):
+            np.testing.assert_allclose(data[key], ref[key], rtol=1e-13, atol=1e-13)
+        assert not np.array_equal(data[s.B], first[s.B])        # x0 and x_ref are in b
+        assert float(inv[s.OFFSET]) == pytest.approx(float(ref_inv[s.OFFSET]), rel=1e-13)
+        assert inv[chain.solver.EQ_CONSTR] == ref_inv[chain.solver.EQ_CONSTR]
+        prob.solve(solver="TINYMPC", **TIGHT)
+        tiny = _snapshot(prob)
+        prob.solve(solver="CLARABEL")
+        _assert_agree(prob, tiny)
+
+
+def test_a_parameter_in_a_matrix_keeps_cvxpys_data_on_every_solve():
+    from cvxpy.reductions.solvers.qp_solvers.qp_solver import QpSolver
+    import cvxpy.settings as s
+
+    d = styles.system()
+    A_par = cp.Parameter((3, 3), value=d["A"], name="A")
+    x0 = cp.Parameter(3, value=d["x0"], name="x0")
+    x, u = cp.Variable((3, styles.N), name="x"), cp.Variable((2, styles.N - 1), name="u")
+    cost = (cp.sum_squares(d["Q_half"] @ x[:, :-1]) + cp.sum_squares(d["Qf_half"] @ x[:, -1])
+            + cp.sum_squares(d["R_half"] @ u))
+    prob = cp.Problem(cp.Minimize(cost), [x[:, 0] == x0, x[:, 1:] == A_par @ x[:, :-1]
+                                          + d["B"] @ u, cp.abs(u) <= d["u_max"][:, None]])
+    prob.solve(solver="TINYMPC", **TIGHT)
+    first, chain, _ = prob.get_problem_data("TINYMPC")
+    A_par.value = 0.97 * d["A"]
+    data, _ = chain.solver.apply(first[s.PARAM_PROB])
+    ref, _ = QpSolver.apply(chain.solver, first[s.PARAM_PROB])
+    assert data[s.A] is not first[s.A]
+    assert abs(data[s.A] - ref[s.A]).max() == 0.0
+    assert abs(data[s.A] - first[s.A]).max() > 1e-3
+    prob.solve(solver="TINYMPC", **TIGHT)
+    tiny = _snapshot(prob)
+    prob.solve(solver="CLARABEL")
+    _assert_agree(prob, tiny)
+
+
 # ---------------------------------------------------------------- not MPC-structured
 def _not_mpc_problems():
     rng = np.random.default_rng(0)

@@ -52,16 +52,17 @@ _STATUS = {1: "solved", 2: "max_iter_reached", 3: "time_limit_reached",
 # ------------------------------------------------------------ parameter vector
 class ParameterVector:
     """The order of CVXPY's parameter vector: ``(name, column, size, shape)`` per Parameter
-    (``data[s.PARAM_PROB].param_id_to_col``), by the Parameters' names."""
+    (``data[s.PARAM_PROB].param_id_to_col``), by the Parameters' names (which must differ,
+    unless ``unique_names=False``: then they only name entries in messages)."""
 
-    def __init__(self, param_prob):
+    def __init__(self, param_prob, unique_names=True):
         import cvxpy.lin_ops.lin_op as lo
         cols = param_prob.param_id_to_col
         self.entries = []
         names = {}
         for param in param_prob.parameters:
             name = param.name()
-            if name in names:
+            if name in names and unique_names:
                 raise DataError(name, "two Parameters have this name: give each Parameter of "
                                       "a generated problem its own name "
                                       "(cp.Parameter(..., name=...))")

@@ -29,6 +29,7 @@ Option names are OSQP's or :class:`tinympc.Settings`', treated as the table of
 """
 
 import time
+import weakref
 
 import numpy as np
 import scipy.sparse as sp
@@ -103,6 +104,14 @@ def _bounds(data, key, n, fill):
     if v is None:
         return np.full(n, fill)
     return np.asarray(v, dtype=np.float64).reshape(n)
+
+
+def _csc(M):
+    """``M`` as a CSC sparse array or matrix: CVXPY's own when it is one already (re-wrapping
+    it costs a format check per matrix on every re-solve)."""
+    if sp.issparse(M) and M.format == "csc":
+        return M
+    return sp.csc_array(M)
 
 
 def _key(P, F, A, g, lb, ub, soc):
@@ -230,7 +239,7 @@ class _Interface:
                          rho=sol.rho, rho_switches=sol.rho_switches, polished=sol.polished,
                          engine=getattr(solver._engine, "__name__", "?").rsplit(".", 1)[-1])
         v, y, z = res.x, res.y, res.z
-        objective = None if v is None else float(0.5 * v @ (P @ v) + q @ v)
+        objective = None if v is None else res.obj     # the QP's own 1/2 v'Pv + q'v
         if entry.n_auxiliary is None:
             entry.n_auxiliary = len(structure.auxiliary)
         extra["eliminated_auxiliary"] = entry.n_auxiliary
@@ -257,6 +266,102 @@ class _Interface:
         return Solution(status, opt_val, primal_vars, dual_vars, attr)
 
 
+def _close(a, b):
+    """``a`` and ``b`` (arrays or ``None``) agree: the same infinite entries, the finite ones
+    to rounding (CVXPY sums the same products in another order)."""
+    if a is None or b is None:
+        return a is None and b is None
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape:
+        return False
+    fa = np.isfinite(a)
+    if not np.array_equal(fa, np.isfinite(b)) or not np.array_equal(a[~fa], b[~fa]):
+        return False
+    scale = 1.0 + float(np.max(np.abs(b[fa]), initial=0.0))
+    return float(np.max(np.abs(a[fa] - b[fa]), initial=0.0)) <= 1e-12 * scale
+
+
+class _Reapply:
+    """CVXPY's QP data of one compiled DPP problem at new Parameter values, when no Parameter
+    enters a matrix (P, A, F): the matrices of the first call, and only the vectors (q, b, g,
+    the objective's offset, parametric bounds) computed again, by one sparse product with
+    the parameter vector (CVXPY's own tensors, read by
+    :class:`~tinympc.cvxpy_plugin.codegen.QPVectors`). CVXPY's :meth:`QpSolver.apply`
+    rebuilds every matrix from its tensors on each re-solve (most of a DPP re-solve of an
+    MPC problem, whose Parameters are x0 and references).
+
+    Built from the first call's data and checked against it: a problem whose vectors this
+    does not reproduce (or whose matrices depend on a Parameter) is left to CVXPY's
+    ``apply`` (:meth:`of` returns ``None``)."""
+
+    _known = weakref.WeakKeyDictionary()        # ParamConeProg -> _Reapply or False
+
+    def __init__(self, param_prob, data, inv_data):
+        from .codegen import ParameterVector, QPVectors
+        pvec = ParameterVector(param_prob, unique_names=False)
+        self.vectors = QPVectors(param_prob, int(data["n_eq"]), pvec)
+        cols = param_prob.param_id_to_col
+        self.params = [(p, int(cols[p.id]), int(p.size)) for p in param_prob.parameters]
+        self.size = pvec.size
+        self.data, self.inv_data = data, inv_data
+        self.tensor_bounds = (param_prob.lb_tensor is not None, param_prob.ub_tensor is not None)
+        p = self.values()
+        out = None if p is None else self.vectors.all(p)
+        if out is None or not all(_close(a, b) for a, b in (
+                (out["q"], data[s.Q]), (out["b"], data[s.B]), (out["h"], data[s.G]),
+                (np.squeeze(out["d"]), inv_data[s.OFFSET]))):
+            raise ValueError("the parameter-to-vector map does not reproduce CVXPY's data")
+        for key, given, name in ((s.LOWER_BOUNDS, self.tensor_bounds[0], "lb"),
+                                 (s.UPPER_BOUNDS, self.tensor_bounds[1], "ub")):
+            if given and not _close(out[name], data[key]):
+                raise ValueError("the parameter-to-bounds map does not reproduce CVXPY's data")
+
+    @classmethod
+    def of(cls, param_prob):
+        """The re-application of ``param_prob`` (``None`` before its first call or when CVXPY's
+        own is needed)."""
+        return cls._known.get(param_prob) or None
+
+    @classmethod
+    def remember(cls, param_prob, data, inv_data):
+        """Build the re-application from the first call's ``data``, or note that there is
+        none."""
+        if param_prob in cls._known:
+            return
+        try:
+            cls._known[param_prob] = cls(param_prob, data, inv_data)
+        except (NotMPCStructuredError, DataError, ValueError, TypeError, AttributeError,
+                KeyError, IndexError):
+            cls._known[param_prob] = False
+
+    def values(self):
+        """CVXPY's parameter vector (without its constant entry) at the Parameters' current
+        values; ``None`` when one has no value or a value that is not finite (CVXPY's own
+        ``apply`` then reports it as it does)."""
+        p = np.empty(self.size)
+        for param, col, size in self.params:
+            value = param.value
+            if value is None:
+                return None
+            p[col:col + size] = np.ravel(np.asarray(value, dtype=np.float64), order="F")
+        return p if np.isfinite(p).all() else None
+
+    def apply(self):
+        """``(data, inv_data)`` at the current Parameter values, or ``None``."""
+        p = self.values()
+        if p is None:
+            return None
+        out = self.vectors.all(p)
+        data, inv_data = dict(self.data), dict(self.inv_data)
+        data[s.Q], data[s.B], data[s.G] = out["q"], out["b"], out["h"]
+        if self.tensor_bounds[0]:
+            data[s.LOWER_BOUNDS] = out["lb"]
+        if self.tensor_bounds[1]:
+            data[s.UPPER_BOUNDS] = out["ub"]
+        inv_data[s.OFFSET] = np.squeeze(out["d"])
+        return data, inv_data
+
+
 class TINYMPC(_Interface, QpSolver):
     """CVXPY interface of the TinyMPC ADMM solver for MPC-structured QPs.
 
@@ -268,13 +373,26 @@ class TINYMPC(_Interface, QpSolver):
     CVXPY's conic table).
     """
 
+    def apply(self, problem):
+        """CVXPY's QP data (:meth:`QpSolver.apply`); on a re-solve of a DPP problem whose
+        matrices no Parameter enters, the same matrices and only its vectors computed again
+        (:class:`_Reapply`)."""
+        again = _Reapply.of(problem)
+        if again is not None:
+            out = again.apply()
+            if out is not None:
+                return out
+        data, inv_data = super().apply(problem)
+        _Reapply.remember(problem, data, inv_data)
+        return data, inv_data
+
     def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts,
                        solver_cache=None):
         n = int(data["n_var"])
-        P = sp.csc_array(data[s.P]) if data[s.P] is not None else sp.csc_array((n, n))
+        P = _csc(data[s.P]) if data[s.P] is not None else sp.csc_array((n, n))
         qp = (P, np.asarray(data[s.Q], dtype=np.float64),
-              sp.csc_array(data[s.A]), np.asarray(data[s.B], dtype=np.float64),
-              sp.csc_array(data[s.F]), np.asarray(data[s.G], dtype=np.float64),
+              _csc(data[s.A]), np.asarray(data[s.B], dtype=np.float64),
+              _csc(data[s.F]), np.asarray(data[s.G], dtype=np.float64),
               _bounds(data, s.LOWER_BOUNDS, n, -np.inf), _bounds(data, s.UPPER_BOUNDS, n, np.inf))
         return self._solve(data, qp, None, warm_start, verbose, solver_opts, solver_cache)
 
@@ -303,7 +421,7 @@ class TINYMPCConic(_Interface, ConicSolver):
         d = np.asarray(data[s.B], dtype=np.float64)
         q = np.asarray(data[s.C], dtype=np.float64)
         n = q.size
-        P = sp.csc_array(data[s.P]) if data.get(s.P) is not None else sp.csc_array((n, n))
+        P = _csc(data[s.P]) if data.get(s.P) is not None else sp.csc_array((n, n))
         z, l = dims.zero, dims.zero + dims.nonneg
         qp = (P, q, C[:z], d[:z], C[z:l], d[z:l],
               _bounds(data, s.LOWER_BOUNDS, n, -np.inf), _bounds(data, s.UPPER_BOUNDS, n, np.inf))
