@@ -119,6 +119,36 @@ class ParameterVector:
 
 
 # ------------------------------------------------------------ CVXPY's data map
+class _Tensor:
+    """One of CVXPY's parameter-to-data tensors (rows: the entries of the data, columns: the
+    parameter vector's entries and its constant ``last``), read through its nonzeros only:
+    CVXPY's tensors have one row per entry of a matrix and its offset column, many more
+    rows than nonzeros."""
+
+    def __init__(self, T, last):
+        T = sp.csc_array(T)
+        self.shape, self.last = T.shape, last
+        self.data, self.row = T.data, T.indices
+        self.col = np.repeat(np.arange(T.shape[1]), np.diff(T.indptr))
+
+    def parameters(self, start, stop):
+        """The parameter entries (columns other than the constant) with a nonzero in rows
+        ``start:stop``."""
+        sel = ((self.row >= start) & (self.row < stop) & (self.data != 0)
+               & (self.col != self.last))
+        return np.unique(self.col[sel])
+
+    def rows(self, start, stop, order):
+        """Rows ``start:stop`` as a CSR matrix with its columns in ``order``."""
+        sel = (self.row >= start) & (self.row < stop)
+        where = np.empty(len(order), dtype=np.int64)
+        where[order] = np.arange(len(order))
+        M = sp.csr_array((self.data[sel], (self.row[sel] - start, where[self.col[sel]])),
+                         shape=(stop - start, self.shape[1]))
+        M.sort_indices()
+        return M
+
+
 class QPVectors:
     """CVXPY's parameter-to-data map of one DPP problem, for TinyMPC's QP
     ``min 1/2 v'Pv + q'v  s.t.  A v = b, F v <= g, lb <= v <= ub``: each vector is
@@ -131,13 +161,15 @@ class QPVectors:
         last = pvec.constant_col
         order = np.r_[np.delete(np.arange(pvec.size + 1), last), last]   # [p; 1]
         Tq = sp.csr_array(param_prob.q)[:, order]
-        self._refuse(sp.csr_array(param_prob.P)[:, order] if param_prob.P is not None
-                     else None, pvec, "the objective's quadratic term (P: the weights Q, R)")
+        if param_prob.P is not None:
+            P = _Tensor(param_prob.P, last)
+            self._refuse(P.parameters(0, P.shape[0]), pvec,
+                         "the objective's quadratic term (P: the weights Q, R)")
         rows = param_prob.constr_size
-        TA = sp.csr_array(param_prob.A)[:, order]
-        self._refuse(TA[:nv * rows], pvec, "a constraint matrix (A, B of the dynamics or a "
-                                           "halfspace's G)")
-        Tbg = TA[nv * rows:(nv + 1) * rows]
+        TA = _Tensor(param_prob.A, last)           # rows: [A | b] column by column
+        self._refuse(TA.parameters(0, nv * rows), pvec, "a constraint matrix (A, B of the "
+                                                        "dynamics or a halfspace's G)")
+        Tbg = TA.rows(nv * rows, (nv + 1) * rows, order)
         parts = dict(q=Tq[:nv], d=Tq[nv:nv + 1], h=Tbg[n_eq:], b=-Tbg[:n_eq],
                      lb=self._bounds(param_prob.lb_tensor, param_prob.lower_bounds, order,
                                      -np.inf),
@@ -152,12 +184,7 @@ class QPVectors:
                         for i, (k, _) in enumerate(mats)}
 
     @staticmethod
-    def _refuse(T, pvec, where):
-        if T is None:
-            return
-        params = sp.csc_array(T[:, :-1])
-        params.eliminate_zeros()
-        cols = np.flatnonzero(np.diff(params.indptr))
+    def _refuse(cols, pvec, where):
         if len(cols):
             names = pvec.names(cols)
             raise NotMPCStructuredError(
