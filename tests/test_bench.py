@@ -222,9 +222,22 @@ def test_quick_benchmark_table_and_files(quick_run):
     assert "CPU:" in text and "TinyMPC engine:" in text
     data = json.load(open(files["json"]))
     assert len(data["rows"]) == len(rows) and "cpu" in data["machine"]
+    seconds = data["machine"]["import_time"]
+    assert 0.0 < seconds < 30.0
+    assert f"- `import tinympc`: {seconds:.3f} s (the fastest of 5 fresh interpreters" in text
     for key in ("sweeps", "per_iteration", "quadrotor", "accuracy"):
         with open(files[key], "rb") as fh:
             assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_import_time_line_says_whether_the_target_is_met():
+    info = dict(common.machine_info(), import_time=0.25)
+    assert "- `import tinympc`: 0.250 s (the fastest of 5 fresh interpreters; target <= 0.3 s: " \
+           "met)" in report.machine_markdown(info, {"c_engine"})
+    info["import_time"] = 0.31
+    assert "target <= 0.3 s: **missed**)" in report.machine_markdown(info, {"c_engine"})
+    info["import_time"] = None
+    assert "import tinympc" not in report.machine_markdown(info, {"c_engine"})
 
 
 def test_ratio_pairs_solvers_of_the_same_problem():

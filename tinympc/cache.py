@@ -30,7 +30,6 @@ written with stage k's matrices.
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from .problem import stage_matrix, stage_vector
 
@@ -80,6 +79,7 @@ def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL
     before it reuse that stage's matrices); with ``None`` every stage is cached
     (stage-varying weights, as in the polish of :mod:`tinympc.polish`).
     """
+    import scipy.linalg     # on use: at the top it adds about 30 ms to `import tinympc`
     P = P_N
     Ks, C1s, Pfs = [], [], []
     k_conv = 0

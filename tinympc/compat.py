@@ -28,7 +28,6 @@ one place that turns them (and the official ``en_*`` flags) into
 """
 
 import numpy as np
-import scipy.linalg
 
 from .errors import DataError, SettingsError
 
@@ -295,6 +294,7 @@ def lqr_cache_terms(A, B, Q, R, rho):
     """
     n, m = B.shape
     Qr, Rr = Q + rho * np.eye(n), R + rho * np.eye(m)
+    import scipy.linalg     # on use: at the top it adds about 30 ms to `import tinympc`
     P = scipy.linalg.solve_discrete_are(A, B, Qr, Rr)
     P = 0.5 * (P + P.T)
     Quu_inv = np.linalg.inv(Rr + B.T @ P @ B)
@@ -311,6 +311,7 @@ def lqr_cache_sensitivity(A, B, Q, R, rho):
     ``dC1 = -C1 (I + B' dP B) C1``, ``dK = C1 (B' dP A - (I + B' dP B) K)`` and
     ``dC2 = -(B dK)'``.
     """
+    import scipy.linalg
     K, P, C1, AmBKt = lqr_cache_terms(A, B, Q, R, rho)
     n, m = B.shape
     dP = scipy.linalg.solve_discrete_lyapunov(AmBKt, np.eye(n) + K.T @ K)

@@ -22,7 +22,6 @@ makes the problem primal infeasible.
 import math
 
 import numpy as np
-import scipy.linalg
 
 from ._validate import as_matrix, as_stagewise, check_symmetric_psd
 from .errors import DataError
@@ -88,6 +87,7 @@ def lqr_cost_to_go(A, B, Q, R):
         raise DataError("R", "must be positive definite when Qf=None (the infinite-horizon "
                              "LQR cost-to-go needs it); pass Qf explicitly")
     try:
+        import scipy.linalg     # on use: at the top it adds about 30 ms to `import tinympc`
         P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DataError("Qf", f"Qf=None: the discrete Riccati equation has no stabilizing "

@@ -221,6 +221,7 @@ def write_outputs(rows, options, elapsed=None):
     """Write results.md, results.json and the plots to ``options.out``; returns file names."""
     os.makedirs(options.out, exist_ok=True)
     info = common.machine_info()
+    info["import_time"] = common.import_time()
     engines = {r["engine"] for r in rows if r["solver"] == "tinympc"}
     files = {}
     md = ["# TinyMPC vs OSQP, DAQP, PIQP, ProxQP: benchmark results", "",

@@ -325,6 +325,29 @@ def machine_info():
     return info
 
 
+#: ``import tinympc`` in a fresh interpreter (issue 14's target), seconds.
+IMPORT_TIME_TARGET = 0.3
+
+
+def import_time(runs=5):
+    """Seconds of ``import tinympc`` in a fresh interpreter: the fastest of ``runs`` (each its
+    own process, timed inside it with ``perf_counter``); ``None`` when it cannot be run."""
+    import subprocess
+    import sys
+    code = ("import time; t = time.perf_counter(); import tinympc; "
+            "print(time.perf_counter() - t)")
+    best = None
+    for _ in range(runs):
+        try:
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                 timeout=60, check=True).stdout
+            value = float(out.split()[-1])
+        except (OSError, subprocess.SubprocessError, ValueError, IndexError):
+            return None
+        best = value if best is None else min(best, value)
+    return best
+
+
 def run_path(path, options, progress, solvers, summary):
     """The closed loops of one benchmark path, shared by every path.
 

@@ -303,6 +303,12 @@ def machine_markdown(info, engines, load_start=None):
              f"OPENBLAS_L2_SIZE={info['OPENBLAS_L2_SIZE']}",
              load,
              f"- Platform: {info['platform']}"]
+    seconds = info.get("import_time")
+    if seconds is not None:
+        from .common import IMPORT_TIME_TARGET
+        met = "met" if seconds <= IMPORT_TIME_TARGET else "**missed**"
+        lines.append(f"- `import tinympc`: {seconds:.3f} s (the fastest of 5 fresh "
+                     f"interpreters; target <= {IMPORT_TIME_TARGET:g} s: {met})")
     return "\n".join(lines) + "\n"
 
 
