@@ -687,3 +687,34 @@ def test_new_x0_through_auxiliaries_is_the_cheap_step_and_the_same_answer(with_o
     res, ref = cheap.solve(**TIGHT), reference(dict(qp, b=b))
     np.testing.assert_allclose(res.x[:nv], ref.x[:nv], atol=1e-5)
     np.testing.assert_allclose(res.y, ref.y, atol=1e-5)
+
+
+def test_infeasible_step_keeps_the_solver_for_the_next_feasible_one():
+    """A step whose x0 is outside the state box while the linear cost also moves (the
+    general update): primal infeasible, and the next feasible step updates the same solver
+    (no new setup) and is the QP's optimum."""
+    rng = np.random.default_rng(3)
+    prob, x0 = active_case(rng)
+    qp = tinympc.to_qp(prob, x0)
+    arrays = dict(P=qp.P, q=qp.q, G=qp.G if qp.G.shape[0] else None,
+                  h=qp.h if qp.G.shape[0] else None, A=qp.A, b=qp.b, lb=qp.lb, ub=qp.ub)
+    st = detect(**arrays)
+    st.solve(**TIGHT)
+    solver = st.solver(**TIGHT)
+    outside = np.array(prob.x_sets.upper[0]) + 0.5
+    assert np.all(np.isfinite(outside))
+    for k, state in enumerate((outside, 0.5 * x0, outside, 0.8 * x0)):
+        b = qp.b.copy()
+        b[:prob.n] = state
+        q = qp.q * (1.0 + 0.1 * (k + 1)) + 0.01 * (k + 1)
+        step = dict(arrays, q=q, b=b)
+        assert _next_step(st, step) is st
+        res = st.solve(**TIGHT)
+        assert st.solver(**TIGHT) is solver
+        if state is outside:
+            assert res.status == "primal_infeasible" and res.x is None
+        else:
+            assert res.status == "solved"
+            ref = reference(step)
+            np.testing.assert_allclose(res.x, ref.x, atol=1e-5)
+            np.testing.assert_allclose(res.y, ref.y, atol=1e-5)

@@ -453,8 +453,11 @@ class MPCStructure:
         if data is not None and self._cones is not None:
             data.update(self._cones.sets())
         self.x0 = x0
-        old = self._data
+        # after vectors whose bounds cannot hold (no data), the problem and the solver of
+        # the last data that could are kept: the next feasible vectors update them
+        old = self._data if self._data is not None else self.__dict__.get("_held")
         self._data = data
+        self._held = old if data is None else None
         if data is None:
             return
         if self.problem is None or old is None or not np.array_equal(old["f"], data["f"]):
