@@ -237,6 +237,27 @@ def test_infeasible_initial_state():
     assert prob.status == "infeasible"
 
 
+
+def test_initial_state_leaving_the_box_on_a_resolve_is_infeasible():
+    """The cheap re-solve (same matrices, only x0 moved) still sees an x0 outside the
+    stage-1 box, and the next feasible x0 is solved again, with the same setup."""
+    d = styles.system()
+    prob, params = styles.stacked_matrix_form(d)
+    ref, ref_params = styles.stacked_matrix_form(d)            # Clarabel's, apart
+    for x0, status in (([1.5, 1.0, -1.0], "optimal"), ([5.0, 0.0, 0.0], "infeasible"),
+                       ([1.0, -0.5, 0.5], "optimal"), ([0.0, 0.0, -3.2], "infeasible"),
+                       ([0.2, 0.1, 0.0], "optimal")):
+        params["x0"].value = ref_params["x0"].value = np.array(x0)
+        prob.solve(solver="TINYMPC", **TIGHT)
+        assert prob.status == status, x0
+        assert prob.solver_stats.extra_stats["setups"] == 1
+        if status == "optimal":
+            ref.solve(solver="CLARABEL")
+            _assert_agree(ref, _snapshot(prob))
+        else:
+            assert all(v.value is None for v in prob.variables())
+
+
 # ------------------------------------------------------------------ DPP re-solves
 def test_parameter_resolve_reuses_setup_and_agrees_with_fresh_solve():
     d = styles.system()

@@ -325,14 +325,14 @@ class _Reapply:
     @classmethod
     def remember(cls, param_prob, data, inv_data):
         """Build the re-application from the first call's ``data``, or note that there is
-        none."""
-        if param_prob in cls._known:
-            return
-        try:
-            cls._known[param_prob] = cls(param_prob, data, inv_data)
-        except (NotMPCStructuredError, DataError, ValueError, TypeError, AttributeError,
-                KeyError, IndexError):
-            cls._known[param_prob] = False
+        none; returns it (``None`` for none)."""
+        if param_prob not in cls._known:
+            try:
+                cls._known[param_prob] = cls(param_prob, data, inv_data)
+            except (NotMPCStructuredError, DataError, ValueError, TypeError, AttributeError,
+                    KeyError, IndexError):
+                cls._known[param_prob] = False
+        return cls.of(param_prob)
 
     def values(self):
         """CVXPY's parameter vector (without its constant entry) at the Parameters' current
@@ -383,8 +383,12 @@ class TINYMPC(_Interface, QpSolver):
             if out is not None:
                 return out
         data, inv_data = super().apply(problem)
-        _Reapply.remember(problem, data, inv_data)
-        return data, inv_data
+        again = _Reapply.remember(problem, data, inv_data)
+        # from the first call on the vectors come from the one map (CVXPY's sums in another
+        # order, and -0.0 for 0.0): a re-solve that only moves x0 then leaves the others'
+        # bytes alone, which the detector's cheap step looks for
+        out = again.apply() if again is not None else None
+        return out if out is not None else (data, inv_data)
 
     def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts,
                        solver_cache=None):
