@@ -326,6 +326,8 @@ class _Reapply:
     def remember(cls, param_prob, data, inv_data):
         """Build the re-application from the first call's ``data``, or note that there is
         none; returns it (``None`` for none)."""
+        if not getattr(param_prob, "parameters", None):
+            return None          # no Parameters (or not DPP: CVXPY recompiles every solve)
         if param_prob not in cls._known:
             try:
                 cls._known[param_prob] = cls(param_prob, data, inv_data)
