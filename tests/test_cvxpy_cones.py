@@ -152,6 +152,38 @@ def test_dpp_resolves_reuse_the_setup_and_agree_with_clarabel():
     assert abs(vt - obj) <= 1e-6 * max(1.0, abs(obj))
 
 
+def test_dpp_resolve_recomputes_only_the_vectors_as_cvxpy_would():
+    """A DPP re-solve of a cone problem: TINYMPC's conic ``apply`` keeps the first call's
+    matrices and gives CVXPY's vectors (to rounding) at the new x0; the solves agree with
+    Clarabel."""
+    from cvxpy.reductions.solvers.conic_solvers.conic_solver import ConicSolver
+    import cvxpy.settings as s
+
+    x0 = cp.Parameter(6, name="x0")
+    prob, x, u, cones = rows_per_stage(x0=x0)
+    ref, xr_, ur_, cones_r = rows_per_stage(x0=x0)              # Clarabel's, apart
+    x0.value = X0
+    prob.solve(solver="TINYMPC", **TIGHT)
+    first, chain, _ = prob.get_problem_data("TINYMPC")
+    param_prob = prob._cache.param_prog                        # what CVXPY gives apply
+    for scale in (0.97, 0.9, 1.05):
+        x0.value = X0 * scale
+        data, inv = chain.solver.apply(param_prob)
+        cvx, cvx_inv = ConicSolver.apply(chain.solver, param_prob)     # CVXPY's own
+        for key in (s.P, s.A):
+            assert data[key] is first[key]
+            assert abs(data[key] - cvx[key]).max() == 0.0
+        for key in (s.C, s.B):
+            np.testing.assert_allclose(data[key], cvx[key], rtol=1e-13, atol=1e-13)
+        assert not np.array_equal(data[s.B], first[s.B])
+        assert float(inv[s.OFFSET]) == pytest.approx(float(cvx_inv[s.OFFSET]), rel=1e-13)
+        prob.solve(solver="TINYMPC", **TIGHT)
+        assert prob.status == "optimal" and prob.solver_stats.extra_stats["setups"] == 1
+        xr, ur, obj, _ = _clarabel(ref, xr_, ur_, cones_r)
+        assert np.abs(u.value - ur).max() <= 1e-6 and np.abs(x.value - xr).max() <= 1e-6
+        assert abs(prob.value - obj) <= 1e-6 * max(1.0, abs(obj))
+
+
 def test_x0_outside_the_glide_cone_is_infeasible():
     prob, x, u, cones = rows_per_stage(x0=np.array([3.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
     prob.constraints.append(cp.norm(x[0, :2]) <= 0.5 * x[0, 2])    # a cone on x_1 itself

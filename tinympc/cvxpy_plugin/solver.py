@@ -282,34 +282,46 @@ def _close(a, b):
 
 
 class _Reapply:
-    """CVXPY's QP data of one compiled DPP problem at new Parameter values, when no Parameter
-    enters a matrix (P, A, F): the matrices of the first call, and only the vectors (q, b, g,
-    the objective's offset, parametric bounds) computed again, by one sparse product with
-    the parameter vector (CVXPY's own tensors, read by
-    :class:`~tinympc.cvxpy_plugin.codegen.QPVectors`). CVXPY's :meth:`QpSolver.apply`
-    rebuilds every matrix from its tensors on each re-solve (most of a DPP re-solve of an
-    MPC problem, whose Parameters are x0 and references).
+    """CVXPY's data of one compiled DPP problem at new Parameter values, when no Parameter
+    enters a matrix (P, and the constraint matrix): the matrices of the first call, and only
+    the vectors (the linear cost, the constraints' right-hand sides, the objective's
+    offset, parametric bounds) computed again, by one sparse product with the parameter
+    vector (CVXPY's own tensors, read by :class:`~tinympc.cvxpy_plugin.codegen.QPVectors`).
+    CVXPY's ``apply`` rebuilds every matrix from its tensors on each re-solve (most of a DPP
+    re-solve of an MPC problem, whose Parameters are x0 and references).
+
+    ``keys`` say where the vectors go: CVXPY's QP data (``q``; ``b`` of ``A v = b`` and
+    ``g`` of ``F v <= g``) or its conic data (``c``; ``b`` of every cone's rows, the
+    equalities first: :data:`CONIC_KEYS`).
 
     Built from the first call's data and checked against it: a problem whose vectors this
     does not reproduce (or whose matrices depend on a Parameter) is left to CVXPY's
     ``apply`` (:meth:`of` returns ``None``)."""
 
+    #: QpSolver's data: the linear cost, the equalities' and the inequalities' right-hand
+    #: sides (QPVectors' q, b, h).
+    QP_KEYS = {"q": s.Q, "b": s.B, "h": s.G}
+    #: ConicSolver's data: the linear cost and every cone row's offset (QPVectors with no
+    #: equality rows: its h).
+    CONIC_KEYS = {"q": s.C, "h": s.B}
+
     _known = weakref.WeakKeyDictionary()        # ParamConeProg -> _Reapply or False
 
-    def __init__(self, param_prob, data, inv_data):
+    def __init__(self, data, inv_data, keys):
         from .codegen import ParameterVector, QPVectors
+        param_prob = data[s.PARAM_PROB]         # the program CVXPY applied (formatted)
         pvec = ParameterVector(param_prob, unique_names=False)
-        self.vectors = QPVectors(param_prob, int(data["n_eq"]), pvec)
+        n_eq = int(data["n_eq"]) if keys is self.QP_KEYS else 0
+        self.vectors = QPVectors(param_prob, n_eq, pvec)
         cols = param_prob.param_id_to_col
         self.params = [(p, int(cols[p.id]), int(p.size)) for p in param_prob.parameters]
         self.size = pvec.size
-        self.data, self.inv_data = data, inv_data
+        self.data, self.inv_data, self.keys = data, inv_data, keys
         self.tensor_bounds = (param_prob.lb_tensor is not None, param_prob.ub_tensor is not None)
         p = self.values()
         out = None if p is None else self.vectors.all(p)
-        if out is None or not all(_close(a, b) for a, b in (
-                (out["q"], data[s.Q]), (out["b"], data[s.B]), (out["h"], data[s.G]),
-                (np.squeeze(out["d"]), inv_data[s.OFFSET]))):
+        if out is None or not (all(_close(out[name], data[key]) for name, key in keys.items())
+                               and _close(np.squeeze(out["d"]), inv_data[s.OFFSET])):
             raise ValueError("the parameter-to-vector map does not reproduce CVXPY's data")
         for key, given, name in ((s.LOWER_BOUNDS, self.tensor_bounds[0], "lb"),
                                  (s.UPPER_BOUNDS, self.tensor_bounds[1], "ub")):
@@ -323,14 +335,15 @@ class _Reapply:
         return cls._known.get(param_prob) or None
 
     @classmethod
-    def remember(cls, param_prob, data, inv_data):
-        """Build the re-application from the first call's ``data``, or note that there is
-        none; returns it (``None`` for none)."""
+    def remember(cls, param_prob, data, inv_data, keys):
+        """Build the re-application of ``param_prob`` (the program given to ``apply``) from
+        its first call's ``data``, or note that there is none; returns it (``None`` for
+        none)."""
         if not getattr(param_prob, "parameters", None):
             return None          # no Parameters (or not DPP: CVXPY recompiles every solve)
         if param_prob not in cls._known:
             try:
-                cls._known[param_prob] = cls(param_prob, data, inv_data)
+                cls._known[param_prob] = cls(data, inv_data, keys)
             except (NotMPCStructuredError, DataError, ValueError, TypeError, AttributeError,
                     KeyError, IndexError):
                 cls._known[param_prob] = False
@@ -355,13 +368,30 @@ class _Reapply:
             return None
         out = self.vectors.all(p)
         data, inv_data = dict(self.data), dict(self.inv_data)
-        data[s.Q], data[s.B], data[s.G] = out["q"], out["b"], out["h"]
+        for name, key in self.keys.items():
+            data[key] = out[name]
         if self.tensor_bounds[0]:
             data[s.LOWER_BOUNDS] = out["lb"]
         if self.tensor_bounds[1]:
             data[s.UPPER_BOUNDS] = out["ub"]
         inv_data[s.OFFSET] = np.squeeze(out["d"])
         return data, inv_data
+
+
+def _reapplied(problem, apply, keys):
+    """``apply(problem)`` (CVXPY's), or on a re-solve its :class:`_Reapply`."""
+    again = _Reapply.of(problem)
+    if again is not None:
+        out = again.apply()
+        if out is not None:
+            return out
+    data, inv_data = apply(problem)
+    again = _Reapply.remember(problem, data, inv_data, keys)
+    # from the first call on the vectors come from the one map (CVXPY sums in another order,
+    # and writes -0.0 for 0.0): a re-solve that only moves x0 then leaves the other entries'
+    # bytes alone, which the detector's cheap step looks for
+    out = again.apply() if again is not None else None
+    return out if out is not None else (data, inv_data)
 
 
 class TINYMPC(_Interface, QpSolver):
@@ -379,18 +409,7 @@ class TINYMPC(_Interface, QpSolver):
         """CVXPY's QP data (:meth:`QpSolver.apply`); on a re-solve of a DPP problem whose
         matrices no Parameter enters, the same matrices and only its vectors computed again
         (:class:`_Reapply`)."""
-        again = _Reapply.of(problem)
-        if again is not None:
-            out = again.apply()
-            if out is not None:
-                return out
-        data, inv_data = super().apply(problem)
-        again = _Reapply.remember(problem, data, inv_data)
-        # from the first call on the vectors come from the one map (CVXPY's sums in another
-        # order, and -0.0 for 0.0): a re-solve that only moves x0 then leaves the others'
-        # bytes alone, which the detector's cheap step looks for
-        out = again.apply() if again is not None else None
-        return out if out is not None else (data, inv_data)
+        return _reapplied(problem, super().apply, _Reapply.QP_KEYS)
 
     def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts,
                        solver_cache=None):
@@ -419,6 +438,12 @@ class TINYMPCConic(_Interface, ConicSolver):
         """Only problems with second-order cones: the others keep the QP interface (CVXPY
         would otherwise try this one first for a problem without a quadratic objective)."""
         return SOC in problem_form.cones(quad_obj=True) and super().can_solve(problem_form)
+
+    def apply(self, problem):
+        """CVXPY's conic data (:meth:`ConicSolver.apply`), on a re-solve of a DPP problem
+        whose matrices no Parameter enters with the vectors alone computed again
+        (:class:`_Reapply`)."""
+        return _reapplied(problem, super().apply, _Reapply.CONIC_KEYS)
 
     def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts,
                        solver_cache=None):
