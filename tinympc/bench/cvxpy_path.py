@@ -19,10 +19,12 @@ The problems and state sequences are the benchmark's (:mod:`tinympc.bench.proble
 reference, never timed); rows follow the schema of :func:`tinympc.bench.common.summarize`
 plus the front-end keys of :func:`tinympc.bench.common.front_end_times`. The TINYMPC rows also carry
 ``setups`` (how many times the plugin built a new solver over the loop; 1 means every
-re-solve reused the setup) and ``first_call_time`` (the first ``prob.solve``: CVXPY's
-compilation plus detection and setup).
+re-solve reused the setup); both rows ``first_call_time`` (the first ``prob.solve`` of a
+new problem: CVXPY's compilation, for TINYMPC plus detection and setup; the fastest of the
+loop's first call and ``options.repeat`` more, each after ``gc.collect()``).
 """
 
+import gc
 import time
 
 import numpy as np
@@ -84,12 +86,23 @@ def run_solver(bp, traj, solver, options=None):
     warm, wx0, _ = cvxpy_problem(problem)                     # warm-up (imports, compile)
     wx0.value = traj.x0[0]
     warm.solve(solver=solver, **kwargs)
+    # The first call compiles the problem (CVXPY) and, for TINYMPC, detects and sets up: it
+    # is reported separately (the fastest of the loop's and of ``repeat`` more first calls,
+    # each on a new problem after a garbage collection: one compilation allocates enough to
+    # trigger a collection pause of its own) and left out of the per-step statistics.
+    first_calls = []
+    for _ in range(max(0, int(getattr(options, "repeat", 1) or 1))):
+        again, again_x0, _ = cvxpy_problem(problem)
+        again_x0.value = traj.x0[0]
+        gc.collect()
+        start = time.perf_counter()
+        again.solve(solver=solver, **kwargs)
+        first_calls.append(time.perf_counter() - start)
     prob, x0, u = cvxpy_problem(problem)
+    gc.collect()
     times, own, iters, statuses, u0s = closed_loop(
         prob, x0, u, traj, lambda: prob.solve(solver=solver, **kwargs))
-    # The first call compiles the problem (CVXPY) and, for TINYMPC, detects and sets up:
-    # it is reported separately and left out of the per-step statistics.
-    first_call = times[0]
+    first_call = min([times[0]] + first_calls)
     sl = slice(1, None) if len(times) > 1 else slice(None)
     engine, setups = "", None
     if solver == "TINYMPC":
