@@ -737,7 +737,32 @@ class Structure:
         return lo, hi
 
     def sources(self, qp):
-        """Index (into ``self.lo`` / ``self.up``) of the tightest lower and upper source per variable."""
+        """Index (into ``self.lo`` / ``self.up``) of the tightest lower and upper source per variable.
+
+        For the duals (:meth:`_source_duals`), which never take x_1's sources from its rows
+        of ``b`` (x_1's box duals are zero and its own dual comes from the QP's
+        stationarity; x_1 fixed by rows of G has no such rows). Kept for the next call while
+        ``qp``'s ``h``, ``lb``, ``ub`` are the same arrays (the QP replaces its vectors, never
+        changes them in place) and its ``b`` has the same values in the other variables'
+        source rows: an MPC step that moves x0 alone."""
+        rows = self.__dict__.get("_b_source_rows")
+        if rows is None:
+            x1 = np.zeros(self.nv, dtype=bool)
+            if self.x1 is not None:
+                x1[self.x1] = True
+            rows = self._b_source_rows = np.unique(np.concatenate([
+                src[2][self.nv:][(src[1][self.nv:] == _EROW) & ~x1[src[0][self.nv:]]]
+                for src in (self.up, self.lo)])).astype(np.int64)
+        b_values = qp.b[rows]
+        kept = self.__dict__.get("_sources_kept")
+        if (kept is not None and kept[0] is qp.h and kept[1] is qp.lb and kept[2] is qp.ub
+                and np.array_equal(kept[3], b_values)):
+            return kept[4]
+        found = self._sources(qp)
+        self._sources_kept = (qp.h, qp.lb, qp.ub, b_values, found)
+        return found
+
+    def _sources(self, qp):
         vu = self._source_values(qp, self.up, qp.ub)
         vl = self._source_values(qp, self.lo, qp.lb)
         var_u, var_l = self.up[0], self.lo[0]
