@@ -34,6 +34,7 @@ import weakref
 import numpy as np
 import scipy.sparse as sp
 
+import cvxpy.interface as intf
 import cvxpy.settings as s
 from cvxpy.error import SolverError
 from cvxpy.reductions.solution import Solution, failure_solution
@@ -257,10 +258,15 @@ class _Interface:
             return failure_solution(status, attr)
         n_eq = inverse_data[self.DIMS].zero
         y = solution["y"]
-        dual_vars = utilities.get_dual_values(y[:n_eq], utilities.extract_dual_value,
-                                              inverse_data[self.EQ_CONSTR])
-        dual_vars.update(utilities.get_dual_values(y[n_eq:], utilities.extract_dual_value,
-                                                   inverse_data[self.NEQ_CONSTR]))
+        plans = inverse_data.get(DUAL_PLAN)
+        if plans is not None:                 # a re-application's: worked out once
+            dual_vars = _dual_values(y[:n_eq], plans[0])
+            dual_vars.update(_dual_values(y[n_eq:], plans[1]))
+        else:
+            dual_vars = utilities.get_dual_values(y[:n_eq], utilities.extract_dual_value,
+                                                  inverse_data[self.EQ_CONSTR])
+            dual_vars.update(utilities.get_dual_values(y[n_eq:], utilities.extract_dual_value,
+                                                       inverse_data[self.NEQ_CONSTR]))
         primal_vars = {self.VAR_ID: solution["x"]}
         opt_val = solution["objective"] + inverse_data[s.OFFSET]
         return Solution(status, opt_val, primal_vars, dual_vars, attr)
@@ -279,6 +285,27 @@ def _close(a, b):
         return False
     scale = 1.0 + float(np.max(np.abs(b[fa]), initial=0.0))
     return float(np.max(np.abs(a[fa] - b[fa]), initial=0.0)) <= 1e-12 * scale
+
+
+#: The key of :class:`_Reapply`'s inverse data holding :func:`_dual_plan` of its constraints.
+DUAL_PLAN = "tinympc_dual_plan"
+
+
+def _dual_plan(constraints):
+    """``(constraint id, start, stop)`` of each constraint's slice of the duals, in order."""
+    plan, offset = [], 0
+    for c in constraints:
+        size = int(c.size)
+        plan.append((c.id, offset, offset + size))
+        offset += size
+    return plan
+
+
+def _dual_values(y, plan):
+    """CVXPY's ``get_dual_values(y, extract_dual_value, constraints)`` along a
+    :func:`_dual_plan`: each constraint's slice of ``y``, a scalar for a constraint of size
+    one."""
+    return {cid: (y[a:b] if b - a != 1 else intf.scalar_value(y[a:b])) for cid, a, b in plan}
 
 
 class _Reapply:
@@ -316,7 +343,10 @@ class _Reapply:
         cols = param_prob.param_id_to_col
         self.params = [(p, int(cols[p.id]), int(p.size)) for p in param_prob.parameters]
         self.size = pvec.size
-        self.data, self.inv_data, self.keys = data, inv_data, keys
+        self.data, self.keys = data, keys
+        self.inv_data = dict(inv_data)
+        self.inv_data[DUAL_PLAN] = (_dual_plan(inv_data[QpSolver.EQ_CONSTR]),
+                                    _dual_plan(inv_data[QpSolver.NEQ_CONSTR]))
         self.tensor_bounds = (param_prob.lb_tensor is not None, param_prob.ub_tensor is not None)
         p = self.values()
         out = None if p is None else self.vectors.all(p)
