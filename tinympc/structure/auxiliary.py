@@ -570,7 +570,24 @@ def reductions(qp, unassigned=None):
         tried between all and none.
     """
     seen = set()
-    options = [dict(only=unassigned)] if unassigned is not None else []
+
+    def new(red):
+        key = (tuple(red.keep.tolist()), tuple(type(s).__name__ for s in red.steps))
+        if not red.found or key in seen:
+            return False
+        seen.add(key)
+        return True
+
+    if unassigned is not None:
+        red = Reduction(qp, only=unassigned)
+        if new(red):
+            yield red
+    else:
+        # every class substituted: the first of the subsets below, needing no classes (the
+        # broadest reduction, CVXPY's QPs' case, is found without them)
+        red = Reduction(qp)
+        if new(red):
+            yield red
     classes = _candidate_classes(qp)
     keys = sorted(classes)
     if len(keys) <= _MAX_CLASSES:
@@ -578,15 +595,10 @@ def reductions(qp, unassigned=None):
                    for c in itertools.combinations(keys, size)]
     else:
         subsets = [tuple(keys), tuple(k for k in keys if k[0] == 2), ()]
-    for subset in subsets:
+    for i, subset in enumerate(subsets):
+        if i == 0 and unassigned is None:
+            continue                 # every class: the reduction tried first
         excluded = [t for k in keys if k not in subset for t in classes[k]]
-        options.append(dict(not_substituted=excluded or None))
-    for kw in options:
-        red = Reduction(qp, **kw)
-        if not red.found:
-            continue
-        key = (tuple(red.keep.tolist()), tuple(type(s).__name__ for s in red.steps))
-        if key in seen:
-            continue
-        seen.add(key)
-        yield red
+        red = Reduction(qp, not_substituted=excluded or None)
+        if new(red):
+            yield red
