@@ -113,3 +113,21 @@ def test_a_failing_registration_warns_and_does_not_break_the_import(monkeypatch)
     with pytest.warns(RuntimeWarning, match="could not register with json: RuntimeError"):
         assert _tinympc_hook.when_imported("json", broken) == "registered"
     assert calls == [1]
+
+
+def test_import_tinympc_loads_no_scipy_until_a_part_needs_it():
+    """``import tinympc`` leaves scipy unloaded (issue 14: the import stays short); the
+    structure detector, the QP form and the qpsolvers backend import it on first use."""
+    out = _run("""
+        import sys
+        import tinympc
+        print("scipy" in sys.modules, "tinympc.structure" in sys.modules)
+        import numpy as np
+        prob = tinympc.MPCProblem(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]]),
+                                  np.eye(2), np.eye(1), 5)
+        qp = tinympc.to_qp(prob, np.array([0.5, -0.2]))
+        st = tinympc.structure.detect(qp.P, qp.q, A=qp.A, b=qp.b, lb=qp.lb, ub=qp.ub)
+        print("scipy.sparse" in sys.modules, type(st).__name__, st.N, st.n, st.m)
+        print(tinympc.qpsolvers_backend.thread_cache().__class__.__name__)
+    """, TINYMPC_AUTOREGISTER="0")
+    assert out == ["False False", "True MPCStructure 5 2 1", "StructureCache"]

@@ -15,7 +15,6 @@ from .settings import Settings
 from .solution import Solution
 from .solver import TinyMPC
 from .batch import BatchResult, SimulationResult, simulate_batch, solve_batch
-from . import structure  # noqa: E402  (tinympc.structure.detect: QP -> MPCProblem)
 import _tinympc_hook
 
 from . import cvxpy_plugin, qpsolvers_backend
@@ -30,6 +29,17 @@ INTEGRATIONS = {"cvxpy": cvxpy_plugin.register, "qpsolvers": qpsolvers_backend.r
 for _name, _register in INTEGRATIONS.items():
     _tinympc_hook.when_imported(_name, _register)
 del _name, _register
+
+
+
+def __getattr__(name):
+    """``tinympc.structure`` (structure detection: QP -> MPCProblem), imported on first use:
+    it needs scipy.sparse, about half of the time of ``import tinympc``."""
+    if name == "structure":
+        import importlib
+        return importlib.import_module(".structure", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["MPCProblem", "Settings", "Solution", "TinyMPC", "DataError", "SettingsError",
            "NotMPCStructuredError", "to_qp", "compare", "solve_batch", "simulate_batch",

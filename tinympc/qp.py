@@ -7,12 +7,17 @@ with ``v = [x_1, ..., x_N, u_1, ..., u_{N-1}]`` (or interleaved
 objective equals :meth:`MPCProblem.objective` minus the constant of the references.
 """
 
+from __future__ import annotations     # the annotations name scipy.sparse, imported on use
+
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from .problem import stage_matrix, stage_vector
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 
 @dataclass
@@ -43,6 +48,7 @@ def to_qp(problem, x0, order="states_first"):
     halfspace rows follow stage by stage, states first. Bounds go to ``lb``/``ub``;
     the stage-1 state bounds are kept (x0 must satisfy them).
     """
+    import scipy.sparse as sp     # on use: scipy.sparse is half of `import tinympc`
     p = problem
     N, n, m = p.N, p.n, p.m
     x0 = p.check_x0(x0)

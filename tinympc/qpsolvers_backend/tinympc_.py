@@ -16,16 +16,20 @@ from the previous solution shifted by one stage. The structures are kept in a
 thread), which never hands one solver to two callers at once.
 """
 
+from __future__ import annotations   # csc_matrix below names a type only
+
 import time
 import warnings
-from typing import Optional, Union
+from typing import TYPE_CHECKING, Optional, Union
 
 import numpy as np
-from scipy.sparse import csc_matrix
 
 from ..options import settings_from_osqp
 from ..structure import detect
 from .structure_cache import thread_cache
+
+if TYPE_CHECKING:
+    from scipy.sparse import csc_matrix
 
 _THREAD_CACHE = object()    # the default of ``structure_cache``: the calling thread's cache
 
