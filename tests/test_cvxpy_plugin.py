@@ -328,6 +328,35 @@ def test_resolve_recomputes_only_the_vectors_as_cvxpy_would():
         _assert_agree(prob, tiny)
 
 
+def test_resolves_with_parameters_in_the_linear_cost_offset_and_bounds():
+    """Re-solves whose Parameters move the linear cost (a state weight vector), the
+    objective's constant and an input bound: the values and duals agree with Clarabel's, the
+    setup is reused."""
+    d = styles.system()
+    prob, params = styles.input_reference_linear(d)
+    qlin = cp.Parameter(3, name="qlin", value=np.zeros(3))
+    const = cp.Parameter(name="const", value=0.0)
+    u_hi = cp.Parameter(2, name="u_hi", nonneg=True, value=d["u_max"])
+    x, u = (next(v for v in prob.variables() if v.name() == name) for name in ("x", "u"))
+    prob = cp.Problem(cp.Minimize(prob.objective.expr + cp.sum(qlin @ x[:, 1:]) + const),
+                      prob.constraints + [u <= cp.reshape(u_hi, (2, 1), order="F")
+                                          @ np.ones((1, u.shape[1]))])
+    assert prob.is_dpp()
+    rng = np.random.default_rng(11)
+    for step in range(4):
+        params["x0"].value = d["x0"] * (1.0 - 0.2 * step)
+        params["u_ref"].value = rng.uniform(-0.5, 0.5, 2)
+        qlin.value, const.value = rng.standard_normal(3), float(rng.uniform(-5, 5))
+        u_hi.value = d["u_max"] * rng.uniform(0.3, 1.0, 2)
+        prob.solve(solver="TINYMPC", **TIGHT)
+        assert prob.status == "optimal"
+        assert prob.solver_stats.extra_stats["setups"] == 1
+        tiny = _snapshot(prob)
+        ref = cp.Problem(prob.objective, prob.constraints)
+        ref.solve(solver="CLARABEL")
+        _assert_agree(ref, tiny)
+
+
 def test_a_parameter_in_a_matrix_keeps_cvxpys_data_on_every_solve():
     from cvxpy.reductions.solvers.qp_solvers.qp_solver import QpSolver
     import cvxpy.settings as s
