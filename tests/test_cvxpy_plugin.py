@@ -357,6 +357,39 @@ def test_resolves_with_parameters_in_the_linear_cost_offset_and_bounds():
         _assert_agree(ref, tiny)
 
 
+def test_a_map_that_does_not_reproduce_cvxpys_data_is_not_used(monkeypatch):
+    """The re-application is checked against CVXPY's data on the first call: a map that
+    does not reproduce it (here: perturbed by 1e-9) leaves CVXPY's apply on every call, and
+    the answers stay Clarabel's."""
+    from cvxpy.reductions.solvers.qp_solvers.qp_solver import QpSolver
+    import cvxpy.settings as s
+    from tinympc.cvxpy_plugin import codegen
+    from tinympc.cvxpy_plugin.solver import _Reapply
+
+    original = codegen.QPVectors.all
+
+    def perturbed(self, p):
+        out = original(self, p)
+        return dict(out, b=out["b"] + 1e-9)
+
+    monkeypatch.setattr(codegen.QPVectors, "all", perturbed)
+    d = styles.system()
+    prob, params = styles.tracking_parameter(d)
+    prob.solve(solver="TINYMPC", **TIGHT)
+    first, chain, _ = prob.get_problem_data("TINYMPC")
+    param_prob = first[s.PARAM_PROB]
+    assert _Reapply.of(param_prob) is None
+    params["x0"].value = d["x0"] * 0.8
+    data, _ = chain.solver.apply(param_prob)
+    ref, _ = QpSolver.apply(chain.solver, param_prob)
+    assert data[s.A] is not first[s.A]                  # CVXPY's, built anew
+    np.testing.assert_array_equal(data[s.B], ref[s.B])
+    prob.solve(solver="TINYMPC", **TIGHT)
+    tiny = _snapshot(prob)
+    prob.solve(solver="CLARABEL")
+    _assert_agree(prob, tiny)
+
+
 def test_a_parameter_in_a_matrix_keeps_cvxpys_data_on_every_solve():
     from cvxpy.reductions.solvers.qp_solvers.qp_solver import QpSolver
     import cvxpy.settings as s
