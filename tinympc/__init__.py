@@ -31,7 +31,6 @@ for _name, _register in INTEGRATIONS.items():
 del _name, _register
 
 
-
 def __getattr__(name):
     """``tinympc.structure`` (structure detection: QP -> MPCProblem), imported on first use:
     it needs scipy.sparse, about half of the time of ``import tinympc``."""

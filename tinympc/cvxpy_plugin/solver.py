@@ -337,12 +337,11 @@ class _Reapply:
     def __init__(self, data, inv_data, keys):
         from .codegen import ParameterVector, QPVectors
         param_prob = data[s.PARAM_PROB]         # the program CVXPY applied (formatted)
-        pvec = ParameterVector(param_prob, unique_names=False)
+        self.pvec = ParameterVector(param_prob, unique_names=False)
         n_eq = int(data["n_eq"]) if keys is self.QP_KEYS else 0
-        self.vectors = QPVectors(param_prob, n_eq, pvec)
+        self.vectors = QPVectors(param_prob, n_eq, self.pvec)
         cols = param_prob.param_id_to_col
         self.params = [(p, int(cols[p.id]), int(p.size)) for p in param_prob.parameters]
-        self.size = pvec.size
         self.data, self.keys = data, keys
         self.inv_data = dict(inv_data)
         self.inv_data[DUAL_PLAN] = (_dual_plan(inv_data[QpSolver.EQ_CONSTR]),
@@ -383,13 +382,10 @@ class _Reapply:
         """CVXPY's parameter vector (without its constant entry) at the Parameters' current
         values; ``None`` when one has no value or a value that is not finite (CVXPY's own
         ``apply`` then reports it as it does)."""
-        p = np.empty(self.size)
-        for param, col, size in self.params:
-            value = param.value
-            if value is None:
-                return None
-            p[col:col + size] = np.ravel(np.asarray(value, dtype=np.float64), order="F")
-        return p if np.isfinite(p).all() else None
+        try:
+            return self.pvec.values(self.params)
+        except DataError:
+            return None
 
     def apply(self):
         """``(data, inv_data)`` at the current Parameter values, or ``None``."""
