@@ -639,3 +639,83 @@ def test_the_last_verified_set_is_polished_at_once_and_reset_forgets_it(engine):
     fresh = tinympc.TinyMPC(prob, engine=engine, shift_warm_start=False).solve(x0)
     assert after.iterations == fresh.iterations == first.iterations
     assert np.array_equal(after.u, fresh.u)
+
+
+# ------------------------------------ input box alone: one refinement step, exactly
+def _input_box_case():
+    """The input_box family's problem (seed 0), its optimum and its active set (inputs at
+    their bounds only), and a solver whose workspace holds ADMM's iterate after 10
+    iterations."""
+    prob, x0 = family_problem("input_box", 0)
+    x_ref, u_ref, duals = reference(prob, x0)
+    none_x = np.zeros((prob.N, prob.n), bool)
+    act = ActiveSet(none_x, none_x, np.zeros((prob.N, 0), bool), u_ref >= 0.3 - 1e-8,
+                    u_ref <= -0.3 + 1e-8, np.zeros((prob.N - 1, 0), bool))
+    assert act.u_upper.any() and act.u_lower.any()
+    return prob, x0, act, x_ref, u_ref, duals
+
+
+def _solve_on(engine, solver, act, rho, refine_iter):
+    from tinympc.engine import c_engine
+
+    st, ws, pol = solver.settings, solver.workspace, solver.polisher
+    if engine == "c":
+        st = st.copy()
+        st.update(polish_refine_iter=refine_iter)
+        return c_engine.polish(solver.problem, solver.caches, ws, pol, rho, st, repairs=0,
+                               act=act)
+    return pol.solve_on(act, ws, rho, st.polish_tol, refine_iter)
+
+
+def test_polish_delta_is_zero_only_where_R_is_positive_definite():
+    from tinympc.polish import POLISH_DELTA, polish_delta
+
+    assert polish_delta(np.diag([1.0, 2.0]), 10.0) == 0.0
+    assert polish_delta(np.stack([np.eye(2), np.diag([1.0, 0.0])]), 10.0) == POLISH_DELTA * 10
+    assert polish_delta(np.diag([1e-12, 1.0]), 10.0) == POLISH_DELTA * 10
+    prob, _ = family_problem("input_box", 0)
+    assert tinympc.TinyMPC(prob).polisher.delta == 0.0
+
+
+def test_input_box_polish_is_exact_after_one_refinement_step(engine):
+    """With input box components alone held (and R positive definite: no proximal term),
+    one refinement step gives Clarabel's optimum and its duals: the box's penalty is
+    POLISH_BOX_GAIN times sigma. At sigma itself one step left the box residual of the
+    ADMM multipliers' error over sigma, which the verification rejects."""
+    from tinympc import polish
+
+    prob, x0, act, x_ref, u_ref, duals = _input_box_case()
+    solver = tinympc.TinyMPC(prob, engine=engine, polishing=False, max_iter=10)
+    sol = solver.solve(x0)
+    res = _solve_on(engine, solver, act, sol.rho, refine_iter=1)
+    assert res.verified
+    assert rel_err(res.u, u_ref) < EXACT and rel_err(res.x, x_ref) < EXACT
+    assert np.all(np.abs(res.u) <= 0.3)
+    if engine == "numpy":
+        # the duals of the polished solution (the verification's recovered multipliers)
+        full = tinympc.TinyMPC(prob, engine=engine).solve(x0)
+        assert full.polished and max(dual_errors(full, duals).values()) < EXACT
+        polish.POLISH_BOX_GAIN, gain = 1.0, polish.POLISH_BOX_GAIN
+        try:
+            solver.polisher.model_changed()
+            assert not _solve_on(engine, solver, act, sol.rho, refine_iter=1).verified
+        finally:
+            polish.POLISH_BOX_GAIN = gain
+
+
+def test_input_box_refinement_goes_on_while_its_residual_is_large(engine):
+    """ADMM multipliers far from the optimal ones (the input box's, 1e9 times too large)
+    leave a box residual after one step above POLISH_ONE_STEP times the tolerance, inside
+    the box: that point passes the verification (its multipliers are recovered) but is not
+    the optimum. The refinement continues (as it did on a badly scaled state in
+    tests/test_cvxpy_codegen.py) and reaches Clarabel's optimum."""
+    prob, x0, act, x_ref, u_ref, _ = _input_box_case()
+    solver = tinympc.TinyMPC(prob, engine=engine, polishing=False, max_iter=10)
+    sol = solver.solve(x0)
+    ws = solver.workspace
+    ws.g[...] = np.where(act.u_upper, 1e9, np.where(act.u_lower, -1e9, ws.g))
+    one = _solve_on(engine, solver, act, sol.rho, refine_iter=1)
+    assert rel_err(one.u, u_ref) > 100 * EXACT
+    res = _solve_on(engine, solver, act, sol.rho, solver.settings.polish_refine_iter)
+    assert res.verified
+    assert rel_err(res.u, u_ref) < EXACT and rel_err(res.x, x_ref) < EXACT

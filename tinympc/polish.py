@@ -58,6 +58,25 @@ from .problem import stage_matrix, stage_products
 # and Qf ~ 1e4 never verified).
 POLISH_SIGMA = 1e3
 POLISH_DELTA = 1e-9
+# The penalty of the active input box components, relative to sigma. Their multipliers are
+# recovered from stationarity by the verification (kkt_residuals' `recover`), so the
+# rounding that a large penalty puts into them does no harm, and the first refinement step
+# holds the components to ~1e-9 of the ADMM multipliers' error instead of ~1e-3. Where
+# they are all the active set holds and delta is 0 (polish_delta: R positive definite), a
+# step is the solution up to its box residual, the ADMM multipliers' error over the box
+# penalty, and the refinement stops once that residual is below POLISH_ONE_STEP times the
+# tolerance (relative to the point's size): the next step would move the point by the
+# residual times the sensitivity of the free part to the held inputs, measured up to 1e4
+# on the quadrotor. On the quadrotor's closed loop (200 steps, motor limits only) the first
+# step's residual is at most 3e-14 relative, and the refinement takes 1 step per polish
+# instead of 3.7 (2 with the gain but without this exit), with the same factorisations,
+# statuses and first inputs. Where the ADMM multipliers are far off (a badly scaled state,
+# tests/test_cvxpy_codegen.py) the residual after one step was 5e-10 relative, which the
+# verification's tolerance would have let through 2e-7 from the optimum: the refinement
+# goes on there. Single precision keeps sigma on the input box (TINY_POLISH_BOX_GAIN of
+# tinympc_core.c is 1 there: not measured on the Cortex-M4).
+POLISH_BOX_GAIN = 1e9
+POLISH_ONE_STEP = 1e-5
 # The penalty in single precision (generated code with use_float). float32's rounding of the
 # point, ~6e-8 relative, reaches the refined multipliers times sigma. The active input box
 # components' multipliers are recovered from stationarity by the verification
@@ -390,6 +409,18 @@ def guess_active_set(prob, ws, rho, rho_u=None):
     return ActiveSet(xu, xl, xr, uu, ul, ur, xc, uc)
 
 
+def polish_delta(R, scale):
+    """The proximal weight ``delta`` of the polish for the input weights ``R`` (one or per
+    stage) and the cost's ``scale``: 0 when every ``R_k`` has its smallest eigenvalue at
+    least :data:`POLISH_DELTA` times the scale (then every regularised step's input block is
+    positive definite without it, and a step on input box components alone is exact), else
+    ``POLISH_DELTA * scale``."""
+    from ._validate import smallest_eigenvalues
+
+    r_min = float(np.min(smallest_eigenvalues(0.5 * (R + np.swapaxes(R, -1, -2)))))
+    return 0.0 if r_min >= POLISH_DELTA * scale else POLISH_DELTA * scale
+
+
 def row_penalties(sets, sigma):
     """The penalty of each halfspace row, ``sigma / |g|^2``: the penalty of the normalised row,
     so that scaling a row (the same set) changes nothing. A zero row (a stage's unused row:
@@ -401,10 +432,10 @@ def row_penalties(sets, sigma):
     return np.divide(sigma, gg, out=np.zeros_like(gg), where=gg > 0)
 
 
-def _stage_weights(W, sets, k, upper, lower, rows, sigma, delta, srow):
-    """``W + delta I + sigma`` on the active box components ``+ G_a' diag(srow_a) G_a``."""
+def _stage_weights(W, sets, k, upper, lower, rows, box_sigma, delta, srow):
+    """``W + delta I + box_sigma`` on the active box components ``+ G_a' diag(srow_a) G_a``."""
     M = W + delta * np.eye(W.shape[0])
-    M[np.diag_indices_from(M)] += sigma * (upper[k] | lower[k])
+    M[np.diag_indices_from(M)] += box_sigma * (upper[k] | lower[k])
     if rows.shape[1] and rows[k].any():
         G = sets.G[k][rows[k]]
         M += (G.T * srow[k][rows[k]]) @ G
@@ -450,7 +481,8 @@ class Polisher:
             scale = max(1.0, *(float(np.max(np.abs(np.diagonal(W, axis1=-2, axis2=-1))))
                                 for W in (prob.Q, prob.R, prob.Qf)))
             self.scale = scale
-            self.delta = POLISH_DELTA * scale
+            # the proximal weight only where R is singular or nearly (polish_delta)
+            self.delta = polish_delta(prob.R, scale)
             self.sigma = POLISH_SIGMA * scale
         self._key = None
         self._cache = None
@@ -473,17 +505,17 @@ class Polisher:
         sx, su = row_penalties(xs, s), row_penalties(us, s)
         N = prob.N
 
-        def weights(W, sets, k, upper, lower, rows, srow, cones):
-            M = _stage_weights(W, sets, k, upper, lower, rows, s, dl, srow)
+        def weights(W, sets, k, upper, lower, rows, box, srow, cones):
+            M = _stage_weights(W, sets, k, upper, lower, rows, box, dl, srow)
             return M + cones.weight(k) if curved and cones.any else M
 
-        P_N = weights(prob.Qf, xs, N - 1, act.x_upper, act.x_lower, act.x_rows, sx, cx)
+        P_N = weights(prob.Qf, xs, N - 1, act.x_upper, act.x_lower, act.x_rows, s, sx, cx)
         cache = riccati_recursion(
             prob.A, prob.B, prob.f, N, P_N,
             lambda k: weights(stage_matrix(prob.Q, k), xs, k, act.x_upper, act.x_lower,
-                              act.x_rows, sx, cx),
+                              act.x_rows, s, sx, cx),
             lambda k: weights(stage_matrix(prob.R, k), us, k, act.u_upper, act.u_lower,
-                              act.u_rows, su, cu),
+                              act.u_rows, s * POLISH_BOX_GAIN, su, cu),
             rho=0.0, converge_tol=None)
         self._key, self._cache = (None, cache) if curved or sigma is not None else (key, cache)
         self.factorizations += 1
@@ -577,19 +609,26 @@ class Polisher:
         return result
 
     def _refine(self, st, cache, act, cx, cu, refine_iter, tol):
-        """Iterative refinement (the proximal method of multipliers, penalty ``st.sigma``) on
-        one factorisation; returns whether it met its stop test within ``refine_iter`` steps."""
+        """Iterative refinement (the proximal method of multipliers, penalty ``st.sigma``,
+        ``st.sigma * POLISH_BOX_GAIN`` on the input box) on one factorisation; returns
+        whether it met its stop test within ``refine_iter`` steps. Without the proximal term
+        (``delta = 0``) and with input box components alone active (:func:`_only_input_box`)
+        a step is the solution up to its box residual (the ADMM multipliers' error over the
+        box penalty): it stops as soon as that residual is below :data:`POLISH_ONE_STEP`
+        times the tolerance."""
         from .engine import numpy_engine as ne
 
         prob = self.prob
         xs, us = prob.x_sets, prob.u_sets
         s, dl = st.sigma, self.delta
+        s_box = s * POLISH_BOX_GAIN
+        one_step = dl == 0 and _only_input_box(act, cx.any or cu.any)
         px, pu = st.px, st.pu
         work = st.work
         for _ in range(refine_iter):
             # Linear cost of the regularised step: q + C'(lam - sigma e) - delta v_prev.
             lin_x = st.q + st.lam_x - s * np.where(st.bx, st.ex, 0.0) - dl * px
-            lin_u = st.r + st.lam_u - s * np.where(st.bu, st.eu, 0.0) - dl * pu
+            lin_u = st.r + st.lam_u - s_box * np.where(st.bu, st.eu, 0.0) - dl * pu
             if xs.num_halfspaces:
                 lin_x = lin_x + np.einsum("kpn,kp->kn", xs.G, st.eta_x - st.sx * st.hx)
             if us.num_halfspaces:
@@ -606,7 +645,7 @@ class Polisher:
             rx = np.where(st.bx, work.x - st.ex, 0.0)
             ru = np.where(st.bu, work.u - st.eu, 0.0)
             st.lam_x += s * rx
-            st.lam_u += s * ru
+            st.lam_u += s_box * ru
             step = max(_amax(rx), _amax(ru))
             if xs.num_halfspaces:
                 gx = np.where(act.x_rows, np.einsum("kpn,kn->kp", xs.G, work.x) - st.hx, 0.0)
@@ -623,9 +662,18 @@ class Polisher:
             moved = max(_amax(work.x - px), _amax(work.u - pu))
             px[...] = work.x
             pu[...] = work.u
-            if max(moved, step) <= 1e-2 * tol * max(1.0, _amax(px), _amax(pu)):
+            scale = max(1.0, _amax(px), _amax(pu))
+            if max(moved, step) <= 1e-2 * tol * scale or (
+                    one_step and step <= POLISH_ONE_STEP * tol * scale):
                 return True
         return False
+
+
+def _only_input_box(act, curved):
+    """Whether the active set ``act`` holds input box components only: no state component,
+    no halfspace row, no cone held (``curved``)."""
+    return not (curved or act.x_upper.any() or act.x_lower.any() or act.x_rows.any()
+                or act.u_rows.any())
 
 
 def _pair_multipliers(sets, nu):

@@ -2107,10 +2107,30 @@ void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_flo
     polish_guess_cones(data, ws, rho, pw, 1);
 }
 
-/* M = W + delta I + sigma (diag of the active box components + G_a' G_a) of stage k. */
+/* The penalty of the active input box components: TINY_POLISH_BOX_GAIN times sigma
+ * (polish.POLISH_BOX_GAIN). Their multipliers are recovered from stationarity by the
+ * verification, so the larger penalty's rounding in them does no harm, and the refinement's
+ * first pass holds them to ~1 / gain of the ADMM multipliers' error. Single precision keeps
+ * a smaller gain (its rounding, ~6e-8 relative, times the penalty). */
+#ifndef TINY_POLISH_BOX_GAIN
+#ifdef TINY_USE_FLOAT
+#define TINY_POLISH_BOX_GAIN TINY_LIT(1.0)
+#else
+#define TINY_POLISH_BOX_GAIN TINY_LIT(1e9)
+#endif
+#endif
+/* polish.POLISH_ONE_STEP: a refinement step whose box residual is below this times the
+ * tolerance (relative) ends the refinement where only input box components are held
+ * without a proximal term (the next step would move the point by the residual times the
+ * sensitivity of the free part to the held inputs, up to 1e4 measured) */
+#define TINY_POLISH_ONE_STEP TINY_LIT(1e-5)
+
+/* M = W + delta I + box_sigma on the active box components + sigma G_a' G_a (normalised
+ * rows) of stage k. */
 static void polish_stage_weight(tiny_float *M, const tiny_float *W, const tiny_sets *s, int k,
                                 const tiny_mask *upper, const tiny_mask *lower,
-                                const tiny_mask *rows, tiny_float sigma, tiny_float delta)
+                                const tiny_mask *rows, tiny_float sigma, tiny_float box_sigma,
+                                tiny_float delta)
 {
     const int d = s->dim, p = s->num_halfspaces;
     int i, j, l;
@@ -2118,7 +2138,7 @@ static void polish_stage_weight(tiny_float *M, const tiny_float *W, const tiny_s
     for (i = 0; i < d; ++i) {
         M[(long)i * d + i] += delta;
         if (is_on(upper[(long)k * d + i]) || is_on(lower[(long)k * d + i]))
-            M[(long)i * d + i] += sigma;
+            M[(long)i * d + i] += box_sigma;
     }
     for (l = 0; l < p; ++l) {
         const tiny_float *g = s->G + ((long)k * p + l) * d;
@@ -2291,7 +2311,7 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
         k_start = N - 2;
         polish_stage_weight(pw->P ? pw->P + (long)(N - 1) * nn : ping, md->Qf,
                             &data->x_sets, N - 1, pw->x_upper, pw->x_lower, pw->x_rows, sigma,
-                            delta);
+                            sigma, delta);
         if (curved && TINY_HAS_CONES(data->x_cones))
             cone_stage_weight(&cx, N - 1, pw->P ? pw->P + (long)(N - 1) * nn : ping, sigma);
     }
@@ -2302,11 +2322,11 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
         tiny_float *Pk = k == 0 ? NULL
                                 : pw->P ? pw->P + (long)k * nn : ping + ((N - 1 - k) % 2) * nn;
         polish_stage_weight(H, TINY_MODEL_STAGE(md, R, k, m * m), &data->u_sets, k, pw->u_upper,
-                            pw->u_lower, pw->u_rows, sigma, delta);
+                            pw->u_lower, pw->u_rows, sigma, sigma * TINY_POLISH_BOX_GAIN, delta);
         if (curved && TINY_HAS_CONES(data->u_cones)) cone_stage_weight(&cu, k, H, sigma);
         if (Pk) {
             polish_stage_weight(Pk, TINY_MODEL_STAGE(md, Q, k, nn), &data->x_sets, k,
-                                pw->x_upper, pw->x_lower, pw->x_rows, sigma, delta);
+                                pw->x_upper, pw->x_lower, pw->x_rows, sigma, sigma, delta);
             if (curved && TINY_HAS_CONES(data->x_cones)) cone_stage_weight(&cx, k, Pk, sigma);
         }
         if (!riccati_stage(md, k, P, H, pw->K + (long)k * m * n, pw->C1 + (long)k * m * m,
@@ -2368,12 +2388,12 @@ static tiny_float bound_value(const tiny_sets *s, long j, const tiny_mask *upper
 }
 
 /* The linear cost of one regularised step of a block (polish.Polisher.solve_on):
- * out = q + lam - sigma e - delta v_prev + G'(eta - sigma h) on the active rows. */
+ * out = q + lam - box_sigma e - delta v_prev + G'(eta - sigma h) on the active rows. */
 static void polish_linear_cost(const tiny_sets *s, const tiny_float *q, const tiny_float *lam,
                                const tiny_float *eta, const tiny_float *vprev,
                                const tiny_mask *upper, const tiny_mask *lower,
-                               const tiny_mask *rows, tiny_float sigma, tiny_float delta,
-                               tiny_float *out)
+                               const tiny_mask *rows, tiny_float sigma, tiny_float box_sigma,
+                               tiny_float delta, tiny_float *out)
 {
     const int d = s->dim, p = s->num_halfspaces;
     int k, i, l;
@@ -2381,7 +2401,7 @@ static void polish_linear_cost(const tiny_sets *s, const tiny_float *q, const ti
         for (i = 0; i < d; ++i) {
             const long j = (long)k * d + i;
             tiny_float v = q[j] + lam[j] - delta * vprev[j];
-            if (is_on(upper[j]) || is_on(lower[j])) v -= sigma * bound_value(s, j, upper);
+            if (is_on(upper[j]) || is_on(lower[j])) v -= box_sigma * bound_value(s, j, upper);
             for (l = 0; l < p; ++l)
                 if (is_on(rows[(long)k * p + l])) {
                     const tiny_float *g = s->G + ((long)k * p + l) * d;
@@ -2391,11 +2411,12 @@ static void polish_linear_cost(const tiny_sets *s, const tiny_float *q, const ti
         }
 }
 
-/* Multiplier step of a block, lam += sigma (C v - e); returns max |C v - e|. */
+/* Multiplier step of a block, lam += box_sigma (v - e) on the box components and
+ * eta += sigma (G v - h) / |g|^2 on the rows; returns max |C v - e|. */
 static tiny_float polish_multiplier_step(const tiny_sets *s, const tiny_float *v,
                                          const tiny_mask *upper, const tiny_mask *lower,
                                          const tiny_mask *rows, tiny_float sigma,
-                                         tiny_float *lam, tiny_float *eta)
+                                         tiny_float box_sigma, tiny_float *lam, tiny_float *eta)
 {
     const int d = s->dim, p = s->num_halfspaces;
     tiny_float step = 0;
@@ -2405,7 +2426,7 @@ static tiny_float polish_multiplier_step(const tiny_sets *s, const tiny_float *v
             const long j = (long)k * d + i;
             if (is_on(upper[j]) || is_on(lower[j])) {
                 const tiny_float r = v[j] - bound_value(s, j, upper);
-                lam[j] += sigma * r;
+                lam[j] += box_sigma * r;
                 step = tiny_max(step, TINY_FABS(r));
             }
         }
@@ -2636,9 +2657,29 @@ static void split_pair_multipliers(const tiny_sets *s, const tiny_float *twin, t
         }
 }
 
-/* Iterative refinement (the proximal method of multipliers, penalty sigma) on the kept
- * factorisation (polish.Polisher._refine): at most st->refine_iter steps from the point
- * pw->x_prev, pw->u_prev and the multipliers; returns whether it met its stop test. */
+/* Whether the active set holds input box components only (polish._only_input_box): no
+ * state component, no halfspace row, no cone held. */
+static int polish_only_input_box(const tiny_data *data, const tiny_polish_workspace *pw,
+                                 int curved)
+{
+    const long lx = (long)data->model.N * data->model.n;
+    const long rx = (long)data->model.N * data->x_sets.num_halfspaces;
+    const long ru = (long)(data->model.N - 1) * data->u_sets.num_halfspaces;
+    long i;
+    if (curved) return 0;
+    for (i = 0; i < lx; ++i) if (is_on(pw->x_upper[i]) || is_on(pw->x_lower[i])) return 0;
+    for (i = 0; i < rx; ++i) if (is_on(pw->x_rows[i])) return 0;
+    for (i = 0; i < ru; ++i) if (is_on(pw->u_rows[i])) return 0;
+    return 1;
+}
+
+/* Iterative refinement (the proximal method of multipliers, penalty sigma, sigma
+ * TINY_POLISH_BOX_GAIN on the input box) on the kept factorisation
+ * (polish.Polisher._refine): at most st->refine_iter steps from the point pw->x_prev,
+ * pw->u_prev and the multipliers; returns whether it met its stop test. Without the
+ * proximal term (delta = 0) and with input box components alone active, a step is the
+ * solution up to its box residual (the ADMM multipliers' error over the box penalty): it
+ * stops as soon as that residual is below TINY_POLISH_ONE_STEP times the tolerance. */
 static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
                          tiny_polish_workspace *pw, const tiny_polish_settings *st,
                          tiny_float sigma, const tiny_cache *cache, tiny_workspace *pass,
@@ -2648,30 +2689,34 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
     const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
     const int hx = TINY_HAS_CONES(data->x_cones), hu = TINY_HAS_CONES(data->u_cones);
     const cone_side cx = cone_side_of(data, pw, 0), cu = cone_side_of(data, pw, 1);
+    const tiny_float box_sigma = sigma * TINY_POLISH_BOX_GAIN;
+    const int one_step = st->delta == 0 && polish_only_input_box(data, pw, curved);
     long i;
     int it;
     for (it = 0; it < st->refine_iter; ++it) {
-        tiny_float step, moved = 0;
+        tiny_float step, scale, moved = 0;
         polish_linear_cost(xs, ws->q, pw->lam_x, pw->eta_x, pw->x_prev, pw->x_upper,
-                           pw->x_lower, pw->x_rows, sigma, st->delta, pw->qt);
+                           pw->x_lower, pw->x_rows, sigma, sigma, st->delta, pw->qt);
         polish_linear_cost(us, ws->r, pw->lam_u, pw->eta_u, pw->u_prev, pw->u_upper,
-                           pw->u_lower, pw->u_rows, sigma, st->delta, pw->rt);
+                           pw->u_lower, pw->u_rows, sigma, box_sigma, st->delta, pw->rt);
         if (curved && hx) for (i = 0; i < lx; ++i) pw->qt[i] += pw->cone_x[i];
         if (curved && hu) for (i = 0; i < lu; ++i) pw->rt[i] += pw->cone_u[i];
         tiny_backward_pass(data, cache, pass);
         tiny_forward_pass(data, cache, pass);
         step = tiny_max(polish_multiplier_step(xs, pw->x, pw->x_upper, pw->x_lower,
-                                               pw->x_rows, sigma, pw->lam_x, pw->eta_x),
+                                               pw->x_rows, sigma, sigma, pw->lam_x, pw->eta_x),
                         polish_multiplier_step(us, pw->u, pw->u_upper, pw->u_lower,
-                                               pw->u_rows, sigma, pw->lam_u, pw->eta_u));
+                                               pw->u_rows, sigma, box_sigma, pw->lam_u,
+                                               pw->eta_u));
         if (curved && hx) step = tiny_max(step, cone_multiplier_step(&cx, pw->x, sigma));
         if (curved && hu) step = tiny_max(step, cone_multiplier_step(&cu, pw->u, sigma));
         for (i = 0; i < lx; ++i) moved = tiny_max(moved, TINY_FABS(pw->x[i] - pw->x_prev[i]));
         for (i = 0; i < lu; ++i) moved = tiny_max(moved, TINY_FABS(pw->u[i] - pw->u_prev[i]));
         copy_vec(pw->x_prev, pw->x, (int)lx);
         copy_vec(pw->u_prev, pw->u, (int)lu);
-        if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol
-                * tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu))))
+        scale = tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu)));
+        if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol * scale
+            || (one_step && step <= TINY_POLISH_ONE_STEP * st->tol * scale))
             return 1;
     }
     return 0;
