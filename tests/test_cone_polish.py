@@ -272,3 +272,23 @@ def test_c_core_repairs_a_wrongly_held_cone():
     assert fixed.verified and np.abs(fixed.u - right.u).max() <= 1e-9 * 15
     assert np.abs(fixed.duals["u_cone"] - right.duals["u_cone"]).max() <= 1e-7 * max(
         1.0, np.abs(right.duals["u_cone"]).max())
+
+
+def test_newton_steps_refine_at_most_polish_newton_refine_steps_each(monkeypatch):
+    """With a cone held, each Newton step's refinement takes at most POLISH_NEWTON_REFINE
+    steps (its multipliers carry over to the next Newton step), and the polish still lands
+    on Clarabel's optimum."""
+    prob = rocket()
+    limits, refine = [], Polisher._refine
+
+    def recording(self, st, cache, act, cx, cu, refine_iter, tol):
+        if cx.any or cu.any:
+            limits.append(refine_iter)
+        return refine(self, st, cache, act, cx, cu, refine_iter, tol)
+
+    monkeypatch.setattr(Polisher, "_refine", recording)
+    sol = tinympc.TinyMPC(prob, engine="numpy", **TIGHT).solve(X0)
+    assert sol.status == "solved" and sol.polished
+    assert limits and max(limits) == polish.POLISH_NEWTON_REFINE
+    assert polish.POLISH_NEWTON_REFINE < tinympc.Settings().polish_refine_iter
+    _check_against(prob, sol, X0)

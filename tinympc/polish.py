@@ -132,6 +132,15 @@ CONE_APEX_TOL = 1e-7
 # Newton (SQP) steps on the active cones' surface: each is one factorisation and one
 # refinement; quadratic convergence reaches round-off in 3-5 from ADMM's point.
 POLISH_NEWTON = 12
+# Refinement steps of one Newton step (at most; polish_refine_iter when smaller). The
+# multipliers carry over to the next Newton step, which goes on refining them on its own
+# linearisation, so a refinement need not converge on a linearisation about to be replaced.
+# Measured on bench --cones's landing (90 cold solves, rho_scaling "auto", eps 1e-3): with
+# polish_refine_iter (100) per Newton step, 224 of 545 refinements with a cone held ran all
+# 100 steps (83% of the refinement steps, which were 66% of tiny_solve's instructions); at
+# 30, 39% fewer instructions; at 20, 45% fewer (1.93G -> 1.06G, callgrind), ADMM iterations
+# 96 -> 84 a solve, every solve polished, the same first inputs (p50 error 1.1e-8).
+POLISH_NEWTON_REFINE = 20
 
 
 def _cone_parts(cones, j):
@@ -567,7 +576,9 @@ class Polisher:
             st.u_lin[cu.held] = point[cu.held]
         for _ in range(POLISH_NEWTON if curved else 1):
             cache = self._factor(act, cx, cu)
-            converged = self._refine(st, cache, act, cx, cu, refine_iter, tol)
+            converged = self._refine(st, cache, act, cx, cu,
+                                     min(refine_iter, POLISH_NEWTON_REFINE) if curved
+                                     else refine_iter, tol)
             if not curved:
                 break
             # A cone held with a multiplier of the wrong sign is not active at the optimum:

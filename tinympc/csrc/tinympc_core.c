@@ -1646,6 +1646,9 @@ static tiny_float amax(const tiny_float *a, long len)
 /* polish.CONE_APEX_TOL, polish.POLISH_NEWTON */
 #define TINY_CONE_APEX_TOL TINY_LIT(1e-7)
 #define TINY_POLISH_NEWTON 12
+/* polish.POLISH_NEWTON_REFINE: refinement steps of one Newton step at most (the multipliers
+ * carry over to the next Newton step) */
+#define TINY_POLISH_NEWTON_REFINE 20
 /* polish.POLISH_ESCALATE, polish.POLISH_NEAR: a stalled refinement that fails only by its
  * active rows' residual is continued once at TINY_POLISH_ESCALATE times the penalty; not in
  * single precision (1: never), whose rounding the larger penalty carries into the
@@ -2691,9 +2694,11 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
     const cone_side cx = cone_side_of(data, pw, 0), cu = cone_side_of(data, pw, 1);
     const tiny_float box_sigma = sigma * TINY_POLISH_BOX_GAIN;
     const int one_step = st->delta == 0 && polish_only_input_box(data, pw, curved);
+    const int limit = curved && st->refine_iter > TINY_POLISH_NEWTON_REFINE
+                      ? TINY_POLISH_NEWTON_REFINE : st->refine_iter;
     long i;
     int it;
-    for (it = 0; it < st->refine_iter; ++it) {
+    for (it = 0; it < limit; ++it) {
         tiny_float step, scale, moved = 0;
         polish_linear_cost(xs, ws->q, pw->lam_x, pw->eta_x, pw->x_prev, pw->x_upper,
                            pw->x_lower, pw->x_rows, sigma, sigma, st->delta, pw->qt);
