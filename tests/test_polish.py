@@ -719,3 +719,44 @@ def test_input_box_refinement_goes_on_while_its_residual_is_large(engine):
     res = _solve_on(engine, solver, act, sol.rho, solver.settings.polish_refine_iter)
     assert res.verified
     assert rel_err(res.u, u_ref) < EXACT and rel_err(res.x, x_ref) < EXACT
+
+
+def test_a_refinement_that_cannot_meet_its_stop_test_in_time_is_left():
+    """polish._hopeless (the C core's refine_hopeless): the change's rate over the last 10
+    steps, projected over twice the steps left, decides."""
+    from tinympc.polish import _hopeless
+
+    # 1 -> 1e-3 in 10 steps: 1e-11 is 3 blocks of 10 away, well within 2 x 80 steps
+    assert not _hopeless(1e-3, 1.0, 1e-11, left=80)
+    # a contraction of 0.99 a step (0.904 per 10) needs ~2500 steps
+    assert _hopeless(0.904, 1.0, 1e-11, left=80)
+    # no progress, growth, NaN
+    assert _hopeless(1.0, 1.0, 1e-11, left=80)
+    assert _hopeless(2.0, 1.0, 1e-11, left=80)
+    assert _hopeless(float("nan"), 1.0, 1e-11, left=80)
+    # the projection spans twice the steps left: 0.1 per 10 steps reaches 1e-11 from 1e-3
+    # in 80 steps, so with 45 left (90 projected) it is not hopeless, with 30 (60) it is
+    assert not _hopeless(1e-3, 1e-2, 1e-11, left=45)
+    assert _hopeless(1e-3, 1e-2, 1e-11, left=30)
+
+
+def test_a_stalled_refinement_is_left_before_its_budget_with_the_same_answer(engine, monkeypatch):
+    """The held position's optimal active set at POLISH_SIGMA contracts too slowly to meet
+    the stop test within polish_refine_iter: the refinement is left early (C and NumPy
+    alike) and the escalation still verifies at Clarabel's optimum."""
+    from tinympc import polish
+
+    prob = held_position_problem()
+    x0 = np.array([0.49999, 0.0003])
+    act, x_ref, u_ref = _held_position_active_set(prob, x0)
+    solver = tinympc.TinyMPC(prob, engine=engine, polishing=False, max_iter=10)
+    sol = solver.solve(x0)
+    calls = []
+    hopeless = polish._hopeless
+    monkeypatch.setattr(polish, "_hopeless",
+                        lambda *a: calls.append(a) or hopeless(*a))
+    res = _solve_on(engine, solver, act, sol.rho, solver.settings.polish_refine_iter)
+    assert res.verified
+    assert rel_err(res.u, u_ref) < EXACT and rel_err(res.x, x_ref) < EXACT
+    if engine == "numpy":
+        assert calls and hopeless(*calls[0])      # left at its first check (20 steps)
