@@ -636,8 +636,7 @@ class Polisher:
         one_step = dl == 0 and _only_input_box(act, cx.any or cu.any)
         px, pu = st.px, st.pu
         work = st.work
-        mark = 0.0
-        for it in range(refine_iter):
+        for _ in range(refine_iter):
             # Linear cost of the regularised step: q + C'(lam - sigma e) - delta v_prev.
             lin_x = st.q + st.lam_x - s * np.where(st.bx, st.ex, 0.0) - dl * px
             lin_u = st.r + st.lam_u - s_box * np.where(st.bu, st.eu, 0.0) - dl * pu
@@ -678,31 +677,7 @@ class Polisher:
             if max(moved, step) <= 1e-2 * tol * scale or (
                     one_step and step <= POLISH_ONE_STEP * tol * scale):
                 return True
-            if (it + 1) % 10 == 0:
-                if it + 1 >= 20 and _hopeless(max(moved, step), mark, 1e-2 * tol * scale,
-                                              refine_iter - it - 1):
-                    return False
-                mark = max(moved, step)
         return False
-
-
-def _hopeless(now, mark, target, left):
-    """Whether a refinement whose change went from ``mark`` to ``now`` over its last 10
-    steps cannot meet ``target`` in twice its ``left`` steps at that rate (no progress at
-    all, or the rate applied ``(2 left + 9) // 10`` times by repeated products, as the C
-    core's ``refine_hopeless``): it is then left, as a wrong guess (whose verification
-    fails) or a stall (which the caller continues at a larger penalty) would be after all of
-    its steps. Measured on bench --cones's landing: 49 of 203 refinements without a cone
-    held ran all 100 steps without meeting the stop test; left early, the 90 solves take
-    10% fewer instructions (1.06G -> 0.95G), with the same iterations and first inputs."""
-    if not now < mark:
-        return True
-    rate, projected = now / mark, now
-    for _ in range((2 * left + 9) // 10):
-        if projected <= target:
-            break
-        projected *= rate
-    return projected > target
 
 
 def _only_input_box(act, curved):

@@ -2676,21 +2676,6 @@ static int polish_only_input_box(const tiny_data *data, const tiny_polish_worksp
     return 1;
 }
 
-/* Whether a refinement whose change went from `mark` to `now` over its last 10 steps
- * cannot meet `target` in twice its `left` steps at that rate (polish._hopeless): it is
- * then left (a wrong guess, whose verification fails, or a stall, which the caller
- * continues at a larger penalty). The rate is applied by repeated products, the same
- * numbers in the NumPy twin. */
-static int refine_hopeless(tiny_float now, tiny_float mark, tiny_float target, int left)
-{
-    tiny_float rate, projected = now;
-    int k;
-    if (!(now < mark)) return 1;              /* no progress over 10 steps (or NaN) */
-    rate = now / mark;
-    for (k = 0; k < (2 * left + 9) / 10 && projected > target; ++k) projected *= rate;
-    return projected > target;
-}
-
 /* Iterative refinement (the proximal method of multipliers, penalty sigma, sigma
  * TINY_POLISH_BOX_GAIN on the input box) on the kept factorisation
  * (polish.Polisher._refine): at most st->refine_iter steps from the point pw->x_prev,
@@ -2711,7 +2696,6 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
     const int one_step = st->delta == 0 && polish_only_input_box(data, pw, curved);
     const int limit = curved && st->refine_iter > TINY_POLISH_NEWTON_REFINE
                       ? TINY_POLISH_NEWTON_REFINE : st->refine_iter;
-    tiny_float mark = 0;
     long i;
     int it;
     for (it = 0; it < limit; ++it) {
@@ -2739,12 +2723,6 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
         if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol * scale
             || (one_step && step <= TINY_POLISH_ONE_STEP * st->tol * scale))
             return 1;
-        if ((it + 1) % 10 == 0) {
-            if (it + 1 >= 20 && refine_hopeless(tiny_max(moved, step), mark,
-                                                TINY_LIT(1e-2) * st->tol * scale, limit - it - 1))
-                return 0;
-            mark = tiny_max(moved, step);
-        }
     }
     return 0;
 }
