@@ -422,8 +422,8 @@ def polish_delta(R, scale):
     """The proximal weight ``delta`` of the polish for the input weights ``R`` (one or per
     stage) and the cost's ``scale``: 0 when every ``R_k`` has its smallest eigenvalue at
     least :data:`POLISH_DELTA` times the scale (then every regularised step's input block is
-    positive definite without it, and a step on input box components alone is exact), else
-    ``POLISH_DELTA * scale``."""
+    positive definite without it, and a step on input box components alone is the solution
+    up to its box residual: :meth:`Polisher._refine`), else ``POLISH_DELTA * scale``."""
     from ._validate import smallest_eigenvalues
 
     r_min = float(np.min(smallest_eigenvalues(0.5 * (R + np.swapaxes(R, -1, -2)))))

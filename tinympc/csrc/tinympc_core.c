@@ -2114,7 +2114,8 @@ void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_flo
  * (polish.POLISH_BOX_GAIN). Their multipliers are recovered from stationarity by the
  * verification, so the larger penalty's rounding in them does no harm, and the refinement's
  * first pass holds them to ~1 / gain of the ADMM multipliers' error. Single precision keeps
- * a smaller gain (its rounding, ~6e-8 relative, times the penalty). */
+ * sigma there (gain 1: its rounding, ~6e-8 relative, times a larger penalty was not measured
+ * on the Cortex-M4). */
 #ifndef TINY_POLISH_BOX_GAIN
 #ifdef TINY_USE_FLOAT
 #define TINY_POLISH_BOX_GAIN TINY_LIT(1.0)
