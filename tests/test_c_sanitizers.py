@@ -92,7 +92,10 @@ def test_driver_under_sanitizers(sanitized_driver, tmp_path, name, problem, sett
     assert {1: "solved", 2: "max_iter_reached", 3: "time_limit_reached",
             4: "primal_infeasible"}[int(status)] == sol.status
     for key in ("x", "u", "z", "w", "y", "g", "nu_x", "nu_u"):
+        # a verified polish leaves its multipliers in the duals (polish_into_iterate), which
+        # each engine recovers from stationarity in its own rounding (~1e-8 relative)
+        tol = 1e-7 if sol.polished and key in ("y", "g", "nu_x", "nu_u") else 1e-10
         np.testing.assert_allclose(arrays[key], getattr(ref.workspace, key), rtol=0,
-                                   atol=1e-10 * max(1.0, float(np.max(np.abs(arrays[key]),
-                                                                      initial=0.0))),
+                                   atol=tol * max(1.0, float(np.max(np.abs(arrays[key]),
+                                                                    initial=0.0))),
                                    err_msg=key)

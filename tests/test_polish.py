@@ -308,11 +308,11 @@ def test_wrong_guess_adding_an_inactive_bound_is_rejected_and_repaired(engine):
 @pytest.mark.parametrize("seed", [3, 5])
 def test_warm_steps_are_polished_before_any_iteration(seed):
     """In a kicked closed loop (the benchmark's problem kind), a warm step whose guess from
-    the shifted warm start is the last verified set is answered by its polish with no ADMM
-    iteration: the same point as a cold solver's (to 1e-9), no worse than Clarabel's at
-    1e-12; after one the ADMM iterate is that solution in ADMM's variables; steps whose
-    guess differs (the active set moves after a kick) run ADMM as before; the C core and
-    the NumPy engine take the same path at every step."""
+    the shifted warm start is the last verified set (or that set one stage earlier) is
+    answered by its polish with no ADMM iteration: the same point as a cold solver's (to
+    1e-9), no worse than Clarabel's at 1e-12; after one the ADMM iterate is that solution in
+    ADMM's variables; steps whose guess differs (the active set changes after a kick) run
+    ADMM as before; the C core and the NumPy engine take the same path at every step."""
     pytest.importorskip("tinympc._core")
     from tinympc.bench import problems as bench_problems
     bp = bench_problems.random_problem(6, 3, 10, steps=40, seed=seed)
@@ -343,7 +343,59 @@ def test_warm_steps_are_polished_before_any_iteration(seed):
         elif step > 0:
             admm += 1
         x = prob.A @ x + prob.B @ sol.u[0] + (bp.disturbances[step + 1] if step < 39 else 0)
-    assert warm >= 20 and admm >= 3, (warm, admm)
+    assert warm >= 20 and admm >= 1, (warm, admm)
+
+
+def _saturating_loop(engine, Qf_scale=1.0, steps=4):
+    """The benchmark's quadrotor kicked into its motor limits (its first steps: the held
+    limits move one stage earlier per step); per step the solution, the polisher's new
+    factorisations and Clarabel's inputs at 1e-12."""
+    from tinympc.bench import problems as bench_problems
+    bp = bench_problems.quadrotor_problem(steps=steps + 1)
+    prob = bp.make_problem()
+    if Qf_scale != 1.0:
+        prob = tinympc.MPCProblem(**dict(bp.data, Qf=Qf_scale * prob.Qf))
+    solver = tinympc.TinyMPC(prob, engine=engine, eps_abs=1e-3, eps_rel=1e-3)
+    x, out = bp.x_init + bp.disturbances[0], []
+    for t in range(steps):
+        before = solver.polisher.factorizations
+        sol = solver.solve(x)
+        status, _, u_ref, _, _ = clarabel_reference(prob, x, tol=1e-12)
+        assert status == "solved"
+        out.append((sol, solver.polisher.factorizations - before, u_ref))
+        x = prob.A @ x + prob.B @ sol.u[0] + prob.f + bp.disturbances[t + 1]
+    return out
+
+
+def test_held_limits_moving_a_stage_earlier_are_polished_on_the_moved_factorisation():
+    """When the held motor limits move one stage earlier with the warm start (Qf the LQR
+    cost-to-go, so the free tail of the polish's recursion repeats itself), the warm step
+    takes that moved set at once and the C core moves its kept factorisation with it: no
+    ADMM iteration, no factorisation, the exact optimum; the NumPy engine takes the same
+    path (it refactors)."""
+    pytest.importorskip("tinympc._core")
+    c, py = _saturating_loop("c"), _saturating_loop("numpy")
+    assert c[0][0].iterations > 0                   # the kick: ADMM finds the set
+    held = [np.count_nonzero(np.abs(sol.u_box_dual) > 0) for sol, _, _ in c]
+    assert held[1] > 0 and held[1] < held[0]        # still saturated, fewer held stages
+    for (sol, factored, u_ref), (sol_py, _, _) in zip(c[1:], py[1:]):
+        assert sol.status == "solved" and sol.polished
+        assert sol.iterations == 0 and factored == 0
+        assert sol_py.iterations == 0 and sol_py.polished
+        assert np.max(np.abs(sol.u - u_ref)) < 1e-8
+        np.testing.assert_allclose(sol_py.u, sol.u, rtol=0, atol=1e-9)
+
+
+def test_a_tail_that_does_not_repeat_refactors_the_moved_set():
+    """With a Qf that is not the LQR cost-to-go the recursion's tail changes from stage to
+    stage: moving the kept factorisation would not be the moved set's, so the warm step
+    refactors it, with the same exact answers."""
+    pytest.importorskip("tinympc._core")
+    for sol, factored, u_ref in _saturating_loop("c", Qf_scale=3.0)[1:]:
+        assert sol.status == "solved" and sol.polished
+        if sol.iterations == 0 and np.any(np.abs(sol.u_box_dual) > 0):
+            assert factored >= 1
+        assert np.max(np.abs(sol.u - u_ref)) < 1e-8
 
 
 # ---------------------------- 3. returned inputs are inside their constraints

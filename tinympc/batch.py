@@ -266,11 +266,11 @@ class _Warm:
             arrays["state"] = np.zeros((K, 2), np.int32)
             arrays["state"][:, 0] = solver._rho_home
             # the polish's last verified set: the core's masks (none yet), the NumPy
-            # engine's keys
+            # engine's ActiveSets
             verified = None if ws.polish is None else ws.polish.verified
             arrays["verified"] = (None if verified is None
                                   else np.zeros((K, verified.size), verified.dtype))
-            arrays["verified_key"] = np.full(K, None, dtype=object)
+            arrays["verified_set"] = np.full(K, None, dtype=object)
         self.__dict__.update(arrays)
 
     def rows(self, a, b):
@@ -364,7 +364,7 @@ class _Setup:
                 for name in WARM_FIELDS:
                     getattr(ws, name)[...] = getattr(warm, name)[i]
                 ws.rho_index, ws.has_solution = int(warm.state[i, 0]), bool(warm.state[i, 1])
-                ws.verified_key = warm.verified_key[i]
+                ws.verified_set = warm.verified_set[i]
                 solver._skip_shift = False
             solver.polisher = Polisher(solver.problem)   # no kept factorisation
             if x_ref is not None or u_ref is not None:
@@ -379,7 +379,7 @@ class _Setup:
                 for name in WARM_FIELDS:
                     getattr(warm, name)[i] = getattr(ws, name)
                 warm.state[i] = ws.rho_index, 1
-                warm.verified_key[i] = ws.verified_key
+                warm.verified_set[i] = ws.verified_set
 
 
 def _setup(problem, settings):

@@ -69,7 +69,8 @@ class RhoCache:
         return self.K.nbytes + self.C1.nbytes + self.Pf.nbytes
 
 
-def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL):
+def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL,
+                      snap_tol=None):
     """Backward Riccati recursion from ``P_N`` with stage weights ``Q_of(k)``, ``R_of(k)``.
 
     ``A``, ``B``, ``f`` are one matrix (vector) or one per transition (leading axis N-1).
@@ -77,7 +78,9 @@ def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL
     Returns a :class:`RhoCache` labelled ``rho``. With ``converge_tol`` the recursion
     stops at the stage where ``P`` has converged (for constant weights: the stages
     before it reuse that stage's matrices); with ``None`` every stage is cached
-    (stage-varying weights, as in the polish of :mod:`tinympc.polish`).
+    (stage-varying weights, as in the polish of :mod:`tinympc.polish`). With ``snap_tol``
+    a ``P`` within it (the same relative test) of the one before is replaced by that one
+    (the polish's, ``polish_factor`` in C: a converged tail then repeats itself exactly).
     """
     import scipy.linalg     # on use: at the top it adds about 30 ms to `import tinympc`
     P = P_N
@@ -101,6 +104,9 @@ def riccati_recursion(A, B, f, N, P_N, Q_of, R_of, rho, converge_tol=RICCATI_TOL
         P_new = 0.5 * (P_new + P_new.T)
         converged = (converge_tol is not None and
                      np.max(np.abs(P_new - P)) <= converge_tol * max(1.0, np.max(np.abs(P_new))))
+        if snap_tol is not None and (np.max(np.abs(P_new - P))
+                                     <= snap_tol * max(1.0, np.max(np.abs(P_new)))):
+            P_new = P
         P = P_new
         if converged and k > 0:
             # K_{k-1}, C1_{k-1} would be computed from P_k == P_{k+1}: identical to stage k's.

@@ -77,6 +77,12 @@ POLISH_DELTA = 1e-9
 # tinympc_core.c is 1 there: not measured on the Cortex-M4).
 POLISH_BOX_GAIN = 1e9
 POLISH_ONE_STEP = 1e-5
+# A cost-to-go of the polish's recursion within this of the one after it (relative, as the
+# caches' RICCATI_TOL) is replaced by that one (TINY_POLISH_SNAP_TOL in C, which does so where
+# it keeps every P): a converged free tail then repeats itself exactly, so that the C core
+# can move its kept factorisation one stage earlier with the active set of a closed loop
+# (polish_shift_stage) and get the numbers a refactorisation would.
+POLISH_SNAP_TOL = 1e-12
 # The penalty in single precision (generated code with use_float). float32's rounding of the
 # point, ~6e-8 relative, reaches the refined multipliers times sigma. The active input box
 # components' multipliers are recovered from stationarity by the verification
@@ -341,6 +347,21 @@ class ActiveSet:
                              (x_upper, x_lower, x_rows, u_upper, u_lower, u_rows)]
                             + [self.x_cones.tobytes(), self.u_cones.tobytes()])
 
+    def moved_earlier(self):
+        """The set one stage earlier, as the warm start moves (``tiny_shift``: the last stage
+        repeated): stage k holds stage k+1's masks."""
+        def moved(a):
+            return np.concatenate([a[1:], a[-1:]]) if len(a) else a
+        return ActiveSet(*(moved(a) for a in (self.x_upper, self.x_lower, self.x_rows,
+                                              self.u_upper, self.u_lower, self.u_rows,
+                                              self.x_cones, self.u_cones)))
+
+    def tail_free(self):
+        """Whether nothing is held at the states' last two stages and the inputs' last one."""
+        return not any(a[-k:].any() for a, k in ((self.x_upper, 2), (self.x_lower, 2),
+                                                 (self.x_rows, 2), (self.u_upper, 1),
+                                                 (self.u_lower, 1), (self.u_rows, 1)))
+
     def count(self):
         return int(sum(np.count_nonzero(a) for a in (self.x_upper | self.x_lower, self.x_rows,
                                                       self.u_upper | self.u_lower, self.u_rows,
@@ -525,7 +546,7 @@ class Polisher:
                               act.x_rows, s, sx, cx),
             lambda k: weights(stage_matrix(prob.R, k), us, k, act.u_upper, act.u_lower,
                               act.u_rows, s * POLISH_BOX_GAIN, su, cu),
-            rho=0.0, converge_tol=None)
+            rho=0.0, converge_tol=None, snap_tol=POLISH_SNAP_TOL)
         self._key, self._cache = (None, cache) if curved or sigma is not None else (key, cache)
         self.factorizations += 1
         return cache

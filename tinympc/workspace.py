@@ -28,8 +28,8 @@ class Workspace:
         slack) of the states and of the inputs: shape (N, n), (N-1, m) with cones on that
         side, (0, n), (0, m) without
     rho_index : int   position of the current rho in the cached ladder
-    verified_key : bytes or None   the NumPy engine's last verified polish's active set
-        (:attr:`tinympc.polish.ActiveSet.key`; the C core keeps its own in
+    verified_set : ActiveSet or None   the NumPy engine's last verified polish's active set
+        (:class:`tinympc.polish.ActiveSet`; the C core keeps its own in
         ``polish.verified``): warm-start state, forgotten by :meth:`reset`
     """
 
@@ -50,7 +50,7 @@ class Workspace:
         self._cone_copies(problem)
         self.rho_index = 0
         self.has_solution = False
-        self.verified_key = None   # the NumPy engine's last verified active set (its key)
+        self.verified_set = None   # the NumPy engine's last verified active set
         layout = _polish_layout(problem)
         self.polish = PolishArrays(problem, layout) if layout is not None else None
 
@@ -69,7 +69,7 @@ class Workspace:
             arr[...] = 0.0
         self.has_solution = False
         # forget the polish's last verified active set (both engines' records)
-        self.verified_key = None
+        self.verified_set = None
         if self.polish is not None:
             self.polish.verified[-1] = 0
 

@@ -1249,6 +1249,9 @@ static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, t
                               tiny_polish_workspace *pw, int write);
 static void polish_guess_sets(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                               tiny_polish_workspace *pw);
+/* The kept factorisation moved one stage earlier (with the polish's steps below). */
+static int stage_differs(const tiny_mask *a, int ka, const tiny_mask *b, int kb, int width);
+static int factored_stage(int k, int moved);
 
 /* The polish's settings of a solve (tiny_settings' polish_* fields). */
 static tiny_polish_settings polish_settings(const tiny_settings *st)
@@ -1369,23 +1372,52 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     return polish_accept(data, ws, &pinfo, info);
 }
 
-/* Whether the masks (pw->active, a fresh guess) are the last verified set. */
-static int polish_guess_is_verified(const tiny_polish_workspace *pw)
+/* Whether the masks (pw->active, a fresh guess) are the last verified set or, on a
+ * time-invariant model without cones, that set moved one stage earlier as the warm start
+ * was (tiny_shift: the last stage repeated): in a closed loop the held input limits of a
+ * saturation move one stage earlier per step, and the kept factorisation can often move
+ * with them (polish_shift_stage). */
+static int polish_guess_is_verified(const tiny_data *data, const tiny_polish_workspace *pw)
 {
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
+    const int width[6] = {n, n, px, m, m, pu};
+    const int stages[6] = {N, N, N, N - 1, N - 1, N - 1};
+    const tiny_mask *a = pw->active, *v = pw->verified;
     long j;
+    int b, k;
     for (j = 0; j < pw->active_len; ++j)
-        if (pw->active[j] != pw->verified[j]) return 0;
+        if (a[j] != v[j]) break;
+    if (j == pw->active_len) return 1;
+    if (data->model.S != 1 || TINY_HAS_CONES(data->x_cones) || TINY_HAS_CONES(data->u_cones))
+        return 0;
+    /* its last stages free (the states' N-2, N-1, the inputs' N-2): their factorisation is
+     * the free tail's, which a shift keeps */
+    for (b = 0; b < 6; ++b) {
+        const long last = (long)(stages[b] - 1) * width[b];
+        for (j = b < 3 ? last - width[b] : last; j < last + width[b]; ++j)
+            if (v[j] != 0) return 0;
+        v += (long)stages[b] * width[b];
+    }
+    v = pw->verified;
+    for (b = 0; b < 6; ++b) {
+        for (k = 0; k < stages[b]; ++k)
+            if (stage_differs(a, k, v, factored_stage(k, stages[b] - 1), width[b])) return 0;
+        a += (long)stages[b] * width[b];
+        v += (long)stages[b] * width[b];
+    }
     return 1;
 }
 
 /* A warm step (the last verified set exists, so ws holds the previous solve's iterate,
  * shifted) is polished before any ADMM iteration when the guess from that warm start is
- * the last verified set (its factorisation is the kept one), without repairs: a guess that
- * differs, or fails, is left to ADMM and the polish at its checks, as before (with the
- * shifted set too and the repairs the medians were lower but the 99th percentiles up to
- * 1.5x higher: the repairs' factorisations; numpy_engine._polish_warm_step). Returns 1
- * when the polish verified; the ADMM iterate is then that solution in ADMM's variables
- * (polish_into_iterate). */
+ * the last verified set or that set moved one stage earlier (polish_guess_is_verified;
+ * the kept factorisation, or it moved, polish_shift_stage), without repairs: a guess that
+ * differs, or fails, is left to ADMM and the polish at its checks, as before (with any
+ * guess and the repairs the medians were lower but the 99th percentiles up to 1.5x
+ * higher: the repairs' factorisations; numpy_engine._polish_warm_step). Returns 1 when
+ * the polish verified; the ADMM iterate is then that solution in ADMM's variables
+ * (polish_into_iterate), as after any verified polish without cones. */
 static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                             tiny_info *info)
 {
@@ -1396,7 +1428,7 @@ static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny
     pst = polish_settings(st);
     pst.repairs = 0;
     tiny_polish_guess(data, ws, rho, pw);
-    if (!polish_guess_is_verified(pw)) return 0;
+    if (!polish_guess_is_verified(data, pw)) return 0;
     ++info->polish_attempts;
     tiny_polish(data, ws, rho, pw, &pst, 0, &pinfo);
     if (!polish_accept(data, ws, &pinfo, info)) return 0;
@@ -1560,6 +1592,8 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
             if (polishing && polish_at_check(data, st, ws, rho, converged, &ps, info)) {
                 status = TINY_SOLVED;
                 polished = 1;
+                if (!TINY_HAS_CONES(data->x_cones) && !TINY_HAS_CONES(data->u_cones))
+                    polish_into_iterate(data, ws, rho);
                 break;
             }
             if (converged) {
@@ -2182,20 +2216,29 @@ static void symmetrize(tiny_float *M, int d)
         }
 }
 
-/* Whether stage k of a (stages, width) mask differs between a and b. */
-static int stage_differs(const tiny_mask *a, const tiny_mask *b, int k, int width)
+/* Whether stage ka of the (stages, width) mask a differs from stage kb of b. */
+static int stage_differs(const tiny_mask *a, int ka, const tiny_mask *b, int kb, int width)
 {
     int i;
     for (i = 0; i < width; ++i)
-        if (a[(long)k * width + i] != b[(long)k * width + i]) return 1;
+        if (a[(long)ka * width + i] != b[(long)kb * width + i]) return 1;
     return 0;
 }
 
+/* The stage of the factored masks (active_prev) that stage k's are compared with: k + 1
+ * below `moved` (the stages a move of the factorisation one stage earlier replaces,
+ * polish_shift; 0: none), k from there on. */
+static int factored_stage(int k, int moved)
+{
+    return k < moved ? k + 1 : k;
+}
+
 /* The latest stage whose weights differ between the masks and the factored ones
- * (active_prev): the recursion is redone from there down (N - 1: all of it; -1:
- * nothing). State stage j changes P_j (computed at step j), input stage j changes
- * step j. */
-static int polish_first_changed(const tiny_data *data, const tiny_polish_workspace *pw)
+ * (active_prev, its stages below `moved` one stage later, factored_stage): the recursion
+ * is redone from there down (N - 1: all of it; -1: nothing). State stage j changes P_j
+ * (computed at step j), input stage j changes step j. */
+static int polish_first_changed(const tiny_data *data, const tiny_polish_workspace *pw,
+                                int moved)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
@@ -2206,15 +2249,90 @@ static int polish_first_changed(const tiny_data *data, const tiny_polish_workspa
     int k;
     if (!pw->factor_valid || pw->factor_curved) return N - 1;
     for (k = N - 1; k >= 0; --k) {
-        if (stage_differs(pw->x_upper, qxu, k, n) || stage_differs(pw->x_lower, qxl, k, n)
-            || stage_differs(pw->x_rows, qxr, k, px))
+        const int j = factored_stage(k, moved);
+        if (stage_differs(pw->x_upper, k, qxu, j, n) || stage_differs(pw->x_lower, k, qxl, j, n)
+            || stage_differs(pw->x_rows, k, qxr, j, px))
             return k;
-        if (k < N - 1 && (stage_differs(pw->u_upper, quu, k, m)
-                          || stage_differs(pw->u_lower, qul, k, m)
-                          || stage_differs(pw->u_rows, qur, k, pu)))
+        if (k < N - 1 && (stage_differs(pw->u_upper, k, quu, j, m)
+                          || stage_differs(pw->u_lower, k, qul, j, m)
+                          || stage_differs(pw->u_rows, k, qur, j, pu)))
             return k;
     }
     return -1;
+}
+
+/* Whether the held rows of stages 1..last of a side's masks have the same G one stage
+ * earlier (their weights move with them). */
+static int held_rows_move(const tiny_sets *s, const tiny_mask *rows, int last)
+{
+    const int d = s->dim, p = s->num_halfspaces;
+    int k, l, i;
+    for (k = 1; k <= last; ++k)
+        for (l = 0; l < p; ++l) {
+            const tiny_float *g = s->G + ((long)k * p + l) * d;
+            if (!is_on(rows[(long)k * p + l])) continue;
+            for (i = 0; i < d; ++i)
+                if (g[i] != g[i - (long)p * d]) return 0;
+        }
+    return 1;
+}
+
+/* Whether two arrays hold the same numbers, bit for bit. */
+static int same_numbers(const tiny_float *a, const tiny_float *b, long len)
+{
+    long i;
+    for (i = 0; i < len; ++i)
+        if (a[i] != b[i]) return 0;
+    return 1;
+}
+
+/* How far the kept factorisation may move one stage earlier (polish_shift): the latest
+ * stage j (1..N-2) with P_j = P_{j+1} bit for bit, or 0. From there down the recursion
+ * repeats itself (a time-invariant model, S = 1: stage j-1 computed from P_j is stage j's
+ * computation), so stages 0..j-1 taking stages 1..j's numbers and masks is the
+ * factorisation of those masks, the same numbers as refactoring them: a closed loop's
+ * active set moves one stage earlier per step with the warm start (the held input limits
+ * of a saturation), and with Qf the LQR cost-to-go the free tail reaches its fixed point
+ * within a few stages. Not with cones, nor without the kept P (pw->P), nor when a held row
+ * that moves has another G one stage earlier. */
+static int polish_shift_stage(const tiny_data *data, const tiny_polish_workspace *pw)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    const long lx = (long)N * n, nn = (long)n * n;
+    const tiny_mask *qxr = pw->active_prev + 2 * lx;
+    const tiny_mask *qur = qxr + (long)N * data->x_sets.num_halfspaces + 2L * (N - 1) * m;
+    int j;
+    if (pw->P == NULL || N < 3 || data->model.S != 1 || !pw->factor_valid || pw->factor_curved
+        || TINY_HAS_CONES(data->x_cones) || TINY_HAS_CONES(data->u_cones))
+        return 0;
+    for (j = N - 2; j >= 1; --j)
+        if (same_numbers(pw->P + (long)j * nn, pw->P + (long)(j + 1) * nn, nn)) break;
+    if (j < 1 || !held_rows_move(&data->x_sets, qxr, j) || !held_rows_move(&data->u_sets, qur, j))
+        return 0;
+    return j;
+}
+
+/* Move stages 1..j of the kept factorisation and its masks to stages 0..j-1
+ * (polish_shift_stage). */
+static void polish_shift(const tiny_data *data, tiny_polish_workspace *pw, int j)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
+    const long lx = (long)N * n, lu = (long)(N - 1) * m;
+    tiny_mask *q = pw->active_prev;
+    tiny_mask *const blocks[6] = {q, q + lx, q + 2 * lx, q + 2 * lx + (long)N * px,
+                                  q + 2 * lx + (long)N * px + lu,
+                                  q + 2 * lx + (long)N * px + 2 * lu};
+    const int width[6] = {n, n, px, m, m, pu};
+    long i;
+    int b;
+    /* forward copies (P_0 is not kept: P_k, k = 1..j-1) */
+    copy_vec(pw->K, pw->K + (long)m * n, j * m * n);
+    copy_vec(pw->C1, pw->C1 + (long)m * m, j * m * m);
+    copy_vec(pw->Pf, pw->Pf + n, j * n);
+    copy_vec(pw->P + (long)n * n, pw->P + 2L * n * n, (j - 1) * n * n);
+    for (b = 0; b < 6; ++b)
+        for (i = 0; i < (long)j * width[b]; ++i) blocks[b][i] = blocks[b][i + width[b]];
 }
 
 static void transpose(tiny_float *restrict out, const tiny_float *restrict M, int r, int c)
@@ -2292,10 +2410,22 @@ static int riccati_stage(const tiny_model *md, int k, const tiny_float *P, tiny_
     return 1;
 }
 
+static int riccati_converged(const tiny_float *Pk, const tiny_float *P, long nn, tiny_float tol);
+
+/* polish.POLISH_SNAP_TOL: a cost-to-go P_k within this (relative, as cache.RICCATI_TOL) of
+ * P_{k+1} is replaced by P_{k+1} (with the kept P only: then a move of the factorisation is
+ * exact, polish_shift_stage); single precision: its rounding. */
+#ifdef TINY_USE_FLOAT
+#define TINY_POLISH_SNAP_TOL TINY_LIT(1e-6)
+#else
+#define TINY_POLISH_SNAP_TOL TINY_LIT(1e-12)
+#endif
+
 /* The Riccati recursion of the polish (cache.riccati_recursion with every stage cached)
  * from step k_start down (k_start = N - 1: from P_N = W_N; else from the stored
  * P_{k_start+1}): per step H = R_k + B'PB, C1 = H^-1, K = C1 B'PA, Pf = P f,
- * P <- Q_k + A'PA - (B'PA)' K (symmetrised), P_k stored. Every product with A takes A
+ * P <- Q_k + A'PA - (B'PA)' K (symmetrised), P_k stored (P_{k+1} itself when within
+ * TINY_POLISH_SNAP_TOL of it). Every product with A takes A
  * as the coefficient matrix (riccati_stage: A'P, A'(PB), A'(PA)), so a sparse A costs its nonzeros.
  * Returns 0 when an H is not positive definite. */
 static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_float sigma,
@@ -2336,6 +2466,10 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
         if (!riccati_stage(md, k, P, H, pw->K + (long)k * m * n, pw->C1 + (long)k * m * m,
                            pw->Pf + (long)k * n, Pk, pw->scratch))
             return 0;
+        /* a stage that repeats the one after it to TINY_POLISH_SNAP_TOL (a converged free
+         * tail) is that one bit for bit: the stages before it then repeat exactly, which
+         * polish_shift_stage relies on */
+        if (Pk && pw->P && riccati_converged(Pk, P, nn, TINY_POLISH_SNAP_TOL)) copy_vec(Pk, P, (int)nn);
     }
     return 1;
 }
@@ -2791,7 +2925,14 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     }
     for (newton = 0; newton < (curved ? TINY_POLISH_NEWTON : 1); ++newton) {
         tiny_float moved, cone_res, scale;
-        const int k_start = curved ? N - 1 : polish_first_changed(data, pw);
+        int k_start = curved ? N - 1 : polish_first_changed(data, pw, 0);
+        /* or fewer after moving the kept one a stage earlier */
+        const int shift = k_start >= 0 && !curved ? polish_shift_stage(data, pw) : 0;
+        const int after = shift > 0 ? polish_first_changed(data, pw, shift) : k_start;
+        if (after < k_start) {
+            polish_shift(data, pw, shift);
+            k_start = after;
+        }
         if (k_start >= 0) {
             for (i = 0; i < pw->active_len; ++i) pw->active_prev[i] = pw->active[i];
             pw->factor_valid = polish_factor(data, pw, st->sigma, st->delta, k_start, curved);

@@ -484,8 +484,10 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  *                  tiny_reset): warm-start state; a guess equal to them is polished at once
  *   K, C1, Pf      the factorisation of every stage (N-1, m, n), (N-1, m, m), (N-1, n)
  *   P              (N, n, n) the cost-to-go P_k, k = 1..N-1 (row 0 unused): a change of the
- *                  active set at stage j refactors only the stages up to j; NULL (N n^2
- *                  numbers less): every change refactors all stages
+ *                  active set at stage j refactors only the stages up to j, and an active
+ *                  set moved one stage earlier (a closed loop's) moves the factorisation
+ *                  where its tail repeats itself; NULL (N n^2 numbers less): every change
+ *                  refactors all stages
  *   lam_x, lam_u   (N, n), (N-1, m) box multipliers (active components only)
  *   eta_x, eta_u   (N, px), (N-1, pu) halfspace multipliers
  *   x, u           (N, n), (N-1, m) the polished point

@@ -277,21 +277,35 @@ def choose_rho(rho_values, index, pri, dua, pri_scale, dua_scale, tolerance):
     return index
 
 
+def is_verified_set(prob, act, verified):
+    """Whether the guess ``act`` is the last verified set or, on a time-invariant problem
+    without cones whose verified set holds nothing at its last stages
+    (:meth:`~tinympc.polish.ActiveSet.tail_free`), that set moved one stage earlier as the
+    warm start was (``polish_guess_is_verified`` in C): in a closed loop the held input
+    limits of a saturation move one stage earlier per step, and the C core's kept
+    factorisation moves with them (``polish_shift_stage``)."""
+    if act.key == verified.key:
+        return True
+    return (not prob.time_varying and not prob.x_cones and not prob.u_cones
+            and verified.tail_free() and act.key == verified.moved_earlier().key)
+
+
 def _polish_warm_step(prob, cache, settings, ws, polisher):
     """The polish of a warm step (``polish_warm_step`` in the C core): a last verified set
     exists, so ``ws`` holds the previous solve's iterate, shifted; when the guess from it
-    is that set, it is polished (without repairs) before any ADMM iteration. Verified, it
-    is the answer and the ADMM iterate becomes that solution (:func:`polish_into_iterate`).
-    Returns ``(attempts, result)``: ``result`` is ``None`` unless verified (ADMM then runs
-    as without it)."""
+    is that set (:func:`is_verified_set`), it is polished (without repairs) before any ADMM
+    iteration. Verified, it is the answer and the ADMM iterate becomes that solution
+    (:func:`polish_into_iterate`). Returns ``(attempts, result)``: ``result`` is ``None``
+    unless verified (ADMM then runs as without it)."""
     from ..polish import guess_active_set
     act = guess_active_set(prob, ws, cache.rho, cache.rho_u)
-    if act.key != ws.verified_key:
+    if not is_verified_set(prob, act, ws.verified_set):
         return 0, None
     result = polisher.polish(ws, cache.rho, settings.polish_tol, settings.polish_refine_iter,
                              0, act=act, rho_u=cache.rho_u)
     if not result.verified:
         return 1, None
+    ws.verified_set = result.active
     polish_into_iterate(prob, ws, result, cache.rho, cache.rho_u)
     return 1, result
 
@@ -316,7 +330,7 @@ class _PolishAtChecks:
 
     At each termination check the active set is guessed; a polish is tried when ADMM
     has converged or the guess has been unchanged for ``polish_stable`` checks, once
-    per guess, or at once when the guess is the last verified set (``ws.verified_key``,
+    per guess, or at once when the guess is the last verified set (``ws.verified_set``,
     with ``polish_stable`` > 0). Before ADMM's convergence a guess holding a cone is tried in its
     cones-inactive form (its boxes and halfspaces, no cone held), without repairs and with
     at most :data:`~tinympc.polish.POLISH_EARLY_REFINE` refinement steps; that form is
@@ -354,7 +368,8 @@ class _PolishAtChecks:
             self.key, self.stable, self.tried = act.key, 0, 0
         # A guess equal to the last verified set (warm-start state; in a closed loop the
         # active set rarely changes from one step to the next) is tried at once.
-        kept = st.polish_stable > 0 and not cone_free and act.key == ws.verified_key
+        kept = (st.polish_stable > 0 and not cone_free and ws.verified_set is not None
+                and act.key == ws.verified_set.key)
         if self.tried == 1 or (self.tried and cone_free) or not (
                 converged or kept or (st.polish_stable > 0 and self.stable >= st.polish_stable)):
             return None
@@ -367,7 +382,7 @@ class _PolishAtChecks:
                                       rho_u=rho_u)
         if not result.verified:
             return None
-        ws.verified_key = result.active.key
+        ws.verified_set = result.active
         return result
 
 
@@ -439,7 +454,7 @@ def solve(prob, caches, settings, ws, polisher=None):
     at_check = _PolishAtChecks(prob, polisher, settings) if polishing else None
     polished = None
     attempts = 0
-    if (polishing and settings.polish_stable > 0 and ws.verified_key is not None
+    if (polishing and settings.polish_stable > 0 and ws.verified_set is not None
             and not prob.x_cones and not prob.u_cones):
         # A warm step is polished before any iteration; not with cones, whose early
         # guesses are rarely right (_PolishAtChecks).
@@ -484,6 +499,9 @@ def solve(prob, caches, settings, ws, polisher=None):
                 polished = at_check(ws, rho, converged, rho_u)
                 if polished is not None:
                     status = SOLVED
+                    if not prob.x_cones and not prob.u_cones:
+                        # the next step's warm start (and guess) from the exact solution
+                        polish_into_iterate(prob, ws, polished, rho, rho_u)
                     break
             if converged:
                 # Without polishing, or after a polish failed: a tenth of the tolerances,
