@@ -1373,7 +1373,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
 }
 
 /* Whether the masks (pw->active, a fresh guess) are the last verified set or, on a
- * time-invariant model without cones, that set moved one stage earlier as the warm start
+ * time-invariant model without cones and with the kept P, that set moved one stage earlier as the warm start
  * was (tiny_shift: the last stage repeated): in a closed loop the held input limits of a
  * saturation move one stage earlier per step, and the kept factorisation can often move
  * with them (polish_shift_stage). */
@@ -1389,7 +1389,10 @@ static int polish_guess_is_verified(const tiny_data *data, const tiny_polish_wor
     for (j = 0; j < pw->active_len; ++j)
         if (a[j] != v[j]) break;
     if (j == pw->active_len) return 1;
-    if (data->model.S != 1 || TINY_HAS_CONES(data->x_cones) || TINY_HAS_CONES(data->u_cones))
+    /* (without the kept P, generated single precision code, every such step would
+     * refactor all stages) */
+    if (pw->P == NULL || data->model.S != 1 || TINY_HAS_CONES(data->x_cones)
+        || TINY_HAS_CONES(data->u_cones))
         return 0;
     /* its last stages free (the states' N-2, N-1, the inputs' N-2): their factorisation is
      * the free tail's, which a shift keeps */
@@ -1592,8 +1595,15 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
             if (polishing && polish_at_check(data, st, ws, rho, converged, &ps, info)) {
                 status = TINY_SOLVED;
                 polished = 1;
+#ifndef TINY_USE_FLOAT
+                /* the next step's warm start (and guess) from the exact solution; not in
+                 * single precision, where the polished multipliers carry float32's rounding
+                 * times the penalty (emulated Cortex-M4: quadrotor median 728k -> 505k
+                 * instructions, but first inputs up to 1.6e-4 from the optimum at n = 16
+                 * instead of 1.5e-6) */
                 if (!TINY_HAS_CONES(data->x_cones) && !TINY_HAS_CONES(data->u_cones))
                     polish_into_iterate(data, ws, rho);
+#endif
                 break;
             }
             if (converged) {
