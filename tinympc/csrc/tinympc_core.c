@@ -1373,10 +1373,10 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
 }
 
 /* Whether the masks (pw->active, a fresh guess) are the last verified set or, on a
- * time-invariant model without cones and with the kept P, that set moved one stage earlier as the warm start
- * was (tiny_shift: the last stage repeated): in a closed loop the held input limits of a
- * saturation move one stage earlier per step, and the kept factorisation can often move
- * with them (polish_shift_stage). */
+ * time-invariant model without cones and with the kept P, that set moved one stage earlier
+ * as the warm start was (tiny_shift: the last stage repeated): in a closed loop the held
+ * input limits of a saturation move one stage earlier per step, and the kept factorisation
+ * can often move with them (polish_shift_stage). */
 static int polish_guess_is_verified(const tiny_data *data, const tiny_polish_workspace *pw)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
