@@ -1249,6 +1249,32 @@ static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, t
                               tiny_polish_workspace *pw, int write);
 static void polish_guess_sets(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                               tiny_polish_workspace *pw);
+/* The box and row masks of a mask array laid out as pw->active (tiny_polish_bind_masks):
+ * the blocks x_upper, x_lower, x_rows (N stages), u_upper, u_lower, u_rows (N - 1 stages),
+ * block b at offset[b], width[b] masks a stage. */
+#define MASK_BLOCKS 6
+typedef struct {
+    long offset[MASK_BLOCKS];
+    int width[MASK_BLOCKS], stages[MASK_BLOCKS];
+} mask_layout;
+
+static mask_layout mask_layout_of(const tiny_data *data)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    const int width[MASK_BLOCKS] = {n, n, data->x_sets.num_halfspaces,
+                                    m, m, data->u_sets.num_halfspaces};
+    mask_layout l;
+    long at = 0;
+    int b;
+    for (b = 0; b < MASK_BLOCKS; ++b) {
+        l.width[b] = width[b];
+        l.stages[b] = b < 3 ? N : N - 1;
+        l.offset[b] = at;
+        at += (long)l.stages[b] * width[b];
+    }
+    return l;
+}
+
 /* The kept factorisation moved one stage earlier (with the polish's steps below). */
 static int stage_differs(const tiny_mask *a, int ka, const tiny_mask *b, int kb, int width);
 static int factored_stage(int k, int moved);
@@ -1379,10 +1405,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
  * can often move with them (polish_shift_stage). */
 static int polish_guess_is_verified(const tiny_data *data, const tiny_polish_workspace *pw)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
-    const int width[6] = {n, n, px, m, m, pu};
-    const int stages[6] = {N, N, N, N - 1, N - 1, N - 1};
+    const mask_layout l = mask_layout_of(data);
     const tiny_mask *a = pw->active, *v = pw->verified;
     long j;
     int b, k;
@@ -1394,20 +1417,15 @@ static int polish_guess_is_verified(const tiny_data *data, const tiny_polish_wor
     if (pw->P == NULL || data->model.S != 1 || TINY_HAS_CONES(data->x_cones)
         || TINY_HAS_CONES(data->u_cones))
         return 0;
-    /* its last stages free (the states' N-2, N-1, the inputs' N-2): their factorisation is
-     * the free tail's, which a shift keeps */
-    for (b = 0; b < 6; ++b) {
-        const long last = (long)(stages[b] - 1) * width[b];
-        for (j = b < 3 ? last - width[b] : last; j < last + width[b]; ++j)
-            if (v[j] != 0) return 0;
-        v += (long)stages[b] * width[b];
-    }
-    v = pw->verified;
-    for (b = 0; b < 6; ++b) {
-        for (k = 0; k < stages[b]; ++k)
-            if (stage_differs(a, k, v, factored_stage(k, stages[b] - 1), width[b])) return 0;
-        a += (long)stages[b] * width[b];
-        v += (long)stages[b] * width[b];
+    for (b = 0; b < MASK_BLOCKS; ++b) {
+        const int last = l.stages[b] - 1, w = l.width[b];
+        /* its last stages free (the states' N-2, N-1, the inputs' N-2): their
+         * factorisation is the free tail's, which a shift keeps */
+        for (j = (long)(b < 3 ? last - 1 : last) * w; j < (long)(last + 1) * w; ++j)
+            if (v[l.offset[b] + j] != 0) return 0;
+        for (k = 0; k < l.stages[b]; ++k)
+            if (stage_differs(a + l.offset[b], k, v + l.offset[b], factored_stage(k, last), w))
+                return 0;
     }
     return 1;
 }
@@ -2250,24 +2268,16 @@ static int factored_stage(int k, int moved)
 static int polish_first_changed(const tiny_data *data, const tiny_polish_workspace *pw,
                                 int moved)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
-    const long lx = (long)N * n, lu = (long)(N - 1) * m;
-    const tiny_mask *q = pw->active_prev;
-    const tiny_mask *qxu = q, *qxl = q + lx, *qxr = q + 2 * lx, *quu = qxr + (long)N * px;
-    const tiny_mask *qul = quu + lu, *qur = qul + lu;
-    int k;
+    const mask_layout l = mask_layout_of(data);
+    const int N = data->model.N;
+    int k, b;
     if (!pw->factor_valid || pw->factor_curved) return N - 1;
-    for (k = N - 1; k >= 0; --k) {
-        const int j = factored_stage(k, moved);
-        if (stage_differs(pw->x_upper, k, qxu, j, n) || stage_differs(pw->x_lower, k, qxl, j, n)
-            || stage_differs(pw->x_rows, k, qxr, j, px))
-            return k;
-        if (k < N - 1 && (stage_differs(pw->u_upper, k, quu, j, m)
-                          || stage_differs(pw->u_lower, k, qul, j, m)
-                          || stage_differs(pw->u_rows, k, qur, j, pu)))
-            return k;
-    }
+    for (k = N - 1; k >= 0; --k)
+        for (b = 0; b < MASK_BLOCKS; ++b)
+            if (k < l.stages[b]
+                && stage_differs(pw->active + l.offset[b], k, pw->active_prev + l.offset[b],
+                                 factored_stage(k, moved), l.width[b]))
+                return k;
     return -1;
 }
 
@@ -2307,10 +2317,10 @@ static int same_numbers(const tiny_float *a, const tiny_float *b, long len)
  * that moves has another G one stage earlier. */
 static int polish_shift_stage(const tiny_data *data, const tiny_polish_workspace *pw)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const long lx = (long)N * n, nn = (long)n * n;
-    const tiny_mask *qxr = pw->active_prev + 2 * lx;
-    const tiny_mask *qur = qxr + (long)N * data->x_sets.num_halfspaces + 2L * (N - 1) * m;
+    const int n = data->model.n, N = data->model.N;
+    const long nn = (long)n * n;
+    const mask_layout l = mask_layout_of(data);
+    const tiny_mask *qxr = pw->active_prev + l.offset[2], *qur = pw->active_prev + l.offset[5];
     int j;
     if (pw->P == NULL || N < 3 || data->model.S != 1 || !pw->factor_valid || pw->factor_curved
         || TINY_HAS_CONES(data->x_cones) || TINY_HAS_CONES(data->u_cones))
@@ -2326,14 +2336,8 @@ static int polish_shift_stage(const tiny_data *data, const tiny_polish_workspace
  * (polish_shift_stage). */
 static void polish_shift(const tiny_data *data, tiny_polish_workspace *pw, int j)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
-    const int px = data->x_sets.num_halfspaces, pu = data->u_sets.num_halfspaces;
-    const long lx = (long)N * n, lu = (long)(N - 1) * m;
-    tiny_mask *q = pw->active_prev;
-    tiny_mask *const blocks[6] = {q, q + lx, q + 2 * lx, q + 2 * lx + (long)N * px,
-                                  q + 2 * lx + (long)N * px + lu,
-                                  q + 2 * lx + (long)N * px + 2 * lu};
-    const int width[6] = {n, n, px, m, m, pu};
+    const int n = data->model.n, m = data->model.m;
+    const mask_layout l = mask_layout_of(data);
     long i;
     int b;
     /* forward copies (P_0 is not kept: P_k, k = 1..j-1) */
@@ -2341,8 +2345,10 @@ static void polish_shift(const tiny_data *data, tiny_polish_workspace *pw, int j
     copy_vec(pw->C1, pw->C1 + (long)m * m, j * m * m);
     copy_vec(pw->Pf, pw->Pf + n, j * n);
     copy_vec(pw->P + (long)n * n, pw->P + 2L * n * n, (j - 1) * n * n);
-    for (b = 0; b < 6; ++b)
-        for (i = 0; i < (long)j * width[b]; ++i) blocks[b][i] = blocks[b][i + width[b]];
+    for (b = 0; b < MASK_BLOCKS; ++b) {
+        tiny_mask *q = pw->active_prev + l.offset[b];
+        for (i = 0; i < (long)j * l.width[b]; ++i) q[i] = q[i + l.width[b]];
+    }
 }
 
 static void transpose(tiny_float *restrict out, const tiny_float *restrict M, int r, int c)
