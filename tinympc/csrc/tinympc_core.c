@@ -1279,6 +1279,14 @@ static mask_layout mask_layout_of(const tiny_data *data)
 static int stage_differs(const tiny_mask *a, int ka, const tiny_mask *b, int kb, int width);
 static int factored_stage(int k, int moved);
 
+/* Whether the kept factorisation can ever move one stage earlier (polish_shift_stage): a
+ * time-invariant model (S = 1) without cones, and the kept P. */
+static int polish_can_move(const tiny_data *data, const tiny_polish_workspace *pw)
+{
+    return pw->P != NULL && data->model.S == 1 && !TINY_HAS_CONES(data->x_cones)
+           && !TINY_HAS_CONES(data->u_cones);
+}
+
 /* The polish's settings of a solve (tiny_settings' polish_* fields). */
 static tiny_polish_settings polish_settings(const tiny_settings *st)
 {
@@ -1412,11 +1420,9 @@ static int polish_guess_is_verified(const tiny_data *data, const tiny_polish_wor
     for (j = 0; j < pw->active_len; ++j)
         if (a[j] != v[j]) break;
     if (j == pw->active_len) return 1;
-    /* (without the kept P, generated single precision code, every such step would
-     * refactor all stages) */
-    if (pw->P == NULL || data->model.S != 1 || TINY_HAS_CONES(data->x_cones)
-        || TINY_HAS_CONES(data->u_cones))
-        return 0;
+    /* (without a move, generated single precision code, every such step would refactor
+     * all stages) */
+    if (!polish_can_move(data, pw)) return 0;
     for (b = 0; b < MASK_BLOCKS; ++b) {
         const int last = l.stages[b] - 1, w = l.width[b];
         /* its last stages free (the states' N-2, N-1, the inputs' N-2): their
@@ -2322,8 +2328,7 @@ static int polish_shift_stage(const tiny_data *data, const tiny_polish_workspace
     const mask_layout l = mask_layout_of(data);
     const tiny_mask *qxr = pw->active_prev + l.offset[2], *qur = pw->active_prev + l.offset[5];
     int j;
-    if (pw->P == NULL || N < 3 || data->model.S != 1 || !pw->factor_valid || pw->factor_curved
-        || TINY_HAS_CONES(data->x_cones) || TINY_HAS_CONES(data->u_cones))
+    if (!polish_can_move(data, pw) || N < 3 || !pw->factor_valid || pw->factor_curved)
         return 0;
     for (j = N - 2; j >= 1; --j)
         if (same_numbers(pw->P + (long)j * nn, pw->P + (long)(j + 1) * nn, nn)) break;
