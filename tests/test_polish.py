@@ -398,6 +398,35 @@ def test_a_tail_that_does_not_repeat_refactors_the_moved_set():
         assert np.max(np.abs(sol.u - u_ref)) < 1e-8
 
 
+def test_free_states_are_left_out_and_a_new_state_box_is_held(engine):
+    """States with no finite bound, no halfspace and no cone give the polish nothing to
+    hold (the C core leaves that side out of the guess, the multipliers and the checks):
+    the same exact answers as a state box too loose to be active. A state box that
+    ``update`` adds to the same solver is then held again by the next polish."""
+    prob, x0 = family_problem("input_box", 1)      # its states grow past |x0| unbounded
+    loose = tinympc.MPCProblem(prob.A, prob.B, prob.Q, prob.R, prob.N, Qf=prob.Qf,
+                               u_min=-0.3, u_max=0.3, x_min=-1e6, x_max=1e6)
+    free, bounded = (tinympc.TinyMPC(p, engine=engine) for p in (prob, loose))
+    sol, sol_loose = free.solve(x0), bounded.solve(x0)
+    _, u_ref, _ = reference(prob, x0)
+    assert sol.status == "solved" and sol.polished and sol_loose.polished
+    assert np.max(np.abs(sol.u - u_ref)) < 1e-8
+    assert np.max(np.abs(sol.u_box_dual)) > 0                 # input limits held
+    np.testing.assert_allclose(sol.u, sol_loose.u, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(sol.dynamics_dual, sol_loose.dynamics_dual, rtol=0, atol=1e-9)
+    # a state box that x0 meets and the free solution leaves, on the same (warm) solver
+    cap = 0.5 * (float(np.max(np.abs(x0))) + float(np.max(np.abs(sol.x[1:]))))
+    free.update(x_min=-cap, x_max=cap)
+    boxed = tinympc.MPCProblem(prob.A, prob.B, prob.Q, prob.R, prob.N, Qf=prob.Qf,
+                               u_min=-0.3, u_max=0.3, x_min=-cap, x_max=cap)
+    sol = free.solve(x0)
+    x_ref, u_ref, duals = reference(boxed, x0)
+    assert sol.status == "solved" and sol.polished
+    assert np.max(np.abs(sol.x[1:])) <= cap + 1e-9
+    assert np.max(np.abs(sol.x_box_dual[1:])) > 0             # the new box is held
+    assert np.max(np.abs(sol.u - u_ref)) < 1e-7
+    assert max(dual_errors(sol, duals).values()) < 1e-6
+
 # ---------------------------- 3. returned inputs are inside their constraints
 
 LOOP_SYSTEMS = [(1, 6, 3), (2, 12, 4)]   # seed, n, m

@@ -11,6 +11,7 @@
 
 #include <math.h>
 #include <stddef.h>
+#include <string.h>
 
 #ifdef TINY_USE_FLOAT
 #define TINY_SQRT sqrtf
@@ -62,8 +63,18 @@ static void zero_vec(tiny_float *dst, int len)
 
 static void zero_mask(tiny_mask *dst, long len)
 {
-    long i;
-    for (i = 0; i < len; ++i) dst[i] = 0;
+    if (len > 0) memset(dst, 0, (size_t)len);
+}
+
+/* Masks are bytes: copied and compared by the C library (a byte loop otherwise). */
+static void copy_mask(tiny_mask *dst, const tiny_mask *src, long len)
+{
+    if (len > 0) memcpy(dst, src, (size_t)len);
+}
+
+static int masks_differ(const tiny_mask *a, const tiny_mask *b, long len)
+{
+    return len > 0 && memcmp(a, b, (size_t)len) != 0;
 }
 
 static void scale_vec(tiny_float *dst, tiny_float s, int len)
@@ -1306,10 +1317,9 @@ static int polish_accept(const tiny_data *data, tiny_workspace *ws,
 {
     tiny_polish_workspace *pw = ws->polish;
     const int n = data->model.n, m = data->model.m, N = data->model.N;
-    long i;
     info->factorizations += pinfo->factorizations;
     if (!pinfo->verified) return 0;
-    for (i = 0; i < pw->active_len; ++i) pw->verified[i] = pw->active[i];
+    copy_mask(pw->verified, pw->active, pw->active_len);
     pw->verified[pw->active_len] = 1;
     copy_vec(ws->x, pw->x, N * n);
     copy_vec(ws->u, pw->u, (N - 1) * m);
@@ -1357,7 +1367,6 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     tiny_polish_settings pst;
     tiny_polish_info pinfo;
-    long i;
     int same = ps->have_guess, kept;
     /* Before ADMM's convergence a guess holding a cone is tried in its cones-inactive form
      * (the boxes' and halfspaces' part, no cone held), without repairs and with at most
@@ -1381,11 +1390,9 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
      * active set rarely changes from one step to the next, and its factorisation is
      * usually the one kept) is tried at once, without waiting for it to be stable. */
     kept = st->polish_stable > 0 && !cone_free && pw->verified[pw->active_len] != 0;
-    for (i = 0; i < pw->active_len; ++i) {
-        if (pw->active[i] != pw->guess[i]) same = 0;
-        if (pw->active[i] != pw->verified[i]) kept = 0;
-        pw->guess[i] = pw->active[i];
-    }
+    if (masks_differ(pw->active, pw->guess, pw->active_len)) same = 0;
+    if (masks_differ(pw->active, pw->verified, pw->active_len)) kept = 0;
+    copy_mask(pw->guess, pw->active, pw->active_len);
     if (same) {
         ++ps->stable;
     } else {
@@ -1417,9 +1424,7 @@ static int polish_guess_is_verified(const tiny_data *data, const tiny_polish_wor
     const tiny_mask *a = pw->active, *v = pw->verified;
     long j;
     int b, k;
-    for (j = 0; j < pw->active_len; ++j)
-        if (a[j] != v[j]) break;
-    if (j == pw->active_len) return 1;
+    if (!masks_differ(a, v, pw->active_len)) return 1;
     /* (without a move, generated single precision code, every such step would refactor
      * all stages) */
     if (!polish_can_move(data, pw)) return 0;
@@ -1707,6 +1712,31 @@ static tiny_float amax(const tiny_float *a, long len)
     long i;
     for (i = 0; i < len; ++i) v = tiny_max(v, TINY_FABS(a[i]));
     return v;
+}
+
+/* max |a_i|, or +inf when an entry is not finite */
+static tiny_float amax_finite(const tiny_float *a, long len)
+{
+    tiny_float v = 0;
+    long i;
+    for (i = 0; i < len; ++i) {
+        const tiny_float t = TINY_FABS(a[i]);
+        if (!(t <= v)) v = isfinite(t) ? t : TINY_INF;
+    }
+    return v;
+}
+
+/* The largest sign violation of a block's box multipliers lam: >= 0 at an upper bound,
+ * <= 0 at a lower one, free when both are held (an equality) */
+static tiny_float box_sign_violation(const tiny_mask *upper, const tiny_mask *lower,
+                                     const tiny_float *lam, long len)
+{
+    tiny_float sign = 0;
+    long i;
+    for (i = 0; i < len; ++i)
+        if (is_on(upper[i]) != is_on(lower[i]))
+            sign = tiny_max(sign, is_on(upper[i]) ? -lam[i] : lam[i]);
+    return sign;
 }
 
 /* ---- active cones in the polish (polish.ConeTerms) ---------------------------------- */
@@ -2085,10 +2115,28 @@ static void twins_block(const tiny_sets *s, tiny_float *twin)
     }
 }
 
+/* Whether a side's sets constrain nothing: every bound infinite, every halfspace row
+ * unused, no cone. Its masks then stay empty, and the polish leaves out its per-component
+ * work on the side (which would find nothing to hold, no multiplier and no violation). */
+static int side_is_free(const tiny_sets *s, const tiny_cones *c)
+{
+    const long len = (long)s->stages * s->dim, rows = (long)s->stages * s->num_halfspaces;
+    long i;
+    (void)c;                  /* (TINY_NO_CONES) */
+    if (TINY_HAS_CONES(*c)) return 0;
+    for (i = 0; i < len; ++i)
+        if (s->lower[i] != -TINY_INF || s->upper[i] != TINY_INF) return 0;
+    for (i = 0; i < rows; ++i)
+        if (s->h[i] != TINY_INF) return 0;
+    return 1;
+}
+
 void tiny_polish_twins(const tiny_data *data, tiny_polish_workspace *pw)
 {
     twins_block(&data->x_sets, pw->twin_x);
     twins_block(&data->u_sets, pw->twin_u);
+    pw->side_free[0] = side_is_free(&data->x_sets, &data->x_cones);
+    pw->side_free[1] = side_is_free(&data->u_sets, &data->u_cones);
 }
 
 static void polish_guess_block(const tiny_sets *s, const tiny_float *slack, const tiny_float *dual,
@@ -2133,6 +2181,7 @@ void tiny_polish_bind_masks(tiny_polish_workspace *pw, int n, int m, int N, int 
     pw->u_rows = pw->u_lower + lu;
     pw->x_cones = pw->u_rows + (long)(N - 1) * pu;
     pw->u_cones = pw->x_cones + lx;
+    pw->side_free[0] = pw->side_free[1] = 0;   /* (tiny_polish_twins tells) */
     pw->factor_valid = 0;
     pw->factor_curved = 0;
 }
@@ -2165,10 +2214,17 @@ static int polish_guess_cones(const tiny_data *data, const tiny_workspace *ws, t
 static void polish_guess_sets(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                               tiny_polish_workspace *pw)
 {
-    polish_guess_block(&data->x_sets, ws->z, ws->y, ws->nu_x, rho, 1, pw->twin_x, pw->x_upper,
-                       pw->x_lower, pw->x_rows);
-    polish_guess_block(&data->u_sets, ws->w, ws->g, ws->nu_u, rho * data->input_rho_ratio, 0,
-                       pw->twin_u, pw->u_upper, pw->u_lower, pw->u_rows);
+    const mask_layout l = mask_layout_of(data);
+    if (pw->side_free[0])
+        zero_mask(pw->x_upper, l.offset[3]);        /* x_upper, x_lower, x_rows */
+    else
+        polish_guess_block(&data->x_sets, ws->z, ws->y, ws->nu_x, rho, 1, pw->twin_x,
+                           pw->x_upper, pw->x_lower, pw->x_rows);
+    if (pw->side_free[1])
+        zero_mask(pw->u_upper, pw->active_len - l.offset[3]);
+    else
+        polish_guess_block(&data->u_sets, ws->w, ws->g, ws->nu_u, rho * data->input_rho_ratio,
+                           0, pw->twin_u, pw->u_upper, pw->u_lower, pw->u_rows);
 }
 
 void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
@@ -2253,10 +2309,7 @@ static void symmetrize(tiny_float *M, int d)
 /* Whether stage ka of the (stages, width) mask a differs from stage kb of b. */
 static int stage_differs(const tiny_mask *a, int ka, const tiny_mask *b, int kb, int width)
 {
-    int i;
-    for (i = 0; i < width; ++i)
-        if (a[(long)ka * width + i] != b[(long)kb * width + i]) return 1;
-    return 0;
+    return masks_differ(a + (long)ka * width, b + (long)kb * width, width);
 }
 
 /* The stage of the factored masks (active_prev) that stage k's are compared with: k + 1
@@ -2705,9 +2758,16 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     tiny_float *gx = pw->scratch, *cx = gx + n, *gu = cx + n, *cu = gu + m, *tmp = cu + m;
     tiny_float primal, dual = 0, gscale = 1, pscale, sign = 0;
     int k, i, l;
-    primal = tiny_max(block_violation(xs, pw->x, 1), block_violation(us, pw->u, 0));
-    primal = tiny_max(primal, active_residual(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows));
-    primal = tiny_max(primal, active_residual(us, pw->u, pw->u_upper, pw->u_lower, pw->u_rows));
+    primal = 0;
+    if (!pw->side_free[0]) {
+        primal = tiny_max(block_violation(xs, pw->x, 1),
+                          active_residual(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows));
+    }
+    if (!pw->side_free[1]) {
+        primal = tiny_max(primal, block_violation(us, pw->u, 0));
+        primal = tiny_max(primal, active_residual(us, pw->u, pw->u_upper, pw->u_lower,
+                                                  pw->u_rows));
+    }
     if (TINY_HAS_CONES(data->x_cones)) {
         const cone_side cs = cone_side_of(data, pw, 0);
         primal = tiny_max(primal, cone_residual(&cs, pw->x));
@@ -2728,9 +2788,11 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     /* mu_N = -(grad_N + c_N); mu_k = A' mu_{k+1} - grad_k - c_k (c_1 = 0) */
     for (k = N - 1; k >= 0; --k) {
         tiny_float *mu = pw->mu + (long)k * n;
-        mat_vec(gx, k == N - 1 ? md->Qf : TINY_MODEL_STAGE(md, Q, k, n * n),
-                pw->x + (long)k * n, n, n);
-        for (i = 0; i < n; ++i) gx[i] += ws->q[(long)k * n + i];
+        /* grad_k = Q_k x_k + q_k, with Q_k' x_k (the weights are symmetric: the axpy form
+         * over their contiguous rows) */
+        copy_vec(gx, ws->q + (long)k * n, n);
+        mat_t_vec_acc(gx, k == N - 1 ? md->Qf : TINY_MODEL_STAGE(md, Q, k, n * n),
+                      pw->x + (long)k * n, n, n, 0);
         if (k > 0) {
             block_constraint_gradient(xs, k, pw->lam_x, pw->eta_x, cx);
             if (TINY_HAS_CONES(data->x_cones))
@@ -2740,18 +2802,14 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         } else {
             zero_vec(cx, n);
         }
-        if (k == N - 1) {
-            for (i = 0; i < n; ++i) mu[i] = -(gx[i] + cx[i]);
-        } else {
-            mat_t_vec(mu, TINY_MODEL_STAGE(md, A, k, n * n), mu + n, n, n);
-            for (i = 0; i < n; ++i) mu[i] -= gx[i] + cx[i];
-        }
+        for (i = 0; i < n; ++i) mu[i] = -(gx[i] + cx[i]);
+        if (k < N - 1) mat_t_vec_acc(mu, TINY_MODEL_STAGE(md, A, k, n * n), mu + n, n, n, 0);
     }
     /* stationarity in u_k: R u + r + c_u - B' mu_{k+1}; an active box component's
      * multiplier is the one that zeroes it (polish.kkt_residuals' `recover`) */
     for (k = 0; k < N - 1; ++k) {
-        mat_vec(gu, TINY_MODEL_STAGE(md, R, k, m * m), pw->u + (long)k * m, m, m);
-        for (i = 0; i < m; ++i) gu[i] += ws->r[(long)k * m + i];
+        copy_vec(gu, ws->r + (long)k * m, m);
+        mat_t_vec_acc(gu, TINY_MODEL_STAGE(md, R, k, m * m), pw->u + (long)k * m, m, m, 0);
         block_constraint_gradient(us, k, pw->lam_u, pw->eta_u, cu);
         if (TINY_HAS_CONES(data->u_cones))
             for (i = 0; i < m; ++i) cu[i] += pw->cone_u[(long)k * m + i];
@@ -2769,18 +2827,15 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         gscale = tiny_max(gscale, amax(gu, m));
         gscale = tiny_max(gscale, amax(cu, m));
     }
-    pscale = tiny_max(1, tiny_max(amax(pw->x, (long)N * n), amax(pw->u, (long)(N - 1) * m)));
+    pscale = tiny_max(1, tiny_max(amax_finite(pw->x, (long)N * n),
+                                  amax_finite(pw->u, (long)(N - 1) * m)));
     /* signs: >= 0 at an upper bound, <= 0 at a lower one (free when both), eta >= 0 */
-    for (i = 0; i < N * n; ++i) {
-        const int up = is_on(pw->x_upper[i]), lo = is_on(pw->x_lower[i]);
-        if (up && !lo) sign = tiny_max(sign, -pw->lam_x[i]);
-        if (lo && !up) sign = tiny_max(sign, pw->lam_x[i]);
-    }
-    for (i = 0; i < (N - 1) * m; ++i) {
-        const int up = is_on(pw->u_upper[i]), lo = is_on(pw->u_lower[i]);
-        if (up && !lo) sign = tiny_max(sign, -pw->lam_u[i]);
-        if (lo && !up) sign = tiny_max(sign, pw->lam_u[i]);
-    }
+    if (!pw->side_free[0])
+        sign = tiny_max(sign, box_sign_violation(pw->x_upper, pw->x_lower, pw->lam_x,
+                                                 (long)N * n));
+    if (!pw->side_free[1])
+        sign = tiny_max(sign, box_sign_violation(pw->u_upper, pw->u_lower, pw->lam_u,
+                                                 (long)(N - 1) * m));
     /* (a twin pair's multiplier is sign-free) */
     for (k = 0; k < N; ++k)
         for (l = 0; l < xs->num_halfspaces; ++l)
@@ -2794,10 +2849,10 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     info->dual_residual = dual;
     info->sign_violation = sign;
     info->grad_scale = gscale;
-    /* a non-finite point is never verified (a NaN compares false in every max above) */
-    for (i = 0; i < N * n; ++i) if (!isfinite(pw->x[i])) primal = TINY_INF;
-    for (i = 0; i < (N - 1) * m; ++i) if (!isfinite(pw->u[i])) primal = TINY_INF;
-    info->verified = primal <= tol * pscale && dual <= tol * gscale && sign <= tol * gscale;
+    /* a non-finite point is never verified (a NaN compares false in every max above; an
+     * infinite entry makes pscale infinite) */
+    info->verified = isfinite(pscale) && primal <= tol * pscale && dual <= tol * gscale
+                     && sign <= tol * gscale;
 }
 
 /* A twin pair's sign-free multiplier in the rows' convention (>= 0): a negative one goes to
@@ -2864,11 +2919,14 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
         if (curved && hu) for (i = 0; i < lu; ++i) pw->rt[i] += pw->cone_u[i];
         tiny_backward_pass(data, cache, pass);
         tiny_forward_pass(data, cache, pass);
-        step = tiny_max(polish_multiplier_step(xs, pw->x, pw->x_upper, pw->x_lower,
-                                               pw->x_rows, sigma, sigma, pw->lam_x, pw->eta_x),
-                        polish_multiplier_step(us, pw->u, pw->u_upper, pw->u_lower,
-                                               pw->u_rows, sigma, box_sigma, pw->lam_u,
-                                               pw->eta_u));
+        step = 0;
+        if (!pw->side_free[0])
+            step = polish_multiplier_step(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows,
+                                          sigma, sigma, pw->lam_x, pw->eta_x);
+        if (!pw->side_free[1])
+            step = tiny_max(step, polish_multiplier_step(us, pw->u, pw->u_upper, pw->u_lower,
+                                                         pw->u_rows, sigma, box_sigma,
+                                                         pw->lam_u, pw->eta_u));
         if (curved && hx) step = tiny_max(step, cone_multiplier_step(&cx, pw->x, sigma));
         if (curved && hu) step = tiny_max(step, cone_multiplier_step(&cu, pw->u, sigma));
         for (i = 0; i < lx; ++i) moved = tiny_max(moved, TINY_FABS(pw->x[i] - pw->x_prev[i]));
@@ -2932,10 +2990,21 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     pass.scratch = pw->scratch;
     copy_vec(pw->x_prev, ws->z, (int)lx);
     copy_vec(pw->u_prev, ws->w, (int)lu);
-    polish_start_multipliers(xs, ws->y, ws->nu_x, rho, pw->x_upper, pw->x_lower, pw->x_rows,
-                             pw->twin_x, pw->lam_x, pw->eta_x);
-    polish_start_multipliers(us, ws->g, ws->nu_u, rho_u, pw->u_upper, pw->u_lower, pw->u_rows,
-                             pw->twin_u, pw->lam_u, pw->eta_u);
+    /* (a free side holds nothing: no multiplier) */
+    if (pw->side_free[0]) {
+        zero_vec(pw->lam_x, (int)lx);
+        zero_vec(pw->eta_x, N * xs->num_halfspaces);
+    } else {
+        polish_start_multipliers(xs, ws->y, ws->nu_x, rho, pw->x_upper, pw->x_lower,
+                                 pw->x_rows, pw->twin_x, pw->lam_x, pw->eta_x);
+    }
+    if (pw->side_free[1]) {
+        zero_vec(pw->lam_u, (int)lu);
+        zero_vec(pw->eta_u, (N - 1) * us->num_halfspaces);
+    } else {
+        polish_start_multipliers(us, ws->g, ws->nu_u, rho_u, pw->u_upper, pw->u_lower,
+                                 pw->u_rows, pw->twin_u, pw->lam_u, pw->eta_u);
+    }
     zero_vec(pw->cone_x, (int)lx);
     zero_vec(pw->cone_u, (int)lu);
     if (curved) {
@@ -2955,7 +3024,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
             k_start = after;
         }
         if (k_start >= 0) {
-            for (i = 0; i < pw->active_len; ++i) pw->active_prev[i] = pw->active[i];
+            copy_mask(pw->active_prev, pw->active, pw->active_len);
             pw->factor_valid = polish_factor(data, pw, st->sigma, st->delta, k_start, curved);
             pw->factor_curved = curved;
             ++info->factorizations;
@@ -3074,11 +3143,15 @@ int tiny_polish(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
         const tiny_float gtol = st->tol * info->grad_scale;
         const tiny_float ptol = st->tol * tiny_max(1, tiny_max(amax(pw->x, (long)N * n),
                                                               amax(pw->u, (long)(N - 1) * m)));
-        int changed = polish_repair_block(&data->x_sets, pw->x, pw->lam_x, pw->eta_x,
+        int changed = 0;
+        if (!pw->side_free[0])
+            changed = polish_repair_block(&data->x_sets, pw->x, pw->lam_x, pw->eta_x,
                                           pw->twin_x, 1, gtol, ptol, pw->x_upper, pw->x_lower,
                                           pw->x_rows);
-        changed |= polish_repair_block(&data->u_sets, pw->u, pw->lam_u, pw->eta_u, pw->twin_u, 0,
-                                       gtol, ptol, pw->u_upper, pw->u_lower, pw->u_rows);
+        if (!pw->side_free[1])
+            changed |= polish_repair_block(&data->u_sets, pw->u, pw->lam_u, pw->eta_u,
+                                           pw->twin_u, 0, gtol, ptol, pw->u_upper, pw->u_lower,
+                                           pw->u_rows);
         if (TINY_HAS_CONES(data->x_cones)) {
             const cone_side cs = cone_side_of(data, pw, 0);
             changed |= cone_repair_side(&cs, pw->x, gtol, ptol);

@@ -543,6 +543,9 @@ typedef struct tiny_polish_workspace_s {
     tiny_mask *x_upper, *x_lower, *x_rows, *u_upper, *u_lower, *u_rows, *x_cones, *u_cones;
     int factor_valid;
     int factor_curved;   /* the factorisation holds cones' curvature (never reused) */
+    int side_free[2];    /* the states' (0) and the inputs' (1) sets constrain nothing (no
+                            finite bound, no used halfspace row, no cone): the polish leaves
+                            the side out; set by tiny_polish_twins */
 } tiny_polish_workspace;
 
 /* A cone's state in the masks x_cones, u_cones (polish.CONE_SURFACE, polish.CONE_APEX). */
@@ -565,8 +568,9 @@ typedef struct {
     tiny_float primal_residual, dual_residual, sign_violation, grad_scale;
 } tiny_polish_info;
 
-/* The halfspace rows' twins into pw->twin_x, twin_u (tiny_solve and tiny_polish call it:
- * after a change of the sets, before tiny_polish_guess). */
+/* The halfspace rows' twins into pw->twin_x, twin_u and which sides are free
+ * (pw->side_free); tiny_solve and tiny_polish call it: after a change of the sets, before
+ * tiny_polish_guess. */
 void tiny_polish_twins(const tiny_data *data, tiny_polish_workspace *pw);
 /* Guess the active set from the ADMM slacks and duals (OSQP's rule). */
 void tiny_polish_guess(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
