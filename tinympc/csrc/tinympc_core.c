@@ -1354,8 +1354,15 @@ static void block_into_iterate(const tiny_sets *s, const tiny_float *V, const ti
 static void polish_into_iterate(const tiny_data *data, tiny_workspace *ws, tiny_float rho)
 {
     const tiny_polish_workspace *pw = ws->polish;
-    block_into_iterate(&data->x_sets, pw->x, pw->lam_x, pw->eta_x, rho, 1, ws->z, ws->y,
-                       ws->nu_x);
+    const int n = data->model.n, N = data->model.N, px = data->x_sets.num_halfspaces;
+    if (pw->side_free[0]) {      /* nothing held: the slack is the point, the duals zero */
+        copy_vec(ws->z + n, pw->x + n, (N - 1) * n);
+        zero_vec(ws->y + n, (N - 1) * n);
+        zero_vec(ws->nu_x + px, (N - 1) * px);
+    } else {
+        block_into_iterate(&data->x_sets, pw->x, pw->lam_x, pw->eta_x, rho, 1, ws->z, ws->y,
+                           ws->nu_x);
+    }
     block_into_iterate(&data->u_sets, pw->u, pw->lam_u, pw->eta_u, rho * data->input_rho_ratio,
                        0, ws->w, ws->g, ws->nu_u);
 }
@@ -2911,8 +2918,12 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
     int it;
     for (it = 0; it < limit; ++it) {
         tiny_float step, scale, moved = 0;
-        polish_linear_cost(xs, ws->q, pw->lam_x, pw->eta_x, pw->x_prev, pw->x_upper,
-                           pw->x_lower, pw->x_rows, sigma, sigma, st->delta, pw->qt);
+        if (pw->side_free[0])     /* nothing held: polish_linear_cost's first term alone */
+            for (i = 0; i < lx; ++i)
+                pw->qt[i] = ws->q[i] + pw->lam_x[i] - st->delta * pw->x_prev[i];
+        else
+            polish_linear_cost(xs, ws->q, pw->lam_x, pw->eta_x, pw->x_prev, pw->x_upper,
+                               pw->x_lower, pw->x_rows, sigma, sigma, st->delta, pw->qt);
         polish_linear_cost(us, ws->r, pw->lam_u, pw->eta_u, pw->u_prev, pw->u_upper,
                            pw->u_lower, pw->u_rows, sigma, box_sigma, st->delta, pw->rt);
         if (curved && hx) for (i = 0; i < lx; ++i) pw->qt[i] += pw->cone_x[i];
