@@ -40,6 +40,17 @@
 
 /* ------------------------------------------------------------ small helpers */
 
+/* The hot kernels are also compiled for AVX2 on x86-64 Linux with GCC: the loader picks the
+ * version the CPU runs (an ifunc). Both versions do the same operations in the same order,
+ * without FMA (not enabled, and not contracted in ISO C mode), so they give the same bits;
+ * -DTINY_NO_TARGET_CLONES builds the default version alone. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) \
+    && !defined(TINY_NO_TARGET_CLONES)
+#define TINY_HOT __attribute__((target_clones("avx2", "default")))
+#else
+#define TINY_HOT
+#endif
+
 static tiny_float tiny_max(tiny_float a, tiny_float b) { return a > b ? a : b; }
 
 static tiny_float clip1(tiny_float v, tiny_float lo, tiny_float hi)
@@ -119,7 +130,7 @@ static void mat_vec(tiny_float *restrict out, const tiny_float *restrict M,
 /* out += M' v (sub = 0) or out -= M' v (sub = 1), M (rows, cols) row-major, out has
  * cols entries. Axpy form over the contiguous rows (vectorizes), four rows per pass
  * over out. */
-static void mat_t_vec_acc(tiny_float *restrict out, const tiny_float *restrict M,
+TINY_HOT static void mat_t_vec_acc(tiny_float *restrict out, const tiny_float *restrict M,
                           const tiny_float *restrict v, int rows, int cols, int sub)
 {
     int i = 0, j;
@@ -2447,7 +2458,7 @@ static void upper_at_b_acc(tiny_float *restrict C, const tiny_float *restrict A,
  * C1_k = (H + B_k'P B_k)^-1, Pf_k = P f_k and, when Pk is not NULL (holding the state
  * weight of stage k on entry), P_k = Pk + A_k'P A_k - (B_k'P A_k)' K_k.  work:
  * RICCATI_STAGE_WORK(n, m).  Returns 0 when H + B_k'P B_k is not positive definite. */
-static int riccati_stage(const tiny_model *md, int k, const tiny_float *P, tiny_float *H,
+TINY_HOT static int riccati_stage(const tiny_model *md, int k, const tiny_float *P, tiny_float *H,
                          tiny_float *K, tiny_float *C1, tiny_float *Pf, tiny_float *Pk,
                          tiny_float *work)
 {
