@@ -40,12 +40,13 @@
 
 /* ------------------------------------------------------------ small helpers */
 
-/* The hot kernels are also compiled for AVX2 on x86-64 Linux with GCC: the loader picks the
- * version the CPU runs (an ifunc). Both versions do the same operations in the same order,
- * without FMA (not enabled, and not contracted in ISO C mode), so they give the same bits;
+/* The hot kernels are also compiled for AVX2 with GCC (6 or later) on x86-64 with glibc:
+ * the loader picks the version the CPU runs (an ifunc, which musl and other C libraries do
+ * not have). Both versions do the same operations in the same order, without FMA (not
+ * enabled, and not contracted in ISO C mode), so they give the same bits;
  * -DTINY_NO_TARGET_CLONES builds the default version alone. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) \
-    && !defined(TINY_NO_TARGET_CLONES)
+#if defined(__GNUC__) && __GNUC__ >= 6 && !defined(__clang__) && defined(__x86_64__) \
+    && defined(__GLIBC__) && !defined(TINY_NO_TARGET_CLONES)
 #define TINY_HOT __attribute__((target_clones("avx2", "default")))
 #else
 #define TINY_HOT
