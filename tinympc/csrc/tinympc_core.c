@@ -2239,8 +2239,8 @@ static void polish_guess_sets(const tiny_data *data, const tiny_workspace *ws, t
     else
         polish_guess_block(&data->x_sets, ws->z, ws->y, ws->nu_x, rho, 1, pw->twin_x,
                            pw->x_upper, pw->x_lower, pw->x_rows);
-    if (pw->side_free[1])
-        zero_mask(pw->u_upper, pw->active_len - l.offset[3]);
+    if (pw->side_free[1])         /* u_upper, u_lower, u_rows (the cones' masks follow) */
+        zero_mask(pw->u_upper, l.offset[5] + (long)l.stages[5] * l.width[5] - l.offset[3]);
     else
         polish_guess_block(&data->u_sets, ws->w, ws->g, ws->nu_u, rho * data->input_rho_ratio,
                            0, pw->twin_u, pw->u_upper, pw->u_lower, pw->u_rows);
