@@ -1300,6 +1300,9 @@ static mask_layout mask_layout_of(const tiny_data *data)
 
 /* The kept factorisation moved one stage earlier (with the polish's steps below). */
 static int stage_differs(const tiny_mask *a, int ka, const tiny_mask *b, int kb, int width);
+static int polish_run(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                      tiny_polish_workspace *pw, const tiny_polish_settings *st, int guess,
+                      tiny_polish_info *info);
 static int factored_stage(int k, int moved);
 
 /* Whether the kept factorisation can ever move one stage earlier (polish_shift_stage): a
@@ -1428,7 +1431,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
         pst.repairs = 0;
     }
     ++info->polish_attempts;
-    tiny_polish(data, ws, rho, pw, &pst, 0, &pinfo);
+    polish_run(data, ws, rho, pw, &pst, 0, &pinfo);
     return polish_accept(data, ws, &pinfo, info);
 }
 
@@ -1481,7 +1484,7 @@ static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny
     tiny_polish_guess(data, ws, rho, pw);
     if (!polish_guess_is_verified(data, pw)) return 0;
     ++info->polish_attempts;
-    tiny_polish(data, ws, rho, pw, &pst, 0, &pinfo);
+    polish_run(data, ws, rho, pw, &pst, 0, &pinfo);
     if (!polish_accept(data, ws, &pinfo, info)) return 0;
     polish_into_iterate(data, ws, rho);
     return 1;
@@ -3152,14 +3155,14 @@ static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const ti
     return changed;
 }
 
-int tiny_polish(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
-                tiny_polish_workspace *pw, const tiny_polish_settings *st, int guess,
-                tiny_polish_info *info)
+/* tiny_polish after tiny_polish_twins (tiny_solve calls it once, before its polishes) */
+static int polish_run(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                      tiny_polish_workspace *pw, const tiny_polish_settings *st, int guess,
+                      tiny_polish_info *info)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     int r;
     info->factorizations = 0;
-    tiny_polish_twins(data, pw);
     if (guess) tiny_polish_guess(data, ws, rho, pw);
     polish_solve_on(data, ws, rho, pw, st, info);
     for (r = 0; r < st->repairs && !info->verified && pw->factor_valid; ++r) {
@@ -3187,4 +3190,12 @@ int tiny_polish(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
         polish_solve_on(data, ws, rho, pw, st, info);
     }
     return info->verified;
+}
+
+int tiny_polish(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                tiny_polish_workspace *pw, const tiny_polish_settings *st, int guess,
+                tiny_polish_info *info)
+{
+    tiny_polish_twins(data, pw);
+    return polish_run(data, ws, rho, pw, st, guess, info);
 }
