@@ -2399,14 +2399,14 @@ static int same_numbers(const tiny_float *a, const tiny_float *b, long len)
 static int polish_shift_stage(const tiny_data *data, const tiny_polish_workspace *pw)
 {
     const int n = data->model.n, N = data->model.N;
-    const long nn = (long)n * n;
+    const long np = TINY_PACKED(n);
     const mask_layout l = mask_layout_of(data);
     const tiny_mask *qxr = pw->active_prev + l.offset[2], *qur = pw->active_prev + l.offset[5];
     int j;
     if (!polish_can_move(data, pw) || N < 3 || !pw->factor_valid || pw->factor_curved)
         return 0;
     for (j = N - 2; j >= 1; --j)
-        if (same_numbers(pw->P + (long)j * nn, pw->P + (long)(j + 1) * nn, nn)) break;
+        if (same_numbers(pw->P + (long)j * np, pw->P + (long)(j + 1) * np, np)) break;
     if (j < 1 || !held_rows_move(&data->x_sets, qxr, j) || !held_rows_move(&data->u_sets, qur, j))
         return 0;
     return j;
@@ -2424,11 +2424,29 @@ static void polish_shift(const tiny_data *data, tiny_polish_workspace *pw, int j
     copy_vec(pw->K, pw->K + (long)m * n, j * m * n);
     copy_vec(pw->C1, pw->C1 + (long)m * m, j * m * m);
     copy_vec(pw->Pf, pw->Pf + n, j * n);
-    copy_vec(pw->P + (long)n * n, pw->P + 2L * n * n, (j - 1) * n * n);
+    copy_vec(pw->P + TINY_PACKED(n), pw->P + 2L * TINY_PACKED(n), (j - 1) * TINY_PACKED(n));
     for (b = 0; b < MASK_BLOCKS; ++b) {
         tiny_mask *q = pw->active_prev + l.offset[b];
         for (i = 0; i < (long)j * l.width[b]; ++i) q[i] = q[i + l.width[b]];
     }
+}
+
+/* out = the upper triangle of the symmetric M (n x n), row by row (TINY_PACKED(n)) */
+static void pack_upper(tiny_float *restrict out, const tiny_float *restrict M, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        copy_vec(out, M + (long)i * n + i, n - i);
+        out += n - i;
+    }
+}
+
+/* M (n x n) = the symmetric matrix whose upper triangle is packed in `in` (pack_upper) */
+static void unpack_upper(tiny_float *restrict M, const tiny_float *restrict in, int n)
+{
+    int i, j;
+    for (i = 0; i < n; ++i)
+        for (j = i; j < n; ++j) M[(long)i * n + j] = M[(long)j * n + i] = *in++;
 }
 
 static void transpose(tiny_float *restrict out, const tiny_float *restrict M, int r, int c)
@@ -2520,8 +2538,8 @@ static int riccati_converged(const tiny_float *Pk, const tiny_float *P, long nn,
 /* The Riccati recursion of the polish (cache.riccati_recursion with every stage cached)
  * from step k_start down (k_start = N - 1: from P_N = W_N; else from the stored
  * P_{k_start+1}): per step H = R_k + B'PB, C1 = H^-1, K = C1 B'PA, Pf = P f,
- * P <- Q_k + A'PA - (B'PA)' K (symmetrised), P_k stored (P_{k+1} itself when within
- * TINY_POLISH_SNAP_TOL of it). Every product with A takes A
+ * P <- Q_k + A'PA - (B'PA)' K (symmetrised), P_k stored packed (P_{k+1} itself when within
+ * TINY_POLISH_SNAP_TOL of it; the terminal P_N from its upper triangle). Every product with A takes A
  * as the coefficient matrix (riccati_stage: A'P, A'(PB), A'(PA)), so a sparse A costs its nonzeros.
  * Returns 0 when an H is not positive definite. */
 static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_float sigma,
@@ -2530,27 +2548,34 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
     const cone_side cx = cone_side_of(data, pw, 0), cu = cone_side_of(data, pw, 1);
     const tiny_model *md = &data->model;
     const int n = md->n, m = md->m, N = md->N;
-    const long nn = (long)n * n;
+    const long nn = (long)n * n, np = TINY_PACKED(n);
     tiny_float *H = pw->scratch + RICCATI_STAGE_WORK(n, m);
-    /* without pw->P (generated code short of RAM), P_{k+1} and P_k alternate between two
-     * scratch matrices and every factorisation starts from P_N */
+    /* P_{k+1} and P_k alternate between two scratch matrices (SLOT(k)); the kept P holds
+     * each packed. Without it (generated code short of RAM) every factorisation starts
+     * from P_N. */
     tiny_float *ping = H + (long)m * m;
+#define SLOT(k) (ping + ((N - 1 - (k)) % 2) * nn)
     int k;
     if (pw->P == NULL) k_start = N - 1;
     if (k_start >= N - 1) {
         k_start = N - 2;
-        polish_stage_weight(pw->P ? pw->P + (long)(N - 1) * nn : ping, md->Qf,
-                            &data->x_sets, N - 1, pw->x_upper, pw->x_lower, pw->x_rows, sigma,
-                            sigma, delta);
+        polish_stage_weight(SLOT(N - 1), md->Qf, &data->x_sets, N - 1, pw->x_upper,
+                            pw->x_lower, pw->x_rows, sigma, sigma, delta);
         if (curved && TINY_HAS_CONES(data->x_cones))
-            cone_stage_weight(&cx, N - 1, pw->P ? pw->P + (long)(N - 1) * nn : ping, sigma);
+            cone_stage_weight(&cx, N - 1, SLOT(N - 1), sigma);
+        if (pw->P) {
+            /* kept as its upper triangle, and used so: the same numbers as a later
+             * factorisation that starts from the kept one */
+            pack_upper(pw->P + (long)(N - 1) * np, SLOT(N - 1), n);
+            unpack_upper(SLOT(N - 1), pw->P + (long)(N - 1) * np, n);
+        }
+    } else {
+        unpack_upper(SLOT(k_start + 1), pw->P + (long)(k_start + 1) * np, n);
     }
     for (k = k_start; k >= 0; --k) {
-        const tiny_float *P = pw->P ? pw->P + (long)(k + 1) * nn
-                                    : ping + ((N - 1 - (k + 1)) % 2) * nn;
+        const tiny_float *P = SLOT(k + 1);
         /* P_0 is not needed: x_1 = x0 is fixed */
-        tiny_float *Pk = k == 0 ? NULL
-                                : pw->P ? pw->P + (long)k * nn : ping + ((N - 1 - k) % 2) * nn;
+        tiny_float *Pk = k == 0 ? NULL : SLOT(k);
         polish_stage_weight(H, TINY_MODEL_STAGE(md, R, k, m * m), &data->u_sets, k, pw->u_upper,
                             pw->u_lower, pw->u_rows, sigma, sigma * TINY_POLISH_BOX_GAIN, delta);
         if (curved && TINY_HAS_CONES(data->u_cones)) cone_stage_weight(&cu, k, H, sigma);
@@ -2565,8 +2590,12 @@ static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_
         /* a stage that repeats the one after it to TINY_POLISH_SNAP_TOL (a converged free
          * tail) is that one bit for bit: the stages before it then repeat exactly, which
          * polish_shift_stage relies on */
-        if (Pk && pw->P && riccati_converged(Pk, P, nn, TINY_POLISH_SNAP_TOL)) copy_vec(Pk, P, (int)nn);
+        if (Pk && pw->P) {
+            if (riccati_converged(Pk, P, nn, TINY_POLISH_SNAP_TOL)) copy_vec(Pk, P, (int)nn);
+            pack_upper(pw->P + (long)k * np, Pk, n);
+        }
     }
+#undef SLOT
     return 1;
 }
 
@@ -3031,8 +3060,9 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
         polish_start_multipliers(us, ws->g, ws->nu_u, rho_u, pw->u_upper, pw->u_lower,
                                  pw->u_rows, pw->twin_u, pw->lam_u, pw->eta_u);
     }
-    zero_vec(pw->cone_x, (int)lx);
-    zero_vec(pw->cone_u, (int)lu);
+    /* (generated code without cones leaves the cones' arrays out: NULL) */
+    if (pw->cone_x) zero_vec(pw->cone_x, (int)lx);
+    if (pw->cone_u) zero_vec(pw->cone_u, (int)lu);
     if (curved) {
         copy_vec(pw->lin_x, ws->z, (int)lx);
         copy_vec(pw->lin_u, ws->w, (int)lu);

@@ -462,6 +462,10 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 
 /* ---- polishing (tinympc/polish.py) ------------------------------------- */
 
+/* Numbers of the packed storage of a symmetric n x n matrix: its upper triangle, row by
+ * row (the kept cost-to-go P of the polish). */
+#define TINY_PACKED(n) ((n) * ((n) + 1) / 2)
+
 /* Number of tiny_float of tiny_polish_workspace.scratch. */
 #define TINY_POLISH_SCRATCH(n, m) \
     (4 * (n) * (n) + 4 * (m) * (n) + (m) * (m) + 5 * (n) + 3 * (m))
@@ -483,11 +487,11 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  *   verified       the masks of the last verified polish, then 1 (0: none, as after
  *                  tiny_reset): warm-start state; a guess equal to them is polished at once
  *   K, C1, Pf      the factorisation of every stage (N-1, m, n), (N-1, m, m), (N-1, n)
- *   P              (N, n, n) the cost-to-go P_k, k = 1..N-1 (row 0 unused): a change of the
- *                  active set at stage j refactors only the stages up to j, and an active
- *                  set moved one stage earlier (a closed loop's) moves the factorisation
- *                  where its tail repeats itself; NULL (N n^2 numbers less): every change
- *                  refactors all stages
+ *   P              (N, TINY_PACKED(n)) the cost-to-go P_k, k = 1..N-1 (row 0 unused), each
+ *                  packed (its upper triangle): a change of the active set at stage j
+ *                  refactors only the stages up to j, and an active set moved one stage
+ *                  earlier (a closed loop's) moves the factorisation where its tail repeats
+ *                  itself; NULL: every change refactors all stages
  *   lam_x, lam_u   (N, n), (N-1, m) box multipliers (active components only)
  *   eta_x, eta_u   (N, px), (N-1, pu) halfspace multipliers
  *   x, u           (N, n), (N-1, m) the polished point
@@ -497,7 +501,8 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
  *   cone_x, cone_u (N, n), (N-1, m) the active cones' stationarity terms (Solution.x_cone_dual):
  *                  eta (n, -c) on a surface cone's components (eta >= 0 its multiplier,
  *                  n the unit vector of the linearisation point's v_I), the multiplier
- *                  vector on an apex cone's
+ *                  vector on an apex cone's; with lin_x, lin_u NULL for a problem that
+ *                  has no cones (and never gets any: generated code)
  *   lin_x, lin_u   (N, n), (N-1, m) the Newton steps' linearisation point
  *   twin_x, twin_u (N, px), (N-1, pu) each halfspace row's twin (polish.twin_rows: the row
  *                  -g'v <= -h of a pair stating g'v = h; -1 none), set by tiny_polish_twins
@@ -510,7 +515,7 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
     X(K, tiny_float, ((N) - 1) * (m) * (n)) \
     X(C1, tiny_float, ((N) - 1) * (m) * (m)) \
     X(Pf, tiny_float, ((N) - 1) * (n)) \
-    X(P, tiny_float, (N) * (n) * (n)) \
+    X(P, tiny_float, (N) * TINY_PACKED(n)) \
     X(lam_x, tiny_float, (N) * (n)) \
     X(lam_u, tiny_float, ((N) - 1) * (m)) \
     X(eta_x, tiny_float, (N) * (px)) \
