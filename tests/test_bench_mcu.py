@@ -14,14 +14,15 @@ def test_the_mcu_benchmark_draws_the_host_benchmarks_problems():
 
     host = {bp.name: bp for bp in problems.benchmark_problems(quick=True, steps=12)}
     mcu_set = bench.benchmark_problems(quick=True, steps=12)
-    assert [label for label, _, _ in mcu_set][:5] == [
-        "quadrotor", "quadrotor max_iter=3", "quadrotor scaling=cost", "quadrotor polish=False",
+    assert [label for label, _, _ in mcu_set][:6] == [
+        "quadrotor", "quadrotor max_iter=3", "quadrotor scaling=cost",
+        "quadrotor keep_factorization=False", "quadrotor polish=False",
         "quadrotor scaling=cost polish=False"]
-    assert [extra for _, _, extra in mcu_set][:5] == [
-        {}, bench.CAPPED_SETTINGS, {"scaling": "cost"}, {"polish": False},
-        {"scaling": "cost", "polish": False}]
-    assert all(mcu_set[i][1] is mcu_set[0][1] for i in range(5))   # the same closed loop
-    sweeps = [(label, bp) for label, bp, _ in mcu_set[5:]]
+    assert [extra for _, _, extra in mcu_set][:6] == [
+        {}, bench.CAPPED_SETTINGS, {"scaling": "cost"}, {"keep_factorization": False},
+        {"polish": False}, {"scaling": "cost", "polish": False}]
+    assert all(mcu_set[i][1] is mcu_set[0][1] for i in range(6))   # the same closed loop
+    sweeps = [(label, bp) for label, bp, _ in mcu_set[6:]]
     assert [label for label, _ in sweeps] == [n for n in host if n != "quadrotor"]
     for label, bp in sweeps:
         for key in ("A", "B", "Q", "R", "u_min", "u_max"):

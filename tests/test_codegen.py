@@ -414,10 +414,11 @@ def test_load_generated_solver_from_python(tmp_path):
         gen.set_x0([1.0, 2.0])
 
 
-def test_float32_polish_without_kept_factorisation_on_host(tmp_path):
-    """polish=True in single precision: the polish workspace without the per-stage P_k
-    (every change refactors all stages); u_0 agrees with the float64 polish to float32
-    accuracy and stays in its box (to the float32 rounding of the bounds)."""
+def test_float32_polish_with_kept_factorisation_on_host(tmp_path):
+    """polish=True in single precision: the polish workspace keeps the per-stage P_k
+    (packed) and leaves out the cones' arrays of a problem without cones; u_0 agrees with
+    the float64 polish to float32 accuracy and stays in its box (to the float32 rounding of
+    the bounds)."""
     _need("host")
     settings = dict(eps_abs=1e-3, eps_rel=1e-3, max_iter=1000, adaptive_rho_interval=5, rho=0.5)
     solver = tinympc.TinyMPC(_rich_problem(), **settings)
@@ -425,7 +426,11 @@ def test_float32_polish_without_kept_factorisation_on_host(tmp_path):
     folder = solver.codegen(str(tmp_path / "rich"), use_float=True, x0=x0, steps=8, polish=True)
     with open(os.path.join(folder, "tinympc_data.c")) as fh:
         data = fh.read()
-    assert ".P = NULL" in data and ".polish = &ws_polish" in data
+    assert ".P = pw_P" in data and ".polish = &ws_polish" in data
+    n, N = solver.problem.n, solver.problem.N
+    assert f"static tiny_float pw_P[{N * n * (n + 1) // 2}];" in data
+    for name in ("cone_x", "cone_u", "lin_x", "lin_u"):
+        assert f".{name} = NULL" in data and f"pw_{name}[" not in data
     records = _records(mcu.run(mcu.build(folder, "host"), "host"))
     reference = tinympc.TinyMPC(_rich_problem(), engine="numpy", **settings)
     problem = reference.problem
@@ -477,6 +482,30 @@ def test_quadrotor_float32_polish_verifies_on_host(tmp_path, quadrotor, sigma, m
         assert saturated >= 3, scaling
 
 
+def test_keep_factorization_false_leaves_out_the_kept_cost_to_go(tmp_path):
+    """codegen(keep_factorization=False): the polish without its kept P (RAM), the same
+    answers on the host in double as the default project's; a value that is not a bool is
+    refused by name."""
+    _need("host")
+    settings = dict(eps_abs=1e-3, eps_rel=1e-3, max_iter=1000, adaptive_rho_interval=5, rho=0.5)
+    solver = tinympc.TinyMPC(_rich_problem(), **settings)
+    x0 = np.array([0.5, -1.0, 0.5, 0.3])
+    runs = {}
+    for keep in (True, False):
+        folder = solver.codegen(str(tmp_path / f"keep_{keep}"), use_float=False, x0=x0,
+                                steps=8, polish=True, keep_factorization=keep)
+        with open(os.path.join(folder, "tinympc_data.c")) as fh:
+            data = fh.read()
+        assert (".P = NULL" in data) == (not keep) and ("pw_P[" in data) == keep
+        runs[keep] = _records(mcu.run(mcu.build(folder, "host"), "host"))
+    assert len(runs[True]) == len(runs[False]) == 8
+    for a, b in zip(runs[True], runs[False]):
+        assert a[0] == b[0] == "solved"
+        np.testing.assert_allclose(a[3], b[3], rtol=0, atol=1e-9)
+    with pytest.raises(tinympc.DataError, match="keep_factorization"):
+        solver.codegen(str(tmp_path / "bad"), keep_factorization="yes")
+
+
 def test_generated_workspace_matches_the_cores_layout(tmp_path):
     """The generator's static workspace has every array of TINY_WORKSPACE_ARRAYS
     (tinympc._core.workspace_layout) with its size, and so does the Python Workspace."""
@@ -503,10 +532,15 @@ def test_generated_workspace_matches_the_cores_layout(tmp_path):
             values = re.search(rf"tiny_float ws_{name}\[\] = \{{([^}}]*)\}}", text)
             assert values and len(values.group(1).split(",")) == count, name
         assert getattr(solver.workspace, name).size == count, name
+    assert not (problem.x_cones or problem.u_cones)
     for name, count, ctype in _core.polish_layout(problem.n, problem.m, problem.N, px, pu):
         assert ctype == ("tiny_mask" if name in ("active", "active_prev", "guess", "verified")
                          else "tiny_float"), name
+        if name in ("cone_x", "cone_u", "lin_x", "lin_u"):    # only a problem with cones
+            assert f".{name} = NULL" in text and f"pw_{name}[" not in text, name
+            continue
         assert re.search(rf"static {ctype} pw_{name}\[{max(1, count)}\]", text), name
+        assert getattr(solver.workspace.polish, name).size == count, name
 
 
 def test_generated_settings_set_every_field_the_core_has(tmp_path):

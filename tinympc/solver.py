@@ -265,19 +265,21 @@ class TinyMPC(compat.OfficialAPI):
         self._skip_shift = False
 
     def codegen(self, folder, verbose=False, *, use_float=True, x0=None, steps=20,
-                constant_sets=False, force=False, polish=None):
+                constant_sets=False, force=False, polish=None, keep_factorization=True):
         """Write a standalone C99 project for this solver (see :func:`tinympc.codegen.codegen`).
 
         Also the official API's ``codegen(output_dir, verbose=False)``. The project holds
         the same C core the extension runs, the data as C arrays (caches of every rho on
         the ladder), ``tinympc_solver.h``, an example ``main.c`` and a Makefile with host
         and Cortex-M4F targets; ``use_float`` selects single precision, ``polish``
-        polishing (default: the ``polishing`` setting, in double and in float).
+        polishing (default: the ``polishing`` setting, in double and in float),
+        ``keep_factorization`` the polish's kept cost-to-go (RAM for fewer refactorisations).
         """
         from .codegen import codegen
         self._require_setup()
         return codegen(self, folder, use_float=use_float, x0=x0, steps=steps,
-                       constant_sets=constant_sets, force=force, verbose=verbose, polish=polish)
+                       constant_sets=constant_sets, force=force, verbose=verbose, polish=polish,
+                       keep_factorization=keep_factorization)
 
     # ---------------------------------------------------------------- solve
     def solve(self, x0=None, x_ref=None, u_ref=None):

@@ -272,12 +272,14 @@ def _baseline(workdir, problem, x0, kick):
 
 def measure_tinympc(problem, x0, kick, workdir, settings):
     """Generate, build and run the tinympc solver in the benchmark loop (float32); a
-    ``polish`` entry of ``settings`` is codegen's ``polish`` (default None: on)."""
+    ``polish`` and ``keep_factorization`` entry of ``settings`` are codegen's (default: on)."""
     from .. import TinyMPC
     folder = os.path.join(workdir, "tinympc")
     settings = dict(settings)
     polish = settings.pop("polish", None)
-    TinyMPC(problem, **settings).codegen(folder, use_float=True, force=True, polish=polish)
+    keep = settings.pop("keep_factorization", True)
+    TinyMPC(problem, **settings).codegen(folder, use_float=True, force=True, polish=polish,
+                                         keep_factorization=keep)
     _write(os.path.join(folder, "bench_main.c"), _bench_main(problem, x0, kick))
     _write(os.path.join(folder, "bench_glue.c"), TINYMPC_GLUE)
     srcs = sorted(f for f in os.listdir(folder) if f.startswith("tinympc_") and f.endswith(".c"))
@@ -353,19 +355,26 @@ SCALED_SETTINGS = dict(scaling="cost")
 UNPOLISHED_SETTINGS = dict(polish=False)
 #: Their settings (OSQP has no row of its own there: its rows do not depend on them).
 UNPOLISHED_ROWS = (UNPOLISHED_SETTINGS, dict(SCALED_SETTINGS, **UNPOLISHED_SETTINGS))
+#: The quadrotor's row with the RAM-lean polish (codegen's keep_factorization=False: no
+#: kept cost-to-go, every change of the active set refactors all stages).
+LEAN_SETTINGS = dict(keep_factorization=False)
+#: The quadrotor rows without an OSQP row of their own (its rows do not depend on them).
+SOLVER_ONLY_ROWS = UNPOLISHED_ROWS + (LEAN_SETTINGS,)
 
 
 def benchmark_problems(quick=False, families=("quadrotor", "n", "m", "N"), seed=0, steps=40):
     """``[(label, BenchProblem, settings)]`` for the selected families: the host benchmark's
     problems (:func:`tinympc.bench.problems.benchmark_problems`, ``steps`` long), the
-    quadrotor at 500 Hz with N = 15, five times (as stated, with :data:`CAPPED_SETTINGS`, with
-    :data:`SCALED_SETTINGS`, then as stated and scaled with :data:`UNPOLISHED_SETTINGS`)."""
+    quadrotor at 500 Hz with N = 15, six times (as stated, with :data:`CAPPED_SETTINGS`, with
+    :data:`SCALED_SETTINGS`, with :data:`LEAN_SETTINGS`, then as stated and scaled with
+    :data:`UNPOLISHED_SETTINGS`)."""
     out = []
     if "quadrotor" in families:
         bp = problems.quadrotor_problem(steps, seed=seed + 12, N=QUADROTOR_N, dt=QUADROTOR_DT)
         out.append(("quadrotor", bp, {}))
         out.append(("quadrotor max_iter=3", bp, dict(CAPPED_SETTINGS)))
         out.append(("quadrotor scaling=cost", bp, dict(SCALED_SETTINGS)))
+        out.append(("quadrotor keep_factorization=False", bp, dict(LEAN_SETTINGS)))
         out.append(("quadrotor polish=False", bp, dict(UNPOLISHED_ROWS[0])))
         out.append(("quadrotor scaling=cost polish=False", bp, dict(UNPOLISHED_ROWS[1])))
     sweeps = [f for f in ("n", "m", "N") if f in families]
@@ -421,7 +430,7 @@ def run(options=None, progress=None):
             os.makedirs(pdir)
             base = _baseline(pdir, problem, x0, kick)
             solvers = [("tinympc", measure_tinympc)]
-            if with_osqp and extra not in UNPOLISHED_ROWS:   # OSQP's row: the quadrotor's
+            if with_osqp and extra not in SOLVER_ONLY_ROWS:   # OSQP's row: the quadrotor's
                 solvers.append(("osqp", measure_osqp))
             summary = []
             for label, fn in solvers:
@@ -499,7 +508,8 @@ def targets_summary(rows):
     c = by.get(("quadrotor max_iter=3", "tinympc"))
     s = by.get(("quadrotor scaling=cost", "tinympc"))
     polished = [(label, by.get((label, "tinympc"))) for label in
-                ("quadrotor polish=False", "quadrotor scaling=cost polish=False")]
+                ("quadrotor keep_factorization=False", "quadrotor polish=False",
+                 "quadrotor scaling=cost polish=False")]
     if q:
         t = TARGETS
         out.append(f"- quadrotor N=15 float32: RAM {q['ram'] / 1024:.1f} kB (target <= 32), "

@@ -13,7 +13,7 @@ from .pyload import GeneratedSolver, load
 
 
 def codegen(solver, folder, use_float=True, x0=None, steps=20, constant_sets=False,
-            force=False, verbose=False, polish=None):
+            force=False, verbose=False, polish=None, keep_factorization=True):
     """Write a self-contained C99 project for ``solver`` into ``folder``.
 
     Parameters
@@ -43,9 +43,15 @@ def codegen(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fal
         core, static polish arrays). ``None`` (default): as the solver's ``polishing``
         setting (on by default), in double and in single precision; single precision
         verifies with ``polish_tol`` at least ``POLISH_TOL_FLOAT`` and the penalty
-        ``tinympc.polish.POLISH_SIGMA_FLOAT``, and leaves out the kept cost-to-go (RAM).
+        ``tinympc.polish.POLISH_SIGMA_FLOAT``.
         ``False``: ADMM alone (``tinympc_u0()`` is then ADMM's projected input); the RAM
         and instructions of both on the emulated Cortex-M4 are in docs/codegen.md.
+    keep_factorization : bool
+        With polishing: keep the polish's cost-to-go of every stage (``N n(n+1)/2``
+        numbers of RAM, 4.6 kB for the quadrotor at N = 15 in float32), so that a changed
+        active set refactors only the stages up to the change and a set moved one stage
+        earlier (a closed loop's saturation) moves the factorisation instead; default
+        ``True``. ``False`` saves that RAM; every change then refactors all stages.
 
     Returns
     -------
@@ -53,7 +59,8 @@ def codegen(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fal
         The folder.
     """
     return generate(solver, folder, use_float=use_float, x0=x0, steps=steps,
-                    constant_sets=constant_sets, force=force, verbose=verbose, polish=polish)
+                    constant_sets=constant_sets, force=force, verbose=verbose, polish=polish,
+                    keep_factorization=keep_factorization)
 
 
 __all__ = ["codegen", "core_sources", "load", "GeneratedSolver"]

@@ -119,7 +119,7 @@ def _prepare_folder(folder, force):
 
 
 def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=False,
-             force=False, verbose=False, polish=None, param_map=None):
+             force=False, verbose=False, polish=None, param_map=None, keep_factorization=True):
     """Write the C project of ``solver`` into ``folder``; see :meth:`tinympc.TinyMPC.codegen`.
 
     ``param_map`` (a :class:`tinympc.structure.datamap.AffineMap`) adds
@@ -145,6 +145,9 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
                                   "(tinympc._core): it describes the polishing arrays")
     if not isinstance(use_float, (bool, np.bool_)):
         raise DataError("use_float", f"must be True or False, got {use_float!r}")
+    if not isinstance(keep_factorization, (bool, np.bool_)):
+        raise DataError("keep_factorization",
+                        f"must be True or False, got {keep_factorization!r}")
     if not isinstance(constant_sets, (bool, np.bool_)):
         raise DataError("constant_sets", f"must be True or False, got {constant_sets!r}")
     steps = _int("steps", steps, 1)
@@ -173,7 +176,8 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
     main = main.replace("@STEPS@", str(steps)).replace("@X0@", ", ".join(w.lit(v) for v in x0))
     files = {"main.c": main,
              "tinympc_data.h": _data_header(solver, w, constant_sets, param_map is not None),
-             "tinympc_data.c": _data_source(solver, w, constant_sets, bool(polish)),
+             "tinympc_data.c": _data_source(solver, w, constant_sets, bool(polish),
+                                            bool(keep_factorization)),
              "config.mk": _config_mk(solver._p, use_float),
              **_params_files(solver, w, param_map),
              MARKER: "written by tinympc.codegen; safe to overwrite\n"}
@@ -262,7 +266,7 @@ def _data_header(solver, w, constant_sets, has_params=False):
     return "\n".join(lines)
 
 
-def _data_source(solver, w, constant_sets, polish):
+def _data_source(solver, w, constant_sets, polish, keep_factorization=True):
     prob, st, ws, pol = solver._p, solver.settings, solver.workspace, solver.polisher
     fl = _flags(solver)
     n, m, N = prob.n, prob.m, prob.N
@@ -395,7 +399,7 @@ def _data_source(solver, w, constant_sets, polish):
     fields = ",\n    ".join(", ".join(inits[i:i + 5]) for i in range(0, len(inits), 5))
     pw = "NULL"
     if polish:
-        out.append(_polish_workspace(prob, px, pu, keep_p=not w.use_float))
+        out.append(_polish_workspace(prob, px, pu, keep_factorization))
         pw = "&ws_polish"
     out.append(f"\ntiny_workspace tinympc_ws = {{\n    {fields},\n"
                f"    .scratch = ws_scratch, .rho_index = TINYMPC_RHO_HOME, .polish = {pw}\n}};\n")
@@ -420,22 +424,30 @@ def polish_tol(settings, use_float):
     return max(settings.polish_tol, POLISH_TOL_FLOAT) if use_float else settings.polish_tol
 
 
-def _polish_workspace(prob, px, pu, keep_p):
+#: The polishing arrays only a problem with cones uses (NULL in generated code without any:
+#: config.mk builds it with -DTINY_NO_CONES).
+_CONE_POLISH_ARRAYS = ("cone_x", "cone_u", "lin_x", "lin_u")
+
+
+def _polish_workspace(prob, px, pu, keep_factorization=True):
     """Static arrays of the polish and their struct, from the core's own description of
     them (``tinympc._core.polish_layout``: ``TINY_POLISH_ARRAYS`` of tinympc_core.h).
 
-    ``keep_p``: keep the cost-to-go of every stage (N n^2 numbers) so that a changed active
-    set refactors only the stages up to the last change; off in single precision, where
-    RAM is the budget (every change then refactors all stages). The mask views are set by
+    ``keep_factorization``: keep the cost-to-go P of every stage (packed, N n(n+1)/2
+    numbers), in single precision too, so that a changed active set refactors only the
+    stages up to the last change and one moved a stage earlier moves the factorisation;
+    ``False`` (``.P = NULL``): every change refactors all stages. Without cones the cones'
+    arrays are left out (:data:`_CONE_POLISH_ARRAYS`). The mask views are set by
     ``tiny_polish_bind_masks`` at the first solve."""
     from .. import _core
 
     layout = _core.polish_layout(prob.n, prob.m, prob.N, px, pu)
+    cones = bool(prob.x_cones or prob.u_cones)
     out = ["/* Polishing arrays (TINY_POLISH_ARRAYS of tinympc_core.h). */"]
     fields = []
     for name, count, ctype in layout:
-        if name == "P" and not keep_p:
-            fields.append(".P = NULL")
+        if (name in _CONE_POLISH_ARRAYS and not cones) or (name == "P" and not keep_factorization):
+            fields.append(f".{name} = NULL")
             continue
         out.append(f"static {ctype} pw_{name}[{max(1, count)}];")
         fields.append(f".{name} = pw_{name}")
