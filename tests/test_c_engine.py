@@ -581,6 +581,31 @@ def test_polish_agrees_with_the_reference_engine(options):
     assert polished >= 10
 
 
+def test_a_polished_solutions_duals_outlive_the_next_solve():
+    """A polished Solution's duals are its solve's (one copy of the core's dual arrays, read
+    on first access): the next solve of the same solver, which rewrites those arrays, leaves
+    them alone; they equal a fresh solver's from the same state, and x_1's cone row is 0."""
+    factory = lambda: random_problem(3)
+    solver = TinyMPC(factory(), engine="c", polishing=True)
+    x = start(solver.problem, 3, 1.5)
+    first = solver.solve(x)
+    assert first.polished
+    names = ("dynamics_dual", "x_box_dual", "u_box_dual", "x_halfspace_dual",
+             "u_halfspace_dual", "x_cone_dual", "u_cone_dual")
+    second = solver.solve(-x)      # another state: other duals in the core's arrays
+    assert second.polished
+    fresh = TinyMPC(factory(), engine="c", polishing=True).solve(x)
+    moved = False
+    for name in names:
+        a, b = getattr(first, name), getattr(fresh, name)
+        np.testing.assert_array_equal(a, b, err_msg=name)
+        moved |= not np.array_equal(a, getattr(second, name))
+    assert moved
+    assert first.x_box_dual.shape == solver.workspace.polish.lam_x.shape
+    assert not np.shares_memory(first.dynamics_dual, solver.workspace.polish.mu)
+    assert np.all(first.x_cone_dual[0] == 0)
+
+
 def test_polish_arrays_come_from_the_cores_one_description():
     """PolishArrays allocates what tinympc._core.polish_layout (TINY_POLISH_ARRAYS) lists;
     an array of another size is refused by the binding with the array's name."""

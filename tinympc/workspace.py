@@ -6,6 +6,8 @@ copies data. Rows are stages: ``x[k]`` is x_{k+1} in the paper's 1-based
 numbering; row 0 of the state slacks and duals is unused (x_1 = x0 is fixed).
 """
 
+from collections.abc import Mapping
+
 import numpy as np
 
 
@@ -109,6 +111,38 @@ def _polish_layout(problem):
 #: The NumPy dtype of each C type of the polishing arrays (``tinympc._core.polish_layout``).
 POLISH_DTYPES = {"tiny_float": np.float64, "tiny_mask": np.uint8}
 
+#: The duals among the polishing arrays: the key of each in a polish's ``duals`` and its
+#: array (:class:`PolishArrays`, :meth:`PolishArrays.duals_snapshot`).
+DUAL_FIELDS = {"x_box": "lam_x", "u_box": "lam_u", "x_rows": "eta_x", "u_rows": "eta_u",
+               "dynamics": "mu", "x_cone": "cone_x", "u_cone": "cone_u"}
+_DUAL_ARRAYS = frozenset(DUAL_FIELDS.values())
+
+
+class PolishDuals(Mapping):
+    """A polish's duals (keys :data:`DUAL_FIELDS`) from a copy of the polishing arrays' one
+    buffer of them, each an array (stages, dim) made on first access; ``x_cone``'s row of
+    x_1 is 0 (x_1 = x0 is data)."""
+
+    __slots__ = ("_buf", "_views", "_made")
+
+    def __init__(self, buf, views):
+        self._buf, self._views, self._made = buf, views, {}
+
+    def __getitem__(self, key):
+        made = self._made.get(key)
+        if made is None:
+            a, b, shape = self._views[key]
+            made = self._made[key] = self._buf[a:b].reshape(shape)
+            if key == "x_cone" and len(made):
+                made[0] = 0.0
+        return made
+
+    def __iter__(self):
+        return iter(self._views)
+
+    def __len__(self):
+        return len(self._views)
+
 
 class PolishArrays:
     """The arrays of the compiled polish (``tiny_polish_workspace``), allocated from the
@@ -128,10 +162,19 @@ class PolishArrays:
         px, pu = problem.x_sets.num_halfspaces, problem.u_sets.num_halfspaces
         self.px, self.pu = px, pu
         self.fields = tuple(entry[0] for entry in layout)
-        for name, count, ctype in layout:
-            setattr(self, name, np.zeros(count, POLISH_DTYPES[ctype]))
         shapes = dict(lam_x=(N, n), lam_u=(N - 1, m), eta_x=(N, px), eta_u=(N - 1, pu),
                       x=(N, n), u=(N - 1, m), mu=(N, n), cone_x=(N, n), cone_u=(N - 1, m))
+        # the duals side by side in one buffer: a solve's snapshot of them is one copy
+        counts = {name: count for name, count, _ in layout}
+        self._duals = np.zeros(sum(counts[f] for f in DUAL_FIELDS.values()))
+        self._dual_views, offset = {}, 0
+        for key, name in DUAL_FIELDS.items():
+            self._dual_views[key] = (offset, offset + counts[name], shapes[name])
+            setattr(self, name, self._duals[offset:offset + counts[name]])
+            offset += counts[name]
+        for name, count, ctype in layout:
+            if name not in _DUAL_ARRAYS:
+                setattr(self, name, np.zeros(count, POLISH_DTYPES[ctype]))
         for name, shape in shapes.items():
             setattr(self, name, getattr(self, name).reshape(shape))
         views, offset = [], 0
@@ -142,3 +185,7 @@ class PolishArrays:
             offset += size
         (self.x_upper, self.x_lower, self.x_rows, self.u_upper, self.u_lower,
          self.u_rows, self.x_cones, self.u_cones) = views
+
+    def duals_snapshot(self):
+        """The duals of the last polish (:class:`PolishDuals`: one copy of their buffer)."""
+        return PolishDuals(self._duals.copy(), self._dual_views)

@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import _core
 from ..errors import DataError
+from ..polish import PolishResult
 from ..solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, TIME_LIMIT_REACHED
 
 _STATUS = {
@@ -271,16 +272,10 @@ def _polish_result(ws, verified, primal, dual, sign, gscale, point=True):
     """A :class:`~tinympc.polish.PolishResult` from the core's polish arrays (copies).
 
     ``point=False`` leaves out x and u (a solve has already put them in ``ws.x, ws.u``)."""
-    from ..polish import PolishResult
-
     pa = ws.polish
-    x_cone = pa.cone_x.copy()
-    x_cone[0] = 0.0
-    duals = dict(x_box=pa.lam_x.copy(), u_box=pa.lam_u.copy(), x_rows=pa.eta_x.copy(),
-                 u_rows=pa.eta_u.copy(), dynamics=pa.mu.copy(), x_cone=x_cone,
-                 u_cone=pa.cone_u.copy())
     x, u = (pa.x.copy(), pa.u.copy()) if point else (None, None)
-    return PolishResult(bool(verified), x, u, duals, primal, dual, sign, None, gscale)
+    return PolishResult(bool(verified), x, u, pa.duals_snapshot(), primal, dual, sign, None,
+                        gscale)
 
 
 def polish(prob, caches, ws, polisher, rho, settings, repairs=None, act=None):
