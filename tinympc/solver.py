@@ -317,20 +317,19 @@ class TinyMPC(compat.OfficialAPI):
             tol = st.abs_pri_tol + st.rel_pri_tol * float(np.max(np.abs(x0)))
             if numpy_engine.x0_violation(prob, x0) > tol:
                 status, x0_feasible = PRIMAL_INFEASIBLE, False
-        common = dict(status=status, x=ws.x.copy(), u=ws.u.copy(), iterations=info["iterations"],
-                      primal_residual=info["primal_residual"],
-                      dual_residual=info["dual_residual"], rho=info["rho"],
-                      solve_time=time.perf_counter() - start, rho_switches=info["rho_switches"],
-                      cost=prob.objective_function(),
-                      reason=self._reason(status, polished is not None, x0_feasible, x0))
         if polished is not None:
-            sol = Solution(**common, duals=polished.duals, polished=True)
+            duals, source = polished.duals, None
         else:
             # Not polished: the engine's output, the input slack w (inside the input sets)
             # and the states it produces (on the dynamics; in the state sets up to the
             # residual).
             cache = self.caches[ws.rho_index]
-            sol = Solution(**common, dual_source=DualSource(self._p, ws, cache.rho, cache.rho_u))
+            duals, source = None, DualSource(self._p, ws, cache.rho, cache.rho_u)
+        sol = Solution(status, ws.x.copy(), ws.u.copy(), info["iterations"],
+                       info["primal_residual"], info["dual_residual"], info["rho"],
+                       time.perf_counter() - start, info["rho_switches"],
+                       prob.objective_function(), source, None, duals, polished is not None,
+                       self._reason(status, polished is not None, x0_feasible, x0))
         return self._present(sol if self._scaling is None else self._unscaled(sol))
 
     def _unscaled(self, sol):
