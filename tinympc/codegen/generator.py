@@ -446,7 +446,9 @@ def _polish_workspace(prob, px, pu, keep_factorization=True):
     out = ["/* Polishing arrays (TINY_POLISH_ARRAYS of tinympc_core.h). */"]
     fields = []
     for name, count, ctype in layout:
-        if (name in _CONE_POLISH_ARRAYS and not cones) or (name == "P" and not keep_factorization):
+        left_out = (name in _CONE_POLISH_ARRAYS and not cones) or \
+            (name == "P" and not keep_factorization)
+        if left_out:
             fields.append(f".{name} = NULL")
             continue
         out.append(f"static {ctype} pw_{name}[{max(1, count)}];")

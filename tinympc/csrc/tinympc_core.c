@@ -2539,9 +2539,9 @@ static int riccati_converged(const tiny_float *Pk, const tiny_float *P, long nn,
  * from step k_start down (k_start = N - 1: from P_N = W_N; else from the stored
  * P_{k_start+1}): per step H = R_k + B'PB, C1 = H^-1, K = C1 B'PA, Pf = P f,
  * P <- Q_k + A'PA - (B'PA)' K (symmetrised), P_k stored packed (P_{k+1} itself when within
- * TINY_POLISH_SNAP_TOL of it; the terminal P_N from its upper triangle). Every product with A takes A
- * as the coefficient matrix (riccati_stage: A'P, A'(PB), A'(PA)), so a sparse A costs its nonzeros.
- * Returns 0 when an H is not positive definite. */
+ * TINY_POLISH_SNAP_TOL of it; the terminal P_N from its upper triangle). Every product
+ * with A takes A as the coefficient matrix (riccati_stage: A'P, A'(PB), A'(PA)), so a
+ * sparse A costs its nonzeros. Returns 0 when an H is not positive definite. */
 static int polish_factor(const tiny_data *data, tiny_polish_workspace *pw, tiny_float sigma,
                          tiny_float delta, int k_start, int curved)
 {
