@@ -2418,16 +2418,16 @@ static void polish_shift(const tiny_data *data, tiny_polish_workspace *pw, int j
 {
     const int n = data->model.n, m = data->model.m;
     const mask_layout l = mask_layout_of(data);
-    long i;
     int b;
     /* forward copies (P_0 is not kept: P_k, k = 1..j-1) */
     copy_vec(pw->K, pw->K + (long)m * n, j * m * n);
     copy_vec(pw->C1, pw->C1 + (long)m * m, j * m * m);
     copy_vec(pw->Pf, pw->Pf + n, j * n);
     copy_vec(pw->P + TINY_PACKED(n), pw->P + 2L * TINY_PACKED(n), (j - 1) * TINY_PACKED(n));
-    for (b = 0; b < MASK_BLOCKS; ++b) {
+    for (b = 0; b < MASK_BLOCKS; ++b) {      /* overlapping: moved, not copied */
+        const long len = (long)j * l.width[b];
         tiny_mask *q = pw->active_prev + l.offset[b];
-        for (i = 0; i < (long)j * l.width[b]; ++i) q[i] = q[i + l.width[b]];
+        if (len > 0) memmove(q, q + l.width[b], (size_t)len);
     }
 }
 
