@@ -1646,15 +1646,15 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
             if (polishing && polish_at_check(data, st, ws, rho, converged, &ps, info)) {
                 status = TINY_SOLVED;
                 polished = 1;
-#ifndef TINY_USE_FLOAT
-                /* the next step's warm start (and guess) from the exact solution; not in
-                 * single precision, where the polished multipliers carry float32's rounding
-                 * times the penalty (emulated Cortex-M4: quadrotor median 728k -> 505k
-                 * instructions, but first inputs up to 1.6e-4 from the optimum at n = 16
-                 * instead of 1.5e-6) */
+                /* the next step's warm start (and guess) from the exact solution, in
+                 * single precision too: its multipliers carry float32's rounding times the
+                 * penalty, but the next step's guess is then the plan shifted, not ADMM's
+                 * few iterations (emulated Cortex-M4: the quadrotor's largest warm step
+                 * 1869k -> 934k instructions, no sweep's by more than 0.4%. A first input
+                 * moved to 1.6e-4 from the optimum at n = 16, where a held bound's true
+                 * multiplier is 0: inside float32's verification tolerance, POLISH_TOL_FLOAT) */
                 if (!TINY_HAS_CONES(data->x_cones) && !TINY_HAS_CONES(data->u_cones))
                     polish_into_iterate(data, ws, rho);
-#endif
                 break;
             }
             if (converged) {
