@@ -398,6 +398,43 @@ def test_a_tail_that_does_not_repeat_refactors_the_moved_set():
         assert np.max(np.abs(sol.u - u_ref)) < 1e-8
 
 
+def test_warm_steps_with_a_limit_held_to_the_horizons_end():
+    """The emulated Cortex-M4's quadrotor (500 Hz, N = 15) kicked into its motor limits: one
+    motor's limit is held to the horizon's end while another's saturation shortens by a
+    stage per step. The moved set then differs from the verified one only in the horizon's
+    first half, so the warm step takes it at once (refactoring those stages); a step whose
+    moved set holds a limit the new plan leaves fails only by that multiplier's sign and is
+    answered by one repair in the warm step. No ADMM iteration on those steps, the exact
+    optimum, and the NumPy engine takes the same path."""
+    pytest.importorskip("tinympc._core")
+    from tinympc.bench import mcu
+    bp = mcu.benchmark_problems(families=("quadrotor",), steps=15)[0][1]
+    prob = bp.make_problem()
+    x, kicks = mcu.closed_loop(bp)
+    solvers = {e: tinympc.TinyMPC(prob, engine=e, eps_abs=1e-3, eps_rel=1e-3)
+               for e in ("c", "numpy")}
+    held_before, to_the_end, repaired = None, 0, 0
+    for t in range(14):
+        sols = {e: s.solve(x) for e, s in solvers.items()}
+        sol = sols["c"]
+        assert sol.status == "solved" and sol.polished, t
+        assert sols["numpy"].polished and sols["numpy"].iterations == sol.iterations, t
+        np.testing.assert_allclose(sols["numpy"].u, sol.u, rtol=0, atol=1e-9)
+        status, _, u_ref, _, _ = clarabel_reference(prob, x, tol=1e-12)
+        assert status == "solved"
+        assert np.max(np.abs(sol.u - u_ref)) < 1e-8, t
+        held = sol.u_box_dual != 0
+        if t > 0:
+            assert sol.iterations == 0, t
+            moved = np.vstack([held_before[1:], held_before[-1:]])
+            same = bool((held == moved).all())
+            to_the_end += same and bool(held_before[-1].any())
+            repaired += not same
+        held_before = held
+        x = prob.A @ x + prob.B @ sol.u[0] + prob.f + kicks[t]
+    assert to_the_end >= 5 and repaired >= 1, (to_the_end, repaired)
+
+
 def test_free_states_are_left_out_and_a_new_state_box_is_held(engine):
     """States with no finite bound, no halfspace and no cone give the polish nothing to
     hold (the C core leaves that side out of the guess, the multipliers and the checks):

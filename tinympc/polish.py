@@ -362,6 +362,18 @@ class ActiveSet:
                                                  (self.x_rows, 2), (self.u_upper, 1),
                                                  (self.u_lower, 1), (self.u_rows, 1)))
 
+    def latest_change(self, other):
+        """The latest stage at which this set and ``other`` differ in a box or halfspace row
+        (-1: nowhere; ``latest_differing_stage`` in C)."""
+        latest = -1
+        for a, b in ((self.x_upper, other.x_upper), (self.x_lower, other.x_lower),
+                     (self.x_rows, other.x_rows), (self.u_upper, other.u_upper),
+                     (self.u_lower, other.u_lower), (self.u_rows, other.u_rows)):
+            stages = np.flatnonzero((a != b).any(axis=1)) if a.size else ()
+            if len(stages):
+                latest = max(latest, int(stages[-1]))
+        return latest
+
     def count(self):
         return int(sum(np.count_nonzero(a) for a in (self.x_upper | self.x_lower, self.x_rows,
                                                       self.u_upper | self.u_lower, self.u_rows,

@@ -1304,6 +1304,14 @@ static int polish_run(const tiny_data *data, const tiny_workspace *ws, tiny_floa
                       tiny_polish_workspace *pw, const tiny_polish_settings *st, int guess,
                       tiny_polish_info *info);
 static int factored_stage(int k, int moved);
+static int latest_differing_stage(const tiny_data *data, const tiny_mask *a, const tiny_mask *b,
+                                  int moved);
+static tiny_float polish_point_scale(const tiny_data *data, const tiny_polish_workspace *pw);
+static int polish_repair(const tiny_data *data, tiny_polish_workspace *pw,
+                         const tiny_polish_settings *st, const tiny_polish_info *info);
+static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
+                            tiny_polish_workspace *pw, const tiny_polish_settings *st,
+                            tiny_polish_info *info);
 
 /* Whether the kept factorisation can ever move one stage earlier (polish_shift_stage): a
  * time-invariant model (S = 1) without cones, and the kept P. */
@@ -1438,39 +1446,44 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
 /* Whether the masks (pw->active, a fresh guess) are the last verified set or, on a
  * time-invariant model without cones and with the kept P, that set moved one stage earlier
  * as the warm start was (tiny_shift: the last stage repeated): in a closed loop the held
- * input limits of a saturation move one stage earlier per step, and the kept factorisation
- * can often move with them (polish_shift_stage). */
+ * input limits of a saturation move one stage earlier per step. When the verified set
+ * holds nothing at its last stages (the states' N-2, N-1, the inputs' N-2) the kept
+ * factorisation moves with it (the free tail's, polish_shift_stage); otherwise (a limit
+ * held to the horizon's end) the moved set is tried only if it differs from the verified
+ * one before stage N/2, so that a wrong guess costs at most half a factorisation
+ * (emulated Cortex-M4, quadrotor: steps saturated to the end 599k -> 409k instructions;
+ * without that bound the n sweep's largest steps grew by up to 1.5x). */
 static int polish_guess_is_verified(const tiny_data *data, const tiny_polish_workspace *pw)
 {
     const mask_layout l = mask_layout_of(data);
     const tiny_mask *a = pw->active, *v = pw->verified;
     long j;
-    int b, k;
+    int b, k, tail_free = 1;
     if (!masks_differ(a, v, pw->active_len)) return 1;
     /* (without a move, generated single precision code, every such step would refactor
      * all stages) */
     if (!polish_can_move(data, pw)) return 0;
     for (b = 0; b < MASK_BLOCKS; ++b) {
         const int last = l.stages[b] - 1, w = l.width[b];
-        /* its last stages free (the states' N-2, N-1, the inputs' N-2): their
-         * factorisation is the free tail's, which a shift keeps */
         for (j = (long)(b < 3 ? last - 1 : last) * w; j < (long)(last + 1) * w; ++j)
-            if (v[l.offset[b] + j] != 0) return 0;
+            if (v[l.offset[b] + j] != 0) tail_free = 0;
         for (k = 0; k < l.stages[b]; ++k)
             if (stage_differs(a + l.offset[b], k, v + l.offset[b], factored_stage(k, last), w))
                 return 0;
     }
-    return 1;
+    return tail_free || 2 * latest_differing_stage(data, a, v, 0) < data->model.N;
 }
 
 /* A warm step (the last verified set exists, so ws holds the previous solve's iterate,
  * shifted) is polished before any ADMM iteration when the guess from that warm start is
  * the last verified set or that set moved one stage earlier (polish_guess_is_verified;
- * the kept factorisation, or it moved, polish_shift_stage), without repairs: a guess that
- * differs, or fails, is left to ADMM and the polish at its checks, as before (with any
- * guess and the repairs the medians were lower but the 99th percentiles up to 1.5x
- * higher: the repairs' factorisations; numpy_engine._polish_warm_step). Returns 1 when
- * the polish verified; the ADMM iterate is then that solution in ADMM's variables
+ * the kept factorisation, or it moved, polish_shift_stage). A guess that fails only by
+ * multipliers' signs (a held limit the new plan leaves: the point feasible) gets one
+ * repair, which releases them; one that fails otherwise is left to ADMM and the polish at
+ * its checks (emulated Cortex-M4, quadrotor: a released saturation 693k -> 350k
+ * instructions; every repair, or any guess, grew the sweeps' largest steps by up to 1.3x:
+ * the repairs' factorisations; numpy_engine._polish_warm_step). Returns 1 when the polish
+ * verified; the ADMM iterate is then that solution in ADMM's variables
  * (polish_into_iterate), as after any verified polish without cones. */
 static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                             tiny_info *info)
@@ -1485,6 +1498,10 @@ static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny
     if (!polish_guess_is_verified(data, pw)) return 0;
     ++info->polish_attempts;
     polish_run(data, ws, rho, pw, &pst, 0, &pinfo);
+    if (!pinfo.verified && st->polish_repairs > 0 && pw->factor_valid
+        && pinfo.primal_residual <= pst.tol * polish_point_scale(data, pw)
+        && polish_repair(data, pw, &pst, &pinfo))
+        polish_solve_on(data, ws, rho, pw, &pst, &pinfo);
     if (!polish_accept(data, ws, &pinfo, info)) return 0;
     polish_into_iterate(data, ws, rho);
     return 1;
@@ -2349,15 +2366,21 @@ static int factored_stage(int k, int moved)
 static int polish_first_changed(const tiny_data *data, const tiny_polish_workspace *pw,
                                 int moved)
 {
+    if (!pw->factor_valid || pw->factor_curved) return data->model.N - 1;
+    return latest_differing_stage(data, pw->active, pw->active_prev, moved);
+}
+
+/* The latest stage k at which the masks `a` differ from stage factored_stage(k, moved) of
+ * `b` (-1: none). */
+static int latest_differing_stage(const tiny_data *data, const tiny_mask *a, const tiny_mask *b,
+                                  int moved)
+{
     const mask_layout l = mask_layout_of(data);
-    const int N = data->model.N;
-    int k, b;
-    if (!pw->factor_valid || pw->factor_curved) return N - 1;
-    for (k = N - 1; k >= 0; --k)
-        for (b = 0; b < MASK_BLOCKS; ++b)
-            if (k < l.stages[b]
-                && stage_differs(pw->active + l.offset[b], k, pw->active_prev + l.offset[b],
-                                 factored_stage(k, moved), l.width[b]))
+    int k, c;
+    for (k = data->model.N - 1; k >= 0; --k)
+        for (c = 0; c < MASK_BLOCKS; ++c)
+            if (k < l.stages[c] && stage_differs(a + l.offset[c], k, b + l.offset[c],
+                                                 factored_stage(k, moved), l.width[c]))
                 return k;
     return -1;
 }
@@ -3186,37 +3209,49 @@ static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const ti
 }
 
 /* tiny_polish after tiny_polish_twins (tiny_solve calls it once, before its polishes) */
+/* max(1, the largest |entry| of the polished point): the primal tolerance's scale */
+static tiny_float polish_point_scale(const tiny_data *data, const tiny_polish_workspace *pw)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    return tiny_max(1, tiny_max(amax(pw->x, (long)N * n), amax(pw->u, (long)(N - 1) * m)));
+}
+
+/* One primal-dual active-set step from a failed polish (polish.repair_active_set): rows
+ * whose multiplier has the wrong sign leave the masks, constraints the point violates join
+ * them. Returns whether the masks changed. */
+static int polish_repair(const tiny_data *data, tiny_polish_workspace *pw,
+                         const tiny_polish_settings *st, const tiny_polish_info *info)
+{
+    const tiny_float gtol = st->tol * info->grad_scale;
+    const tiny_float ptol = st->tol * polish_point_scale(data, pw);
+    int changed = 0;
+    if (!pw->side_free[0])
+        changed = polish_repair_block(&data->x_sets, pw->x, pw->lam_x, pw->eta_x, pw->twin_x,
+                                      1, gtol, ptol, pw->x_upper, pw->x_lower, pw->x_rows);
+    if (!pw->side_free[1])
+        changed |= polish_repair_block(&data->u_sets, pw->u, pw->lam_u, pw->eta_u, pw->twin_u,
+                                       0, gtol, ptol, pw->u_upper, pw->u_lower, pw->u_rows);
+    if (TINY_HAS_CONES(data->x_cones)) {
+        const cone_side cs = cone_side_of(data, pw, 0);
+        changed |= cone_repair_side(&cs, pw->x, gtol, ptol);
+    }
+    if (TINY_HAS_CONES(data->u_cones)) {
+        const cone_side cs = cone_side_of(data, pw, 1);
+        changed |= cone_repair_side(&cs, pw->u, gtol, ptol);
+    }
+    return changed;
+}
+
 static int polish_run(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                       tiny_polish_workspace *pw, const tiny_polish_settings *st, int guess,
                       tiny_polish_info *info)
 {
-    const int n = data->model.n, m = data->model.m, N = data->model.N;
     int r;
     info->factorizations = 0;
     if (guess) tiny_polish_guess(data, ws, rho, pw);
     polish_solve_on(data, ws, rho, pw, st, info);
     for (r = 0; r < st->repairs && !info->verified && pw->factor_valid; ++r) {
-        const tiny_float gtol = st->tol * info->grad_scale;
-        const tiny_float ptol = st->tol * tiny_max(1, tiny_max(amax(pw->x, (long)N * n),
-                                                              amax(pw->u, (long)(N - 1) * m)));
-        int changed = 0;
-        if (!pw->side_free[0])
-            changed = polish_repair_block(&data->x_sets, pw->x, pw->lam_x, pw->eta_x,
-                                          pw->twin_x, 1, gtol, ptol, pw->x_upper, pw->x_lower,
-                                          pw->x_rows);
-        if (!pw->side_free[1])
-            changed |= polish_repair_block(&data->u_sets, pw->u, pw->lam_u, pw->eta_u,
-                                           pw->twin_u, 0, gtol, ptol, pw->u_upper, pw->u_lower,
-                                           pw->u_rows);
-        if (TINY_HAS_CONES(data->x_cones)) {
-            const cone_side cs = cone_side_of(data, pw, 0);
-            changed |= cone_repair_side(&cs, pw->x, gtol, ptol);
-        }
-        if (TINY_HAS_CONES(data->u_cones)) {
-            const cone_side cs = cone_side_of(data, pw, 1);
-            changed |= cone_repair_side(&cs, pw->u, gtol, ptol);
-        }
-        if (!changed) break;
+        if (!polish_repair(data, pw, st, info)) break;
         polish_solve_on(data, ws, rho, pw, st, info);
     }
     return info->verified;

@@ -279,30 +279,44 @@ def choose_rho(rho_values, index, pri, dua, pri_scale, dua_scale, tolerance):
 
 def is_verified_set(prob, act, verified):
     """Whether the guess ``act`` is the last verified set or, on a time-invariant problem
-    without cones whose verified set holds nothing at its last stages
-    (:meth:`~tinympc.polish.ActiveSet.tail_free`), that set moved one stage earlier as the
-    warm start was (``polish_guess_is_verified`` in C): in a closed loop the held input
-    limits of a saturation move one stage earlier per step, and the C core's kept
-    factorisation moves with them (``polish_shift_stage``)."""
+    without cones, that set moved one stage earlier as the warm start was
+    (``polish_guess_is_verified`` in C): in a closed loop the held input limits of a
+    saturation move one stage earlier per step. When the verified set holds nothing at its
+    last stages (:meth:`~tinympc.polish.ActiveSet.tail_free`) the C core's kept
+    factorisation moves with it (``polish_shift_stage``); otherwise the moved set is tried
+    only if it differs from the verified one before stage N/2 (a wrong guess then costs the
+    C core at most half a factorisation)."""
     if act.key == verified.key:
         return True
-    return (not prob.time_varying and not prob.x_cones and not prob.u_cones
-            and verified.tail_free() and act.key == verified.moved_earlier().key)
+    if (prob.time_varying or prob.x_cones or prob.u_cones
+            or act.key != verified.moved_earlier().key):
+        return False
+    return verified.tail_free() or 2 * act.latest_change(verified) < prob.N
 
 
 def _polish_warm_step(prob, cache, settings, ws, polisher):
     """The polish of a warm step (``polish_warm_step`` in the C core): a last verified set
     exists, so ``ws`` holds the previous solve's iterate, shifted; when the guess from it
-    is that set (:func:`is_verified_set`), it is polished (without repairs) before any ADMM
-    iteration. Verified, it is the answer and the ADMM iterate becomes that solution
+    is that set (:func:`is_verified_set`), it is polished before any ADMM iteration. A guess
+    that fails only by its multipliers' signs (the point feasible) gets one repair
+    (:func:`~tinympc.polish.repair_active_set`: it releases them); any other failure is
+    left to ADMM. Verified, it is the answer and the ADMM iterate becomes that solution
     (:func:`polish_into_iterate`). Returns ``(attempts, result)``: ``result`` is ``None``
     unless verified (ADMM then runs as without it)."""
-    from ..polish import guess_active_set
+    from ..polish import guess_active_set, repair_active_set
     act = guess_active_set(prob, ws, cache.rho, cache.rho_u)
     if not is_verified_set(prob, act, ws.verified_set):
         return 0, None
-    result = polisher.polish(ws, cache.rho, settings.polish_tol, settings.polish_refine_iter,
-                             0, act=act, rho_u=cache.rho_u)
+    tol = settings.polish_tol
+    result = polisher.polish(ws, cache.rho, tol, settings.polish_refine_iter, 0, act=act,
+                             rho_u=cache.rho_u)
+    if (not result.verified and polisher.repairs > 0
+            and result.primal_residual <= tol * max(1.0, float(np.max(np.abs(result.x))),
+                                                    float(np.max(np.abs(result.u))))):
+        repaired = repair_active_set(prob, result, tol)
+        if repaired is not None:
+            result = polisher.solve_on(repaired, ws, cache.rho, tol,
+                                       settings.polish_refine_iter, cache.rho_u)
     if not result.verified:
         return 1, None
     ws.verified_set = result.active
