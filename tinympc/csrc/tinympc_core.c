@@ -2376,7 +2376,12 @@ static int latest_differing_stage(const tiny_data *data, const tiny_mask *a, con
                                   int moved)
 {
     const mask_layout l = mask_layout_of(data);
+    const int last = MASK_BLOCKS - 1;
     int k, c;
+    /* equal masks, stage for stage (the usual case): one comparison of them all */
+    if (moved == 0
+        && !masks_differ(a, b, l.offset[last] + (long)l.stages[last] * l.width[last]))
+        return -1;
     for (k = data->model.N - 1; k >= 0; --k)
         for (c = 0; c < MASK_BLOCKS; ++c)
             if (k < l.stages[c] && stage_differs(a + l.offset[c], k, b + l.offset[c],
