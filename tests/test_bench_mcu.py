@@ -91,3 +91,29 @@ def test_doc_gets_the_table_between_its_markers(tmp_path, monkeypatch):
     block = text.split(bench.DOC_BEGIN)[1].split(bench.DOC_END)[0]
     assert "| n=4 | tinympc |" in block and "1 problems, 12-step closed loops" in block
     assert (tmp_path / "out" / "mcu.md").read_text().strip() in block
+
+
+def test_generated_float32_code_answers_the_saturating_quadrotor_by_warm_steps(tmp_path):
+    """The MCU benchmark's quadrotor (500 Hz, N = 15) kicked into its motor limits, in the
+    generated single-precision code on the emulated Cortex-M4: after the cold first step,
+    steps 2-14 are answered by the warm step's polish with no ADMM iteration. Its guess is
+    the previous polished solution shifted (the iterate after a verified polish, in float32
+    too), taken also while one motor's limit is held to the horizon's end, and repaired once
+    where the plan releases a limit. Every step verified, u_0 the float64 optimum of the
+    step's QP to float32's rounding, inside the motor box."""
+    if not any(p.endswith(".c") for p in core_sources()):
+        pytest.skip("the C core sources (tinympc/csrc/*.c) are not in this checkout")
+    msg = mcu.missing_tools_message("cm4", "qemu")
+    if msg:
+        pytest.skip(msg)
+    _, bp, _ = bench.benchmark_problems(families=("quadrotor",), steps=15)[0]
+    problem = bp.make_problem()
+    x1, kick = bench.closed_loop(bp)
+    res = bench.measure_tinympc(problem, x1, kick, str(tmp_path),
+                                dict(eps_abs=1e-3, eps_rel=1e-3, max_iter=500))
+    assert res["polished"] == [1] * 15
+    assert res["iterations"][0] > 0                     # the kick: ADMM finds the set
+    assert res["iterations"][1:14] == [0] * 13, res["iterations"]
+    assert bench.u0_error(problem, res) < 1e-5
+    lo, hi = (b[0].astype(np.float32) for b in (problem.u_sets.lower, problem.u_sets.upper))
+    assert np.all(res["u"] >= lo) and np.all(res["u"] <= hi)
