@@ -1451,7 +1451,7 @@ static int polish_at_check(const tiny_data *data, const tiny_settings *st, tiny_
  * factorisation moves with it (the free tail's, polish_shift_stage); otherwise (a limit
  * held to the horizon's end) the moved set is tried only if it differs from the verified
  * one before stage N/2, so that a wrong guess costs at most half a factorisation
- * (emulated Cortex-M4, quadrotor: steps saturated to the end 599k -> 409k instructions;
+ * (emulated Cortex-M4, quadrotor: steps saturated to the end 599k-422k -> 411k-236k;
  * without that bound the n sweep's largest steps grew by up to 1.5x). */
 static int polish_guess_is_verified(const tiny_data *data, const tiny_polish_workspace *pw)
 {
@@ -1480,7 +1480,7 @@ static int polish_guess_is_verified(const tiny_data *data, const tiny_polish_wor
  * the kept factorisation, or it moved, polish_shift_stage). A guess that fails only by
  * multipliers' signs (a held limit the new plan leaves: the point feasible) gets one
  * repair, which releases them; one that fails otherwise is left to ADMM and the polish at
- * its checks (emulated Cortex-M4, quadrotor: a released saturation 693k -> 350k
+ * its checks (emulated Cortex-M4, quadrotor: a released saturation 693k -> 352k
  * instructions; every repair, or any guess, grew the sweeps' largest steps by up to 1.3x:
  * the repairs' factorisations; numpy_engine._polish_warm_step). Returns 1 when the polish
  * verified; the ADMM iterate is then that solution in ADMM's variables
@@ -3213,7 +3213,6 @@ static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const ti
     return changed;
 }
 
-/* tiny_polish after tiny_polish_twins (tiny_solve calls it once, before its polishes) */
 /* max(1, the largest |entry| of the polished point): the primal tolerance's scale */
 static tiny_float polish_point_scale(const tiny_data *data, const tiny_polish_workspace *pw)
 {
@@ -3247,6 +3246,7 @@ static int polish_repair(const tiny_data *data, tiny_polish_workspace *pw,
     return changed;
 }
 
+/* tiny_polish after tiny_polish_twins (tiny_solve calls it once, before its polishes) */
 static int polish_run(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
                       tiny_polish_workspace *pw, const tiny_polish_settings *st, int guess,
                       tiny_polish_info *info)
