@@ -362,7 +362,7 @@ class ActiveSet:
                                                  (self.x_rows, 2), (self.u_upper, 1),
                                                  (self.u_lower, 1), (self.u_rows, 1)))
 
-    def latest_change(self, other):
+    def latest_differing_stage(self, other):
         """The latest stage at which this set and ``other`` differ in a box or halfspace row
         (-1: nowhere; ``latest_differing_stage`` in C)."""
         latest = -1
@@ -445,7 +445,7 @@ def guess_active_set(prob, ws, rho, rho_u=None):
     rho_u = rho if rho_u is None else rho_u
     xu, xl, xr = _guess_block(prob.x_sets, ws.z, ws.y, ws.nu_x, rho, 1)
     uu, ul, ur = _guess_block(prob.u_sets, ws.w, ws.g, ws.nu_u, rho_u, 0)
-    scale = max(1.0, _amax(ws.z), _amax(ws.w))
+    scale = point_scale(ws.z, ws.w)
     xc = (_guess_cones(prob.x_cones, ws.zc, ws.yc, rho, 1, scale) if prob.x_cones else None)
     uc = (_guess_cones(prob.u_cones, ws.wc, ws.gc, rho_u, 0, scale) if prob.u_cones else None)
     return ActiveSet(xu, xl, xr, uu, ul, ur, xc, uc)
@@ -626,7 +626,7 @@ class Polisher:
             cu.linearize(st.pu, cu.eta)
             st.x_lin[...] = st.px
             st.u_lin[...] = st.pu
-            if max(moved, cone_res) <= 1e-2 * tol * max(1.0, _amax(st.px), _amax(st.pu)):
+            if max(moved, cone_res) <= 1e-2 * tol * point_scale(st.px, st.pu):
                 break
         duals = dict(x_box=st.lam_x, u_box=st.lam_u, x_rows=st.eta_x, u_rows=st.eta_u,
                      x_cone=cx.term(st.px), u_cone=cu.term(st.pu))
@@ -706,7 +706,7 @@ class Polisher:
             moved = max(_amax(work.x - px), _amax(work.u - pu))
             px[...] = work.x
             pu[...] = work.u
-            scale = max(1.0, _amax(px), _amax(pu))
+            scale = point_scale(px, pu)
             if max(moved, step) <= 1e-2 * tol * scale or (
                     one_step and step <= POLISH_ONE_STEP * tol * scale):
                 return True
@@ -765,7 +765,7 @@ def _near(result, tol):
     and stationarity hold, the primal residual within :data:`POLISH_NEAR` times the
     tolerance (:data:`POLISH_ESCALATE`)."""
     g = tol * result.grad_scale
-    pscale = max(1.0, _amax(result.x), _amax(result.u))
+    pscale = point_scale(result.x, result.u)
     return bool(result.sign_violation <= g and result.dual_residual <= g
                 and result.primal_residual <= POLISH_NEAR * tol * pscale)
 
@@ -791,7 +791,7 @@ def repair_active_set(prob, result, tol):
     """
     act, d = result.active, result.duals
     gtol = tol * result.grad_scale
-    ptol = tol * max(1.0, _amax(result.x), _amax(result.u))
+    ptol = tol * point_scale(result.x, result.u)
     blocks = []
     for sets, V, lam, eta, upper, lower, rows, first in (
             (prob.x_sets, result.x, d["x_box"], d["x_rows"], act.x_upper, act.x_lower,
@@ -845,6 +845,12 @@ class PolishResult:
 
 def _amax(a):
     return float(np.max(np.abs(a))) if a.size else 0.0
+
+
+def point_scale(x, u):
+    """max(1, the largest |entry| of a point ``x``, ``u``): the primal tolerance's scale of
+    the verification and the repairs (``polish_point_scale`` in C)."""
+    return max(1.0, _amax(x), _amax(u))
 
 
 def _violation(sets, V, first):
@@ -964,7 +970,7 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     primal = max(primal, active_residual(prob, x, u, act))
     if cones is not None:
         primal = max(primal, cones[0].residual(x), cones[1].residual(u))
-    pscale = max(1.0, _amax(x), _amax(u))
+    pscale = point_scale(x, u)
     xs, us = prob.x_sets, prob.u_sets
     # Signs: box duals >= 0 at an upper bound, <= 0 at a lower one (free where lower == upper),
     # halfspace multipliers >= 0.

@@ -291,7 +291,7 @@ def is_verified_set(prob, act, verified):
     if (prob.time_varying or prob.x_cones or prob.u_cones
             or act.key != verified.moved_earlier().key):
         return False
-    return verified.tail_free() or 2 * act.latest_change(verified) < prob.N
+    return verified.tail_free() or 2 * act.latest_differing_stage(verified) < prob.N
 
 
 def _polish_warm_step(prob, cache, settings, ws, polisher):
@@ -303,7 +303,7 @@ def _polish_warm_step(prob, cache, settings, ws, polisher):
     left to ADMM. Verified, it is the answer and the ADMM iterate becomes that solution
     (:func:`polish_into_iterate`). Returns ``(attempts, result)``: ``result`` is ``None``
     unless verified (ADMM then runs as without it)."""
-    from ..polish import guess_active_set, repair_active_set
+    from ..polish import guess_active_set, point_scale, repair_active_set
     act = guess_active_set(prob, ws, cache.rho, cache.rho_u)
     if not is_verified_set(prob, act, ws.verified_set):
         return 0, None
@@ -311,8 +311,7 @@ def _polish_warm_step(prob, cache, settings, ws, polisher):
     result = polisher.polish(ws, cache.rho, tol, settings.polish_refine_iter, 0, act=act,
                              rho_u=cache.rho_u)
     if (not result.verified and polisher.repairs > 0
-            and result.primal_residual <= tol * max(1.0, float(np.max(np.abs(result.x))),
-                                                    float(np.max(np.abs(result.u))))):
+            and result.primal_residual <= tol * point_scale(result.x, result.u)):
         repaired = repair_active_set(prob, result, tol)
         if repaired is not None:
             result = polisher.solve_on(repaired, ws, cache.rho, tol,
