@@ -3016,7 +3016,7 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
         for (i = 0; i < lu; ++i) moved = tiny_max(moved, TINY_FABS(pw->u[i] - pw->u_prev[i]));
         copy_vec(pw->x_prev, pw->x, (int)lx);
         copy_vec(pw->u_prev, pw->u, (int)lu);
-        scale = tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu)));
+        scale = polish_point_scale(data, pw);
         if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol * scale
             || (one_step && step <= TINY_POLISH_ONE_STEP * st->tol * scale))
             return 1;
@@ -3027,11 +3027,11 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
 /* Whether a polish failed its verification only by its active rows' residual: signs and
  * stationarity hold, the primal residual within TINY_POLISH_NEAR times the tolerance
  * (polish._near). */
-static int polish_near(const tiny_polish_workspace *pw, const tiny_polish_info *info,
-                       tiny_float tol, long lx, long lu)
+static int polish_near(const tiny_data *data, const tiny_polish_workspace *pw,
+                       const tiny_polish_info *info, tiny_float tol)
 {
     const tiny_float g = tol * info->grad_scale;
-    const tiny_float pscale = tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu)));
+    const tiny_float pscale = polish_point_scale(data, pw);
     return info->sign_violation <= g && info->dual_residual <= g
            && info->primal_residual <= TINY_POLISH_NEAR * tol * pscale;
 }
@@ -3136,8 +3136,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
         else copy_vec(pw->lin_x, pw->x, (int)lx);
         if (hu) cone_relinearize(&cu, pw->u);
         else copy_vec(pw->lin_u, pw->u, (int)lu);
-        if (tiny_max(moved, cone_res) <= TINY_LIT(1e-2) * st->tol
-                * tiny_max(1, tiny_max(amax(pw->x, lx), amax(pw->u, lu))))
+        if (tiny_max(moved, cone_res) <= TINY_LIT(1e-2) * st->tol * polish_point_scale(data, pw))
             break;
     }
     /* the stationarity terms at the point itself: eta grad f(x) */
@@ -3145,7 +3144,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
     if (curved && hu) cone_relinearize(&cu, pw->u);
     polish_verify(data, ws, pw, st->tol, info);
     if (TINY_POLISH_ESCALATE > 1 && !info->verified && !curved && !converged
-        && polish_near(pw, info, st->tol, lx, lu)) {
+        && polish_near(data, pw, info, st->tol)) {
         /* a stalled refinement: once more with TINY_POLISH_ESCALATE times the penalty, on
          * its own factorisation (not kept: the next polish refactors at st->sigma) */
         const tiny_float sigma = st->sigma * TINY_POLISH_ESCALATE;
