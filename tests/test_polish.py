@@ -305,6 +305,17 @@ def test_wrong_guess_adding_an_inactive_bound_is_rejected_and_repaired(engine):
     assert rel_err(fixed.x, x_ref) < EXACT
 
 
+def _solved_alike(solvers, x, step):
+    """Solve ``x`` with the C core and the NumPy engine (``solvers``: engine -> solver): both
+    polished, with the same iterations and inputs (to 1e-9); returns the C core's Solution."""
+    sols = {e: s.solve(x) for e, s in solvers.items()}
+    sol = sols["c"]
+    assert sol.status == "solved" and sol.polished, step
+    assert sols["numpy"].polished and sols["numpy"].iterations == sol.iterations, step
+    np.testing.assert_allclose(sols["numpy"].u, sol.u, rtol=0, atol=1e-9)
+    return sol
+
+
 @pytest.mark.parametrize("seed", [3, 5])
 def test_warm_steps_are_polished_before_any_iteration(seed):
     """In a kicked closed loop (the benchmark's problem kind), a warm step whose guess from
@@ -320,11 +331,7 @@ def test_warm_steps_are_polished_before_any_iteration(seed):
     solvers = {e: tinympc.TinyMPC(prob, engine=e) for e in ("c", "numpy")}
     x, warm, admm = bp.x_init + bp.disturbances[0], 0, 0
     for step in range(40):
-        sols = {e: s.solve(x) for e, s in solvers.items()}
-        sol = sols["c"]
-        assert sol.status == "solved" and sol.polished, step
-        assert sols["numpy"].polished and sols["numpy"].iterations == sol.iterations, step
-        np.testing.assert_allclose(sols["numpy"].u, sol.u, rtol=0, atol=1e-9)
+        sol = _solved_alike(solvers, x, step)
         cold = tinympc.TinyMPC(prob, engine="c").solve(x)
         np.testing.assert_allclose(sol.u, cold.u, rtol=0, atol=1e-9)
         np.testing.assert_allclose(sol.x, cold.x, rtol=0, atol=1e-9)
@@ -415,11 +422,7 @@ def test_warm_steps_with_a_limit_held_to_the_horizons_end():
                for e in ("c", "numpy")}
     held_before, to_the_end, repaired = None, 0, 0
     for t in range(14):
-        sols = {e: s.solve(x) for e, s in solvers.items()}
-        sol = sols["c"]
-        assert sol.status == "solved" and sol.polished, t
-        assert sols["numpy"].polished and sols["numpy"].iterations == sol.iterations, t
-        np.testing.assert_allclose(sols["numpy"].u, sol.u, rtol=0, atol=1e-9)
+        sol = _solved_alike(solvers, x, t)
         status, _, u_ref, _, _ = clarabel_reference(prob, x, tol=1e-12)
         assert status == "solved"
         assert np.max(np.abs(sol.u - u_ref)) < 1e-8, t
