@@ -311,8 +311,10 @@ def test_constant_sets_and_official_api(tmp_path):
     assert os.path.exists(os.path.join(folder, "tinympc_solver.h"))
     with open(os.path.join(folder, "config.mk")) as fh:
         config = fh.read()
-    # float32, and no cones: their code is left out (TINY_HAS_CONES is 0 in the core)
+    # float32, and no cones: their code is left out (TINY_HAS_CONES is 0 in the core); no
+    # time limit: nor is the clock's (TINY_TIMED is 0)
     assert "-DTINY_USE_FLOAT" in config and "-DTINY_NO_CONES" in config
+    assert "-DTINY_NO_TIME_LIMIT" in config
     folder = official.codegen(str(tmp_path / "const"), use_float=False, constant_sets=True,
                               polish=False,
                               x0=[1.0, 0.0], steps=5)
@@ -379,6 +381,8 @@ def test_time_limit_is_generated(tmp_path):
     folder = solver.codegen(str(tmp_path / "tl"), use_float=False, x0=x0, steps=1)
     with open(os.path.join(folder, "tinympc_data.h")) as fh:
         assert "#define TINYMPC_TIME_LIMIT 1" in fh.read()
+    with open(os.path.join(folder, "config.mk")) as fh:
+        assert "TINY_NO_TIME_LIMIT" not in fh.read()      # the clock's code stays in
     (status, iters, _, _), = _records(mcu.run(mcu.build(folder, "host"), "host"))
     assert status == "time_limit_reached" and 1 <= iters < 100000
 

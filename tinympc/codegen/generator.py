@@ -68,11 +68,14 @@ class _Writer:
         return f"{qual}tiny_float {name}[{values.size}] = {{\n    {body}\n}};\n"
 
 
-def _config_mk(prob, use_float):
-    """The core's compile-time options: its number type, and the cones' code left out
-    (``TINY_NO_CONES``) for a problem without cones (1.4 kB of flash on the Cortex-M4)."""
+def _config_mk(prob, use_float, time_limit):
+    """The core's compile-time options: its number type, the cones' code left out
+    (``TINY_NO_CONES``) for a problem without cones (1.4 kB of flash on the Cortex-M4), and
+    the clock's (``TINY_NO_TIME_LIMIT``) when generated without a time limit (its double
+    arithmetic: 1.3 kB there)."""
     defines = (["-DTINY_USE_FLOAT"] if use_float else []) + \
-        ([] if prob.x_cones or prob.u_cones else ["-DTINY_NO_CONES"])
+        ([] if prob.x_cones or prob.u_cones else ["-DTINY_NO_CONES"]) + \
+        ([] if time_limit else ["-DTINY_NO_TIME_LIMIT"])
     return ("# Written by tinympc codegen: the core's number type and the kinds of sets it "
             "needs.\nDEFINES = " + " ".join(defines) + "\n")
 
@@ -178,7 +181,7 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
              "tinympc_data.h": _data_header(solver, w, constant_sets, param_map is not None),
              "tinympc_data.c": _data_source(solver, w, constant_sets, bool(polish),
                                             bool(keep_factorization)),
-             "config.mk": _config_mk(solver._p, use_float),
+             "config.mk": _config_mk(solver._p, use_float, _flags(solver)["time_limit"]),
              **_params_files(solver, w, param_map),
              MARKER: "written by tinympc.codegen; safe to overwrite\n"}
     for name, text in files.items():

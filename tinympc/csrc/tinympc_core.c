@@ -1583,7 +1583,7 @@ tiny_float tiny_x0_violation(const tiny_data *data, tiny_workspace *ws)
 int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                tiny_info *info)
 {
-    const int timed = st->time_limit > 0;
+    const int timed = TINY_TIMED(st);
     const double start = timed ? st->clock(st->clock_ctx) : 0.0;
     int polishing = ws->polish != NULL && st->polish_refine_iter > 0;
     int status = TINY_MAX_ITER_REACHED, switches = 0, it, polished = 0, warm = 0, x0_feasible, i;

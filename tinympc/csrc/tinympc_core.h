@@ -306,7 +306,8 @@ typedef void (*tiny_log_fn)(void *ctx, int iter, tiny_float pri, tiny_float eps_
  *   check_infeasibility  0: off; k >= 1: look for a certificate at the termination checks
  *                        of every k-th iteration
  *   eps_primal_infeasible
- *   time_limit           seconds, 0 = none (then clock is not called)
+ *   time_limit           seconds, 0 = none (then clock is not called; ignored when built
+ *                        with TINY_NO_TIME_LIMIT, TINY_TIMED)
  *   polish_sigma, polish_delta, polish_tol, polish_refine_iter, polish_repairs  tiny_polish's
  *                        (with ws->polish set)
  *   polish_stable        also polish when the guessed active set has not changed over this
@@ -322,6 +323,16 @@ typedef void (*tiny_log_fn)(void *ctx, int iter, tiny_float pri, tiny_float eps_
     X(polish_refine_iter, int) X(polish_repairs, int) X(polish_stable, int)
 
 #define TINY_SETTINGS_FIELD(name, type) type name;
+
+/* Whether a solve is timed. Built with TINY_NO_TIME_LIMIT (generated code without a time
+ * limit, whose clock is NULL) never: time_limit is then ignored, and no double arithmetic
+ * is left in the solve (on a single-precision FPU, libgcc's soft double: about 1.3 kB of
+ * Cortex-M4 flash). */
+#ifdef TINY_NO_TIME_LIMIT
+#define TINY_TIMED(st) 0
+#else
+#define TINY_TIMED(st) ((st)->time_limit > 0)
+#endif
 
 typedef struct {
     TINY_SETTINGS_NUMBERS(TINY_SETTINGS_FIELD)

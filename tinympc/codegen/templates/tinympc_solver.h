@@ -67,7 +67,9 @@ int tinympc_polished(void);
 tiny_float tinympc_primal_residual(void);
 tiny_float tinympc_dual_residual(void);
 tiny_float tinympc_rho(void);         /* rho in use (from the cached ladder) */
-/* The settings (tolerances, max_iter, ...), as generated; may be changed in place. */
+/* The settings (tolerances, max_iter, ...), as generated; may be changed in place
+ * (time_limit only when generated with one, TINYMPC_TIME_LIMIT 1: without, config.mk builds
+ * the core with -DTINY_NO_TIME_LIMIT, which never reads the clock). */
 tiny_settings *tinympc_settings(void);
 
 /* Warm start (Settings.warm_start, shift_warm_start), as generated. */
