@@ -210,6 +210,60 @@ def test_stalled_refinement_is_continued_at_a_larger_penalty(engine, monkeypatch
         assert stalled.dual_residual <= st.polish_tol * stalled.grad_scale
 
 
+def test_refinement_on_a_wrongly_held_state_row_ends_at_its_sign(monkeypatch):
+    """The held position's optimal set with the rows of stages 12-14 held too, where the
+    optimum leaves the bound: on that wrong guess the method of multipliers does not
+    converge, and the refinement ends at its POLISH_SIGN_EVERY-th step (not after
+    polish_refine_iter) because a held row's multiplier has the wrong sign beyond
+    POLISH_WRONG_SIGN of the scale; the verification fails it by that sign. The C core ends
+    at the same step: the same point (after polish_refine_iter steps it is another one).
+    On the optimal set (test above) the refinement runs on, with no sign violation."""
+    pytest.importorskip("tinympc._core")
+    from tinympc import polish
+    from tinympc.engine import c_engine, numpy_engine
+
+    prob = held_position_problem()
+    x0 = np.array([0.49999, 0.0003])
+    act, _, _ = _held_position_active_set(prob, x0)
+    rows = act.x_rows.copy()
+    assert not rows[11:14].any()
+    rows[11:14] = True
+    wrong = ActiveSet(act.x_upper, act.x_lower, rows, act.u_upper, act.u_lower, act.u_rows)
+    passes, backward = [], numpy_engine.backward_pass
+
+    def counting(*args, **kwargs):
+        passes.append(1)
+        return backward(*args, **kwargs)
+
+    monkeypatch.setattr(numpy_engine, "backward_pass", counting)
+    results = {}
+    for engine in ("numpy", "c"):
+        solver = tinympc.TinyMPC(prob, engine=engine, polishing=False, max_iter=10)
+        sol = solver.solve(x0)
+        st, ws, pol = solver.settings, solver.workspace, solver.polisher
+        assert st.polish_refine_iter > polish.POLISH_SIGN_EVERY
+        if engine == "c":
+            res = c_engine.polish(solver.problem, solver.caches, ws, pol, sol.rho, st,
+                                  repairs=0, act=wrong)
+        else:
+            passes.clear()
+            res = pol.solve_on(wrong, ws, sol.rho, st.polish_tol, st.polish_refine_iter)
+            assert len(passes) == polish.POLISH_SIGN_EVERY
+        assert not res.verified
+        assert res.sign_violation > polish.POLISH_WRONG_SIGN * res.grad_scale
+        assert res.duals["x_rows"][11:14, 0].min() < 0.0
+        results[engine] = res
+    np.testing.assert_allclose(results["c"].u, results["numpy"].u, rtol=0, atol=1e-9)
+    monkeypatch.setattr(polish, "POLISH_SIGN_EVERY", 10 ** 9)
+    solver = tinympc.TinyMPC(prob, engine="numpy", polishing=False, max_iter=10)
+    sol = solver.solve(x0)
+    st = solver.settings
+    longer = solver.polisher.solve_on(wrong, solver.workspace, sol.rho, st.polish_tol,
+                                      st.polish_refine_iter)
+    assert not longer.verified
+    assert np.abs(longer.u - results["c"].u).max() > 1e-3
+
+
 def test_held_position_closed_loop_never_stops_at_max_iter():
     """The held position's warm-started closed loop (40 steps from rest, C core; the NumPy
     engine takes the same steps, test above, at 30 s for this loop): every step is a

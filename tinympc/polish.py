@@ -119,6 +119,20 @@ POLISH_NEAR = 1e4
 # such check only (at every check the guess made the rocket's solves 15% slower).
 POLISH_EARLY_REFINE = 10
 POLISH_CONE_FREE_EVERY = 4
+# Every POLISH_SIGN_EVERY refinement steps that have not met the stop test, the refined
+# multipliers of the held state box components, halfspace rows and cones (those the
+# verification checks as they are) are looked at: one with the wrong sign beyond POLISH_WRONG_SIGN times
+# their scale (max(1, |q|, |r|, the held rows' and cones' multipliers)) ends the refinement,
+# and the verification fails it by that sign (the repair drops the row). On a wrong guess
+# the method of multipliers does not converge, and such a multiplier stays at the wrong sign
+# (about 1.0 of the scale from the 10th step on, on bench --cones's landing); on the right
+# one the refined multipliers kept the right sign at every 10th step in every refinement of
+# bench --cones and of the benchmark's closed loops that took that long (ratio 0.0, NumPy
+# engine). On the landing (90 cold solves) 6262 of 11114 refinement steps were the rest of
+# wrong guesses' refinements (docs/algorithm.md, "A wrong guess's refinement ends at its
+# sign").
+POLISH_SIGN_EVERY = 10
+POLISH_WRONG_SIGN = 0.1
 
 
 # ----------------------------------------------------------------------------- cones
@@ -669,7 +683,7 @@ class Polisher:
         one_step = dl == 0 and _only_input_box(act, cx.any or cu.any)
         px, pu = st.px, st.pu
         work = st.work
-        for _ in range(refine_iter):
+        for it in range(refine_iter):
             # Linear cost of the regularised step: q + C'(lam - sigma e) - delta v_prev.
             lin_x = st.q + st.lam_x - s * np.where(st.bx, st.ex, 0.0) - dl * px
             lin_u = st.r + st.lam_u - s_box * np.where(st.bu, st.eu, 0.0) - dl * pu
@@ -710,7 +724,21 @@ class Polisher:
             if max(moved, step) <= 1e-2 * tol * scale or (
                     one_step and step <= POLISH_ONE_STEP * tol * scale):
                 return True
+            if (it + 1) % POLISH_SIGN_EVERY == 0 and _wrong_sign(prob, act, st, cx, cu):
+                return False
         return False
+
+
+def _wrong_sign(prob, act, st, cx, cu):
+    """Whether a refined multiplier of a held state box component, halfspace row or cone has
+    the wrong sign beyond :data:`POLISH_WRONG_SIGN` times the scale (a refinement on a wrong
+    guess: :meth:`Polisher._refine`; ``polish_wrong_sign`` in C)."""
+    sign = held_sign_violation(prob, act, st.lam_x, st.eta_x, st.eta_u, (cx, cu))
+    if sign == 0.0:
+        return False
+    scale = max(1.0, _amax(st.q), _amax(st.r), _amax(st.lam_x), _amax(st.eta_x),
+                _amax(st.eta_u), _amax(cx.eta), _amax(cu.eta))
+    return sign > POLISH_WRONG_SIGN * scale
 
 
 def _only_input_box(act, curved):
@@ -959,6 +987,29 @@ def split_pair_multipliers(sets, eta):
     return out
 
 
+def _box_sign(lam, upper, lower):
+    """The largest wrong sign of box multipliers ``lam``: >= 0 at an upper bound, <= 0 at a
+    lower one (free where both are held: lower == upper)."""
+    return max(float(np.max(-lam[upper & ~lower], initial=0.0)),
+               float(np.max(lam[lower & ~upper], initial=0.0)))
+
+
+def held_sign_violation(prob, act, lam_x, eta_x, eta_u, cones=None):
+    """The largest wrong sign of the multipliers of the held state box components
+    (:func:`_box_sign`), halfspace rows (>= 0; a twin pair's is sign-free) and cones
+    (``cones``: the (x, u) :class:`ConeTerms`): the verification's, without the input box
+    (whose multipliers it recovers first), and the refinement's wrong-guess test
+    (:func:`_wrong_sign`)."""
+    sign = _box_sign(lam_x, act.x_upper, act.x_lower)
+    for eta, sets in ((eta_x, prob.x_sets), (eta_u, prob.u_sets)):
+        if sets.num_halfspaces:
+            free = equality_rows(sets)[0]
+            sign = max(sign, float(np.max(-eta[~free], initial=0.0)))
+    if cones is not None:
+        sign = max(sign, cones[0].sign_violation(), cones[1].sign_violation())
+    return sign
+
+
 def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     """Check the KKT conditions of the stated problem at a polished point (see module doc):
     feasibility, the active constraints held with equality (complementarity), stationarity
@@ -972,19 +1023,9 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
         primal = max(primal, cones[0].residual(x), cones[1].residual(u))
     pscale = point_scale(x, u)
     xs, us = prob.x_sets, prob.u_sets
-    # Signs: box duals >= 0 at an upper bound, <= 0 at a lower one (free where lower == upper),
-    # halfspace multipliers >= 0.
-    sign = 0.0
-    for lam, upper, lower in ((duals["x_box"], act.x_upper, act.x_lower),
-                              (duals["u_box"], act.u_upper, act.u_lower)):
-        only_up, only_lo = upper & ~lower, lower & ~upper
-        sign = max(sign, float(np.max(-lam[only_up], initial=0.0)),
-                   float(np.max(lam[only_lo], initial=0.0)))
-    for eta, sets in ((duals["x_rows"], xs), (duals["u_rows"], us)):
-        free = equality_rows(sets)[0] if sets.num_halfspaces else np.zeros(eta.shape, bool)
-        sign = max(sign, float(np.max(-eta[~free], initial=0.0)))
-    if cones is not None:
-        sign = max(sign, cones[0].sign_violation(), cones[1].sign_violation())
+    sign = max(held_sign_violation(prob, act, duals["x_box"], duals["x_rows"],
+                                   duals["u_rows"], cones),
+               _box_sign(duals["u_box"], act.u_upper, act.u_lower))
     finite = bool(np.isfinite(x).all() and np.isfinite(u).all())
     verified = bool(finite and primal <= tol * pscale and dual <= tol * gscale
                     and sign <= tol * gscale)

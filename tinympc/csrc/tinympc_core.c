@@ -2828,15 +2828,42 @@ static void block_constraint_gradient(const tiny_sets *s, int k, const tiny_floa
 
 /* KKT verification (polish.kkt_residuals and polish.verify) of pw->x, pw->u with the
  * multipliers lam_*, eta_*; writes pw->mu and the residuals into *info. */
+/* The largest wrong sign of the held state box components', halfspace rows' and cones'
+ * multipliers (>= 0 at an upper bound, <= 0 at a lower one, free when both; eta >= 0, a
+ * twin pair's sign-free): the verification's, without the input box (whose multipliers it
+ * recovers first), and the refinement's wrong-guess test (polish_wrong_sign). */
+static tiny_float held_sign_violation(const tiny_data *data, const tiny_polish_workspace *pw,
+                                      const cone_side *cx, const cone_side *cu)
+{
+    const int N = data->model.N, px = data->x_sets.num_halfspaces,
+              pu = data->u_sets.num_halfspaces;
+    tiny_float sign = 0;
+    int k, l;
+    if (!pw->side_free[0])
+        sign = box_sign_violation(pw->x_upper, pw->x_lower, pw->lam_x, (long)N * data->model.n);
+    for (k = 0; k < N; ++k)
+        for (l = 0; l < px; ++l)
+            if (!row_is_equal(pw->twin_x, px, k, l))
+                sign = tiny_max(sign, -pw->eta_x[(long)k * px + l]);
+    for (k = 0; k < N - 1; ++k)
+        for (l = 0; l < pu; ++l)
+            if (!row_is_equal(pw->twin_u, pu, k, l))
+                sign = tiny_max(sign, -pw->eta_u[(long)k * pu + l]);
+    if (TINY_HAS_CONES(data->x_cones)) sign = tiny_max(sign, cone_sign_violation(cx));
+    if (TINY_HAS_CONES(data->u_cones)) sign = tiny_max(sign, cone_sign_violation(cu));
+    return sign;
+}
+
 static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
                           tiny_polish_workspace *pw, tiny_float tol, tiny_polish_info *info)
 {
+    const cone_side csx = cone_side_of(data, pw, 0), csu = cone_side_of(data, pw, 1);
     const tiny_model *md = &data->model;
     const int n = md->n, m = md->m, N = md->N;
     const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
     tiny_float *gx = pw->scratch, *cx = gx + n, *gu = cx + n, *cu = gu + m, *tmp = cu + m;
-    tiny_float primal, dual = 0, gscale = 1, pscale, sign = 0;
-    int k, i, l;
+    tiny_float primal, dual = 0, gscale = 1, pscale, sign;
+    int k, i;
     primal = 0;
     if (!pw->side_free[0]) {
         primal = tiny_max(block_violation(xs, pw->x, 1),
@@ -2847,16 +2874,8 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         primal = tiny_max(primal, active_residual(us, pw->u, pw->u_upper, pw->u_lower,
                                                   pw->u_rows));
     }
-    if (TINY_HAS_CONES(data->x_cones)) {
-        const cone_side cs = cone_side_of(data, pw, 0);
-        primal = tiny_max(primal, cone_residual(&cs, pw->x));
-        sign = cone_sign_violation(&cs);
-    }
-    if (TINY_HAS_CONES(data->u_cones)) {
-        const cone_side cs = cone_side_of(data, pw, 1);
-        primal = tiny_max(primal, cone_residual(&cs, pw->u));
-        sign = tiny_max(sign, cone_sign_violation(&cs));
-    }
+    if (TINY_HAS_CONES(data->x_cones)) primal = tiny_max(primal, cone_residual(&csx, pw->x));
+    if (TINY_HAS_CONES(data->u_cones)) primal = tiny_max(primal, cone_residual(&csu, pw->u));
     for (k = 1; TINY_HAS_CONES(data->x_cones) && k < N; ++k)
         primal = tiny_max(primal, tiny_cone_violation(&data->x_cones, k, pw->x + (long)k * n));
     for (k = 0; TINY_HAS_CONES(data->u_cones) && k < N - 1; ++k)
@@ -2909,21 +2928,10 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     pscale = tiny_max(1, tiny_max(amax_finite(pw->x, (long)N * n),
                                   amax_finite(pw->u, (long)(N - 1) * m)));
     /* signs: >= 0 at an upper bound, <= 0 at a lower one (free when both), eta >= 0 */
-    if (!pw->side_free[0])
-        sign = tiny_max(sign, box_sign_violation(pw->x_upper, pw->x_lower, pw->lam_x,
-                                                 (long)N * n));
+    sign = held_sign_violation(data, pw, &csx, &csu);
     if (!pw->side_free[1])
         sign = tiny_max(sign, box_sign_violation(pw->u_upper, pw->u_lower, pw->lam_u,
                                                  (long)(N - 1) * m));
-    /* (a twin pair's multiplier is sign-free) */
-    for (k = 0; k < N; ++k)
-        for (l = 0; l < xs->num_halfspaces; ++l)
-            if (!row_is_equal(pw->twin_x, xs->num_halfspaces, k, l))
-                sign = tiny_max(sign, -pw->eta_x[(long)k * xs->num_halfspaces + l]);
-    for (k = 0; k < N - 1; ++k)
-        for (l = 0; l < us->num_halfspaces; ++l)
-            if (!row_is_equal(pw->twin_u, us->num_halfspaces, k, l))
-                sign = tiny_max(sign, -pw->eta_u[(long)k * us->num_halfspaces + l]);
     info->primal_residual = primal;
     info->dual_residual = dual;
     info->sign_violation = sign;
@@ -2964,6 +2972,37 @@ static int polish_only_input_box(const tiny_data *data, const tiny_polish_worksp
     for (i = 0; i < rx; ++i) if (is_on(pw->x_rows[i])) return 0;
     for (i = 0; i < ru; ++i) if (is_on(pw->u_rows[i])) return 0;
     return 1;
+}
+
+/* polish.POLISH_SIGN_EVERY, polish.POLISH_WRONG_SIGN: every TINY_POLISH_SIGN_EVERY
+ * refinement steps without meeting the stop test, a held state box component, halfspace
+ * row or cone whose refined multiplier has the wrong sign beyond TINY_POLISH_WRONG_SIGN
+ * times the scale ends the refinement (a wrong guess, which the verification then fails by
+ * that sign) */
+#define TINY_POLISH_SIGN_EVERY 10
+#define TINY_POLISH_WRONG_SIGN TINY_LIT(0.1)
+
+/* Whether a refined multiplier of a held state box component, halfspace row or cone has
+ * the wrong sign beyond TINY_POLISH_WRONG_SIGN times max(1, |q|, |r|, the held rows' and
+ * cones' multipliers) (polish._wrong_sign; input box multipliers are recovered by the
+ * verification, so left out). */
+static int polish_wrong_sign(const tiny_data *data, const tiny_workspace *ws,
+                             const tiny_polish_workspace *pw, const cone_side *cx,
+                             const cone_side *cu)
+{
+    const int N = data->model.N, px = data->x_sets.num_halfspaces,
+              pu = data->u_sets.num_halfspaces;
+    const long lx = (long)N * data->model.n;
+    const tiny_float sign = held_sign_violation(data, pw, cx, cu);
+    tiny_float scale;
+    if (sign == 0) return 0;
+    scale = tiny_max(1, tiny_max(amax(ws->q, lx), amax(ws->r, (long)(N - 1) * data->model.m)));
+    scale = tiny_max(scale, amax(pw->lam_x, lx));
+    scale = tiny_max(scale, tiny_max(amax(pw->eta_x, (long)N * px),
+                                     amax(pw->eta_u, (long)(N - 1) * pu)));
+    if (TINY_HAS_CONES(data->x_cones)) scale = tiny_max(scale, cone_eta_max(cx));
+    if (TINY_HAS_CONES(data->u_cones)) scale = tiny_max(scale, cone_eta_max(cu));
+    return sign > TINY_POLISH_WRONG_SIGN * scale;
 }
 
 /* Iterative refinement (the proximal method of multipliers, penalty sigma, sigma
@@ -3020,6 +3059,8 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
         if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol * scale
             || (one_step && step <= TINY_POLISH_ONE_STEP * st->tol * scale))
             return 1;
+        if ((it + 1) % TINY_POLISH_SIGN_EVERY == 0 && polish_wrong_sign(data, ws, pw, &cx, &cu))
+            return 0;
     }
     return 0;
 }
