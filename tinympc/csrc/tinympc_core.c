@@ -130,28 +130,50 @@ static void mat_vec(tiny_float *restrict out, const tiny_float *restrict M,
 
 /* out += M' v (sub = 0) or out -= M' v (sub = 1), M (rows, cols) row-major, out has
  * cols entries. Axpy form over the contiguous rows (vectorizes), four rows per pass
- * over out. */
+ * over out, and the last one to three rows in one more pass (a pass per row had been
+ * most of this function's instructions at n = 6, m = 3: the rocket of bench --cones). */
 TINY_HOT static void mat_t_vec_acc(tiny_float *restrict out, const tiny_float *restrict M,
                           const tiny_float *restrict v, int rows, int cols, int sub)
 {
+    const tiny_float *r0, *r1, *r2;
+    tiny_float v0, v1, v2;
     int i = 0, j;
     for (; i + 4 <= rows; i += 4) {
-        const tiny_float *r0 = M + (long)i * cols, *r1 = r0 + cols, *r2 = r1 + cols,
-                         *r3 = r2 + cols;
-        const tiny_float v0 = v[i], v1 = v[i + 1], v2 = v[i + 2], v3 = v[i + 3];
-        if (sub) {
-            for (j = 0; j < cols; ++j)
-                out[j] -= (r0[j] * v0 + r1[j] * v1) + (r2[j] * v2 + r3[j] * v3);
-        } else {
-            for (j = 0; j < cols; ++j)
-                out[j] += (r0[j] * v0 + r1[j] * v1) + (r2[j] * v2 + r3[j] * v3);
+        const tiny_float *r3;
+        r0 = M + (long)i * cols;
+        r1 = r0 + cols;
+        r2 = r1 + cols;
+        r3 = r2 + cols;
+        v0 = v[i];
+        v1 = v[i + 1];
+        v2 = v[i + 2];
+        {
+            const tiny_float v3 = v[i + 3];
+            if (sub) {
+                for (j = 0; j < cols; ++j)
+                    out[j] -= (r0[j] * v0 + r1[j] * v1) + (r2[j] * v2 + r3[j] * v3);
+            } else {
+                for (j = 0; j < cols; ++j)
+                    out[j] += (r0[j] * v0 + r1[j] * v1) + (r2[j] * v2 + r3[j] * v3);
+            }
         }
     }
-    for (; i < rows; ++i) {
-        const tiny_float *row = M + (long)i * cols;
-        const tiny_float vi = sub ? -v[i] : v[i];
-        for (j = 0; j < cols; ++j) out[j] += row[j] * vi;
+    if (i == rows) return;
+    r0 = M + (long)i * cols;
+    v0 = sub ? -v[i] : v[i];
+    if (rows - i == 1) {
+        for (j = 0; j < cols; ++j) out[j] += r0[j] * v0;
+        return;
     }
+    r1 = r0 + cols;
+    v1 = sub ? -v[i + 1] : v[i + 1];
+    if (rows - i == 2) {
+        for (j = 0; j < cols; ++j) out[j] += r0[j] * v0 + r1[j] * v1;
+        return;
+    }
+    r2 = r1 + cols;
+    v2 = sub ? -v[i + 2] : v[i + 2];
+    for (j = 0; j < cols; ++j) out[j] += (r0[j] * v0 + r1[j] * v1) + r2[j] * v2;
 }
 
 /* out = M' v (see mat_t_vec_acc) */
