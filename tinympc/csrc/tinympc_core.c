@@ -926,25 +926,28 @@ static void block_residuals(const tiny_float *v, const tiny_side *side, long o, 
                             tiny_float r[5])
 {
     const tiny_copy *c0 = &side->copy[0];
-    tiny_float step = 0;
+    tiny_float step = 0, gap = 0, zmax = 0, ymax = 0;
     int c, i;
     residual_pass(v + o, c0->slack + o, c0->prev + o, c0->dual + o, len, r);
     if (COPIES(*side) == 1) return;
-    for (c = 1; c < COPIES(*side); ++c) {
-        const tiny_float *z = side->copy[c].slack + o, *y = side->copy[c].dual + o;
-        for (i = 0; i < len; ++i) {
-            TINY_MAXTO(r[0], TINY_FABS(v[o + i] - z[i]));
-            TINY_MAXTO(r[3], TINY_FABS(z[i]));
-            TINY_MAXTO(r[4], TINY_FABS(y[i]));
-        }
-    }
+    /* the other copies' entries and the copies' summed step in one pass per entry */
     for (i = 0; i < len; ++i) {
+        const tiny_float vi = v[o + i];
         tiny_float sum = c0->slack[o + i] - c0->prev[o + i];
-        for (c = 1; c < COPIES(*side); ++c)
-            sum += side->copy[c].slack[o + i] - side->copy[c].prev[o + i];
+        for (c = 1; c < COPIES(*side); ++c) {
+            const tiny_copy *cc = &side->copy[c];
+            const tiny_float z = cc->slack[o + i];
+            TINY_MAXTO(gap, TINY_FABS(vi - z));
+            TINY_MAXTO(zmax, TINY_FABS(z));
+            TINY_MAXTO(ymax, TINY_FABS(cc->dual[o + i]));
+            sum += z - cc->prev[o + i];
+        }
         TINY_MAXTO(step, TINY_FABS(sum));
     }
+    r[0] = tiny_max(r[0], gap);
     r[1] = step;
+    r[3] = tiny_max(r[3], zmax);
+    r[4] = tiny_max(r[4], ymax);
 }
 
 static tiny_residual residuals(const tiny_data *data, const tiny_side *sides,
