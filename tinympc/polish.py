@@ -121,8 +121,9 @@ POLISH_EARLY_REFINE = 10
 POLISH_CONE_FREE_EVERY = 4
 # Every POLISH_SIGN_EVERY refinement steps that have not met the stop test, the refined
 # multipliers of the held state box components, halfspace rows and cones (those the
-# verification checks as they are) are looked at: one with the wrong sign beyond POLISH_WRONG_SIGN times
-# their scale (max(1, |q|, |r|, the held rows' and cones' multipliers)) ends the refinement,
+# verification checks as they are) are looked at: one with the wrong sign beyond
+# POLISH_WRONG_SIGN times their scale (max(1, |q|, |r|, the held rows' and cones'
+# multipliers)) ends the refinement,
 # and the verification fails it by that sign (the repair drops the row). On a wrong guess
 # the method of multipliers does not converge, and such a multiplier stays at the wrong sign
 # (about 1.0 of the scale from the 10th step on, on bench --cones's landing); on the right
