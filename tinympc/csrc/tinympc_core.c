@@ -140,6 +140,7 @@ TINY_HOT static void mat_t_vec_acc(tiny_float *restrict out, const tiny_float *r
     int i = 0, j;
     for (; i + 4 <= rows; i += 4) {
         const tiny_float *r3;
+        tiny_float v3;
         r0 = M + (long)i * cols;
         r1 = r0 + cols;
         r2 = r1 + cols;
@@ -147,15 +148,13 @@ TINY_HOT static void mat_t_vec_acc(tiny_float *restrict out, const tiny_float *r
         v0 = v[i];
         v1 = v[i + 1];
         v2 = v[i + 2];
-        {
-            const tiny_float v3 = v[i + 3];
-            if (sub) {
-                for (j = 0; j < cols; ++j)
-                    out[j] -= (r0[j] * v0 + r1[j] * v1) + (r2[j] * v2 + r3[j] * v3);
-            } else {
-                for (j = 0; j < cols; ++j)
-                    out[j] += (r0[j] * v0 + r1[j] * v1) + (r2[j] * v2 + r3[j] * v3);
-            }
+        v3 = v[i + 3];
+        if (sub) {
+            for (j = 0; j < cols; ++j)
+                out[j] -= (r0[j] * v0 + r1[j] * v1) + (r2[j] * v2 + r3[j] * v3);
+        } else {
+            for (j = 0; j < cols; ++j)
+                out[j] += (r0[j] * v0 + r1[j] * v1) + (r2[j] * v2 + r3[j] * v3);
         }
     }
     if (i == rows) return;
@@ -2851,8 +2850,6 @@ static void block_constraint_gradient(const tiny_sets *s, int k, const tiny_floa
     }
 }
 
-/* KKT verification (polish.kkt_residuals and polish.verify) of pw->x, pw->u with the
- * multipliers lam_*, eta_*; writes pw->mu and the residuals into *info. */
 /* The largest wrong sign of the held state box components', halfspace rows' and cones'
  * multipliers (>= 0 at an upper bound, <= 0 at a lower one, free when both; eta >= 0, a
  * twin pair's sign-free): the verification's, without the input box (whose multipliers it
@@ -2879,6 +2876,8 @@ static tiny_float held_sign_violation(const tiny_data *data, const tiny_polish_w
     return sign;
 }
 
+/* KKT verification (polish.kkt_residuals and polish.verify) of pw->x, pw->u with the
+ * multipliers lam_*, eta_*; writes pw->mu and the residuals into *info. */
 static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
                           tiny_polish_workspace *pw, tiny_float tol, tiny_polish_info *info)
 {
