@@ -123,16 +123,15 @@ POLISH_CONE_FREE_EVERY = 4
 # multipliers of the held state box components, halfspace rows and cones (those the
 # verification checks as they are) are looked at: one with the wrong sign beyond
 # POLISH_WRONG_SIGN times their scale (max(1, |q|, |r|, the held rows' and cones'
-# multipliers)) ends the refinement,
-# and the verification fails it by that sign (the repair drops the row). On a wrong guess
-# the method of multipliers does not converge, and such a multiplier stays at the wrong sign
-# (about 1.0 of the scale from the 10th step on, on bench --cones's landing); on the right
-# one the refined multipliers kept the right sign at every 10th step in every refinement of
-# bench --cones and of the benchmark's closed loops that took that long (ratio 0.0, NumPy
-# engine). On the landing (90 cold solves) 6262 of 11114 refinement steps were the rest of
-# wrong guesses' refinements (docs/algorithm.md, "A wrong guess's refinement ends at its
+# multipliers)) ends the refinement, and the verification fails it by that sign (the repair
+# drops the row). On a wrong guess the method of multipliers does not converge, and such a
+# multiplier stays at the wrong sign (about 1.0 of the scale from the first steps on, on
+# bench --cones's landing); on the right one the refined multipliers kept the right sign at
+# every 3rd, 5th and 10th step in every refinement of bench --cones (both settings), the
+# held position's closed loop and four of the benchmark's closed loops that took that long
+# (ratio 0.0, NumPy engine; docs/algorithm.md, "A wrong guess's refinement ends at its
 # sign").
-POLISH_SIGN_EVERY = 10
+POLISH_SIGN_EVERY = 5
 POLISH_WRONG_SIGN = 0.1
 
 

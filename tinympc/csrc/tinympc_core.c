@@ -3003,7 +3003,7 @@ static int polish_only_input_box(const tiny_data *data, const tiny_polish_worksp
  * row or cone whose refined multiplier has the wrong sign beyond TINY_POLISH_WRONG_SIGN
  * times the scale ends the refinement (a wrong guess, which the verification then fails by
  * that sign) */
-#define TINY_POLISH_SIGN_EVERY 10
+#define TINY_POLISH_SIGN_EVERY 5
 #define TINY_POLISH_WRONG_SIGN TINY_LIT(0.1)
 
 /* Whether a refined multiplier of a held state box component, halfspace row or cone has
