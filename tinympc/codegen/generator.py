@@ -76,8 +76,8 @@ def _config_mk(prob, use_float, time_limit):
     defines = (["-DTINY_USE_FLOAT"] if use_float else []) + \
         ([] if prob.x_cones or prob.u_cones else ["-DTINY_NO_CONES"]) + \
         ([] if time_limit else ["-DTINY_NO_TIME_LIMIT"])
-    return ("# Written by tinympc codegen: the core's number type and the kinds of sets it "
-            "needs.\nDEFINES = " + " ".join(defines) + "\n")
+    return ("# Written by tinympc codegen: the core's number type, the kinds of sets it "
+            "needs and whether it is timed.\nDEFINES = " + " ".join(defines) + "\n")
 
 
 def _int_array(name, values):
