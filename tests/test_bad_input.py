@@ -42,6 +42,14 @@ def make(**kw):
     (dict(x_halfspaces=(np.ones((1, 2)), [np.nan])), "x_halfspaces", "NaN"),
     (dict(x_halfspaces=(np.ones((1, 2)), [-5.0]), x_min=-1.0, x_max=1.0), "x_halfspaces",
      "does not meet the box"),
+    # rows that each meet the box but not together: a slab x_1 + x_2 in [0.5, 0.4]
+    (dict(x_halfspaces=(np.array([[-1.0, -1.0], [1.0, 1.0]]), [-0.5, 0.4])), "x_halfspaces",
+     "rows 0, 1 at x_1 have no point in common"),
+    # three rows, no two of them parallel, empty inside the box (x_1 >= 0.5, x_2 >= 0.5,
+    # x_1 + x_2 <= 0.8); each pair has a point
+    (dict(u_halfspaces=(np.array([[-1.0, 0.0], [0.0, -1.0], [1.0, 1.0]]), [-0.5, -0.5, 0.8]),
+          B=np.array([[0.0, 0.0], [0.1, 0.1]]), R=np.eye(2)), "u_halfspaces",
+     "rows 0, 1, 2 at u_1 have no point in common"),
     (dict(u_halfspaces=np.ones(3)), "u_halfspaces", "pair"),
     (dict(x_ref=np.ones((4, 2))), "x_ref", "shape"),
     (dict(u_ref=[np.inf]), "u_ref", "inf"),
@@ -53,6 +61,25 @@ def test_problem_data_errors(kw, argument, text):
     assert info.value.argument == argument
     assert str(info.value).startswith(f"{argument}: ")
     assert text in str(info.value)
+
+
+def test_an_empty_stage_set_is_named_where_it_is():
+    # only stage x_6's rows contradict each other; the other stages' rows are unused
+    h = np.full((10, 2), np.inf)
+    h[5] = [-0.5, 0.4]
+    with pytest.raises(tinympc.DataError, match="^x_halfspaces: rows 0, 1 at x_6 have no point"):
+        make(x_halfspaces=(np.array([[-1.0, -1.0], [1.0, 1.0]]), h))
+    h[5] = [-0.5, 0.6]                      # a slab of width 0.1: solved, and on its edge
+    sol = tinympc.TinyMPC(make(x_halfspaces=(np.array([[-1.0, -1.0], [1.0, 1.0]]), h),
+                               Q=10 * np.eye(2))).solve([2.0, 1.0])
+    assert sol.status == "solved" and sol.polished
+    assert abs(sol.x[5].sum() - 0.6) < 1e-9
+    # and through update(): the solver keeps its problem
+    solver = tinympc.TinyMPC(make(x_halfspaces=(np.array([[-1.0, -1.0], [1.0, 1.0]]), h)))
+    h[5] = [-0.5, 0.4]
+    with pytest.raises(tinympc.DataError, match="at x_6 have no point in common"):
+        solver.update(x_halfspaces=(np.array([[-1.0, -1.0], [1.0, 1.0]]), h))
+    assert solver.solve([2.0, 1.0]).status == "solved"
 
 
 def test_explicit_Qf_allows_R_zero_and_unstabilizable_pairs():

@@ -343,7 +343,12 @@ def test_core_solve_batch_checks_its_buffers(case):
     r = np.ascontiguousarray(np.broadcast_to(setup.solver.workspace.r, (K, N - 1, m)))
     a = call(q=q, r=r, warm=warm.as_tuple())
     assert np.array_equal(a["u"][0], tinympc.TinyMPC(prob).solve(X0[0]).u)
-    assert np.all(warm.state[:, 1] == 1) and np.all(warm.verified[a["ints"][:, 5] == 1, -1] == 1)
+    # a primal infeasible state's next solve starts cold (has_solution 0), as TinyMPC's does
+    infeasible = a["ints"][:, 1] == 4
+    assert infeasible.any() and not infeasible.all()
+    assert np.array_equal(warm.state[:, 1], (~infeasible).astype(np.int32))
+    assert np.all(warm.state[infeasible, 0] == setup.solver._rho_home)
+    assert np.all(warm.verified[a["ints"][:, 5] == 1, -1] == 1)
     short = warm.as_tuple()[:-1] + (np.zeros((K, 3)),)
     with pytest.raises(ValueError, match="^warm verified set: need"):
         call(warm=short)

@@ -238,6 +238,52 @@ def test_infeasible_initial_state():
 
 
 
+def test_halfspace_rows_with_no_common_point_are_infeasible():
+    """a'x_6 >= lo and a'x_6 <= 0.4: each row meets the (absent) box, together they do not
+    for lo = 0.5; a Parameter moves lo across 0.4 and back on the same setup."""
+    d = styles.system()
+    n, N = d["A"].shape[0], 10
+    a = np.ones(n)
+    lo = cp.Parameter()
+    x, u = cp.Variable((n, N)), cp.Variable((d["B"].shape[1], N - 1))
+    cons = [x[:, 0] == d["x0"], x[:, 1:] == d["A"] @ x[:, :-1] + d["B"] @ u,
+            a @ x[:, 5] >= lo, a @ x[:, 5] <= 0.4]
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(x) + cp.sum_squares(u)), cons)
+    for value, status in ((0.3, "optimal"), (0.5, "infeasible"), (0.35, "optimal")):
+        lo.value = value
+        prob.solve(solver="CLARABEL")
+        assert prob.status == status
+        ref = prob.value
+        prob.solve(solver="TINYMPC", **TIGHT)
+        assert prob.status == status, value
+        if status == "optimal":
+            assert prob.value == pytest.approx(ref, rel=1e-7)
+            assert a @ x.value[:, 5] <= 0.4 + 1e-8
+        else:
+            assert prob.value == np.inf
+
+
+def test_a_feasible_resolve_after_an_infeasible_one_starts_cold():
+    """ADMM's duals grow without bound on an infeasible problem: the warm start after one is
+    a cold start, so the next feasible Parameter value takes what it takes cold."""
+    d = styles.system()
+    prob, params = styles.terminal_equality(d)
+    params["x0"].value = d["x0"]
+    prob.solve(solver="TINYMPC", **TIGHT)
+    assert prob.status == "optimal"
+    cold = prob.solver_stats.num_iters
+    sol_cold = {v.name(): v.value.copy() for v in prob.variables()}
+    params["x0"].value = 50.0 * d["x0"]          # x_N = 0 cannot be reached
+    prob.solve(solver="TINYMPC", **TIGHT)
+    assert prob.status == "infeasible"
+    params["x0"].value = d["x0"]
+    prob.solve(solver="TINYMPC", **TIGHT)
+    assert prob.status == "optimal"
+    assert prob.solver_stats.num_iters == cold
+    for v in prob.variables():
+        np.testing.assert_allclose(v.value, sol_cold[v.name()], atol=1e-12)
+
+
 def test_initial_state_leaving_the_box_on_a_resolve_is_infeasible():
     """The cheap re-solve (same matrices, only x0 moved) still sees an x0 outside the
     stage-1 box, and the next feasible x0 is solved again, with the same setup."""

@@ -17,8 +17,11 @@ def _projection_reference(v, lo, hi, G, h):
     Gall, hall = np.vstack(rows), np.concatenate(rhs)
     if Gall.shape[0] == 0:
         return v.copy()
-    return qpsolvers.solve_qp(np.eye(n), -v, Gall, hall, solver="clarabel",
-                              tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    ref = qpsolvers.solve_qp(np.eye(n), -v, Gall, hall, solver="clarabel",
+                             tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    if ref is None:        # Clarabel at its iteration limit (seen at seed=6000, n=6, p=3):
+        ref = qpsolvers.solve_qp(np.eye(n), -v, Gall, hall, solver="daqp")    # an exact one
+    return ref
 
 
 @settings(max_examples=100, deadline=None)
@@ -66,3 +69,65 @@ def test_stage_sets_violation_and_unused_rows():
     z, nu = s.project(1, np.array([3.0, -3.0]))
     np.testing.assert_allclose(z, [2.0, -2.0])
     np.testing.assert_allclose(nu, [0.0, 0.0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10**6), d=st.integers(1, 6), p=st.integers(2, 5),
+       K=st.integers(1, 6))
+def test_a_stage_set_is_refused_exactly_when_it_is_empty(seed, d, p, K):
+    """Random rows through random offsets, checked against an LP: nonempty sets are taken
+    (also by the NumPy projection when the C core is not there), empty ones refused with the
+    stage named."""
+    import sys
+    from scipy.optimize import linprog
+    from tinympc import DataError
+    from tinympc import sets as S
+
+    rng = np.random.default_rng(seed)
+    lo = np.where(rng.random((K, d)) < 0.3, -np.inf, -rng.uniform(0.1, 2.0, (K, d)))
+    hi = np.where(rng.random((K, d)) < 0.3, np.inf, rng.uniform(0.1, 2.0, (K, d)))
+    G = rng.standard_normal((K, p, d))
+    h = rng.standard_normal((K, p)) - 0.3
+    h[rng.random((K, p)) < 0.2] = np.inf
+    empty = []
+    for k in range(K):
+        rows = np.isfinite(h[k])
+        if not rows.any():
+            empty.append(False)
+            continue
+        res = linprog(np.zeros(d), A_ub=G[k][rows], b_ub=h[k][rows],
+                      bounds=np.column_stack([lo[k], hi[k]]), method="highs")
+        empty.append(res.status == 2)
+    for core in (True, False):
+        saved = sys.modules.get("tinympc._core")
+        if not core:
+            sys.modules["tinympc._core"] = None          # import fails: the NumPy projection
+        try:
+            if any(empty):
+                with pytest.raises(DataError) as info:
+                    StageSets("x", K, d, lo, hi, (G, h))
+                # the first empty stage, or a single row missing the box before it
+                first = empty.index(True)
+                msg = str(info.value)
+                assert msg.startswith("x_halfspaces: row")
+                assert f"at x_{first + 1} " in msg or "does not meet the box" in msg
+            else:
+                StageSets("x", K, d, lo, hi, (G, h))
+        finally:
+            if saved is not None:
+                sys.modules["tinympc._core"] = saved
+            else:
+                sys.modules.pop("tinympc._core", None)
+
+
+def test_stage_projections_of_the_core_and_numpy_agree():
+    from tinympc import sets as S
+    rng = np.random.default_rng(5)
+    K, p, d = 8, 3, 4
+    lo, hi = -np.ones((K, d)), np.ones((K, d))
+    G, h = rng.standard_normal((K, p, d)), rng.uniform(0.0, 0.5, (K, p))
+    V = 3 * rng.standard_normal((K, d))
+    Z = S._project_stages(lo, hi, G, h, V)
+    for k in range(K):
+        np.testing.assert_allclose(Z[k], project_box_halfspaces(V[k], lo[k], hi[k], G[k], h[k])[0],
+                                   atol=1e-12)

@@ -365,7 +365,7 @@ class _Setup:
                     getattr(ws, name)[...] = getattr(warm, name)[i]
                 ws.rho_index, ws.has_solution = int(warm.state[i, 0]), bool(warm.state[i, 1])
                 ws.verified_set = warm.verified_set[i]
-                solver._skip_shift = False
+                solver._skip_shift = solver._cold_next = False
             solver.polisher = Polisher(solver.problem)   # no kept factorisation
             if x_ref is not None or u_ref is not None:
                 solver.update(x_ref=None if x_ref is None else x_ref[i],
@@ -376,9 +376,11 @@ class _Setup:
                            sol.rho_switches, sol.polished, 0)
             out.reals[i] = sol.primal_residual, sol.dual_residual
             if warm is not None:
+                if solver._cold_next:        # after a primal infeasible solve
+                    solver.reset()
                 for name in WARM_FIELDS:
                     getattr(warm, name)[i] = getattr(ws, name)
-                warm.state[i] = ws.rho_index, 1
+                warm.state[i] = ws.rho_index, ws.has_solution
                 warm.verified_set[i] = ws.verified_set
 
 

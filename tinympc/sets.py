@@ -160,6 +160,43 @@ def project_box_halfspaces(v, lo, hi, G, h, nu=None):
     return _clip(v - G.T @ nu, lo, hi), nu
 
 
+def _point_tol(h, used, z):
+    """The slack a point ``z`` (stages, d) of a set is allowed on its used rows (the
+    projection's own tolerance is 1e-10, relative)."""
+    scale = np.maximum(np.max(np.where(used, np.abs(h), 0.0), axis=-1, keepdims=True),
+                       np.max(np.abs(z), axis=-1, keepdims=True))
+    return 1e-9 * np.maximum(1.0, scale)
+
+
+def _project_stages(lower, upper, G, h, V):
+    """The projections of ``V[k]`` onto the stages' sets (K, d): the C core's
+    (``tiny_project``) when it is built, else :func:`project_box_halfspaces`; NaN rows where
+    the projection finds a set empty."""
+    Z = np.empty_like(V)
+    try:
+        from ._core import project_stages
+    except ImportError:
+        for k in range(len(V)):
+            try:
+                Z[k] = project_box_halfspaces(V[k], lower[k], upper[k], G[k], h[k])[0]
+            except FloatingPointError:
+                Z[k] = np.nan
+        return Z
+    K, p, d = G.shape
+    project_stages((K, d, p), *map(np.ascontiguousarray, (lower, upper, G, h, V)), Z)
+    return Z
+
+
+def _has_common_point(lo, hi, G, h):
+    """Whether ``{lo <= z <= hi, G z <= h}`` has a point: an LP (SciPy's HiGHS) decides, for
+    a set whose projection found none (rows that cannot hold together)."""
+    from scipy.optimize import linprog
+
+    res = linprog(np.zeros(len(lo)), A_ub=G, b_ub=h, bounds=np.column_stack([lo, hi]),
+                  method="highs")
+    return res.status != 2          # 2: infeasible
+
+
 def box_support(c, lo, hi):
     """Support function of the box ``[lo, hi]`` at ``c`` (may be +inf)."""
     pos = c > 0
@@ -244,17 +281,49 @@ class StageSets:
         return np.ascontiguousarray(G), np.ascontiguousarray(h)
 
     def _check_nonempty(self):
-        """Each halfspace must meet its stage's box (exact check, row by row)."""
-        arg = f"{self.name}_halfspaces"
-        for k in range(self.stages):
-            for i in range(self.G.shape[1]):
-                if not np.isfinite(self.h[k, i]):
-                    continue
-                a = self.G[k, i]
-                lowest = box_support(-a, self.lower[k], self.upper[k])
-                if -lowest > self.h[k, i] + 1e-12 * max(1.0, abs(self.h[k, i])):
-                    raise DataError(arg, f"row {i} at {self.name}_{k + 1} does not meet the box "
-                                         f"{self.name}_min <= {self.name} <= {self.name}_max")
+        """Each stage's set must have a point: each used halfspace row must meet the box
+        (exact, row by row), and the rows of a stage that uses two or more must meet it
+        together (shown by a point of the set, else decided by an exact LP:
+        :func:`_has_common_point`)."""
+        K, p = self.h.shape
+        used = np.isfinite(self.h)
+        if p == 0 or not used.any():
+            return
+        arg, n = f"{self.name}_halfspaces", self.name
+        lo, hi = self.lower[:, None, :], self.upper[:, None, :]
+        with np.errstate(invalid="ignore"):     # 0 * inf in the branch np.where drops
+            lowest = np.sum(np.where(self.G > 0, self.G * lo,
+                                     np.where(self.G < 0, self.G * hi, 0.0)), axis=2)
+        bad = np.argwhere(used & (lowest > self.h + 1e-12 * np.maximum(1.0, np.abs(self.h))))
+        if bad.size:
+            k, i = bad[0]
+            raise DataError(arg, f"row {i} at {n}_{k + 1} does not meet the box "
+                                 f"{n}_min <= {n} <= {n}_max")
+        multi = np.flatnonzero(used.sum(axis=1) >= 2)
+        if not len(multi):
+            return
+        # the box point nearest the origin shows most stages' sets nonempty, all at once
+        z = np.clip(0.0, self.lower[multi], self.upper[multi])
+        with np.errstate(invalid="ignore"):
+            gap = np.where(used[multi], np.einsum("kpd,kd->kp", self.G[multi], z) - self.h[multi],
+                           -np.inf)
+        ks = multi[np.any(gap > _point_tol(self.h[multi], used[multi], z), axis=1)]
+        if not len(ks):
+            return
+        # the others: the projection of that point, exact when the set has a point
+        z = _project_stages(self.lower[ks], self.upper[ks], self.G[ks], self.h[ks],
+                            np.clip(0.0, self.lower[ks], self.upper[ks]))
+        with np.errstate(invalid="ignore"):
+            gap = np.where(used[ks], np.einsum("kpd,kd->kp", self.G[ks], z) - self.h[ks], -np.inf)
+            missed = ~np.all(gap <= _point_tol(self.h[ks], used[ks], z), axis=1)
+        for k in ks[missed]:           # none found (NaN where the projection met no point)
+            rows = used[k]
+            if not _has_common_point(self.lower[k], self.upper[k], self.G[k][rows],
+                                     self.h[k][rows]):
+                rows = ", ".join(map(str, np.flatnonzero(rows)))
+                raise DataError(arg, f"rows {rows} at {n}_{k + 1} have no point in common "
+                                     f"within the box {n}_min <= {n} <= {n}_max (the set of "
+                                     f"{n}_{k + 1} is empty)")
 
     @property
     def num_halfspaces(self):

@@ -82,6 +82,8 @@ class TinyMPC(compat.OfficialAPI):
     >>> sol.status, sol.u[0]                                                # doctest: +SKIP
     """
 
+    _cold_next = False      # the next solve starts cold (after a primal infeasible one)
+
     def __init__(self, problem=None, settings=None, **kwargs):
         self.problem = None
         self._x0 = None
@@ -256,6 +258,7 @@ class TinyMPC(compat.OfficialAPI):
             ws.nu_u[...] = 0.0
         ws.has_solution = True
         self._skip_shift = True
+        self._cold_next = False
 
     def reset(self):
         """Forget the previous solution: the next solve starts cold at the initial rho."""
@@ -263,6 +266,7 @@ class TinyMPC(compat.OfficialAPI):
         self.workspace.reset()
         self.workspace.rho_index = self._rho_home
         self._skip_shift = False
+        self._cold_next = False
 
     def codegen(self, folder, verbose=False, *, use_float=True, x0=None, steps=20,
                 constant_sets=False, force=False, polish=None, keep_factorization=True):
@@ -300,7 +304,9 @@ class TinyMPC(compat.OfficialAPI):
         if x_ref is not None or u_ref is not None:
             self.update(x_ref=x_ref, u_ref=u_ref)
         start = time.perf_counter()
-        if not st.warm_start:
+        if not st.warm_start or self._cold_next:
+            # after a primal infeasible solve too: ADMM's duals grow without bound on an
+            # infeasible problem, and the next (feasible) problem would start from them
             self.reset()
         elif ws.has_solution and st.shift_warm_start and not self._skip_shift:
             self._bound.shift()
@@ -317,6 +323,7 @@ class TinyMPC(compat.OfficialAPI):
             tol = st.abs_pri_tol + st.rel_pri_tol * float(np.max(np.abs(x0)))
             if numpy_engine.x0_violation(prob, x0) > tol:
                 status, x0_feasible = PRIMAL_INFEASIBLE, False
+        self._cold_next = status == PRIMAL_INFEASIBLE
         if polished is not None:
             duals, source = polished.duals, None
         else:

@@ -911,10 +911,15 @@ static void run_batch(CoreObject *self, const tiny_settings *st, const batch_job
         job->reals[2 * i] = info.primal_residual;
         job->reals[2 * i + 1] = info.dual_residual;
         if (job->warm_ints) {
+            const int cold = info.status == TINY_PRIMAL_INFEASIBLE;
+            if (cold) {      /* the next solve starts cold, as TinyMPC.solve's does */
+                tiny_reset(&self->data, &self->ws);
+                self->ws.rho_index = job->home;
+            }
             for (j = 0; j < NUM_WARM; ++j) copy_row(job->warm[j] + i * wlen[j], *wptr[j], wlen[j]);
             if (job->verified) memcpy(job->verified + i * vlen, self->pw.verified, (size_t)vlen);
             job->warm_ints[2 * i] = self->ws.rho_index;
-            job->warm_ints[2 * i + 1] = 1;
+            job->warm_ints[2 * i + 1] = !cold;
         }
     }
 }
@@ -1123,6 +1128,71 @@ fail:
     return result;
 }
 
+/* project_stages((K, d, p), lower, upper, G, h, v, z) -> None: z[k] = the projection
+ * (tiny_project) of v[k] onto stage k of the sets {lower <= z <= upper, G z <= h} (arrays as
+ * in TINY_SETS_ARRAYS), for every stage; a stage whose set the projection finds empty gets
+ * NaN in z[k] (tinympc.sets.StageSets._check_nonempty). */
+static PyObject *project_stages(PyObject *mod, PyObject *args)
+{
+    int K, d, p, k, i, rc = TINY_OK;
+    PyObject *obj[6];
+    Py_buffer b[6];
+    Py_ssize_t count[6];
+    int taken;
+    tiny_sets sets;
+    double *scratch = NULL;
+    PyObject *result = NULL;
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "(iii)OOOOOO", &K, &d, &p, &obj[0], &obj[1], &obj[2], &obj[3],
+                          &obj[4], &obj[5]))
+        return NULL;
+    if (K < 0 || d < 1 || p < 0) {
+        PyErr_SetString(PyExc_ValueError, "project_stages: bad dimensions");
+        return NULL;
+    }
+    count[0] = count[1] = count[4] = count[5] = (Py_ssize_t)K * d;
+    count[2] = (Py_ssize_t)K * p * d;
+    count[3] = (Py_ssize_t)K * p;
+    for (taken = 0; taken < 6; ++taken) {
+        static const char *what[6] = {"lower", "upper", "G", "h", "v", "z"};
+        if (batch_view(obj[taken], &b[taken], count[taken], 'd', taken == 5, what[taken]) != 0)
+            goto fail;
+    }
+    scratch = PyMem_Calloc((size_t)TINY_PROJECT_SCRATCH(d, p) + 1, sizeof(double));
+    if (!scratch) {
+        PyErr_NoMemory();
+        goto fail;
+    }
+    {
+        double *nu = PyMem_Calloc((size_t)p + 1, sizeof(double));
+        double *z = (double *)b[5].buf;
+        const double *v = (const double *)b[4].buf;
+        if (!nu) {
+            PyErr_NoMemory();
+            goto fail;
+        }
+        sets.stages = K;
+        sets.dim = d;
+        sets.num_halfspaces = p;
+        sets.lower = (const double *)b[0].buf;
+        sets.upper = (const double *)b[1].buf;
+        sets.G = (const double *)b[2].buf;
+        sets.h = (const double *)b[3].buf;
+        for (k = 0; k < K; ++k) {
+            rc = tiny_project(&sets, k, v + (long)k * d, z + (long)k * d, nu, scratch);
+            if (rc != TINY_OK)
+                for (i = 0; i < d; ++i) z[(long)k * d + i] = NAN;
+        }
+        PyMem_Free(nu);
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+fail:
+    PyMem_Free(scratch);
+    while (taken-- > 0) PyBuffer_Release(&b[taken]);
+    return result;
+}
+
 /* warm_fields() -> the names of BATCH_WARM_ARRAYS (tinympc.batch.WARM_FIELDS). */
 static PyObject *warm_fields(PyObject *mod, PyObject *noargs)
 {
@@ -1150,6 +1220,9 @@ static PyMethodDef module_methods[] = {
      "workspace_layout(n, m, N, px, pu, x_cones=False, u_cones=False) -> ((name, count), "
      "...): the workspace arrays in "
      "the order Core() takes them (TINY_WORKSPACE_ARRAYS of tinympc_core.h)."},
+    {"project_stages", project_stages, METH_VARARGS,
+     "project_stages((K, d, p), lower, upper, G, h, v, z) -> None: z[k] = the projection of "
+     "v[k] onto stage k's box and halfspaces (tiny_project); NaN where it finds the set empty."},
     {"riccati_caches", riccati_caches, METH_VARARGS,
      "riccati_caches((n, m, N), model, rhos_x, rhos_u, tol, K, C1, Pf, P) -> (k_conv, ...): the "
      "Riccati caches of every rho pair (tiny_riccati_cache of tinympc_core.h) into K, C1, Pf."},

@@ -328,7 +328,9 @@ int tinympc_solve(void)
     if (tinympc_ws.polish != NULL && tinympc_ws.polish->active_len == 0) {
         tiny_polish_bind_masks(tinympc_ws.polish, NX, NU, NK, TINYMPC_PX, TINYMPC_PU);
     }
-    if (!tinympc_warm_start) {
+    if (!tinympc_warm_start || info.status == TINY_PRIMAL_INFEASIBLE) {
+        /* cold after a primal infeasible solve too: ADMM's duals grow without bound on an
+         * infeasible problem, and the next (feasible) one would start from them */
         tinympc_reset();
     } else if (has_solution && tinympc_shift_warm_start) {
         tiny_shift(&tinympc_data, &tinympc_ws);
