@@ -201,6 +201,44 @@ def test_returned_inputs_meet_box_and_cone_at_any_budget(engine, max_iter):
     assert max(prob.u_cones.violation(k, sol.u[k]) for k in range(prob.N - 1)) <= 1e-9
 
 
+@pytest.mark.parametrize("case", ["halfspaces", "thin box"])
+def test_returned_inputs_meet_cones_where_alternating_projections_do_not(case):
+    """A cone with input halfspaces whose intersection is small (|u_0| <= 1.64 u_1 and
+    three rows through small offsets), and a box that meets a wide cone in a thin region:
+    50 alternating projections leave the cone violated by up to 0.68 and 4e-3 at small
+    budgets; the output is then shrunk toward an anchor in both sets. Both engines give the
+    same inputs."""
+    rng = np.random.default_rng(0 if case == "halfspaces" else 9)
+    worst, engines_apart = 0.0, 0.0
+    for trial in range(25):
+        if case == "halfspaces":
+            n, m, N = 3, 2, 11
+            G = np.array([[0.39284, 0.77852], [1.76076, 0.95298], [-0.19015, -0.40045]])
+            h = np.array([0.18366, 0.21263, 0.07352])
+            A, B = np.eye(n) + 0.2 * rng.normal(size=(n, n)), rng.normal(size=(n, m))
+            prob = tinympc.MPCProblem(A, B, np.eye(n), np.eye(m), N, Qf=10 * np.eye(n),
+                                      u_halfspaces=(G, h), u_cones=[([0, 1], 1.63649)])
+            x0 = 2 * rng.normal(size=n)
+        else:
+            n, m, N = int(rng.integers(2, 6)), int(rng.integers(3, 6)), int(rng.integers(3, 15))
+            A, B = np.eye(n) + 0.2 * rng.normal(size=(n, n)), rng.normal(size=(n, m))
+            c = float(rng.uniform(0.1, 3.0))
+            prob = tinympc.MPCProblem(A, B, np.eye(n), 0.1 * np.eye(m), N, Qf=np.eye(n),
+                                      u_min=-rng.uniform(0.1, 1, m), u_max=rng.uniform(0.1, 1, m),
+                                      u_cones=[(list(range(m)), c)])
+            x0 = 3 * rng.normal(size=n)
+        for max_iter in (1, 2, 5, 50):
+            sols = [tinympc.TinyMPC(prob, engine=_engine(e), max_iter=max_iter).solve(x0)
+                    for e in ENGINES]
+            for sol in sols:
+                worst = max(worst, max(max(prob.u_sets.violation(k, sol.u[k]),
+                                           prob.u_cones.violation(k, sol.u[k]))
+                                       for k in range(N - 1)))
+            engines_apart = max(engines_apart, np.abs(sols[0].u - sols[-1].u).max())
+    assert worst <= 1e-9
+    assert engines_apart <= 1e-9
+
+
 @pytest.mark.parametrize("engine", ENGINES)
 def test_cone_and_box_that_do_not_meet_are_certified_infeasible(engine):
     """||u_xy|| <= u_z needs u_z >= 0; the box asks u_z <= -1: no input exists."""

@@ -498,6 +498,17 @@ class ConeSets:
                 z[idx[-1]] = t
         return z, np.zeros(0)
 
+    def anchor(self, k, v):
+        """A point of stage ``k``'s cones made from ``v``: on each cone's axis ray (its
+        other components zeroed, its axis ``max(v_a, 0)``), the free components kept. An
+        output outside the cones is shrunk toward it (``numpy_engine.output_slack``)."""
+        z = np.array(v, dtype=np.float64)
+        for idx, c in zip(self.indices, self.coef[k]):
+            if np.isfinite(c):
+                z[idx[:-1]] = 0.0
+                z[idx[-1]] = max(float(z[idx[-1]]), 0.0)
+        return z
+
     def _gaps(self, k, v):
         for j, (idx, c) in enumerate(zip(self.indices, self.coef[k])):
             if np.isfinite(c):

@@ -306,6 +306,8 @@ void tiny_forward_pass(const tiny_data *data, const tiny_cache *cache, tiny_work
  * the boxes and halfspaces (numpy_engine.OUTPUT_PROJECTIONS, OUTPUT_CONE_TOL). */
 #define TINY_OUTPUT_PROJECTIONS 50
 #define TINY_OUTPUT_CONE_TOL TINY_LIT(1e-12)
+/* Halvings of the segment from the anchor (numpy_engine.OUTPUT_BISECTIONS). */
+#define TINY_OUTPUT_BISECTIONS 60
 
 /* Whether u (stage k) is, to TINY_OUTPUT_CONE_TOL relative, in the sets of the copies
  * 1..count-1 of the inputs' side. */
@@ -319,6 +321,36 @@ static int in_other_copies(const tiny_side *side, int k, const tiny_float *u, in
         if (cc->kind->violation(cc->set, k, u) > TINY_OUTPUT_CONE_TOL * scale) return 0;
     }
     return 1;
+}
+
+/* u (stage k, in copy 0's set, not in the others') moved to the farthest point toward it,
+ * from an anchor in every set, that the other copies' sets hold: bisection on the segment,
+ * which stays in copy 0's set as both ends are (numpy_engine._toward_anchor). The anchor is
+ * the other copies' own when copy 0's set holds it, else its projection onto that set when
+ * the others still hold it; without one u is kept. Scratch: 2 m, then the projection's. */
+static void toward_anchor(const tiny_side *side, int k, tiny_float *u, int m,
+                          tiny_float *scratch)
+{
+    const tiny_copy *c0 = &side->copy[0];
+    tiny_float *a = scratch, *p = a + m, *nu = p + m, *scr = nu + c0->mult;
+    tiny_float lo = 0, hi = 1, scale = 1;
+    int c, i, it;
+    copy_vec(a, u, m);
+    for (c = 1; c < COPIES(*side); ++c)
+        if (side->copy[c].kind->anchor) side->copy[c].kind->anchor(side->copy[c].set, k, a, a);
+    for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(a[i]));
+    if (c0->kind->violation(c0->set, k, a) > TINY_OUTPUT_CONE_TOL * scale) {
+        if (c0->kind->project(c0->set, k, a, p, nu, scr) != TINY_OK
+            || !in_other_copies(side, k, p, m)) return;
+        copy_vec(a, p, m);
+    }
+    for (it = 0; it < TINY_OUTPUT_BISECTIONS; ++it) {
+        const tiny_float t = TINY_LIT(0.5) * (lo + hi);
+        for (i = 0; i < m; ++i) p[i] = a[i] + t * (u[i] - a[i]);
+        if (in_other_copies(side, k, p, m)) lo = t;
+        else hi = t;
+    }
+    for (i = 0; i < m; ++i) u[i] = a[i] + lo * (u[i] - a[i]);
 }
 
 static void output_slack(const tiny_data *data, const tiny_side *sides, tiny_workspace *ws)
@@ -343,6 +375,8 @@ static void output_slack(const tiny_data *data, const tiny_side *sides, tiny_wor
                          && c0->kind->project(c0->set, k, v, uk, nu, scr) == TINY_OK;
                 }
             }
+            if (ok && round == TINY_OUTPUT_PROJECTIONS && !in_other_copies(&sides[1], k, uk, m))
+                toward_anchor(&sides[1], k, uk, m, ws->scratch);
         }
     }
     copy_vec(ws->x, ws->x0, n);
@@ -747,7 +781,7 @@ static tiny_float sets_support(const void *set, int k, const tiny_float *d,
 
 const tiny_kind tiny_box_halfspaces = {
     "StageSets", sets_present, sets_multipliers, sets_project_all, sets_project,
-    sets_violation_of, sets_support,
+    sets_violation_of, sets_support, NULL,
 };
 
 #ifndef TINY_NO_CONES
@@ -784,9 +818,24 @@ static tiny_float cones_support(const void *set, int k, const tiny_float *d,
     return cone_support_bound((const tiny_cones *)set, k, d, tol, scratch);
 }
 
+/* On each cone's axis ray: its other components 0, its axis max(v_a, 0) (ConeSets.anchor). */
+static void cones_anchor(const void *set, int k, const tiny_float *v, tiny_float *a)
+{
+    const tiny_cones *cones = (const tiny_cones *)set;
+    int j, i, q;
+    copy_vec(a, v, cones->dim);
+    for (j = 0; j < cones->num_cones; ++j) {
+        const int *idx = cones->index + cones->offset[j];
+        if (!isfinite(cones->coef[(long)k * cones->num_cones + j])) continue;
+        q = cones->offset[j + 1] - cones->offset[j] - 1;
+        for (i = 0; i < q; ++i) a[idx[i]] = 0;
+        a[idx[q]] = tiny_max(a[idx[q]], 0);
+    }
+}
+
 const tiny_kind tiny_second_order_cones = {
     "ConeSets", cones_present, cones_multipliers, cones_project_all, cones_project,
-    cones_violation, cones_support,
+    cones_violation, cones_support, cones_anchor,
 };
 #endif
 

@@ -80,7 +80,7 @@ typedef unsigned char tiny_mask;
  * px, pu halfspace rows per state / input stage (the largest of a projection's and the
  * certificate's: 4 n + 2 m, the copies' steps and the multipliers' step). */
 #define TINY_SCRATCH_SIZE(n, m, px, pu) \
-    ((4 + TINY_SIDE_COPIES) * ((n) + (m)) + (px) * (px) + (pu) * (pu) \
+    ((4 + TINY_SIDE_COPIES) * ((n) + (m)) + 2 * (m) + (px) * (px) + (pu) * (pu) \
      + 4 * ((px) + (pu)) + 8)
 
 /* The dynamics and cost: x_{k+1} = A_k x_k + B_k u_k + f_k, stage cost
@@ -260,6 +260,9 @@ typedef struct {
     tiny_float (*support_bound)(const void *set, int k, const tiny_float *d,
                                 const tiny_float *nu_step, tiny_float tol,
                                 tiny_float *scratch);
+    /* a = a point of stage k's set made from v (a may alias v), toward which the output is
+     * shrunk when it is outside the set (ConeSets.anchor); NULL for copy 0's kind */
+    void (*anchor)(const void *set, int k, const tiny_float *v, tiny_float *a);
 } tiny_kind;
 
 /* The kinds: boxes with halfspaces (tiny_sets, StageSets) and second-order cones

@@ -99,8 +99,9 @@ def output_slack(prob, ws):
 
     With input cones, ``w`` is in the boxes and halfspaces but only the cones' copy ``wc``
     is in the cones: alternating projections from ``w`` (cones, then boxes and halfspaces,
-    at most :data:`OUTPUT_PROJECTIONS` rounds) make the output meet the cones too, up to
-    the cone violation that remains; the boxes and halfspaces hold exactly.
+    at most :data:`OUTPUT_PROJECTIONS` rounds) make the output meet the cones too; where
+    they have not, the output is the farthest point toward it from an anchor in both sets
+    (:func:`_toward_anchor`). The boxes and halfspaces hold exactly.
     """
     u = ws.w.copy()
     if len(ws.wc):
@@ -112,15 +113,45 @@ def output_slack(prob, ws):
 #: Rounds of alternating projections that put the output inside both the cones and the boxes.
 OUTPUT_PROJECTIONS = 50
 OUTPUT_CONE_TOL = 1e-12
+#: Halvings of the segment from the anchor (:func:`_toward_anchor`).
+OUTPUT_BISECTIONS = 60
+
+
+def _within(violation, v):
+    return violation <= OUTPUT_CONE_TOL * max(1.0, float(np.max(np.abs(v))))
 
 
 def _intersect_cones(sets, cones, u):
     for k in range(len(u)):
         for _ in range(OUTPUT_PROJECTIONS):
-            scale = max(1.0, float(np.max(np.abs(u[k]))))
-            if cones.violation(k, u[k]) <= OUTPUT_CONE_TOL * scale:
+            if _within(cones.violation(k, u[k]), u[k]):
                 break
             u[k] = sets.project(k, cones.project(k, u[k])[0])[0]
+        else:
+            if not _within(cones.violation(k, u[k]), u[k]):
+                u[k] = _toward_anchor(sets, cones, k, u[k])
+
+
+def _toward_anchor(sets, cones, k, u):
+    """``u`` (in stage ``k``'s boxes and halfspaces, not its cones) moved to the farthest
+    point toward it, from an anchor in both, that the cones hold (a bisection; the segment
+    stays in the boxes and halfspaces, as both ends are). The anchor is the cones' own
+    (:meth:`~tinympc.sets.ConeSets.anchor`) when the boxes and halfspaces hold it, else its
+    projection onto them when the cones still hold that; without one, ``u`` is kept (its
+    cone violation is what the alternating projections left)."""
+    a = cones.anchor(k, u)
+    if not _within(sets.violation(k, a), a):
+        a = sets.project(k, a)[0]
+        if not _within(cones.violation(k, a), a):
+            return u
+    lo, hi = 0.0, 1.0
+    for _ in range(OUTPUT_BISECTIONS):
+        t = 0.5 * (lo + hi)
+        if _within(cones.violation(k, a + t * (u - a)), a + t * (u - a)):
+            lo = t
+        else:
+            hi = t
+    return a + lo * (u - a)
 
 
 def update_duals(prob, ws):
