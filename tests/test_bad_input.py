@@ -20,6 +20,8 @@ def make(**kw):
 @pytest.mark.parametrize("kw,argument,text", [
     (dict(A=np.ones((2, 3))), "A", "square"),
     (dict(A=[[1.0, np.nan], [0, 1]]), "A", "NaN"),
+    (dict(A=A + 0.5j * np.eye(2)), "A", "must be real, got complex values"),
+    (dict(u_max=[0.5 + 1j]), "u_max", "must be real"),
     (dict(B=np.ones((3, 1))), "B", "shape"),
     (dict(B=None), "B", "is required"),
     (dict(Q=np.eye(3)), "Q", "shape"),
@@ -93,6 +95,7 @@ def test_explicit_Qf_allows_R_zero_and_unstabilizable_pairs():
     ([1.0], "shape"),
     ([1.0, np.nan], "NaN"),
     ("ab", "cannot be converted"),
+    ([1.0 + 3j, 0.0], "must be real"),
 ])
 def test_x0_errors(x0, text):
     solver = tinympc.TinyMPC(make())

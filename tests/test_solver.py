@@ -395,3 +395,38 @@ def test_a_stage2_row_no_input_reaches_is_primal_infeasible_with_its_reason(row)
     # one row short of reachable: feasible, solved as before
     ok = x0 - np.array([0.0, 0.35])
     assert tinympc.TinyMPC(prob).solve(ok).status == "solved"
+
+
+def test_a_pickled_or_copied_solver_goes_on_as_the_original(engine):
+    """pickle, copy.deepcopy and copy.copy make independent solvers with the original's
+    problem, caches and warm start: the next solves are the original's, bit for bit, and
+    an update of one leaves the other alone. Solutions pickle with their objective and
+    duals (the official dict too)."""
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(4)
+    prob = random_problem(rng, 6, 3, 12, halfspaces=1)
+    X0 = [feasible_x0(rng, prob, 2.0) for _ in range(4)]
+    solver = tinympc.TinyMPC(prob, engine=engine)
+    solver.solve(X0[0])
+    copies = [pickle.loads(pickle.dumps(solver)), copy.deepcopy(solver), copy.copy(solver)]
+    for x0 in X0[1:]:
+        ref = solver.solve(x0)
+        for other in copies:
+            sol = other.solve(x0)
+            assert sol.status == ref.status and sol.iterations == ref.iterations
+            assert np.array_equal(sol.u, ref.u) and np.array_equal(sol.x, ref.x)
+    copies[2].update(u_max=0.01 * np.ones(3))
+    assert np.all(solver.problem.u_sets.upper > 0.01)
+    assert copies[2].solve(X0[0]).u.max() <= 0.01 + 1e-12
+    back = pickle.loads(pickle.dumps(ref))
+    assert back.objective == ref.objective and back.status == ref.status
+    for name in ("dynamics_dual", "u_box_dual", "x_halfspace_dual"):
+        assert np.array_equal(getattr(back, name), getattr(ref, name))
+    official = tinympc.TinyMPC()
+    official.setup(prob.A, prob.B, prob.Q, prob.R, prob.N, u_min=-1.0, u_max=1.0)
+    official.set_x0(X0[1])
+    result = official.solve()
+    again = pickle.loads(pickle.dumps(result))
+    assert np.array_equal(again["controls"], result["controls"]) and again.status == result.status

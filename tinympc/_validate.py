@@ -5,16 +5,26 @@ import numpy as np
 from .errors import DataError
 
 
+def _float_array(name, value, error):
+    """``value`` as a float64 array; complex values are refused (NumPy would drop their
+    imaginary parts with only a warning)."""
+    try:
+        if np.iscomplexobj(value):
+            raise error(name, "must be real, got complex values")
+        return np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, error):
+            raise
+        raise error(name, f"cannot be converted to a float array ({exc})") from None
+
+
 def as_matrix(name, value, shape, error=DataError):
     """Return ``value`` as a finite float64 array of exactly ``shape``."""
     if value is None:
         raise error(name, "is required (got None)")
     if hasattr(value, "toarray") and hasattr(value, "nnz"):
         value = value.toarray()   # scipy.sparse: the core works on dense stage blocks
-    try:
-        arr = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise error(name, f"cannot be converted to a float array ({exc})") from None
+    arr = _float_array(name, value, error)
     if arr.shape != tuple(shape):
         raise error(name, f"has shape {arr.shape}, expected {tuple(shape)}")
     if not np.all(np.isfinite(arr)):
@@ -30,10 +40,7 @@ def as_stagewise(name, value, stages, dim, default, allow_inf, error=DataError):
     """
     if value is None:
         return np.full((stages, dim), default, dtype=np.float64)
-    try:
-        arr = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise error(name, f"cannot be converted to a float array ({exc})") from None
+    arr = _float_array(name, value, error)
     if arr.ndim == 0:
         arr = np.full((stages, dim), float(arr))
     elif arr.shape == (dim,):

@@ -318,22 +318,14 @@ class MPCProblem:
         return self.objective_function()(x, u)
 
     def objective_function(self):
-        """The stated cost as a function of ``(x, u)``, bound to the current data.
+        """The stated cost as a function of ``(x, u)``, bound to the current data
+        (a :class:`StatedCost`: it pickles with a Solution).
 
         References and linear terms are replaced (never mutated) by
         :meth:`set_references`, so the function keeps evaluating the cost of the
         problem as it was when it was made.
         """
-        Q, R, Qf, xr, ur, q, r = self.Q, self.R, self.Qf, self.x_ref, self.u_ref, self.q, self.r
-
-        def cost(x, u):
-            dx = x - xr
-            du = u - ur
-            val = 0.5 * (_quadratic_sum(Q, dx[:-1]) + dx[-1] @ Qf @ dx[-1]
-                         + _quadratic_sum(R, du))
-            return float(val + np.sum(q * x) + np.sum(r * u))
-
-        return cost
+        return StatedCost(self.Q, self.R, self.Qf, self.x_ref, self.u_ref, self.q, self.r)
 
     def copy(self, frozen=False):
         """An independent copy; ``frozen``: its arrays read-only (a solver's own copy, changed
@@ -382,6 +374,23 @@ class MPCProblem:
                 f"x halfspaces={self.x_sets.num_halfspaces}, "
                 f"u halfspaces={self.u_sets.num_halfspaces}, x cones={self.x_cones.num_cones}, "
                 f"u cones={self.u_cones.num_cones})")
+
+
+class StatedCost:
+    """The stated cost ``sum_k 1/2 dx'Q dx + 1/2 du'R du + q'x + r'u + 1/2 dx_N'Qf dx_N``
+    (``dx = x - x_ref``, ``du = u - u_ref``) of ``(x, u)``, for the data it was made with."""
+
+    __slots__ = ("Q", "R", "Qf", "x_ref", "u_ref", "q", "r")
+
+    def __init__(self, Q, R, Qf, x_ref, u_ref, q, r):
+        self.Q, self.R, self.Qf, self.x_ref, self.u_ref, self.q, self.r = Q, R, Qf, x_ref, u_ref, q, r
+
+    def __call__(self, x, u):
+        dx = x - self.x_ref
+        du = u - self.u_ref
+        val = 0.5 * (_quadratic_sum(self.Q, dx[:-1]) + dx[-1] @ self.Qf @ dx[-1]
+                     + _quadratic_sum(self.R, du))
+        return float(val + np.sum(self.q * x) + np.sum(self.r * u))
 
 
 _ATOMIC = (type(None), bool, int, float, complex, str, bytes)

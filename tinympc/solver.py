@@ -6,6 +6,7 @@ and an engine that runs ADMM on it. It also offers the official ``tinympc`` Pyth
 API (``TinyMPC()``, ``setup``, ``set_x0``, ..., ``solve()``), see :mod:`tinympc.compat`.
 """
 
+import copy
 import time
 import warnings
 
@@ -91,6 +92,25 @@ class TinyMPC(compat.OfficialAPI):
             self._setup(problem, settings, **kwargs)
         elif settings is not None or kwargs:
             raise DataError("problem", "settings were given without a problem")
+
+    def __getstate__(self):
+        """Pickled (and deep-copied) without the engine's binding, which unpickling makes
+        anew: the copy has the problem, settings, caches and warm start of this solver."""
+        state = dict(self.__dict__)
+        state.pop("_bound", None)
+        state.pop("_engine", None)
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        if self.problem is not None:
+            self._engine = _load_engine(self.settings.engine)
+            self._bind()
+
+    def __copy__(self):
+        """An independent solver, as :func:`copy.deepcopy` makes (a shallow copy would share
+        the problem, the workspace and the engine's state with this one)."""
+        return copy.deepcopy(self)
 
     # ------------------------------------------------------------------ setup
     def _setup(self, problem, settings=None, **kwargs):
