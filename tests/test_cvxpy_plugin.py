@@ -284,6 +284,26 @@ def test_a_feasible_resolve_after_an_infeasible_one_starts_cold():
         np.testing.assert_allclose(v.value, sol_cold[v.name()], atol=1e-12)
 
 
+@pytest.mark.parametrize("terminal", ["all", "velocities", "one"])
+def test_decoupled_subsystems_with_a_fixed_terminal_state(terminal):
+    """Two double integrators (block-diagonal A and B) with x_N (or part of it) fixed: both
+    ends of the horizon are fixed variables, one cluster of them per subsystem."""
+    dt, n, m, N = 0.1, 4, 2, 15
+    A = np.array([[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+    B = np.array([[0.5 * dt ** 2, 0], [0, 0.5 * dt ** 2], [dt, 0], [0, dt]])
+    x, u = cp.Variable((n, N)), cp.Variable((m, N - 1))
+    end = {"all": x[:, -1] == 0, "velocities": x[2:, -1] == 0, "one": x[0, -1] == 0}[terminal]
+    cons = [x[:, 0] == [2.0, 1.0, -1.0, 0.5], x[:, 1:] == A @ x[:, :-1] + B @ u,
+            cp.abs(u) <= 5, end]
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(x) + cp.sum_squares(u)), cons)
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    ref = _snapshot(prob)
+    prob.solve(solver="TINYMPC", **TIGHT)
+    assert prob.status == "optimal"
+    assert prob.solver_stats.extra_stats["structure"].n == n
+    _assert_agree(prob, ref, tol=1e-6)
+
+
 def test_initial_state_leaving_the_box_on_a_resolve_is_infeasible():
     """The cheap re-solve (same matrices, only x0 moved) still sees an x0 outside the
     stage-1 box, and the next feasible x0 is solved again, with the same setup."""

@@ -165,9 +165,27 @@ def _seed_groups(an):
         yield [("forward", fixed_multi)]
         cl = sorted(_clusters(an.E, an.Ec, fixed_multi), key=lambda g: (-len(g), g[0]))
         yield [("forward", g) for g in cl[:6]]
+        yield _cluster_unions(cl)
     yield [("backward", leaves)] if len(leaves) and len(leaves) != len(free_leaves) else []
     yield _leaf_class_seeds(an, free_leaves) if len(free_leaves) > 1 else []
     yield _input_seeds(an, free_leaves) if len(free_leaves) else []
+
+
+_MAX_UNION_CLUSTERS = 8
+
+
+def _cluster_unions(clusters):
+    """Seeds for decoupled subsystems (block-diagonal A and B: two double integrators) whose
+    both ends are fixed (``x_N == 0``): each end's fixed variables form one cluster per
+    subsystem, so no cluster is a whole x_1. The unions of the clusters before each cut of
+    the QP's variable order, then of those after it (a modeling tool numbers x_1 first; any
+    reading found is exact)."""
+    if not 2 < len(clusters) <= _MAX_UNION_CLUSTERS:
+        return []
+    order = sorted(clusters, key=lambda g: g[0])
+    cuts = range(1, len(order))
+    return ([("forward", np.sort(np.concatenate(order[:c]))) for c in cuts]
+            + [("forward", np.sort(np.concatenate(order[c:]))) for c in cuts])
 
 
 def _attempts(an):
