@@ -73,6 +73,9 @@ def test_official_orientation_errors():
     prob = tinympc.TinyMPC()
     with pytest.raises(tinympc.DataError, match="^x_min: .*official tinympc orientation"):
         prob.setup(A, B, Q, R, N, x_min=np.zeros((N, 4)))
+    with pytest.raises(tinympc.DataError,
+                       match=r"^u_max: has shape \(3,\), expected \(1,\) or \(1, \d+\) \(official"):
+        prob.setup(A, B, Q, R, N, u_max=np.ones(3))
     with pytest.raises(tinympc.DataError, match="^problem: the solver has no problem yet"):
         prob.set_x0(np.zeros(4))
 

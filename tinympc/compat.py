@@ -78,6 +78,9 @@ def _official_stagewise(name, value, dim, stages):
             raise DataError(name, f"has shape {arr.shape}, expected ({dim},) or ({dim}, {stages}) "
                                   "(official tinympc orientation)")
         return arr.T
+    if arr.ndim == 1 and arr.shape != (dim,):
+        raise DataError(name, f"has shape {arr.shape}, expected ({dim},) or ({dim}, {stages}) "
+                              "(official tinympc orientation)")
     return arr
 
 
