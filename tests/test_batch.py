@@ -147,6 +147,8 @@ def test_progress_bar_with_tqdm_and_error_without_any(case, capsys, monkeypatch)
     (dict(x_ref=np.zeros((3, 8, 4))), tinympc.DataError,
      r"^x_ref: must have shape \(2, 8, 4\) or \(2, 4\)"),
     (dict(u_ref=np.full((2, 2), np.inf)), tinympc.DataError, r"^u_ref: contains NaN or inf"),
+    (dict(X0=np.array([[1 + 5j, 0, 0, 0]])), tinympc.DataError, r"^X0: must be real"),
+    (dict(x_ref=np.full((2, 4), 1j)), tinympc.DataError, r"^x_ref: must be real"),
     (dict(workers=0), tinympc.SettingsError, r"^workers: must be a positive integer"),
     (dict(chunk_size=2.5), tinympc.SettingsError, r"^chunk_size: must be a positive integer"),
     (dict(client=object(), workers=2), tinympc.SettingsError, r"^workers: with client="),

@@ -61,11 +61,23 @@ def generated(request, tmp_path_factory):
     """One generated project per problem, shared by the tests of the module."""
     prob, params, x, u, cons = mpc_problem(request.param)
     folder = str(tmp_path_factory.mktemp("gen") / f"mpc_gen_{int(request.param)}")
+    prob.solve(solver="CLARABEL")                   # a solution that generation must keep
+
+    def state():
+        return (prob.status, prob.value, u.value.copy(), cons[1].dual_value.copy())
+    before = state()
     generate_code(prob, folder, solver_opts=TIGHT)
+    after = state()
     solve = _import_solve(folder)
     prob.register_solve("TINYMPC_GEN", solve)
     return dict(prob=prob, params=params, x=x, u=u, cons=cons, folder=folder,
-                scale=request.param, solve=solve)
+                scale=request.param, solve=solve, kept=(before, after))
+
+
+def test_generation_keeps_the_problems_solution(generated):
+    (status, value, u, dual), (status2, value2, u2, dual2) = generated["kept"]
+    assert status == status2 == "optimal" and value2 == value
+    assert np.array_equal(u2, u) and np.array_equal(dual2, dual)
 
 
 def _values(g, x0, ref_amp, umax, h, seed):

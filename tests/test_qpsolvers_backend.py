@@ -143,7 +143,28 @@ def test_initial_state_outside_its_bounds_is_infeasible(x0_mode):
         sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc")
     assert not sol.found
     assert sol.extras["status"] == "primal_infeasible"
+    assert sol.x is None and sol.obj is None and sol.z_box is None
     assert qpsolvers.solve_qp(**qp, solver="tinympc") is None
+
+
+def test_an_infeasible_qp_has_no_solution_whatever_proves_it():
+    """ADMM's certificate (a terminal box the input box cannot reach, x_1 free of bounds):
+    no x and no objective either, as when the data prove it (qpsolvers' convention); TinyMPC's
+    own output stays in the extras."""
+    A, B = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]])
+    N = 8
+    lo, hi = np.full((N, 2), -np.inf), np.full((N, 2), np.inf)
+    lo[-1], hi[-1] = -0.01, 0.01
+    prob = tinympc.MPCProblem(A, B, np.eye(2), np.eye(1), N, x_min=lo, x_max=hi,
+                              u_min=-0.1, u_max=0.1)
+    qp = tinympc.to_qp(prob, np.array([10.0, 0.0]))
+    with pytest.warns(UserWarning, match="primal_infeasible"):
+        sol = qpsolvers.solve_problem(qpsolvers.Problem(qp.P, qp.q, None, None, qp.A, qp.b,
+                                                        qp.lb, qp.ub), solver="tinympc")
+    assert not sol.found and sol.extras["status"] == "primal_infeasible"
+    assert sol.extras["tinympc_solution"].iterations > 0          # ADMM's certificate
+    assert sol.x is None and sol.obj is None and sol.y is None
+    assert np.all(np.abs(sol.extras["tinympc_solution"].u) <= 0.1)
 
 
 def _run_python(code):

@@ -5,7 +5,7 @@ import numpy as np
 from .errors import DataError
 
 
-def _float_array(name, value, error):
+def float_array(name, value, error=DataError):
     """``value`` as a float64 array; complex values are refused (NumPy would drop their
     imaginary parts with only a warning)."""
     try:
@@ -24,7 +24,7 @@ def as_matrix(name, value, shape, error=DataError):
         raise error(name, "is required (got None)")
     if hasattr(value, "toarray") and hasattr(value, "nnz"):
         value = value.toarray()   # scipy.sparse: the core works on dense stage blocks
-    arr = _float_array(name, value, error)
+    arr = float_array(name, value, error)
     if arr.shape != tuple(shape):
         raise error(name, f"has shape {arr.shape}, expected {tuple(shape)}")
     if not np.all(np.isfinite(arr)):
@@ -40,7 +40,7 @@ def as_stagewise(name, value, stages, dim, default, allow_inf, error=DataError):
     """
     if value is None:
         return np.full((stages, dim), default, dtype=np.float64)
-    arr = _float_array(name, value, error)
+    arr = float_array(name, value, error)
     if arr.ndim == 0:
         arr = np.full((stages, dim), float(arr))
     elif arr.shape == (dim,):

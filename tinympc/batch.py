@@ -25,6 +25,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 
 import numpy as np
 
+from ._validate import float_array
 from .errors import DataError, SettingsError
 from .polish import Polisher
 from .problem import MPCProblem
@@ -145,10 +146,7 @@ def _with_references(problem, x_ref, u_ref, i):
 
 
 def _states(name, X0, n):
-    try:
-        X = np.array(X0, dtype=np.float64, order="C")
-    except (TypeError, ValueError) as exc:
-        raise DataError(name, f"cannot be converted to a float array ({exc})") from None
+    X = np.ascontiguousarray(float_array(name, X0))
     if X.ndim != 2 or X.shape[1] != n:
         raise DataError(name, f"must have shape (K, {n}) (one initial state per row), "
                               f"got {X.shape}")
@@ -162,10 +160,7 @@ def _references(name, ref, K, stages, dim):
     """Per-state references: (K, stages, dim), or (K, dim) for one value at every stage."""
     if ref is None:
         return None
-    try:
-        arr = np.array(ref, dtype=np.float64, order="C")
-    except (TypeError, ValueError) as exc:
-        raise DataError(name, f"cannot be converted to a float array ({exc})") from None
+    arr = np.ascontiguousarray(float_array(name, ref))
     if arr.shape not in ((K, stages, dim), (K, dim)):
         raise DataError(name, f"must have shape ({K}, {stages}, {dim}) or ({K}, {dim}) "
                               f"(one reference per state of X0), got {arr.shape}")

@@ -248,6 +248,7 @@ def inversion_maps(prob, chain, inverse_data, nv, ny):
     raw = {"status": s.OPTIMAL, "x": np.arange(1.0, nv + 1), "y": np.arange(1.0, ny + 1),
            "objective": 0.0, "solve_time": 0.0, "setup_time": 0.0, "num_iters": 0,
            "extra": {}}
+    kept = _solution_state(prob)         # the problem's own solution, put back below
     prob.unpack_results(raw, chain, inverse_data)
     try:
         primal = {}
@@ -259,8 +260,27 @@ def inversion_maps(prob, chain, inverse_data, nv, ny):
             duals.append(None if value is None else
                          _selection(value, ny, f"the duals of constraint {con}"))
     finally:
-        prob._clear_solution()
+        _restore_solution_state(prob, kept)
     return primal, duals
+
+
+def _solution_state(prob):
+    """What ``prob.unpack_results`` overwrites: the values of the Variables and of the
+    constraints' duals, the status, value, solution and statistics."""
+    return ([v.value for v in prob.variables()],
+            [[dv.value for dv in c.dual_variables] for c in prob.constraints],
+            (prob._status, prob._value, prob._solution, getattr(prob, "_solver_stats", None)))
+
+
+def _restore_solution_state(prob, kept):
+    values, duals, (status, value, solution, stats) = kept
+    for v, val in zip(prob.variables(), values):
+        v.save_value(val)
+    for c, vals in zip(prob.constraints, duals):
+        for dv, val in zip(c.dual_variables, vals):
+            dv.save_value(val)
+    prob._status, prob._value, prob._solution = status, value, solution
+    prob._solver_stats = stats
 
 
 # ------------------------------------------------------------ generate_code

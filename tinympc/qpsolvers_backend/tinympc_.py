@@ -62,7 +62,8 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
     -------
     qpsolvers.Solution
         ``x``, ``y``, ``z``, ``z_box`` in qpsolvers' sign conventions, ``obj`` the QP's own
-        objective, ``found`` when TinyMPC reached its tolerances; ``extras`` holds
+        objective, ``found`` when TinyMPC reached its tolerances (all ``None`` when the QP is
+        primal infeasible, as qpsolvers has it for no solution); ``extras`` holds
         ``status``, ``iterations``, ``primal_residual`` and ``dual_residual`` (TinyMPC's
         ADMM residuals), ``rho``, ``detection_time`` and ``structure``.
 
@@ -115,7 +116,9 @@ def tinympc_solve_problem(problem, initvals: Optional[np.ndarray] = None, verbos
         warnings.warn(f"TinyMPC exited with status '{result.status}'")
     cls = _solution_class()
     solution = cls.__new__(cls)           # Solution(problem)'s fields, set directly
-    if result.x is None:
+    if result.x is None or result.status == "primal_infeasible":
+        # no solution (qpsolvers' convention, whatever proved it: the data or ADMM's
+        # certificate); TinyMPC's own output stays in extras["tinympc_solution"]
         solution.__dict__.update(problem=problem, extras=extras, found=result.found, x=None,
                                  obj=None, y=None, z=None, z_box=None)
     else:                                 # obj, y, z, z_box: computed on first access
