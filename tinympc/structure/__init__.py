@@ -225,8 +225,12 @@ class MPCStructure:
             try:
                 return Structure(red.reduced), red.reduced, red
             except DetectionFailure as exc:
-                left_over = best_red is None and exc.rule == best.rule == "unassigned-variable"
-                if exc.depth > best.depth or left_over:
+                # the QP as given left variables over: a reading without them that gets as
+                # far fails for a reason of the problem's own (a coupling row, say), not for
+                # the auxiliaries the reduction eliminated
+                prefer = (best_red is None and best.rule == "unassigned-variable"
+                          and exc.depth >= best.depth)
+                if exc.depth > best.depth or prefer:
                     best, best_red = exc, red
         if best_red is not None and best.rule == "unassigned-variable":
             best.template = ("variables {variables} belong to no stage (they appear in no "
