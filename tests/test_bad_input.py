@@ -199,3 +199,26 @@ def test_rho_zero_and_negative_get_the_same_rule():
         assert info.value.argument == "rho"
         messages.append(str(info.value).replace(repr(value), "V"))
     assert messages[0] == messages[1] == "rho: must be finite and positive, got V"
+
+
+@pytest.mark.parametrize("scaling", ["none", "cost"])
+@pytest.mark.parametrize("bad", [dict(u_max=-5.0), dict(x_ref=np.ones(5)),
+                                 dict(u_halfspaces=(np.ones((2, 1)), [-1.0, -1.0]))])
+def test_a_refused_update_changes_nothing(scaling, bad):
+    """update(A=..., <a bad argument>) raises and leaves the model, sets, references and
+    caches as they were: the next solve is the one before the call, bit for bit."""
+    prob = make(u_min=-0.4, u_max=0.4, x_min=-5.0, x_max=5.0)
+    solver = tinympc.TinyMPC(prob, scaling=scaling)
+    fresh = tinympc.TinyMPC(prob, scaling=scaling)
+    x0 = np.array([1.0, 0.5])
+    solver.solve(x0), fresh.solve(x0)
+    with pytest.raises(tinympc.DataError):
+        solver.update(A=1.1 * A, Q=2 * Q, **bad)
+    assert np.array_equal(solver.problem.A, A) and np.array_equal(solver.problem.Q, Q)
+    a, b = solver.solve(x0), fresh.solve(x0)
+    assert a.status == b.status and np.array_equal(a.u, b.u) and np.array_equal(a.x, b.x)
+    # and the update as meant, afterwards, takes
+    solver.update(A=1.1 * A)
+    assert np.array_equal(solver.problem.A, 1.1 * A)
+    sol = solver.solve(x0)
+    np.testing.assert_allclose(sol.x[1:], sol.x[:-1] @ (1.1 * A).T + sol.u @ B.T, atol=1e-12)

@@ -147,10 +147,12 @@ class TinyMPC(compat.OfficialAPI):
         self._bind()
         self.setup_time = time.perf_counter() - start
 
-    def _caches(self):
-        """The Riccati caches of the ladder, with the penalties of ``rho_scaling``."""
-        sx, su = penalty_scales(self._p, self.settings.rho_scaling)
-        return build_caches(self._p, [r * sx for r in self.settings.rho_values],
+    def _caches(self, problem=None):
+        """The Riccati caches of the ladder for ``problem`` (the solver's own by default),
+        with the penalties of ``rho_scaling``."""
+        p = self._p if problem is None else problem
+        sx, su = penalty_scales(p, self.settings.rho_scaling)
+        return build_caches(p, [r * sx for r in self.settings.rho_values],
                             input_rho_ratio=su / sx)
 
     def _bind(self):
@@ -198,37 +200,50 @@ class TinyMPC(compat.OfficialAPI):
         constraints = (x_min, x_max, u_min, u_max, x_halfspaces, u_halfspaces, x_cones, u_cones)
         sets = any(v is not None for v in constraints)
         refs = any(v is not None for v in (x_ref, u_ref, q, r))
-        p, sc = self._p, self._scaling
+        sc = self._scaling
         if sc is not None:   # before anything changes
             sc.check_cones(self.problem, x_cones, u_cones)
-        copies = p.penalty_copies
+        # Everything is validated (and the caches built) on shallow copies first, so that a
+        # refused update changes nothing: the problems' set_* methods replace attributes,
+        # never write into arrays.
+        stated = copy.copy(self.problem)
         if model:
-            weights = Q is not None or R is not None or self.problem.Qf_is_lqr
-            self.problem.set_model(A=A, B=B, f=f, Q=Q, R=R)
-            if sc is not None:   # the stated model (validated, Qf re-derived) in scaled units
-                stated = self.problem
+            stated.set_model(A=A, B=B, f=f, Q=Q, R=R)
+        if sets:
+            stated.set_constraints(*constraints)
+        if refs:
+            stated.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r)
+        p = stated if sc is None else copy.copy(self._p)
+        if sc is not None:   # the stated data (validated, Qf re-derived) in scaled units
+            if model:
                 p.set_model(**sc.model(A=stated.A, B=stated.B, f=stated.f, Q=stated.Q,
                                        R=stated.R))
-            self.polisher.model_changed(weights)
-        if sets:
-            self.problem.set_constraints(*constraints)
-            if sc is not None:   # the stated sets (validated) in scaled units
-                p.set_constraints(**sc.stated_sets(self.problem, constraints))
-            self.workspace.resize_halfspaces(p)
-        if model or p.penalty_copies != copies:
-            start = time.perf_counter()
-            self.caches = self._caches()
-            self.update_time = time.perf_counter() - start
-        if model or sets:
-            self._bind()   # the new model and caches, the new sets (and multiplier arrays)
-        if refs:
-            self.problem.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r)
-            if sc is not None:   # the stated references (validated) in scaled units
-                stated = self.problem
+            if sets:
+                p.set_constraints(**sc.stated_sets(stated, constraints))
+            if refs:
                 p.set_references(**sc.references(
                     x_ref=None if x_ref is None else stated.x_ref,
                     u_ref=None if u_ref is None else stated.u_ref,
                     q=None if q is None else stated.q, r=None if r is None else stated.r))
+        caches = None
+        if model or p.penalty_copies != self._p.penalty_copies:
+            start = time.perf_counter()
+            caches = self._caches(p)
+            self.update_time = time.perf_counter() - start
+        # nothing was refused: the solver's problems take the new data
+        self.problem.__dict__.update(stated.__dict__)
+        if sc is not None:
+            self._p.__dict__.update(p.__dict__)
+        p = self._p
+        if model:
+            self.polisher.model_changed(Q is not None or R is not None
+                                        or self.problem.Qf_is_lqr)
+        if sets:
+            self.workspace.resize_halfspaces(p)
+        if caches is not None:
+            self.caches = caches
+        if model or sets:
+            self._bind()   # the new model and caches, the new sets (and multiplier arrays)
         if refs or (model and (Q is not None or self.problem.Qf_is_lqr)):
             self._refresh_linear_terms()   # q_eff = q - Q x_ref also follows Q (and Qf)
 
