@@ -387,6 +387,28 @@ def test_time_limit_is_generated(tmp_path):
     assert status == "time_limit_reached" and 1 <= iters < 100000
 
 
+def test_a_project_generated_again_loads_its_new_build(tmp_path):
+    """The dynamic loader keeps a library by its path: load() maps a copy, so the second
+    project generated into the same folder (another bound, then float32) is the one run."""
+    _need("host")
+    import importlib
+    codegen = importlib.import_module("tinympc").codegen    # the attribute, imported on use
+    folder = str(tmp_path / "again")
+    x0 = np.array([0.5, -1.0, 0.5, 0.3])
+    answers = []
+    for u_max, use_float in ((1.0, False), (0.2, False), (0.2, True)):
+        prob = _rich_problem()
+        prob.set_constraints(u_min=-u_max, u_max=u_max)
+        solver = tinympc.TinyMPC(prob, eps_abs=1e-6, eps_rel=1e-6)
+        gen = codegen.load(solver.codegen(folder, use_float=use_float, force=True))
+        status, _, u0 = gen.solve(x0)
+        assert gen.use_float == use_float
+        np.testing.assert_allclose(u0, solver.solve(x0).u[0], atol=1e-4 if use_float else 1e-9)
+        assert np.all(np.abs(u0) <= u_max + 1e-6)
+        answers.append(u0)
+    assert not np.allclose(answers[0], answers[1])
+
+
 def test_load_generated_solver_from_python(tmp_path):
     _need("host")
     from tinympc.codegen import load

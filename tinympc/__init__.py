@@ -32,11 +32,12 @@ del _name, _register
 
 
 def __getattr__(name):
-    """``tinympc.structure`` (structure detection: QP -> MPCProblem), imported on first use:
-    it needs scipy.sparse, about half of the time of ``import tinympc``."""
-    if name == "structure":
+    """``tinympc.structure`` (structure detection: QP -> MPCProblem; it needs scipy.sparse,
+    about half of the time of ``import tinympc``) and ``tinympc.codegen`` (code generation),
+    imported on first use."""
+    if name in ("structure", "codegen"):
         import importlib
-        return importlib.import_module(".structure", __name__)
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -62,7 +62,7 @@ class GeneratedSolver:
         if proc.returncode != 0:
             raise mcu.BuildError(f"{' '.join(args)} failed:\n{proc.stdout}\n{proc.stderr}")
         self.library = os.path.join(folder, build_dir, "host", "libtinympc.so")
-        lib = self._lib = ctypes.CDLL(os.path.abspath(self.library))
+        lib = self._lib = _load_copy(self.library)
         ptr = ctypes.POINTER(self._ctype)
         for name in ("tinympc_set_x0",):
             getattr(lib, name).argtypes = [ptr]
@@ -200,6 +200,21 @@ class GeneratedSolver:
     @property
     def rho(self):
         return float(self._lib.tinympc_rho())
+
+
+def _load_copy(library):
+    """``ctypes.CDLL`` of a private copy of ``library``: the dynamic loader keeps a library
+    by its path, so a project generated again into the same folder and loaded in the same
+    process would otherwise run the first build (its old data, even its old precision)."""
+    import shutil
+    import tempfile
+    fd, copy = tempfile.mkstemp(suffix=".so", prefix="tinympc_")
+    os.close(fd)
+    try:
+        shutil.copyfile(library, copy)
+        return ctypes.CDLL(copy)
+    finally:
+        os.unlink(copy)          # the loaded mapping stays
 
 
 def load(folder, build_dir="build"):
