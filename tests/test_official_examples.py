@@ -289,6 +289,10 @@ _MODULE_CHECKS = textwrap.dedent("""
                        ("u_ref", lambda: tinympcgen.set_u_ref(np.zeros((2, 19)))),
                        ("bounds", lambda: tinympcgen.set_bound_constraints(
                            None, None, np.array([0.5]), np.array([-0.5]))),
+                       # valid state bounds with refused input bounds: none applied (the
+                       # solve below is the one without state bounds)
+                       ("partial", lambda: tinympcgen.set_bound_constraints(
+                           np.full(4, 0.39), None, np.array([0.5]), np.array([-0.5]))),
                        ("nan", lambda: tinympcgen.set_x0(np.array([np.nan, 0, 0, 0]))),
                        ("rows", lambda: tinympcgen.set_linear_constraints(
                            np.zeros((2, 4)), np.zeros(2), None, None)),
@@ -334,6 +338,7 @@ def test_generated_module_float32_checks_its_input_and_runs_the_generated_c(tmp_
     assert err["x_ref"] == "ValueError: x_ref: has shape (4, 7), expected (4,) or (4, 20)"
     assert err["u_ref"] == "ValueError: u_ref: has shape (2, 19), expected (1,) or (1, 19)"
     assert err["bounds"].startswith("ValueError: u_min: refused by the generated solver")
+    assert err["partial"].startswith("ValueError: u_min: refused by the generated solver")
     assert err["nan"] == "ValueError: x0: refused by the generated solver (must be finite)"
     assert err["rows"].startswith("ValueError: Alin_x: expected (1, 4) and (1,)")
     assert err["raw"] == "ValueError: x0: expected 4 contiguous float32 numbers"

@@ -87,22 +87,32 @@ def _need(name):
     return getattr(_c, "_c_" + name)
 
 
-def _pair(setter, lo_name, lo, hi_name, hi, dim, stages):
+_BOUNDS_REFUSED = "NaN, +-inf on the wrong side, or a lower bound above its upper bound"
+
+
+def _pair(lo_name, lo, hi_name, hi, dim, stages):
+    """The buffers of a pair of bounds and their stagewise flag, checked as the generated
+    setter checks them (so that a refused call applies none of its bounds)."""
     lo_buf, lo_sw = _stagewise(lo_name, lo, dim, stages, -np.inf)
     hi_buf, hi_sw = _stagewise(hi_name, hi, dim, stages, np.inf)
     if lo_sw != hi_sw:       # one per stage, the other for all stages: tile the latter
         lo_buf, hi_buf = (np.ascontiguousarray(np.broadcast_to(b, (stages, dim)))
                           for b in (lo_buf, hi_buf))
         lo_sw = True
-    _check(lo_name, setter(lo_buf, hi_buf, lo_sw), "NaN, +-inf on the wrong side, or "
-           "a lower bound above its upper bound")
+    if (np.isnan(lo_buf).any() or np.isnan(hi_buf).any() or (lo_buf == np.inf).any()
+            or (hi_buf == -np.inf).any() or (lo_buf > hi_buf).any()):
+        raise ValueError(f"{lo_name}: refused by the generated solver ({_BOUNDS_REFUSED})")
+    return lo_buf, hi_buf, lo_sw
 
 
 def set_bound_constraints(x_min=None, x_max=None, u_min=None, u_max=None):
     """Bounds as in the official ``TinyMPC.set_bound_constraints``: (dim,) or (dim, stages),
-    ``None`` unbounded; all four are replaced."""
-    _pair(_need("set_x_bounds"), "x_min", x_min, "x_max", x_max, nx, N)
-    _pair(_need("set_u_bounds"), "u_min", u_min, "u_max", u_max, nu, N - 1)
+    ``None`` unbounded; all four are replaced (none of them when one is refused)."""
+    set_x, set_u = _need("set_x_bounds"), _need("set_u_bounds")
+    x = _pair("x_min", x_min, "x_max", x_max, nx, N)
+    u = _pair("u_min", u_min, "u_max", u_max, nu, N - 1)
+    _check("x_min", set_x(*x), _BOUNDS_REFUSED)
+    _check("u_min", set_u(*u), _BOUNDS_REFUSED)
 
 
 def set_linear_constraints(Alin_x=None, blin_x=None, Alin_u=None, blin_u=None):
