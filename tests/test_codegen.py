@@ -617,3 +617,18 @@ def test_polish_needs_the_compiled_core(tmp_path, monkeypatch):
     folder = solver.codegen(str(tmp_path / "d"), use_float=False)
     with open(os.path.join(folder, "tinympc_data.c")) as fh:
         assert ".polish = NULL" in fh.read()
+
+
+def test_generating_again_removes_a_previous_generations_parameter_map(tmp_path):
+    """tinympc_params.c of a CVXPY generate_code project would be compiled into a native
+    project generated into the same folder (the Makefile takes every tinympc_*.c)."""
+    solver = tinympc.TinyMPC(_rich_problem())
+    folder = solver.codegen(str(tmp_path / "p"), use_float=False)
+    for name in ("tinympc_params.c", "tinympc_params.h"):
+        with open(os.path.join(folder, name), "w") as fh:
+            fh.write("/* a previous generation's parameter map */\n")
+    solver.codegen(folder, use_float=False)
+    assert not any(os.path.exists(os.path.join(folder, name))
+                   for name in ("tinympc_params.c", "tinympc_params.h"))
+    with pytest.raises(tinympc.DataError, match="^folder: must be a folder's path, got ''"):
+        solver.codegen("")

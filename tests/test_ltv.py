@@ -542,3 +542,15 @@ def test_ltv_codegen_setter_of_a_host_linearization(tmp_path, polish):
     check("C", new)
     _, _, u_clarabel, _, _ = clarabel_reference(ref.problem, x0, tol=1e-12)
     assert rel_err(new.u, u_clarabel) < 1e-5
+
+
+def test_codegen_refuses_a_time_varying_problem_with_the_lqr_terminal_weight(tmp_path):
+    """update(A=...) recomputes Qf=None's cost-to-go on the host; the generated
+    tinympc_set_linearization keeps the generated Qf: refused, with the way out named."""
+    rng = np.random.default_rng(3)
+    prob = ltv_problem(rng, 3, 2, 6, Qf="lqr")
+    assert prob.Qf_is_lqr
+    with pytest.raises(tinympc.DataError, match=r"^Qf: a time-varying problem made with Qf=None"):
+        tinympc.TinyMPC(prob).codegen(str(tmp_path / "g"))
+    explicit = tinympc.MPCProblem(prob.A, prob.B, prob.Q, prob.R, prob.N, Qf=prob.Qf, f=prob.f)
+    assert os.path.isdir(tinympc.TinyMPC(explicit).codegen(str(tmp_path / "g2")))

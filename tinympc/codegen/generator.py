@@ -111,6 +111,8 @@ def _prepare_folder(folder, force):
     if not isinstance(folder, (str, os.PathLike)):
         raise DataError("folder", f"must be a path, got {type(folder).__name__}")
     folder = os.fspath(folder)
+    if not folder:
+        raise DataError("folder", "must be a folder's path, got ''")
     if os.path.exists(folder) and not os.path.isdir(folder):
         raise DataError("folder", f"{folder!r} exists and is not a folder")
     if os.path.isdir(folder) and os.listdir(folder) and not force \
@@ -136,6 +138,12 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
         raise SettingsError("scaling", f"generated code for {what} runs the problem as "
                                        f"stated: set scaling='none', got "
                                        f"{solver.settings.scaling!r}")
+    if solver.problem.time_varying and solver.problem.Qf_is_lqr:
+        raise DataError("Qf", "a time-varying problem made with Qf=None (the LQR cost-to-go of "
+                              "its last stage, which update(A=..., B=...) recomputes) cannot be "
+                              "generated: tinympc_set_linearization keeps the generated Qf, so "
+                              "a new linearization would pair another Qf's caches with it; give "
+                              "the problem its Qf explicitly (e.g. Qf=problem.Qf)")
     if param_map is not None and constant_sets:
         raise DataError("constant_sets", "a parameter map writes the sets: generate it with "
                                          "constant_sets=False")
@@ -184,6 +192,10 @@ def generate(solver, folder, use_float=True, x0=None, steps=20, constant_sets=Fa
              "config.mk": _config_mk(solver._p, use_float, _flags(solver)["time_limit"]),
              **_params_files(solver, w, param_map),
              MARKER: "written by tinympc.codegen; safe to overwrite\n"}
+    for name in _OPTIONAL_FILES - set(files):      # a previous generation's, not this one's
+        path = os.path.join(folder, name)
+        if os.path.exists(path):
+            os.remove(path)
     for name, text in files.items():
         with open(os.path.join(folder, name), "w", encoding="utf-8") as fh:
             fh.write(text)
@@ -480,6 +492,11 @@ def _c_name(name):
     """A C identifier of a parameter's name."""
     out = "".join(c if c.isalnum() or c == "_" else "_" for c in str(name))
     return out if out and not out[0].isdigit() else "_" + out
+
+
+#: Files only some generations write (the Makefile and setup.py compile every
+#: tinympc_*.c of the folder): removed when the folder is generated again without them.
+_OPTIONAL_FILES = frozenset({"tinympc_params.h", "tinympc_params.c"})
 
 
 def _params_files(solver, w, amap):
