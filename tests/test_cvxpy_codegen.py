@@ -440,3 +440,34 @@ def test_parameter_map_on_the_emulated_cortex_m4(tmp_path):
     prob.solve(solver="TINYMPC")
     assert np.max(np.abs(u_mcu - u.value)) <= 1e-3                 # and the double solve
     assert np.all(np.abs(u_mcu) <= params["umax"].value * (1 + 1e-6))
+
+
+def test_a_parameter_bound_on_every_state_including_x1(tmp_path):
+    """x <= xmax 1' over the whole state matrix (x_1 included, checked against x0): the map
+    is read where the bounds are consistent; the generated solve equals the standard path,
+    also where x0 leaves the stage-1 box (infeasible)."""
+    nn, mm, NN = 2, 1, 6
+    Ad, Bd = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]])
+    x0 = cp.Parameter(nn, name="x0", value=np.array([0.5, 0.0]))
+    xmax = cp.Parameter((nn, 1), name="xmax", value=np.ones((nn, 1)))
+    x, u = cp.Variable((nn, NN), name="x"), cp.Variable((mm, NN - 1), name="u")
+    ones = np.ones((1, NN))
+    cons = [x[:, 0] == x0, x[:, 1:] == Ad @ x[:, :-1] + Bd @ u, cp.abs(u) <= 1,
+            x <= xmax @ ones, -xmax @ ones <= x]
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(x) + cp.sum_squares(u)), cons)
+    folder = str(tmp_path / "x1bound")
+    generate_code(prob, folder, solver_opts=TIGHT)
+    prob.register_solve("TINYMPC_GEN", _import_solve(folder))
+    for x0v, xm in (([0.5, 0.0], [1.0, 1.0]), ([0.9, -0.3], [1.0, 0.4]),
+                    ([1.5, 0.0], [1.0, 1.0]), ([-0.2, 0.1], [0.3, 0.5])):
+        x0.value, xmax.value = np.array(x0v), np.array(xm)[:, None]
+        prob.solve(solver="TINYMPC", **TIGHT)
+        status, value, xs = prob.status, prob.value, None if x.value is None else x.value.copy()
+        prob.solve(method="TINYMPC_GEN")
+        assert prob.status == status, (x0v, xm)
+        if status == "optimal":
+            assert prob.value == pytest.approx(value, rel=1e-9, abs=1e-9)
+            np.testing.assert_allclose(x.value, xs, atol=1e-8)
+            assert np.all(np.abs(x.value) <= np.array(xm)[:, None] + 1e-8)
+        else:
+            assert status == "infeasible"

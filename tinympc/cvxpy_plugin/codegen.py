@@ -435,7 +435,8 @@ def _parameter_maps(structure, qpv, pvec, p0):
 
     blocks = layout(structure.N, structure.n, structure.m, structure.p_x, structure.p_u)
     amap = linearize(lambda p: flatten(*structure.stage_vectors(**qpv(p))), p0,
-                     pvec.name_of, blocks)
+                     pvec.name_of, blocks,
+                     consistent=lambda p: structure.vectors_consistent(**qpv(p)))
     amap.parameters = tuple(pvec.entries)
     if amap.live("f"):
         raise NotMPCStructuredError(

@@ -425,6 +425,12 @@ class MPCStructure:
         self.set_vectors(q, h, b, lb, ub)
         return self._s.mpc_data(self._qp, always=True)
 
+    def vectors_consistent(self, q=None, h=None, b=None, lb=None, ub=None):
+        """Whether the vectors given have consistent bounds (a feasible box per stage); as
+        :meth:`stage_vectors`, it leaves them as the structure's current vectors."""
+        self.set_vectors(q, h, b, lb, ub)
+        return self._s.mpc_data(self._qp)[0] is not None
+
     def _new_x0_only(self, q, h, b, lb, ub):
         """Take the new vectors when they only move x0 (True), else change nothing (False)."""
         s, qp = self._s, self._qp

@@ -89,7 +89,7 @@ def _slopes(base, probe):
     return d
 
 
-def linearize(evaluate, p0, name_of, blocks, seed=0, checks=3):
+def linearize(evaluate, p0, name_of, blocks, seed=0, checks=3, consistent=None):
     """The affine map ``p -> evaluate(p)`` (an MPC data vector) around ``p0``.
 
     Parameters
@@ -106,6 +106,10 @@ def linearize(evaluate, p0, name_of, blocks, seed=0, checks=3):
     checks : int
         Random points (``p0 + (1 + |p0|) * N(0, 1)``) at which the map must reproduce the
         detector.
+    consistent : callable, optional
+        ``p -> `` whether the data at ``p`` are consistent (bounds that can hold): a checking
+        point where they are not is skipped (the problem is infeasible there, and the stage-1
+        box of crossed bounds on x_1 is kept valid by a clip, not by the map).
 
     Raises
     ------
@@ -134,6 +138,8 @@ def linearize(evaluate, p0, name_of, blocks, seed=0, checks=3):
     rng = np.random.default_rng(seed)
     for _ in range(checks):
         p = p0 + (1.0 + np.abs(p0)) * rng.standard_normal(p0.size)
+        if consistent is not None and not consistent(p):
+            continue
         try:
             want = evaluate(p)
         except (DataError, NotMPCStructuredError):

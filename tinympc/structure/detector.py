@@ -869,8 +869,12 @@ class Structure:
                 if len(k):
                     vals = self._source_values(qp, src, qp.ub if side is x_max else qp.lb)[k]
                     pick.at(side[0], comp, vals)
+            crossed_x1 = bool(np.any(x_min[0] > x_max[0]))
             x_min[0] = np.minimum(x_min[0], x_max[0])
-        return (x_min, x_max, lo[self.u_index], hi[self.u_index]), bool(np.any(lo > hi))
+        else:
+            crossed_x1 = False
+        return ((x_min, x_max, lo[self.u_index], hi[self.u_index]),
+                crossed_x1 or bool(np.any(lo > hi)))
 
     def _stage_terms(self, qp, x0):
         """Per-stage linear terms ``(q, r)`` and halfspace right-hand sides ``(hx, hu)``, with
