@@ -198,10 +198,11 @@ def _has_common_point(lo, hi, G, h):
 
 
 def box_support(c, lo, hi):
-    """Support function of the box ``[lo, hi]`` at ``c`` (may be +inf)."""
-    pos = c > 0
-    neg = c < 0
-    return float(np.sum(c[pos] * hi[pos]) + np.sum(c[neg] * lo[neg]))
+    """Support function of the box ``[lo, hi]`` at ``c`` (may be +inf): a float, or over the
+    last axis of stacked ``c`` (broadcast against ``lo``, ``hi``) an array."""
+    with np.errstate(invalid="ignore"):     # 0 * inf in the branch np.where drops
+        out = np.sum(np.where(c > 0, c * hi, np.where(c < 0, c * lo, 0.0)), axis=-1)
+    return float(out) if np.ndim(out) == 0 else out
 
 
 class StageSets:
@@ -290,10 +291,7 @@ class StageSets:
         if p == 0 or not used.any():
             return
         arg, n = f"{self.name}_halfspaces", self.name
-        lo, hi = self.lower[:, None, :], self.upper[:, None, :]
-        with np.errstate(invalid="ignore"):     # 0 * inf in the branch np.where drops
-            lowest = np.sum(np.where(self.G > 0, self.G * lo,
-                                     np.where(self.G < 0, self.G * hi, 0.0)), axis=2)
+        lowest = -box_support(-self.G, self.lower[:, None, :], self.upper[:, None, :])
         bad = np.argwhere(used & (lowest > self.h + 1e-12 * np.maximum(1.0, np.abs(self.h))))
         if bad.size:
             k, i = bad[0]
@@ -302,21 +300,20 @@ class StageSets:
         multi = np.flatnonzero(used.sum(axis=1) >= 2)
         if not len(multi):
             return
+        def missing(ks, z):      # the stages ks whose point z (one a stage) misses a row
+            with np.errstate(invalid="ignore"):
+                gap = np.where(used[ks], np.einsum("kpd,kd->kp", self.G[ks], z) - self.h[ks],
+                               -np.inf)
+                return ks[~np.all(gap <= _point_tol(self.h[ks], used[ks], z), axis=1)]
+
         # the box point nearest the origin shows most stages' sets nonempty, all at once
-        z = np.clip(0.0, self.lower[multi], self.upper[multi])
-        with np.errstate(invalid="ignore"):
-            gap = np.where(used[multi], np.einsum("kpd,kd->kp", self.G[multi], z) - self.h[multi],
-                           -np.inf)
-        ks = multi[np.any(gap > _point_tol(self.h[multi], used[multi], z), axis=1)]
+        ks = missing(multi, np.clip(0.0, self.lower[multi], self.upper[multi]))
         if not len(ks):
             return
         # the others: the projection of that point, exact when the set has a point
         z = _project_stages(self.lower[ks], self.upper[ks], self.G[ks], self.h[ks],
                             np.clip(0.0, self.lower[ks], self.upper[ks]))
-        with np.errstate(invalid="ignore"):
-            gap = np.where(used[ks], np.einsum("kpd,kd->kp", self.G[ks], z) - self.h[ks], -np.inf)
-            missed = ~np.all(gap <= _point_tol(self.h[ks], used[ks], z), axis=1)
-        for k in ks[missed]:           # none found (NaN where the projection met no point)
+        for k in missing(ks, z):      # none found (NaN where the projection met no point)
             rows = used[k]
             if not _has_common_point(self.lower[k], self.upper[k], self.G[k][rows],
                                      self.h[k][rows]):

@@ -147,7 +147,8 @@ def _toward_anchor(sets, cones, k, u):
     lo, hi = 0.0, 1.0
     for _ in range(OUTPUT_BISECTIONS):
         t = 0.5 * (lo + hi)
-        if _within(cones.violation(k, a + t * (u - a)), a + t * (u - a)):
+        point = a + t * (u - a)
+        if _within(cones.violation(k, point), point):
             lo = t
         else:
             hi = t
