@@ -1134,13 +1134,12 @@ fail:
  * NaN in z[k] (tinympc.sets.StageSets._check_nonempty). */
 static PyObject *project_stages(PyObject *mod, PyObject *args)
 {
-    int K, d, p, k, i, rc = TINY_OK;
+    int K, d, p, k, i, taken;
     PyObject *obj[6];
     Py_buffer b[6];
     Py_ssize_t count[6];
-    int taken;
     tiny_sets sets;
-    double *scratch = NULL;
+    double *scratch = NULL, *nu, *z;
     PyObject *result = NULL;
     (void)mod;
     if (!PyArg_ParseTuple(args, "(iii)OOOOOO", &K, &d, &p, &obj[0], &obj[1], &obj[2], &obj[3],
@@ -1158,33 +1157,25 @@ static PyObject *project_stages(PyObject *mod, PyObject *args)
         if (batch_view(obj[taken], &b[taken], count[taken], 'd', taken == 5, what[taken]) != 0)
             goto fail;
     }
-    scratch = PyMem_Calloc((size_t)TINY_PROJECT_SCRATCH(d, p) + 1, sizeof(double));
+    /* the projection's scratch, then its multipliers */
+    scratch = PyMem_Calloc((size_t)TINY_PROJECT_SCRATCH(d, p) + (size_t)p + 1, sizeof(double));
     if (!scratch) {
         PyErr_NoMemory();
         goto fail;
     }
-    {
-        double *nu = PyMem_Calloc((size_t)p + 1, sizeof(double));
-        double *z = (double *)b[5].buf;
-        const double *v = (const double *)b[4].buf;
-        if (!nu) {
-            PyErr_NoMemory();
-            goto fail;
-        }
-        sets.stages = K;
-        sets.dim = d;
-        sets.num_halfspaces = p;
-        sets.lower = (const double *)b[0].buf;
-        sets.upper = (const double *)b[1].buf;
-        sets.G = (const double *)b[2].buf;
-        sets.h = (const double *)b[3].buf;
-        for (k = 0; k < K; ++k) {
-            rc = tiny_project(&sets, k, v + (long)k * d, z + (long)k * d, nu, scratch);
-            if (rc != TINY_OK)
-                for (i = 0; i < d; ++i) z[(long)k * d + i] = NAN;
-        }
-        PyMem_Free(nu);
-    }
+    nu = scratch + TINY_PROJECT_SCRATCH(d, p);
+    z = (double *)b[5].buf;
+    sets.stages = K;
+    sets.dim = d;
+    sets.num_halfspaces = p;
+    sets.lower = (const double *)b[0].buf;
+    sets.upper = (const double *)b[1].buf;
+    sets.G = (const double *)b[2].buf;
+    sets.h = (const double *)b[3].buf;
+    for (k = 0; k < K; ++k)
+        if (tiny_project(&sets, k, (const double *)b[4].buf + (long)k * d, z + (long)k * d, nu,
+                         scratch) != TINY_OK)
+            for (i = 0; i < d; ++i) z[(long)k * d + i] = NAN;
     Py_INCREF(Py_None);
     result = Py_None;
 fail:
