@@ -642,6 +642,29 @@ def test_a_variable_in_no_stage_is_named_as_cvxpy_names_it():
     assert len(cause.variables) == 2
 
 
+@pytest.mark.parametrize("layout", ["cols_vectorized", "rows_layout"])
+def test_an_input_rate_cost_is_cost_coupling_naming_the_inputs(layout):
+    """An input-rate penalty (``sum_squares(diff(u))``) couples u_k with u_k+1: the rule is
+    cost-coupling, with CVXPY's names of the two inputs, as through qpsolvers (P given
+    directly). Before: the last t = u_N-1 - u_N-2 of CVXPY's auxiliaries was left (its u_N-1
+    is only in the terminal dynamics rows) and the message was irregular-stages ("16
+    dynamics rows, expected 10") for a system of 4 states."""
+    prob, _ = styles.STYLES[layout](styles.system())
+    u = [v for v in prob.variables() if v.name() == "u"][0]
+    axis = 1 if layout == "cols_vectorized" else 0
+    rated = cp.Problem(prob.objective + cp.Minimize(10 * cp.sum_squares(cp.diff(u, axis=axis))),
+                       prob.constraints)
+    with pytest.raises(SolverError) as info:
+        rated.solve(solver="TINYMPC")
+    cause = info.value.__cause__
+    assert isinstance(cause, tinympc.NotMPCStructuredError) and cause.rule == "cost-coupling"
+    first, second = ("u[0, 0], u[0, 1]" if axis == 1 else "u[0, 0], u[1, 0]"), "(u_1 with u_2)"
+    assert f"P couples two stages: variables {first} {second}" in str(info.value)
+    # the problem without the rate term is solved as before
+    prob.solve(solver="TINYMPC")
+    assert prob.status == "optimal"
+
+
 @pytest.mark.parametrize("cost", ["sum_squares_Mx", "sum_squares_x_minus_r", "quad_form"])
 def test_no_dynamics_is_the_same_rule_as_through_qpsolvers(cost):
     qpsolvers = pytest.importorskip("qpsolvers")

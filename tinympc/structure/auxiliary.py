@@ -92,7 +92,28 @@ def _defined(qp, allowed):
     # entries of each row outside the clean rows' variables (the candidate itself is one)
     unclean_in_row = np.bincount(entry_row, weights=~in_clean[E.indices], minlength=me)
     ok = (cands_in_row[rows] == 1) & ((rnnz[rows] == 2) | (unclean_in_row[rows] == 1))
+    # A row of three or more entries like an accepted one (the same key) defines its one
+    # candidate too: the last t = u_N-1 - u_N-2 of CVXPY's input-rate cost, whose u_N-1 is
+    # only in the terminal dynamics rows (unclean, as x_N's rows are, which are unlike them)
+    pending = np.flatnonzero((cands_in_row[rows] == 1) & ~ok & (rnnz[rows] >= 3))
+    if len(pending) and np.any(ok & (rnnz[rows] >= 3)):
+        keys = _row_keys(E, rows, vals)
+        accepted = {keys[i] for i in np.flatnonzero(ok)}
+        ok[[i for i in pending.tolist() if keys[i] in accepted]] = True
     return cand[ok].tolist(), rows[ok].tolist(), vals[ok].tolist()
+
+
+def _row_keys(E, rows, vals):
+    """A key per row of ``rows`` (each a candidate's defining row, ``vals`` the candidate's
+    coefficient): its number of entries and their magnitudes relative to the candidate's,
+    sorted and rounded. Rows of one time-invariant pattern (the inputs' copies in a
+    dynamics row, ``x_k - r``, ``y_k = C x_k``) share a key."""
+    rnnz = np.diff(E.indptr)[rows]
+    _, values, owner = gather(E, rows)
+    d = np.abs(values / vals[owner])
+    d = np.round(d[np.lexsort((d, owner))], 9).tolist()
+    ends = np.cumsum(rnnz).tolist()
+    return [(size, tuple(d[end - size:end])) for size, end in zip(rnnz.tolist(), ends)]
 
 
 class Substitution:
@@ -532,14 +553,8 @@ def _candidate_classes(qp):
     rows, vals = _single_rows(Ec, single)
     linking = rnnz[rows] >= 2
     single, rows, vals = single[linking], rows[linking], vals[linking]
-    _, values, owner = gather(E, rows)
-    lens = rnnz[rows]
-    d = np.abs(values / vals[owner])
-    d = np.round(d[np.lexsort((d, owner))], 9).tolist()
-    ends = np.cumsum(lens).tolist()
     classes, used = {}, set()
-    for j, size, end in zip(single.tolist(), lens.tolist(), ends):
-        key = (size, tuple(d[end - size:end]))
+    for j, key in zip(single.tolist(), _row_keys(E, rows, vals)):
         classes.setdefault(key, []).append(j)
         if j in substituted:
             used.add(key)

@@ -383,8 +383,9 @@ def _cost_blocks(P, st, N, n, m):
     if len(bad):
         a, b = int(i[bad[0]]), int(j[bad[0]])
         what = "two stages" if st.stage[a] != st.stage[b] else "states with inputs"
-        _fail(4, "cost-coupling", f"P couples {what}: variable {a} ({st.name(a)}) with "
-                                  f"variable {b} ({st.name(b)})")
+        # named in the user's terms by the adapters (CVXPY: ``u[0, 0], u[1, 0]``)
+        raise failure_naming(4, "cost-coupling", f"P couples {what}: variables {{variables}} "
+                             f"({st.name(a)} with {st.name(b)})", [a, b])
     Q, R = np.zeros((N, n, n)), np.zeros((N - 1, m, m))
     for W, kind in ((Q, 0), (R, 1)):
         e = own & (st.kind[i] == kind)
