@@ -642,6 +642,44 @@ def test_a_variable_in_no_stage_is_named_as_cvxpy_names_it():
     assert len(cause.variables) == 2
 
 
+def _double_integrators(axes, b_column):
+    dt = 0.1
+    A = np.kron(np.eye(axes), np.array([[1.0, dt], [0.0, 1.0]]))
+    return A, np.kron(np.eye(axes), np.array(b_column, dtype=float).reshape(2, 1) * dt)
+
+
+@pytest.mark.parametrize("b_column", [[0.0, 1.0], [0.05, 1.0]])
+@pytest.mark.parametrize("cost", ["waypoint", "partial_tracking"])
+def test_double_integrator_with_a_cost_on_some_states_is_solved(cost, b_column):
+    """A B with one nonzero per column (B = [0; dt]) classes the inputs as auxiliary
+    candidates; with them excluded the terminal states' rows looked like definitions and
+    were substituted: a waypoint cost on one stage (``sum_squares(X[:, 5] - r)``) or tracking
+    part of the state of two decoupled axes was refused (irregular-stages, "24 dynamics rows,
+    expected 34" for 4 states). Now solved, as Clarabel."""
+    N = 12
+    if cost == "waypoint":
+        A, B = _double_integrators(1, b_column)
+        X, U = cp.Variable((2, N), name="X"), cp.Variable((1, N - 1), name="U")
+        x0 = np.array([1.0, 0.0])
+        objective = (cp.sum_squares(X) + cp.sum_squares(U)
+                     + 10 * cp.sum_squares(X[:, 5] - np.array([0.5, 0.0])))
+    else:
+        A, B = _double_integrators(2, b_column)
+        X, U = cp.Variable((4, N), name="X"), cp.Variable((2, N - 1), name="U")
+        x0 = np.array([1.0, 0.0, -1.0, 0.5])
+        ref = cp.Parameter(N, value=np.linspace(1, 0, N))
+        objective = (cp.sum_squares(X[0, :] - ref) + cp.sum_squares(U)
+                     + 0.1 * cp.sum_squares(X))
+    prob = cp.Problem(cp.Minimize(objective),
+                      [X[:, 0] == x0, X[:, 1:] == A @ X[:, :-1] + B @ U, cp.abs(U) <= 0.3])
+    prob.solve(solver="CLARABEL", **CLARABEL_TIGHT)
+    ref_snapshot = _snapshot(prob)
+    assert np.max(np.abs(U.value)) > 0.3 - 1e-6          # the input box is active
+    prob.solve(solver="TINYMPC")
+    assert prob.status == "optimal" and prob.solver_stats.extra_stats["polished"]
+    _assert_agree(prob, ref_snapshot, tol=1e-7)
+
+
 @pytest.mark.parametrize("layout", ["cols_vectorized", "rows_layout"])
 def test_an_input_rate_cost_is_cost_coupling_naming_the_inputs(layout):
     """An input-rate penalty (``sum_squares(diff(u))``) couples u_k with u_k+1: the rule is

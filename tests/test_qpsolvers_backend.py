@@ -509,3 +509,47 @@ def test_the_callers_non_canonical_matrices_are_left_as_passed(box_case):
     np.testing.assert_allclose(sol.x, ref.x, atol=1e-5)
     for a, b in zip(kept, (M.data, M.indices, M.indptr)):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("copies_first", [True, False])
+def test_a_bounded_copy_of_a_state_with_a_one_nonzero_b_column_is_solved(copies_first):
+    """A double integrator with B = [0; dt] (its inputs look like auxiliaries: one nonzero
+    per column) and a bounded zero-cost copy t = x_3 (an output y_k = C x_k with C = I): the
+    terminal states' rows were substituted as definitions once the inputs were excluded, and
+    the QP was refused (unassigned-variable / irregular-stages). Solved, as Clarabel."""
+    n, m, N, dt = 2, 1, 6, 0.1
+    A, B = np.array([[1.0, dt], [0.0, 1.0]]), np.array([[0.0], [dt]])
+    nx, nu = n * N, m * (N - 1)
+    off = n if copies_first else 0                       # states, inputs after the copies
+    t_at = 0 if copies_first else nx + nu
+    nv = nx + nu + n
+    X = lambda k: off + n * k + np.arange(n)             # noqa: E731
+    U = lambda k: off + nx + m * k + np.arange(m)        # noqa: E731
+    P = np.zeros((nv, nv))
+    P[off:off + nx + nu, off:off + nx + nu] = np.eye(nx + nu)
+    rows = []
+    for i in range(n):
+        rows.append({X(0)[i]: 1.0})
+    for k in range(N - 1):
+        for i in range(n):
+            r = {X(k + 1)[i]: 1.0, U(k)[0]: -B[i, 0]}
+            for j in range(n):
+                r[X(k)[j]] = r.get(X(k)[j], 0.0) - A[i, j]
+            rows.append(r)
+    for i in range(n):
+        rows.append({t_at + i: 1.0, X(2)[i]: -1.0})      # t = x_3
+    Aeq = np.zeros((len(rows), nv))
+    for r, entries in enumerate(rows):
+        for j, v in entries.items():
+            Aeq[r, j] = v
+    b = np.zeros(len(rows))
+    b[:n] = [1.0, 0.0]
+    lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+    lb[t_at:t_at + n] = [-5.0, -0.01]                    # the copy's bound: active on x_3,2
+    lb[off + nx:off + nx + nu], ub[off + nx:off + nx + nu] = -1.0, 1.0
+    qp = dict(P=P, q=np.zeros(nv), A=Aeq, b=b, lb=lb, ub=ub)
+    ref = _clarabel(qp)
+    assert ref[t_at + 1] == pytest.approx(-0.01, abs=1e-7)
+    sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **TIGHT)
+    assert sol.found and sol.extras["tinympc_solution"].polished
+    np.testing.assert_allclose(sol.x, ref, atol=1e-7)

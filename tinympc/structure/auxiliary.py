@@ -610,10 +610,46 @@ def reductions(qp, unassigned=None):
                    for c in itertools.combinations(keys, size)]
     else:
         subsets = [tuple(keys), tuple(k for k in keys if k[0] == 2), ()]
+    patterns = []
     for i, subset in enumerate(subsets):
-        if i == 0 and unassigned is None:
-            continue                 # every class: the reduction tried first
         excluded = [t for k in keys if k not in subset for t in classes[k]]
         red = Reduction(qp, not_substituted=excluded or None)
-        if new(red):
-            yield red
+        if i > 0 or unassigned is not None:   # else: every class, the reduction tried first
+            if new(red):
+                yield red
+        if not patterns:
+            patterns.append(_row_patterns(qp.A))
+        like = _dynamics_like(qp, red, patterns[0])
+        if like:
+            red = Reduction(qp, not_substituted=excluded + like)
+            if new(red):
+                yield red
+
+
+def _row_patterns(E):
+    """A key per row of ``E``: its number of entries and their magnitudes relative to its
+    largest one, sorted and rounded (time-invariant dynamics rows of one state share it)."""
+    rnnz = np.diff(E.indptr)
+    owner = np.repeat(np.arange(E.shape[0]), rnnz)
+    d = np.abs(E.data)
+    top = np.zeros(E.shape[0])
+    np.maximum.at(top, owner, d)
+    d = d / np.where(top > 0, top, 1.0)[owner]
+    d = np.round(d[np.lexsort((d, owner))], 9).tolist()
+    ends = np.cumsum(rnnz).tolist()
+    return [(size, tuple(d[end - size:end])) for size, end in zip(rnnz.tolist(), ends)]
+
+
+def _dynamics_like(qp, red, patterns):
+    """The variables ``red`` substitutes whose defining row is like a dynamics row that
+    defines nothing (the same pattern, :func:`_row_patterns`): terminal states x_N, whose
+    rows look like definitions once the inputs in them are known to be stage variables (a B
+    with one nonzero per column, whose inputs are classed as candidates and excluded)."""
+    sub = red.steps[0] if red.steps and isinstance(red.steps[0], Substitution) else None
+    if sub is None:
+        return []
+    linking = np.diff(qp.A.indptr) >= 2
+    linking[sub.def_row] = False
+    free = {patterns[r] for r in np.flatnonzero(linking).tolist()}
+    return [int(j) for j, r in zip(sub.elim.tolist(), sub.def_row.tolist())
+            if patterns[r] in free]
