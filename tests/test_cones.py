@@ -46,6 +46,28 @@ def test_cone_projection_is_the_euclidean_projection(c):
     assert np.allclose(np.append(y, t), zv.value, atol=1e-7)
 
 
+@pytest.mark.parametrize("c", [0.2, 1.0, 5.0])
+def test_projection_within_a_depth_is_onto_the_points_that_deep_inside(c):
+    """ConeSets.project_within(k, v, depth): the Euclidean projection onto the points of the
+    cone at distance >= depth from its boundary (Clarabel on ||z_I|| <= c z_a - depth
+    sqrt(1 + c^2)); depth 0 is the projection itself, bit for bit."""
+    cones = ConeSets("u", 2, 4, [([0, 1, 2], c)])
+    rng = np.random.default_rng(4)
+    zv = cp.Variable(4)
+    for _ in range(8):
+        v, depth = 3 * rng.normal(size=4), float(rng.choice([1e-3, 0.1, 0.7]))
+        z = cones.project_within(0, v, depth)
+        boundary_distance = (c * z[2] - np.linalg.norm(z[:2])) / np.hypot(1.0, c)
+        assert boundary_distance >= depth - 1e-12 and z[3] == v[3]
+        cp.Problem(cp.Minimize(cp.sum_squares(zv - v)),
+                   [cp.norm(zv[:2]) <= c * zv[2] - depth * np.hypot(1.0, c)]).solve(
+            solver="CLARABEL", tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+        assert np.allclose(z, zv.value, atol=1e-7)
+        assert np.array_equal(cones.project_within(0, v, 0.0), cones.project(0, v)[0])
+        y, t = project_cone(v[:2], float(v[2]), c)
+        assert np.array_equal(cones.project(0, v)[0], np.array([y[0], y[1], t, v[3]]))
+
+
 def test_cone_sets_project_selected_components_and_leave_the_rest():
     cones = ConeSets("u", 2, 5, [([3, 0, 1], 0.5)])
     v = np.array([2.0, 0.0, 7.0, 1.0, -4.0])
@@ -201,14 +223,14 @@ def test_returned_inputs_meet_box_and_cone_at_any_budget(engine, max_iter):
     assert max(prob.u_cones.violation(k, sol.u[k]) for k in range(prob.N - 1)) <= 1e-9
 
 
-@pytest.mark.parametrize("case", ["halfspaces", "thin box"])
+@pytest.mark.parametrize("case", ["halfspaces", "thin box", "no anchor holds"])
 def test_returned_inputs_meet_cones_where_alternating_projections_do_not(case):
     """A cone with input halfspaces whose intersection is small (|u_0| <= 1.64 u_1 and
     three rows through small offsets), and a box that meets a wide cone in a thin region:
     50 alternating projections leave the cone violated by up to 0.68 and 4e-3 at small
     budgets; the output is then shrunk toward an anchor in both sets. Both engines give the
     same inputs."""
-    rng = np.random.default_rng(0 if case == "halfspaces" else 9)
+    rng = np.random.default_rng({"halfspaces": 0, "thin box": 9, "no anchor holds": 3}[case])
     worst, engines_apart = 0.0, 0.0
     for trial in range(25):
         if case == "halfspaces":
@@ -219,6 +241,19 @@ def test_returned_inputs_meet_cones_where_alternating_projections_do_not(case):
             prob = tinympc.MPCProblem(A, B, np.eye(n), np.eye(m), N, Qf=10 * np.eye(n),
                                       u_halfspaces=(G, h), u_cones=[([0, 1], 1.63649)])
             x0 = 2 * rng.normal(size=n)
+        elif case == "no anchor holds":
+            # a cone on three of four inputs with two random halfspaces: neither the cone's
+            # axis point nor its projection onto the halfspaces is in both sets on 8% of
+            # these; before the interior anchor the output was left outside the cone by up
+            # to 0.29 (numpy_engine._interior_anchor)
+            n, m, N = 5, 4, 10
+            A, B = np.eye(n) + 0.1 * rng.normal(size=(n, n)), 0.3 * rng.normal(size=(n, m))
+            G, h = rng.normal(size=(2, m)), rng.uniform(0.05, 1.0, 2)   # u = 0 in both
+            prob = tinympc.MPCProblem(A, B, np.eye(n), 0.1 * np.eye(m), N,
+                                      x_ref=5 * rng.normal(size=n), u_ref=3 * rng.normal(size=m),
+                                      u_halfspaces=(G, h),
+                                      u_cones=[([0, 1, 2], float(rng.choice([0.2, 1.0, 5.0])))])
+            x0 = rng.normal(size=n)
         else:
             n, m, N = int(rng.integers(2, 6)), int(rng.integers(3, 6)), int(rng.integers(3, 15))
             A, B = np.eye(n) + 0.2 * rng.normal(size=(n, n)), rng.normal(size=(n, m))

@@ -487,13 +487,21 @@ class ConeSets:
 
     def project(self, k, v):
         """Projection of ``v`` onto stage ``k``'s cones: returns ``(z, nu)`` (``nu`` empty)."""
+        return self.project_within(k, v, 0.0), np.zeros(0)
+
+    def project_within(self, k, v, depth):
+        """Projection of ``v`` onto the points of stage ``k``'s cones at distance >= ``depth``
+        from their boundary: each cone's apex moved up its axis by ``depth sqrt(1 + c^2) /
+        c`` (``project_within`` of the cone kind in C). An output outside the cones is
+        anchored by it (``numpy_engine._interior_anchor``)."""
         z = np.array(v, dtype=np.float64)
         for idx, c in zip(self.indices, self.coef[k]):
             if np.isfinite(c):
-                y, t = project_cone(z[idx[:-1]], float(z[idx[-1]]), float(c))
+                t0 = depth * math.sqrt(1.0 + c * c) / c
+                y, t = project_cone(z[idx[:-1]], float(z[idx[-1]]) - t0, float(c))
                 z[idx[:-1]] = y
-                z[idx[-1]] = t
-        return z, np.zeros(0)
+                z[idx[-1]] = t + t0
+        return z
 
     def anchor(self, k, v):
         """A point of stage ``k``'s cones made from ``v``: on each cone's axis ray (its

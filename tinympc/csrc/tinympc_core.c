@@ -323,11 +323,46 @@ static int in_other_copies(const tiny_side *side, int k, const tiny_float *u, in
     return 1;
 }
 
+/* Depths (relative to max(1, |u|)) of the interior anchor's rounds
+ * (numpy_engine.OUTPUT_DEPTHS). */
+static const double output_depths[] = {0.3, 0.1, 1e-2, 1e-3, 1e-4, 1e-6};
+
+/* A point of every set found from u (stage k, in copy 0's set) by alternating projections
+ * onto the other copies' sets shrunk by a depth (project_within; projection otherwise)
+ * and copy 0's set: within the depth of the shrunk sets, copy 0's point is in theirs
+ * (numpy_engine._interior_anchor). Returns 1 with it in a, else 0. Scratch: m, then the
+ * projection's. */
+static int interior_anchor(const tiny_side *side, int k, const tiny_float *u, int m,
+                           tiny_float *a, tiny_float *nu, tiny_float *scratch)
+{
+    const tiny_copy *c0 = &side->copy[0];
+    tiny_float *v = scratch, *scr = v + m, scale = 1;
+    int d, round, c, i;
+    for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(u[i]));
+    copy_vec(a, u, m);
+    for (d = 0; d < (int)(sizeof output_depths / sizeof output_depths[0]); ++d) {
+        const tiny_float depth = (tiny_float)output_depths[d] * scale;
+        for (round = 0; round < TINY_OUTPUT_PROJECTIONS; ++round) {
+            for (c = 1; c < COPIES(*side); ++c) {
+                const tiny_copy *cc = &side->copy[c];
+                if (cc->kind->project_within)
+                    cc->kind->project_within(cc->set, k, a, depth, v);
+                else if (cc->kind->project(cc->set, k, a, v, nu, scr) != TINY_OK)
+                    return 0;
+                if (c0->kind->project(c0->set, k, v, a, nu, scr) != TINY_OK) return 0;
+            }
+            if (in_other_copies(side, k, a, m)) return 1;
+        }
+    }
+    return 0;
+}
+
 /* u (stage k, in copy 0's set, not in the others') moved to the farthest point toward it,
  * from an anchor in every set, that the other copies' sets hold: bisection on the segment,
  * which stays in copy 0's set as both ends are (numpy_engine._toward_anchor). The anchor is
  * the other copies' own when copy 0's set holds it, else its projection onto that set when
- * the others still hold it; without one u is kept. Scratch: 2 m, then the projection's. */
+ * the others still hold it, else the interior anchor; without one u is kept. Scratch: 3 m,
+ * then the projection's. */
 static void toward_anchor(const tiny_side *side, int k, tiny_float *u, int m,
                           tiny_float *scratch)
 {
@@ -340,9 +375,11 @@ static void toward_anchor(const tiny_side *side, int k, tiny_float *u, int m,
         if (side->copy[c].kind->anchor) side->copy[c].kind->anchor(side->copy[c].set, k, a, a);
     for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(a[i]));
     if (c0->kind->violation(c0->set, k, a) > TINY_OUTPUT_CONE_TOL * scale) {
-        if (c0->kind->project(c0->set, k, a, p, nu, scr) != TINY_OK
-            || !in_other_copies(side, k, p, m)) return;
-        copy_vec(a, p, m);
+        if (c0->kind->project(c0->set, k, a, p, nu, scr) == TINY_OK
+            && in_other_copies(side, k, p, m))
+            copy_vec(a, p, m);
+        else if (!interior_anchor(side, k, u, m, a, nu, scr))
+            return;
     }
     for (it = 0; it < TINY_OUTPUT_BISECTIONS; ++it) {
         const tiny_float t = TINY_LIT(0.5) * (lo + hi);
@@ -680,23 +717,33 @@ static int cone_at(const tiny_cones *cones, int k, int j, const tiny_float *v, t
     return 1;
 }
 
-void tiny_project_cones(const tiny_cones *cones, int k, tiny_float *v)
+/* Projection onto the points of stage k's cones at distance >= depth from their boundary:
+ * each cone's apex moved up its axis by depth sqrt(1 + c^2) / c (depth 0: the cones). */
+static void project_cones_within(const tiny_cones *cones, int k, tiny_float *v,
+                                 tiny_float depth)
 {
     int j, i, q;
     const int *idx;
-    tiny_float c, s, t, alpha;
+    tiny_float c, s, t, alpha, t0;
     for (j = 0; j < cones->num_cones; ++j) {
         if (!cone_at(cones, k, j, v, &c, &idx, &q, &s)) continue;
-        t = v[idx[q]];
+        t0 = depth > 0 ? depth * TINY_SQRT(1 + c * c) / c : 0;
+        t = v[idx[q]] - t0;
         if (s <= c * t) continue;                 /* inside */
         if (c * s <= -t) {                        /* in the polar cone: the apex */
-            for (i = 0; i <= q; ++i) v[idx[i]] = 0;
+            for (i = 0; i < q; ++i) v[idx[i]] = 0;
+            v[idx[q]] = t0;
             continue;
         }
         alpha = (c * s + t) / (1 + c * c);        /* onto the boundary ray through v */
         for (i = 0; i < q; ++i) v[idx[i]] *= alpha * c / s;
-        v[idx[q]] = alpha;
+        v[idx[q]] = alpha + t0;
     }
+}
+
+void tiny_project_cones(const tiny_cones *cones, int k, tiny_float *v)
+{
+    project_cones_within(cones, k, v, 0);
 }
 
 tiny_float tiny_cone_violation(const tiny_cones *cones, int k, const tiny_float *v)
@@ -781,7 +828,7 @@ static tiny_float sets_support(const void *set, int k, const tiny_float *d,
 
 const tiny_kind tiny_box_halfspaces = {
     "StageSets", sets_present, sets_multipliers, sets_project_all, sets_project,
-    sets_violation_of, sets_support, NULL,
+    sets_violation_of, sets_support, NULL, NULL,
 };
 
 #ifndef TINY_NO_CONES
@@ -818,6 +865,14 @@ static tiny_float cones_support(const void *set, int k, const tiny_float *d,
     return cone_support_bound((const tiny_cones *)set, k, d, tol, scratch);
 }
 
+static void cones_project_within(const void *set, int k, const tiny_float *v,
+                                 tiny_float depth, tiny_float *z)
+{
+    const tiny_cones *cones = (const tiny_cones *)set;
+    copy_vec(z, v, cones->dim);
+    project_cones_within(cones, k, z, depth);
+}
+
 /* On each cone's axis ray: its other components 0, its axis max(v_a, 0) (ConeSets.anchor). */
 static void cones_anchor(const void *set, int k, const tiny_float *v, tiny_float *a)
 {
@@ -835,7 +890,7 @@ static void cones_anchor(const void *set, int k, const tiny_float *v, tiny_float
 
 const tiny_kind tiny_second_order_cones = {
     "ConeSets", cones_present, cones_multipliers, cones_project_all, cones_project,
-    cones_violation, cones_support, cones_anchor,
+    cones_violation, cones_support, cones_anchor, cones_project_within,
 };
 #endif
 

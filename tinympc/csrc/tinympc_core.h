@@ -263,6 +263,11 @@ typedef struct {
     /* a = a point of stage k's set made from v (a may alias v), toward which the output is
      * shrunk when it is outside the set (ConeSets.anchor); NULL for copy 0's kind */
     void (*anchor)(const void *set, int k, const tiny_float *v, tiny_float *a);
+    /* z = the projection of v onto the points of stage k's set at distance >= depth from
+     * its boundary (an interior anchor's rounds, ConeSets.project_within); NULL for copy
+     * 0's kind */
+    void (*project_within)(const void *set, int k, const tiny_float *v, tiny_float depth,
+                           tiny_float *z);
 } tiny_kind;
 
 /* The kinds: boxes with halfspaces (tiny_sets, StageSets) and second-order cones

@@ -115,6 +115,8 @@ OUTPUT_PROJECTIONS = 50
 OUTPUT_CONE_TOL = 1e-12
 #: Halvings of the segment from the anchor (:func:`_toward_anchor`).
 OUTPUT_BISECTIONS = 60
+#: Depths of the interior anchor's rounds, relative to max(1, |u|) (:func:`_interior_anchor`).
+OUTPUT_DEPTHS = (0.3, 0.1, 1e-2, 1e-3, 1e-4, 1e-6)
 
 
 def _within(violation, v):
@@ -137,13 +139,16 @@ def _toward_anchor(sets, cones, k, u):
     point toward it, from an anchor in both, that the cones hold (a bisection; the segment
     stays in the boxes and halfspaces, as both ends are). The anchor is the cones' own
     (:meth:`~tinympc.sets.ConeSets.anchor`) when the boxes and halfspaces hold it, else its
-    projection onto them when the cones still hold that; without one, ``u`` is kept (its
-    cone violation is what the alternating projections left)."""
+    projection onto them when the cones still hold that, else :func:`_interior_anchor`'s
+    point; without one, ``u`` is kept (its cone violation is what the alternating
+    projections left)."""
     a = cones.anchor(k, u)
     if not _within(sets.violation(k, a), a):
         a = sets.project(k, a)[0]
         if not _within(cones.violation(k, a), a):
-            return u
+            a = _interior_anchor(sets, cones, k, u)
+            if a is None:
+                return u
     lo, hi = 0.0, 1.0
     for _ in range(OUTPUT_BISECTIONS):
         t = 0.5 * (lo + hi)
@@ -153,6 +158,23 @@ def _toward_anchor(sets, cones, k, u):
         else:
             hi = t
     return a + lo * (u - a)
+
+
+def _interior_anchor(sets, cones, k, u):
+    """A point of both sets found from ``u`` (in the boxes and halfspaces) by alternating
+    projections onto the points of the cones at a depth inside them
+    (:meth:`~tinympc.sets.ConeSets.project_within`) and onto the boxes and halfspaces:
+    within that depth of the shrunk cones, the boxes' point is in the cones. Depths
+    :data:`OUTPUT_DEPTHS` (relative to ``max(1, |u|)``), :data:`OUTPUT_PROJECTIONS` rounds
+    each; ``None`` when none is found (``interior_anchor`` in C)."""
+    scale = max(1.0, float(np.max(np.abs(u))))
+    v = u
+    for depth in OUTPUT_DEPTHS:
+        for _ in range(OUTPUT_PROJECTIONS):
+            v = sets.project(k, cones.project_within(k, v, depth * scale))[0]
+            if _within(cones.violation(k, v), v):
+                return v
+    return None
 
 
 def update_duals(prob, ws):
