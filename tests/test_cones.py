@@ -274,10 +274,20 @@ def test_returned_inputs_meet_cones_where_alternating_projections_do_not(case):
     assert engines_apart <= 1e-9
 
 
+def test_cone_and_box_that_do_not_meet_are_refused():
+    """||u_xy|| <= u_z needs u_z >= 0; the box asks u_z <= -1: no input exists. As for
+    halfspaces that miss the box, the problem is refused where it is stated (before: a
+    `primal_infeasible` status after the certificate's iterations)."""
+    with pytest.raises(DataError, match=r"^u_cones: cone 0 at u_1 does not meet the box .* "
+                                        r"\|\|\.\|\| = 0 > 0\.25 \* u_max\[2\] = -0\.25"):
+        rocket(u_min=[-10, -10, -5], u_max=[10, 10, -1], x_cones=None)
+
+
 @pytest.mark.parametrize("engine", ENGINES)
-def test_cone_and_box_that_do_not_meet_are_certified_infeasible(engine):
-    """||u_xy|| <= u_z needs u_z >= 0; the box asks u_z <= -1: no input exists."""
-    prob = rocket(u_min=[-10, -10, -5], u_max=[10, 10, -1], x_cones=None)
+def test_cone_and_halfspaces_that_do_not_meet_are_certified_infeasible(engine):
+    """The same as a halfspace u_z <= -1: no input exists, the certificate says so."""
+    prob = rocket(x_cones=None, u_min=[-10, -10, -5],
+                  u_halfspaces=(np.array([[0.0, 0.0, 1.0]]), np.array([-1.0])))
     sol = tinympc.TinyMPC(prob, engine=_engine(engine), max_iter=5000).solve(X0)
     assert sol.status == "primal_infeasible"
 
@@ -379,3 +389,72 @@ def test_generated_code_solves_cones_in_float32_on_the_emulator(tmp_path):
     reference = tinympc.TinyMPC(rocket(N=12), engine="numpy", polishing=False)
     # float32 against float64 over ~130 iterations: measured 8e-6 (inputs of size ~6)
     _compare_closed_loop(records, reference, atol=5e-5, same_iterations=False)
+
+
+# ------------------------------------------------------- empty sets and certificates
+def _wide_cone_system():
+    rng = np.random.default_rng(0)
+    n, m = 4, 3
+    return (np.eye(n) + 0.1 * rng.standard_normal((n, n)), 0.5 * rng.standard_normal((n, m)),
+            np.eye(n), np.eye(m), np.array([0.3, -0.2, 1.0, 0.5]))
+
+
+def test_a_cone_that_misses_the_box_is_refused_and_an_update_to_one_is_atomic():
+    """u_0 >= 1 needs ||(u_0, u_1)|| >= 1, but the cone holds it below 100 u_2 <= 0.9: the
+    set of every stage is empty (before: `solved` at the default tolerances with u_0 outside
+    the cone, at 1e-3 from it in distance, 10% in the cone's own terms)."""
+    A, B, Q, R, x0 = _wide_cone_system()
+    cone = [([0, 1, 2], 100.0)]
+    with pytest.raises(DataError, match=r"^u_cones: cone 0 at u_1 does not meet the box u_min "
+                                        r"<= u <= u_max: the box's point nearest its axis has "
+                                        r"\|\|\.\|\| = 1 > 100 \* u_max\[2\] = 0\.9 "):
+        tinympc.MPCProblem(A, B, Q, R, 8, u_cones=cone, u_min=[1, -5, -5], u_max=[5, 5, 0.009])
+    prob = tinympc.MPCProblem(A, B, Q, R, 8, u_cones=cone, u_min=[1, -5, -5],
+                              u_max=[5, 5, 0.011])
+    solver = tinympc.TinyMPC(prob)
+    before = solver.solve(x0).u.copy()
+    with pytest.raises(DataError, match="^u_cones: cone 0 at u_1 does not meet the box"):
+        solver.update(u_max=[5, 5, 0.009])
+    assert prob.u_sets.upper[0, 2] == 0.011 and solver.problem.u_sets.upper[0, 2] == 0.011
+    with pytest.raises(DataError, match="^u_cones: cone 0 at u_1 does not meet the box"):
+        prob.set_constraints(u_max=[5, 5, 5], u_cones=[([0, 1, 2], 0.1)])   # 1 > 0.1 * 5
+    assert prob.u_cones.coef[0, 0] == 100.0 and prob.u_sets.upper[0, 2] == 0.011
+    np.testing.assert_array_equal(tinympc.TinyMPC(prob).solve(x0).u, before)
+
+
+def test_a_cvxpy_cone_that_misses_the_box_is_infeasible():
+    A, B, _, _, x0 = _wide_cone_system()
+    N, c = 8, 100.0
+    top = cp.Parameter(nonneg=True, value=0.9 / c)
+    x, u = cp.Variable((N, 4)), cp.Variable((N - 1, 3))
+    cons = [x[0] == x0] + [x[k + 1] == A @ x[k] + B @ u[k] for k in range(N - 1)]
+    cons += [u[:, 0] >= 1, u[:, 0] <= 5, cp.abs(u[:, 1]) <= 5, u[:, 2] <= top, u[:, 2] >= -5]
+    cons += [cp.norm(u[k, :2]) <= c * u[k, 2] for k in range(N - 1)]
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(x) + cp.sum_squares(u)), cons)
+    for value, status in ((0.9 / c, "infeasible"), (2.0 / c, "optimal"),
+                          (0.9 / c, "infeasible")):
+        top.value = value
+        prob.solve(solver="CLARABEL")
+        assert prob.status == status
+        prob.solve(solver="TINYMPC")
+        assert prob.status == status
+
+
+@pytest.mark.parametrize("c", [10.0, 100.0])
+def test_infeasibility_with_a_wide_cone_is_certified(c):
+    """Halfspaces u_0 >= 100 and u_2 <= 90 / c against the cone ||(u_0, u_1)|| <= c u_2: the
+    certificate's direction is tested against the polar cone by its distance (c ||d_I|| +
+    d_a <= tol sqrt(1 + c^2)); with the tolerance on c ||d_I|| + d_a itself, c = 100 was never
+    certified (20000 iterations, max_iter_reached)."""
+    A, B, Q, R, x0 = _wide_cone_system()
+    G, h = np.array([[-1.0, 0, 0], [0, 0, 1.0]]), np.array([-100.0, 90.0 / c])
+    prob = tinympc.MPCProblem(A, B, Q, R, 8, u_cones=[([0, 1, 2], c)], u_halfspaces=(G, h))
+    sol = tinympc.TinyMPC(prob, engine=_engine("c"), max_iter=20000).solve(x0)
+    assert sol.status == "primal_infeasible"
+    assert np.all(G @ sol.u.T <= h[:, None] + 1e-9)          # the output still in the rows
+    # the polar-cone test at a direction just outside it (within tol in distance)
+    cones = prob.u_cones
+    d = np.array([1.0, 0.0, -c]) / np.hypot(1.0, c)           # on the polar cone's surface
+    normal = np.array([c, 0.0, 1.0]) / np.hypot(1.0, c)       # its outward unit normal there
+    assert cones.support_bound(0, d + 0.5e-9 * normal, np.zeros(0), 1e-9) == 0.0
+    assert cones.support_bound(0, d + 2e-9 * normal, np.zeros(0), 1e-9) == np.inf

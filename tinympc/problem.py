@@ -186,7 +186,13 @@ class MPCProblem:
         self.u_sets = StageSets("u", self.N - 1, m, u_min, u_max, u_halfspaces)
         self.x_cones = ConeSets("x", self.N, n, x_cones or ())
         self.u_cones = ConeSets("u", self.N - 1, m, u_cones or ())
+        self._check_cones_meet_boxes(self.x_cones, self.u_cones, self.x_sets, self.u_sets)
         self.set_references(x_ref=x_ref, u_ref=u_ref, q=q, r=r, replace=True)
+
+    @staticmethod
+    def _check_cones_meet_boxes(x_cones, u_cones, x_sets, u_sets):
+        x_cones.check_meets_box(x_sets)
+        u_cones.check_meets_box(u_sets)
 
     # ------------------------------------------------------------------ data
     def set_model(self, A=None, B=None, f=None, Q=None, R=None):
@@ -260,10 +266,8 @@ class MPCProblem:
                         x_halfspaces=None, u_halfspaces=None, x_cones=None, u_cones=None):
         """Replace constraint data; an argument left as ``None`` keeps its current value
         (``x_cones=()`` removes the state cones)."""
-        if x_cones is not None:
-            self.x_cones = ConeSets("x", self.N, self.n, x_cones)
-        if u_cones is not None:
-            self.u_cones = ConeSets("u", self.N - 1, self.m, u_cones)
+        new_xc = self.x_cones if x_cones is None else ConeSets("x", self.N, self.n, x_cones)
+        new_uc = self.u_cones if u_cones is None else ConeSets("u", self.N - 1, self.m, u_cones)
         xs, us = self.x_sets, self.u_sets
         new_x = StageSets("x", self.N, self.n,
                           xs.lower if x_min is None else x_min,
@@ -275,7 +279,9 @@ class MPCProblem:
                           us.upper if u_max is None else u_max,
                           (us.G, us.h) if u_halfspaces is None else u_halfspaces,
                           changed="upper" if u_min is None and u_max is not None else None)
+        self._check_cones_meet_boxes(new_xc, new_uc, new_x, new_u)
         self.x_sets, self.u_sets = new_x, new_u
+        self.x_cones, self.u_cones = new_xc, new_uc
 
     def linear_terms(self):
         """Linear cost of the stated problem: ``(q_eff (N, n), r_eff (N-1, m), constant)``.

@@ -489,6 +489,28 @@ class ConeSets:
         """Projection of ``v`` onto stage ``k``'s cones: returns ``(z, nu)`` (``nu`` empty)."""
         return self.project_within(k, v, 0.0), np.zeros(0)
 
+    def check_meets_box(self, sets):
+        """Each stage's cones must meet the box of ``sets`` (a :class:`StageSets` of the same
+        side): exact, as the box and the disjoint cones are separable; cone j meets it where
+        the box's point nearest its axis, ``||clip(0, lo_I, hi_I)||``, is at most ``c`` times
+        the box's largest axis value. Raises :class:`DataError` naming the first stage that
+        misses (its set is empty, whatever its halfspaces)."""
+        name = self.name
+        for j, (idx, c) in enumerate(zip(self.indices, self.coef.T)):
+            radius = np.linalg.norm(np.clip(0.0, sets.lower[:, idx[:-1]], sets.upper[:, idx[:-1]]),
+                                    axis=1)
+            top = sets.upper[:, idx[-1]]
+            with np.errstate(invalid="ignore"):
+                bad = np.flatnonzero(np.isfinite(c) & ~(radius <= c * top
+                                                        + 1e-12 * np.maximum(1.0, radius)))
+            if len(bad):
+                k, a = int(bad[0]), int(idx[-1])
+                raise DataError(f"{name}_cones",
+                                f"cone {j} at {name}_{k + 1} does not meet the box {name}_min <= "
+                                f"{name} <= {name}_max: the box's point nearest its axis has "
+                                f"||.|| = {radius[k]:.6g} > {c[k]:.6g} * {name}_max[{a}] = "
+                                f"{c[k] * top[k]:.6g} (the set of {name}_{k + 1} is empty)")
+
     def project_within(self, k, v, depth):
         """Projection of ``v`` onto the points of stage ``k``'s cones at distance >= ``depth``
         from their boundary: each cone's apex moved up its axis by ``depth sqrt(1 + c^2) /
@@ -539,13 +561,14 @@ class ConeSets:
         return found
 
     def support_bound(self, k, d, nu, tol):
-        """Support function of stage ``k``'s set at ``d``: 0 when ``d`` is (within ``tol``)
-        in the polar set (zero on free components, ``c ||d_I|| <= -d_a`` on each cone),
-        ``+inf`` otherwise."""
+        """Support function of stage ``k``'s set at ``d``: 0 when ``d`` is within ``tol`` of
+        the polar set (zero on free components, ``c ||d_I|| <= -d_a`` on each cone: at
+        distance ``(c ||d_I|| + d_a) / sqrt(1 + c^2)`` from it outside), ``+inf`` otherwise."""
         free = np.ones(self.dim, dtype=bool)
         for idx, c in zip(self.indices, self.coef[k]):
             if np.isfinite(c):
                 free[idx] = False
-                if c * float(np.linalg.norm(d[idx[:-1]])) + float(d[idx[-1]]) > tol:
+                if (c * float(np.linalg.norm(d[idx[:-1]])) + float(d[idx[-1]])
+                        > tol * math.sqrt(1.0 + c * c)):
                     return np.inf
         return 0.0 if not np.any(np.abs(d[free]) > tol) else np.inf

@@ -1176,7 +1176,8 @@ static tiny_float cone_support_bound(const tiny_cones *cones, int k, const tiny_
     for (j = 0; j < cones->num_cones; ++j) {
         if (!cone_at(cones, k, j, d, &c, &idx, &q, &s)) continue;
         for (i = 0; i <= q; ++i) free[idx[i]] = 0;
-        if (c * s + d[idx[q]] > tol) return TINY_INF;
+        /* outside the polar cone: at distance (c s + d_a) / sqrt(1 + c^2) from it */
+        if (c * s + d[idx[q]] > tol * TINY_SQRT(1 + c * c)) return TINY_INF;
     }
     for (i = 0; i < cones->dim; ++i)
         if (free[i] != 0 && TINY_FABS(d[i]) > tol) return TINY_INF;
