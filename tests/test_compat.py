@@ -245,6 +245,9 @@ def test_cones_are_constraint_sets():
     assert prob.problem.x_cones.num_cones == 1 and prob.problem.u_cones.num_cones == 0
     assert prob.problem.x_cones.indices[0].tolist() == [0, 1, 2]
     assert prob.problem.x_cones.coef[0, 0] == 0.5
+    with pytest.raises(tinympc.DataError, match="^cone_constraints: unknown key 'qxc': the "
+                                                "keys are Acu, qcu, cu, Acx, qcx, cx"):
+        _official(cone_constraints=dict(Acx=[0], qxc=[3], cx=[0.5]))    # a typo, not no cone
     prob = _official()
     prob.set_cone_constraints(**cones)
     assert prob.problem.x_cones.num_cones == 1

@@ -353,8 +353,12 @@ class OfficialAPI:
             if not isinstance(cone_constraints, dict):
                 raise DataError("cone_constraints", "must be a dict with the keys Acu, qcu, "
                                 f"cu, Acx, qcx, cx, got {type(cone_constraints).__name__}")
-            cons.set_cones(**{k: cone_constraints.get(k) for k in
-                              ("Acu", "qcu", "cu", "Acx", "qcx", "cx")})
+            keys = ("Acu", "qcu", "cu", "Acx", "qcx", "cx")
+            unknown = [k for k in cone_constraints if k not in keys]
+            if unknown:
+                raise DataError("cone_constraints", f"unknown key {unknown[0]!r}: the keys are "
+                                                    + ", ".join(keys))
+            cons.set_cones(**{k: cone_constraints.get(k) for k in keys})
         self._rho_clip = _RHO_CLIP_DEFAULTS
         native = self._official_settings(settings, cons, rho=rho)
         if any(v is not None for v in (x_min, x_max, u_min, u_max)):
