@@ -703,6 +703,22 @@ def test_an_input_rate_cost_is_cost_coupling_naming_the_inputs(layout):
     assert prob.status == "optimal"
 
 
+def test_a_separate_variable_with_its_own_auxiliaries_is_named():
+    """``sum_squares(z - 1)`` of a variable of no stage: CVXPY's t = z - 1 rows were read into
+    the chain (irregular-stages, "30 dynamics rows, expected 48" for 3 states); now the rule
+    is unassigned-variable naming z (and CVXPY's t)."""
+    prob, _ = styles.cols_vectorized(styles.system())
+    z = cp.Variable(2, name="zextra")
+    prob = cp.Problem(prob.objective + cp.Minimize(cp.sum_squares(z - 1)), prob.constraints)
+    with pytest.raises(SolverError) as info:
+        prob.solve(solver="TINYMPC")
+    cause = info.value.__cause__
+    assert isinstance(cause, tinympc.NotMPCStructuredError)
+    assert cause.rule == "unassigned-variable"
+    assert "zextra[0], zextra[1]" in str(info.value)
+    assert "belong to no stage: they are coupled to no state or input" in str(info.value)
+
+
 @pytest.mark.parametrize("cost", ["sum_squares_Mx", "sum_squares_x_minus_r", "quad_form"])
 def test_no_dynamics_is_the_same_rule_as_through_qpsolvers(cost):
     qpsolvers = pytest.importorskip("qpsolvers")

@@ -553,3 +553,41 @@ def test_a_bounded_copy_of_a_state_with_a_one_nonzero_b_column_is_solved(copies_
     sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **TIGHT)
     assert sol.found and sol.extras["tinympc_solution"].polished
     np.testing.assert_allclose(sol.x, ref, atol=1e-7)
+
+
+@pytest.mark.parametrize("extra", ["linked_pair", "copy_with_cost"])
+def test_a_separate_problem_beside_the_mpc_one_names_its_variables(box_case, extra):
+    """Two variables coupled to no state or input, with an equality row of their own
+    (w_1 - w_2 = 0, or t = w - 1 with a cost on t): refused as unassigned-variable naming
+    them (before: irregular-stages, "the transition x_7 -> x_8 has 4 dynamics rows, expected
+    3": their row was read into the chain's last block)."""
+    import scipy.linalg as sl
+    prob, x0, qp, x_index = box_case
+    nv, k = qp["P"].shape[0], 2 if extra == "linked_pair" else 4
+    P = sl.block_diag(np.asarray(qp["P"].todense() if hasattr(qp["P"], "todense") else qp["P"]),
+                      np.eye(2) if extra == "linked_pair" else np.diag([0, 0, 2.0, 2.0]))
+    rows = np.zeros((1 if extra == "linked_pair" else 2, nv + k))
+    if extra == "linked_pair":
+        rows[0, nv:nv + 2] = [1.0, -1.0]
+        b_extra = [0.0]
+    else:
+        rows[0, [nv, nv + 2]] = [1.0, -1.0]
+        rows[1, [nv + 1, nv + 3]] = [1.0, -1.0]
+        b_extra = [1.0, 1.0]
+    A_full = np.asarray(qp["A"].todense() if hasattr(qp["A"], "todense") else qp["A"])
+    big = dict(qp, P=P, q=np.concatenate([qp["q"], np.zeros(k)]),
+               A=np.vstack([np.hstack([A_full, np.zeros((A_full.shape[0], k))]), rows]),
+               b=np.concatenate([qp["b"], b_extra]),
+               lb=np.concatenate([qp["lb"], np.full(k, -np.inf)]),
+               ub=np.concatenate([qp["ub"], np.full(k, np.inf)]))
+    if qp.get("G") is not None:
+        G = np.asarray(qp["G"].todense() if hasattr(qp["G"], "todense") else qp["G"])
+        big["G"] = np.hstack([G, np.zeros((G.shape[0], k))])
+    with pytest.raises(tinympc.NotMPCStructuredError) as info:
+        qpsolvers.solve_problem(qpsolvers.Problem(**big), solver="tinympc", structure_cache=None)
+    assert info.value.rule == "unassigned-variable"
+    named = list(range(nv, nv + k))
+    assert str(info.value).endswith(f"variables {named} belong to no stage: they are coupled "
+                                    "to no state or input (a separate problem beside the MPC "
+                                    "one)")
+    assert info.value.variables.tolist() == named

@@ -19,7 +19,6 @@ backend in a :class:`~tinympc.qpsolvers_backend.StructureCache`, CVXPY in its pe
 """
 
 import time
-from typing import Optional
 
 import numpy as np
 
@@ -140,6 +139,63 @@ def _only_defines_auxiliaries(qp):
     return all(np.any(alone[E.indices[E.indptr[r]:E.indptr[r + 1]]]) for r in linking)
 
 
+def _separate_part(qp):
+    """The variables coupled to none of the MPC problem's: the connected components of the
+    QP's variables (linked by P and by the rows of A and G) that fix no variable (by a
+    one-variable equality row or lb == ub), when exactly one component fixes some (the MPC
+    problem's, whose x_1 is fixed); else ``None``."""
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+
+    E, G = abs(sp.csr_matrix(qp.A)), abs(sp.csr_matrix(qp.G))
+    links = abs(sp.csr_matrix(qp.P)) + E.T @ E + G.T @ G
+    count, label = csgraph.connected_components(links, directed=False)
+    if count < 2:
+        return None
+    one = np.flatnonzero(np.diff(E.indptr) == 1)
+    fixed = np.concatenate([E.indices[E.indptr[one]],
+                            np.flatnonzero(np.isfinite(qp.lb) & (qp.lb == qp.ub))])
+    owners = np.unique(label[fixed])
+    if len(owners) != 1:
+        return None
+    return np.flatnonzero(label != owners[0])
+
+
+def _beside_the_mpc_problem(qp, exc, auxiliaries_first):
+    """``exc``, or ``unassigned-variable`` naming the variables of a separate part of the QP
+    (:func:`_separate_part`) when the QP without them is an MPC problem: the rows of such a
+    part (``w_1 = w_2``, CVXPY's ``t = z - 1``) were read into the chain's blocks, and the
+    failure named a rule of the chain (irregular-stages) for a problem whose stages are
+    regular."""
+    import scipy.sparse as sp
+
+    if exc.rule == "unassigned-variable":
+        return exc
+    apart = _separate_part(qp)
+    if apart is None:
+        return exc
+    inside = np.ones(qp.nv, dtype=bool)
+    inside[apart] = False
+    keep = np.flatnonzero(inside)
+
+    def rows_inside(M):
+        M = sp.csr_matrix(M)
+        return np.flatnonzero(abs(M) @ (~inside).astype(float) == 0)
+
+    g, a = rows_inside(qp.G), rows_inside(qp.A)
+    try:
+        MPCStructure(QPData(sp.csr_matrix(qp.P)[keep][:, keep], qp.q[keep],
+                            sp.csr_matrix(qp.G)[g][:, keep], qp.h[g],
+                            sp.csr_matrix(qp.A)[a][:, keep], qp.b[a], qp.lb[keep],
+                            qp.ub[keep]), auxiliaries_first)
+    except (NotMPCStructuredError, DataError):
+        return exc
+    template = ("variables {variables} belong to no stage: they are coupled to no state or "
+                "input (a separate problem beside the MPC one)")
+    return NotMPCStructuredError("unassigned-variable", fill_in(template, apart), apart,
+                                 template)
+
+
 def _as_error(exc, red=None):
     """The user's exception for a detection failure on ``qp`` or on ``red.reduced`` (then
     the variables it names are put back in the QP's own numbering)."""
@@ -183,7 +239,10 @@ class MPCStructure:
                 self._s = Structure(qp)
                 self._qp = qp
             except DetectionFailure as first:
-                self._s, self._qp, self._red = self._with_reductions(qp, first)
+                try:
+                    self._s, self._qp, self._red = self._with_reductions(qp, first)
+                except NotMPCStructuredError as exc:
+                    raise _beside_the_mpc_problem(qp, exc, auxiliaries_first) from None
         self._cones = self._stage_cones()
         self._last = None                # the last vectors given (:meth:`_remember`)
         self.updates = 0                 # calls that gave new vectors (:meth:`update_b`)
