@@ -596,6 +596,23 @@ def test_badly_scaled_problems_get_honest_statuses(engine, u_bound):
     assert not wrong, wrong
 
 
+def test_the_verification_holds_each_side_to_its_own_scale(engine):
+    """An unstable model (x grows as 2.5^k to 3.6e7) with input rows |u| <= 1e-4 inside a box
+    of 1e-3: with one scale max(1, |x|, |u|) a polish that held the box instead (u = 1e-3,
+    the rows missed by 9e-4) passed as `solved` and polished (objective 6.617562e18 against
+    the optimum's 6.617570e18). Each side against its own scale rejects it; the input is
+    within its rows on every status."""
+    G, h = np.array([[1.0], [-1.0]]), np.array([1e-4, 1e-4])
+    prob = tinympc.MPCProblem(np.array([[2.5]]), np.array([[1e-3]]), np.eye(1),
+                              1e-6 * np.eye(1), 20, Qf=1e4 * np.eye(1), u_min=-1e-3,
+                              u_max=1e-3, u_halfspaces=(G, h))
+    sol = tinympc.TinyMPC(prob, engine=engine).solve(np.array([-1.0]))
+    assert np.max(sol.u @ G.T - h) <= 1e-9
+    assert np.all(sol.u > 0)                       # pushing x toward 0, as hard as allowed
+    if sol.polished:
+        np.testing.assert_allclose(sol.u, 1e-4, rtol=1e-8)
+
+
 # ------------------------------------------------- 5. factorisation reuse
 
 def test_factorisation_is_reused_and_invalidated_by_update(engine):

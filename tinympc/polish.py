@@ -634,13 +634,14 @@ class Polisher:
             if max(cx.sign_violation(), cu.sign_violation()) > tol * max(
                     1.0, _amax(ws.q), _amax(ws.r), _amax(cx.eta), _amax(cu.eta)):
                 break
-            moved = max(_amax(st.px - st.x_lin), _amax(st.pu - st.u_lin))
-            cone_res = max(cx.residual(st.px), cu.residual(st.pu))
+            conv = side_relative(st.px, st.pu,
+                                 max(_amax(st.px - st.x_lin), cx.residual(st.px)),
+                                 max(_amax(st.pu - st.u_lin), cu.residual(st.pu)))
             cx.linearize(st.px, cx.eta)
             cu.linearize(st.pu, cu.eta)
             st.x_lin[...] = st.px
             st.u_lin[...] = st.pu
-            if max(moved, cone_res) <= 1e-2 * tol * point_scale(st.px, st.pu):
+            if conv <= 1e-2 * tol:
                 break
         duals = dict(x_box=st.lam_x, u_box=st.lam_u, x_rows=st.eta_x, u_rows=st.eta_u,
                      x_cone=cx.term(st.px), u_cone=cu.term(st.pu))
@@ -704,25 +705,25 @@ class Polisher:
             ru = np.where(st.bu, work.u - st.eu, 0.0)
             st.lam_x += s * rx
             st.lam_u += s_box * ru
-            step = max(_amax(rx), _amax(ru))
+            step_x, step_u = _amax(rx), _amax(ru)
             if xs.num_halfspaces:
                 gx = np.where(act.x_rows, np.einsum("kpn,kn->kp", xs.G, work.x) - st.hx, 0.0)
                 st.eta_x += st.sx * gx
-                step = max(step, _amax(gx))
+                step_x = max(step_x, _amax(gx))
             if us.num_halfspaces:
                 gu = np.where(act.u_rows, np.einsum("kpm,km->kp", us.G, work.u) - st.hu, 0.0)
                 st.eta_u += st.su * gu
-                step = max(step, _amax(gu))
+                step_u = max(step_u, _amax(gu))
             if cx.any:
-                step = max(step, cx.step(work.x))
+                step_x = max(step_x, cx.step(work.x))
             if cu.any:
-                step = max(step, cu.step(work.u))
-            moved = max(_amax(work.x - px), _amax(work.u - pu))
+                step_u = max(step_u, cu.step(work.u))
+            moved_x, moved_u = _amax(work.x - px), _amax(work.u - pu)
             px[...] = work.x
             pu[...] = work.u
-            scale = point_scale(px, pu)
-            if max(moved, step) <= 1e-2 * tol * scale or (
-                    one_step and step <= POLISH_ONE_STEP * tol * scale):
+            if side_relative(px, pu, max(moved_x, step_x), max(moved_u, step_u)) <= 1e-2 * tol \
+                    or (one_step and side_relative(px, pu, step_x, step_u)
+                        <= POLISH_ONE_STEP * tol):
                 return True
             if (it + 1) % POLISH_SIGN_EVERY == 0 and _wrong_sign(prob, act, st, cx, cu):
                 return False
@@ -793,9 +794,8 @@ def _near(result, tol):
     and stationarity hold, the primal residual within :data:`POLISH_NEAR` times the
     tolerance (:data:`POLISH_ESCALATE`)."""
     g = tol * result.grad_scale
-    pscale = point_scale(result.x, result.u)
     return bool(result.sign_violation <= g and result.dual_residual <= g
-                and result.primal_residual <= POLISH_NEAR * tol * pscale)
+                and result.primal_relative <= POLISH_NEAR * tol)
 
 
 def _into_box_and_cones(sets, cones, u):
@@ -819,13 +819,13 @@ def repair_active_set(prob, result, tol):
     """
     act, d = result.active, result.duals
     gtol = tol * result.grad_scale
-    ptol = tol * point_scale(result.x, result.u)
+    ptols = [tol * side_scale(V) for V in (result.x, result.u)]   # each side's (verify)
     blocks = []
-    for sets, V, lam, eta, upper, lower, rows, first in (
+    for sets, V, lam, eta, upper, lower, rows, first, ptol in (
             (prob.x_sets, result.x, d["x_box"], d["x_rows"], act.x_upper, act.x_lower,
-             act.x_rows, 1),
+             act.x_rows, 1, ptols[0]),
             (prob.u_sets, result.u, d["u_box"], d["u_rows"], act.u_upper, act.u_lower,
-             act.u_rows, 0)):
+             act.u_rows, 0, ptols[1])):
         fixed = sets.lower == sets.upper
         with np.errstate(invalid="ignore"):
             up = (upper & (fixed | (lam >= -gtol))) | (V > sets.upper + ptol)
@@ -842,8 +842,8 @@ def repair_active_set(prob, result, tol):
             rw[:first] = False
         blocks.append((up, lo, rw))
     cx, cu = result.cone_terms
-    new = ActiveSet(*blocks[0], *blocks[1], cx.repaired(result.x, ptol, gtol, 1),
-                    cu.repaired(result.u, ptol, gtol, 0))
+    new = ActiveSet(*blocks[0], *blocks[1], cx.repaired(result.x, ptols[0], gtol, 1),
+                    cu.repaired(result.u, ptols[1], gtol, 0))
     return None if new.key == act.key else new
 
 
@@ -851,14 +851,17 @@ class PolishResult:
     """Outcome of one polish: the point, its duals, the KKT residuals and the verdict."""
 
     __slots__ = ("verified", "x", "u", "duals", "primal_residual", "dual_residual",
-                 "sign_violation", "active", "grad_scale", "cone_terms")
+                 "sign_violation", "active", "grad_scale", "cone_terms", "primal_relative")
 
     def __init__(self, verified, x, u, duals, primal_residual, dual_residual, sign_violation,
-                 active, grad_scale):
+                 active, grad_scale, primal_relative):
         self.grad_scale = grad_scale
         self.verified = verified
         self.x, self.u, self.duals = x, u, duals
         self.primal_residual = primal_residual
+        # the states' and the inputs' primal residuals, each relative to its side's
+        # max(1, |entry|), the larger: what the verification holds to tol
+        self.primal_relative = primal_relative
         self.dual_residual = dual_residual
         self.sign_violation = sign_violation
         self.active = active
@@ -876,9 +879,23 @@ def _amax(a):
 
 
 def point_scale(x, u):
-    """max(1, the largest |entry| of a point ``x``, ``u``): the primal tolerance's scale of
-    the verification and the repairs (``polish_point_scale`` in C)."""
+    """max(1, the largest |entry| of a point ``x``, ``u``): the scale of the cones' guess
+    (:func:`guess_active_set`)."""
     return max(1.0, _amax(x), _amax(u))
+
+
+def side_relative(x, u, ax, au):
+    """``max(ax / side_scale(x), au / side_scale(u))``: a states' and an inputs' amount each
+    against its side's scale (the refinement's and the Newton steps' convergence;
+    ``side_relative`` in C)."""
+    return max(ax / side_scale(x), au / side_scale(u))
+
+
+def side_scale(V):
+    """max(1, the largest |entry| of one side's ``V``): the scale of that side's primal
+    residuals in the verification and the repairs. One scale for both sides let states of
+    3.6e7 (an unstable model) swallow an input row of 1e-4 missed by 9e-4."""
+    return max(1.0, _amax(V))
 
 
 def _violation(sets, V, first):
@@ -897,11 +914,13 @@ def _violation(sets, V, first):
 
 def cone_violation(prob, x, u):
     """Largest cone violation of ``x`` (stages 2..N) and ``u``."""
-    viol = 0.0
-    for cones, V, first in ((prob.x_cones, x, 1), (prob.u_cones, u, 0)):
-        if cones:
-            viol = max(viol, *(cones.violation(k, V[k]) for k in range(first, len(V))))
-    return viol
+    return max(_cone_violation(prob.x_cones, x, 1), _cone_violation(prob.u_cones, u, 0))
+
+
+def _cone_violation(cones, V, first):
+    if not cones:
+        return 0.0
+    return max(0.0, *(cones.violation(k, V[k]) for k in range(first, len(V))))
 
 
 def kkt_residuals(prob, q, r, x, u, duals, recover=None):
@@ -917,16 +936,16 @@ def kkt_residuals(prob, q, r, x, u, duals, recover=None):
     ``duals``: ``x_box`` (N, n), ``u_box`` (N-1, m) (positive at an upper bound),
     ``x_rows`` (N, px), ``u_rows`` (N-1, pu) (>= 0), optionally ``x_cone`` (N, n),
     ``u_cone`` (N-1, m) (the cones' stationarity terms, :meth:`ConeTerms.term`). Returns ``(primal, dual, mu,
-    grad_scale)``: the largest constraint violation and dynamics residual, the
-    largest stationarity residual in the inputs (the states' stationarity defines the
-    dynamics duals ``mu``, returned in :attr:`Solution.dynamics_dual`'s convention),
-    and the scale of the cost gradient.
+    grad_scale)``: ``primal = (states, inputs, dynamics)``, the largest constraint
+    violation of each side and the dynamics residual; the largest stationarity residual
+    in the inputs (the states' stationarity defines the dynamics duals ``mu``, returned in
+    :attr:`Solution.dynamics_dual`'s convention), and the scale of the cost gradient.
     """
     A, B, N = prob.A, prob.B, prob.N
     xs, us = prob.x_sets, prob.u_sets
-    primal = max(_violation(xs, x, 1), _violation(us, u, 0), cone_violation(prob, x, u))
     dyn = x[1:] - stage_products(A, x[:-1]) - stage_products(B, u) - prob.f
-    primal = max(primal, _amax(dyn))
+    primal = (max(_violation(xs, x, 1), _cone_violation(prob.x_cones, x, 1)),
+              max(_violation(us, u, 0), _cone_violation(prob.u_cones, u, 0)), _amax(dyn))
     grad_x = np.empty_like(x)
     grad_x[:-1] = stage_products(prob.Q, x[:-1]) + q[:-1]
     grad_x[-1] = prob.Qf @ x[-1] + q[-1]
@@ -956,23 +975,21 @@ def kkt_residuals(prob, q, r, x, u, duals, recover=None):
     return primal, _amax(res_u), mu, scale
 
 
-def active_residual(prob, x, u, act):
-    """Largest distance of the active constraints from equality: ``|v - bound|`` on the active
-    box components, ``|g'v - h|`` on the active halfspace rows. With a multiplier on it, a
-    constraint the point does not meet with equality breaks complementarity (a point inside
-    a bound that carries a multiplier is not the optimum), so the verification bounds this
-    as it bounds a violation."""
+def active_residual(sets, V, upper, lower, rows):
+    """Largest distance of one side's active constraints from equality: ``|v - bound|`` on
+    the active box components, ``|g'v - h|`` on the active halfspace rows. With a multiplier
+    on it, a constraint the point does not meet with equality breaks complementarity (a
+    point inside a bound that carries a multiplier is not the optimum), so the verification
+    bounds this as it bounds a violation."""
     res = 0.0
-    for sets, V, upper, lower, rows in ((prob.x_sets, x, act.x_upper, act.x_lower, act.x_rows),
-                                        (prob.u_sets, u, act.u_upper, act.u_lower, act.u_rows)):
-        if upper.any():
-            res = max(res, _amax((V - sets.upper)[upper]))
-        held_low = lower & ~upper
-        if held_low.any():
-            res = max(res, _amax((V - sets.lower)[held_low]))
-        if sets.num_halfspaces and rows.any():
-            gap = np.einsum("kpd,kd->kp", sets.G, V) - np.where(rows, sets.h, 0.0)
-            res = max(res, _amax(gap[rows]))
+    if upper.any():
+        res = max(res, _amax((V - sets.upper)[upper]))
+    held_low = lower & ~upper
+    if held_low.any():
+        res = max(res, _amax((V - sets.lower)[held_low]))
+    if sets.num_halfspaces and rows.any():
+        gap = np.einsum("kpd,kd->kp", sets.G, V) - np.where(rows, sets.h, 0.0)
+        res = max(res, _amax(gap[rows]))
     return res
 
 
@@ -1016,18 +1033,22 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     and the multipliers' signs; ``cones``: the (x, u) :class:`ConeTerms` of active cones
     (their equality and multipliers' conditions too)."""
     duals = dict(duals, u_box=duals["u_box"].copy())
-    primal, dual, mu, gscale = kkt_residuals(prob, q, r, x, u, duals,
-                                             recover=act.u_upper | act.u_lower)
-    primal = max(primal, active_residual(prob, x, u, act))
-    if cones is not None:
-        primal = max(primal, cones[0].residual(x), cones[1].residual(u))
-    pscale = point_scale(x, u)
     xs, us = prob.x_sets, prob.u_sets
+    (px, pu, dyn), dual, mu, gscale = kkt_residuals(prob, q, r, x, u, duals,
+                                                    recover=act.u_upper | act.u_lower)
+    px = max(px, active_residual(xs, x, act.x_upper, act.x_lower, act.x_rows))
+    pu = max(pu, active_residual(us, u, act.u_upper, act.u_lower, act.u_rows))
+    if cones is not None:
+        px, pu = max(px, cones[0].residual(x)), max(pu, cones[1].residual(u))
+    # each side against its own scale (side_scale), the dynamics against the larger
+    sx, su = side_scale(x), side_scale(u)
+    primal = max(px, pu, dyn)
+    relative = max(px / sx, pu / su, dyn / max(sx, su))
     sign = max(held_sign_violation(prob, act, duals["x_box"], duals["x_rows"],
                                    duals["u_rows"], cones),
                _box_sign(duals["u_box"], act.u_upper, act.u_lower))
     finite = bool(np.isfinite(x).all() and np.isfinite(u).all())
-    verified = bool(finite and primal <= tol * pscale and dual <= tol * gscale
+    verified = bool(finite and relative <= tol and dual <= tol * gscale
                     and sign <= tol * gscale)
     full = dict(duals)
     full["dynamics"] = mu
@@ -1043,4 +1064,4 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     full.setdefault("x_cone", np.zeros_like(x))
     full.setdefault("u_cone", np.zeros_like(u))
     full["x_cone"][0] = 0.0
-    return PolishResult(verified, x, u, full, primal, dual, sign, act, gscale)
+    return PolishResult(verified, x, u, full, primal, dual, sign, act, gscale, relative)

@@ -783,7 +783,7 @@ static PyObject *Core_bind_polish(CoreObject *self, PyObject *args)
 }
 
 /* polish(rho, (sigma, delta, tol, refine_iter, repairs), guess)
- * -> (verified, factorizations, primal, dual, sign_violation, grad_scale) */
+ * -> (verified, factorizations, primal, dual, sign_violation, grad_scale, primal_relative) */
 static PyObject *Core_polish(CoreObject *self, PyObject *args)
 {
     tiny_polish_settings st;
@@ -800,8 +800,9 @@ static PyObject *Core_polish(CoreObject *self, PyObject *args)
     Py_BEGIN_ALLOW_THREADS
     tiny_polish(&self->data, &self->ws, rho, &self->pw, &st, guess, &info);
     Py_END_ALLOW_THREADS
-    return Py_BuildValue("iidddd", info.verified, info.factorizations, info.primal_residual,
-                         info.dual_residual, info.sign_violation, info.grad_scale);
+    return Py_BuildValue("iiddddd", info.verified, info.factorizations, info.primal_residual,
+                         info.dual_residual, info.sign_violation, info.grad_scale,
+                         info.primal_relative);
 }
 
 /* ---- batches: many solves in one call, the GIL released (tinympc/batch.py) ---------- */
@@ -1022,7 +1023,7 @@ static PyMethodDef Core_methods[] = {
      "bind_polish(arrays): bind the polishing arrays (tinympc.workspace.PolishArrays)."},
     {"polish", (PyCFunction)Core_polish, METH_VARARGS,
      "polish(rho, (sigma, delta, tol, refine_iter, repairs), guess) -> (verified, "
-     "factorizations, primal, dual, sign_violation, grad_scale): tiny_polish."},
+     "factorizations, primal, dual, sign_violation, grad_scale, primal_relative): tiny_polish."},
     {"solve", (PyCFunction)Core_solve, METH_VARARGS,
      "solve(rho_index, settings, verbose, polish) -> (rc, status, iterations, r_pri, r_dua, "
      "rho_index, switches, polished, polish_attempts, factorizations, x0_feasible)\n\nRun "

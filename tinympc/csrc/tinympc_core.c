@@ -1435,7 +1435,8 @@ static int polish_run(const tiny_data *data, const tiny_workspace *ws, tiny_floa
 static int factored_stage(int k, int moved);
 static int latest_differing_stage(const tiny_data *data, const tiny_mask *a, const tiny_mask *b,
                                   int moved);
-static tiny_float polish_point_scale(const tiny_data *data, const tiny_polish_workspace *pw);
+static tiny_float side_relative(const tiny_data *data, const tiny_polish_workspace *pw,
+                                tiny_float ax, tiny_float au);
 static int polish_repair(const tiny_data *data, tiny_polish_workspace *pw,
                          const tiny_polish_settings *st, const tiny_polish_info *info);
 static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tiny_float rho,
@@ -1628,8 +1629,7 @@ static int polish_warm_step(const tiny_data *data, const tiny_settings *st, tiny
     ++info->polish_attempts;
     polish_run(data, ws, rho, pw, &pst, 0, &pinfo);
     if (!pinfo.verified && st->polish_repairs > 0 && pw->factor_valid
-        && pinfo.primal_residual <= pst.tol * polish_point_scale(data, pw)
-        && polish_repair(data, pw, &pst, &pinfo))
+        && pinfo.primal_relative <= pst.tol && polish_repair(data, pw, &pst, &pinfo))
         polish_solve_on(data, ws, rho, pw, &pst, &pinfo);
     if (!polish_accept(data, ws, &pinfo, info)) return 0;
     polish_into_iterate(data, ws, rho);
@@ -2991,24 +2991,22 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     const int n = md->n, m = md->m, N = md->N;
     const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
     tiny_float *gx = pw->scratch, *cx = gx + n, *gu = cx + n, *cu = gu + m, *tmp = cu + m;
-    tiny_float primal, dual = 0, gscale = 1, pscale, sign;
+    tiny_float px = 0, pu = 0, dual = 0, gscale = 1, sx, su, sign;
     int k, i;
-    primal = 0;
     if (!pw->side_free[0]) {
-        primal = tiny_max(block_violation(xs, pw->x, 1),
-                          active_residual(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows));
+        px = tiny_max(block_violation(xs, pw->x, 1),
+                      active_residual(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows));
     }
     if (!pw->side_free[1]) {
-        primal = tiny_max(primal, block_violation(us, pw->u, 0));
-        primal = tiny_max(primal, active_residual(us, pw->u, pw->u_upper, pw->u_lower,
-                                                  pw->u_rows));
+        pu = tiny_max(block_violation(us, pw->u, 0),
+                      active_residual(us, pw->u, pw->u_upper, pw->u_lower, pw->u_rows));
     }
-    if (TINY_HAS_CONES(data->x_cones)) primal = tiny_max(primal, cone_residual(&csx, pw->x));
-    if (TINY_HAS_CONES(data->u_cones)) primal = tiny_max(primal, cone_residual(&csu, pw->u));
+    if (TINY_HAS_CONES(data->x_cones)) px = tiny_max(px, cone_residual(&csx, pw->x));
+    if (TINY_HAS_CONES(data->u_cones)) pu = tiny_max(pu, cone_residual(&csu, pw->u));
     for (k = 1; TINY_HAS_CONES(data->x_cones) && k < N; ++k)
-        primal = tiny_max(primal, tiny_cone_violation(&data->x_cones, k, pw->x + (long)k * n));
+        px = tiny_max(px, tiny_cone_violation(&data->x_cones, k, pw->x + (long)k * n));
     for (k = 0; TINY_HAS_CONES(data->u_cones) && k < N - 1; ++k)
-        primal = tiny_max(primal, tiny_cone_violation(&data->u_cones, k, pw->u + (long)k * m));
+        pu = tiny_max(pu, tiny_cone_violation(&data->u_cones, k, pw->u + (long)k * m));
     /* The dynamics hold exactly: pw->x is the forward pass's rollout of pw->u by
      * step_dynamics, the very function a residual check would call again (polish.verify's
      * kkt_residuals computes it in NumPy, ~1e-16 there). */
@@ -3054,21 +3052,24 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         gscale = tiny_max(gscale, amax(gu, m));
         gscale = tiny_max(gscale, amax(cu, m));
     }
-    pscale = tiny_max(1, tiny_max(amax_finite(pw->x, (long)N * n),
-                                  amax_finite(pw->u, (long)(N - 1) * m)));
+    /* each side's violations against its own scale: states of 3.6e7 (an unstable model)
+     * let the inputs' rows of 1e-4 be missed by 9e-4 with one scale */
+    sx = tiny_max(1, amax_finite(pw->x, (long)N * n));
+    su = tiny_max(1, amax_finite(pw->u, (long)(N - 1) * m));
     /* signs: >= 0 at an upper bound, <= 0 at a lower one (free when both), eta >= 0 */
     sign = held_sign_violation(data, pw, &csx, &csu);
     if (!pw->side_free[1])
         sign = tiny_max(sign, box_sign_violation(pw->u_upper, pw->u_lower, pw->lam_u,
                                                  (long)(N - 1) * m));
-    info->primal_residual = primal;
+    info->primal_residual = tiny_max(px, pu);
+    info->primal_relative = tiny_max(px / sx, pu / su);
     info->dual_residual = dual;
     info->sign_violation = sign;
     info->grad_scale = gscale;
     /* a non-finite point is never verified (a NaN compares false in every max above; an
-     * infinite entry makes pscale infinite) */
-    info->verified = isfinite(pscale) && primal <= tol * pscale && dual <= tol * gscale
-                     && sign <= tol * gscale;
+     * infinite entry makes a side's scale infinite) */
+    info->verified = isfinite(sx) && isfinite(su) && info->primal_relative <= tol
+                     && dual <= tol * gscale && sign <= tol * gscale;
 }
 
 /* A twin pair's sign-free multiplier in the rows' convention (>= 0): a negative one goes to
@@ -3157,7 +3158,7 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
     long i;
     int it;
     for (it = 0; it < limit; ++it) {
-        tiny_float step, scale, moved = 0;
+        tiny_float step_x = 0, step_u = 0, moved_x = 0, moved_u = 0, conv, one;
         if (pw->side_free[0])     /* nothing held: polish_linear_cost's first term alone */
             for (i = 0; i < lx; ++i)
                 pw->qt[i] = ws->q[i] + pw->lam_x[i] - st->delta * pw->x_prev[i];
@@ -3170,23 +3171,21 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
         if (curved && hu) for (i = 0; i < lu; ++i) pw->rt[i] += pw->cone_u[i];
         tiny_backward_pass(data, cache, pass);
         tiny_forward_pass(data, cache, pass);
-        step = 0;
         if (!pw->side_free[0])
-            step = polish_multiplier_step(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows,
-                                          sigma, sigma, pw->lam_x, pw->eta_x);
+            step_x = polish_multiplier_step(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows,
+                                            sigma, sigma, pw->lam_x, pw->eta_x);
         if (!pw->side_free[1])
-            step = tiny_max(step, polish_multiplier_step(us, pw->u, pw->u_upper, pw->u_lower,
-                                                         pw->u_rows, sigma, box_sigma,
-                                                         pw->lam_u, pw->eta_u));
-        if (curved && hx) step = tiny_max(step, cone_multiplier_step(&cx, pw->x, sigma));
-        if (curved && hu) step = tiny_max(step, cone_multiplier_step(&cu, pw->u, sigma));
-        for (i = 0; i < lx; ++i) moved = tiny_max(moved, TINY_FABS(pw->x[i] - pw->x_prev[i]));
-        for (i = 0; i < lu; ++i) moved = tiny_max(moved, TINY_FABS(pw->u[i] - pw->u_prev[i]));
+            step_u = polish_multiplier_step(us, pw->u, pw->u_upper, pw->u_lower, pw->u_rows,
+                                            sigma, box_sigma, pw->lam_u, pw->eta_u);
+        if (curved && hx) step_x = tiny_max(step_x, cone_multiplier_step(&cx, pw->x, sigma));
+        if (curved && hu) step_u = tiny_max(step_u, cone_multiplier_step(&cu, pw->u, sigma));
+        for (i = 0; i < lx; ++i) moved_x = tiny_max(moved_x, TINY_FABS(pw->x[i] - pw->x_prev[i]));
+        for (i = 0; i < lu; ++i) moved_u = tiny_max(moved_u, TINY_FABS(pw->u[i] - pw->u_prev[i]));
         copy_vec(pw->x_prev, pw->x, (int)lx);
         copy_vec(pw->u_prev, pw->u, (int)lu);
-        scale = polish_point_scale(data, pw);
-        if (tiny_max(moved, step) <= TINY_LIT(1e-2) * st->tol * scale
-            || (one_step && step <= TINY_POLISH_ONE_STEP * st->tol * scale))
+        conv = side_relative(data, pw, tiny_max(moved_x, step_x), tiny_max(moved_u, step_u));
+        one = side_relative(data, pw, step_x, step_u);
+        if (conv <= TINY_LIT(1e-2) * st->tol || (one_step && one <= TINY_POLISH_ONE_STEP * st->tol))
             return 1;
         if ((it + 1) % TINY_POLISH_SIGN_EVERY == 0 && polish_wrong_sign(data, ws, pw, &cx, &cu))
             return 0;
@@ -3197,13 +3196,11 @@ static int polish_refine(const tiny_data *data, const tiny_workspace *ws,
 /* Whether a polish failed its verification only by its active rows' residual: signs and
  * stationarity hold, the primal residual within TINY_POLISH_NEAR times the tolerance
  * (polish._near). */
-static int polish_near(const tiny_data *data, const tiny_polish_workspace *pw,
-                       const tiny_polish_info *info, tiny_float tol)
+static int polish_near(const tiny_polish_info *info, tiny_float tol)
 {
     const tiny_float g = tol * info->grad_scale;
-    const tiny_float pscale = polish_point_scale(data, pw);
     return info->sign_violation <= g && info->dual_residual <= g
-           && info->primal_residual <= TINY_POLISH_NEAR * tol * pscale;
+           && info->primal_relative <= TINY_POLISH_NEAR * tol;
 }
 
 /* The equality-constrained problem on the current masks, then its verification
@@ -3268,7 +3265,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
         if (hu) cone_start_side(&cu, ws->wc, ws->gc, rho_u, ws->w);
     }
     for (newton = 0; newton < (curved ? TINY_POLISH_NEWTON : 1); ++newton) {
-        tiny_float moved, cone_res, scale;
+        tiny_float moved_x, moved_u, conv, scale;
         int k_start = curved ? N - 1 : polish_first_changed(data, pw, 0);
         /* or fewer after moving the kept one a stage earlier */
         const int shift = k_start >= 0 && !curved ? polish_shift_stage(data, pw) : 0;
@@ -3285,6 +3282,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
         }
         if (!pw->factor_valid) {
             info->primal_residual = info->dual_residual = info->sign_violation = TINY_INF;
+            info->primal_relative = TINY_INF;
             info->grad_scale = 1;
             return;
         }
@@ -3298,23 +3296,23 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
         if (tiny_max(hx ? cone_sign_violation(&cx) : 0, hu ? cone_sign_violation(&cu) : 0)
                 > st->tol * scale)
             break;
-        moved = 0;
-        for (i = 0; i < lx; ++i) moved = tiny_max(moved, TINY_FABS(pw->x[i] - pw->lin_x[i]));
-        for (i = 0; i < lu; ++i) moved = tiny_max(moved, TINY_FABS(pw->u[i] - pw->lin_u[i]));
-        cone_res = tiny_max(hx ? cone_residual(&cx, pw->x) : 0, hu ? cone_residual(&cu, pw->u) : 0);
+        moved_x = moved_u = 0;
+        for (i = 0; i < lx; ++i) moved_x = tiny_max(moved_x, TINY_FABS(pw->x[i] - pw->lin_x[i]));
+        for (i = 0; i < lu; ++i) moved_u = tiny_max(moved_u, TINY_FABS(pw->u[i] - pw->lin_u[i]));
+        conv = side_relative(data, pw, tiny_max(moved_x, hx ? cone_residual(&cx, pw->x) : 0),
+                             tiny_max(moved_u, hu ? cone_residual(&cu, pw->u) : 0));
         if (hx) cone_relinearize(&cx, pw->x);
         else copy_vec(pw->lin_x, pw->x, (int)lx);
         if (hu) cone_relinearize(&cu, pw->u);
         else copy_vec(pw->lin_u, pw->u, (int)lu);
-        if (tiny_max(moved, cone_res) <= TINY_LIT(1e-2) * st->tol * polish_point_scale(data, pw))
-            break;
+        if (conv <= TINY_LIT(1e-2) * st->tol) break;
     }
     /* the stationarity terms at the point itself: eta grad f(x) */
     if (curved && hx) cone_relinearize(&cx, pw->x);
     if (curved && hu) cone_relinearize(&cu, pw->u);
     polish_verify(data, ws, pw, st->tol, info);
     if (TINY_POLISH_ESCALATE > 1 && !info->verified && !curved && !converged
-        && polish_near(data, pw, info, st->tol)) {
+        && polish_near(info, st->tol)) {
         /* a stalled refinement: once more with TINY_POLISH_ESCALATE times the penalty, on
          * its own factorisation (not kept: the next polish refactors at st->sigma) */
         const tiny_float sigma = st->sigma * TINY_POLISH_ESCALATE;
@@ -3382,11 +3380,15 @@ static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const ti
     return changed;
 }
 
-/* max(1, the largest |entry| of the polished point): the primal tolerance's scale */
-static tiny_float polish_point_scale(const tiny_data *data, const tiny_polish_workspace *pw)
+/* max(ax / s_x, au / s_u), s the side's max(1, largest |entry|) of the polished point: a
+ * states' and an inputs' amount each against its side's scale (the verification's,
+ * polish_verify; the refinement's and the Newton steps' convergence) */
+static tiny_float side_relative(const tiny_data *data, const tiny_polish_workspace *pw,
+                                tiny_float ax, tiny_float au)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
-    return tiny_max(1, tiny_max(amax(pw->x, (long)N * n), amax(pw->u, (long)(N - 1) * m)));
+    return tiny_max(ax / tiny_max(1, amax(pw->x, (long)N * n)),
+                    au / tiny_max(1, amax(pw->u, (long)(N - 1) * m)));
 }
 
 /* One primal-dual active-set step from a failed polish (polish.repair_active_set): rows
@@ -3395,22 +3397,25 @@ static tiny_float polish_point_scale(const tiny_data *data, const tiny_polish_wo
 static int polish_repair(const tiny_data *data, tiny_polish_workspace *pw,
                          const tiny_polish_settings *st, const tiny_polish_info *info)
 {
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
     const tiny_float gtol = st->tol * info->grad_scale;
-    const tiny_float ptol = st->tol * polish_point_scale(data, pw);
+    /* violations join the masks beyond the tolerance of their side's scale (polish_verify) */
+    const tiny_float ptol_x = st->tol * tiny_max(1, amax(pw->x, (long)N * n));
+    const tiny_float ptol_u = st->tol * tiny_max(1, amax(pw->u, (long)(N - 1) * m));
     int changed = 0;
     if (!pw->side_free[0])
         changed = polish_repair_block(&data->x_sets, pw->x, pw->lam_x, pw->eta_x, pw->twin_x,
-                                      1, gtol, ptol, pw->x_upper, pw->x_lower, pw->x_rows);
+                                      1, gtol, ptol_x, pw->x_upper, pw->x_lower, pw->x_rows);
     if (!pw->side_free[1])
         changed |= polish_repair_block(&data->u_sets, pw->u, pw->lam_u, pw->eta_u, pw->twin_u,
-                                       0, gtol, ptol, pw->u_upper, pw->u_lower, pw->u_rows);
+                                       0, gtol, ptol_u, pw->u_upper, pw->u_lower, pw->u_rows);
     if (TINY_HAS_CONES(data->x_cones)) {
         const cone_side cs = cone_side_of(data, pw, 0);
-        changed |= cone_repair_side(&cs, pw->x, gtol, ptol);
+        changed |= cone_repair_side(&cs, pw->x, gtol, ptol_x);
     }
     if (TINY_HAS_CONES(data->u_cones)) {
         const cone_side cs = cone_side_of(data, pw, 1);
-        changed |= cone_repair_side(&cs, pw->u, gtol, ptol);
+        changed |= cone_repair_side(&cs, pw->u, gtol, ptol_u);
     }
     return changed;
 }

@@ -590,6 +590,9 @@ typedef struct {
     int verified;
     int factorizations;                 /* computed in this call */
     tiny_float primal_residual, dual_residual, sign_violation, grad_scale;
+    /* the largest of the states' and the inputs' primal residuals, each relative to its
+     * side's max(1, |entry|): what the verification holds to tol */
+    tiny_float primal_relative;
 } tiny_polish_info;
 
 /* The halfspace rows' twins into pw->twin_x, twin_u and which sides are free

@@ -357,7 +357,7 @@ def _polish_warm_step(prob, cache, settings, ws, polisher):
     left to ADMM. Verified, it is the answer and the ADMM iterate becomes that solution
     (:func:`polish_into_iterate`). Returns ``(attempts, result)``: ``result`` is ``None``
     unless verified (ADMM then runs as without it)."""
-    from ..polish import guess_active_set, point_scale, repair_active_set
+    from ..polish import guess_active_set, repair_active_set
     act = guess_active_set(prob, ws, cache.rho, cache.rho_u)
     if not is_verified_set(prob, act, ws.verified_set):
         return 0, None
@@ -365,7 +365,7 @@ def _polish_warm_step(prob, cache, settings, ws, polisher):
     result = polisher.polish(ws, cache.rho, tol, settings.polish_refine_iter, 0, act=act,
                              rho_u=cache.rho_u)
     if (not result.verified and polisher.repairs > 0
-            and result.primal_residual <= tol * point_scale(result.x, result.u)):
+            and result.primal_relative <= tol):
         repaired = repair_active_set(prob, result, tol)
         if repaired is not None:
             result = polisher.solve_on(repaired, ws, cache.rho, tol,
