@@ -591,3 +591,33 @@ def test_a_separate_problem_beside_the_mpc_one_names_its_variables(box_case, ext
                                     "to no state or input (a separate problem beside the MPC "
                                     "one)")
     assert info.value.variables.tolist() == named
+
+
+def test_x0_as_two_scaled_rows_of_G_is_solved():
+    """x_1 = x0 as x_1 <= x0, -x_1 <= -x0 with each row scaled by the caller: (2.5 * -0.46) /
+    2.5 is -0.46 by one ulp off, so the two bounds crossed and the QP was primal_infeasible
+    (Clarabel: solved). Bounds crossed by rounding are one value."""
+    n, m, N = 2, 1, 4
+    A, B = np.array([[0.9, 0.2], [0.1, 0.8]]), np.array([[1.0], [0.5]])
+    x0 = np.array([0.27, -0.46])
+    nx, nv = N * n, N * n + (N - 1) * m
+    P = np.eye(nv)
+    E, b = np.zeros(((N - 1) * n, nv)), np.zeros((N - 1) * n)
+    for k in range(N - 1):
+        r = slice(k * n, (k + 1) * n)
+        E[r, (k + 1) * n:(k + 2) * n] = np.eye(n)
+        E[r, k * n:(k + 1) * n] = -A
+        E[r, nx + k * m:nx + (k + 1) * m] = -B
+    G, h = np.zeros((2 * n, nv)), np.zeros(2 * n)
+    scale = np.array([0.6, 0.5, 2.5, 2.8])
+    for i in range(n):
+        G[2 * i, i], h[2 * i] = scale[2 * i], scale[2 * i] * x0[i]
+        G[2 * i + 1, i], h[2 * i + 1] = -scale[2 * i + 1], -scale[2 * i + 1] * x0[i]
+    assert (h[3] / 2.8) != -x0[1] or (h[2] / 2.5) != x0[1]          # the rounding is there
+    lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+    lb[nx:], ub[nx:] = -1.0, 1.0
+    qp = dict(P=P, q=np.zeros(nv), G=G, h=h, A=E, b=b, lb=lb, ub=ub)
+    sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **TIGHT)
+    assert sol.found
+    np.testing.assert_allclose(sol.x, _clarabel(qp), atol=1e-7)
+    np.testing.assert_allclose(sol.x[:n], x0, rtol=1e-15)

@@ -870,6 +870,11 @@ class Structure:
                 if len(k):
                     vals = self._source_values(qp, src, qp.ub if side is x_max else qp.lb)[k]
                     pick.at(side[0], comp, vals)
+            # rows scaled by the caller give a bound back to within rounding ((2.5 * -0.46)
+            # / 2.5): crossed by that much they are one value, as the other bounds above
+            close = (x_min[0] > x_max[0]) & (x_min[0] - x_max[0]
+                                              <= TOL * np.maximum(1.0, np.abs(x_min[0])))
+            x_max[0][close] = x_min[0][close]
             crossed_x1 = bool(np.any(x_min[0] > x_max[0]))
             x_min[0] = np.minimum(x_min[0], x_max[0])
         else:
