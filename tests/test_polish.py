@@ -613,6 +613,44 @@ def test_the_verification_holds_each_side_to_its_own_scale(engine):
         np.testing.assert_allclose(sol.u, 1e-4, rtol=1e-8)
 
 
+def test_unpolished_solved_means_the_returned_states_meet_the_tolerance(engine):
+    """The returned states are x0 rolled out with the returned input slack w; a large B
+    (~1e3) carries |w - u| into them: with ADMM's primal residual 2e-3 the returned x missed
+    a state halfspace by 0.76 (its h 0.233) and was `solved` (polishing=False). Now solved
+    only when the returned states meet the states' tolerance (else on to max_iter)."""
+    inf = np.inf
+    A = np.array([[0.3960678085201424, -0.1557343463880202],
+                  [0.10816417093518194, -0.518798662671536]])
+    B = np.array([[588.1571597308488, -231.51385412052332],
+                  [-1088.8017803441528, -870.5321629584338]])
+    Q = np.array([[18.7844966346397, 34.846024468455944], [34.846024468455944, 64.70007880898002]])
+    R = np.array([[13441.360097392777, 11777.420733874253],
+                  [11777.420733874253, 25785.573506829194]])
+    x0 = np.array([0.777193403201598, -0.9864067504677932])
+    G_u = np.array([[0.6501633710500637, -1.0483973241214897], [1.805298951625271, -0.9637000859603415]])
+    G_x, h_x = np.array([[-2.013137919567087, -1.4512147161980509]]), np.array([0.23310951838656893])
+    prob = tinympc.MPCProblem(
+        A, B, Q, R, 2, Qf=1e4 * np.eye(2), u_min=[-0.00288784143593041, -0.00051378915982657],
+        u_max=[0.00218512062264621, 0.00048003880723943],
+        x_min=np.array([[-inf, -inf], [-2.0839710042289705, -3.2393368154360465]]),
+        x_max=np.array([[inf, inf], [0.6946570014096568, 1.0797789384786822]]),
+        u_halfspaces=(G_u, np.array([0.00062448594244504, 0.00044344164372145])),
+        x_halfspaces=(G_x, h_x), x_ref=[-0.7477734537975855, 1.1755306285118237])
+    for settings in (dict(polishing=False), dict(polishing=False, max_iter=20000)):
+        sol = tinympc.TinyMPC(prob, engine=engine, **settings).solve(x0)
+        np.testing.assert_allclose(sol.x, prob.rollout(x0, sol.u), rtol=0, atol=1e-12)
+        violation = max(float(np.max(G_x @ sol.x[1] - h_x)),
+                        float(np.max(sol.x[1] - prob.x_sets.upper[1])),
+                        float(np.max(prob.x_sets.lower[1] - sol.x[1])))
+        if sol.status == "solved":
+            assert violation <= 1e-3 + 1e-3 * np.max(np.abs(sol.x[1])), settings
+        else:
+            assert sol.status == "max_iter_reached"
+    polished = tinympc.TinyMPC(prob, engine=engine).solve(x0)
+    assert polished.status == "solved" and polished.polished
+    assert float(np.max(G_x @ polished.x[1] - h_x)) <= 1e-12
+
+
 # ------------------------------------------------- 5. factorisation reuse
 
 def test_factorisation_is_reused_and_invalidated_by_update(engine):

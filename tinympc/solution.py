@@ -98,8 +98,9 @@ class Solution:
         of the stated problem on the verified active set, feasible and stationary to
         ``polish_tol``. Otherwise ``u`` is ADMM's input slack (the projection onto the
         input sets, so always inside them, whatever the status) and ``x`` the states
-        it produces from x0 (exactly on the dynamics; inside the state sets up to
-        ``primal_residual``).
+        it produces from x0 (exactly on the dynamics; ``solved`` unpolished: inside the
+        state sets to the states' primal tolerance, ``eps_abs + eps_rel * scale`` of their
+        block; ``primal_residual`` is ADMM's iterate's, not this point's).
     polished : bool
         Whether the solution is a verified polish (:mod:`tinympc.polish`).
     reason : str

@@ -363,8 +363,8 @@ class TinyMPC(compat.OfficialAPI):
             duals, source = polished.duals, None
         else:
             # Not polished: the engine's output, the input slack w (inside the input sets)
-            # and the states it produces (on the dynamics; in the state sets up to the
-            # residual).
+            # and the states it produces (on the dynamics; solved: in the state sets to the
+            # states' primal tolerance, numpy_engine.output_states_hold).
             cache = self.caches[ws.rho_index]
             duals, source = None, DualSource(self._p, ws, cache.rho, cache.rho_u)
         sol = Solution(status, ws.x.copy(), ws.u.copy(), info["iterations"],

@@ -1709,6 +1709,33 @@ tiny_float tiny_x0_violation(const tiny_data *data, tiny_workspace *ws)
     return x0_violation(data, &sides[0], ws);
 }
 
+/* Whether the output's states (x0 rolled out with the input slack w, as output_slack returns
+ * them; not written) meet the states' sets to the stated primal tolerance of their block
+ * (x_2..x_{N-1}, x_N): ADMM's residuals are its iterate's, and the rollout of w carries
+ * |w - u| through the dynamics (numpy_engine.output_states_hold). Scratch: 4 n. */
+static int output_states_hold(const tiny_data *data, const tiny_side *sides,
+                              const tiny_workspace *ws, const tiny_settings *st,
+                              const tiny_residual *res, tiny_float *scratch)
+{
+    const int n = data->model.n, m = data->model.m, N = data->model.N;
+    tiny_float *cur = scratch, *next = cur + n, *scr = next + n, *t;
+    int k, c;
+    copy_vec(cur, ws->x0, n);
+    for (k = 0; k < N - 1; ++k) {
+        const int b = k + 2 == N ? 1 : 0;
+        const tiny_float tol = st->abs_pri_tol + st->rel_pri_tol * res->pri_scale_block[b];
+        step_dynamics(data, k, cur, sides[1].copy[0].slack + (long)k * m, next, scr);
+        for (c = 0; c < COPIES(sides[0]); ++c) {
+            const tiny_copy *cc = &sides[0].copy[c];
+            if (cc->kind->violation(cc->set, k + 1, next) > tol) return 0;
+        }
+        t = cur;
+        cur = next;
+        next = t;
+    }
+    return 1;
+}
+
 int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *ws,
                tiny_info *info)
 {
@@ -1807,17 +1834,23 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
                 /* without polishing, or after a polish failed: a tenth of the tolerances,
                  * six times at most (then the iterate is as good as ADMM gets it) */
                 if (!polishing || tighten < TINY_LIT(2e-6)) {
-                    status = TINY_SOLVED;
-                    break;
+                    /* solved when the states returned meet the tolerance too; else on */
+                    if (output_states_hold(data, sides, ws, st, &res, ws->scratch)) {
+                        status = TINY_SOLVED;
+                        break;
+                    }
+                } else {
+                    tighten *= TINY_LIT(0.1);
+                    /* and at most as many iterations again (at least 50) as the first
+                     * convergence took: a problem infeasible below the tolerance never
+                     * polishes */
+                    if (retry_until < 0) retry_until = 2L * it + 50;
                 }
-                tighten *= TINY_LIT(0.1);
-                /* and at most as many iterations again (at least 50) as the first
-                 * convergence took: a problem infeasible below the tolerance never polishes */
-                if (retry_until < 0) retry_until = 2L * it + 50;
             }
             if (retry_until >= 0 && it >= retry_until && pri_ok
                 && blocks_pass(res.dua_block, res.dua_scale_block, st->abs_dua_tol,
-                               st->rel_dua_tol, 1)) {
+                               st->rel_dua_tol, 1)
+                && output_states_hold(data, sides, ws, st, &res, ws->scratch)) {
                 status = TINY_SOLVED;
                 break;
             }
@@ -1839,7 +1872,8 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
             }
             if (it == st->max_iter && pri_ok
                 && blocks_pass(res.dua_block, res.dua_scale_block, st->abs_dua_tol,
-                               st->rel_dua_tol, 1))
+                               st->rel_dua_tol, 1)
+                && output_states_hold(data, sides, ws, st, &res, ws->scratch))
                 status = TINY_SOLVED;   /* the last iterate meets the stated tolerances */
         }
         if (timed && st->clock(st->clock_ctx) - start >= st->time_limit) {

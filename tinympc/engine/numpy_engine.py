@@ -186,6 +186,21 @@ def update_duals(prob, ws):
         dual += ws.u - slack
 
 
+def output_states_hold(prob, ws, st, pscale_b):
+    """Whether the output's states (x0 rolled out with the input slack ``w``, as
+    :func:`output_slack` returns them) meet the states' sets to the stated primal tolerance
+    of their block (x_2..x_{N-1}, x_N; ``pscale_b`` the blocks' primal scales): ADMM's
+    residuals are its iterate's, and the rollout of ``w`` carries ``|w - u|`` through the
+    dynamics (``output_states_hold`` in C)."""
+    x = prob.rollout(ws.x0, ws.w)
+    kinds = [c[0] for c in copies(prob, ws)[0]]
+    for k in range(1, prob.N):
+        tol = st.abs_pri_tol + st.rel_pri_tol * pscale_b[1 if k == prob.N - 1 else 0]
+        if any(sets.violation(k, x[k]) > tol for sets in kinds):
+            return False
+    return True
+
+
 def _amax(*arrays):
     return max((float(np.max(np.abs(a))) if a.size else 0.0) for a in arrays)
 
@@ -574,15 +589,20 @@ def solve(prob, caches, settings, ws, polisher=None):
                 # Without polishing, or after a polish failed: a tenth of the tolerances,
                 # six times at most (then the iterate is as good as ADMM gets it).
                 if not polishing or tighten < 2e-6:
-                    status = SOLVED
-                    break
-                tighten *= 0.1
-                # And at most as many iterations again (at least 50) as the first
-                # convergence took: a problem infeasible below the tolerance never polishes.
-                if retry_until is None:
-                    retry_until = 2 * it + 50
+                    # solved when the states returned meet the tolerance too; else on
+                    if output_states_hold(prob, ws, st, pscale_b):
+                        status = SOLVED
+                        break
+                else:
+                    tighten *= 0.1
+                    # And at most as many iterations again (at least 50) as the first
+                    # convergence took: a problem infeasible below the tolerance never
+                    # polishes.
+                    if retry_until is None:
+                        retry_until = 2 * it + 50
             if retry_until is not None and it >= retry_until and pri_ok and _blocks_pass(
-                    dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol):
+                    dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol) and output_states_hold(
+                    prob, ws, st, pscale_b):
                 status = SOLVED
                 break
             if (settings.check_infeasibility and it % settings.infeasibility_check_interval == 0
@@ -599,7 +619,8 @@ def solve(prob, caches, settings, ws, polisher=None):
                     switches += 1
                 next_adapt = it + settings.adaptive_rho_interval * (1 << min(switches, 20))
             if it == settings.max_iter and pri_ok and _blocks_pass(
-                    dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol):
+                    dua_b, dscale_b, st.abs_dua_tol, st.rel_dua_tol) and output_states_hold(
+                    prob, ws, st, pscale_b):
                 status = SOLVED   # the last iterate meets the stated tolerances
         if settings.time_limit > 0 and time.perf_counter() - start >= settings.time_limit:
             if it % settings.check_termination != 0:
