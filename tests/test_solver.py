@@ -212,6 +212,23 @@ def test_halfspace_infeasibility_is_certified(engine):
     assert sol.status == "primal_infeasible"
 
 
+@pytest.mark.parametrize("rho_scaling", ["auto", (1e8, 1.0)])
+def test_a_feasible_problem_gets_no_certificate(engine, rho_scaling):
+    """A state row the largest input keeps 3.4% clear of (B = -1.5e-5, one state): with the
+    states' penalty 5e9 against the inputs' 10, the dual step was 17116 on x_N and the
+    inputs' leftover |du + B' mu| ~ 0.5 within eps |delta|, but worth the box's width
+    (25) times that in the support: `primal_infeasible` after 30 iterations. The inputs'
+    step is now made exactly -B' mu before the support is bounded."""
+    G, h = np.array([[2.818]]), np.array([0.00928])
+    prob = tinympc.MPCProblem(np.array([[1.092]]), np.array([[-1.5e-5]]), np.eye(1), np.eye(1),
+                              10, Qf=np.eye(1), u_min=-8.43, u_max=16.8, x_halfspaces=(G, h))
+    x0 = np.array([0.00294])
+    greedy = prob.rollout(x0, np.full((9, 1), 16.8))
+    assert np.max(greedy[1:] @ G.T - h) < -0.03 * h[0]          # feasible with a margin
+    sol = tinympc.TinyMPC(prob, engine=engine, rho_scaling=rho_scaling).solve(x0)
+    assert sol.status != "primal_infeasible"
+
+
 # ------------------------------------------------------------- warm starts
 
 def test_warm_start_shift_and_update(engine):

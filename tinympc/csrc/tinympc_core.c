@@ -1262,7 +1262,15 @@ static int certificate(const tiny_data *data, const tiny_side *sides, tiny_works
         b_mu += dot(mu, f, n);
         du = dual_steps(&sides[1], k - 1, ws->u, rho_u, su, dusum);
         mat_t_vec(cbuf, B, mu, n, m);
-        for (i = 0; i < m; ++i) orth = tiny_max(orth, TINY_FABS(du[i] + cbuf[i]));
+        for (i = 0; i < m; ++i) {
+            /* the inputs' step made exactly -B' mu (copy 0's, the box's, takes the
+             * difference): the support is then bounded at a delta exactly in E's row
+             * space, and a leftover within eps |delta| cannot pass for a certificate at
+             * the width of the box times it (a feasible problem was primal_infeasible) */
+            const tiny_float r = du[i] + cbuf[i];
+            orth = tiny_max(orth, TINY_FABS(r));
+            su[i] -= r;
+        }
         /* orth only grows and must end <= eps norm: stop as soon as it cannot */
         if (!(orth <= eps * norm)) return 0;
         support += side_support(&sides[1], k - 1, su, rho_u, eps * norm, nud, cbuf);

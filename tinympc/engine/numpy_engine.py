@@ -301,8 +301,12 @@ def primal_infeasibility_certificate(prob, ws, rho, eps, rho_u=None):
         if not math.isfinite(support):
             return False
         b_mu += float(mu @ stage_vector(f, k - 1))
-        orth = max(orth, float(np.max(np.abs(du[k - 1] + stage_matrix(B, k - 1).T @ mu))))
-        support += us.support_bound(k - 1, dus[0][k - 1],
+        # the inputs' step made exactly -B' mu (the box's copy takes the difference): the
+        # support is then bounded at a delta exactly in E's row space, and a leftover
+        # within eps |delta| cannot pass for a certificate at the box's width times it
+        leftover = du[k - 1] + stage_matrix(B, k - 1).T @ mu
+        orth = max(orth, float(np.max(np.abs(leftover))))
+        support += us.support_bound(k - 1, dus[0][k - 1] - leftover,
                                     nu_u_d[k - 1] if nu_u_d is not None else empty, eps * norm)
         support += sum(c[0].support_bound(k - 1, d[k - 1], empty, eps * norm)
                        for c, d in zip(uc[1:], dus[1:]))
