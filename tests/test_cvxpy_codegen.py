@@ -301,8 +301,12 @@ def test_no_mpc_structure_names_the_rule(tmp_path):
     assert "couples u_1 with u_2" in str(e.value)            # the stages, x_1..x_N
 
 
-def test_competing_bounds_are_refused(tmp_path):
-    umax = cp.Parameter(name="umax", value=0.5)
+@pytest.mark.parametrize("value", [0.5, 1.0, 2.0])
+def test_competing_bounds_are_refused(tmp_path, value):
+    """A Parameter bound competing with the constant u <= 1: refused at any value. At 1.0 and
+    2.0 (where the constant is the tighter, and three random checking points stayed above
+    1) it was generated, and a solve at umax = 0.3 returned u = 1 as `optimal`."""
+    umax = cp.Parameter(name="umax", value=value)
     prob = _simple(extra=lambda x, u: [u <= umax])          # and the constant u <= 1
     with pytest.raises(NotMPCStructuredError, match="umax") as e:
         generate_code(prob, str(tmp_path / "g"))

@@ -89,6 +89,10 @@ def _slopes(base, probe):
     return d
 
 
+#: Scalings of the Parameters' values at which :func:`linearize` checks its map.
+CHECK_SCALES = (0.5, 0.1, 0.01, -1.0, 2.0, 10.0)
+
+
 def linearize(evaluate, p0, name_of, blocks, seed=0, checks=3, consistent=None):
     """The affine map ``p -> evaluate(p)`` (an MPC data vector) around ``p0``.
 
@@ -105,7 +109,9 @@ def linearize(evaluate, p0, name_of, blocks, seed=0, checks=3, consistent=None):
         :func:`layout` of the data vector.
     checks : int
         Random points (``p0 + (1 + |p0|) * N(0, 1)``) at which the map must reproduce the
-        detector.
+        detector, after the points ``s * p0`` for ``s`` in :data:`CHECK_SCALES` (a bound
+        Parameter of 2 competing with a constant bound of 1 switches source only below 1,
+        which three random points had missed).
     consistent : callable, optional
         ``p -> `` whether the data at ``p`` are consistent (bounds that can hold): a checking
         point where they are not is skipped (the problem is infeasible there, and the stage-1
@@ -136,8 +142,9 @@ def linearize(evaluate, p0, name_of, blocks, seed=0, checks=3, consistent=None):
     offset = np.where(finite, base - np.where(finite, M @ p0, 0.0), base)
     amap = AffineMap(M, offset, blocks)
     rng = np.random.default_rng(seed)
-    for _ in range(checks):
-        p = p0 + (1.0 + np.abs(p0)) * rng.standard_normal(p0.size)
+    points = [s * p0 for s in CHECK_SCALES if np.any(p0)]
+    points += [p0 + (1.0 + np.abs(p0)) * rng.standard_normal(p0.size) for _ in range(checks)]
+    for p in points:
         if consistent is not None and not consistent(p):
             continue
         try:
