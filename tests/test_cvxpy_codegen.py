@@ -307,7 +307,7 @@ def test_competing_bounds_are_refused(tmp_path, value):
     2.0 (where the constant is the tighter, and three random checking points stayed above
     1) it was generated, and a solve at umax = 0.3 returned u = 1 as `optimal`."""
     umax = cp.Parameter(name="umax", value=value)
-    prob = _simple(extra=lambda x, u: [u <= umax])          # and the constant u <= 1
+    prob = _simple(extra=lambda x, u: [u <= umax, -umax <= u])   # and the constant |u| <= 1
     with pytest.raises(NotMPCStructuredError, match="umax") as e:
         generate_code(prob, str(tmp_path / "g"))
     assert e.value.rule == "not-affine"
