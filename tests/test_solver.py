@@ -229,6 +229,33 @@ def test_a_feasible_problem_gets_no_certificate(engine, rho_scaling):
     assert sol.status != "primal_infeasible"
 
 
+def test_returned_inputs_meet_their_rows_when_the_duals_grow(engine):
+    """Inputs of ~5e-4 with rows of h ~4e-5 and a weight of 1e4 on x_N: the input slack is
+    the projection of u + g, exact to a KKT test relative to |u + g|, which grew to ~1e4,
+    and the returned inputs missed their rows by up to 3e-8 (6e-5 on an infeasible problem).
+    Where the slack misses its set beyond rounding it is projected again, from itself."""
+    A = np.array([[1.3192137334371694, -0.3476169224286298, -0.1717896169191938],
+                  [-0.783509877467605, 0.8935390523399664, 1.1169194918598087],
+                  [0.6943844745721542, 0.15881521671152438, 0.8792962226396349]])
+    B = np.array([[0.00731647090892387, -0.01054878483475455, -0.00510404840984213],
+                  [-0.02298222400390494, -0.00067614638231264, 0.0171141804795474],
+                  [0.00598894377555547, -0.01072421730779392, -0.03473474762605868]])
+    G = np.array([[-0.8073050591897867, -1.6471657221342328, -0.05610911621263313],
+                  [-0.6989868086004953, -0.2949943076728846, 0.8911822118401427]])
+    h = np.array([2.4364371051966642e-04, 4.1494705333117731e-05])
+    prob = tinympc.MPCProblem(
+        A, B, np.diag([0.0, 0.05696195852407967, 0.00879328502820369]),
+        np.diag([1.3429618588465342, 0.12141830259734392, 0.26819623189962594]), 20,
+        Qf=1e4 * np.eye(3), u_min=[-0.00023763133608263, -0.0006568574686441, -0.00016117237815289],
+        u_max=[0.00040549738844884, 0.0005101925648507, 0.00044293151791353],
+        u_halfspaces=(G, h), x_ref=[-0.3241192132828926, 0.561880655953759, 3.345141227096097])
+    x0 = np.array([0.16671658332216563, 0.8682673587107566, 1.174450612652572])
+    for settings in (dict(max_iter=50), dict(), dict(polishing=False)):
+        sol = tinympc.TinyMPC(prob, engine=engine, **settings).solve(x0)
+        assert float(np.max(sol.u @ G.T - h)) <= 1e-12, settings
+        assert np.all(sol.u >= prob.u_sets.lower) and np.all(sol.u <= prob.u_sets.upper)
+
+
 # ------------------------------------------------------------- warm starts
 
 def test_warm_start_shift_and_update(engine):

@@ -395,6 +395,19 @@ static void output_slack(const tiny_data *data, const tiny_side *sides, tiny_wor
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     int k;
     copy_vec(ws->u, sides[1].copy[0].slack, (N - 1) * m);
+    /* w is copy 0's projection of u + g, exact to its KKT test relative to |u + g|, which
+     * grows with the duals (an infeasible problem: input rows missed by 6e-5): where w
+     * misses its set beyond rounding it is projected again, from itself */
+    for (k = 0; k < N - 1; ++k) {
+        const tiny_copy *c0 = &sides[1].copy[0];
+        tiny_float *uk = ws->u + (long)k * m, *v = ws->scratch, *nu = v + m, *scr = nu + c0->mult;
+        tiny_float scale = 1;
+        int i;
+        for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(uk[i]));
+        if (c0->kind->violation(c0->set, k, uk) > TINY_OUTPUT_CONE_TOL * scale
+            && c0->kind->project(c0->set, k, uk, v, nu, scr) == TINY_OK)
+            copy_vec(uk, v, m);
+    }
     if (COPIES(sides[1]) > 1) {
         /* w is in copy 0's set (boxes and halfspaces), only the other copies' slacks in
          * theirs: alternate from w, through each other copy's projection and back into

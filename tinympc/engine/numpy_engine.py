@@ -104,6 +104,14 @@ def output_slack(prob, ws):
     (:func:`_toward_anchor`). The boxes and halfspaces hold exactly.
     """
     u = ws.w.copy()
+    # w is the projection of u + g, exact to its KKT test relative to |u + g|, which grows
+    # with the duals (an infeasible problem: input rows missed by 6e-5): where w misses its
+    # set beyond rounding it is projected again, from itself
+    sets = prob.u_sets
+    if sets.num_halfspaces:
+        for k in range(prob.N - 1):
+            if sets.violation(k, u[k]) > OUTPUT_CONE_TOL * max(1.0, float(np.max(np.abs(u[k])))):
+                u[k] = sets.project(k, u[k])[0]
     if len(ws.wc):
         _intersect_cones(prob.u_sets, prob.u_cones, u)
     ws.u[...] = u
