@@ -651,6 +651,28 @@ def test_unpolished_solved_means_the_returned_states_meet_the_tolerance(engine):
     assert float(np.max(G_x @ polished.x[1] - h_x)) <= 1e-12
 
 
+def test_a_failed_factorisation_is_a_failed_polish_in_both_engines():
+    """A stage matrix of the polish indefinite by rounding (a zero weight, a dense R of
+    ~1e-7, B ~1e3, scaled by the weights): the NumPy engine raised LinAlgError from its
+    Cholesky where the C core's polish fails and ADMM goes on. Both now give the same
+    status, iterations and inputs."""
+    A = np.array([[-0.9559625879941527, 0.3446151369493271],
+                  [-0.01309623934428129, -0.1930866731733692]])
+    B = np.array([[828.7287347451957, 605.0415082402833], [592.3310342684312, 2040.902297495088]])
+    Q = np.diag([0.0, 5376.754558258574])
+    R = np.array([[1.6683816399544247e-07, 2.1417036229692823e-07],
+                  [2.1417036229692823e-07, 1.1994488753173350e-06]])
+    prob = tinympc.MPCProblem(A, B, Q, R, 5, Qf=Q, u_min=[-1.3617379066833555, -0.2881991404339955],
+                              u_max=[0.9098157575718039, 0.38322612089600394],
+                              x_ref=[-0.0059933177915593, -0.00892095871272898])
+    x0 = np.array([0.00690727170506812, 0.00884960857699594])
+    pytest.importorskip("tinympc._core")
+    sols = [tinympc.TinyMPC(prob, engine=e, scaling="cost", rho_scaling="auto").solve(x0)
+            for e in ("numpy", "c")]
+    assert sols[0].status == sols[1].status and sols[0].iterations == sols[1].iterations
+    np.testing.assert_allclose(sols[0].u, sols[1].u, atol=1e-9)
+
+
 # ------------------------------------------------- 5. factorisation reuse
 
 def test_factorisation_is_reused_and_invalidated_by_update(engine):

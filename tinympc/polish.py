@@ -39,6 +39,8 @@ not, the point is optimal for the stated problem anyway), a constraint wrongly h
 active gets a multiplier of the wrong sign.
 """
 
+import math
+
 import numpy as np
 
 from .cache import riccati_recursion
@@ -604,8 +606,26 @@ class Polisher:
         Starts from the ADMM slacks and the ADMM multipliers of the active rows in ``ws``.
         With active cones, Newton steps: each re-linearises the cones at the last point
         (:class:`ConeTerms`) and solves the resulting equality-constrained LQR, until the
-        cones hold with equality to round-off (at most :data:`POLISH_NEWTON` steps).
+        cones hold with equality to round-off (at most :data:`POLISH_NEWTON` steps). A
+        factorisation that fails (a stage's matrix indefinite by rounding in scaled units)
+        is a failed polish, as in C (``polish_factor``), not an exception.
         """
+        try:
+            return self._solve_on(act, ws, rho, tol, refine_iter, rho_u)
+        except np.linalg.LinAlgError:
+            inf = math.inf
+            nothing = dict(x_box=np.zeros_like(ws.z), u_box=np.zeros_like(ws.w),
+                           x_rows=np.zeros((self.prob.N, self.prob.x_sets.num_halfspaces)),
+                           u_rows=np.zeros((self.prob.N - 1, self.prob.u_sets.num_halfspaces)))
+            result = PolishResult(False, ws.z.copy(), ws.w.copy(), nothing, inf, inf, inf, act,
+                                  1.0, inf)
+            result.cone_terms = (ConeTerms(self.prob.x_cones, act.x_cones, self.prob.n,
+                                           self.sigma),
+                                 ConeTerms(self.prob.u_cones, act.u_cones, self.prob.m,
+                                           self.sigma))
+            return result
+
+    def _solve_on(self, act, ws, rho, tol, refine_iter, rho_u=None):
         prob = self.prob
         us = prob.u_sets
         rho_u = rho if rho_u is None else rho_u
