@@ -101,6 +101,9 @@ def parse_args(argv=None):
     p.add_argument("--cones", action="store_true",
                    help="second-order cone problems (the rocket) against Clarabel and SCS "
                         "(its options: bench --cones --help)")
+    p.add_argument("--cvxpygen", action="store_true",
+                   help="CVXPY to C: the generated module's registered solve against CVXPYgen's "
+                        "OSQP and the standard paths (its options: bench --cvxpygen --help)")
     p.add_argument("--quick", action="store_true", help="a few small problems, short loops")
     p.add_argument("--out", default="bench_results", help="output folder (table, plots, JSON)")
     p.add_argument("--path", default="native",
