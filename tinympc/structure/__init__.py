@@ -21,6 +21,8 @@ backend in a :class:`~tinympc.qpsolvers_backend.StructureCache`, CVXPY in its pe
 import time
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
 
 from ..errors import DataError, NotMPCStructuredError
 from ..settings import Settings
@@ -144,9 +146,6 @@ def _separate_part(qp):
     QP's variables (linked by P and by the rows of A and G) that fix no variable (by a
     one-variable equality row or lb == ub), when exactly one component fixes some (the MPC
     problem's, whose x_1 is fixed); else ``None``."""
-    import scipy.sparse as sp
-    from scipy.sparse import csgraph
-
     E, G = abs(sp.csr_matrix(qp.A)), abs(sp.csr_matrix(qp.G))
     links = abs(sp.csr_matrix(qp.P)) + E.T @ E + G.T @ G
     count, label = csgraph.connected_components(links, directed=False)
@@ -167,8 +166,6 @@ def _beside_the_mpc_problem(qp, exc, auxiliaries_first):
     part (``w_1 = w_2``, CVXPY's ``t = z - 1``) were read into the chain's blocks, and the
     failure named a rule of the chain (irregular-stages) for a problem whose stages are
     regular."""
-    import scipy.sparse as sp
-
     if exc.rule == "unassigned-variable":
         return exc
     apart = _separate_part(qp)

@@ -104,10 +104,11 @@ def _defined(qp, allowed):
 
 
 def _row_keys(E, rows, vals):
-    """A key per row of ``rows`` (each a candidate's defining row, ``vals`` the candidate's
-    coefficient): its number of entries and their magnitudes relative to the candidate's,
-    sorted and rounded. Rows of one time-invariant pattern (the inputs' copies in a
-    dynamics row, ``x_k - r``, ``y_k = C x_k``) share a key."""
+    """A key per row of ``rows``: its number of entries and their magnitudes relative to
+    ``vals`` (one per row: a candidate's coefficient in its defining row, or the row's
+    largest entry, :func:`_row_patterns`), sorted and rounded. Rows of one time-invariant
+    pattern (the inputs' copies in a dynamics row, ``x_k - r``, ``y_k = C x_k``) share a
+    key."""
     rnnz = np.diff(E.indptr)[rows]
     _, values, owner = gather(E, rows)
     d = np.abs(values / vals[owner])
@@ -627,17 +628,12 @@ def reductions(qp, unassigned=None):
 
 
 def _row_patterns(E):
-    """A key per row of ``E``: its number of entries and their magnitudes relative to its
-    largest one, sorted and rounded (time-invariant dynamics rows of one state share it)."""
-    rnnz = np.diff(E.indptr)
-    owner = np.repeat(np.arange(E.shape[0]), rnnz)
-    d = np.abs(E.data)
+    """:func:`_row_keys` of every row of ``E`` relative to its largest entry (time-invariant
+    dynamics rows of one state share it)."""
+    rows = np.arange(E.shape[0])
     top = np.zeros(E.shape[0])
-    np.maximum.at(top, owner, d)
-    d = d / np.where(top > 0, top, 1.0)[owner]
-    d = np.round(d[np.lexsort((d, owner))], 9).tolist()
-    ends = np.cumsum(rnnz).tolist()
-    return [(size, tuple(d[end - size:end])) for size, end in zip(rnnz.tolist(), ends)]
+    np.maximum.at(top, np.repeat(rows, np.diff(E.indptr)), np.abs(E.data))
+    return _row_keys(E, rows, np.where(top > 0, top, 1.0))
 
 
 def _dynamics_like(qp, red, patterns):
