@@ -621,3 +621,36 @@ def test_x0_as_two_scaled_rows_of_G_is_solved():
     assert sol.found
     np.testing.assert_allclose(sol.x, _clarabel(qp), atol=1e-7)
     np.testing.assert_allclose(sol.x[:n], x0, rtol=1e-15)
+
+
+@pytest.mark.parametrize("form", ["row", "lb_eq_ub"])
+def test_a_terminal_equality_on_one_component_with_a_one_nonzero_b_is_solved(form):
+    """x_N,1 = 0 (an equality row or lb = ub) with B = [0; 1]: x_N,2 and the last input are
+    the last block's free leaves (the input is in a single row), two of them for n = 2, and
+    were taken as x_N; the reading failed and the QP was refused (initial-state, though x_1
+    is fixed). A fixed leaf among them makes the ends' data ambiguous: the neighbour's
+    dynamics tell x_N."""
+    n, m, N = 2, 1, 4
+    A, B = np.array([[0.9, 0.2], [0.1, 0.8]]), np.array([[0.0], [1.0]])
+    x0 = np.array([0.5, -0.5])
+    nx, nv = N * n, N * n + (N - 1) * m
+    E, b = np.zeros((N * n, nv)), np.zeros(N * n)
+    E[:n, :n], b[:n] = np.eye(n), x0
+    for k in range(N - 1):
+        r = slice((k + 1) * n, (k + 2) * n)
+        E[r, (k + 1) * n:(k + 2) * n] = np.eye(n)
+        E[r, k * n:(k + 1) * n] = -A
+        E[r, nx + k * m:nx + (k + 1) * m] = -B
+    lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+    lb[nx:], ub[nx:] = -2.0, 2.0
+    last = (N - 1) * n
+    if form == "row":
+        row = np.zeros((1, nv))
+        row[0, last] = 1.0
+        E, b = np.vstack([E, row]), np.append(b, 0.0)
+    else:
+        lb[last] = ub[last] = 0.0
+    qp = dict(P=np.eye(nv), q=np.zeros(nv), A=E, b=b, lb=lb, ub=ub)
+    sol = qpsolvers.solve_problem(qpsolvers.Problem(**qp), solver="tinympc", **TIGHT)
+    assert sol.found and abs(sol.x[last]) <= 1e-9
+    np.testing.assert_allclose(sol.x, _clarabel(qp), atol=1e-7)

@@ -295,7 +295,9 @@ class Layers:
             start = X[0][fixed[X[0]]]
         if end is None and leaf is not None:
             own = leaf[X[-1]] & ~fixed[X[-1]]
-            if np.count_nonzero(own) == n:
+            # a leaf the data fix (x_N,1 = 0) may be a terminal state too: then the free
+            # leaves (x_N,2 and an input in a single row, B = [0; 1]) do not tell x_N
+            if np.count_nonzero(own) == n and not np.any(leaf[X[-1]] & fixed[X[-1]]):
                 end = X[-1][own]
         return start, end
 
