@@ -680,6 +680,27 @@ def test_double_integrator_with_a_cost_on_some_states_is_solved(cost, b_column):
     _assert_agree(prob, ref_snapshot, tol=1e-7)
 
 
+def test_partial_tracking_beside_a_constant_state_is_solved():
+    """``square(x[0, k] - r)`` (CVXPY's copies t_k = x_0,k - r) on an integrator chain whose
+    third state has the row x_k+1,3 = x_k,3 (B = [I; 0]): the copies' rows and that state's
+    terminal row share a pattern, and substituting them all broke the chain (irregular-
+    stages); each dynamics-like substitution is now also left out alone."""
+    n, m, N = 3, 2, 3
+    A, B = np.eye(n) + 0.1 * np.eye(n, k=1), np.vstack([np.eye(2), np.zeros((1, 2))])
+    x, u = cp.Variable((n, N), name="x"), cp.Variable((m, N - 1), name="u")
+    cons = [x[:, 0] == np.array([0.5, 0.0, -0.5])]
+    cons += [x[:, k + 1] == A @ x[:, k] + B @ u[:, k] for k in range(N - 1)]
+    cons += [cp.abs(u) <= 0.05]
+    prob = cp.Problem(cp.Minimize(sum(cp.square(x[0, k] - 0.3) for k in range(N))
+                                  + cp.sum_squares(u)), cons)
+    prob.solve(solver="CLARABEL", **CLARABEL_TIGHT)
+    ref = _snapshot(prob)
+    assert np.max(np.abs(u.value)) > 0.05 - 1e-7            # the input box is active
+    prob.solve(solver="TINYMPC")
+    assert prob.status == "optimal" and prob.solver_stats.extra_stats["polished"]
+    _assert_agree(prob, ref, tol=1e-7)
+
+
 @pytest.mark.parametrize("layout", ["cols_vectorized", "rows_layout"])
 def test_an_input_rate_cost_is_cost_coupling_naming_the_inputs(layout):
     """An input-rate penalty (``sum_squares(diff(u))``) couples u_k with u_k+1: the rule is

@@ -564,6 +564,8 @@ def _candidate_classes(qp):
 
 
 _MAX_CLASSES = 4
+#: Most dynamics-like substitutions tried one at a time (:func:`reductions`).
+_MAX_LIKE = 8
 
 
 def reductions(qp, unassigned=None):
@@ -621,8 +623,10 @@ def reductions(qp, unassigned=None):
         if not patterns:
             patterns.append(_row_patterns(qp.A))
         like = _dynamics_like(qp, red, patterns[0])
-        if like:
-            red = Reduction(qp, not_substituted=excluded + like)
+        # without all of them, then (a copy x_k - r shares the pattern of a constant state's
+        # row x_N,i = x_N-1,i) without each alone, when they are few
+        for drop in [like] + ([[j] for j in like] if 1 < len(like) <= _MAX_LIKE else []):
+            red = Reduction(qp, not_substituted=excluded + drop)
             if new(red):
                 yield red
 
