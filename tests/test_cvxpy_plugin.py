@@ -642,6 +642,18 @@ def test_a_variable_in_no_stage_is_named_as_cvxpy_names_it():
     assert len(cause.variables) == 2
 
 
+def _assert_polished_as_clarabel(prob, u, u_bound):
+    """TINYMPC at CVXPY's defaults: optimal, polished, equal to Clarabel (tight) to 1e-7 in
+    the value, the variables and the duals, on a problem whose input box |u| <= u_bound is
+    active at the optimum."""
+    prob.solve(solver="CLARABEL", **CLARABEL_TIGHT)
+    ref = _snapshot(prob)
+    assert np.max(np.abs(u.value)) > u_bound - 1e-7          # the input box is active
+    prob.solve(solver="TINYMPC")
+    assert prob.status == "optimal" and prob.solver_stats.extra_stats["polished"]
+    _assert_agree(prob, ref, tol=1e-7)
+
+
 def _double_integrators(axes, b_column):
     dt = 0.1
     A = np.kron(np.eye(axes), np.array([[1.0, dt], [0.0, 1.0]]))
@@ -672,12 +684,7 @@ def test_double_integrator_with_a_cost_on_some_states_is_solved(cost, b_column):
                      + 0.1 * cp.sum_squares(X))
     prob = cp.Problem(cp.Minimize(objective),
                       [X[:, 0] == x0, X[:, 1:] == A @ X[:, :-1] + B @ U, cp.abs(U) <= 0.3])
-    prob.solve(solver="CLARABEL", **CLARABEL_TIGHT)
-    ref_snapshot = _snapshot(prob)
-    assert np.max(np.abs(U.value)) > 0.3 - 1e-6          # the input box is active
-    prob.solve(solver="TINYMPC")
-    assert prob.status == "optimal" and prob.solver_stats.extra_stats["polished"]
-    _assert_agree(prob, ref_snapshot, tol=1e-7)
+    _assert_polished_as_clarabel(prob, U, 0.3)
 
 
 def test_partial_tracking_beside_a_constant_state_is_solved():
@@ -693,12 +700,7 @@ def test_partial_tracking_beside_a_constant_state_is_solved():
     cons += [cp.abs(u) <= 0.05]
     prob = cp.Problem(cp.Minimize(sum(cp.square(x[0, k] - 0.3) for k in range(N))
                                   + cp.sum_squares(u)), cons)
-    prob.solve(solver="CLARABEL", **CLARABEL_TIGHT)
-    ref = _snapshot(prob)
-    assert np.max(np.abs(u.value)) > 0.05 - 1e-7            # the input box is active
-    prob.solve(solver="TINYMPC")
-    assert prob.status == "optimal" and prob.solver_stats.extra_stats["polished"]
-    _assert_agree(prob, ref, tol=1e-7)
+    _assert_polished_as_clarabel(prob, u, 0.05)
 
 
 @pytest.mark.parametrize("layout", ["cols_vectorized", "rows_layout"])
