@@ -821,11 +821,11 @@ def _near(result, tol):
 def _into_box_and_cones(sets, cones, u):
     """Alternating projections of the polished inputs onto the cones and the box (the box
     exactly, the cones to 1e-12 of the input's size; ``into_box_and_cones`` in C)."""
-    from .engine.numpy_engine import OUTPUT_CONE_TOL, OUTPUT_PROJECTIONS
+    from .engine.numpy_engine import OUTPUT_SET_TOL, OUTPUT_PROJECTIONS
 
     for k in range(len(u)):
         for _ in range(OUTPUT_PROJECTIONS):
-            if cones.violation(k, u[k]) <= OUTPUT_CONE_TOL * max(1.0, _amax(u[k])):
+            if cones.violation(k, u[k]) <= OUTPUT_SET_TOL * max(1.0, _amax(u[k])):
                 break
             u[k] = np.clip(cones.project(k, u[k])[0], sets.lower[k], sets.upper[k])
 

@@ -303,13 +303,14 @@ void tiny_forward_pass(const tiny_data *data, const tiny_cache *cache, tiny_work
 }
 
 /* Rounds of alternating projections that put the output inside both the input cones and
- * the boxes and halfspaces (numpy_engine.OUTPUT_PROJECTIONS, OUTPUT_CONE_TOL). */
+ * the boxes and halfspaces (numpy_engine.OUTPUT_PROJECTIONS, OUTPUT_SET_TOL). */
 #define TINY_OUTPUT_PROJECTIONS 50
-#define TINY_OUTPUT_CONE_TOL TINY_LIT(1e-12)
+/* Relative tolerance of the output's set checks: its cones, and the rows the slack misses. */
+#define TINY_OUTPUT_SET_TOL TINY_LIT(1e-12)
 /* Halvings of the segment from the anchor (numpy_engine.OUTPUT_BISECTIONS). */
 #define TINY_OUTPUT_BISECTIONS 60
 
-/* Whether u (stage k) is, to TINY_OUTPUT_CONE_TOL relative, in the sets of the copies
+/* Whether u (stage k) is, to TINY_OUTPUT_SET_TOL relative, in the sets of the copies
  * 1..count-1 of the inputs' side. */
 static int in_other_copies(const tiny_side *side, int k, const tiny_float *u, int m)
 {
@@ -318,7 +319,7 @@ static int in_other_copies(const tiny_side *side, int k, const tiny_float *u, in
     for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(u[i]));
     for (c = 1; c < COPIES(*side); ++c) {
         const tiny_copy *cc = &side->copy[c];
-        if (cc->kind->violation(cc->set, k, u) > TINY_OUTPUT_CONE_TOL * scale) return 0;
+        if (cc->kind->violation(cc->set, k, u) > TINY_OUTPUT_SET_TOL * scale) return 0;
     }
     return 1;
 }
@@ -374,7 +375,7 @@ static void toward_anchor(const tiny_side *side, int k, tiny_float *u, int m,
     for (c = 1; c < COPIES(*side); ++c)
         if (side->copy[c].kind->anchor) side->copy[c].kind->anchor(side->copy[c].set, k, a, a);
     for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(a[i]));
-    if (c0->kind->violation(c0->set, k, a) > TINY_OUTPUT_CONE_TOL * scale) {
+    if (c0->kind->violation(c0->set, k, a) > TINY_OUTPUT_SET_TOL * scale) {
         if (c0->kind->project(c0->set, k, a, p, nu, scr) == TINY_OK
             && in_other_copies(side, k, p, m))
             copy_vec(a, p, m);
@@ -404,7 +405,7 @@ static void output_slack(const tiny_data *data, const tiny_side *sides, tiny_wor
         tiny_float scale = 1;
         int i;
         for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(uk[i]));
-        if (c0->kind->violation(c0->set, k, uk) > TINY_OUTPUT_CONE_TOL * scale
+        if (c0->kind->violation(c0->set, k, uk) > TINY_OUTPUT_SET_TOL * scale
             && c0->kind->project(c0->set, k, uk, v, nu, scr) == TINY_OK)
             copy_vec(uk, v, m);
     }
@@ -2291,7 +2292,7 @@ static void into_box_and_cones(const tiny_data *data, tiny_float *u)
         for (round = 0; round < TINY_OUTPUT_PROJECTIONS; ++round) {
             tiny_float scale = 1;
             for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(uk[i]));
-            if (tiny_cone_violation(&data->u_cones, k, uk) <= TINY_OUTPUT_CONE_TOL * scale)
+            if (tiny_cone_violation(&data->u_cones, k, uk) <= TINY_OUTPUT_SET_TOL * scale)
                 break;
             tiny_project_cones(&data->u_cones, k, uk);
             for (i = 0; i < m; ++i)

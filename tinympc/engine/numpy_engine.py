@@ -110,7 +110,7 @@ def output_slack(prob, ws):
     sets = prob.u_sets
     if sets.num_halfspaces:
         for k in range(prob.N - 1):
-            if sets.violation(k, u[k]) > OUTPUT_CONE_TOL * max(1.0, float(np.max(np.abs(u[k])))):
+            if sets.violation(k, u[k]) > OUTPUT_SET_TOL * max(1.0, float(np.max(np.abs(u[k])))):
                 u[k] = sets.project(k, u[k])[0]
     if len(ws.wc):
         _intersect_cones(prob.u_sets, prob.u_cones, u)
@@ -120,7 +120,9 @@ def output_slack(prob, ws):
 
 #: Rounds of alternating projections that put the output inside both the cones and the boxes.
 OUTPUT_PROJECTIONS = 50
-OUTPUT_CONE_TOL = 1e-12
+#: Relative tolerance (to max(1, |u|)) within which the output input is taken to be in its
+#: sets: the cones' check, and the re-projection of input rows the slack misses.
+OUTPUT_SET_TOL = 1e-12
 #: Halvings of the segment from the anchor (:func:`_toward_anchor`).
 OUTPUT_BISECTIONS = 60
 #: Depths of the interior anchor's rounds, relative to max(1, |u|) (:func:`_interior_anchor`).
@@ -128,7 +130,7 @@ OUTPUT_DEPTHS = (0.3, 0.1, 1e-2, 1e-3, 1e-4, 1e-6)
 
 
 def _within(violation, v):
-    return violation <= OUTPUT_CONE_TOL * max(1.0, float(np.max(np.abs(v))))
+    return violation <= OUTPUT_SET_TOL * max(1.0, float(np.max(np.abs(v))))
 
 
 def _intersect_cones(sets, cones, u):
