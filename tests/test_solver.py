@@ -371,6 +371,14 @@ def test_status_reason_names_the_violated_bound_of_x0(engine):
     sol = solver.solve([0.5, 1.5])
     assert sol.status == "primal_infeasible"
     assert sol.reason == "x0 is outside the stage-1 state set: x_max[1] at x_1: 1.5 > 1"
+    # within ADMM's tolerance but not polish_tol: solved, not polished (a polish holds
+    # x_1 = x0, so the stated KKT conditions cannot hold to polish_tol), and said so
+    for x1, shown in ((1.00000001, "1.00000001"), (1.0015, "1.0015")):
+        near = tinympc.TinyMPC(prob, engine=engine).solve([0.5, x1])
+        assert near.status == "solved" and not near.polished
+        assert near.reason == ("ADMM's residuals meet the tolerances (not polished: x0 is "
+                               "outside the stage-1 state set by more than polish_tol: "
+                               f"x_max[1] at x_1: {shown} > 1)")
     ok = solver.solve([0.5, 0.5])
     assert ok.status == "solved" and ok.reason.startswith("polished")
     capped = tinympc.TinyMPC(prob, engine=engine, max_iter=1, polishing=False, eps_abs=1e-12,

@@ -197,6 +197,16 @@ def _has_common_point(lo, hi, G, h):
     return res.status != 2          # 2: infeasible
 
 
+def _compared(a, op, b):
+    """``"a op b"`` with the digits that tell ``a`` from ``b`` (6 significant, more where
+    those print alike: ``1.00000001 > 1``, not ``1 > 1``)."""
+    for digits in (6, 9, 12, 17):
+        left, right = f"{a:.{digits}g}", f"{b:.{digits}g}"
+        if left != right:
+            break
+    return f"{left} {op} {right}"
+
+
 def box_support(c, lo, hi):
     """Support function of the box ``[lo, hi]`` at ``c`` (may be +inf): a float, or over the
     last axis of stacked ``c`` (broadcast against ``lo``, ``hi``) an array."""
@@ -361,16 +371,16 @@ class StageSets:
         for j in range(self.dim):
             if self.lower[k, j] - v[j] > found[0]:
                 found = (float(self.lower[k, j] - v[j]),
-                         f"{n}_min[{j}] at {stage}: {v[j]:.6g} < {self.lower[k, j]:.6g}")
+                         f"{n}_min[{j}] at {stage}: " + _compared(v[j], "<", self.lower[k, j]))
             if v[j] - self.upper[k, j] > found[0]:
                 found = (float(v[j] - self.upper[k, j]),
-                         f"{n}_max[{j}] at {stage}: {v[j]:.6g} > {self.upper[k, j]:.6g}")
+                         f"{n}_max[{j}] at {stage}: " + _compared(v[j], ">", self.upper[k, j]))
         for i in range(self.num_halfspaces):
             if np.isfinite(self.h[k, i]):
                 g = float(self.G[k, i] @ v)
                 if g - self.h[k, i] > found[0]:
                     found = (g - float(self.h[k, i]), f"{n}_halfspaces row {i} at {stage}: "
-                                                      f"{g:.6g} > {self.h[k, i]:.6g}")
+                                                      + _compared(g, ">", self.h[k, i]))
         return found
 
     def support_bound(self, k, c, nu, tol):

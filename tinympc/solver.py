@@ -393,8 +393,14 @@ class TinyMPC(compat.OfficialAPI):
             return "the first transition cannot reach the stage-2 state set: " + \
                 first_transition_violation(self.problem, x0)[1]
         if status == SOLVED:
-            return ("polished: the stated problem's KKT conditions hold to polish_tol"
-                    if polished else "ADMM's residuals meet the tolerances (not polished)")
+            if polished:
+                return "polished: the stated problem's KKT conditions hold to polish_tol"
+            if st.polishing:
+                amount, what = self.problem.state_violation(0, x0)
+                if amount > 0:      # not polished for that: a polish holds x_1 = x0
+                    return ("ADMM's residuals meet the tolerances (not polished: x0 is outside "
+                            "the stage-1 state set by more than polish_tol: " + what + ")")
+            return "ADMM's residuals meet the tolerances (not polished)"
         if status == PRIMAL_INFEASIBLE:
             return "a primal infeasibility certificate (the constraints cannot hold together)"
         if status == MAX_ITER_REACHED:
