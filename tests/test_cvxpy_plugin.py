@@ -726,6 +726,21 @@ def test_an_input_rate_cost_is_cost_coupling_naming_the_inputs(layout):
     assert prob.status == "optimal"
 
 
+def test_a_halfspace_across_two_stages_is_constraint_coupling_naming_the_states():
+    """A row of two stages' states is constraint-coupling, named by CVXPY's variables (the
+    row number was CVXPY's own G's, which the user never sees)."""
+    prob, _ = styles.STYLES["rows_layout"](styles.system())
+    x = [v for v in prob.variables() if v.name() == "x"][0]
+    coupled = cp.Problem(prob.objective, prob.constraints + [x[2, 0] + x[3, 0] <= 1.0])
+    with pytest.raises(SolverError) as info:
+        coupled.solve(solver="TINYMPC")
+    cause = info.value.__cause__
+    assert isinstance(cause, tinympc.NotMPCStructuredError)
+    assert cause.rule == "constraint-coupling"
+    assert ("an inequality row couples variables x[2, 0], x[3, 0] (x_3 with x_4): halfspaces "
+            "must touch one stage's states or one stage's inputs") in str(info.value)
+
+
 def test_a_separate_variable_with_its_own_auxiliaries_is_named():
     """``sum_squares(z - 1)`` of a variable of no stage: CVXPY's t = z - 1 rows were read into
     the chain (irregular-stages, "30 dynamics rows, expected 48" for 3 states); now the rule

@@ -467,9 +467,12 @@ def _coupled_row(G, r, st):
     cols = G.indices[G.indptr[r]:G.indptr[r + 1]]
     own = cols[~st.is_x1[cols]]
     a, b = own[0], own[st.group[own] != st.group[own[0]]][0]
-    _fail(4, "constraint-coupling",
-          f"inequality row {int(r)} couples {st.name(a)} with {st.name(b)}: halfspaces must "
-          "touch one stage's states or one stage's inputs")
+    # named by the variables (the adapters' terms: CVXPY's names), not by the row: G here
+    # may be a reduction's or CVXPY's, numbered unlike the user's
+    raise failure_naming(4, "constraint-coupling",
+                         f"an inequality row couples variables {{variables}} ({st.name(a)} "
+                         f"with {st.name(b)}): halfspaces must touch one stage's states or one "
+                         "stage's inputs", [a, b])
 
 
 class _Halfspaces:
