@@ -97,6 +97,21 @@ def test_an_unknown_option_is_an_error_from_every_entry(entry):
         ENTRIES[entry](no_such_option=1)
 
 
+@pytest.mark.parametrize("entry", sorted(ENTRIES))
+@pytest.mark.parametrize("option, value, message", [
+    ("max_iter", 2**31, r"max_iter: must be a positive integer of at most 2147483647"),
+    ("check_termination", 2**40, r"check_termination: must be a positive integer of at most"),
+    ("rho", 1e306, r"rho: gives the cached rho 1e\+306 \* 1000.0 = inf"),
+])
+def test_a_setting_the_core_cannot_take_is_refused_by_name_from_every_entry(entry, option,
+                                                                              value, message):
+    """Settings beyond a C int, or a rho whose ladder overflows, were accepted and failed at
+    the solve with a bare ValueError("settings out of range") or a NaN cache."""
+    error = tinympc.SettingsError if entry == "qpsolvers" else SolverError
+    with pytest.raises(error, match=message):
+        ENTRIES[entry](**{option: value})
+
+
 @needs_polishing
 @pytest.mark.parametrize("entry", sorted(ENTRIES))
 @pytest.mark.parametrize("name", ["polish", "polishing"])

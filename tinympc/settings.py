@@ -30,6 +30,19 @@ def _rho_scaling(given, value):
 
 #: Integer settings for which 0 is meaningful (off).
 _NON_NEGATIVE_INTS = ("polish_stable",)
+#: The largest integer setting: the C core's settings are C ints.
+_INT_MAX = 2**31 - 1
+
+
+def _check_rho_values(given, rho, ladder):
+    """Every cached rho (``rho`` times a multiplier of ``ladder``) must be a positive finite
+    float (``rho * 1000`` of 1e306 overflowed to inf, its cache to NaN)."""
+    for f in ladder:
+        value = rho * f
+        if not 0.0 < value < math.inf:
+            raise SettingsError(given, f"gives the cached rho {rho!r} * {f!r} = {value!r}: every "
+                                       "rho times a rho_ladder multiplier must be positive and "
+                                       "finite")
 
 
 class Settings:
@@ -175,9 +188,10 @@ class Settings:
         elif isinstance(default, int):
             least = 0 if key in _NON_NEGATIVE_INTS else 1
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
-                    or value < least:
+                    or not least <= value <= _INT_MAX:
                 kind = "a non-negative" if least == 0 else "a positive"
-                raise SettingsError(given, f"must be {kind} integer, got {value!r}")
+                raise SettingsError(given, f"must be {kind} integer of at most {_INT_MAX} (the C "
+                                           f"core's int), got {value!r}")
             value = int(value)
         elif isinstance(default, float):
             try:
@@ -190,6 +204,8 @@ class Settings:
                 raise SettingsError(given, f"must be {rule}, got {value!r}")
             if key == "adaptive_rho_tolerance" and value < 1:
                 raise SettingsError(given, f"must be at least 1, got {value!r}")
+            if key == "rho":
+                _check_rho_values(given, value, self.rho_ladder)
         elif key == "rho_ladder":
             try:
                 value = tuple(sorted(float(v) for v in value))
@@ -199,6 +215,7 @@ class Settings:
                 raise SettingsError(given, "must be non-empty, with positive finite multipliers")
             if 1.0 not in value:
                 raise SettingsError(given, "must contain 1.0 (the multiplier of rho itself)")
+            _check_rho_values(given, self.rho, value)
         elif key == "rho_scaling":
             value = _rho_scaling(given, value)
         elif key == "scaling":
