@@ -91,6 +91,49 @@ def test_explicit_Qf_allows_R_zero_and_unstabilizable_pairs():
     assert sol.status == "solved"
 
 
+def _per_stage(value, k, entry):
+    out = [np.array(value, dtype=float) for _ in range(9)]   # N = 10: 9 transitions
+    out[k] = entry
+    return out
+
+
+@pytest.mark.parametrize("kw, message", [
+    # ragged lists (a raw NumPy "inhomogeneous shape" ValueError before)
+    (dict(A=_per_stage(A, 4, np.eye(3))),
+     r"^A: transition x_5 -> x_6 has shape \(3, 3\), the first one \(2, 2\)"),
+    (dict(B=_per_stage(B, 8, np.ones((2, 2)))),
+     r"^B: transition x_9 -> x_10 has shape \(2, 2\), the first one \(2, 1\)"),
+    (dict(f=_per_stage([0.0, 0.0], 2, [0.0])),
+     r"^f: transition x_3 -> x_4 has shape \(1,\), the first one \(2,\)"),
+    # a NaN at one stage: the stage is named
+    (dict(A=np.stack(_per_stage(A, 3, [[1.0, np.nan], [0.0, 1.0]]))),
+     r"^A: contains NaN or inf \(at transition x_4 -> x_5\)$"),
+    (dict(R=np.stack(_per_stage(R, 1, [[np.inf]]))), r"^R: contains NaN or inf \(at input u_2\)$"),
+    (dict(x_max=np.where(np.arange(20).reshape(10, 2) == 9, np.nan, 5.0)),
+     r"^x_max: contains NaN \(at stage 5, component 1\)$"),
+    (dict(u_max=[np.nan]), r"^u_max: contains NaN \(at component 0\)$"),
+])
+def test_per_stage_data_errors_name_the_stage(kw, message):
+    with pytest.raises(tinympc.DataError, match=message):
+        make(**kw)
+
+
+@pytest.mark.parametrize("scale", [1e-30, 1e-13, 1e30, 1e100])
+def test_the_lqr_cost_to_go_scales_with_the_weights(scale):
+    """Qf=None is the DARE's solution, which scales with Q and R: at 1e30 it came back
+    indefinite (then a raw LinAlgError in TinyMPC), at 1e-13 R was refused as not positive
+    definite (an absolute threshold)."""
+    base = make(u_min=-1.0, u_max=1.0)
+    scaled = make(Q=scale * Q, R=scale * R, u_min=-1.0, u_max=1.0)
+    np.testing.assert_allclose(scaled.Qf / scale, base.Qf, rtol=1e-12, atol=0)
+    x0 = [1.0, 0.5]
+    # rho with the weights, relative tolerances only (eps_abs 1e-3 would accept any point
+    # at weights of 1e-13)
+    sol = tinympc.TinyMPC(scaled, rho=0.1 * scale, eps_abs=0.0, eps_rel=1e-9).solve(x0)
+    assert sol.status == "solved" and sol.polished
+    np.testing.assert_allclose(sol.u, tinympc.TinyMPC(base).solve(x0).u, rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("x0,text", [
     ([1.0], "shape"),
     ([1.0, np.nan], "NaN"),

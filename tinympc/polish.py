@@ -43,6 +43,10 @@ import math
 
 import numpy as np
 
+#: Least scale of the stationarity test (the cost gradient's terms; C: TINY_TINY): relative,
+#: guarded against a zero scale only (a floor of 1 accepted any point at weights of 1e-13).
+GRAD_SCALE_FLOOR = 1e-30
+
 from .cache import riccati_recursion
 from .problem import stage_matrix, stage_products
 
@@ -536,8 +540,10 @@ class Polisher:
         stale; with ``weights`` (Q, R or Qf changed) also the regularisation's scale."""
         prob = self.prob
         if weights:
-            scale = max(1.0, *(float(np.max(np.abs(np.diagonal(W, axis1=-2, axis2=-1))))
-                                for W in (prob.Q, prob.R, prob.Qf)))
+            # the weights' own scale (1 when they are all zero): a floor of 1 let the
+            # penalties swamp weights of 1e-13, whose polish then never converged
+            scale = max(float(np.max(np.abs(np.diagonal(W, axis1=-2, axis2=-1))))
+                        for W in (prob.Q, prob.R, prob.Qf)) or 1.0
             self.scale = scale
             # the proximal weight only where R is singular or nearly (polish_delta)
             self.delta = polish_delta(prob.R, scale)
@@ -914,7 +920,9 @@ def side_relative(x, u, ax, au):
 def side_scale(V):
     """max(1, the largest |entry| of one side's ``V``): the scale of that side's primal
     residuals in the verification and the repairs. One scale for both sides let states of
-    3.6e7 (an unstable model) swallow an input row of 1e-4 missed by 9e-4."""
+    3.6e7 (an unstable model) swallow an input row of 1e-4 missed by 9e-4. (The floor of 1
+    makes the test absolute for a side below 1: states in units of 1e-6 are verified to
+    polish_tol absolute, see docs/algorithm.md "Units of the tolerances".)"""
     return max(1.0, _amax(V))
 
 
@@ -991,7 +999,9 @@ def kkt_residuals(prob, q, r, x, u, duals, recover=None):
         duals["u_box"][recover] -= res_u[recover]
         cu[recover] -= res_u[recover]
         res_u[recover] = 0.0
-    scale = max(1.0, _amax(grad_x[1:]), _amax(grad_u), _amax(cx), _amax(cu))
+    # relative to the terms themselves, floored only against 0 (a floor of 1 made the test
+    # absolute: weights of 1e-13, or states in units of 1e-6, were polished off the optimum)
+    scale = max(GRAD_SCALE_FLOOR, _amax(grad_x[1:]), _amax(grad_u), _amax(cx), _amax(cu))
     return primal, _amax(res_u), mu, scale
 
 

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from ._validate import as_matrix, as_stagewise, check_symmetric_psd
+from ._validate import as_matrix, as_stagewise, check_symmetric_psd, float_array, shape_of
 from .errors import DataError
 from .sets import ConeSets, StageSets
 
@@ -54,17 +54,28 @@ def stage_products(M, X, transpose=False):
     return np.einsum("kji,kj->ki" if transpose else "kij,kj->ki", M, X)
 
 
-def _stage_data(name, value, shape, stages, per):
+def _stage_data(name, value, shape, stages, per, label):
     """``value`` as one array of ``shape`` or ``stages`` of them (leading axis).
 
-    ``per`` names what the leading axis counts, for the message.
+    ``per`` names what the leading axis counts, ``label(k)`` its entry k, for the messages.
     """
-    arr = as_matrix(name, value, np.shape(value))
+    if value is None:
+        raise DataError(name, "is required (got None)")
+    if hasattr(value, "toarray") and hasattr(value, "nnz"):
+        value = value.toarray()   # scipy.sparse: the core works on dense stage blocks
+    shape_of(name, value, label)                  # a ragged list: its first odd entry
+    arr = float_array(name, value)
     shape = tuple(shape)
-    if arr.shape == shape or arr.shape == (stages,) + shape:
-        return np.ascontiguousarray(arr)
-    raise DataError(name, f"has shape {arr.shape}, expected {shape} (time-invariant) or "
-                          f"{(stages,) + shape} (one per {per})")
+    if arr.shape != shape and arr.shape != (stages,) + shape:
+        raise DataError(name, f"has shape {arr.shape}, expected {shape} (time-invariant) or "
+                              f"{(stages,) + shape} (one per {per})")
+    if not np.all(np.isfinite(arr)):
+        where = ""
+        if arr.shape != shape:
+            k = int(np.flatnonzero(~np.isfinite(arr.reshape(stages, -1)).all(axis=1))[0])
+            where = f" (at {label(k)})"
+        raise DataError(name, "contains NaN or inf" + where)
+    return np.ascontiguousarray(arr)
 
 
 def _check_stabilizable(A, B):
@@ -81,30 +92,48 @@ def _check_stabilizable(A, B):
 
 
 def lqr_cost_to_go(A, B, Q, R):
-    """Infinite-horizon LQR cost-to-go ``P`` of (A, B, Q, R) (discrete Riccati equation)."""
+    """Infinite-horizon LQR cost-to-go ``P`` of (A, B, Q, R) (discrete Riccati equation).
+
+    Solved for the weights divided by their largest entry (``P`` scales with them: weights
+    of 1e30 gave an indefinite ``P`` unscaled) and checked: finite, positive semidefinite."""
     _check_stabilizable(A, B)
-    if np.linalg.eigvalsh(R)[0] <= 1e-12 * max(1.0, np.max(np.abs(R))):
-        raise DataError("R", "must be positive definite when Qf=None (the infinite-horizon "
-                             "LQR cost-to-go needs it); pass Qf explicitly")
+    scale = float(max(np.max(np.abs(Q)), np.max(np.abs(R))))
+    low = np.linalg.eigvalsh(R)[0]
+    if not low > 1e-12 * scale:
+        raise DataError("R", f"must be positive definite when Qf=None (the infinite-horizon "
+                             f"LQR cost-to-go needs it; its smallest eigenvalue is {low:.3g}, "
+                             f"the weights' largest entry {scale:.3g}); pass Qf explicitly")
     try:
         import scipy.linalg     # on use: at the top it adds about 30 ms to `import tinympc`
-        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+        P = scipy.linalg.solve_discrete_are(A, B, Q / scale, R / scale)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DataError("Qf", f"Qf=None: the discrete Riccati equation has no stabilizing "
                               f"solution ({exc}); pass Qf explicitly") from None
-    return 0.5 * (P + P.T)
+    P = 0.5 * (P + P.T)
+    if not np.all(np.isfinite(P)) or np.linalg.eigvalsh(P)[0] < -1e-9 * np.max(np.abs(P)):
+        raise DataError("Qf", "Qf=None: the discrete Riccati equation's solution is not "
+                              "positive semidefinite to working accuracy (badly conditioned "
+                              "A, B, Q, R); pass Qf explicitly")
+    return P * scale
 
 
 def _dimensions(A, B, N):
     """``(n, m)`` of ``A`` (n, n) or (N-1, n, n) and ``B`` (n, m) or (N-1, n, m)."""
     trans = f"transition x_k -> x_{{k+1}}, k = 1..{N - 1}"
-    A = as_matrix("A", A, np.shape(A))
+    def shaped(name, value):     # shapes only: values are checked per stage (_stage_data)
+        if value is None:
+            raise DataError(name, "is required (got None)")
+        if hasattr(value, "toarray") and hasattr(value, "nnz"):
+            value = value.toarray()
+        shape_of(name, value, lambda k: f"transition x_{k + 1} -> x_{k + 2}")
+        return float_array(name, value)
+    A = shaped("A", A)
     if not (A.ndim in (2, 3) and A.shape[-1] == A.shape[-2] and A.shape[-1] > 0
             and (A.ndim == 2 or A.shape[0] == N - 1)):
         raise DataError("A", f"must be a non-empty square matrix (n, n) or one per "
                              f"{trans} ({N - 1}, n, n), got shape {A.shape}")
     n = A.shape[-1]
-    B = as_matrix("B", B, np.shape(B))
+    B = shaped("B", B)
     if not (B.ndim in (2, 3) and B.shape[-2] == n and B.shape[-1] > 0
             and (B.ndim == 2 or B.shape[0] == N - 1)):
         raise DataError("B", f"must have shape ({n}, m) with m >= 1, or one per {trans} "
@@ -222,15 +251,21 @@ class MPCProblem:
         """A validated model array: one, or one per transition (A, B, f) / stage (Q, R)."""
         N, n, m = self.N, self.n, self.m
         trans = f"transition x_k -> x_{{k+1}}, k = 1..{N - 1}"
+        def transition(k):
+            return f"transition x_{k + 1} -> x_{k + 2}"
         if name in ("A", "B"):
-            return _stage_data(name, value, (n, n) if name == "A" else (n, m), N - 1, trans)
+            return _stage_data(name, value, (n, n) if name == "A" else (n, m), N - 1, trans,
+                               transition)
         if name == "f":
-            return np.zeros(n) if value is None else _stage_data("f", value, (n,), N - 1, trans)
+            return (np.zeros(n) if value is None
+                    else _stage_data("f", value, (n,), N - 1, trans, transition))
         if name == "Q":
             return _symmetric_stages("Q", _stage_data("Q", value, (n, n), N - 1,
-                                                      f"stage x_k, k = 1..{N - 1}"))
+                                                      f"stage x_k, k = 1..{N - 1}",
+                                                      lambda k: f"stage x_{k + 1}"))
         return _symmetric_stages("R", _stage_data("R", value, (m, m), N - 1,
-                                                  f"input u_k, k = 1..{N - 1}"))
+                                                  f"input u_k, k = 1..{N - 1}",
+                                                  lambda k: f"input u_{k + 1}"))
 
     def _finish_model(self, Qf, checked=False):
         """Set Qf (``None``: the LQR cost-to-go of the last stage; ``checked``: Qf is the
