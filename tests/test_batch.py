@@ -213,6 +213,8 @@ def test_closed_loops_are_those_of_own_solvers(case, settings):
 @pytest.mark.parametrize("plant, match", [
     (lambda X, U: X[:, :2], r"^plant: returned shape \(3, 2\) at step 1, expected \(3, 4\)"),
     (lambda X, U: X * np.nan, r"^plant: returned NaN or inf at step 1 for loop 0"),
+    # its imaginary part was dropped with only NumPy's ComplexWarning
+    (lambda X, U: X * (1 + 0.5j), r"^plant: returned complex values at step 1"),
     ("not a function", r"^plant: must be a function"),
 ])
 def test_bad_plant_is_a_clear_error(case, plant, match):

@@ -132,6 +132,8 @@ def test_fdyn_is_the_affine_term(engine, shape):
     assert np.max(np.abs(sol["controls_all"])) > 0.39                     # a bound is active
     with pytest.raises(tinympc.DataError, match=r"^fdyn: has shape \(3,\), expected \(4,\)"):
         _official(fdyn=np.zeros(3))
+    with pytest.raises(tinympc.DataError, match=r"^fdyn: contains NaN or inf"):   # not "f"
+        _official(fdyn=[np.nan, 0.0, 0.0, 0.0])
 
 
 def test_every_official_setting_name_is_accepted_with_0_1_flags():

@@ -87,6 +87,9 @@ def test_cone_sets_project_selected_components_and_leave_the_rest():
     ([([0, 7], 0.5)], "indices must lie in 0..2"),
     ([([0], 0.5)], "at least two integers"),
     ([([0, 1], -1.0)], "coefficient c must be positive"),
+    # c^2 overflows beyond 1.3e154: the C engine returned u = 0, off the optimum, as solved
+    ([([0, 1, 2], 1e160)], "cone 0: a finite coefficient c must lie in [1e-150, 1e+150]"),
+    ([([0, 1, 2], 1e-160)], "cone 0: a finite coefficient c must lie in [1e-150, 1e+150]"),
     ([([0, 1], [1.0, 2.0])], "has shape (2, 1), expected (1,) or (4, 1)"),
     ([[0, 1, 2]], "must be a pair (indices, c)"),
     (3, "must be a sequence of (indices, c) pairs"),

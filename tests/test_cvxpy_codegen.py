@@ -298,7 +298,7 @@ def test_no_mpc_structure_names_the_rule(tmp_path):
     with pytest.raises(NotMPCStructuredError) as e:
         generate_code(prob, str(tmp_path / "g"))
     assert e.value.rule == "constraint-coupling"
-    assert "couples u_1 with u_2" in str(e.value)            # the stages, x_1..x_N
+    assert "u[0, 0], u[0, 1] (u_1 with u_2)" in str(e.value)   # its names, the stages
 
 
 @pytest.mark.parametrize("value", [0.5, 1.0, 2.0])

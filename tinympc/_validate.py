@@ -47,11 +47,32 @@ def as_stagewise(name, value, stages, dim, default, allow_inf, error=DataError):
         arr = np.tile(arr, (stages, 1))
     elif arr.shape != (stages, dim):
         raise error(name, f"has shape {arr.shape}, expected ({dim},) or ({stages}, {dim})")
-    if np.any(np.isnan(arr)):
-        raise error(name, "contains NaN")
-    if not allow_inf and not np.all(np.isfinite(arr)):
-        raise error(name, "contains inf")
+    for bad, what in ((np.isnan(arr), "NaN"), (None if allow_inf else ~np.isfinite(arr), "inf")):
+        if bad is not None and bad.any():
+            k, j = np.argwhere(bad)[0]
+            where = (f"component {j}" if np.ndim(value) <= 1 or np.shape(value) == (dim,)
+                     else f"stage {k + 1}, component {j}")
+            raise error(name, f"contains {what} (at {where})")
     return np.ascontiguousarray(arr)
+
+
+def shape_of(name, value, label=None, error=DataError):
+    """``np.shape(value)``; for a ragged list of arrays (one per stage) an ``error`` naming
+    the first entry whose shape differs from the first one's (``label(k)`` names entry k)."""
+    try:
+        return np.shape(value)
+    except ValueError:
+        pass
+    try:
+        shapes = [np.shape(v) for v in value]
+    except (TypeError, ValueError):
+        raise error(name, "cannot be converted to a float array (ragged nesting)") from None
+    k = next((i for i, s in enumerate(shapes) if s != shapes[0]), None)
+    if k is None:
+        raise error(name, "cannot be converted to a float array (ragged nesting)")
+    where = label(k) if label is not None else f"entry {k}"
+    raise error(name, f"{where} has shape {shapes[k]}, the first one {shapes[0]}: one array "
+                      "of one shape per stage")
 
 
 def check_symmetric_psd(name, M, strict=False):

@@ -568,6 +568,9 @@ def simulate_batch(problem, X0, plant, steps, settings=None, workers=None, progr
 
 def _plant_step(plant, X, U, t):
     X_next = plant(X.copy(), U)
+    if np.iscomplexobj(X_next):       # NumPy would drop the imaginary part with a warning
+        raise DataError("plant", f"returned complex values at step {t + 1}: the next states "
+                                 "must be real")
     try:
         X_next = np.array(X_next, dtype=np.float64, order="C")
     except (TypeError, ValueError) as exc:

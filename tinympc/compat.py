@@ -29,6 +29,7 @@ one place that turns them (and the official ``en_*`` flags) into
 
 import numpy as np
 
+from ._validate import as_matrix
 from .errors import DataError, SettingsError
 
 #: The official ``TinySettings`` fields, every one accepted by ``setup`` and ``update_settings``.
@@ -88,7 +89,7 @@ def _fdyn(fdyn, n):
     """The official affine term ``fdyn`` ((nx,) or (nx, 1)) as our ``f`` (n,)."""
     if fdyn is None:
         return None
-    f = np.asarray(fdyn, dtype=np.float64)
+    f = as_matrix("fdyn", fdyn, np.shape(fdyn))       # real, finite: named as passed
     if f.shape == (n, 1):
         f = f[:, 0]
     if f.shape != (n,):

@@ -419,6 +419,11 @@ def project_cone(y, t, c):
     return (alpha * c / s) * y, alpha
 
 
+#: The finite cone coefficients accepted: the projection and the certificate use c^2 and
+#: 1 + c^2 (1e160 overflowed: the C engine returned a point off the optimum as solved).
+CONE_COEF_RANGE = (1e-150, 1e150)
+
+
 class ConeSets:
     """Per-stage second-order cones on selected components, one consensus copy.
 
@@ -479,6 +484,12 @@ class ConeSets:
             if np.any(~(cvec > 0.0)):
                 raise DataError(arg, f"cone {j}: the coefficient c must be positive "
                                      f"(inf: no cone at that stage), got {c!r}")
+            finite = cvec[np.isfinite(cvec)]
+            if np.any(finite > CONE_COEF_RANGE[1]) or np.any(finite < CONE_COEF_RANGE[0]):
+                raise DataError(arg, f"cone {j}: a finite coefficient c must lie in "
+                                     f"[{CONE_COEF_RANGE[0]:g}, {CONE_COEF_RANGE[1]:g}] (the "
+                                     f"projection squares it; inf: no cone at that stage), "
+                                     f"got {c!r}")
             self.indices.append(idx.astype(np.intc))
             coefs.append(cvec)
         self.coef = (np.ascontiguousarray(np.stack(coefs, axis=1)) if coefs
