@@ -372,6 +372,30 @@ def test_second_problem_and_float32_in_one_process(generated, tmp_path):
         assert np.all(np.abs(u_float) <= params2["umax"].value * (1 + 1e-6))
 
 
+def test_a_generated_solve_refuses_another_problem_and_a_regeneration_loads_anew(tmp_path):
+    """CVXPY's register_solve names are shared by every Problem: registering two generated
+    problems under one name made the first solve with the second's C data, `optimal`, u 0.79
+    off. A problem of the same Variables and constraints but other constants is refused.
+    Generating again into the same folder in the same process ran the first build (the
+    extension was kept by its path); it builds once (no rebuild loop) and loads anew."""
+    from tinympc.cvxpy_plugin.codegen import load
+    folder = str(tmp_path / "again")
+    loose, tight = _simple(), _simple(extra=lambda x, u: [cp.abs(u) <= 0.3])
+    loose_x = cp.Problem(cp.Minimize(10 * cp.sum_squares(loose.variables()[0])
+                                     + cp.sum_squares(loose.variables()[1])), loose.constraints)
+    generate_code(loose, folder)
+    first = load(folder)
+    first(loose)
+    with pytest.raises(tinympc.DataError, match=r"^problem: is not the problem generate_code "
+                                                r"was given \(its constants differ"):
+        first(loose_x)                       # the same Variables and constraints, other Q
+    generate_code(tight, folder)
+    value = load(folder)(tight)
+    tight.solve(solver="CLARABEL")
+    assert value == pytest.approx(tight.value, rel=1e-6)
+    assert np.max(np.abs(tight.variables()[1].value)) <= 0.3 + 1e-9
+
+
 _MCU_MAIN = """/* test program: one MPC step from a parameter vector, as an MCU program would do it */
 #include <string.h>
 

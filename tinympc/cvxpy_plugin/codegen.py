@@ -357,7 +357,8 @@ def generate_code(prob, code_dir="tinympc_code", solver_opts=None, use_float=Fal
                        force=force, param_map=amap)
     record = dict(version=1, params=pvec, qp=qpv, P=data["P"], structure=structure,
                   primal=primal, duals=duals, maximize=isinstance(prob.objective, cp.Maximize),
-                  settings=solver.settings, num_constraints=len(prob.constraints))
+                  settings=solver.settings, num_constraints=len(prob.constraints),
+                  constants=constants_digest(prob))
     _write_package(folder, record)
     if verbose:
         print(f"tinympc generate_code: wrote {folder} (N={structure.N}, n={structure.n}, "
@@ -456,6 +457,24 @@ def _parameter_maps(structure, qpv, pvec, p0):
     return amap
 
 
+def constants_digest(problem):
+    """A digest of the problem's constants (values, in the order CVXPY lists them): two
+    problems of the same Variables and constraints but other weights or bounds differ."""
+    import hashlib
+
+    import scipy.sparse as sp
+
+    h = hashlib.sha1()
+    for c in problem.constants():
+        v = c.value
+        if sp.issparse(v):
+            v = v.toarray()
+        a = np.ascontiguousarray(np.asarray(v, dtype=np.float64))
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def _write_package(folder, record):
     """The Python side of the generated folder: the maps, ``tinympc_solver.py``, the
     package's ``__init__.py`` and codegen's marker."""
@@ -528,19 +547,35 @@ def build_extension(c_dir, verbose=False):
                            f"{proc.stdout}\n{proc.stderr}")
     if verbose:
         print(f"tinympc: built the generated extension in {c_dir}")
-    return build_extension(c_dir)
+    found = [p for p in (os.path.join(c_dir, f"tinympcgen{sfx}") for sfx in EXTENSION_SUFFIXES)
+             if os.path.exists(p)]
+    if not found:
+        raise RuntimeError(f"building the generated extension in {c_dir} left no tinympcgen "
+                           f"module:\n{proc.stdout}\n{proc.stderr}")
+    # now, not the copy's whole-second mtime (older than sources written later in that
+    # second: every load rebuilt, the check calling itself until a RecursionError)
+    os.utime(found[0])
+    return found[0]
 
 
 def load_extension(path):
     """Import the extension at ``path`` (module ``tinympcgen`` with its ``tinympcgen_api``)
     without taking the names ``tinympcgen``/``tinympcgen_api`` in ``sys.modules``, so that
     several generated projects load in one process."""
+    import shutil
+    import tempfile
+
     names = ("tinympcgen", "tinympcgen_api")
     saved = {k: sys.modules.pop(k) for k in names if k in sys.modules}
     folder = os.path.dirname(os.path.abspath(path))
+    # from a private copy: the interpreter and the dynamic loader keep an extension by its
+    # path, so a project generated again into the same folder would run its first build
+    private = tempfile.mkdtemp(prefix="tinympcgen_")
+    copy = os.path.join(private, os.path.basename(path))
+    shutil.copyfile(path, copy)
     sys.path.insert(0, folder)
     try:
-        spec = importlib.util.spec_from_file_location("tinympcgen", path)
+        spec = importlib.util.spec_from_file_location("tinympcgen", copy)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
     finally:
@@ -548,6 +583,7 @@ def load_extension(path):
         for k in names:
             sys.modules.pop(k, None)
         sys.modules.update(saved)
+        shutil.rmtree(private, ignore_errors=True)       # the loaded mapping stays
     return module
 
 
@@ -585,6 +621,12 @@ class GeneratedSolve:
                 self.num_constraints:
             raise DataError("problem", "is not the problem generate_code was given (other "
                                        "Variables or constraints)")
+        known = self.__dict__.get("constants")
+        if known is not None and constants_digest(problem) != known:
+            raise DataError("problem", "is not the problem generate_code was given (its "
+                                       "constants differ; CVXPY's register_solve names are "
+                                       "shared by every Problem: register each generated "
+                                       "solver under a name of its own)")
         self._entries = entries
         self._vars = [(variables[name], idx) for name, idx in self.primal.items()]
         self._cons = [(con, d) for con, d in zip(problem.constraints, self.duals)
