@@ -613,6 +613,30 @@ def test_the_verification_holds_each_side_to_its_own_scale(engine):
         np.testing.assert_allclose(sol.u, 1e-4, rtol=1e-8)
 
 
+@pytest.mark.parametrize("units", [1.0, 1e-6])
+def test_a_polish_is_verified_in_the_problems_own_units(engine, units):
+    """The same problem in units 1e6 times smaller (x0, bounds, f and eps_abs scaled): its
+    optimum is ``units`` times the unit-scale one. The sides' primal scales were floored at
+    1, an absolute test below it: an active input bound missed by 6e-16 (6e-4 of the inputs'
+    5e-7) passed, and the polished u was 3e-5 (relative) off the optimum, its bound's dual
+    0. The floor is now min(1, the side's largest finite bound) (polish.side_floor)."""
+    A, B = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])
+    Qf, f = np.diag([5.0, 2.0]), np.array([0.0, 0.01])
+    x0 = np.array([1.0, 0.5])
+    def stated(t):
+        return tinympc.MPCProblem(A, B, np.eye(2), np.eye(1), 10, Qf=Qf, f=t * f, u_min=-0.5 * t,
+                                  u_max=0.5 * t, x_min=t * np.array([-5.0, -0.4]),
+                                  x_max=t * np.array([5.0, 5.0]))
+    _, _, u_ref, _, _ = clarabel_reference(stated(1.0), x0)
+    assert np.sum(np.isclose(np.abs(u_ref), 0.5, atol=1e-7)) >= 3        # the bound is active
+    sol = tinympc.TinyMPC(stated(units), engine=engine, eps_abs=1e-9 * units,
+                          eps_rel=1e-9).solve(units * x0)
+    assert sol.status == "solved" and sol.polished
+    np.testing.assert_allclose(sol.u / units, u_ref, rtol=0, atol=1e-7)
+    unit = tinympc.TinyMPC(stated(1.0), engine=engine, eps_abs=1e-9, eps_rel=1e-9).solve(x0)
+    np.testing.assert_allclose(sol.u_box_dual / units, unit.u_box_dual, rtol=1e-6, atol=1e-9)
+
+
 def test_unpolished_solved_means_the_returned_states_meet_the_tolerance(engine):
     """The returned states are x0 rolled out with the returned input slack w; a large B
     (~1e3) carries |w - u| into them: with ADMM's primal residual 2e-3 the returned x missed

@@ -660,7 +660,7 @@ class Polisher:
             if max(cx.sign_violation(), cu.sign_violation()) > tol * max(
                     1.0, _amax(ws.q), _amax(ws.r), _amax(cx.eta), _amax(cu.eta)):
                 break
-            conv = side_relative(st.px, st.pu,
+            conv = side_relative(self.prob, st.px, st.pu,
                                  max(_amax(st.px - st.x_lin), cx.residual(st.px)),
                                  max(_amax(st.pu - st.u_lin), cu.residual(st.pu)))
             cx.linearize(st.px, cx.eta)
@@ -747,8 +747,9 @@ class Polisher:
             moved_x, moved_u = _amax(work.x - px), _amax(work.u - pu)
             px[...] = work.x
             pu[...] = work.u
-            if side_relative(px, pu, max(moved_x, step_x), max(moved_u, step_u)) <= 1e-2 * tol \
-                    or (one_step and side_relative(px, pu, step_x, step_u)
+            if side_relative(prob, px, pu, max(moved_x, step_x),
+                             max(moved_u, step_u)) <= 1e-2 * tol \
+                    or (one_step and side_relative(prob, px, pu, step_x, step_u)
                         <= POLISH_ONE_STEP * tol):
                 return True
             if (it + 1) % POLISH_SIGN_EVERY == 0 and _wrong_sign(prob, act, st, cx, cu):
@@ -845,7 +846,8 @@ def repair_active_set(prob, result, tol):
     """
     act, d = result.active, result.duals
     gtol = tol * result.grad_scale
-    ptols = [tol * side_scale(V) for V in (result.x, result.u)]   # each side's (verify)
+    ptols = [tol * side_scale(V, sets) for V, sets in ((result.x, prob.x_sets),
+                                                       (result.u, prob.u_sets))]  # as verify
     blocks = []
     for sets, V, lam, eta, upper, lower, rows, first, ptol in (
             (prob.x_sets, result.x, d["x_box"], d["x_rows"], act.x_upper, act.x_lower,
@@ -910,20 +912,33 @@ def point_scale(x, u):
     return max(1.0, _amax(x), _amax(u))
 
 
-def side_relative(x, u, ax, au):
+def side_relative(prob, x, u, ax, au):
     """``max(ax / side_scale(x), au / side_scale(u))``: a states' and an inputs' amount each
     against its side's scale (the refinement's and the Newton steps' convergence;
     ``side_relative`` in C)."""
-    return max(ax / side_scale(x), au / side_scale(u))
+    return max(ax / side_scale(x, prob.x_sets), au / side_scale(u, prob.u_sets))
 
 
-def side_scale(V):
-    """max(1, the largest |entry| of one side's ``V``): the scale of that side's primal
-    residuals in the verification and the repairs. One scale for both sides let states of
-    3.6e7 (an unstable model) swallow an input row of 1e-4 missed by 9e-4. (The floor of 1
-    makes the test absolute for a side below 1: states in units of 1e-6 are verified to
-    polish_tol absolute, see docs/algorithm.md "Units of the tolerances".)"""
-    return max(1.0, _amax(V))
+def side_floor(sets):
+    """The least scale of a side's primal residuals: min(1, its largest finite |bound|), 1
+    without one (``pw->side_floor`` in C, set by ``tiny_polish_twins``). Bounds below 1 say
+    the side's units are small: a floor of 1 made the test absolute there (a problem in
+    units of 1e-6 was polished 3e-5, relative, off its optimum, an active input bound of
+    5e-7 missed by 6e-16)."""
+    found = sets.__dict__.get("_side_floor")
+    if found is None:
+        b = np.abs(np.concatenate((sets.lower.ravel(), sets.upper.ravel())))
+        b = b[np.isfinite(b)]
+        found = min(1.0, float(b.max())) if b.size and b.max() > 0 else 1.0
+        sets.__dict__["_side_floor"] = found
+    return found
+
+
+def side_scale(V, sets):
+    """max(:func:`side_floor`, the largest |entry| of one side's ``V``): the scale of that
+    side's primal residuals in the verification and the repairs. One scale for both sides
+    let states of 3.6e7 (an unstable model) swallow an input row of 1e-4 missed by 9e-4."""
+    return max(side_floor(sets), _amax(V))
 
 
 def _violation(sets, V, first):
@@ -1071,7 +1086,7 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     if cones is not None:
         px, pu = max(px, cones[0].residual(x)), max(pu, cones[1].residual(u))
     # each side against its own scale (side_scale), the dynamics against the larger
-    sx, su = side_scale(x), side_scale(u)
+    sx, su = side_scale(x, xs), side_scale(u, us)
     primal = max(px, pu, dyn)
     relative = max(px / sx, pu / su, dyn / max(sx, su))
     sign = max(held_sign_violation(prob, act, duals["x_box"], duals["x_rows"],

@@ -2357,12 +2357,27 @@ static int side_is_free(const tiny_sets *s, const tiny_cones *c)
     return 1;
 }
 
+/* min(1, the largest finite |bound| of s), 1 without one (polish.side_floor) */
+static tiny_float side_floor(const tiny_sets *s)
+{
+    const long len = (long)s->stages * s->dim;
+    tiny_float big = 0;
+    long i;
+    for (i = 0; i < len; ++i) {
+        if (isfinite(s->lower[i])) big = tiny_max(big, TINY_FABS(s->lower[i]));
+        if (isfinite(s->upper[i])) big = tiny_max(big, TINY_FABS(s->upper[i]));
+    }
+    return big > 0 && big < 1 ? big : 1;
+}
+
 void tiny_polish_twins(const tiny_data *data, tiny_polish_workspace *pw)
 {
     twins_block(&data->x_sets, pw->twin_x);
     twins_block(&data->u_sets, pw->twin_u);
     pw->side_free[0] = side_is_free(&data->x_sets, &data->x_cones);
     pw->side_free[1] = side_is_free(&data->u_sets, &data->u_cones);
+    pw->side_floor[0] = side_floor(&data->x_sets);
+    pw->side_floor[1] = side_floor(&data->u_sets);
 }
 
 static void polish_guess_block(const tiny_sets *s, const tiny_float *slack, const tiny_float *dual,
@@ -2408,6 +2423,7 @@ void tiny_polish_bind_masks(tiny_polish_workspace *pw, int n, int m, int N, int 
     pw->x_cones = pw->u_rows + (long)(N - 1) * pu;
     pw->u_cones = pw->x_cones + lx;
     pw->side_free[0] = pw->side_free[1] = 0;   /* (tiny_polish_twins tells) */
+    pw->side_floor[0] = pw->side_floor[1] = 1;
     pw->factor_valid = 0;
     pw->factor_curved = 0;
 }
@@ -3113,8 +3129,8 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     }
     /* each side's violations against its own scale: states of 3.6e7 (an unstable model)
      * let the inputs' rows of 1e-4 be missed by 9e-4 with one scale */
-    sx = tiny_max(1, amax_finite(pw->x, (long)N * n));
-    su = tiny_max(1, amax_finite(pw->u, (long)(N - 1) * m));
+    sx = tiny_max(pw->side_floor[0], amax_finite(pw->x, (long)N * n));
+    su = tiny_max(pw->side_floor[1], amax_finite(pw->u, (long)(N - 1) * m));
     /* signs: >= 0 at an upper bound, <= 0 at a lower one (free when both), eta >= 0 */
     sign = held_sign_violation(data, pw, &csx, &csu);
     if (!pw->side_free[1])
@@ -3439,15 +3455,15 @@ static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const ti
     return changed;
 }
 
-/* max(ax / s_x, au / s_u), s the side's max(1, largest |entry|) of the polished point: a
+/* max(ax / s_x, au / s_u), s the side's max(side_floor, largest |entry|) of the polished point: a
  * states' and an inputs' amount each against its side's scale (the verification's,
  * polish_verify; the refinement's and the Newton steps' convergence) */
 static tiny_float side_relative(const tiny_data *data, const tiny_polish_workspace *pw,
                                 tiny_float ax, tiny_float au)
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
-    return tiny_max(ax / tiny_max(1, amax(pw->x, (long)N * n)),
-                    au / tiny_max(1, amax(pw->u, (long)(N - 1) * m)));
+    return tiny_max(ax / tiny_max(pw->side_floor[0], amax(pw->x, (long)N * n)),
+                    au / tiny_max(pw->side_floor[1], amax(pw->u, (long)(N - 1) * m)));
 }
 
 /* One primal-dual active-set step from a failed polish (polish.repair_active_set): rows

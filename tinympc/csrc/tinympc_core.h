@@ -570,6 +570,9 @@ typedef struct tiny_polish_workspace_s {
     int side_free[2];    /* the states' (0) and the inputs' (1) sets constrain nothing (no
                             finite bound, no used halfspace row, no cone): the polish leaves
                             the side out; set by tiny_polish_twins */
+    tiny_float side_floor[2];   /* each side's least primal scale: min(1, its largest finite
+                                   |bound|), 1 without one (polish.side_floor); set by
+                                   tiny_polish_twins */
 } tiny_polish_workspace;
 
 /* A cone's state in the masks x_cones, u_cones (polish.CONE_SURFACE, polish.CONE_APEX). */
@@ -591,7 +594,7 @@ typedef struct {
     int factorizations;                 /* computed in this call */
     tiny_float primal_residual, dual_residual, sign_violation, grad_scale;
     /* the largest of the states' and the inputs' primal residuals, each relative to its
-     * side's max(1, |entry|): what the verification holds to tol */
+     * side's max(side_floor, |entry|): what the verification holds to tol */
     tiny_float primal_relative;
 } tiny_polish_info;
 
