@@ -311,6 +311,8 @@ def test_competing_bounds_are_refused(tmp_path, value):
     with pytest.raises(NotMPCStructuredError, match="umax") as e:
         generate_code(prob, str(tmp_path / "g"))
     assert e.value.rule == "not-affine"
+    # only the competing Parameter is named (x0, which sets no bound, was named too)
+    assert "of the Parameter(s) umax: a bound set by a Parameter competes" in str(e.value)
 
 
 def test_not_dpp_for_the_qp_path(tmp_path):

@@ -93,6 +93,32 @@ def _slopes(base, probe):
 CHECK_SCALES = (0.5, 0.1, 0.01, -1.0, 2.0, 10.0)
 
 
+def _misses(want, got):
+    """Where the map's data ``got`` misses the detector's ``want``."""
+    with np.errstate(invalid="ignore"):
+        return ~(((~np.isfinite(want)) & (want == got))
+                 | (np.abs(want - got) <= AGREEMENT * np.maximum(1.0, np.abs(want))))
+
+
+def _culprits(evaluate, amap, p0, p, consistent):
+    """The parameter entries that alone, moved from ``p0`` to ``p``, make the map miss the
+    detector: the Parameters to name (the map's row at the miss depends on those that set
+    the bound at ``p0``, not on the one that takes over: x0 was named for a bound xb)."""
+    found = []
+    for j in np.flatnonzero(p != p0).tolist():
+        q = p0.copy()
+        q[j] = p[j]
+        if consistent is not None and not consistent(q):
+            continue
+        try:
+            want = evaluate(q)
+        except (DataError, NotMPCStructuredError):
+            continue
+        if np.any(_misses(want, amap(q))):
+            found.append(j)
+    return found
+
+
 def linearize(evaluate, p0, name_of, blocks, seed=0, checks=3, consistent=None):
     """The affine map ``p -> evaluate(p)`` (an MPC data vector) around ``p0``.
 
@@ -151,14 +177,12 @@ def linearize(evaluate, p0, name_of, blocks, seed=0, checks=3, consistent=None):
             want = evaluate(p)
         except (DataError, NotMPCStructuredError):
             continue     # e.g. a crossed box at a random point: no data to compare with
-        got = amap(p)
-        with np.errstate(invalid="ignore"):
-                bad = ~(((~np.isfinite(want)) & (want == got))
-                    | (np.abs(want - got) <= AGREEMENT * np.maximum(1.0, np.abs(want))))
+        bad = _misses(want, amap(p))
         if np.any(bad):
             row = int(np.flatnonzero(bad)[0])
-            names = sorted({name_of(int(j)) for j in M[[row]].indices}) or \
-                sorted({name_of(j) for j in range(p0.size)})
+            names = sorted({name_of(j) for j in _culprits(evaluate, amap, p0, p, consistent)}
+                           or {name_of(int(j)) for j in M[[row]].indices}
+                           or {name_of(j) for j in range(p0.size)})
             raise NotMPCStructuredError(
                 "not-affine", f"the MPC data is not an affine function of the Parameter(s) "
                               f"{', '.join(names[:3])}: a bound set by a Parameter competes "
