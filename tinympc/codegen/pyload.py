@@ -202,19 +202,30 @@ class GeneratedSolver:
         return float(self._lib.tinympc_rho())
 
 
-def _load_copy(library):
-    """``ctypes.CDLL`` of a private copy of ``library``: the dynamic loader keeps a library
-    by its path, so a project generated again into the same folder and loaded in the same
-    process would otherwise run the first build (its old data, even its old precision)."""
+_PRIVATE_DIR = []
+
+
+def private_copy(library):
+    """A private copy of the shared library ``library``, kept until the process exits. The
+    dynamic loader keeps a library by its path and by its file's inode: a project generated
+    again into the same folder and loaded in the same process ran the first build (its old
+    data, even its old precision), and so did a copy deleted once loaded, whose inode the
+    next copy could reuse."""
+    import atexit
     import shutil
     import tempfile
-    fd, copy = tempfile.mkstemp(suffix=".so", prefix="tinympc_")
-    os.close(fd)
-    try:
-        shutil.copyfile(library, copy)
-        return ctypes.CDLL(copy)
-    finally:
-        os.unlink(copy)          # the loaded mapping stays
+    if not _PRIVATE_DIR:
+        _PRIVATE_DIR.append(tempfile.mkdtemp(prefix="tinympc_libs_"))
+        atexit.register(shutil.rmtree, _PRIVATE_DIR[0], True)
+    sub = tempfile.mkdtemp(dir=_PRIVATE_DIR[0])
+    copy = os.path.join(sub, os.path.basename(library))
+    shutil.copyfile(library, copy)
+    return copy
+
+
+def _load_copy(library):
+    """``ctypes.CDLL`` of a :func:`private_copy` of ``library``."""
+    return ctypes.CDLL(private_copy(library))
 
 
 def load(folder, build_dir="build"):

@@ -540,8 +540,10 @@ def build_extension(c_dir, verbose=False):
     newest = max(os.path.getmtime(p) for p in sources)
     if found and os.path.getmtime(found[0]) >= newest:
         return found[0]
-    proc = subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--inplace"],
-                          cwd=c_dir, capture_output=True, text=True)
+    # --force: setuptools decides what is up to date by mtimes it truncates to the second,
+    # and kept the first build of a project generated again within that second
+    proc = subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--inplace",
+                           "--force"], cwd=c_dir, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"building the generated extension in {c_dir} failed:\n"
                            f"{proc.stdout}\n{proc.stderr}")
@@ -562,17 +564,14 @@ def load_extension(path):
     """Import the extension at ``path`` (module ``tinympcgen`` with its ``tinympcgen_api``)
     without taking the names ``tinympcgen``/``tinympcgen_api`` in ``sys.modules``, so that
     several generated projects load in one process."""
-    import shutil
-    import tempfile
+    from ..codegen.pyload import private_copy
 
     names = ("tinympcgen", "tinympcgen_api")
     saved = {k: sys.modules.pop(k) for k in names if k in sys.modules}
     folder = os.path.dirname(os.path.abspath(path))
     # from a private copy: the interpreter and the dynamic loader keep an extension by its
     # path, so a project generated again into the same folder would run its first build
-    private = tempfile.mkdtemp(prefix="tinympcgen_")
-    copy = os.path.join(private, os.path.basename(path))
-    shutil.copyfile(path, copy)
+    copy = private_copy(path)
     sys.path.insert(0, folder)
     try:
         spec = importlib.util.spec_from_file_location("tinympcgen", copy)
@@ -583,7 +582,6 @@ def load_extension(path):
         for k in names:
             sys.modules.pop(k, None)
         sys.modules.update(saved)
-        shutil.rmtree(private, ignore_errors=True)       # the loaded mapping stays
     return module
 
 
