@@ -277,6 +277,17 @@ def test_update_of_the_model_rebuilds_caches_and_keeps_the_rest(engine):
     _, _, u_ref2, obj_ref2, _ = clarabel_reference(stated, x0, tol=1e-12)
     assert rel_err(sol.u, u_ref2) < 1e-6 and rel_err(u_ref2, u_ref) > 1e-3
     assert abs(sol.objective - obj_ref2) <= 1e-6 * max(1.0, abs(obj_ref2))
+    # and r - R_k u_ref_k follows a new R (with this explicit Qf it kept the old R's)
+    R2 = np.array([0.1 * Rk for Rk in prob.R])
+    solver.update(R=R2)
+    sol = solver.solve(x0)
+    stated = tinympc.MPCProblem(prob.A, prob.B, Q2, R2, N, Qf=prob.Qf, f=prob.f,
+                                u_min=-0.3, u_max=0.3, x_min=-1.5, x_max=1.5, x_ref=prob.x_ref,
+                                u_ref=prob.u_ref, x_halfspaces=(prob.x_sets.G, prob.x_sets.h))
+    _, _, u_ref3, obj_ref3, _ = clarabel_reference(stated, x0, tol=1e-12)
+    assert np.any(prob.u_ref != 0) and rel_err(u_ref3, u_ref2) > 1e-3
+    assert rel_err(sol.u, u_ref3) < 1e-6
+    assert abs(sol.objective - obj_ref3) <= 1e-6 * max(1.0, abs(obj_ref3))
 
 
 # ------------------------------------------------------------------ generated C code

@@ -244,8 +244,10 @@ class TinyMPC(compat.OfficialAPI):
             self.caches = caches
         if model or sets:
             self._bind()   # the new model and caches, the new sets (and multiplier arrays)
-        if refs or (model and (Q is not None or self.problem.Qf_is_lqr)):
-            self._refresh_linear_terms()   # q_eff = q - Q x_ref also follows Q (and Qf)
+        if refs or (model and (Q is not None or R is not None or self.problem.Qf_is_lqr)):
+            # q_eff = q - Q x_ref and r_eff = r - R u_ref follow Q (and Qf) and R: a new R
+            # with an explicit Qf and a nonzero u_ref kept the old r_eff (polished, 0.18 off)
+            self._refresh_linear_terms()
 
     def update_settings(self, **kwargs):
         """Change settings; a change of ``rho`` or ``rho_ladder`` rebuilds the caches."""
