@@ -131,3 +131,34 @@ def test_stage_projections_of_the_core_and_numpy_agree():
     for k in range(K):
         np.testing.assert_allclose(Z[k], project_box_halfspaces(V[k], lo[k], hi[k], G[k], h[k])[0],
                                    atol=1e-12)
+
+
+@pytest.mark.parametrize("engine", ["c", "numpy"])
+@pytest.mark.parametrize("max_iter, polishing", [(1, True), (4, True), (2000, False)])
+def test_rows_of_very_different_norms_are_met_by_the_returned_input(engine, max_iter, polishing):
+    """Input rows of norms 3e-3 .. 7e2 in one set: the projection's stop test measured each
+    gap in the row's units against the largest |h| (1e4), so the row of norm 3e-3 was missed
+    by 1e-8 (2e-7 of |g||u|) on every status. Each gap is now a distance (over |g_i|)."""
+    import tinympc
+
+    rng = np.random.default_rng(8)
+    n, m, N = int(rng.integers(2, 13)), int(rng.integers(2, 5)), int(rng.integers(5, 31))
+    A = rng.standard_normal((n, n))
+    A = A / np.max(np.abs(np.linalg.eigvals(A))) * rng.uniform(0.95, 1.02)
+    B = rng.standard_normal((n, m))
+    xs = 10 ** rng.uniform(-3, 3)
+    p = int(rng.integers(1, 5))
+    G = rng.standard_normal((p, m)) * 10 ** rng.uniform(-4, 4, (p, 1))
+    h = np.abs(rng.standard_normal(p)) * np.linalg.norm(G, axis=1) * xs * 0.05
+    Q, R = np.diag(10 ** rng.uniform(-2, 4, n)), np.diag(10 ** rng.uniform(-3, 1, m))
+    umax = xs * rng.uniform(0.1, 1, m)
+    norms = np.linalg.norm(G, axis=1)
+    assert norms.max() / norms.min() > 1e5
+    prob = tinympc.MPCProblem(A, B, Q, R, N=N, u_min=-umax, u_max=umax, u_halfspaces=(G, h))
+    solver = tinympc.TinyMPC(prob, engine=engine, max_iter=max_iter, polishing=polishing)
+    x = rng.standard_normal(n) * xs * 10
+    for _ in range(5):
+        sol = solver.solve(x)
+        gap = (sol.u @ G.T - h) / (norms * np.maximum(1.0, np.abs(sol.u).max(axis=1))[:, None])
+        assert gap.max() <= 1e-9, (sol.status, gap.max())
+        x = A @ x + B @ sol.u[0]

@@ -80,8 +80,12 @@ def _kkt_holds(v, lo, hi, G, h, nu, rows):
     feasibility of the rows and complementarity complete the conditions.
     """
     z = np.clip(v - G.T @ nu, lo, hi)
-    tol = PROJECTION_KKT_TOL * max(1.0, float(np.max(np.abs(v))), float(np.max(np.abs(h[rows]))))
-    gap = G[rows] @ z - h[rows]
+    # each row's gap as a distance (over |g_i|), against the point's and the rows' own
+    # distances: a row of norm 3e-3 beside rows of 1e3 had been missed by 1e-8 raw
+    norms = np.linalg.norm(G[rows], axis=1)
+    tol = PROJECTION_KKT_TOL * max(1.0, float(np.max(np.abs(v))),
+                                   float(np.max(np.abs(h[rows]) / norms)))
+    gap = (G[rows] @ z - h[rows]) / norms
     return bool(np.all(gap <= tol) and np.all(np.abs(gap[nu[rows] > 0.0]) <= tol))
 
 

@@ -535,8 +535,13 @@ static void v_minus_gt_nu(tiny_float *restrict out, const tiny_float *restrict v
     for (j = 0; j < d; ++j) out[j] = v[j] - out[j];
 }
 
+/* |a| of a halfspace row (never zero where used: StageSets refuses zero rows) */
+static tiny_float row_norm(const tiny_float *a, int d) { return TINY_SQRT(dot(a, a, d)); }
+
 /* Optimality of z = clip(v - G' nu) (sets._kkt_holds): the used rows feasible and
- * complementary to PROJECTION_KKT_TOL * max(1, max |v|, max |h_used|). zbuf: d. */
+ * complementary, each row's gap as a distance (over |g_i|), to PROJECTION_KKT_TOL *
+ * max(1, max |v|, max |h_i| / |g_i|) (a row of norm 3e-3 beside rows of 1e3 had been missed
+ * by 1e-8 raw). zbuf: d. */
 static int kkt_holds(const tiny_float *v, const tiny_float *lo, const tiny_float *hi,
                      const tiny_float *G, const tiny_float *h, const tiny_float *nu, int p,
                      int d, tiny_float *zbuf)
@@ -549,12 +554,13 @@ static int kkt_holds(const tiny_float *v, const tiny_float *lo, const tiny_float
         scale = tiny_max(scale, TINY_FABS(v[j]));
     }
     for (i = 0; i < p; ++i)
-        if (isfinite(h[i])) scale = tiny_max(scale, TINY_FABS(h[i]));
+        if (isfinite(h[i]))
+            scale = tiny_max(scale, TINY_FABS(h[i]) / row_norm(G + (long)i * d, d));
     tol = (tiny_float)TINY_PROJECTION_KKT_TOL * scale;
     for (i = 0; i < p; ++i) {
         tiny_float gap;
         if (!isfinite(h[i])) continue;
-        gap = dot(G + (long)i * d, zbuf, d) - h[i];
+        gap = (dot(G + (long)i * d, zbuf, d) - h[i]) / row_norm(G + (long)i * d, d);
         if (!(gap <= tol)) return 0;
         if (nu[i] > 0 && !(TINY_FABS(gap) <= tol)) return 0;
     }
