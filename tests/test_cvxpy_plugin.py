@@ -726,6 +726,27 @@ def test_an_input_rate_cost_is_cost_coupling_naming_the_inputs(layout):
     assert prob.status == "optimal"
 
 
+@pytest.mark.parametrize("coupling", ["states", "input rate"])
+def test_a_cost_coupling_with_a_one_nonzero_B_column_is_named_so(coupling):
+    """With B = [0; dt] (one nonzero per column) a reduction read the chain but left the last
+    input over, and that reading's unassigned-variable ("u[0, 6] ... in no dynamics row")
+    was reported instead of the cost coupling the other readings found."""
+    n, m, N = 2, 1, 8
+    A, B = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])
+    x, u = cp.Variable((n, N), name="x"), cp.Variable((m, N - 1), name="u")
+    cons = [x[:, 0] == np.array([1.0, 0.5])]
+    cons += [x[:, k + 1] == A @ x[:, k] + B @ u[:, k] for k in range(N - 1)]
+    cons += [cp.abs(u) <= 1]
+    extra = (cp.sum_squares(x[:, 3] - x[:, 4]) if coupling == "states"
+             else cp.sum_squares(cp.diff(u, axis=1)))
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(x) + cp.sum_squares(u) + extra), cons)
+    with pytest.raises(SolverError) as info:
+        prob.solve(solver="TINYMPC")
+    named = ("x[0, 3], x[0, 4] (x_4 with x_5)" if coupling == "states"
+             else "u[0, 0], u[0, 1] (u_1 with u_2)")
+    assert f"(cost-coupling): P couples two stages: variables {named}" in str(info.value)
+
+
 def test_a_halfspace_across_two_stages_is_constraint_coupling_naming_the_states():
     """A row of two stages' states is constraint-coupling, named by CVXPY's variables (the
     row number was CVXPY's own G's, which the user never sees)."""

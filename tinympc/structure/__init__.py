@@ -281,11 +281,13 @@ class MPCStructure:
             try:
                 return Structure(red.reduced), red.reduced, red
             except DetectionFailure as exc:
-                # the QP as given left variables over: a reading without them that gets as
-                # far fails for a reason of the problem's own (a coupling row, say), not for
-                # the auxiliaries the reduction eliminated
-                prefer = (best_red is None and best.rule == "unassigned-variable"
-                          and exc.depth >= best.depth)
+                # a reading (of the QP as given or of a reduction) left variables over: one
+                # that gets as far and assigns them fails for a reason of the problem's own
+                # (a coupling row or cost, say), not for the variables the other left (with
+                # B = [0; dt] a reduction left u_N-1 over and a cost coupling x_4 with x_5
+                # was reported as unassigned-variable)
+                prefer = (best.rule == "unassigned-variable" and exc.depth >= best.depth
+                          and (best_red is None or exc.rule != best.rule))
                 if exc.depth > best.depth or prefer:
                     best, best_red = exc, red
         if best_red is not None and best.rule == "unassigned-variable":
