@@ -28,6 +28,14 @@
 #endif
 
 #define TINY_TINY TINY_LIT(1e-30)
+/* Functions that run once per solve or less often (the x0 checks, the infeasibility
+ * certificate, the polish's repairs and set-up): optimised for size (GCC's cold), 2.1 kB of
+ * the Cortex-M4 build's flash, where the budget is 64 kB. */
+#if defined(__GNUC__)
+#define TINY_COLD __attribute__((cold))
+#else
+#define TINY_COLD
+#endif
 
 /* Copies a side can have in this build (TINY_NO_CONES: the boxes' alone), and the number
  * of copies of a side (a constant 1 in such a build, so its loops over copies fold away). */
@@ -1244,6 +1252,7 @@ static tiny_float side_support(const tiny_side *side, int k, const tiny_float *s
     return support;
 }
 
+TINY_COLD
 static int certificate(const tiny_data *data, const tiny_side *sides, tiny_workspace *ws,
                        tiny_float rho, tiny_float eps)
 {
@@ -1684,6 +1693,7 @@ static tiny_float least_over_box(const tiny_sets *us, const tiny_float *c)
 /* The largest over the finite stage-2 state rows g'x_2 <= h (the upper bounds, the lower
  * bounds, the halfspace rows) of the least g'x_2 - h over u_1's box, x_2 = A_1 x0 + B_1 u_1
  * + f_1 (numpy_engine.first_transition_least); -inf without finite rows.  scratch: n + m. */
+TINY_COLD
 static tiny_float first_transition_violation(const tiny_data *data, const tiny_float *x0,
                                              tiny_float *scratch)
 {
@@ -1718,6 +1728,7 @@ static tiny_float first_transition_violation(const tiny_data *data, const tiny_f
     return worst;
 }
 
+TINY_COLD
 static tiny_float x0_violation(const tiny_data *data, const tiny_side *states,
                                tiny_workspace *ws)
 {
@@ -2324,6 +2335,7 @@ static int row_is_twin(const tiny_float *twin, int p, int k, int l)
 }
 
 /* The twins of one block's rows (polish.twin_rows). */
+TINY_COLD
 static void twins_block(const tiny_sets *s, tiny_float *twin)
 {
     const int d = s->dim, p = s->num_halfspaces;
@@ -2364,6 +2376,7 @@ static int side_is_free(const tiny_sets *s, const tiny_cones *c)
 }
 
 /* min(1, the largest finite |bound| of s), 1 without one (polish.side_floor) */
+TINY_COLD
 static tiny_float side_floor(const tiny_sets *s)
 {
     const long len = (long)s->stages * s->dim;
@@ -3430,6 +3443,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
 }
 
 /* One repair of a block's masks (polish.repair_active_set); returns 1 if any changed. */
+TINY_COLD
 static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const tiny_float *lam,
                                const tiny_float *eta, const tiny_float *twin, int first,
                                tiny_float gtol, tiny_float ptol, tiny_mask *upper,
