@@ -28,9 +28,10 @@
 #endif
 
 #define TINY_TINY TINY_LIT(1e-30)
-/* Functions that run once per solve or less often (the x0 checks, the infeasibility
- * certificate, the polish's repairs and set-up): optimised for size (GCC's cold), 2.1 kB of
- * the Cortex-M4 build's flash, where the budget is 64 kB. */
+/* Functions that run rarely (the infeasibility certificate, the polish's repairs): optimised
+ * for size (GCC's cold), 0.4 kB of the Cortex-M4 build's flash, where the budget is 64 kB.
+ * (The once-per-solve x0 checks and twins as well saved 2.1 kB but added 9% to the
+ * quadrotor's median instructions.) */
 #if defined(__GNUC__)
 #define TINY_COLD __attribute__((cold))
 #else
@@ -1693,7 +1694,6 @@ static tiny_float least_over_box(const tiny_sets *us, const tiny_float *c)
 /* The largest over the finite stage-2 state rows g'x_2 <= h (the upper bounds, the lower
  * bounds, the halfspace rows) of the least g'x_2 - h over u_1's box, x_2 = A_1 x0 + B_1 u_1
  * + f_1 (numpy_engine.first_transition_least); -inf without finite rows.  scratch: n + m. */
-TINY_COLD
 static tiny_float first_transition_violation(const tiny_data *data, const tiny_float *x0,
                                              tiny_float *scratch)
 {
@@ -1728,7 +1728,6 @@ static tiny_float first_transition_violation(const tiny_data *data, const tiny_f
     return worst;
 }
 
-TINY_COLD
 static tiny_float x0_violation(const tiny_data *data, const tiny_side *states,
                                tiny_workspace *ws)
 {
@@ -2335,7 +2334,6 @@ static int row_is_twin(const tiny_float *twin, int p, int k, int l)
 }
 
 /* The twins of one block's rows (polish.twin_rows). */
-TINY_COLD
 static void twins_block(const tiny_sets *s, tiny_float *twin)
 {
     const int d = s->dim, p = s->num_halfspaces;
@@ -2376,7 +2374,6 @@ static int side_is_free(const tiny_sets *s, const tiny_cones *c)
 }
 
 /* min(1, the largest finite |bound| of s), 1 without one (polish.side_floor) */
-TINY_COLD
 static tiny_float side_floor(const tiny_sets *s)
 {
     const long len = (long)s->stages * s->dim;
