@@ -371,14 +371,15 @@ def test_status_reason_names_the_violated_bound_of_x0(engine):
     sol = solver.solve([0.5, 1.5])
     assert sol.status == "primal_infeasible"
     assert sol.reason == "x0 is outside the stage-1 state set: x_max[1] at x_1: 1.5 > 1"
-    # within ADMM's tolerance but not polish_tol: solved, not polished (a polish holds
-    # x_1 = x0, so the stated KKT conditions cannot hold to polish_tol), and said so
-    for x1, shown in ((1.00000001, "1.00000001"), (1.0015, "1.0015")):
+    # outside by less than the primal tolerance (x0's check): solved and polished, the
+    # reason saying what the polish's KKT conditions are (x_1 = x0 is data: the other
+    # stages'; not polishing such an x0 cost the obstacle experiment 67 polished steps)
+    for x1 in (1.00000001, 1.0015):
         near = tinympc.TinyMPC(prob, engine=engine).solve([0.5, x1])
-        assert near.status == "solved" and not near.polished
-        assert near.reason == ("ADMM's residuals meet the tolerances (not polished: x0 is "
-                               "outside the stage-1 state set by more than polish_tol: "
-                               f"x_max[1] at x_1: {shown} > 1)")
+        assert near.status == "solved" and near.polished
+        assert near.reason == ("polished: the stated problem's KKT conditions hold to "
+                               "polish_tol (x_1 = x0 as given, its stage-1 set checked at the "
+                               "primal tolerance)")
     ok = solver.solve([0.5, 0.5])
     assert ok.status == "solved" and ok.reason.startswith("polished")
     capped = tinympc.TinyMPC(prob, engine=engine, max_iter=1, polishing=False, eps_abs=1e-12,

@@ -66,6 +66,12 @@ def first_transition_violation(prob, x0):
                              f"at least {float(least[r]):.6g} beyond")
 
 
+#: Solution.reason of a verified polish: x_1 = x0 is data (its stage-1 set is checked at the
+#: primal tolerance, docs/algorithm.md "The problem"), so the conditions are the other stages'.
+POLISHED_REASON = ("polished: the stated problem's KKT conditions hold to polish_tol (x_1 = x0 "
+                   "as given, its stage-1 set checked at the primal tolerance)")
+
+
 class TinyMPC(compat.OfficialAPI):
     """ADMM solver for an :class:`MPCProblem`.
 
@@ -395,14 +401,8 @@ class TinyMPC(compat.OfficialAPI):
             return "the first transition cannot reach the stage-2 state set: " + \
                 first_transition_violation(self.problem, x0)[1]
         if status == SOLVED:
-            if polished:
-                return "polished: the stated problem's KKT conditions hold to polish_tol"
-            if st.polishing:
-                amount, what = self.problem.state_violation(0, x0)
-                if amount > 0:      # not polished for that: a polish holds x_1 = x0
-                    return ("ADMM's residuals meet the tolerances (not polished: x0 is outside "
-                            "the stage-1 state set by more than polish_tol: " + what + ")")
-            return "ADMM's residuals meet the tolerances (not polished)"
+            return (POLISHED_REASON if polished
+                    else "ADMM's residuals meet the tolerances (not polished)")
         if status == PRIMAL_INFEASIBLE:
             return "a primal infeasibility certificate (the constraints cannot hold together)"
         if status == MAX_ITER_REACHED:

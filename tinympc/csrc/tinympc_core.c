@@ -1781,7 +1781,7 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     const double start = timed ? st->clock(st->clock_ctx) : 0.0;
     int polishing = ws->polish != NULL && st->polish_refine_iter > 0;
     int status = TINY_MAX_ITER_REACHED, switches = 0, it, polished = 0, warm = 0, x0_feasible, i;
-    tiny_float x0max = 0, x0gap;
+    tiny_float x0max = 0;
     long next_adapt = st->adaptive_rho_interval, retry_until = -1;
     tiny_float pri = TINY_INF, dua = TINY_INF, tighten = 1;
     polish_state ps;
@@ -1795,13 +1795,12 @@ int tiny_solve(const tiny_data *data, const tiny_settings *st, tiny_workspace *w
     info->factorizations = 0;
     tiny_sides(data, ws, sides);
     /* x_1 = x0 is data: its set and the first transition are checked at the primal
-     * tolerance, not iterated on; a polish holds x_1 = x0 as given, so an x0 outside by
-     * more than polish_tol is not polished (the stated KKT conditions cannot hold to it) */
+     * tolerance, not iterated on; an infeasible x0 is not polished (a polish holds
+     * x_1 = x0 as given: its KKT conditions are those of the other stages) */
     for (i = 0; i < data->model.n; ++i) x0max = tiny_max(x0max, TINY_FABS(ws->x0[i]));
-    x0gap = x0_violation(data, &sides[0], ws);
-    x0_feasible = x0gap <= st->abs_pri_tol + st->rel_pri_tol * x0max;
+    x0_feasible = x0_violation(data, &sides[0], ws) <= st->abs_pri_tol + st->rel_pri_tol * x0max;
     info->x0_feasible = x0_feasible;
-    if (!x0_feasible || x0gap > st->polish_tol * tiny_max(1, x0max)) polishing = 0;
+    if (!x0_feasible) polishing = 0;
     if (polishing) tiny_polish_twins(data, ws->polish);
     /* a warm step is polished before any iteration (polish_warm_step); not with cones,
      * whose early guesses are rarely right (polish_at_check) */

@@ -544,13 +544,9 @@ def solve(prob, caches, settings, ws, polisher=None):
     it = 0
     tighten = 1.0
     retry_until = None
-    x0_max = float(np.max(np.abs(ws.x0)))
-    x0_gap = x0_violation(prob, ws.x0)
-    x0_feasible = x0_gap <= settings.abs_pri_tol + settings.rel_pri_tol * x0_max
-    # a polish holds x_1 = x0 as given: outside its stage-1 set by more than polish_tol, the
-    # stated problem's KKT conditions cannot hold to it (ADMM's tolerance may still be met)
-    polishing = (polisher is not None and settings.polishing and x0_feasible
-                 and x0_gap <= settings.polish_tol * max(1.0, x0_max))
+    x0_feasible = x0_violation(prob, ws.x0) <= (settings.abs_pri_tol + settings.rel_pri_tol
+                                                * float(np.max(np.abs(ws.x0))))
+    polishing = polisher is not None and settings.polishing and x0_feasible
     at_check = _PolishAtChecks(prob, polisher, settings) if polishing else None
     polished = None
     attempts = 0
