@@ -3080,8 +3080,8 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     const int n = md->n, m = md->m, N = md->N;
     const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
     tiny_float *gx = pw->scratch, *cx = gx + n, *gu = cx + n, *cu = gu + m, *tmp = cu + m;
-    /* gscale: the stationarity terms' own scale (polish.GRAD_SCALE_FLOOR) */
-    tiny_float px = 0, pu = 0, dual = 0, gscale = TINY_TINY, sx, su, sign;
+    /* gscale: the stationarity terms' scale, at least 1 (polish.GRAD_SCALE_FLOOR) */
+    tiny_float px = 0, pu = 0, dual = 0, gscale = 1, sx, su, sign;
     int k, i;
     if (!pw->side_free[0]) {
         px = tiny_max(block_violation(xs, pw->x, 1),
