@@ -373,7 +373,7 @@ def test_status_reason_names_the_violated_bound_of_x0(engine):
     assert sol.reason == "x0 is outside the stage-1 state set: x_max[1] at x_1: 1.5 > 1"
     # outside by less than the primal tolerance (x0's check): solved and polished, the
     # reason saying what the polish's KKT conditions are (x_1 = x0 is data: the other
-    # stages'; not polishing such an x0 cost the obstacle experiment 67 polished steps)
+    # stages')
     for x1 in (1.00000001, 1.0015):
         near = tinympc.TinyMPC(prob, engine=engine).solve([0.5, x1])
         assert near.status == "solved" and near.polished
