@@ -18,13 +18,22 @@ def float_array(name, value, error=DataError):
         raise error(name, f"cannot be converted to a float array ({exc})") from None
 
 
-def as_matrix(name, value, shape, error=DataError):
-    """Return ``value`` as a finite float64 array of exactly ``shape``."""
+def dense_array(name, value, label=None, error=DataError):
+    """A required ``value`` (scipy.sparse densified: the core works on dense stage blocks) as a
+    float64 array; with ``label`` (``k ->`` the name of stage entry k) a ragged list of
+    per-stage arrays is refused naming its first odd entry (:func:`shape_of`)."""
     if value is None:
         raise error(name, "is required (got None)")
     if hasattr(value, "toarray") and hasattr(value, "nnz"):
-        value = value.toarray()   # scipy.sparse: the core works on dense stage blocks
-    arr = float_array(name, value, error)
+        value = value.toarray()
+    if label is not None:
+        shape_of(name, value, label, error)
+    return float_array(name, value, error)
+
+
+def as_matrix(name, value, shape, error=DataError):
+    """Return ``value`` as a finite float64 array of exactly ``shape``."""
+    arr = dense_array(name, value, error=error)
     if arr.shape != tuple(shape):
         raise error(name, f"has shape {arr.shape}, expected {tuple(shape)}")
     if not np.all(np.isfinite(arr)):

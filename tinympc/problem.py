@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from ._validate import as_matrix, as_stagewise, check_symmetric_psd, float_array, shape_of
+from ._validate import as_matrix, as_stagewise, check_symmetric_psd, dense_array
 from .errors import DataError
 from .sets import ConeSets, StageSets
 
@@ -54,17 +54,17 @@ def stage_products(M, X, transpose=False):
     return np.einsum("kji,kj->ki" if transpose else "kij,kj->ki", M, X)
 
 
+def _transition(k):
+    """The name of entry ``k`` of a per-transition array (A, B, f), for the messages."""
+    return f"transition x_{k + 1} -> x_{k + 2}"
+
+
 def _stage_data(name, value, shape, stages, per, label):
     """``value`` as one array of ``shape`` or ``stages`` of them (leading axis).
 
     ``per`` names what the leading axis counts, ``label(k)`` its entry k, for the messages.
     """
-    if value is None:
-        raise DataError(name, "is required (got None)")
-    if hasattr(value, "toarray") and hasattr(value, "nnz"):
-        value = value.toarray()   # scipy.sparse: the core works on dense stage blocks
-    shape_of(name, value, label)                  # a ragged list: its first odd entry
-    arr = float_array(name, value)
+    arr = dense_array(name, value, label)
     shape = tuple(shape)
     if arr.shape != shape and arr.shape != (stages,) + shape:
         raise DataError(name, f"has shape {arr.shape}, expected {shape} (time-invariant) or "
@@ -120,20 +120,14 @@ def lqr_cost_to_go(A, B, Q, R):
 def _dimensions(A, B, N):
     """``(n, m)`` of ``A`` (n, n) or (N-1, n, n) and ``B`` (n, m) or (N-1, n, m)."""
     trans = f"transition x_k -> x_{{k+1}}, k = 1..{N - 1}"
-    def shaped(name, value):     # shapes only: values are checked per stage (_stage_data)
-        if value is None:
-            raise DataError(name, "is required (got None)")
-        if hasattr(value, "toarray") and hasattr(value, "nnz"):
-            value = value.toarray()
-        shape_of(name, value, lambda k: f"transition x_{k + 1} -> x_{k + 2}")
-        return float_array(name, value)
-    A = shaped("A", A)
+    # shapes only here: the values are checked per stage (_stage_data)
+    A = dense_array("A", A, _transition)
     if not (A.ndim in (2, 3) and A.shape[-1] == A.shape[-2] and A.shape[-1] > 0
             and (A.ndim == 2 or A.shape[0] == N - 1)):
         raise DataError("A", f"must be a non-empty square matrix (n, n) or one per "
                              f"{trans} ({N - 1}, n, n), got shape {A.shape}")
     n = A.shape[-1]
-    B = shaped("B", B)
+    B = dense_array("B", B, _transition)
     if not (B.ndim in (2, 3) and B.shape[-2] == n and B.shape[-1] > 0
             and (B.ndim == 2 or B.shape[0] == N - 1)):
         raise DataError("B", f"must have shape ({n}, m) with m >= 1, or one per {trans} "
@@ -251,14 +245,12 @@ class MPCProblem:
         """A validated model array: one, or one per transition (A, B, f) / stage (Q, R)."""
         N, n, m = self.N, self.n, self.m
         trans = f"transition x_k -> x_{{k+1}}, k = 1..{N - 1}"
-        def transition(k):
-            return f"transition x_{k + 1} -> x_{k + 2}"
         if name in ("A", "B"):
             return _stage_data(name, value, (n, n) if name == "A" else (n, m), N - 1, trans,
-                               transition)
+                               _transition)
         if name == "f":
             return (np.zeros(n) if value is None
-                    else _stage_data("f", value, (n,), N - 1, trans, transition))
+                    else _stage_data("f", value, (n,), N - 1, trans, _transition))
         if name == "Q":
             return _symmetric_stages("Q", _stage_data("Q", value, (n, n), N - 1,
                                                       f"stage x_k, k = 1..{N - 1}",
