@@ -432,6 +432,22 @@ def test_load_generated_solver_from_python(tmp_path):
     sol = ref.solve(x0)
     assert (status, iters) == (sol.status, sol.iterations)
     np.testing.assert_allclose(u0, sol.u[0], atol=2e-5)
+    # rows given times 1e-8 are the same sets (held with unit norm, as StageSets holds them)
+    G, h = (a[0] for a in ref.problem.x_sets.halfspaces)
+    gen.set_x_halfspaces(1e-8 * G, 1e-8 * h)
+    ref.update(x_halfspaces=(1e-8 * G, 1e-8 * h))
+    status, iters, u0 = gen.solve(x0)
+    sol = ref.solve(x0)
+    assert (status, iters) == (sol.status, sol.iterations)
+    np.testing.assert_allclose(u0, sol.u[0], atol=2e-5)
+    # ... and met as distances: x_1 = x0 0.5 beyond a row of norm 1.4e-8 is infeasible
+    x0 = np.array([0.5, -1.0, 0.5, 0.3])
+    Gs, hs = np.tile(G, (12, 1, 1)), np.tile(h, (12, 1))
+    hs[0, 0] = x0[0] + x0[1] - 0.5 * np.sqrt(2.0)
+    gen.set_x_halfspaces(1e-8 * Gs, 1e-8 * hs)
+    ref.update(x_halfspaces=(1e-8 * Gs, 1e-8 * hs))
+    assert gen.solve(x0)[0] == ref.solve(x0).status == "primal_infeasible"
+    gen.set_x_halfspaces(1e-8 * G, 1e-8 * h)
     with pytest.raises(tinympc.DataError, match="u_min"):
         gen.set_u_bounds(0.5, 0.4)
     with pytest.raises(tinympc.DataError, match="x_halfspaces"):

@@ -139,7 +139,7 @@ def test_polished_with_a_state_bound_active_on_consecutive_stages(engine):
 def test_polish_does_not_depend_on_halfspace_row_scaling(engine, row_scale):
     """The set {u: c g'u <= c h} is the same for every c > 0, and so is the optimum."""
     base, x0 = family_problem("input_halfspaces", 5)
-    G, h = base.u_sets.G[0], base.u_sets.h[0]
+    G, h = (a[0] for a in base.u_sets.halfspaces)
     prob = tinympc.MPCProblem(base.A, base.B, base.Q, base.R, base.N, Qf=base.Qf,
                               u_min=-0.3, u_max=0.3, u_halfspaces=(row_scale * G, row_scale * h))
     x_ref, u_ref, duals = reference(prob, x0)
@@ -150,6 +150,35 @@ def test_polish_does_not_depend_on_halfspace_row_scaling(engine, row_scale):
     assert rel_err(sol.u, u_ref) < EXACT
     err = dual_errors(sol, duals)
     assert max(err.values()) < EXACT, err
+
+
+@pytest.mark.parametrize("family", ["input_halfspaces", "state_halfspaces"])
+@pytest.mark.parametrize("row_scale", [1e-10, 1e10])
+def test_halfspace_rows_of_any_norm_are_met_as_distances(engine, family, row_scale):
+    """Rows given times 1e-10 (or 1e10) are the same sets: every test of a row is of its
+    distance (the rows are held with unit norm), so the optimum, the status and the
+    polish are the unit rows' and the duals are theirs over the scale. Measured in the
+    rows' own units, rows of 1e-10 were met to within the primal tolerance by any point:
+    solved and polished with u 0.9 off the optimum, a row missed by 0.6."""
+    base, x0 = family_problem(family, 34 if family == "state_halfspaces" else 5)
+    side = "x" if family == "state_halfspaces" else "u"
+    G, h = getattr(base, f"{side}_sets").halfspaces
+    def scaled(s):
+        sets = dict(x_min=base.x_sets.lower, x_max=base.x_sets.upper, u_min=base.u_sets.lower,
+                    u_max=base.u_sets.upper, x_halfspaces=base.x_sets.halfspaces,
+                    u_halfspaces=base.u_sets.halfspaces)
+        sets[f"{side}_halfspaces"] = (s * G, s * h)
+        return tinympc.MPCProblem(base.A, base.B, base.Q, base.R, base.N, Qf=base.Qf, **sets)
+    x_ref, u_ref, duals = reference(scaled(1.0), x0)
+    assert np.max(duals[f"{side}_halfspace_dual"]) > 1e-6        # the rows are active
+    sol = tinympc.TinyMPC(scaled(row_scale), engine=engine).solve(x0)
+    assert sol.status == "solved" and sol.polished
+    assert rel_err(sol.u, u_ref) < EXACT and rel_err(sol.x, x_ref) < EXACT
+    ours = getattr(sol, f"{side}_halfspace_dual") * row_scale
+    ref = duals[f"{side}_halfspace_dual"]
+    if side == "x":
+        ours, ref = ours[1:], ref[1:]
+    assert np.max(np.abs(ours - ref)) < EXACT * max(1.0, np.max(np.abs(ref)))
 
 
 def held_position_problem(N=15, dt=0.1):

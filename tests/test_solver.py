@@ -419,7 +419,7 @@ def test_missing_core_falls_back_with_a_warning(monkeypatch):
         solver_module._load_engine("c")
 
 
-@pytest.mark.parametrize("row", ["bound", "halfspace"])
+@pytest.mark.parametrize("row", ["bound", "halfspace", "halfspace times 1e-10"])
 def test_a_stage2_row_no_input_reaches_is_primal_infeasible_with_its_reason(row):
     """x_2 = A x0 + B u_1 + f with u_1 in its box cannot meet a stage-2 state row: the
     problem is infeasible whatever the later stages do, proven per row (Clarabel agrees),
@@ -431,9 +431,10 @@ def test_a_stage2_row_no_input_reaches_is_primal_infeasible_with_its_reason(row)
     G, h = np.zeros((N, 1, 2)), np.full((N, 1), np.inf)
     if row == "bound":
         x_max[1, 1] = 0.5           # x_2,2 = x0_2 + 0.1 u_1 >= 0.9 - 0.1
-    else:
-        G[1, 0] = [0.0, 1.0]
-        h[1, 0] = 0.5
+    else:                           # a row's miss is its distance, whatever its norm
+        s = 1e-10 if row.endswith("1e-10") else 1.0
+        G[1, 0] = [0.0, s]
+        h[1, 0] = 0.5 * s
     prob = tinympc.MPCProblem(A, B, np.eye(2), np.eye(1), N, u_min=-1.0, u_max=1.0,
                               x_max=x_max, x_halfspaces=(G, h))
     x0 = np.array([0.0, 0.9])

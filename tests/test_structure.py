@@ -332,7 +332,7 @@ def test_auxiliary_variables_are_eliminated_exactly(with_output):
     np.testing.assert_allclose(st.problem.u_sets.upper[:, 0], 0.1)
     np.testing.assert_allclose(st.problem.u_sets.lower[:, 0], -0.1)
     if with_output:
-        G = st.problem.x_sets.G[1]
+        G = st.problem.x_sets.halfspaces[0][1]   # the rows as stated
         assert G.shape[0] == 2 and np.allclose(np.abs(G), np.abs(c))
     res = st.solve(**TIGHT)
     ref = reference(qp)

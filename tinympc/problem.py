@@ -299,12 +299,12 @@ class MPCProblem:
         new_x = StageSets("x", self.N, self.n,
                           xs.lower if x_min is None else x_min,
                           xs.upper if x_max is None else x_max,
-                          (xs.G, xs.h) if x_halfspaces is None else x_halfspaces,
+                          xs.halfspaces if x_halfspaces is None else x_halfspaces,
                           changed="upper" if x_min is None and x_max is not None else None)
         new_u = StageSets("u", self.N - 1, self.m,
                           us.lower if u_min is None else u_min,
                           us.upper if u_max is None else u_max,
-                          (us.G, us.h) if u_halfspaces is None else u_halfspaces,
+                          us.halfspaces if u_halfspaces is None else u_halfspaces,
                           changed="upper" if u_min is None and u_max is not None else None)
         self._check_cones_meet_boxes(new_xc, new_uc, new_x, new_u)
         self.x_sets, self.u_sets = new_x, new_u

@@ -86,13 +86,14 @@ def to_qp(problem, x0, order="states_first"):
         b[(k + 1) * n:(k + 2) * n] = stage_vector(p.f, k)
     G_rows, h_vals = [], []
     for sets, index in ((p.x_sets, x_index), (p.u_sets, u_index)):
+        Gs, hs = sets.halfspaces                  # the rows as stated
         for k in range(sets.stages):
             for i in range(sets.num_halfspaces):
-                if np.isfinite(sets.h[k, i]):
+                if np.isfinite(hs[k, i]):
                     row = np.zeros(nv)
-                    row[index[k]] = sets.G[k, i]
+                    row[index[k]] = Gs[k, i]
                     G_rows.append(row)
-                    h_vals.append(sets.h[k, i])
+                    h_vals.append(hs[k, i])
     G = sp.csc_matrix(np.array(G_rows)) if G_rows else sp.csc_matrix((0, nv))
     lb = np.full(nv, -np.inf)
     ub = np.full(nv, np.inf)

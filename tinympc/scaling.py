@@ -114,8 +114,8 @@ class Scaling:
         return self.sets(
             x_min=xs.lower if x_box else None, x_max=xs.upper if x_box else None,
             u_min=us.lower if u_box else None, u_max=us.upper if u_box else None,
-            x_halfspaces=(xs.G, xs.h) if x_hs is not None else None,
-            u_halfspaces=(us.G, us.h) if u_hs is not None else None,
+            x_halfspaces=xs.halfspaces if x_hs is not None else None,
+            u_halfspaces=us.halfspaces if u_hs is not None else None,
             x_cones=_cone_argument(problem.x_cones) if x_cones is not None else None,
             u_cones=_cone_argument(problem.u_cones) if u_cones is not None else None)
 
@@ -136,7 +136,7 @@ class Scaling:
         args = self.model(A=p.A, B=p.B, f=p.f, Q=p.Q, R=p.R,
                           Qf=None if p.Qf_is_lqr else p.Qf)
         args.update(self.sets(x_min=xs.lower, x_max=xs.upper, u_min=us.lower, u_max=us.upper,
-                              x_halfspaces=(xs.G, xs.h), u_halfspaces=(us.G, us.h)))
+                              x_halfspaces=xs.halfspaces, u_halfspaces=us.halfspaces))
         args.update(self.references(x_ref=p.x_ref, u_ref=p.u_ref, q=p.q, r=p.r))
         cones = {key: _cone_argument(c) for key, c in (("x_cones", p.x_cones),
                                                       ("u_cones", p.u_cones)) if c.num_cones}

@@ -10,6 +10,14 @@ class serves the states (``K = N``) and the inputs (``K = N - 1``). Each set
 knows its exact Euclidean projection, its constraint violation and an upper
 bound on its support function (used by the infeasibility certificate).
 
+The halfspace rows are held with unit norm (``G_i / ||G_i||``, ``h_i / ||G_i||``; the
+rows as given in ``halfspaces``, their norms in ``row_norm``): a row's violation is then
+its distance, in the units of the vector, whatever the scale the row was given in (a row
+given as ``1e-10 (u_0 + u_1) <= 1e-10 h`` is met to the same tolerance as ``u_0 + u_1 <=
+h``), in the engines, the stop tests and the polish's verification alike. Its
+multipliers are those of the unit row; the stated row's are ``nu / row_norm``
+(:meth:`StageSets.stated_multipliers`).
+
 Projection onto a box intersected with halfspaces
 -------------------------------------------------
 The projection solves min 1/2 ||z - v||^2 s.t. lower <= z <= upper, G z <= h.
@@ -239,6 +247,14 @@ class StageSets:
         is then blamed on ``{name}_max``, otherwise on ``{name}_min``.
 
     Error messages name stages as the documentation does: ``x_1 .. x_N``, ``u_1 .. u_{N-1}``.
+
+    Attributes
+    ----------
+    lower, upper : (stages, dim)
+    G, h : (stages, p, dim), (stages, p)
+        The halfspace rows with unit norm (what the engines use).
+    halfspaces : tuple (G, h)
+        The rows as given (tiled per stage); ``row_norm`` (stages, p) their norms.
     """
 
     def __init__(self, name, stages, dim, lower=None, upper=None, halfspaces=None, changed=None):
@@ -267,7 +283,8 @@ class StageSets:
         arg = f"{self.name}_halfspaces"
         K, d = self.stages, self.dim
         if halfspaces is None:
-            return np.zeros((K, 0, d)), np.zeros((K, 0))
+            self.halfspaces, self.row_norm = (np.zeros((K, 0, d)), np.zeros((K, 0))), np.ones((K, 0))
+            return self.halfspaces
         try:
             G, h = halfspaces
             G = np.array(G, dtype=np.float64)
@@ -293,7 +310,15 @@ class StageSets:
         if np.any((norms == 0.0) & np.isfinite(h)):
             k, i = np.argwhere((norms == 0.0) & np.isfinite(h))[0]
             raise DataError(arg, f"row {i} of G at {self.name}_{k + 1} is zero")
-        return np.ascontiguousarray(G), np.ascontiguousarray(h)
+        if not np.all(np.isfinite(norms)):
+            k, i = np.argwhere(~np.isfinite(norms))[0]
+            raise DataError(arg, f"row {i} of G at {self.name}_{k + 1} has a norm beyond "
+                                 f"the floats' range")
+        # unit rows: every violation of a row is then its distance (see the module docstring)
+        self.halfspaces = (G, h)
+        self.row_norm = np.where(norms > 0.0, norms, 1.0)
+        return (np.ascontiguousarray(G / self.row_norm[:, :, None]),
+                np.ascontiguousarray(h / self.row_norm))
 
     def _check_nonempty(self):
         """Each stage's set must have a point: each used halfspace row must meet the box
@@ -340,6 +365,10 @@ class StageSets:
     def num_halfspaces(self):
         return self.G.shape[1]
 
+    def stated_multipliers(self, nu):
+        """The multipliers ``nu`` (stages, p) of the unit rows as those of the rows as given."""
+        return nu / self.row_norm if self.num_halfspaces else nu
+
     def is_unconstrained(self, k):
         """Whether stage ``k`` has no finite bound and no used halfspace."""
         if self._unconstrained is None:
@@ -382,9 +411,11 @@ class StageSets:
         for i in range(self.num_halfspaces):
             if np.isfinite(self.h[k, i]):
                 g = float(self.G[k, i] @ v)
-                if g - self.h[k, i] > found[0]:
+                if g - self.h[k, i] > found[0]:      # a distance; shown as the row was given
+                    G, h = self.halfspaces
                     found = (g - float(self.h[k, i]), f"{n}_halfspaces row {i} at {stage}: "
-                                                      + _compared(g, ">", self.h[k, i]))
+                                                      + _compared(float(G[k, i] @ v), ">",
+                                                                  h[k, i]))
         return found
 
     def support_bound(self, k, c, nu, tol):

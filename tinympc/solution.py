@@ -9,21 +9,23 @@ PRIMAL_INFEASIBLE = "primal_infeasible"
 STATUSES = (SOLVED, MAX_ITER_REACHED, TIME_LIMIT_REACHED, PRIMAL_INFEASIBLE)
 
 
-class _PolishDuals:
+class PolishedDuals:
     """The duals of a verified polish (the engine's dict: ``dynamics``, ``x_box``, ``u_box``,
-    ``x_rows``, ``u_rows``, optional ``x_cone``, ``u_cone``), in the Solution's names on
-    first access."""
+    ``x_rows``, ``u_rows``, optional ``x_cone``, ``u_cone``) in the Solution's names, the
+    halfspace multipliers those of ``problem``'s rows as given, on first access."""
 
-    __slots__ = ("given",)
+    __slots__ = ("given", "x_sets", "u_sets")
 
-    def __init__(self, given):
+    def __init__(self, problem, given):
         self.given = given
+        self.x_sets, self.u_sets = problem.x_sets, problem.u_sets
 
     def duals(self, x):
         d = self.given
         x_cone, u_cone = d.get("x_cone"), d.get("u_cone")
         return dict(dynamics_dual=d["dynamics"], x_box_dual=d["x_box"], u_box_dual=d["u_box"],
-                    x_halfspace_dual=d["x_rows"], u_halfspace_dual=d["u_rows"],
+                    x_halfspace_dual=self.x_sets.stated_multipliers(d["x_rows"]),
+                    u_halfspace_dual=self.u_sets.stated_multipliers(d["u_rows"]),
                     x_cone_dual=np.zeros_like(d["x_box"]) if x_cone is None else x_cone,
                     u_cone_dual=np.zeros_like(d["u_box"]) if u_cone is None else u_cone)
 
@@ -82,7 +84,8 @@ class DualSource:
         for k in range(N - 2, -1, -1):
             mu[k] = stage_matrix(self.A, k).T @ mu[k + 1] - grad[k]
         return dict(dynamics_dual=mu, x_box_dual=x_box, u_box_dual=u_box,
-                    x_halfspace_dual=hx, u_halfspace_dual=hu, x_cone_dual=x_cone,
+                    x_halfspace_dual=self.x_sets.stated_multipliers(hx),
+                    u_halfspace_dual=self.u_sets.stated_multipliers(hu), x_cone_dual=x_cone,
                     u_cone_dual=u_cone)
 
 
@@ -140,7 +143,7 @@ class Solution:
 
     def __init__(self, status, x, u, iterations, primal_residual, dual_residual, rho,
                  solve_time, rho_switches=0, cost=None, dual_source=None, objective=None,
-                 duals=None, polished=False, reason=None):
+                 polished=False, reason=None):
         self.status = status
         self.x = x
         self.u = u
@@ -154,7 +157,7 @@ class Solution:
         self._objective = objective
         self.polished = polished
         self.reason = reason
-        self._dual_source = dual_source if duals is None else _PolishDuals(duals)
+        self._dual_source = dual_source
         self._duals = None
 
     @property

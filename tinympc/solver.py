@@ -21,7 +21,7 @@ from .polish import Polisher
 from .problem import MPCProblem
 from .scaling import Scaling, ScaledDuals
 from .settings import Settings
-from .solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, Solution
+from .solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, PolishedDuals, Solution
 from .workspace import Workspace
 
 _CACHE_SETTINGS = ("rho", "rho_ladder", "rho_scaling")
@@ -368,17 +368,17 @@ class TinyMPC(compat.OfficialAPI):
                 status, x0_feasible = PRIMAL_INFEASIBLE, False
         self._cold_next = status == PRIMAL_INFEASIBLE
         if polished is not None:
-            duals, source = polished.duals, None
+            source = PolishedDuals(self._p, polished.duals)
         else:
             # Not polished: the engine's output, the input slack w (inside the input sets)
             # and the states it produces (on the dynamics; solved: in the state sets to the
             # states' primal tolerance, numpy_engine.output_states_hold).
             cache = self.caches[ws.rho_index]
-            duals, source = None, DualSource(self._p, ws, cache.rho, cache.rho_u)
+            source = DualSource(self._p, ws, cache.rho, cache.rho_u)
         sol = Solution(status, ws.x.copy(), ws.u.copy(), info["iterations"],
                        info["primal_residual"], info["dual_residual"], info["rho"],
                        time.perf_counter() - start, info["rho_switches"],
-                       prob.objective_function(), source, None, duals, polished is not None,
+                       prob.objective_function(), source, None, polished is not None,
                        self._reason(status, polished is not None, x0_feasible, x0))
         return self._present(sol if self._scaling is None else self._unscaled(sol))
 

@@ -57,10 +57,11 @@ def cvxpy_problem(problem):
             cons.append(lo <= v)
         if np.all(np.isfinite(hi)):
             cons.append(v <= hi)
+        Gs, hs = sets.halfspaces                  # the rows as stated
         for k in range(first, sets.stages):
-            rows = np.isfinite(sets.h[k])
+            rows = np.isfinite(hs[k])
             if np.any(rows):
-                cons.append(sets.G[k][rows] @ var[:, k] <= sets.h[k][rows])
+                cons.append(Gs[k][rows] @ var[:, k] <= hs[k][rows])
     cost = 0
     for k in range(N - 1):
         cost += 0.5 * cp.quad_form(x[:, k] - p.x_ref[k], p.Q)

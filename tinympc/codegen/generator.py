@@ -14,6 +14,7 @@ import os
 import shutil
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..errors import DataError
 from ..polish import POLISH_SIGMA_FLOAT
@@ -249,6 +250,8 @@ def _data_header(solver, w, constant_sets, has_params=False):
         "(Settings.scaling) */",
         "/* Slack of the 'halfspace meets the box' check of the setters. */",
         f"#define TINYMPC_SET_TOL ((tiny_float){'1e-6' if w.use_float else '1e-12'})",
+        "/* The longest halfspace row (max(n, m)): the setters' check works on a unit copy. */",
+        f"#define TINYMPC_ROW_MAX {max(prob.n, prob.m)}",
         "",
         "#if TINYMPC_USE_FLOAT && !defined(TINY_USE_FLOAT)",
         '#error "generated for float: compile every file with -DTINY_USE_FLOAT (see config.mk)"',
@@ -510,7 +513,13 @@ def _params_files(solver, w, amap):
               if any(amap.live(k) for k in names)]
     rows = np.concatenate([np.arange(amap.blocks[k].start, amap.blocks[k].stop)
                            for names, _ in groups for k in names] or [np.zeros(0, int)])
-    sub = amap.M[rows] if len(rows) else amap.M[:0]
+    # the halfspace right-hand sides of the unit rows the core holds (StageSets.row_norm):
+    # the setters are handed the unit rows tinympc_x_G, tinympc_u_G with them
+    unit = np.ones(amap.M.shape[0])
+    for k, sets in (("x_h", solver.problem.x_sets), ("u_h", solver.problem.u_sets)):
+        unit[amap.blocks[k]] = 1.0 / sets.row_norm.ravel()
+    sub = (sp.diags(unit[rows]) @ amap.M[rows]).tocsr() if len(rows) else amap.M[:0]
+    offset = amap.offset[rows] * unit[rows]
     starts, pos = {}, 0
     for names, _ in groups:
         for k in names:
@@ -541,7 +550,7 @@ def _params_files(solver, w, amap):
            _int_array("map_ptr", ptr),
            _int_array("map_col", sub.indices if sub.nnz else [0]),
            "static " + w.array("map_val", sub.data if sub.nnz else [0.0]),
-           "static " + w.array("map_offset", amap.offset[rows] if len(rows) else [0.0]),
+           "static " + w.array("map_offset", offset if len(rows) else [0.0]),
            "static tiny_float out[NUM_OUT];", "",
            "#define OUT(block) (out + OUT_##block)"]
     src += [f"#define OUT_{k} {v}" for k, v in starts.items()]

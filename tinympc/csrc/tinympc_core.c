@@ -19,12 +19,14 @@
 #define TINY_FABS fabsf
 #define TINY_INF ((tiny_float)INFINITY)
 #define TINY_LIT(x) x##f
+#define TINY_EPS TINY_LIT(1.1920929e-7)   /* FLT_EPSILON */
 #else
 #define TINY_SQRT sqrt
 #define TINY_LOG log
 #define TINY_FABS fabs
 #define TINY_INF ((tiny_float)INFINITY)
 #define TINY_LIT(x) x
+#define TINY_EPS 2.220446049250313e-16  /* DBL_EPSILON */
 #endif
 
 #define TINY_TINY TINY_LIT(1e-30)
@@ -783,6 +785,15 @@ tiny_float tiny_cone_violation(const tiny_cones *cones, int k, const tiny_float 
     for (j = 0; j < cones->num_cones; ++j)
         if (cone_at(cones, k, j, v, &c, &idx, &q, &s)) viol = tiny_max(viol, s - c * v[idx[q]]);
     return viol;
+}
+
+void tiny_unit_row(tiny_float *a, tiny_float *h, int d)
+{
+    const tiny_float norm = row_norm(a, d);
+    if (norm > 0 && TINY_FABS(norm - 1) > 4 * d * TINY_EPS) {
+        scale_vec(a, 1 / norm, d);
+        *h /= norm;
+    }
 }
 
 /* Largest violation of stage k's box and halfspaces at v (StageSets.violation). */

@@ -114,8 +114,9 @@ typedef struct {
 
 /* Per-stage sets { lower <= v <= upper, G v <= h } (tinympc.sets.StageSets).
  * lower may hold -INFINITY, upper +INFINITY (no bound); lower <= upper.
- * A halfspace row with h = +INFINITY is unused; used rows have G != 0 and
- * meet the box.  With num_halfspaces == 0, G and h may be NULL.
+ * A halfspace row with h = +INFINITY is unused; used rows have unit norm
+ * (tiny_unit_row: a row's violation is its distance) and meet the box.  With
+ * num_halfspaces == 0, G and h may be NULL.
  * TINY_SETS_ARRAYS(X) lists the arrays, X(name, count) in stages, dim, p: lower, upper
  * (stages, dim), G (stages, p, dim), h (stages, p); the struct and the binding (by name,
  * tinympc._core.sets_fields) are expanded from it. */
@@ -470,6 +471,10 @@ int tiny_project(const tiny_sets *sets, int k, const tiny_float *v, tiny_float *
 /* Projection of v (dim) onto stage k of the cones, in place (exact: the cones are
  * disjoint, each projected in closed form, tinympc.sets.project_cone). */
 void tiny_project_cones(const tiny_cones *cones, int k, tiny_float *v);
+/* A halfspace row a (d entries, nonzero) and its right-hand side *h divided by ||a||, the
+ * form tiny_sets holds (StageSets): a row whose norm is 1 to rounding is left as it is, so
+ * a unit row given again stays what it was. */
+void tiny_unit_row(tiny_float *a, tiny_float *h, int d);
 /* Largest ||v[I_j]|| - c_j v[a_j] of stage k's cones (0 when inside). */
 tiny_float tiny_cone_violation(const tiny_cones *cones, int k, const tiny_float *v);
 /* Receding-horizon warm start (Workspace.shift): move z, w, y, g, nu_x, nu_u (and the

@@ -682,7 +682,7 @@ class GeneratedSolve:
 
     def _solution(self, x, u):
         """A :class:`tinympc.Solution` of the last C solve, with its duals."""
-        from ..solution import DualSource, Solution
+        from ..solution import DualSource, PolishedDuals, Solution
         d = self.ext._c_duals()
         pri, dua = self.ext._c_residuals()
         f = lambda key, shape: np.frombuffer(d[key], dtype=self.dtype).astype(
@@ -694,7 +694,8 @@ class GeneratedSolve:
             duals = dict(x_box=f("x_box", (N, n)), u_box=f("u_box", (N - 1, m)),
                          x_rows=f("x_rows", (N, px)), u_rows=f("u_rows", (N - 1, pu)),
                          dynamics=f("dynamics", (N, n)))
-            return Solution(**common, duals=duals, polished=True)
+            return Solution(**common, dual_source=PolishedDuals(self.structure.problem, duals),
+                            polished=True)
         ws = SimpleNamespace(q=f("q", (N, n)), y=f("y", (N, n)), g=f("g", (N - 1, m)),
                              nu_x=f("nu_x", (N, px)), nu_u=f("nu_u", (N - 1, pu)),
                              yc=np.zeros(0), gc=np.zeros(0))

@@ -132,7 +132,7 @@ def solution_checks(sol, problem, max_iter):
     us, xs = problem.u_sets, problem.x_sets
     u_viol = max((us.violation(k, sol.u[k]) for k in range(us.stages)), default=0.0)
     x_viol = max((xs.violation(k, sol.x[k]) for k in range(1, xs.stages)), default=0.0)
-    G, h = xs.G[1:], xs.h[1:]
+    G, h = (a[1:] for a in xs.halfspaces)          # the rows as stated
     rows = np.full(G.shape[1], -np.inf)
     if G.shape[1]:
         slack = np.einsum("kpn,kn->kp", G, sol.x[1:]) - h

@@ -169,7 +169,8 @@ static int stage_valid(int dim, int p, const tiny_float *lo, const tiny_float *h
         }
     }
     for (i = 0; i < p; ++i) {
-        tiny_float lowest = 0, norm = 0;
+        tiny_float row[TINYMPC_ROW_MAX], lowest = 0, hu = h[i];
+        int nonzero;
         if (isnan(h[i]) || h[i] == -INFINITY) {
             return 0;
         }
@@ -177,18 +178,23 @@ static int stage_valid(int dim, int p, const tiny_float *lo, const tiny_float *h
             continue;
         }
         for (j = 0; j < dim; ++j) {
-            tiny_float a = times(G + i * dim, gs, j);
-            if (!isfinite(a)) {
+            row[j] = times(G + i * dim, gs, j);
+            if (!isfinite(row[j])) {
                 return 0;
             }
-            norm += absval(a);
-            if (a > 0) {
-                lowest += a * times(lo, bs, j);
-            } else if (a < 0) {
-                lowest += a * times(hi, bs, j);
+        }
+        tiny_unit_row(row, &hu, dim);      /* the check in the row's distance, as StageSets */
+        nonzero = 0;
+        for (j = 0; j < dim; ++j) {
+            nonzero |= row[j] != 0;
+            if (row[j] > 0) {
+                lowest += row[j] * times(lo, bs, j);
+            } else if (row[j] < 0) {
+                lowest += row[j] * times(hi, bs, j);
             }
         }
-        if (norm == 0 || lowest > h[i] + TINYMPC_SET_TOL * (absval(h[i]) > 1 ? absval(h[i]) : 1)) {
+        if (!nonzero || !isfinite(hu)   /* a zero row, or one whose norm is beyond range */
+            || lowest > hu + TINYMPC_SET_TOL * (absval(hu) > 1 ? absval(hu) : 1)) {
             return 0;
         }
     }
@@ -277,6 +283,9 @@ static int set_halfspaces(tiny_float *Gs, tiny_float *hs, const tiny_sets *sets,
         }
         for (i = 0; i < p; ++i) {
             hs[k * p + i] = stagewise ? h[k * p + i] : h[i];
+            if (hs[k * p + i] != INFINITY) {    /* unit rows, as tiny_sets holds them */
+                tiny_unit_row(Gs + (k * p + i) * d, hs + k * p + i, d);
+            }
         }
     }
     return TINY_OK;
