@@ -92,6 +92,23 @@ def test_import_tinympc_first_then_both_packages_register_once():
     assert out == ["1 1", "0"]
 
 
+@pytest.mark.parametrize("first", ["from tinympc.cvxpy_plugin import TINYMPC",
+                                   "from tinympc.cvxpy_plugin.solver import CVXPY_OSQP_DEFAULTS"])
+@pytest.mark.parametrize("autoregister", ["1", "0"])
+def test_the_plugin_imported_before_cvxpy_registers_once_cvxpy_is_there(first, autoregister):
+    """The plugin's solver module imports CVXPY itself: the hook's registration then ran
+    before the module had its classes ('cannot import name TINYMPC from partially
+    initialized module', a RuntimeWarning, and solver="TINYMPC" not installed)."""
+    out = _run(f"""
+        import warnings
+        warnings.simplefilter("error")
+        {first}
+        import cvxpy as cp
+        print(cp.installed_solvers().count("TINYMPC"))
+    """, TINYMPC_AUTOREGISTER=autoregister)
+    assert out == ["1"]
+
+
 @needs_install
 def test_switched_off_by_the_environment():
     out = _run("""

@@ -34,10 +34,17 @@ def register():
     Returns
     -------
     bool
-        True when TINYMPC is registered after the call.
+        True when TINYMPC is registered after the call; False while
+        :mod:`tinympc.cvxpy_plugin.solver` is being imported (it registers at its end).
     """
     from cvxpy.reductions.solvers import defines
 
+    loading = sys.modules.get(f"{__name__}.solver")
+    if loading is not None and not hasattr(loading, "TINYMPCConic"):
+        # .solver's own import of CVXPY ran the hook before .solver had its classes (the
+        # user imported tinympc.cvxpy_plugin.solver, or TINYMPC from here, before CVXPY):
+        # .solver calls register() once it has them
+        return False
     from .solver import TINYMPC, TINYMPCConic
 
     if not isinstance(defines.SOLVER_MAP_QP.get(SOLVER_NAME), TINYMPC):

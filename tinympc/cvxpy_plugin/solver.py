@@ -534,3 +534,10 @@ def _nearly_solved(sol, settings, res):
     return bool(np.isfinite(sol.primal_residual) and np.isfinite(sol.dual_residual)
                 and sol.primal_residual <= INACCURATE_FACTOR * tol_p
                 and sol.dual_residual <= INACCURATE_FACTOR * tol_d)
+
+
+# Importing CVXPY above, when this module was the first to, ran the import hook's register()
+# before the classes existed (it then waits for them): register now (idempotent).
+from . import register as _register  # noqa: E402
+
+_register()
