@@ -181,6 +181,62 @@ def test_halfspace_rows_of_any_norm_are_met_as_distances(engine, family, row_sca
     assert np.max(np.abs(ours - ref)) < EXACT * max(1.0, np.max(np.abs(ref)))
 
 
+def _mixed_units_case(seed):
+    """A small problem with a state box, in units where states span 1e-5..1e4 and inputs
+    1e-5..1e5 (x' = S x, u' = T u of a well-scaled one): ``(problem, x0, S, T, reference u
+    in the well-scaled units)``."""
+    rng = np.random.default_rng(seed)
+    n, m, N = 4, 2, 12
+    A = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    B = rng.standard_normal((n, m))
+    Q, R = np.diag(10 ** rng.uniform(-1, 1, n)), np.diag(10 ** rng.uniform(-1, 1, m))
+    Qf = np.diag(10 ** rng.uniform(0, 1, n))
+    x0, umax = rng.uniform(-3, 3, n), rng.uniform(0.2, 1.0, m)
+    x_max = np.full((N, n), np.inf)
+    j = rng.integers(n)
+    x_max[:, j] = abs(x0[j]) + rng.uniform(0.05, 0.5)
+    x_min = -x_max
+    x_min[:, j] = np.minimum(x_min[:, j], x0[j] - 1.0)
+    x_max[-1], x_min[-1] = np.minimum(x_max[-1], 1.0), np.maximum(x_min[-1], -1.0)
+    x_ref = rng.uniform(-4, 4, n)
+    for _ in range(8):        # loosened until feasible: the terminal box, then the inputs'
+        base = tinympc.MPCProblem(A, B, Q, R, N, Qf=Qf, x_min=x_min, x_max=x_max,
+                                  u_min=-umax, u_max=umax, x_ref=x_ref)
+        status, _, u_ref, _, _ = clarabel_reference(base, x0, tol=1e-12)
+        if status == "solved":
+            break
+        x_max[-1], x_min[-1], umax = x_max[-1] * 2, x_min[-1] * 2, umax * 1.3
+    assert status == "solved"
+    units = np.random.default_rng(1000 + seed)
+    sx, su = 10 ** units.uniform(-5, 5, n), 10 ** units.uniform(-5, 5, m)
+    S, T, Si, Ti = np.diag(sx), np.diag(su), np.diag(1 / sx), np.diag(1 / su)
+    prob = tinympc.MPCProblem(S @ A @ Si, S @ B @ Ti, Si @ Q @ Si, Ti @ R @ Ti, N,
+                              Qf=Si @ Qf @ Si, x_min=x_min * sx, x_max=x_max * sx,
+                              u_min=-umax * su, u_max=umax * su, x_ref=x_ref * sx)
+    return prob, x0 * sx, sx, su, u_ref
+
+
+@pytest.mark.parametrize("seed,settings", [(1, {}), (27, {"rho_scaling": "auto"})])
+def test_a_polish_in_mixed_units_is_verified_per_entry(engine, seed, settings):
+    """States in units of 1e-5 beside states of 1e4, inputs of 1e4: one primal scale per
+    side let a state miss its bound by 30% of the bound (seed 1), one gradient scale let an
+    input whose stationarity terms are 1e-3 pass with a residual of 1e-3 beside state
+    gradients of 1e6 (seed 27): both polished, u 1.8 and 0.22 of the box off the optimum.
+    Each box entry and each input's stationarity are now held to their own size: such a
+    point is not polished; with scaling="cost" (unit weights) the optimum is."""
+    prob, x0, sx, su, u_ref = _mixed_units_case(seed)
+    umax = prob.u_sets.upper[0] / su
+    sol = tinympc.TinyMPC(prob, engine=engine, max_iter=4000, **settings).solve(x0)
+    err = np.max(np.abs(sol.u / su - u_ref)) / np.max(umax)
+    lo, hi = prob.x_sets.lower[1:], prob.x_sets.upper[1:]
+    with np.errstate(invalid="ignore"):
+        viol = np.nanmax(np.maximum(sol.x[1:] - hi, lo - sol.x[1:]) / np.abs(hi))
+    assert not sol.polished or (err < 1e-6 and viol < 1e-8), (sol.status, err, viol)
+    scaled = tinympc.TinyMPC(prob, engine=engine, scaling="cost").solve(x0)
+    assert scaled.status == "solved" and scaled.polished
+    assert np.max(np.abs(scaled.u / su - u_ref)) / np.max(umax) < 1e-8
+
+
 def held_position_problem(N=15, dt=0.1):
     """A double integrator (position, velocity; |u| <= 1) whose position reference 1 lies
     beyond the halfspace x <= 0.5 of every stage: the optimum holds the position at 0.5 over

@@ -120,6 +120,14 @@ POLISH_REPAIRS = 6
 # rounding the larger penalty would carry into the multipliers.
 POLISH_ESCALATE = 100.0
 POLISH_NEAR = 1e4
+# The verification's test of each input's stationarity (and its box multiplier's sign)
+# against its own terms (kkt_residuals' u_scale), beside the test against the gradient's
+# scale: to POLISH_ENTRY_FACTOR times polish_tol. A wrong active set leaves such an entry
+# off by O(1) of its terms (1.0 in units where its terms are 1e-3 beside state gradients of
+# 1e6, u 0.22 of its box off); a right one by the refinement's accuracy, polish_tol of the
+# gradient's scale (1.5e-8 beside a scale of 48 on an entry whose terms are below 1, which
+# a factor of 1 refused: CVXPY's halfspace style no longer polished).
+POLISH_ENTRY_FACTOR = 1e3
 # Before ADMM's convergence a guess holding a cone is tried in its cones-inactive form
 # (numpy_engine._PolishAtChecks, polish_at_check in C): with at most POLISH_EARLY_REFINE
 # refinement steps and no repairs (a right guess refines in two to four steps, a wrong one
@@ -626,7 +634,7 @@ class Polisher:
                            x_rows=np.zeros((self.prob.N, self.prob.x_sets.num_halfspaces)),
                            u_rows=np.zeros((self.prob.N - 1, self.prob.u_sets.num_halfspaces)))
             result = PolishResult(False, ws.z.copy(), ws.w.copy(), nothing, inf, inf, inf, act,
-                                  1.0, inf)
+                                  1.0, inf, inf, inf)
             result.cone_terms = (ConeTerms(self.prob.x_cones, act.x_cones, self.prob.n,
                                            self.sigma),
                                  ConeTerms(self.prob.u_cones, act.u_cones, self.prob.m,
@@ -824,6 +832,7 @@ def _near(result, tol):
     tolerance (:data:`POLISH_ESCALATE`)."""
     g = tol * result.grad_scale
     return bool(result.sign_violation <= g and result.dual_residual <= g
+                and max(result.dual_relative, result.sign_relative) <= POLISH_ENTRY_FACTOR * tol
                 and result.primal_relative <= POLISH_NEAR * tol)
 
 
@@ -843,8 +852,9 @@ def repair_active_set(prob, result, tol):
     """One primal-dual active-set step from a failed polish (``None`` if nothing changes).
 
     Rows whose multiplier has the wrong sign (beyond ``tol`` of the gradient scale) leave
-    the set; box components and halfspace rows the point violates (beyond ``tol``) join it.
-    Cones likewise (:meth:`ConeTerms.repaired`).
+    the set; box components and halfspace rows the point violates (beyond ``tol`` of the
+    verification's scales, :func:`_violation`) join it. Cones likewise
+    (:meth:`ConeTerms.repaired`).
     """
     act, d = result.active, result.duals
     gtol = tol * result.grad_scale
@@ -857,9 +867,10 @@ def repair_active_set(prob, result, tol):
             (prob.u_sets, result.u, d["u_box"], d["u_rows"], act.u_upper, act.u_lower,
              act.u_rows, 0, ptols[1])):
         fixed = sets.lower == sets.upper
+        etol = tol * np.maximum(side_floor(sets), np.abs(V))      # a box entry's, as verify
         with np.errstate(invalid="ignore"):
-            up = (upper & (fixed | (lam >= -gtol))) | (V > sets.upper + ptol)
-            lo = (lower & (fixed | (lam <= gtol))) | (V < sets.lower - ptol)
+            up = (upper & (fixed | (lam >= -gtol))) | (V - sets.upper > etol)
+            lo = (lower & (fixed | (lam <= gtol))) | (sets.lower - V > etol)
             if sets.num_halfspaces:
                 gap = np.einsum("kpd,kd->kp", sets.G, V) - sets.h
                 equal, twin = equality_rows(sets)
@@ -881,11 +892,15 @@ class PolishResult:
     """Outcome of one polish: the point, its duals, the KKT residuals and the verdict."""
 
     __slots__ = ("verified", "x", "u", "duals", "primal_residual", "dual_residual",
-                 "sign_violation", "active", "grad_scale", "cone_terms", "primal_relative")
+                 "sign_violation", "active", "grad_scale", "cone_terms", "primal_relative",
+                 "dual_relative", "sign_relative")
 
     def __init__(self, verified, x, u, duals, primal_residual, dual_residual, sign_violation,
-                 active, grad_scale, primal_relative):
+                 active, grad_scale, primal_relative, dual_relative, sign_relative):
         self.grad_scale = grad_scale
+        # the inputs' stationarity residual and their box multipliers' wrong signs, each
+        # entry against its equation's own terms (verify: to POLISH_ENTRY_FACTOR * tol)
+        self.dual_relative, self.sign_relative = dual_relative, sign_relative
         self.verified = verified
         self.x, self.u, self.duals = x, u, duals
         self.primal_residual = primal_residual
@@ -943,18 +958,24 @@ def side_scale(V, sets):
     return max(side_floor(sets), _amax(V))
 
 
-def _violation(sets, V, first):
-    """Largest violation of the box and the used halfspace rows over stages ``first..``."""
+def _violation(sets, V, first, side):
+    """``(absolute, relative)``: the largest violation of the box and the used halfspace rows
+    over stages ``first..``, and the largest relative one: a box entry's against its own
+    size, max(:func:`side_floor`, ``|v|``), a row's against the side's scale ``side``
+    (:func:`side_scale`). One scale per side let a state in units of 1e-5 beside states of
+    1e4 miss its bound by 30% of the bound, polished."""
     V = V[first:]
+    floor = side_floor(sets)
     with np.errstate(invalid="ignore"):
-        viol = max(0.0, float(np.max(sets.lower[first:] - V, initial=0.0)),
-                   float(np.max(V - sets.upper[first:], initial=0.0)))
+        box = np.maximum(sets.lower[first:] - V, V - sets.upper[first:])
+        viol = max(0.0, float(np.max(box, initial=0.0)))
+        rel = max(0.0, float(np.max(box / np.maximum(floor, np.abs(V)), initial=0.0)))
         if sets.num_halfspaces:
             h = sets.h[first:]
             gap = np.einsum("kpd,kd->kp", sets.G[first:], V) - h
-            gap = np.where(np.isfinite(h), gap, 0.0)
-            viol = max(viol, float(np.max(gap, initial=0.0)))
-    return viol
+            gap = float(np.max(np.where(np.isfinite(h), gap, 0.0), initial=0.0))
+            viol, rel = max(viol, gap), max(rel, gap / side)
+    return viol, rel
 
 
 def cone_violation(prob, x, u):
@@ -980,17 +1001,25 @@ def kkt_residuals(prob, q, r, x, u, duals, recover=None):
 
     ``duals``: ``x_box`` (N, n), ``u_box`` (N-1, m) (positive at an upper bound),
     ``x_rows`` (N, px), ``u_rows`` (N-1, pu) (>= 0), optionally ``x_cone`` (N, n),
-    ``u_cone`` (N-1, m) (the cones' stationarity terms, :meth:`ConeTerms.term`). Returns ``(primal, dual, mu,
-    grad_scale)``: ``primal = (states, inputs, dynamics)``, the largest constraint
-    violation of each side and the dynamics residual; the largest stationarity residual
-    in the inputs (the states' stationarity defines the dynamics duals ``mu``, returned in
-    :attr:`Solution.dynamics_dual`'s convention), and the scale of the cost gradient.
+    ``u_cone`` (N-1, m) (the cones' stationarity terms, :meth:`ConeTerms.term`). Returns ``(primal,
+    relative, dual, dual_relative, mu, grad_scale, u_scale)``: ``primal = (states, inputs,
+    dynamics)``, the largest constraint violation of each side and the dynamics residual,
+    ``relative`` the states' and the inputs' relative ones (:func:`_violation`); the largest
+    stationarity residual in the inputs (the states' stationarity defines the dynamics duals
+    ``mu``, returned in :attr:`Solution.dynamics_dual`'s convention) and the largest one
+    relative to its own equation's terms, ``u_scale`` (N-1, m): max(GRAD_SCALE_FLOOR,
+    ``|R| |u| + |r|``, ``|c_u|``, ``|B|' |mu|``) per entry (one scale for all let an input in
+    units of 1e4, its terms 1e-3, be polished with a residual of 1e-3 beside state
+    gradients of 1e6); the scale of the cost gradient, at least GRAD_SCALE_FLOOR.
     """
     A, B, N = prob.A, prob.B, prob.N
     xs, us = prob.x_sets, prob.u_sets
     dyn = x[1:] - stage_products(A, x[:-1]) - stage_products(B, u) - prob.f
-    primal = (max(_violation(xs, x, 1), _cone_violation(prob.x_cones, x, 1)),
-              max(_violation(us, u, 0), _cone_violation(prob.u_cones, u, 0)), _amax(dyn))
+    sx, su = side_scale(x, xs), side_scale(u, us)
+    (vx, rx), (vu, ru) = _violation(xs, x, 1, sx), _violation(us, u, 0, su)
+    cvx, cvu = _cone_violation(prob.x_cones, x, 1), _cone_violation(prob.u_cones, u, 0)
+    primal = (max(vx, cvx), max(vu, cvu), _amax(dyn))
+    relative = (max(rx, cvx / sx), max(ru, cvu / su))
     grad_x = np.empty_like(x)
     grad_x[:-1] = stage_products(prob.Q, x[:-1]) + q[:-1]
     grad_x[-1] = prob.Qf @ x[-1] + q[-1]
@@ -1011,31 +1040,37 @@ def kkt_residuals(prob, q, r, x, u, duals, recover=None):
     for k in range(N - 2, -1, -1):
         mu[k] = stage_matrix(A, k).T @ mu[k + 1] - grad_x[k] - cx[k]
     # Stationarity in u_k: grad_u_k + c_u_k - B_k' mu_{k+1} = 0.
-    res_u = grad_u + cu - stage_products(B, mu[1:], transpose=True)
+    bmu = stage_products(B, mu[1:], transpose=True)
+    res_u = grad_u + cu - bmu
     if recover is not None and recover.any():
         duals["u_box"][recover] -= res_u[recover]
         cu[recover] -= res_u[recover]
         res_u[recover] = 0.0
     scale = max(GRAD_SCALE_FLOOR, _amax(grad_x[1:]), _amax(grad_u), _amax(cx), _amax(cu))
-    return primal, _amax(res_u), mu, scale
+    # the terms' sizes before they cancel (a product's rounding is that of |M| |v|)
+    u_scale = np.maximum(
+        np.maximum(GRAD_SCALE_FLOOR, stage_products(np.abs(prob.R), np.abs(u)) + np.abs(r)),
+        np.maximum(np.abs(cu), stage_products(np.abs(B), np.abs(mu[1:]), transpose=True)))
+    return primal, relative, _amax(res_u), _amax(res_u / u_scale), mu, scale, u_scale
 
 
-def active_residual(sets, V, upper, lower, rows):
-    """Largest distance of one side's active constraints from equality: ``|v - bound|`` on
-    the active box components, ``|g'v - h|`` on the active halfspace rows. With a multiplier
-    on it, a constraint the point does not meet with equality breaks complementarity (a
-    point inside a bound that carries a multiplier is not the optimum), so the verification
-    bounds this as it bounds a violation."""
-    res = 0.0
-    if upper.any():
-        res = max(res, _amax((V - sets.upper)[upper]))
+def active_residual(sets, V, upper, lower, rows, side):
+    """``(absolute, relative)``: the largest distance of one side's active constraints from
+    equality, ``|v - bound|`` on the active box components (relative: against
+    max(:func:`side_floor`, ``|v|``)), ``|g'v - h|`` on the active halfspace rows (against
+    the side's scale ``side``). With a multiplier on it, a constraint the point does not
+    meet with equality breaks complementarity (a point inside a bound that carries a
+    multiplier is not the optimum), so the verification bounds this as it bounds a
+    violation."""
     held_low = lower & ~upper
-    if held_low.any():
-        res = max(res, _amax((V - sets.lower)[held_low]))
+    gap = np.where(upper, V - sets.upper, 0.0) + np.where(held_low, V - sets.lower, 0.0)
+    gap = np.abs(gap)
+    res = _amax(gap)
+    rel = _amax(gap / np.maximum(side_floor(sets), np.abs(V)))
     if sets.num_halfspaces and rows.any():
-        gap = np.einsum("kpd,kd->kp", sets.G, V) - np.where(rows, sets.h, 0.0)
-        res = max(res, _amax(gap[rows]))
-    return res
+        g = _amax((np.einsum("kpd,kd->kp", sets.G, V) - np.where(rows, sets.h, 0.0))[rows])
+        res, rel = max(res, g), max(rel, g / side)
+    return res, rel
 
 
 def split_pair_multipliers(sets, eta):
@@ -1079,22 +1114,33 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     (their equality and multipliers' conditions too)."""
     duals = dict(duals, u_box=duals["u_box"].copy())
     xs, us = prob.x_sets, prob.u_sets
-    (px, pu, dyn), dual, mu, gscale = kkt_residuals(prob, q, r, x, u, duals,
-                                                    recover=act.u_upper | act.u_lower)
-    px = max(px, active_residual(xs, x, act.x_upper, act.x_lower, act.x_rows))
-    pu = max(pu, active_residual(us, u, act.u_upper, act.u_lower, act.u_rows))
-    if cones is not None:
-        px, pu = max(px, cones[0].residual(x)), max(pu, cones[1].residual(u))
-    # each side against its own scale (side_scale), the dynamics against the larger
+    (px, pu, dyn), (rx, ru), dual, dual_rel, mu, gscale, u_scale = kkt_residuals(
+        prob, q, r, x, u, duals, recover=act.u_upper | act.u_lower)
+    # each side against its own scale (side_scale), its box entries against their own size
+    # (_violation), the dynamics against the larger side's scale
     sx, su = side_scale(x, xs), side_scale(u, us)
+    for V, sets, upper, lower, rows, side, cone in (
+            (x, xs, act.x_upper, act.x_lower, act.x_rows, sx, 0),
+            (u, us, act.u_upper, act.u_lower, act.u_rows, su, 1)):
+        held, held_rel = active_residual(sets, V, upper, lower, rows, side)
+        if cones is not None:
+            c = cones[cone].residual(V)
+            held, held_rel = max(held, c), max(held_rel, c / side)
+        if cone == 0:
+            px, rx = max(px, held), max(rx, held_rel)
+        else:
+            pu, ru = max(pu, held), max(ru, held_rel)
     primal = max(px, pu, dyn)
-    relative = max(px / sx, pu / su, dyn / max(sx, su))
+    relative = max(rx, ru, dyn / max(sx, su))
     sign = max(held_sign_violation(prob, act, duals["x_box"], duals["x_rows"],
                                    duals["u_rows"], cones),
                _box_sign(duals["u_box"], act.u_upper, act.u_lower))
+    # the input box's signs against their stationarity's own terms too
+    sign_u = _box_sign(duals["u_box"] / u_scale, act.u_upper, act.u_lower)
     finite = bool(np.isfinite(x).all() and np.isfinite(u).all())
     verified = bool(finite and relative <= tol and dual <= tol * gscale
-                    and sign <= tol * gscale)
+                    and sign <= tol * gscale
+                    and max(dual_rel, sign_u) <= POLISH_ENTRY_FACTOR * tol)
     full = dict(duals)
     full["dynamics"] = mu
     if verified:
@@ -1109,4 +1155,5 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     full.setdefault("x_cone", np.zeros_like(x))
     full.setdefault("u_cone", np.zeros_like(u))
     full["x_cone"][0] = 0.0
-    return PolishResult(verified, x, u, full, primal, dual, sign, act, gscale, relative)
+    return PolishResult(verified, x, u, full, primal, dual, sign, act, gscale, relative,
+                        dual_rel, sign_u)

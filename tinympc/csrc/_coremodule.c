@@ -783,7 +783,8 @@ static PyObject *Core_bind_polish(CoreObject *self, PyObject *args)
 }
 
 /* polish(rho, (sigma, delta, tol, refine_iter, repairs), guess)
- * -> (verified, factorizations, primal, dual, sign_violation, grad_scale, primal_relative) */
+ * -> (verified, factorizations, primal, dual, sign_violation, grad_scale, primal_relative,
+ *     dual_relative, sign_relative) */
 static PyObject *Core_polish(CoreObject *self, PyObject *args)
 {
     tiny_polish_settings st;
@@ -800,9 +801,10 @@ static PyObject *Core_polish(CoreObject *self, PyObject *args)
     Py_BEGIN_ALLOW_THREADS
     tiny_polish(&self->data, &self->ws, rho, &self->pw, &st, guess, &info);
     Py_END_ALLOW_THREADS
-    return Py_BuildValue("iiddddd", info.verified, info.factorizations, info.primal_residual,
-                         info.dual_residual, info.sign_violation, info.grad_scale,
-                         info.primal_relative);
+    return Py_BuildValue("iiddddddd", info.verified, info.factorizations,
+                         info.primal_residual, info.dual_residual, info.sign_violation,
+                         info.grad_scale, info.primal_relative, info.dual_relative,
+                         info.sign_relative);
 }
 
 /* ---- batches: many solves in one call, the GIL released (tinympc/batch.py) ---------- */
@@ -1023,7 +1025,8 @@ static PyMethodDef Core_methods[] = {
      "bind_polish(arrays): bind the polishing arrays (tinympc.workspace.PolishArrays)."},
     {"polish", (PyCFunction)Core_polish, METH_VARARGS,
      "polish(rho, (sigma, delta, tol, refine_iter, repairs), guess) -> (verified, "
-     "factorizations, primal, dual, sign_violation, grad_scale, primal_relative): tiny_polish."},
+     "factorizations, primal, dual, sign_violation, grad_scale, primal_relative, "
+     "dual_relative, sign_relative): tiny_polish."},
     {"solve", (PyCFunction)Core_solve, METH_VARARGS,
      "solve(rho_index, settings, verbose, polish) -> (rc, status, iterations, r_pri, r_dua, "
      "rho_index, switches, polished, polish_attempts, factorizations, x0_feasible)\n\nRun "

@@ -196,6 +196,19 @@ static void mat_t_vec(tiny_float *restrict out, const tiny_float *restrict M,
     mat_t_vec_acc(out, M + cols, v + 1, rows - 1, cols, 0);
 }
 
+/* out = |M|' |v| (M rows x cols, row-major): the sizes of the terms of M' v before they
+ * cancel, its rounding's scale (the polish's verification) */
+static void abs_mat_t_vec(tiny_float *restrict out, const tiny_float *restrict M,
+                          const tiny_float *restrict v, int rows, int cols)
+{
+    int i, j;
+    for (j = 0; j < cols; ++j) out[j] = 0;
+    for (i = 0; i < rows; ++i) {
+        const tiny_float a = TINY_FABS(v[i]);
+        for (j = 0; j < cols; ++j) out[j] += TINY_FABS(M[(long)i * cols + j]) * a;
+    }
+}
+
 /* -------------------------------------------------------------- the steps */
 
 /* o = (y - z) r + base, or o += (y - z) r with base NULL */
@@ -2011,6 +2024,9 @@ static tiny_float box_sign_violation(const tiny_mask *upper, const tiny_mask *lo
 #endif
 #endif
 #define TINY_POLISH_NEAR TINY_LIT(1e4)
+/* polish.POLISH_ENTRY_FACTOR: each input's stationarity and box multiplier sign against its
+ * own terms, to this times the tolerance (beside the test against the gradient's scale) */
+#define TINY_POLISH_ENTRY_FACTOR TINY_LIT(1e3)
 
 /* One side's cones in a polish: the cones, the first stage iterated on, and the side's
  * states (masks), stationarity terms and linearisation point, each (stages, dim). */
@@ -2993,51 +3009,69 @@ static void polish_start_multipliers(const tiny_sets *s, const tiny_float *dual,
     }
 }
 
-/* Largest violation of a block's box and used halfspace rows over stages first.. */
-static tiny_float block_violation(const tiny_sets *s, const tiny_float *V, int first)
+/* Largest violation of a block's box and used halfspace rows over stages first..; *rel the
+ * largest relative one, a box entry's against max(floor, |v|), a row's against side
+ * (polish._violation: one scale per side let a state in units of 1e-5 beside states of
+ * 1e4 miss its bound by 30%, polished). */
+static tiny_float block_violation(const tiny_sets *s, const tiny_float *V, int first,
+                                  tiny_float floor, tiny_float side, tiny_float *rel)
 {
     const int d = s->dim, p = s->num_halfspaces;
-    tiny_float viol = 0;
+    tiny_float viol = 0, r = 0;
     int k, i, l;
     for (k = first; k < s->stages; ++k) {
         for (i = 0; i < d; ++i) {
             const long j = (long)k * d + i;
-            viol = tiny_max(viol, s->lower[j] - V[j]);
-            viol = tiny_max(viol, V[j] - s->upper[j]);
+            const tiny_float e = tiny_max(s->lower[j] - V[j], V[j] - s->upper[j]);
+            viol = tiny_max(viol, e);
+            r = tiny_max(r, e / tiny_max(floor, TINY_FABS(V[j])));
         }
         for (l = 0; l < p; ++l) {
             const long j = (long)k * p + l;
-            if (isfinite(s->h[j]))
-                viol = tiny_max(viol, dot(s->G + j * d, V + (long)k * d, d) - s->h[j]);
+            if (isfinite(s->h[j])) {
+                const tiny_float e = dot(s->G + j * d, V + (long)k * d, d) - s->h[j];
+                viol = tiny_max(viol, e);
+                r = tiny_max(r, e / side);
+            }
         }
     }
+    *rel = r;
     return viol;
 }
 
 /* Largest distance of a block's active constraints from equality (polish.active_residual):
  * |v - upper| (|v - lower|) on the components held at a bound, |g'v - h| on the active rows:
- * a point inside a constraint that carries a multiplier breaks complementarity. */
+ * a point inside a constraint that carries a multiplier breaks complementarity. *rel: the
+ * largest relative one, as block_violation's. */
 static tiny_float active_residual(const tiny_sets *s, const tiny_float *V,
                                   const tiny_mask *upper, const tiny_mask *lower,
-                                  const tiny_mask *rows)
+                                  const tiny_mask *rows, tiny_float floor, tiny_float side,
+                                  tiny_float *rel)
 {
     const int d = s->dim, p = s->num_halfspaces;
-    tiny_float res = 0;
+    tiny_float res = 0, r = 0;
     int k, i, l;
     for (k = 0; k < s->stages; ++k) {
         for (i = 0; i < d; ++i) {
             const long j = (long)k * d + i;
+            tiny_float e = 0;
             if (is_on(upper[j]))
-                res = tiny_max(res, TINY_FABS(V[j] - s->upper[j]));
+                e = TINY_FABS(V[j] - s->upper[j]);
             else if (is_on(lower[j]))
-                res = tiny_max(res, TINY_FABS(V[j] - s->lower[j]));
+                e = TINY_FABS(V[j] - s->lower[j]);
+            res = tiny_max(res, e);
+            r = tiny_max(r, e / tiny_max(floor, TINY_FABS(V[j])));
         }
         for (l = 0; l < p; ++l) {
             const long j = (long)k * p + l;
-            if (is_on(rows[j]))
-                res = tiny_max(res, TINY_FABS(dot(s->G + j * d, V + (long)k * d, d) - s->h[j]));
+            if (is_on(rows[j])) {
+                const tiny_float e = TINY_FABS(dot(s->G + j * d, V + (long)k * d, d) - s->h[j]);
+                res = tiny_max(res, e);
+                r = tiny_max(r, e / side);
+            }
         }
     }
+    *rel = r;
     return res;
 }
 
@@ -3091,23 +3125,38 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     const int n = md->n, m = md->m, N = md->N;
     const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
     tiny_float *gx = pw->scratch, *cx = gx + n, *gu = cx + n, *cu = gu + m, *tmp = cu + m;
+    tiny_float *su_ru = tmp + m, *su_bmu = su_ru + m;    /* |R| |u|, |B|' |mu| */
     /* gscale: the stationarity terms' scale, at least 1 (polish.GRAD_SCALE_FLOOR) */
-    tiny_float px = 0, pu = 0, dual = 0, gscale = 1, sx, su, sign;
+    tiny_float px = 0, pu = 0, dual = 0, dual_rel = 0, sign_u = 0, gscale = 1, sign, rel;
+    tiny_float rx = 0, ru = 0, cxv = 0, cuv = 0;
+    /* each side's violations against its own scale: states of 3.6e7 (an unstable model)
+     * let the inputs' rows of 1e-4 be missed by 9e-4 with one scale; its box entries each
+     * against its own size (block_violation) */
+    const tiny_float sx = tiny_max(pw->side_floor[0], amax_finite(pw->x, (long)N * n));
+    const tiny_float su = tiny_max(pw->side_floor[1], amax_finite(pw->u, (long)(N - 1) * m));
     int k, i;
     if (!pw->side_free[0]) {
-        px = tiny_max(block_violation(xs, pw->x, 1),
-                      active_residual(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows));
+        px = block_violation(xs, pw->x, 1, pw->side_floor[0], sx, &rx);
+        px = tiny_max(px, active_residual(xs, pw->x, pw->x_upper, pw->x_lower, pw->x_rows,
+                                          pw->side_floor[0], sx, &rel));
+        rx = tiny_max(rx, rel);
     }
     if (!pw->side_free[1]) {
-        pu = tiny_max(block_violation(us, pw->u, 0),
-                      active_residual(us, pw->u, pw->u_upper, pw->u_lower, pw->u_rows));
+        pu = block_violation(us, pw->u, 0, pw->side_floor[1], su, &ru);
+        pu = tiny_max(pu, active_residual(us, pw->u, pw->u_upper, pw->u_lower, pw->u_rows,
+                                          pw->side_floor[1], su, &rel));
+        ru = tiny_max(ru, rel);
     }
-    if (TINY_HAS_CONES(data->x_cones)) px = tiny_max(px, cone_residual(&csx, pw->x));
-    if (TINY_HAS_CONES(data->u_cones)) pu = tiny_max(pu, cone_residual(&csu, pw->u));
+    if (TINY_HAS_CONES(data->x_cones)) cxv = cone_residual(&csx, pw->x);
+    if (TINY_HAS_CONES(data->u_cones)) cuv = cone_residual(&csu, pw->u);
     for (k = 1; TINY_HAS_CONES(data->x_cones) && k < N; ++k)
-        px = tiny_max(px, tiny_cone_violation(&data->x_cones, k, pw->x + (long)k * n));
+        cxv = tiny_max(cxv, tiny_cone_violation(&data->x_cones, k, pw->x + (long)k * n));
     for (k = 0; TINY_HAS_CONES(data->u_cones) && k < N - 1; ++k)
-        pu = tiny_max(pu, tiny_cone_violation(&data->u_cones, k, pw->u + (long)k * m));
+        cuv = tiny_max(cuv, tiny_cone_violation(&data->u_cones, k, pw->u + (long)k * m));
+    px = tiny_max(px, cxv);
+    pu = tiny_max(pu, cuv);
+    rx = tiny_max(rx, cxv / sx);
+    ru = tiny_max(ru, cuv / su);
     /* The dynamics hold exactly: pw->x is the forward pass's rollout of pw->u by
      * step_dynamics, the very function a residual check would call again (polish.verify's
      * kkt_residuals computes it in NumPy, ~1e-16 there). */
@@ -3140,37 +3189,48 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         if (TINY_HAS_CONES(data->u_cones))
             for (i = 0; i < m; ++i) cu[i] += pw->cone_u[(long)k * m + i];
         mat_t_vec(tmp, TINY_MODEL_STAGE(md, B, k, n * m), pw->mu + (long)(k + 1) * n, n, m);
+        abs_mat_t_vec(su_ru, TINY_MODEL_STAGE(md, R, k, m * m), pw->u + (long)k * m, m, m);
+        abs_mat_t_vec(su_bmu, TINY_MODEL_STAGE(md, B, k, n * m), pw->mu + (long)(k + 1) * n,
+                      n, m);
         for (i = 0; i < m; ++i) {
             const long j = (long)k * m + i;
-            tiny_float res = gu[i] + cu[i] - tmp[i];
-            if (is_on(pw->u_upper[j]) || is_on(pw->u_lower[j])) {
+            const int up = is_on(pw->u_upper[j]), lo = is_on(pw->u_lower[j]);
+            tiny_float res = gu[i] + cu[i] - tmp[i], scale;
+            if (up || lo) {
                 pw->lam_u[j] -= res;
                 cu[i] -= res;
                 res = 0;
             }
+            /* this equation's own terms, before they cancel (polish.kkt_residuals'
+             * u_scale): one scale for all let an input in units of 1e4, its terms 1e-3,
+             * pass with a residual of 1e-3 beside state gradients of 1e6 */
+            scale = tiny_max(tiny_max(1, su_ru[i] + TINY_FABS(ws->r[j])),
+                             tiny_max(TINY_FABS(cu[i]), su_bmu[i]));
             dual = tiny_max(dual, TINY_FABS(res));
+            dual_rel = tiny_max(dual_rel, TINY_FABS(res) / scale);
+            if (up && !lo) sign_u = tiny_max(sign_u, -pw->lam_u[j] / scale);
+            if (lo && !up) sign_u = tiny_max(sign_u, pw->lam_u[j] / scale);
         }
         gscale = tiny_max(gscale, amax(gu, m));
         gscale = tiny_max(gscale, amax(cu, m));
     }
-    /* each side's violations against its own scale: states of 3.6e7 (an unstable model)
-     * let the inputs' rows of 1e-4 be missed by 9e-4 with one scale */
-    sx = tiny_max(pw->side_floor[0], amax_finite(pw->x, (long)N * n));
-    su = tiny_max(pw->side_floor[1], amax_finite(pw->u, (long)(N - 1) * m));
     /* signs: >= 0 at an upper bound, <= 0 at a lower one (free when both), eta >= 0 */
     sign = held_sign_violation(data, pw, &csx, &csu);
+    info->sign_relative = sign_u;
     if (!pw->side_free[1])
         sign = tiny_max(sign, box_sign_violation(pw->u_upper, pw->u_lower, pw->lam_u,
                                                  (long)(N - 1) * m));
     info->primal_residual = tiny_max(px, pu);
-    info->primal_relative = tiny_max(px / sx, pu / su);
+    info->primal_relative = tiny_max(rx, ru);
     info->dual_residual = dual;
+    info->dual_relative = dual_rel;
     info->sign_violation = sign;
     info->grad_scale = gscale;
     /* a non-finite point is never verified (a NaN compares false in every max above; an
      * infinite entry makes a side's scale infinite) */
     info->verified = isfinite(sx) && isfinite(su) && info->primal_relative <= tol
-                     && dual <= tol * gscale && sign <= tol * gscale;
+                     && dual <= tol * gscale && sign <= tol * gscale
+                     && tiny_max(dual_rel, sign_u) <= TINY_POLISH_ENTRY_FACTOR * tol;
 }
 
 /* A twin pair's sign-free multiplier in the rows' convention (>= 0): a negative one goes to
@@ -3301,6 +3361,8 @@ static int polish_near(const tiny_polish_info *info, tiny_float tol)
 {
     const tiny_float g = tol * info->grad_scale;
     return info->sign_violation <= g && info->dual_residual <= g
+           && tiny_max(info->dual_relative, info->sign_relative)
+                  <= TINY_POLISH_ENTRY_FACTOR * tol
            && info->primal_relative <= TINY_POLISH_NEAR * tol;
 }
 
@@ -3383,7 +3445,7 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
         }
         if (!pw->factor_valid) {
             info->primal_residual = info->dual_residual = info->sign_violation = TINY_INF;
-            info->primal_relative = TINY_INF;
+            info->primal_relative = info->dual_relative = info->sign_relative = TINY_INF;
             info->grad_scale = 1;
             return;
         }
@@ -3453,8 +3515,9 @@ static void polish_solve_on(const tiny_data *data, const tiny_workspace *ws, tin
 TINY_COLD
 static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const tiny_float *lam,
                                const tiny_float *eta, const tiny_float *twin, int first,
-                               tiny_float gtol, tiny_float ptol, tiny_mask *upper,
-                               tiny_mask *lower, tiny_mask *rows)
+                               tiny_float gtol, tiny_float ptol, tiny_float tol,
+                               tiny_float floor, tiny_mask *upper, tiny_mask *lower,
+                               tiny_mask *rows)
 {
     const int d = s->dim, p = s->num_halfspaces;
     int k, i, l, changed = 0;
@@ -3462,8 +3525,10 @@ static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const ti
         for (i = 0; i < d; ++i) {
             const long j = (long)k * d + i;
             const int fixed = s->lower[j] == s->upper[j];
-            const int up = (is_on(upper[j]) && (fixed || lam[j] >= -gtol)) || V[j] > s->upper[j] + ptol;
-            const int lo = (is_on(lower[j]) && (fixed || lam[j] <= gtol)) || V[j] < s->lower[j] - ptol;
+            /* a box entry's violation against its own size, as block_violation's */
+            const tiny_float etol = tol * tiny_max(floor, TINY_FABS(V[j]));
+            const int up = (is_on(upper[j]) && (fixed || lam[j] >= -gtol)) || V[j] - s->upper[j] > etol;
+            const int lo = (is_on(lower[j]) && (fixed || lam[j] <= gtol)) || s->lower[j] - V[j] > etol;
             changed |= up != is_on(upper[j]) || lo != is_on(lower[j]);
             upper[j] = up ? 1 : 0;
             lower[j] = lo ? 1 : 0;
@@ -3501,16 +3566,19 @@ static int polish_repair(const tiny_data *data, tiny_polish_workspace *pw,
 {
     const int n = data->model.n, m = data->model.m, N = data->model.N;
     const tiny_float gtol = st->tol * info->grad_scale;
-    /* violations join the masks beyond the tolerance of their side's scale (polish_verify) */
-    const tiny_float ptol_x = st->tol * tiny_max(1, amax(pw->x, (long)N * n));
-    const tiny_float ptol_u = st->tol * tiny_max(1, amax(pw->u, (long)(N - 1) * m));
+    /* violations join the masks beyond the verification's tolerance (polish_verify): a
+     * row's of its side's scale, a box entry's of its own size */
+    const tiny_float ptol_x = st->tol * tiny_max(pw->side_floor[0], amax(pw->x, (long)N * n));
+    const tiny_float ptol_u = st->tol * tiny_max(pw->side_floor[1], amax(pw->u, (long)(N - 1) * m));
     int changed = 0;
     if (!pw->side_free[0])
         changed = polish_repair_block(&data->x_sets, pw->x, pw->lam_x, pw->eta_x, pw->twin_x,
-                                      1, gtol, ptol_x, pw->x_upper, pw->x_lower, pw->x_rows);
+                                      1, gtol, ptol_x, st->tol, pw->side_floor[0], pw->x_upper,
+                                      pw->x_lower, pw->x_rows);
     if (!pw->side_free[1])
         changed |= polish_repair_block(&data->u_sets, pw->u, pw->lam_u, pw->eta_u, pw->twin_u,
-                                       0, gtol, ptol_u, pw->u_upper, pw->u_lower, pw->u_rows);
+                                       0, gtol, ptol_u, st->tol, pw->side_floor[1], pw->u_upper,
+                                       pw->u_lower, pw->u_rows);
     if (TINY_HAS_CONES(data->x_cones)) {
         const cone_side cs = cone_side_of(data, pw, 0);
         changed |= cone_repair_side(&cs, pw->x, gtol, ptol_x);

@@ -598,9 +598,12 @@ typedef struct {
     int verified;
     int factorizations;                 /* computed in this call */
     tiny_float primal_residual, dual_residual, sign_violation, grad_scale;
-    /* the largest of the states' and the inputs' primal residuals, each relative to its
-     * side's max(side_floor, |entry|): what the verification holds to tol */
-    tiny_float primal_relative;
+    /* what the verification holds to tol: the largest primal residual relative to its
+     * scale (a box entry's max(side_floor, |entry|), a row's and the dynamics' the side's
+     * max(side_floor, largest |entry|)); the inputs' largest stationarity residual and
+     * box multiplier's wrong sign, each against its equation's own terms (max(1, |R| |u| +
+     * |r|, |c_u|, |B|' |mu|)), held to TINY_POLISH_ENTRY_FACTOR times the tolerance */
+    tiny_float primal_relative, dual_relative, sign_relative;
 } tiny_polish_info;
 
 /* The halfspace rows' twins into pw->twin_x, twin_u and which sides are free

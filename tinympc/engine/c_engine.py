@@ -268,14 +268,15 @@ def support_bound(prob, caches, ws, which, k, d, nu_step, tol, copy=0):
         side, copy, int(k), _f64("d", d, (sets.dim,)), nu_step, float(tol))
 
 
-def _polish_result(ws, verified, primal, dual, sign, gscale, relative, point=True):
+def _polish_result(ws, verified, primal, dual, sign, gscale, relative, dual_rel=None,
+                   sign_rel=None, point=True):
     """A :class:`~tinympc.polish.PolishResult` from the core's polish arrays (copies).
 
     ``point=False`` leaves out x and u (a solve has already put them in ``ws.x, ws.u``)."""
     pa = ws.polish
     x, u = (pa.x.copy(), pa.u.copy()) if point else (None, None)
     return PolishResult(bool(verified), x, u, pa.duals_snapshot(), primal, dual, sign, None,
-                        gscale, relative)
+                        gscale, relative, dual_rel, sign_rel)
 
 
 def polish(prob, caches, ws, polisher, rho, settings, repairs=None, act=None):
@@ -295,11 +296,12 @@ def polish(prob, caches, ws, polisher, rho, settings, repairs=None, act=None):
             masks[...] = 0.0      # a cone's state sits at its axis component
             for j, idx in enumerate(cones.indices):
                 masks[:, idx[-1]] = states[:, j]
-    verified, factored, primal, dual, sign, gscale, relative = core.polish(
+    verified, factored, primal, dual, sign, gscale, relative, dual_rel, sign_rel = core.polish(
         rho, (polisher.sigma, polisher.delta, settings.polish_tol, settings.polish_refine_iter,
               polisher.repairs if repairs is None else repairs), act is None)
     polisher.factorizations += factored
-    return _polish_result(ws, verified, primal, dual, sign, gscale, relative)
+    return _polish_result(ws, verified, primal, dual, sign, gscale, relative, dual_rel,
+                          sign_rel)
 
 
 #: The settings the core takes, by name (TINY_SETTINGS_NUMBERS of tinympc_core.h).
