@@ -315,6 +315,7 @@ def test_constant_sets_and_official_api(tmp_path):
     # time limit: nor is the clock's (TINY_TIMED is 0)
     assert "-DTINY_USE_FLOAT" in config and "-DTINY_NO_CONES" in config
     assert "-DTINY_NO_TIME_LIMIT" in config
+    assert "-DTINY_NO_HALFSPACES" in config          # nor the projection's row steps
     folder = official.codegen(str(tmp_path / "const"), use_float=False, constant_sets=True,
                               polish=False,
                               x0=[1.0, 0.0], steps=5)
@@ -416,6 +417,8 @@ def test_load_generated_solver_from_python(tmp_path):
     solver = tinympc.TinyMPC(_rich_problem(), **settings)
     gen = load(solver.codegen(str(tmp_path / "rich"), use_float=True, polish=False))
     assert gen.use_float and (gen.n, gen.m, gen.N, gen.px, gen.pu) == (4, 2, 12, 2, 1)
+    with open(tmp_path / "rich" / "config.mk") as fh:
+        assert "TINY_NO_HALFSPACES" not in fh.read()      # the rows' projection stays in
     ref = tinympc.TinyMPC(_rich_problem(), engine="numpy", polishing=False, **settings)
     x0 = np.array([0.5, -1.0, 0.5, 0.3])
     for step in range(3):

@@ -71,11 +71,14 @@ class _Writer:
 
 def _config_mk(prob, use_float, time_limit):
     """The core's compile-time options: its number type, the cones' code left out
-    (``TINY_NO_CONES``) for a problem without cones (1.4 kB of flash on the Cortex-M4), and
-    the clock's (``TINY_NO_TIME_LIMIT``) when generated without a time limit (its double
+    (``TINY_NO_CONES``) for a problem without cones (1.4 kB of flash on the Cortex-M4), the
+    projection's halfspace steps (``TINY_NO_HALFSPACES``) for one without halfspace rows,
+    and the clock's (``TINY_NO_TIME_LIMIT``) when generated without a time limit (its double
     arithmetic: 1.3 kB there)."""
+    rows = prob.x_sets.num_halfspaces or prob.u_sets.num_halfspaces
     defines = (["-DTINY_USE_FLOAT"] if use_float else []) + \
         ([] if prob.x_cones or prob.u_cones else ["-DTINY_NO_CONES"]) + \
+        ([] if rows else ["-DTINY_NO_HALFSPACES"]) + \
         ([] if time_limit else ["-DTINY_NO_TIME_LIMIT"])
     return ("# Written by tinympc codegen: the core's number type, the kinds of sets it "
             "needs and whether it is timed.\nDEFINES = " + " ".join(defines) + "\n")

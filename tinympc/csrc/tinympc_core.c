@@ -705,7 +705,7 @@ static void newton_step(const tiny_float *v, const tiny_float *lo, const tiny_fl
 int tiny_project(const tiny_sets *sets, int k, const tiny_float *v, tiny_float *z,
                  tiny_float *nu, tiny_float *scratch)
 {
-    const int d = sets->dim, p = sets->num_halfspaces;
+    const int d = sets->dim, p = TINY_HALFSPACES(sets);
     const tiny_float *lo = sets->lower + (long)k * d;
     const tiny_float *hi = sets->upper + (long)k * d;
     const tiny_float *G, *h;

@@ -153,6 +153,15 @@ typedef struct {
 #define TINY_HAS_CONES(cones) ((cones).num_cones > 0)
 #endif
 
+/* The halfspace rows the projection of a set works on.  Built with TINY_NO_HALFSPACES
+ * (generated code of a problem without halfspace rows) the projection is the box's clip
+ * alone, its rows' steps left out (num_halfspaces must then be 0). */
+#ifdef TINY_NO_HALFSPACES
+#define TINY_HALFSPACES(sets) 0
+#else
+#define TINY_HALFSPACES(sets) ((sets)->num_halfspaces)
+#endif
+
 /* Riccati cache of one rho (tinympc.cache.RhoCache): the exact tail.
  * Entry j = 0..length-1 belongs to stage k = k_conv + j (k = 0..N-2);
  * stages k < k_conv use entry 0.  length = N - 1 - k_conv.
