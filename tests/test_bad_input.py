@@ -265,3 +265,22 @@ def test_a_refused_update_changes_nothing(scaling, bad):
     assert np.array_equal(solver.problem.A, 1.1 * A)
     sol = solver.solve(x0)
     np.testing.assert_allclose(sol.x[1:], sol.x[:-1] @ (1.1 * A).T + sol.u @ B.T, atol=1e-12)
+
+
+@pytest.mark.parametrize("growth,settings", [(1e6, {}), (1e6, {"engine": "numpy"}),
+                                             (1e20, {"rho_scaling": "auto"}),
+                                             (1e40, {"rho_scaling": "auto"})])
+def test_caches_that_floating_point_cannot_hold_are_a_data_error(growth, settings):
+    """A model growing by 1e6 per step over 12 stages: the cost-to-go of the Riccati caches
+    leaves the floats' range or accuracy. Raw LinAlgError, ZeroDivisionError or 'array must
+    not contain infs or NaNs' from the cache's Cholesky came out of the constructor; now a
+    DataError naming A, the horizon and the model's growth."""
+    rng = np.random.default_rng(0)
+    A = (np.eye(4) + 0.1 * rng.standard_normal((4, 4))) * growth
+    prob = tinympc.MPCProblem(A, rng.standard_normal((4, 2)), np.eye(4), np.eye(2), 12,
+                              Qf=np.eye(4), u_min=-1.0, u_max=1.0)
+    with pytest.raises(tinympc.DataError, match=r"^A: the Riccati recursion .* N = 12 stages"):
+        tinympc.TinyMPC(prob, **settings)
+    assert tinympc.TinyMPC(tinympc.MPCProblem(A / growth, prob.B, np.eye(4), np.eye(2), 12,
+                                              Qf=np.eye(4), u_min=-1.0, u_max=1.0),
+                           **settings).solve(np.ones(4)).status == "solved"

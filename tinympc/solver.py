@@ -18,7 +18,7 @@ from .engine import numpy_engine
 from .engine.numpy_engine import first_transition_least
 from .errors import DataError, SettingsError
 from .polish import Polisher
-from .problem import MPCProblem
+from .problem import MPCProblem, stage_matrix
 from .scaling import Scaling, ScaledDuals
 from .settings import Settings
 from .solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, PolishedDuals, Solution
@@ -64,6 +64,20 @@ def first_transition_violation(prob, x0):
             else f"x_halfspaces row {r - 2 * n}")
     return float(least[r]), (f"no input u_1 in its box brings x_2 within {what}: it stays "
                              f"at least {float(least[r]):.6g} beyond")
+
+
+def _riccati_breakdown(p, cause):
+    """The DataError of Riccati caches that floating point cannot hold: the cost-to-go grew
+    beyond its range or accuracy over the horizon (a model unstable by orders of magnitude,
+    or data of extreme size)."""
+    radius = max(float(np.max(np.abs(np.linalg.eigvals(stage_matrix(p.A, k))), initial=0.0))
+                 if np.isfinite(stage_matrix(p.A, k)).all() else np.inf
+                 for k in range(p.N - 1 if p.time_varying else 1))
+    return DataError("A", f"the Riccati recursion of the solver's caches broke down in floating "
+                          f"point ({cause}): over N = {p.N} stages the cost-to-go grows like "
+                          f"the spectral radius of A ({radius:.3g}) to the power 2 N; "
+                          f"shorten the horizon or restate the model (its units, its "
+                          f"time step)")
 
 
 #: Solution.reason of a verified polish: x_1 = x0 is data (its stage-1 set is checked at the
@@ -157,9 +171,20 @@ class TinyMPC(compat.OfficialAPI):
         """The Riccati caches of the ladder for ``problem`` (the solver's own by default),
         with the penalties of ``rho_scaling``."""
         p = self._p if problem is None else problem
-        sx, su = penalty_scales(p, self.settings.rho_scaling)
-        return build_caches(p, [r * sx for r in self.settings.rho_values],
-                            input_rho_ratio=su / sx)
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                sx, su = penalty_scales(p, self.settings.rho_scaling)
+                caches = build_caches(p, [r * sx for r in self.settings.rho_values],
+                                      input_rho_ratio=su / sx)
+        except (np.linalg.LinAlgError, ZeroDivisionError) as exc:
+            raise _riccati_breakdown(p, exc) from None
+        except ValueError as exc:
+            if "infs or NaNs" not in str(exc):
+                raise
+            raise _riccati_breakdown(p, exc) from None
+        if not all(np.isfinite(c.K).all() and np.isfinite(c.C1).all() for c in caches):
+            raise _riccati_breakdown(p, "a non-finite gain")
+        return caches
 
     def _bind(self):
         """The engine bound to the current problem, caches and workspace (owned here)."""
