@@ -459,6 +459,40 @@ def test_load_generated_solver_from_python(tmp_path):
         gen.set_x0([1.0, 2.0])
 
 
+def test_the_halfspace_setters_keep_every_row(tmp_path):
+    """tinympc_set_{x,u}_halfspaces copied row 0's coefficients into every row of a stage
+    (each with its own h): given the very rows the project was generated with, the solve
+    was `solved` with u0 (3, -1) against (1.667, 0.333), the row 2 u_0 - u_1 <= 3 missed by
+    1.8 (and CVXPY-to-C, whose parameters go through the setters, `optimal` 4 off)."""
+    _need("host")
+    from tinympc.codegen import load
+    dt = 0.1
+    A = np.eye(4)
+    A[0, 2] = A[1, 3] = dt
+    B = np.zeros((4, 2))
+    B[0, 0] = B[1, 1] = 0.5 * dt * dt
+    B[2, 0] = B[3, 1] = dt
+    Q = np.diag([10.0, 10.0, 1.0, 1.0])
+    Gx = np.array([[3.0, 4.0, 0, 0], [1e-3, 0, 0, 0], [0, 0, 100.0, 0]])
+    hx = np.array([2.0, 0.8e-3, 80.0])
+    Gu, hu = np.array([[1.0, 1.0], [2.0, -1.0]]), np.array([2.0, 3.0])
+    prob = tinympc.MPCProblem(A, B, Q, 0.1 * np.eye(2), 15, Qf=5 * Q, x_halfspaces=(Gx, hx),
+                              u_halfspaces=(Gu, hu), u_min=-3, u_max=3,
+                              x_ref=np.array([1.0, 1.0, 0, 0]))
+    x0 = np.array([-1.0, -0.5, 0.0, 0.0])
+    solver = tinympc.TinyMPC(prob)
+    gen = load(solver.codegen(str(tmp_path / "rows"), use_float=False))
+    sol = solver.solve(x0)
+    assert sol.polished and np.max(sol.u @ Gu.T - hu) > -1e-9       # a row is active
+    for setter, rows in ((gen.set_u_halfspaces, (Gu, hu)), (gen.set_x_halfspaces, (Gx, hx)),
+                         (gen.set_u_halfspaces, (7.0 * Gu, 7.0 * hu))):
+        setter(*rows)
+        gen.reset()
+        status, iters, u0 = gen.solve(x0)
+        assert (status, iters) == (sol.status, sol.iterations)
+        np.testing.assert_allclose(u0, sol.u[0], atol=1e-9)
+
+
 def test_float32_polish_with_kept_factorisation_on_host(tmp_path):
     """polish=True in single precision: the polish workspace keeps the per-stage P_k
     (packed) and leaves out the cones' arrays of a problem without cones; u_0 agrees with

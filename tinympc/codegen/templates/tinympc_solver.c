@@ -278,8 +278,8 @@ static int set_halfspaces(tiny_float *Gs, tiny_float *hs, const tiny_sets *sets,
     }
     for (k = 0; k < sets->stages; ++k) {
         const tiny_float *Gk = stagewise ? G + k * p * d : G;
-        for (i = 0; i < p * d; ++i) {
-            Gs[k * p * d + i] = times(Gk, unscale, i % d);
+        for (i = 0; i < p * d; ++i) {     /* entry i of the rows: column i % d */
+            Gs[k * p * d + i] = unscale ? Gk[i] * unscale[i % d] : Gk[i];
         }
         for (i = 0; i < p; ++i) {
             hs[k * p + i] = stagewise ? h[k * p + i] : h[i];
