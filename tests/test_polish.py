@@ -237,6 +237,33 @@ def test_a_polish_in_mixed_units_is_verified_per_entry(engine, seed, settings):
     assert np.max(np.abs(scaled.u / su - u_ref)) / np.max(umax) < 1e-8
 
 
+@pytest.mark.parametrize("row", [[2.0, -1.0], [0.0, -1.0]])
+def test_an_input_row_held_at_many_stages_polishes_with_recovered_multipliers(engine, row):
+    """One input row active at 11 stages (no box): the refined row multipliers carried sigma
+    times the rounding of the row's residual (the refinement's multiplier step stalled at
+    6.5e-7), the verified active set failed stationarity by 5e-7..1.3e-6 against 5e-8 and
+    no step polished (`solved` unpolished after 240 iterations; the axis row polished).
+    The verification now recovers the input rows' multipliers from the inputs'
+    stationarity, as the box's: polished, equal to Clarabel, in both engines alike."""
+    dt = 0.1
+    A = np.eye(4)
+    A[0, 2] = A[1, 3] = dt
+    B = np.zeros((4, 2))
+    B[0, 0] = B[1, 1] = 0.5 * dt * dt
+    B[2, 0] = B[3, 1] = dt
+    Q = np.diag([10.0, 10.0, 1.0, 1.0])
+    prob = tinympc.MPCProblem(A, B, Q, 0.1 * np.eye(2), 15, Qf=5 * Q,
+                              u_halfspaces=(np.array([row]), np.array([3.0])))
+    x0 = np.array([-2.0, 1.5, 0.0, 0.0])
+    x_ref, u_ref, duals = reference(prob, x0)
+    assert np.sum(duals["u_halfspace_dual"] > 1e-6) >= (10 if row[0] else 5)   # held rows
+    sol = tinympc.TinyMPC(prob, engine=engine, eps_abs=1e-6, eps_rel=1e-6).solve(x0)
+    assert sol.status == "solved" and sol.polished and sol.iterations <= 20
+    assert rel_err(sol.u, u_ref) < EXACT and rel_err(sol.x, x_ref) < EXACT
+    err = dual_errors(sol, duals)
+    assert max(err.values()) < EXACT, err
+
+
 def held_position_problem(N=15, dt=0.1):
     """A double integrator (position, velocity; |u| <= 1) whose position reference 1 lies
     beyond the halfspace x <= 0.5 of every stage: the optimum holds the position at 0.5 over

@@ -128,6 +128,9 @@ POLISH_NEAR = 1e4
 # gradient's scale (1.5e-8 beside a scale of 48 on an entry whose terms are below 1, which
 # a factor of 1 refused: CVXPY's halfspace style no longer polished).
 POLISH_ENTRY_FACTOR = 1e3
+# The least pivot^2 of a stage's multiplier recovery (kkt_residuals: its columns are unit
+# vectors, dependent to rounding below it); TINY_RECOVER_PIVOT in C (1e-4 in float32).
+RECOVER_PIVOT = 1e-8
 # Before ADMM's convergence a guess holding a cone is tried in its cones-inactive form
 # (numpy_engine._PolishAtChecks, polish_at_check in C): with at most POLISH_EARLY_REFINE
 # refinement steps and no repairs (a right guess refines in two to four steps, a wrong one
@@ -989,7 +992,39 @@ def _cone_violation(cones, V, first):
     return max(0.0, *(cones.violation(k, V[k]) for k in range(first, len(V))))
 
 
-def kkt_residuals(prob, q, r, x, u, duals, recover=None):
+def _recover_stage(sets, k, res, cu, duals, held, rows, avail):
+    """The multipliers of stage ``k``'s held input components (``held``, (m,)) and active
+    input rows (``rows``, (p,)) that zero the inputs' stationarity residual ``res`` (m,)
+    in the least-squares sense, written into ``duals``; ``res`` and ``cu`` updated in place
+    (``recover_stage`` in C, the same columns in the same order). The rows' refined
+    multipliers carry sigma times the rounding of their residual (6.5e-7 where the
+    verification needs 5e-8 on one input row held at 11 stages); the recovered ones do
+    not. Returns False (nothing changed) without an active row, when the system's
+    ``q^2 + q`` numbers exceed ``avail`` (C's scratch) or its columns are dependent."""
+    if not rows.any():
+        return False
+    m = len(res)
+    hj, rl = np.flatnonzero(held), np.flatnonzero(rows)
+    q = len(hj) + len(rl)
+    if q * q + q > avail:
+        return False
+    M = np.concatenate([np.eye(m)[:, hj], sets.G[k][rl].T], axis=1)        # (m, q)
+    try:
+        L = np.linalg.cholesky(M.T @ M)
+    except np.linalg.LinAlgError:
+        return False
+    if not np.all(np.diag(L) ** 2 > RECOVER_PIVOT):
+        return False
+    d = np.linalg.solve(L.T, np.linalg.solve(L, M.T @ res))
+    duals["u_box"][k, hj] -= d[:len(hj)]
+    duals["u_rows"][k, rl] -= d[len(hj):]
+    step = M @ d
+    res -= step
+    cu[k] -= step
+    return True
+
+
+def kkt_residuals(prob, q, r, x, u, duals, recover=None, rows=None):
     """KKT residuals of ``(x, u)`` with multipliers ``duals`` for the stated problem.
 
     ``recover``: an (N-1, m) boolean mask of input box components held at a bound whose
@@ -997,7 +1032,9 @@ def kkt_residuals(prob, q, r, x, u, duals, recover=None):
     ``duals["u_box"]``): one multiplier per component, so they exist exactly; a refined
     multiplier carries the point's rounding times the penalty (float32 generated code:
     6e-8 times POLISH_SIGMA relative, far above its tolerance), the recovered one does not.
-    Their signs are then checked as any others (:func:`verify`).
+    Their signs are then checked as any others (:func:`verify`). ``rows``: an (N-1, p_u)
+    mask of active input rows, whose multipliers are recovered with the held components'
+    at the stages they are active (:func:`_recover_stage`, written into ``duals["u_rows"]``).
 
     ``duals``: ``x_box`` (N, n), ``u_box`` (N-1, m) (positive at an upper bound),
     ``x_rows`` (N, px), ``u_rows`` (N-1, pu) (>= 0), optionally ``x_cone`` (N, n),
@@ -1042,10 +1079,18 @@ def kkt_residuals(prob, q, r, x, u, duals, recover=None):
     # Stationarity in u_k: grad_u_k + c_u_k - B_k' mu_{k+1} = 0.
     bmu = stage_products(B, mu[1:], transpose=True)
     res_u = grad_u + cu - bmu
-    if recover is not None and recover.any():
-        duals["u_box"][recover] -= res_u[recover]
-        cu[recover] -= res_u[recover]
-        res_u[recover] = 0.0
+    if recover is not None and recover.any() or rows is not None and rows.any():
+        held = np.zeros(u.shape, dtype=bool) if recover is None else recover
+        done = np.zeros(len(u), dtype=bool)
+        if rows is not None and rows.any():
+            n, m = prob.n, prob.m
+            avail = 4 * n * n + 4 * m * n + m * m + 5 * n + 3 * m - (2 * n + 5 * m)
+            for k in np.flatnonzero(rows.any(axis=1)):
+                done[k] = _recover_stage(us, k, res_u[k], cu, duals, held[k], rows[k], avail)
+        box = held & ~done[:, None]
+        duals["u_box"][box] -= res_u[box]
+        cu[box] -= res_u[box]
+        res_u[box] = 0.0
     scale = max(GRAD_SCALE_FLOOR, _amax(grad_x[1:]), _amax(grad_u), _amax(cx), _amax(cu))
     # the terms' sizes before they cancel (a product's rounding is that of |M| |v|)
     u_scale = np.maximum(
@@ -1112,10 +1157,11 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     feasibility, the active constraints held with equality (complementarity), stationarity
     and the multipliers' signs; ``cones``: the (x, u) :class:`ConeTerms` of active cones
     (their equality and multipliers' conditions too)."""
-    duals = dict(duals, u_box=duals["u_box"].copy())
+    duals = dict(duals, u_box=duals["u_box"].copy(), u_rows=duals["u_rows"].copy())
     xs, us = prob.x_sets, prob.u_sets
     (px, pu, dyn), (rx, ru), dual, dual_rel, mu, gscale, u_scale = kkt_residuals(
-        prob, q, r, x, u, duals, recover=act.u_upper | act.u_lower)
+        prob, q, r, x, u, duals, recover=act.u_upper | act.u_lower,
+        rows=act.u_rows if us.num_halfspaces else None)
     # each side against its own scale (side_scale), its box entries against their own size
     # (_violation), the dynamics against the larger side's scale
     sx, su = side_scale(x, xs), side_scale(u, us)

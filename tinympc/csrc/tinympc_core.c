@@ -2027,6 +2027,13 @@ static tiny_float box_sign_violation(const tiny_mask *upper, const tiny_mask *lo
 /* polish.POLISH_ENTRY_FACTOR: each input's stationarity and box multiplier sign against its
  * own terms, to this times the tolerance (beside the test against the gradient's scale) */
 #define TINY_POLISH_ENTRY_FACTOR TINY_LIT(1e3)
+/* polish.RECOVER_PIVOT: the least pivot^2 of a stage's multiplier recovery (its columns are
+ * unit vectors: below it they are dependent to rounding) */
+#ifdef TINY_USE_FLOAT
+#define TINY_RECOVER_PIVOT TINY_LIT(1e-4)
+#else
+#define TINY_RECOVER_PIVOT 1e-8
+#endif
 
 /* One side's cones in a polish: the cones, the first stage iterated on, and the side's
  * states (masks), stationarity terms and linearisation point, each (stages, dim). */
@@ -3115,6 +3122,83 @@ static tiny_float held_sign_violation(const tiny_data *data, const tiny_polish_w
     return sign;
 }
 
+/* Column c of a stage's recovery system (recover_stage): the held input components first,
+ * then the active input rows, each in order; *is_row says which (-1: no such column). */
+static int recovery_column(const tiny_mask *up, const tiny_mask *lo, const tiny_mask *rows,
+                           int m, int p, int c, int *is_row)
+{
+    int i;
+    *is_row = 0;
+    for (i = 0; i < m; ++i)
+        if ((is_on(up[i]) || is_on(lo[i])) && c-- == 0) {
+            *is_row = 0;
+            return i;
+        }
+    for (i = 0; i < p; ++i)
+        if (is_on(rows[i]) && c-- == 0) {
+            *is_row = 1;
+            return i;
+        }
+    return -1;
+}
+
+/* The multipliers of stage k's held input components and active input rows that zero the
+ * inputs' stationarity residual rs (least squares; polish.kkt_residuals' recovery): with
+ * M = [e_j held, g_l active], (M'M) d = M' rs, then lam_u, eta_u -= d and rs, cu -= M d.
+ * The rows' refined multipliers carry sigma times the rounding of their residual (6.5e-7
+ * where the verification needs 5e-8); the recovered ones do not. Returns 0 (nothing
+ * changed: the box's components alone are then recovered) without an active row, when
+ * the system (q^2 + q numbers) exceeds avail, or when its columns are dependent (a
+ * pivot^2 at most TINY_RECOVER_PIVOT). */
+static int recover_stage(const tiny_sets *us, tiny_polish_workspace *pw, int k, tiny_float *rs,
+                         tiny_float *cu, tiny_float *buf, long avail)
+{
+    const int m = us->dim, p = TINY_HALFSPACES(us);
+    const tiny_mask *up = pw->u_upper + (long)k * m, *lo = pw->u_lower + (long)k * m;
+    const tiny_mask *rows = p ? pw->u_rows + (long)k * p : NULL;
+    const tiny_float *G = p ? us->G + (long)k * p * m : NULL;
+    tiny_float *M = buf, *d;
+    int q = 0, nrows = 0, a, b, i, ra = 0, rb = 0, ia, ib;
+    for (i = 0; i < p; ++i) nrows += is_on(rows[i]);
+    if (nrows == 0) return 0;
+    for (i = 0; i < m; ++i) q += is_on(up[i]) || is_on(lo[i]);
+    q += nrows;
+    if ((long)q * q + q > avail) return 0;
+    d = buf + (long)q * q;
+    for (a = 0; a < q; ++a) {
+        ia = recovery_column(up, lo, rows, m, p, a, &ra);
+        for (b = 0; b <= a; ++b) {
+            tiny_float v;
+            ib = recovery_column(up, lo, rows, m, p, b, &rb);
+            if (ra && rb) v = dot(G + (long)ia * m, G + (long)ib * m, m);
+            else if (ra) v = G[(long)ia * m + ib];
+            else if (rb) v = G[(long)ib * m + ia];
+            else v = ia == ib ? 1 : 0;
+            M[(long)a * q + b] = M[(long)b * q + a] = v;
+        }
+        d[a] = ra ? dot(G + (long)ia * m, rs, m) : rs[ia];
+    }
+    if (!cholesky(M, q)) return 0;
+    for (a = 0; a < q; ++a)
+        if (!(M[(long)a * q + a] * M[(long)a * q + a] > TINY_RECOVER_PIVOT)) return 0;
+    cholesky_solve(M, d, q);
+    for (a = 0; a < q; ++a) {
+        ia = recovery_column(up, lo, rows, m, p, a, &ra);
+        if (ra) {
+            pw->eta_u[(long)k * p + ia] -= d[a];
+            for (i = 0; i < m; ++i) {
+                rs[i] -= G[(long)ia * m + i] * d[a];
+                cu[i] -= G[(long)ia * m + i] * d[a];
+            }
+        } else {
+            pw->lam_u[(long)k * m + ia] -= d[a];
+            rs[ia] -= d[a];
+            cu[ia] -= d[a];
+        }
+    }
+    return 1;
+}
+
 /* KKT verification (polish.kkt_residuals and polish.verify) of pw->x, pw->u with the
  * multipliers lam_*, eta_*; writes pw->mu and the residuals into *info. */
 static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
@@ -3181,7 +3265,10 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         if (k < N - 1) mat_t_vec_acc(mu, TINY_MODEL_STAGE(md, A, k, n * n), mu + n, n, n, 0);
     }
     /* stationarity in u_k: R u + r + c_u - B' mu_{k+1}; an active box component's
-     * multiplier is the one that zeroes it (polish.kkt_residuals' `recover`) */
+     * multiplier is the one that zeroes it (polish.kkt_residuals' `recover`), with active
+     * input rows the held components' and the rows' together (recover_stage) */
+    tiny_float *buf = su_bmu + m;
+    const long avail = (long)TINY_POLISH_SCRATCH(n, m) - (2L * n + 5L * m);
     for (k = 0; k < N - 1; ++k) {
         copy_vec(gu, ws->r + (long)k * m, m);
         mat_t_vec_acc(gu, TINY_MODEL_STAGE(md, R, k, m * m), pw->u + (long)k * m, m, m, 0);
@@ -3192,15 +3279,21 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         abs_mat_t_vec(su_ru, TINY_MODEL_STAGE(md, R, k, m * m), pw->u + (long)k * m, m, m);
         abs_mat_t_vec(su_bmu, TINY_MODEL_STAGE(md, B, k, n * m), pw->mu + (long)(k + 1) * n,
                       n, m);
+        for (i = 0; i < m; ++i) tmp[i] = gu[i] + cu[i] - tmp[i];      /* the residual */
+        if (!recover_stage(us, pw, k, tmp, cu, buf, avail)) {
+            for (i = 0; i < m; ++i) {
+                const long j = (long)k * m + i;
+                if (is_on(pw->u_upper[j]) || is_on(pw->u_lower[j])) {
+                    pw->lam_u[j] -= tmp[i];
+                    cu[i] -= tmp[i];
+                    tmp[i] = 0;
+                }
+            }
+        }
         for (i = 0; i < m; ++i) {
             const long j = (long)k * m + i;
             const int up = is_on(pw->u_upper[j]), lo = is_on(pw->u_lower[j]);
-            tiny_float res = gu[i] + cu[i] - tmp[i], scale;
-            if (up || lo) {
-                pw->lam_u[j] -= res;
-                cu[i] -= res;
-                res = 0;
-            }
+            tiny_float res = tmp[i], scale;
             /* this equation's own terms, before they cancel (polish.kkt_residuals'
              * u_scale): one scale for all let an input in units of 1e4, its terms 1e-3,
              * pass with a residual of 1e-3 beside state gradients of 1e6 */
