@@ -461,3 +461,27 @@ def test_infeasibility_with_a_wide_cone_is_certified(c):
     normal = np.array([c, 0.0, 1.0]) / np.hypot(1.0, c)       # its outward unit normal there
     assert cones.support_bound(0, d + 0.5e-9 * normal, np.zeros(0), 1e-9) == 0.0
     assert cones.support_bound(0, d + 2e-9 * normal, np.zeros(0), 1e-9) == np.inf
+
+
+@pytest.mark.parametrize("max_iter", [1, 5, 500])
+@pytest.mark.parametrize("polishing", [True, False])
+def test_an_input_cone_narrow_beside_its_box_holds_the_returned_input(engine, max_iter,
+                                                                       polishing):
+    """||(u_0, u_1)|| <= 0.01 u_2 with u_0 >= 0.5 in its box: the sets meet only where
+    u_2 >= 50. Alternating projections crawl between so narrow a cone and the box, the
+    interior anchor was not found and the output was left outside the cone by 0.5 on
+    every status (a new user's measurement); the anchor is now also tried with the cone
+    at its widest within the box (its axis at its upper bound)."""
+    rng = np.random.default_rng(0)
+    n, m, N = 4, 3, 8
+    A = np.eye(n) + 0.1 * rng.normal(size=(n, n))
+    B = rng.normal(size=(n, m))
+    lo, hi = np.array([0.5, -1.0, 0.0]), np.array([1.0, 1.0, 100.0])
+    prob = tinympc.MPCProblem(A, B, np.eye(n), 0.3 * np.eye(m), N, Qf=np.eye(n), u_min=lo,
+                              u_max=hi, u_ref=rng.normal(size=(N - 1, m)) * 10,
+                              u_cones=[([0, 1, 2], 0.01)])
+    sol = tinympc.TinyMPC(prob, engine=engine, max_iter=max_iter,
+                          polishing=polishing).solve(rng.normal(size=n))
+    cone = np.linalg.norm(sol.u[:, :2], axis=1) - 0.01 * sol.u[:, 2]
+    assert np.max(cone) <= 1e-12 * np.max(np.abs(sol.u))
+    assert np.all(sol.u >= lo) and np.all(sol.u <= hi)

@@ -592,6 +592,18 @@ class ConeSets:
                 z[idx[-1]] = max(float(z[idx[-1]]), 0.0)
         return z
 
+    def widest(self, k, v, upper):
+        """``v`` with each cone's axis at its box's upper bound ``upper`` (dim,) where that is
+        finite: a cone is widest at its largest axis (``cones_widest`` in C). Tried as the
+        output's anchor when a cone is narrow beside its box (``||(u_0, u_1)|| <= 0.01 u_2``
+        with u_0 >= 0.5: alternating projections crawl there and the output had been left
+        outside the cone by 0.5)."""
+        z = np.array(v, dtype=np.float64)
+        for idx, c in zip(self.indices, self.coef[k]):
+            if np.isfinite(c) and np.isfinite(upper[idx[-1]]):
+                z[idx[-1]] = upper[idx[-1]]
+        return z
+
     def _gaps(self, k, v):
         for j, (idx, c) in enumerate(zip(self.indices, self.coef[k])):
             if np.isfinite(c):

@@ -386,7 +386,9 @@ static int interior_anchor(const tiny_side *side, int k, const tiny_float *u, in
  * from an anchor in every set, that the other copies' sets hold: bisection on the segment,
  * which stays in copy 0's set as both ends are (numpy_engine._toward_anchor). The anchor is
  * the other copies' own when copy 0's set holds it, else its projection onto that set when
- * the others still hold it, else the interior anchor; without one u is kept. Scratch: 3 m,
+ * the others still hold it, or with the others at their widest within copy 0's box
+ * (kind->widest) when every set holds that, else the interior anchor; without one u is
+ * kept. Scratch: 3 m,
  * then the projection's. */
 static void toward_anchor(const tiny_side *side, int k, tiny_float *u, int m,
                           tiny_float *scratch)
@@ -400,8 +402,17 @@ static void toward_anchor(const tiny_side *side, int k, tiny_float *u, int m,
         if (side->copy[c].kind->anchor) side->copy[c].kind->anchor(side->copy[c].set, k, a, a);
     for (i = 0; i < m; ++i) scale = tiny_max(scale, TINY_FABS(a[i]));
     if (c0->kind->violation(c0->set, k, a) > TINY_OUTPUT_SET_TOL * scale) {
-        if (c0->kind->project(c0->set, k, a, p, nu, scr) == TINY_OK
-            && in_other_copies(side, k, p, m))
+        int found = c0->kind->project(c0->set, k, a, p, nu, scr) == TINY_OK;
+        if (found && !in_other_copies(side, k, p, m)) {
+            /* the projection with the others at their widest within copy 0's box (a cone
+             * narrow beside its box: alternating projections crawl there) */
+            const tiny_float *hi = ((const tiny_sets *)c0->set)->upper + (long)k * m;
+            for (c = 1; c < COPIES(*side); ++c)
+                if (side->copy[c].kind->widest) side->copy[c].kind->widest(side->copy[c].set, k, p, hi, p);
+            found = c0->kind->violation(c0->set, k, p) <= TINY_OUTPUT_SET_TOL * scale
+                    && in_other_copies(side, k, p, m);
+        }
+        if (found)
             copy_vec(a, p, m);
         else if (!interior_anchor(side, k, u, m, a, nu, scr))
             return;
@@ -881,7 +892,7 @@ static tiny_float sets_support(const void *set, int k, const tiny_float *d,
 
 const tiny_kind tiny_box_halfspaces = {
     "StageSets", sets_present, sets_multipliers, sets_project_all, sets_project,
-    sets_violation_of, sets_support, NULL, NULL,
+    sets_violation_of, sets_support, NULL, NULL, NULL,
 };
 
 #ifndef TINY_NO_CONES
@@ -941,9 +952,25 @@ static void cones_anchor(const void *set, int k, const tiny_float *v, tiny_float
     }
 }
 
+/* Each cone's axis at its box's upper bound where that is finite: a cone is widest at its
+ * largest axis (ConeSets.widest). */
+static void cones_widest(const void *set, int k, const tiny_float *v, const tiny_float *hi,
+                         tiny_float *a)
+{
+    const tiny_cones *cones = (const tiny_cones *)set;
+    int j, q;
+    copy_vec(a, v, cones->dim);
+    for (j = 0; j < cones->num_cones; ++j) {
+        const int *idx = cones->index + cones->offset[j];
+        q = cones->offset[j + 1] - cones->offset[j] - 1;
+        if (isfinite(cones->coef[(long)k * cones->num_cones + j]) && isfinite(hi[idx[q]]))
+            a[idx[q]] = hi[idx[q]];
+    }
+}
+
 const tiny_kind tiny_second_order_cones = {
     "ConeSets", cones_present, cones_multipliers, cones_project_all, cones_project,
-    cones_violation, cones_support, cones_anchor, cones_project_within,
+    cones_violation, cones_support, cones_anchor, cones_project_within, cones_widest,
 };
 #endif
 

@@ -278,6 +278,11 @@ typedef struct {
      * 0's kind */
     void (*project_within)(const void *set, int k, const tiny_float *v, tiny_float depth,
                            tiny_float *z);
+    /* a = v (in copy 0's box lo..hi) with stage k's set at its widest within the box (a may
+     * alias v): a cone's axis at its upper bound where finite (ConeSets.widest), tried
+     * when the anchor and its projection are not in every set; NULL for copy 0's kind */
+    void (*widest)(const void *set, int k, const tiny_float *v, const tiny_float *hi,
+                   tiny_float *a);
 } tiny_kind;
 
 /* The kinds: boxes with halfspaces (tiny_sets, StageSets) and second-order cones

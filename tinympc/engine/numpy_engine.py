@@ -149,16 +149,22 @@ def _toward_anchor(sets, cones, k, u):
     point toward it, from an anchor in both, that the cones hold (a bisection; the segment
     stays in the boxes and halfspaces, as both ends are). The anchor is the cones' own
     (:meth:`~tinympc.sets.ConeSets.anchor`) when the boxes and halfspaces hold it, else its
-    projection onto them when the cones still hold that, else :func:`_interior_anchor`'s
-    point; without one, ``u`` is kept (its cone violation is what the alternating
-    projections left)."""
+    projection onto them when the cones still hold that, or with the cones at their widest
+    within the box (:meth:`~tinympc.sets.ConeSets.widest`) when both hold that, else
+    :func:`_interior_anchor`'s point; without one, ``u`` is kept (its cone violation is
+    what the alternating projections left)."""
     a = cones.anchor(k, u)
     if not _within(sets.violation(k, a), a):
         a = sets.project(k, a)[0]
         if not _within(cones.violation(k, a), a):
-            a = _interior_anchor(sets, cones, k, u)
-            if a is None:
-                return u
+            # the cones at their widest within the box (a cone narrow beside its box)
+            w = cones.widest(k, a, sets.upper[k])
+            if _within(sets.violation(k, w), w) and _within(cones.violation(k, w), w):
+                a = w
+            else:
+                a = _interior_anchor(sets, cones, k, u)
+                if a is None:
+                    return u
     lo, hi = 0.0, 1.0
     for _ in range(OUTPUT_BISECTIONS):
         t = 0.5 * (lo + hi)
