@@ -1045,7 +1045,8 @@ def kkt_residuals(prob, q, r, x, u, duals, recover=None, rows=None):
     stationarity residual in the inputs (the states' stationarity defines the dynamics duals
     ``mu``, returned in :attr:`Solution.dynamics_dual`'s convention) and the largest one
     relative to its own equation's terms, ``u_scale`` (N-1, m): max(GRAD_SCALE_FLOOR,
-    ``|R| |u| + |r|``, ``|c_u|``, ``|B|' |mu|``) per entry (one scale for all let an input in
+    ``colsum|R| max|u_k| + |r|``, ``|c_u|``, ``colsum|B| max|mu_{k+1}|``) per entry, a
+    bound on the terms before they cancel (one scale for all let an input in
     units of 1e4, its terms 1e-3, be polished with a residual of 1e-3 beside state
     gradients of 1e6); the scale of the cost gradient, at least GRAD_SCALE_FLOOR.
     """
@@ -1092,10 +1093,13 @@ def kkt_residuals(prob, q, r, x, u, duals, recover=None, rows=None):
         cu[box] -= res_u[box]
         res_u[box] = 0.0
     scale = max(GRAD_SCALE_FLOOR, _amax(grad_x[1:]), _amax(grad_u), _amax(cx), _amax(cu))
-    # the terms' sizes before they cancel (a product's rounding is that of |M| |v|)
-    u_scale = np.maximum(
-        np.maximum(GRAD_SCALE_FLOOR, stage_products(np.abs(prob.R), np.abs(u)) + np.abs(r)),
-        np.maximum(np.abs(cu), stage_products(np.abs(B), np.abs(mu[1:]), transpose=True)))
+    # a bound on the terms' sizes before they cancel (a product M' v rounds as |M|' |v|,
+    # at most |M|'s column sums times max |v|)
+    colsum = lambda M: np.abs(M).sum(axis=-2)
+    ru = colsum(prob.R) * np.max(np.abs(u), axis=1, keepdims=True)
+    bmu_size = colsum(B) * np.max(np.abs(mu[1:]), axis=1, keepdims=True)
+    u_scale = np.maximum(np.maximum(GRAD_SCALE_FLOOR, ru + np.abs(r)),
+                         np.maximum(np.abs(cu), bmu_size))
     return primal, relative, _amax(res_u), _amax(res_u / u_scale), mu, scale, u_scale
 
 

@@ -196,17 +196,15 @@ static void mat_t_vec(tiny_float *restrict out, const tiny_float *restrict M,
     mat_t_vec_acc(out, M + cols, v + 1, rows - 1, cols, 0);
 }
 
-/* out = |M|' |v| (M rows x cols, row-major): the sizes of the terms of M' v before they
- * cancel, its rounding's scale (the polish's verification) */
-static void abs_mat_t_vec(tiny_float *restrict out, const tiny_float *restrict M,
-                          const tiny_float *restrict v, int rows, int cols)
+/* out_j = sum_i |M_ij| (M rows x cols, row-major): with max |v| a bound on the sizes of the
+ * terms of M' v before they cancel (the polish's verification) */
+static void abs_col_sums(tiny_float *restrict out, const tiny_float *restrict M, int rows,
+                         int cols)
 {
     int i, j;
     for (j = 0; j < cols; ++j) out[j] = 0;
-    for (i = 0; i < rows; ++i) {
-        const tiny_float a = TINY_FABS(v[i]);
-        for (j = 0; j < cols; ++j) out[j] += TINY_FABS(M[(long)i * cols + j]) * a;
-    }
+    for (i = 0; i < rows; ++i)
+        for (j = 0; j < cols; ++j) out[j] += TINY_FABS(M[(long)i * cols + j]);
 }
 
 /* -------------------------------------------------------------- the steps */
@@ -3057,8 +3055,10 @@ static tiny_float block_violation(const tiny_sets *s, const tiny_float *V, int f
         for (i = 0; i < d; ++i) {
             const long j = (long)k * d + i;
             const tiny_float e = tiny_max(s->lower[j] - V[j], V[j] - s->upper[j]);
-            viol = tiny_max(viol, e);
-            r = tiny_max(r, e / tiny_max(floor, TINY_FABS(V[j])));
+            if (e > 0) {
+                viol = tiny_max(viol, e);
+                r = tiny_max(r, e / tiny_max(floor, TINY_FABS(V[j])));
+            }
         }
         for (l = 0; l < p; ++l) {
             const long j = (long)k * p + l;
@@ -3088,11 +3088,13 @@ static tiny_float active_residual(const tiny_sets *s, const tiny_float *V,
     for (k = 0; k < s->stages; ++k) {
         for (i = 0; i < d; ++i) {
             const long j = (long)k * d + i;
-            tiny_float e = 0;
+            tiny_float e;
             if (is_on(upper[j]))
                 e = TINY_FABS(V[j] - s->upper[j]);
             else if (is_on(lower[j]))
                 e = TINY_FABS(V[j] - s->lower[j]);
+            else
+                continue;
             res = tiny_max(res, e);
             r = tiny_max(r, e / tiny_max(floor, TINY_FABS(V[j])));
         }
@@ -3236,9 +3238,10 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     const int n = md->n, m = md->m, N = md->N;
     const tiny_sets *xs = &data->x_sets, *us = &data->u_sets;
     tiny_float *gx = pw->scratch, *cx = gx + n, *gu = cx + n, *cu = gu + m, *tmp = cu + m;
-    tiny_float *su_ru = tmp + m, *su_bmu = su_ru + m;    /* |R| |u|, |B|' |mu| */
+    tiny_float *su_ru = tmp + m, *su_bmu = su_ru + m;    /* column sums of |R|, |B| */
     /* gscale: the stationarity terms' scale, at least 1 (polish.GRAD_SCALE_FLOOR) */
     tiny_float px = 0, pu = 0, dual = 0, dual_rel = 0, sign_u = 0, gscale = 1, sign, rel;
+    tiny_float umax, mumax;
     tiny_float rx = 0, ru = 0, cxv = 0, cuv = 0;
     /* each side's violations against its own scale: states of 3.6e7 (an unstable model)
      * let the inputs' rows of 1e-4 be missed by 9e-4 with one scale; its box entries each
@@ -3303,9 +3306,12 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         if (TINY_HAS_CONES(data->u_cones))
             for (i = 0; i < m; ++i) cu[i] += pw->cone_u[(long)k * m + i];
         mat_t_vec(tmp, TINY_MODEL_STAGE(md, B, k, n * m), pw->mu + (long)(k + 1) * n, n, m);
-        abs_mat_t_vec(su_ru, TINY_MODEL_STAGE(md, R, k, m * m), pw->u + (long)k * m, m, m);
-        abs_mat_t_vec(su_bmu, TINY_MODEL_STAGE(md, B, k, n * m), pw->mu + (long)(k + 1) * n,
-                      n, m);
+        if (k == 0 || md->S > 1) {
+            abs_col_sums(su_ru, TINY_MODEL_STAGE(md, R, k, m * m), m, m);
+            abs_col_sums(su_bmu, TINY_MODEL_STAGE(md, B, k, n * m), n, m);
+        }
+        umax = amax(pw->u + (long)k * m, m);
+        mumax = amax(pw->mu + (long)(k + 1) * n, n);
         for (i = 0; i < m; ++i) tmp[i] = gu[i] + cu[i] - tmp[i];      /* the residual */
         if (!recover_stage(us, pw, k, tmp, cu, buf, avail)) {
             for (i = 0; i < m; ++i) {
@@ -3324,8 +3330,8 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
             /* this equation's own terms, before they cancel (polish.kkt_residuals'
              * u_scale): one scale for all let an input in units of 1e4, its terms 1e-3,
              * pass with a residual of 1e-3 beside state gradients of 1e6 */
-            scale = tiny_max(tiny_max(1, su_ru[i] + TINY_FABS(ws->r[j])),
-                             tiny_max(TINY_FABS(cu[i]), su_bmu[i]));
+            scale = tiny_max(tiny_max(1, su_ru[i] * umax + TINY_FABS(ws->r[j])),
+                             tiny_max(TINY_FABS(cu[i]), su_bmu[i] * mumax));
             dual = tiny_max(dual, TINY_FABS(res));
             dual_rel = tiny_max(dual_rel, TINY_FABS(res) / scale);
             if (up && !lo) sign_u = tiny_max(sign_u, -pw->lam_u[j] / scale);
