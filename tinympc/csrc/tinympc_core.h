@@ -615,8 +615,9 @@ typedef struct {
     /* what the verification holds to tol: the largest primal residual relative to its
      * scale (a box entry's max(side_floor, |entry|), a row's and the dynamics' the side's
      * max(side_floor, largest |entry|)); the inputs' largest stationarity residual and
-     * box multiplier's wrong sign, each against its equation's own terms (max(1, |R| |u| +
-     * |r|, |c_u|, |B|' |mu|)), held to TINY_POLISH_ENTRY_FACTOR times the tolerance */
+     * box multiplier's wrong sign, each against a bound on its equation's own terms
+     * (max(1, colsum|R| max|u_k| + |r|, |c_u|, colsum|B| max|mu_{k+1}|)), held to
+     * TINY_POLISH_ENTRY_FACTOR times the tolerance */
     tiny_float primal_relative, dual_relative, sign_relative;
 } tiny_polish_info;
 
