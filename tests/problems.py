@@ -15,6 +15,17 @@ def random_system(rng, n, m, dt=0.1):
     return A, B
 
 
+def planar_double_integrator(dt=0.1):
+    """Two double integrators (positions x_0, x_1, velocities x_2, x_3), the inputs their
+    accelerations: ``(A, B, Q)`` with the position weights 10, the velocities' 1."""
+    A = np.eye(4)
+    A[0, 2] = A[1, 3] = dt
+    B = np.zeros((4, 2))
+    B[0, 0] = B[1, 1] = 0.5 * dt * dt
+    B[2, 0] = B[3, 1] = dt
+    return A, B, np.diag([10.0, 10.0, 1.0, 1.0])
+
+
 def random_psd(rng, n, eps=0.1):
     M = rng.standard_normal((n, n))
     return M @ M.T / n + eps * np.eye(n)

@@ -465,14 +465,9 @@ def test_the_halfspace_setters_keep_every_row(tmp_path):
     was `solved` with u0 (3, -1) against (1.667, 0.333), the row 2 u_0 - u_1 <= 3 missed by
     1.8 (and CVXPY-to-C, whose parameters go through the setters, `optimal` 4 off)."""
     _need("host")
+    from problems import planar_double_integrator
     from tinympc.codegen import load
-    dt = 0.1
-    A = np.eye(4)
-    A[0, 2] = A[1, 3] = dt
-    B = np.zeros((4, 2))
-    B[0, 0] = B[1, 1] = 0.5 * dt * dt
-    B[2, 0] = B[3, 1] = dt
-    Q = np.diag([10.0, 10.0, 1.0, 1.0])
+    A, B, Q = planar_double_integrator()
     Gx = np.array([[3.0, 4.0, 0, 0], [1e-3, 0, 0, 0], [0, 0, 100.0, 0]])
     hx = np.array([2.0, 0.8e-3, 80.0])
     Gu, hu = np.array([[1.0, 1.0], [2.0, -1.0]]), np.array([2.0, 3.0])

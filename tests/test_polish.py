@@ -11,8 +11,8 @@ import pytest
 
 import tinympc
 from tinympc.polish import ActiveSet
-from problems import (clarabel_reference, feasible_x0, random_problem, random_psd, random_system,
-                      rel_err, stage2_row_problem)
+from problems import (clarabel_reference, feasible_x0, planar_double_integrator, random_problem,
+                      random_psd, random_system, rel_err, stage2_row_problem)
 
 EXACT = 1e-8          # polished vs Clarabel at 1e-12 (x, u and duals)
 INSIDE = 1e-9         # returned inputs vs their constraints
@@ -209,7 +209,7 @@ def _mixed_units_case(seed):
     assert status == "solved"
     units = np.random.default_rng(1000 + seed)
     sx, su = 10 ** units.uniform(-5, 5, n), 10 ** units.uniform(-5, 5, m)
-    S, T, Si, Ti = np.diag(sx), np.diag(su), np.diag(1 / sx), np.diag(1 / su)
+    S, Si, Ti = np.diag(sx), np.diag(1 / sx), np.diag(1 / su)
     prob = tinympc.MPCProblem(S @ A @ Si, S @ B @ Ti, Si @ Q @ Si, Ti @ R @ Ti, N,
                               Qf=Si @ Qf @ Si, x_min=x_min * sx, x_max=x_max * sx,
                               u_min=-umax * su, u_max=umax * su, x_ref=x_ref * sx)
@@ -245,13 +245,7 @@ def test_an_input_row_held_at_many_stages_polishes_with_recovered_multipliers(en
     no step polished (`solved` unpolished after 240 iterations; the axis row polished).
     The verification now recovers the input rows' multipliers from the inputs'
     stationarity, as the box's: polished, equal to Clarabel, in both engines alike."""
-    dt = 0.1
-    A = np.eye(4)
-    A[0, 2] = A[1, 3] = dt
-    B = np.zeros((4, 2))
-    B[0, 0] = B[1, 1] = 0.5 * dt * dt
-    B[2, 0] = B[3, 1] = dt
-    Q = np.diag([10.0, 10.0, 1.0, 1.0])
+    A, B, Q = planar_double_integrator()
     prob = tinympc.MPCProblem(A, B, Q, 0.1 * np.eye(2), 15, Qf=5 * Q,
                               u_halfspaces=(np.array([row]), np.array([3.0])))
     x0 = np.array([-2.0, 1.5, 0.0, 0.0])
