@@ -992,22 +992,19 @@ def _cone_violation(cones, V, first):
     return max(0.0, *(cones.violation(k, V[k]) for k in range(first, len(V))))
 
 
-def _recover_stage(sets, k, res, cu, duals, held, rows, avail):
+def _recover_stage(sets, k, res, cu, duals, held, rows):
     """The multipliers of stage ``k``'s held input components (``held``, (m,)) and active
     input rows (``rows``, (p,)) that zero the inputs' stationarity residual ``res`` (m,)
     in the least-squares sense, written into ``duals``; ``res`` and ``cu`` updated in place
     (``recover_stage`` in C, the same columns in the same order). The rows' refined
     multipliers carry sigma times the rounding of their residual (6.5e-7 where the
     verification needs 5e-8 on one input row held at 11 stages); the recovered ones do
-    not. Returns False (nothing changed) without an active row, when the system's
-    ``q^2 + q`` numbers exceed ``avail`` (C's scratch) or its columns are dependent."""
+    not. Returns False (nothing changed) without an active row or when its columns are
+    dependent."""
     if not rows.any():
         return False
     m = len(res)
     hj, rl = np.flatnonzero(held), np.flatnonzero(rows)
-    q = len(hj) + len(rl)
-    if q * q + q > avail:
-        return False
     M = np.concatenate([np.eye(m)[:, hj], sets.G[k][rl].T], axis=1)        # (m, q)
     try:
         L = np.linalg.cholesky(M.T @ M)
@@ -1084,10 +1081,8 @@ def kkt_residuals(prob, q, r, x, u, duals, recover=None, rows=None):
         held = np.zeros(u.shape, dtype=bool) if recover is None else recover
         done = np.zeros(len(u), dtype=bool)
         if rows is not None and rows.any():
-            n, m = prob.n, prob.m
-            avail = 4 * n * n + 4 * m * n + m * m + 5 * n + 3 * m - (2 * n + 5 * m)
             for k in np.flatnonzero(rows.any(axis=1)):
-                done[k] = _recover_stage(us, k, res_u[k], cu, duals, held[k], rows[k], avail)
+                done[k] = _recover_stage(us, k, res_u[k], cu, duals, held[k], rows[k])
         box = held & ~done[:, None]
         duals["u_box"][box] -= res_u[box]
         cu[box] -= res_u[box]

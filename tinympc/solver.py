@@ -21,7 +21,8 @@ from .polish import Polisher
 from .problem import MPCProblem, stage_matrix
 from .scaling import Scaling, ScaledDuals
 from .settings import Settings
-from .solution import MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, PolishedDuals, Solution
+from .solution import (MAX_ITER_REACHED, PRIMAL_INFEASIBLE, SOLVED, DualSource, PolishedDuals,
+                       Solution)
 from .workspace import Workspace
 
 _CACHE_SETTINGS = ("rho", "rho_ladder", "rho_scaling")

@@ -3176,24 +3176,23 @@ static int recovery_column(const tiny_mask *up, const tiny_mask *lo, const tiny_
  * M = [e_j held, g_l active], (M'M) d = M' rs, then lam_u, eta_u -= d and rs, cu -= M d.
  * The rows' refined multipliers carry sigma times the rounding of their residual (6.5e-7
  * where the verification needs 5e-8); the recovered ones do not. Returns 0 (nothing
- * changed: the box's components alone are then recovered) without an active row, when
- * the system (q^2 + q numbers) exceeds avail, or when its columns are dependent (a
- * pivot^2 at most TINY_RECOVER_PIVOT). */
+ * changed: the box's components alone are then recovered) without an active row or when
+ * its columns are dependent (a pivot^2 at most TINY_RECOVER_PIVOT). The system lives in
+ * pw->recover (q <= m + pu unknowns). */
 static int recover_stage(const tiny_sets *us, tiny_polish_workspace *pw, int k, tiny_float *rs,
-                         tiny_float *cu, tiny_float *buf, long avail)
+                         tiny_float *cu)
 {
     const int m = us->dim, p = TINY_HALFSPACES(us);
     const tiny_mask *up = pw->u_upper + (long)k * m, *lo = pw->u_lower + (long)k * m;
     const tiny_mask *rows = p ? pw->u_rows + (long)k * p : NULL;
     const tiny_float *G = p ? us->G + (long)k * p * m : NULL;
-    tiny_float *M = buf, *d;
+    tiny_float *M = pw->recover, *d;
     int q = 0, nrows = 0, a, b, i, ra = 0, rb = 0, ia, ib;
     for (i = 0; i < p; ++i) nrows += is_on(rows[i]);
     if (nrows == 0) return 0;
     for (i = 0; i < m; ++i) q += is_on(up[i]) || is_on(lo[i]);
     q += nrows;
-    if ((long)q * q + q > avail) return 0;
-    d = buf + (long)q * q;
+    d = M + (long)q * q;
     for (a = 0; a < q; ++a) {
         ia = recovery_column(up, lo, rows, m, p, a, &ra);
         for (b = 0; b <= a; ++b) {
@@ -3297,8 +3296,6 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
     /* stationarity in u_k: R u + r + c_u - B' mu_{k+1}; an active box component's
      * multiplier is the one that zeroes it (polish.kkt_residuals' `recover`), with active
      * input rows the held components' and the rows' together (recover_stage) */
-    tiny_float *buf = su_bmu + m;
-    const long avail = (long)TINY_POLISH_SCRATCH(n, m) - (2L * n + 5L * m);
     for (k = 0; k < N - 1; ++k) {
         copy_vec(gu, ws->r + (long)k * m, m);
         mat_t_vec_acc(gu, TINY_MODEL_STAGE(md, R, k, m * m), pw->u + (long)k * m, m, m, 0);
@@ -3313,7 +3310,7 @@ static void polish_verify(const tiny_data *data, const tiny_workspace *ws,
         umax = amax(pw->u + (long)k * m, m);
         mumax = amax(pw->mu + (long)(k + 1) * n, n);
         for (i = 0; i < m; ++i) tmp[i] = gu[i] + cu[i] - tmp[i];      /* the residual */
-        if (!recover_stage(us, pw, k, tmp, cu, buf, avail)) {
+        if (!recover_stage(us, pw, k, tmp, cu)) {
             for (i = 0; i < m; ++i) {
                 const long j = (long)k * m + i;
                 if (is_on(pw->u_upper[j]) || is_on(pw->u_lower[j])) {

@@ -507,6 +507,10 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
 /* Number of tiny_float of tiny_polish_workspace.scratch. */
 #define TINY_POLISH_SCRATCH(n, m) \
     (4 * (n) * (n) + 4 * (m) * (n) + (m) * (m) + 5 * (n) + 3 * (m))
+/* Number of tiny_float of tiny_polish_workspace.recover: the verification's least-squares
+ * system of one stage's held input components and active input rows (at most m + pu
+ * unknowns: the matrix and its right-hand side), none without input rows. */
+#define TINY_POLISH_RECOVERY(m, pu) ((pu) > 0 ? ((m) + (pu)) * ((m) + (pu) + 1) : 0)
 /* Number of entries (tiny_mask) of the active masks (tiny_polish_workspace.active). */
 #define TINY_POLISH_ACTIVE(n, m, N, px, pu) \
     ((N) * (3 * (n) + (px)) + ((N) - 1) * (3 * (m) + (pu)))
@@ -573,7 +577,8 @@ void tiny_reset(const tiny_data *data, tiny_workspace *ws);
     X(lin_u, tiny_float, ((N) - 1) * (m)) \
     X(twin_x, tiny_float, (N) * (px)) \
     X(twin_u, tiny_float, ((N) - 1) * (pu)) \
-    X(scratch, tiny_float, TINY_POLISH_SCRATCH(n, m))
+    X(scratch, tiny_float, TINY_POLISH_SCRATCH(n, m)) \
+    X(recover, tiny_float, TINY_POLISH_RECOVERY(m, pu))
 
 #define TINY_POLISH_FIELD(name, type, count) type *name;
 
