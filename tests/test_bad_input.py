@@ -284,3 +284,13 @@ def test_caches_that_floating_point_cannot_hold_are_a_data_error(growth, setting
     assert tinympc.TinyMPC(tinympc.MPCProblem(A / growth, prob.B, np.eye(4), np.eye(2), 12,
                                               Qf=np.eye(4), u_min=-1.0, u_max=1.0),
                            **settings).solve(np.ones(4)).status == "solved"
+
+
+def test_a_halfspace_row_whose_norm_overflows_is_refused_by_name():
+    """Rows are held with unit norm: a row of entries 1e200 (finite, its norm not) would
+    become 0/inf; refused where it is, in the argument's name."""
+    G = np.array([[1e200, 1e200]])
+    with pytest.raises(tinympc.DataError, match=r"^u_halfspaces: row 0 of G at u_1 has a "
+                                                r"norm beyond the floats' range"):
+        tinympc.MPCProblem(np.eye(2), np.eye(2), np.eye(2), np.eye(2), 5,
+                           u_halfspaces=(G, np.array([1.0])))

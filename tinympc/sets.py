@@ -283,7 +283,8 @@ class StageSets:
         arg = f"{self.name}_halfspaces"
         K, d = self.stages, self.dim
         if halfspaces is None:
-            self.halfspaces, self.row_norm = (np.zeros((K, 0, d)), np.zeros((K, 0))), np.ones((K, 0))
+            self.halfspaces = (np.zeros((K, 0, d)), np.zeros((K, 0)))
+            self.row_norm = np.ones((K, 0))
             return self.halfspaces
         try:
             G, h = halfspaces
@@ -306,7 +307,8 @@ class StageSets:
             raise DataError(arg, "G contains NaN or inf")
         if np.any(np.isnan(h)) or np.any(h == -np.inf):
             raise DataError(arg, "h contains NaN or -inf")
-        norms = np.linalg.norm(G, axis=2)
+        with np.errstate(over="ignore"):      # a norm beyond the floats' range is refused below
+            norms = np.linalg.norm(G, axis=2)
         if np.any((norms == 0.0) & np.isfinite(h)):
             k, i = np.argwhere((norms == 0.0) & np.isfinite(h))[0]
             raise DataError(arg, f"row {i} of G at {self.name}_{k + 1} is zero")
