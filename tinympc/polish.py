@@ -870,7 +870,7 @@ def repair_active_set(prob, result, tol):
             (prob.u_sets, result.u, d["u_box"], d["u_rows"], act.u_upper, act.u_lower,
              act.u_rows, 0, ptols[1])):
         fixed = sets.lower == sets.upper
-        etol = tol * np.maximum(side_floor(sets), np.abs(V))      # a box entry's, as verify
+        etol = tol * entry_scale(sets, V)      # a box entry's, as verify
         with np.errstate(invalid="ignore"):
             up = (upper & (fixed | (lam >= -gtol))) | (V - sets.upper > etol)
             lo = (lower & (fixed | (lam <= gtol))) | (sets.lower - V > etol)
@@ -954,6 +954,13 @@ def side_floor(sets):
     return found
 
 
+def entry_scale(sets, V):
+    """max(:func:`side_floor`, ``|v|``) entry by entry: a box entry's own size, the scale of
+    its violation and of its held residual in the verification and the repairs (``entry_scale``
+    in C)."""
+    return np.maximum(side_floor(sets), np.abs(V))
+
+
 def side_scale(V, sets):
     """max(:func:`side_floor`, the largest |entry| of one side's ``V``): the scale of that
     side's primal residuals in the verification and the repairs. One scale for both sides
@@ -968,11 +975,10 @@ def _violation(sets, V, first, side):
     (:func:`side_scale`). One scale per side let a state in units of 1e-5 beside states of
     1e4 miss its bound by 30% of the bound, polished."""
     V = V[first:]
-    floor = side_floor(sets)
     with np.errstate(invalid="ignore"):
         box = np.maximum(sets.lower[first:] - V, V - sets.upper[first:])
         viol = max(0.0, float(np.max(box, initial=0.0)))
-        rel = max(0.0, float(np.max(box / np.maximum(floor, np.abs(V)), initial=0.0)))
+        rel = max(0.0, float(np.max(box / entry_scale(sets, V), initial=0.0)))
         if sets.num_halfspaces:
             h = sets.h[first:]
             gap = np.einsum("kpd,kd->kp", sets.G[first:], V) - h
@@ -1110,7 +1116,7 @@ def active_residual(sets, V, upper, lower, rows, side):
     gap = np.where(upper, V - sets.upper, 0.0) + np.where(held_low, V - sets.lower, 0.0)
     gap = np.abs(gap)
     res = _amax(gap)
-    rel = _amax(gap / np.maximum(side_floor(sets), np.abs(V)))
+    rel = _amax(gap / entry_scale(sets, V))
     if sets.num_halfspaces and rows.any():
         g = _amax((np.einsum("kpd,kd->kp", sets.G, V) - np.where(rows, sets.h, 0.0))[rows])
         res, rel = max(res, g), max(rel, g / side)
@@ -1164,17 +1170,15 @@ def verify(prob, q, r, x, u, act, duals, tol, cones=None):
     # each side against its own scale (side_scale), its box entries against their own size
     # (_violation), the dynamics against the larger side's scale
     sx, su = side_scale(x, xs), side_scale(u, us)
-    for V, sets, upper, lower, rows, side, cone in (
+    held = []
+    for V, sets, upper, lower, rows, side, j in (
             (x, xs, act.x_upper, act.x_lower, act.x_rows, sx, 0),
             (u, us, act.u_upper, act.u_lower, act.u_rows, su, 1)):
-        held, held_rel = active_residual(sets, V, upper, lower, rows, side)
-        if cones is not None:
-            c = cones[cone].residual(V)
-            held, held_rel = max(held, c), max(held_rel, c / side)
-        if cone == 0:
-            px, rx = max(px, held), max(rx, held_rel)
-        else:
-            pu, ru = max(pu, held), max(ru, held_rel)
+        res, rel = active_residual(sets, V, upper, lower, rows, side)
+        c = 0.0 if cones is None else cones[j].residual(V)
+        held.append((max(res, c), max(rel, c / side)))
+    (hx, hrx), (hu, hru) = held
+    px, pu, rx, ru = max(px, hx), max(pu, hu), max(rx, hrx), max(ru, hru)
     primal = max(px, pu, dyn)
     relative = max(rx, ru, dyn / max(sx, su))
     sign = max(held_sign_violation(prob, act, duals["x_box"], duals["x_rows"],

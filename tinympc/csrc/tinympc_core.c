@@ -405,8 +405,10 @@ static void toward_anchor(const tiny_side *side, int k, tiny_float *u, int m,
             /* the projection with the others at their widest within copy 0's box (a cone
              * narrow beside its box: alternating projections crawl there) */
             const tiny_float *hi = ((const tiny_sets *)c0->set)->upper + (long)k * m;
-            for (c = 1; c < COPIES(*side); ++c)
-                if (side->copy[c].kind->widest) side->copy[c].kind->widest(side->copy[c].set, k, p, hi, p);
+            for (c = 1; c < COPIES(*side); ++c) {
+                const tiny_copy *cc = &side->copy[c];
+                if (cc->kind->widest) cc->kind->widest(cc->set, k, p, hi, p);
+            }
             found = c0->kind->violation(c0->set, k, p) <= TINY_OUTPUT_SET_TOL * scale
                     && in_other_copies(side, k, p, m);
         }
@@ -3041,6 +3043,13 @@ static void polish_start_multipliers(const tiny_sets *s, const tiny_float *dual,
     }
 }
 
+/* max(floor, |v|): a box entry's own size, the scale of its violation and held residual in
+ * the verification and the repairs (polish.entry_scale) */
+static tiny_float entry_scale(tiny_float floor, tiny_float v)
+{
+    return tiny_max(floor, TINY_FABS(v));
+}
+
 /* Largest violation of a block's box and used halfspace rows over stages first..; *rel the
  * largest relative one, a box entry's against max(floor, |v|), a row's against side
  * (polish._violation: one scale per side let a state in units of 1e-5 beside states of
@@ -3057,7 +3066,7 @@ static tiny_float block_violation(const tiny_sets *s, const tiny_float *V, int f
             const tiny_float e = tiny_max(s->lower[j] - V[j], V[j] - s->upper[j]);
             if (e > 0) {
                 viol = tiny_max(viol, e);
-                r = tiny_max(r, e / tiny_max(floor, TINY_FABS(V[j])));
+                r = tiny_max(r, e / entry_scale(floor, V[j]));
             }
         }
         for (l = 0; l < p; ++l) {
@@ -3096,7 +3105,7 @@ static tiny_float active_residual(const tiny_sets *s, const tiny_float *V,
             else
                 continue;
             res = tiny_max(res, e);
-            r = tiny_max(r, e / tiny_max(floor, TINY_FABS(V[j])));
+            r = tiny_max(r, e / entry_scale(floor, V[j]));
         }
         for (l = 0; l < p; ++l) {
             const long j = (long)k * p + l;
@@ -3159,10 +3168,7 @@ static int recovery_column(const tiny_mask *up, const tiny_mask *lo, const tiny_
     int i;
     *is_row = 0;
     for (i = 0; i < m; ++i)
-        if ((is_on(up[i]) || is_on(lo[i])) && c-- == 0) {
-            *is_row = 0;
-            return i;
-        }
+        if ((is_on(up[i]) || is_on(lo[i])) && c-- == 0) return i;
     for (i = 0; i < p; ++i)
         if (is_on(rows[i]) && c-- == 0) {
             *is_row = 1;
@@ -3649,7 +3655,7 @@ static int polish_repair_block(const tiny_sets *s, const tiny_float *V, const ti
             const long j = (long)k * d + i;
             const int fixed = s->lower[j] == s->upper[j];
             /* a box entry's violation against its own size, as block_violation's */
-            const tiny_float etol = tol * tiny_max(floor, TINY_FABS(V[j]));
+            const tiny_float etol = tol * entry_scale(floor, V[j]);
             const int up = (is_on(upper[j]) && (fixed || lam[j] >= -gtol)) || V[j] - s->upper[j] > etol;
             const int lo = (is_on(lower[j]) && (fixed || lam[j] <= gtol)) || s->lower[j] - V[j] > etol;
             changed |= up != is_on(upper[j]) || lo != is_on(lower[j]);
