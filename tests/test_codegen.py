@@ -455,6 +455,8 @@ def test_load_generated_solver_from_python(tmp_path):
         gen.set_u_bounds(0.5, 0.4)
     with pytest.raises(tinympc.DataError, match="x_halfspaces"):
         gen.set_x_halfspaces(np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]]), np.array([-9.0, 1.0]))
+    with pytest.raises(tinympc.DataError, match="x_halfspaces"):   # a norm beyond range
+        gen.set_x_halfspaces(np.array([[1e30, 1e30, 0, 0], [0, 1.0, 0, 0]]), np.array([1.0, 1.0]))
     with pytest.raises(tinympc.DataError, match="x0"):
         gen.set_x0([1.0, 2.0])
 
